@@ -1,0 +1,28 @@
+# Two commands do all set-up: `make demo` (the main job on the bundled session)
+# and `make test`. Both create .venv with uv from the pinned Python 3.12.
+PY312 := $(or $(shell p=$$(pyenv prefix 3.12.1 2>/dev/null) && echo $$p/bin/python),$(shell command -v python3.12))
+VENV := .venv
+STAMP := $(VENV)/.installed
+export UV_PYTHON_DOWNLOADS := never
+
+.PHONY: setup demo test bench clean
+
+setup: $(STAMP)
+
+$(STAMP): pyproject.toml uv.lock
+	@test -n "$(PY312)" || { echo "Python 3.12 not found (pyenv 3.12.1 or python3.12 on PATH)"; exit 1; }
+	$(PY312) -m pip install -q --disable-pip-version-check uv
+	$(PY312) -m uv sync --frozen --python $(PY312) --extra test
+	@touch $(STAMP)
+
+demo: $(STAMP)
+	$(VENV)/bin/calibkit calibrate sessions/synth-fisheye -o reports/synth-fisheye/model.json
+
+test: $(STAMP)
+	$(VENV)/bin/python -m pytest -q
+
+bench: $(STAMP)
+	$(VENV)/bin/python benchmarks/bench_core.py
+
+clean:
+	rm -rf $(VENV) .pytest_cache

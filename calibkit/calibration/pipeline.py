@@ -1,0 +1,182 @@
+"""From corners to a calibrated model: centre search, linear initialisation,
+robust LM refinement, outlier and image rejection, parameter uncertainty."""
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..boards import Board, board_points
+from ..errors import CalibkitError
+from ..lens import ocam
+from ..lens.model import CameraModel, image_rho, make_model
+from . import refine
+from .center import find_center
+
+# 2-dof chi-square at 99.99 %: a corner whose error exceeds sqrt(18.42) sigma is
+# an outlier with probability 1e-4 under Gaussian noise
+OUTLIER_SIGMAS = math.sqrt(18.42)
+HUBER_SIGMAS = 2.0
+MIN_VIEWS = 3
+
+
+@dataclass
+class Calibration:
+    """What a calibration produced. Pixel arrays are (V, N, 2) over the views used,
+    NaN where a corner was not observed; errors (V, N) are Euclidean, px."""
+
+    model: CameraModel
+    images: list
+    rvecs: np.ndarray
+    tvecs: np.ndarray
+    warp_m: np.ndarray | None
+    observed: np.ndarray
+    predicted: np.ndarray
+    inlier: np.ndarray
+    outliers: list = field(default_factory=list)
+    rejected: list = field(default_factory=list)
+    sigma_px: float = float("nan")
+    iterations: int = 0
+    seconds: float = 0.0
+
+    @property
+    def errors(self):
+        return np.linalg.norm(self.predicted - self.observed, axis=-1)
+
+    def stats(self) -> dict:
+        """RMS, mean, median, worst Euclidean error over inlier corners, px."""
+        e = self.errors[self.inlier]
+        return {"rms_px": float(np.sqrt(np.mean(e * e))), "mean_px": float(np.mean(e)),
+                "median_px": float(np.median(e)), "max_px": float(np.max(e)),
+                "corners_used": int(e.size), "outliers": len(self.outliers)}
+
+    def per_image(self) -> list:
+        """Per-image figures over inliers, worst first (mean error decides)."""
+        rows = []
+        for i, name in enumerate(self.images):
+            e = self.errors[i][self.inlier[i]]
+            rows.append({"image": name, "n": int(e.size), "mean_px": float(np.mean(e)),
+                         "std_px": float(np.std(e)), "rms_px": float(np.sqrt(np.mean(e * e))),
+                         "max_px": float(np.max(e)),
+                         "outliers": int(np.sum(~self.inlier[i] & np.isfinite(self.observed[i, :, 0])))})
+        return sorted(rows, key=lambda r: -r["mean_px"])
+
+
+def _robust_sigma(r):
+    """Per-coordinate noise sigma, px, from the median absolute residual."""
+    r = r[np.isfinite(r)]
+    return float(1.4826 * np.median(np.abs(r))) if r.size else float("nan")
+
+
+def _check_diversity(rvecs, tvecs, images):
+    """Refuse a set of views that all show the board from nearly the same pose."""
+    from ..poses import matrix_of
+    normals = np.array([matrix_of(r)[:, 2] for r in rvecs])
+    spread_deg = np.degrees(np.arccos(np.clip(normals @ normals.mean(0) / np.linalg.norm(normals.mean(0)), -1, 1)))
+    dist = np.linalg.norm(tvecs, axis=1)
+    dirs = tvecs / dist[:, None]
+    dir_spread = np.degrees(np.arccos(np.clip(dirs @ dirs.mean(0) / np.linalg.norm(dirs.mean(0)), -1, 1)))
+    if spread_deg.max() < 3.0 and dir_spread.max() < 3.0 and np.ptp(dist) < 0.05 * dist.mean():
+        raise CalibkitError(f"degenerate views: all {len(images)} show the board from nearly the same pose "
+                            f"(tilts within {spread_deg.max():.1f} deg, directions within {dir_spread.max():.1f} deg); "
+                            "move or tilt the board between photos")
+
+
+def solve(corners, images, board: Board, image_size, order=4, warp=True, robust=True,
+          provenance=None, log=None) -> Calibration:
+    """Calibrate an ocam`order` model from corners (V, N, 2) px (NaN = unobserved).
+
+    images : V names.  warp : also estimate the board's bow (2 parameters).
+    robust : Huber-weighted refinement, then reject corners beyond 4.3 sigma and
+    images whose corners mostly fail. log : optional callable(str) for progress.
+    """
+    t0 = time.perf_counter()
+    say = log or (lambda s: None)
+    if order not in ocam.ORDERS:
+        raise CalibkitError(f"order {order} unsupported (2..6)")
+    q = np.asarray(corners, dtype=np.float64)
+    images = list(images)
+    rejected = []
+    if q.shape[0] < MIN_VIEWS:
+        raise CalibkitError(f"only {q.shape[0]} usable view(s); calibration needs at least {MIN_VIEWS}")
+    P = board_points(board)
+    extent = np.array([(board.cols - 1) * board.square_m, (board.rows - 1) * board.square_m])
+    say("centre search and linear initialisation")
+    found = find_center(P, q, image_size, order)
+    if found is None:
+        raise CalibkitError("the linear initialisation found no forward-looking solution: "
+                            "check the board size and that the images show one board each")
+    center, (poly, rvecs, tvecs), _ = found
+    _check_diversity(rvecs, tvecs, images)
+    rho_bracket = 1.05 * image_rho(np.concatenate([poly, center, [1.0, 0.0, 0.0]]), order, image_size)
+    weights = np.ones(q.shape[:2])
+    x = np.concatenate([poly, center, [1.0, 0.0], np.column_stack([rvecs, tvecs]).ravel()])
+    iters = 0
+
+    def lm(x, weights, use_warp, q=q):
+        nonlocal iters
+        x, it = refine.solve(x, P, q, weights, order, use_warp, extent, rho_bracket)
+        iters += it
+        return x
+
+    say("Levenberg-Marquardt refinement")
+    x = lm(x, weights, False)
+    use_warp = bool(warp)
+    if use_warp:
+        x = np.concatenate([x, np.zeros(refine.N_WARP)])
+        x = lm(x, weights, True)
+    inlier = np.isfinite(q[..., 0])
+    if robust:
+        for _ in range(3):
+            res = _residuals(x, P, q, order, use_warp, extent, rho_bracket)
+            sigma = _robust_sigma(res[inlier])
+            e = np.linalg.norm(res, axis=-1)
+            weights = np.where(e <= HUBER_SIGMAS * sigma, 1.0, HUBER_SIGMAS * sigma / np.maximum(e, 1e-12))
+            x = lm(x, np.where(inlier, weights, 0.0), use_warp)
+        res = _residuals(x, P, q, order, use_warp, extent, rho_bracket)
+        sigma = _robust_sigma(res[inlier])
+        e = np.linalg.norm(res, axis=-1)
+        inlier = inlier & (e <= OUTLIER_SIGMAS * sigma)
+        # an image whose corners mostly fail the gate is a bad detection, not noise
+        frac = inlier.sum(1) / np.isfinite(q[..., 0]).sum(1)
+        bad = np.nonzero(frac < 0.5)[0]
+        if bad.size and q.shape[0] - bad.size >= MIN_VIEWS:
+            for i in bad:
+                rejected.append({"image": images[i], "reason": f"{100 * (1 - frac[i]):.0f}% of its corners are "
+                                 f"outliers (> {OUTLIER_SIGMAS:.1f} sigma, sigma = {sigma:.3f} px)"})
+            keep = np.setdiff1d(np.arange(q.shape[0]), bad)
+            ni = refine.n_intrinsics(order)
+            poses = x[ni:ni + 6 * q.shape[0]].reshape(-1, 6)[keep].ravel()
+            x = np.concatenate([x[:ni], poses, x[ni + 6 * q.shape[0]:]])
+            q, inlier, images = q[keep], inlier[keep], [images[i] for i in keep]
+        x = lm(x, inlier.astype(float), use_warp, q=q)
+    res = _residuals(x, P, q, order, use_warp, extent, rho_bracket)
+    e = np.linalg.norm(res, axis=-1)
+    outliers = [{"image": images[i], "corner": int(j), "error_px": float(e[i, j]),
+                 "reason": f"error {e[i, j]:.2f} px > {OUTLIER_SIGMAS:.1f} sigma"}
+                for i, j in zip(*np.nonzero(np.isfinite(q[..., 0]) & ~inlier))]
+    say("uncertainty")
+    cov, sigma2 = refine.covariance(x, P, q, inlier.astype(float), order, use_warp, extent, rho_bracket)
+    ni = refine.n_intrinsics(order)
+    sd = np.sqrt(np.maximum(np.diag(cov)[:ni], 0.0))
+    stdev = np.asarray(refine.full_params(sd, order))
+    params = np.asarray(refine.full_params(x[:ni], order))
+    try:
+        model = make_model(ocam.lensmodel_name(order), params, image_size, stdev=stdev, provenance=provenance)
+    except ValueError as err:
+        raise CalibkitError(f"the refinement ended on an invalid lens ({err}); try a lower --order") from None
+    V = q.shape[0]
+    poses = x[ni:ni + 6 * V].reshape(V, 6)
+    return Calibration(model=model, images=images, rvecs=poses[:, :3], tvecs=poses[:, 3:],
+                       warp_m=x[ni + 6 * V:] if use_warp else None, observed=q, predicted=q + res,
+                       inlier=inlier, outliers=outliers, rejected=rejected, sigma_px=math.sqrt(sigma2),
+                       iterations=iters, seconds=time.perf_counter() - t0)
+
+
+def _residuals(x, P, q, order, use_warp, extent, rho_bracket):
+    """(V, N, 2) model - observed, px; NaN where unobserved."""
+    from .._jax import jnp
+    pred = refine.project_views(jnp.asarray(x), jnp.asarray(P), jnp.asarray(extent), order, q.shape[0],
+                                use_warp, rho_bracket)
+    return np.asarray(pred) - q

@@ -1,0 +1,197 @@
+"""calibkit: fisheye calibration with Scaramuzza's OCam model, and what consumes it.
+
+  calibkit detect SESSION                 find the checkerboard corners (cached)
+  calibkit calibrate SESSION [-o MODEL]   calibrate the OCam model, print the error table
+  calibkit info MODEL                     print a model file (calibkit JSON or calib_results.txt)
+  calibkit synth session OUT              render a synthetic session with ground truth
+
+Every command that writes does so atomically; bad input gives one line on
+stderr and exit status 2. `calibkit COMMAND --help` for the options.
+"""
+
+import argparse
+import json
+import os
+import sys
+
+
+def _parser():
+    p = argparse.ArgumentParser(prog="calibkit", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    def session_args(sp):
+        sp.add_argument("session", help="session folder: images/ and session.toml")
+        sp.add_argument("--board", metavar="COLSxROWS", help="inner corners, overrides session.toml (e.g. 8x6)")
+        sp.add_argument("--square", type=float, metavar="METRES", help="square edge, metres, overrides session.toml")
+        sp.add_argument("--no-cache", action="store_true", help="detect again, ignoring the corner cache")
+        sp.add_argument("--json", action="store_true", help="one JSON object on stdout")
+
+    d = sub.add_parser("detect", help="detect checkerboard corners in a session")
+    session_args(d)
+
+    c = sub.add_parser("calibrate", help="calibrate the OCam model from a session")
+    session_args(c)
+    c.add_argument("--order", type=int, default=4, choices=range(2, 7), metavar="N",
+                   help="polynomial order, 2..6 (default 4)")
+    c.add_argument("--no-warp", action="store_true", help="do not estimate the board's out-of-plane bow")
+    c.add_argument("--no-robust", action="store_true", help="plain least squares, no outlier rejection")
+    c.add_argument("-o", "--output", metavar="MODEL.json",
+                   help="model file to write (default: ./<session name>.model.json)")
+    c.add_argument("--ocamcalib", metavar="FILE", help="also write OCamCalib's calib_results.txt")
+
+    i = sub.add_parser("info", help="print a model file")
+    i.add_argument("model")
+    i.add_argument("--json", action="store_true")
+
+    s = sub.add_parser("synth", help="render synthetic data with ground truth")
+    ss = s.add_subparsers(dest="what", required=True, metavar="WHAT")
+    sp = ss.add_parser("session", help="a checkerboard session rendered through a known model")
+    sp.add_argument("out", help="folder to create")
+    sp.add_argument("--model", help="true model (default: calibkit's built-in 190-degree fisheye)")
+    sp.add_argument("--views", type=int, default=15)
+    sp.add_argument("--seed", type=int, default=0)
+    sp.add_argument("--board", default="9x6", metavar="COLSxROWS")
+    sp.add_argument("--square", type=float, default=0.04, metavar="METRES")
+    sp.add_argument("--noise", type=float, default=2.0, help="Gaussian noise sigma, grey levels")
+    sp.add_argument("--blur", type=float, default=0.7, help="Gaussian blur sigma, px")
+    sp.add_argument("--overwrite", action="store_true")
+    return p
+
+
+def _eprint(*a):
+    print(*a, file=sys.stderr, flush=True)
+
+
+def _board_args(a):
+    from .boards import parse_board_size
+    return (parse_board_size(a.board) if a.board else None), a.square
+
+
+def cmd_detect(a):
+    from .boards import read_session
+    from .detect import detect_session
+    s = read_session(a.session, *_board_args(a))
+    res = detect_session(s, progress=not a.json, use_cache=not a.no_cache)
+    found = sum(r.status == "found" for r in res)
+    if a.json:
+        print(json.dumps({"session": str(s.path), "board": s.board.spec(), "images_total": len(res),
+                          "images_found": found,
+                          "images": [{"image": r.image, "status": r.status, "detector": r.detector,
+                                      "reason": r.reason} for r in res]}))
+    else:
+        for r in res:
+            print(f"{r.image:32s} {r.status:11s} {r.detector or '':8s} {r.reason}")
+        print(f"{found}/{len(res)} images show the {s.board.cols}x{s.board.rows} board")
+    return 0 if found else 1
+
+
+def _table(cal):
+    rows = cal.per_image()
+    w = max(len(r["image"]) for r in rows)
+    out = [f"{'image':{w}s}  corners  mean px  std px  max px  outliers",
+           *(f"{r['image']:{w}s}  {r['n']:7d}  {r['mean_px']:7.3f}  {r['std_px']:6.3f}  {r['max_px']:6.3f}  "
+             f"{r['outliers']:8d}" for r in rows)]
+    return "\n".join(out)
+
+
+def cmd_calibrate(a):
+    from pathlib import Path
+    from .calibration.session import calibrate
+    from .lens.files import save_model, save_ocamcalib
+    board, square = _board_args(a)
+    log = (lambda s: None) if a.json else (lambda s: _eprint(f"calibkit: {s}"))
+    cal = calibrate(a.session, board=board, square_m=square, order=a.order, warp=not a.no_warp,
+                    robust=not a.no_robust, progress=not a.json, use_cache=not a.no_cache, log=log)
+    out = Path(a.output or f"{Path(a.session).resolve().name}.model.json")
+    save_model(cal.model, out)
+    if a.ocamcalib:
+        save_ocamcalib(cal.model, a.ocamcalib)
+    st = cal.stats()
+    m = cal.model
+    summary = {
+        "rms_px": st["rms_px"], "mean_px": st["mean_px"], "median_px": st["median_px"], "max_px": st["max_px"],
+        "rms_definition": "root mean square of the per-corner Euclidean error (mrcal's per-coordinate RMS "
+                          "is smaller by sqrt(2))",
+        "images_total": m.provenance["images_total"], "images_used": len(cal.images),
+        "images_rejected": cal.rejected, "outliers": st["outliers"], "outlier_list": cal.outliers,
+        "corners_used": st["corners_used"], "order": m.order, "lensmodel": m.lensmodel,
+        "center": [float(v) for v in m.center], "params": dict(zip(m.params_info, map(float, m.params))),
+        "params_stdev": dict(zip(m.params_info, map(float, m.stdev))),
+        "board_warp_m": m.provenance.get("board_warp_m"), "fov_deg": m.fov_deg,
+        "observed_fov_deg": m.provenance.get("observed_fov_deg"), "fast_path_error_px": m.fast_error_px,
+        "sigma_px": cal.sigma_px, "iterations": cal.iterations,
+        "per_image": cal.per_image(), "model_path": str(out.resolve()), "seconds": cal.seconds,
+    }
+    if a.json:
+        print(json.dumps(summary))
+        return 0
+    print(_table(cal))
+    print()
+    print(f"RMS     {st['rms_px']:.3f} px  (root mean square of the per-corner Euclidean error;"
+          f" mrcal's per-coordinate figure would be {st['rms_px'] / 2 ** 0.5:.3f})")
+    print(f"median  {st['median_px']:.3f} px   mean {st['mean_px']:.3f} px   worst {st['max_px']:.3f} px")
+    print(f"outliers {st['outliers']} corner(s) of {st['corners_used'] + st['outliers']}"
+          + "".join(f"\n  {o['image']} corner {o['corner']}: {o['reason']}" for o in cal.outliers))
+    print(f"images  {len(cal.images)} used of {m.provenance['images_total']}"
+          + "".join(f"\n  rejected {r['image']}: {r['reason']}" for r in cal.rejected))
+    sd = dict(zip(m.params_info, m.stdev))
+    print(f"centre  ({m.center[0]:.2f} +- {sd['cx']:.2f}, {m.center[1]:.2f} +- {sd['cy']:.2f}) px;"
+          f" order {m.order}; field of view {m.fov_deg:.1f} deg to the image corners,"
+          f" {summary['observed_fov_deg']:.1f} deg covered by corners")
+    if summary["board_warp_m"] is not None:
+        print(f"board   bow {1000 * summary['board_warp_m'][0]:.2f} mm x, {1000 * summary['board_warp_m'][1]:.2f} mm y")
+    print(f"model   {out}  ({cal.seconds:.1f} s)")
+    return 0
+
+
+def cmd_info(a):
+    from .lens.files import load_model, model_to_dict
+    m = load_model(a.model)
+    if a.json:
+        print(json.dumps(model_to_dict(m)))
+        return 0
+    sd = m.stdev if m.stdev is not None else [float("nan")] * len(m.params)
+    print(f"{m.lensmodel}  image {m.image_size[0]}x{m.image_size[1]}  field of view {m.fov_deg:.1f} deg"
+          f"  fast-path error {m.fast_error_px:.2g} px")
+    for name, v, s in zip(m.params_info, m.params, sd):
+        print(f"  {name:3s} {v: .9g}" + ("" if s != s else f"  +- {s:.3g}"))
+    for k in ("date", "command", "rms_px", "images_used", "outliers"):
+        if k in m.provenance:
+            print(f"  {k}: {m.provenance[k]}")
+    return 0
+
+
+def cmd_synth(a):
+    from .boards import Board, parse_board_size
+    from .lens.files import load_model
+    from .synth import default_true_model, render_session
+    cols, rows = parse_board_size(a.board)
+    model = load_model(a.model) if a.model else default_true_model()
+    out = render_session(a.out, model, board=Board(cols, rows, a.square), views=a.views, seed=a.seed,
+                         noise_sigma=a.noise, blur_px=a.blur, overwrite=a.overwrite)
+    print(f"wrote {out}")
+    return 0
+
+
+def main(argv=None):
+    a = _parser().parse_args(argv)
+    from .errors import CalibkitError
+    try:
+        return {"detect": cmd_detect, "calibrate": cmd_calibrate, "info": cmd_info,
+                "synth": cmd_synth}[a.command](a)
+    except CalibkitError as e:
+        _eprint(f"calibkit: error: {e}")
+        return 2
+    except KeyboardInterrupt:
+        _eprint("calibkit: interrupted")
+        return 130
+    except Exception as e:  # a bug, not bad input: still one line unless asked
+        if os.environ.get("CALIBKIT_DEBUG"):
+            raise
+        _eprint(f"calibkit: internal error: {e.__class__.__name__}: {e} (CALIBKIT_DEBUG=1 shows the traceback)")
+        return 3
+
+
+if __name__ == "__main__":
+    sys.exit(main())

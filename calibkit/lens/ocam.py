@@ -1,0 +1,188 @@
+"""Scaramuzza's omnidirectional (OCam) lens model as pure jax functions.
+
+A model is a name, ``ocamN`` (N = polynomial order, 2..6), plus a flat vector
+``params`` laid out as :func:`params_info` says::
+
+    a0, a2, ..., aN, cx, cy, c, d, e
+
+In calibkit's frame (x right, y down, z forward) a sensor point s = (x', y')
+at radius rho = |s| sees the ray (x', y', g(rho)) with
+g(rho) = a0 + a2 rho^2 + ... + aN rho^N, a0 > 0 (OCamCalib stores -g: its z
+points backward). The pixel is q = A s + (cx, cy) with A = [[1, e], [d, c]]:
+c, d, e keep OCamCalib's values, whose matrix [[c, d], [e, 1]] acts on
+(row, column).
+
+theta, the angle of a ray from the optical axis, is atan2(rho, g(rho)); it
+passes 90 degrees where g changes sign, so fields of view beyond 180 degrees work.
+Every function is vectorised over N points, jit-able and differentiable in
+params and points.
+"""
+
+from functools import partial
+
+from .._jax import jax, jnp
+
+ORDERS = range(2, 7)
+
+
+def lensmodel_name(order: int) -> str:
+    return f"ocam{int(order)}"
+
+
+def order_of(lensmodel: str) -> int:
+    """'ocam4' -> 4; ValueError for anything else."""
+    if not lensmodel.startswith("ocam") or not lensmodel[4:].isdigit() or int(lensmodel[4:]) not in ORDERS:
+        raise ValueError(f"unknown lens model {lensmodel!r} (known: ocam2 .. ocam6)")
+    return int(lensmodel[4:])
+
+
+def params_info(order: int) -> list:
+    return ["a0"] + [f"a{k}" for k in range(2, order + 1)] + ["cx", "cy", "c", "d", "e"]
+
+
+def n_params(order: int) -> int:
+    return order + 5
+
+
+def poly_coefficients(params, order):
+    """(order+1,) ascending coefficients of g, with the fixed a1 = 0 in place."""
+    return jnp.concatenate([params[:1], jnp.zeros(1, params.dtype), params[1:order]])
+
+
+def _horner(coef, x):
+    acc = jnp.zeros_like(x) + coef[-1]
+    for c in coef[-2::-1]:
+        acc = acc * x + c
+    return acc
+
+
+def g_of_rho(params, order, rho):
+    """g(rho), the ray's z for a sensor radius rho (px); (N,) -> (N,)."""
+    return _horner(poly_coefficients(params, order), rho)
+
+
+def theta_of_rho(params, order, rho):
+    """Angle from the optical axis, radians, of the ray at sensor radius rho (px)."""
+    return jnp.arctan2(rho, g_of_rho(params, order, rho))
+
+
+def _affine(params, order):
+    cx, cy, c, d, e = (params[order + k] for k in range(5))
+    return jnp.array([[1.0, e], [d, c]]), jnp.stack([cx, cy])
+
+
+def pixel_to_sensor(params, order, q):
+    """(N, 2) pixels -> (N, 2) sensor points (x', y'): A^-1 (q - centre)."""
+    A, ctr = _affine(params, order)
+    return jnp.linalg.solve(A, (q - ctr).T).T
+
+
+def sensor_to_pixel(params, order, s):
+    A, ctr = _affine(params, order)
+    return s @ A.T + ctr
+
+
+def cam2world(params, order, q, rho_max=jnp.inf):
+    """Unproject pixels to unit rays.
+
+    q : (N, 2) pixels. Returns rays (N, 3) in the camera frame and valid (N,),
+    False (ray NaN) where the pixel lies beyond ``rho_max``, the sensor radius
+    up to which the model is valid (monotonic, inside the image).
+    """
+    s = pixel_to_sensor(params, order, q)
+    rho = jnp.linalg.norm(s, axis=-1)
+    v = jnp.concatenate([s, g_of_rho(params, order, rho)[:, None]], axis=-1)
+    v = v / jnp.linalg.norm(v, axis=-1, keepdims=True)
+    valid = rho <= rho_max * (1 + 1e-12)  # the image corner itself, despite rounding
+    return jnp.where(valid[:, None], v, jnp.nan), valid
+
+
+def _angles(p):
+    """Off-axis angle theta and the unit azimuth (N, 2) of points (N, 3)."""
+    norm = jnp.linalg.norm(p[:, :2], axis=-1)
+    theta = jnp.arctan2(norm, p[:, 2])
+    safe = jnp.where(norm > 0, norm, 1.0)
+    azimuth = jnp.where((norm > 0)[:, None], p[:, :2] / safe[:, None], 0.0)
+    return theta, azimuth, norm
+
+
+def _solve_rho(params, order, theta, rho_max, iters_bisect=34, iters_newton=3):
+    """rho in [0, rho_max] with theta_of_rho(rho) = theta, by bisection then Newton.
+
+    Bisection is the guarantee (theta_of_rho is increasing on [0, rho_max] for a
+    valid model); Newton polishes the 2^-34 bracket to machine precision.
+    """
+    f = lambda r: theta_of_rho(params, order, r) - theta  # noqa: E731
+    lo = jnp.zeros_like(theta)
+    hi = jnp.zeros_like(theta) + rho_max
+
+    def bisect(_, lohi):
+        lo, hi = lohi
+        mid = 0.5 * (lo + hi)
+        up = f(mid) < 0
+        return jnp.where(up, mid, lo), jnp.where(up, hi, mid)
+
+    lo, hi = jax.lax.fori_loop(0, iters_bisect, bisect, (lo, hi))
+    r = 0.5 * (lo + hi)
+    dfdr = jax.grad(lambda r: jnp.sum(theta_of_rho(params, order, r)))
+    for _ in range(iters_newton):
+        r = jnp.clip(r - f(r) / dfdr(r), lo, hi)
+    return r
+
+
+def _newton_step(params, order, theta, r0):
+    """One Newton step from a converged root: exact value, and through it the
+    implicit-function derivative d rho / d (params, theta)."""
+    f = theta_of_rho(params, order, r0) - theta
+    dfdr = jax.grad(lambda r: jnp.sum(theta_of_rho(params, order, r)))(r0)
+    return r0 - f / dfdr
+
+
+def world2cam(params, order, p, rho_max, theta_max):
+    """Project points to pixels by exact root finding (the reference path).
+
+    p : (N, 3) points in the camera frame (any units). Returns q (N, 2) and valid
+    (N,): False, q NaN, for a point beyond the field of view (theta > theta_max,
+    which may exceed pi/2) or at the origin.
+    """
+    theta, az, _ = _angles(p)
+    sg = jax.lax.stop_gradient
+    r0 = _solve_rho(sg(params), order, sg(theta), rho_max)
+    rho = _newton_step(params, order, theta, r0)
+    q = sensor_to_pixel(params, order, az * rho[:, None])
+    valid = (theta <= theta_max * (1 + 1e-12)) & (jnp.linalg.norm(p, axis=-1) > 0)
+    return jnp.where(valid[:, None], q, jnp.nan), valid
+
+
+def _clenshaw(coef, x):
+    """Chebyshev series sum_k coef[k] T_k(x), x in [-1, 1]."""
+    b1 = jnp.zeros_like(x)
+    b2 = jnp.zeros_like(x)
+    for c in coef[:0:-1]:
+        b1, b2 = 2.0 * x * b1 - b2 + c, b1
+    return x * b1 - b2 + coef[0]
+
+
+def rho_of_theta_fast(inverse, theta, theta_max):
+    """The fitted inverse: rho (px) from theta (rad), a Chebyshev series on [0, theta_max]."""
+    return _clenshaw(inverse, 2.0 * theta / theta_max - 1.0)
+
+
+def world2cam_fast(params, order, p, inverse, theta_max):
+    """Project points to pixels with the fitted inverse (the fast path).
+
+    Same contract as :func:`world2cam`; its worst error against it over the
+    field of view is measured when the model is made (``fast_error_px``).
+    """
+    theta, az, _ = _angles(p)
+    rho = rho_of_theta_fast(inverse, theta, theta_max)
+    q = sensor_to_pixel(params, order, az * rho[:, None])
+    valid = (theta <= theta_max * (1 + 1e-12)) & (jnp.linalg.norm(p, axis=-1) > 0)
+    return jnp.where(valid[:, None], q, jnp.nan), valid
+
+
+# jitted entry points; order is static (it sets the parameter layout)
+cam2world_jit = jax.jit(cam2world, static_argnums=1)
+world2cam_jit = jax.jit(world2cam, static_argnums=1)
+world2cam_fast_jit = jax.jit(world2cam_fast, static_argnums=1)
+solve_rho_jit = jax.jit(_solve_rho, static_argnums=(1, 4, 5))

@@ -1,0 +1,203 @@
+"""The contract every lens model meets: round trips, gradients, out-of-FOV flags,
+files. Tolerances: the exact path is a bracketed root polished by Newton, so
+it is limited by float64 (1e-6 px is 1e3 x above that floor); the fast path is
+held to the bound measured and stored when the model was made."""
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from calibkit._jax import jax, jnp
+from calibkit.errors import CalibkitError
+from calibkit.lens import load_model, make_model, ocam, save_model, save_ocamcalib
+from calibkit.lens.files import from_ocamcalib_text, model_to_dict, to_ocamcalib_text
+
+
+def pixel_grid(m, n=60, inset=0.0):
+    """(n*n, 2) pixels over the image, `inset` (a fraction) in from its edges."""
+    w, h = m.image_size
+    x, y = np.meshgrid(np.linspace(-0.5 + inset * w, w - 0.5 - inset * w, n),
+                       np.linspace(-0.5 + inset * h, h - 0.5 - inset * h, n))
+    return np.stack([x.ravel(), y.ravel()], 1)
+
+
+def test_round_trip_exact_and_fast(lens):
+    q = pixel_grid(lens)
+    rays, ok = lens.cam2world(q, with_mask=True)
+    assert ok.all(), "every pixel of the image lies in the valid region of these lenses"
+    assert np.allclose(np.linalg.norm(rays, axis=1), 1.0)
+    for depth in (0.05, 1.0, 40.0):  # projection must not depend on the distance
+        qe, oke = lens.world2cam(rays * depth, exact=True, with_mask=True)
+        assert oke.all()
+        assert np.max(np.linalg.norm(qe - q, axis=1)) < 1e-6
+    qf = lens.world2cam(rays)
+    err = np.max(np.linalg.norm(qf - q, axis=1))
+    assert lens.fast_error_px < 0.01
+    assert err <= lens.fast_error_px * 1.01 + 1e-9
+
+
+def test_field_of_view_is_measured_and_flagged(lens):
+    th = lens.theta_max
+    az = np.linspace(0, 2 * np.pi, 7)
+    inside = np.stack([np.sin(th - 1e-3) * np.cos(az), np.sin(th - 1e-3) * np.sin(az), np.full(7, np.cos(th - 1e-3))], 1)
+    outside = np.stack([np.sin(th + 1e-3) * np.cos(az), np.sin(th + 1e-3) * np.sin(az), np.full(7, np.cos(th + 1e-3))], 1)
+    for exact in (True, False):
+        qi, oki = lens.world2cam(inside, exact=exact, with_mask=True)
+        qo, oko = lens.world2cam(outside, exact=exact, with_mask=True)
+        assert oki.all() and np.isfinite(qi).all()
+        assert not oko.any() and np.isnan(qo).all()
+    # the origin has no direction; straight behind a lens narrower than 360 degrees neither
+    q0, ok0 = lens.world2cam(np.array([[0.0, 0, 0], [0, 0, -1.0]]), with_mask=True)
+    assert not ok0.any() and np.isnan(q0).all()
+    # a pixel beyond the valid radius gives no ray
+    far = lens.center + 3 * lens.rho_max * np.array([1.0, 0.0])
+    v, ok = lens.cam2world(far[None], with_mask=True)
+    assert not ok[0] and np.isnan(v).all()
+
+
+def test_beyond_180_degrees():
+    m = make_model("ocam4", np.array([250.0, -3e-3, 0, 0, 320.2, 240.7, 1, 0, 0]), (640, 480))
+    assert m.fov_deg > 200
+    behind = np.array([[1.0, 0.2, -0.3], [-0.4, -1.0, -0.2]])  # z < 0: behind the lens plane
+    q, ok = m.world2cam(behind, exact=True, with_mask=True)
+    assert ok.all()
+    back = m.cam2world(q)
+    assert np.allclose(back, behind / np.linalg.norm(behind, axis=1, keepdims=True), atol=1e-9)
+
+
+def _fd_jacobian(f, x, h):
+    cols = []
+    for k in range(x.size):
+        d = np.zeros_like(x)
+        d[k] = h[k]
+        cols.append((np.asarray(f(x + d)) - np.asarray(f(x - d))) / (2 * h[k]))
+    return np.stack(cols, -1)
+
+
+def test_gradients_match_finite_differences(lens):
+    o = lens.order
+    prm = np.asarray(lens.params)
+    rng = np.random.default_rng(7)
+    q = pixel_grid(lens, 5, inset=0.02)  # inside: finite differences must not cross the FOV edge
+    p = lens.cam2world(q) * rng.uniform(0.5, 2.0, (len(q), 1))
+    w2c = jax.jit(lambda pr, pts: ocam.world2cam(pr, o, pts.reshape(-1, 3), lens.rho_max, lens.theta_max)[0].ravel())
+    c2w = jax.jit(lambda pr: ocam.cam2world(pr, o, jnp.asarray(q))[0].ravel())
+    cases = [(lambda pr: w2c(pr, jnp.asarray(p)), prm), (c2w, prm),
+             (lambda pts: w2c(jnp.asarray(prm), pts), p.ravel())]
+    for f, x in cases:
+        J = np.asarray(jax.jit(jax.jacfwd(f))(jnp.asarray(x)))
+        # steps that move the output by ~1e-4 (px or ray units): linear regime,
+        # far above rounding, so central differences are good to ~1e-7 relative
+        h = 1e-4 / np.maximum(np.max(np.abs(J), axis=0), 1e-12)
+        Jfd = _fd_jacobian(lambda v: f(jnp.asarray(v)), x, h)
+        scale = np.max(np.abs(Jfd), axis=0) + 1e-12
+        assert np.max(np.abs(J - Jfd) / scale) < 1e-5
+
+
+def test_inputs_are_not_mutated(lens):
+    q = pixel_grid(lens, 4)
+    q0 = q.copy()
+    rays = lens.cam2world(q)
+    r0 = rays.copy()
+    lens.world2cam(rays)
+    assert np.array_equal(q, q0) and np.array_equal(rays, r0, equal_nan=True)
+
+
+def test_invalid_lenses_are_refused():
+    with pytest.raises(ValueError, match="a0"):
+        make_model("ocam4", np.array([-300.0, 0, 0, 0, 500, 400, 1, 0, 0]), (1000, 800))
+    with pytest.raises(ValueError, match="increasing"):
+        # g grows so fast that theta turns back almost at once
+        make_model("ocam2", np.array([300.0, 5.0, 500, 400, 1, 0, 0]), (1000, 800))
+    with pytest.raises(ValueError, match="unknown lens model"):
+        make_model("ocam9", np.zeros(14), (10, 10))
+
+
+def test_json_round_trip(lens, tmp_path):
+    path = save_model(lens, tmp_path / "m.json")
+    m = load_model(path)
+    assert m.lensmodel == lens.lensmodel and m.image_size == lens.image_size
+    assert np.array_equal(m.params, lens.params) and np.array_equal(m.inverse, lens.inverse)
+    q = pixel_grid(lens, 9)
+    assert np.allclose(m.world2cam(lens.cam2world(q)), q, atol=0.01)
+
+
+@pytest.mark.parametrize("edit, message", [
+    (lambda d: d.update(version=99), "version 99 unknown"),
+    (lambda d: d.pop("params"), "missing field 'params'"),
+    (lambda d: d["params"].__setitem__(1, float("nan")), "NaN"),
+    # a2 > 0 so large that theta turns back well inside the image
+    (lambda d: d["params"].__setitem__(1, 50 * abs(d["params"][0]) / d["field_of_view"]["rho_max_px"] ** 2),
+     "not monotonic"),
+    (lambda d: d.update(lensmodel="kb4"), "unknown lens model"),
+])
+def test_json_validation(lens, tmp_path, edit, message):
+    d = model_to_dict(lens)
+    edit(d)
+    p = tmp_path / "bad.json"
+    p.write_text(json.dumps(d))
+    with pytest.raises(CalibkitError, match=message) as e:
+        load_model(p)
+    assert "\n" not in str(e.value)
+
+
+def _ocamcalib_cam2world(ss, xc, yc, c, d, e, row, col):
+    """OCamCalib's cam2world as its C code (ocam_functions.c) writes it: (row, col)
+    in, a z-backward ray (x along rows, y along columns) out."""
+    invdet = 1.0 / (c - d * e)
+    xp = invdet * ((row - xc) - d * (col - yc))
+    yp = invdet * (-e * (row - xc) + c * (col - yc))
+    r = np.hypot(xp, yp)
+    zp = np.polynomial.polynomial.polyval(r, ss)
+    v = np.stack([xp, yp, zp], -1)
+    return v / np.linalg.norm(v, axis=-1, keepdims=True)
+
+
+def test_ocamcalib_conventions_against_its_own_formula():
+    text = """#polynomial coefficients for the DIRECT mapping function (ocam_model.ss in MATLAB). These are used by cam2world
+
+5 -2.110692e+02 0.000000e+00 2.075037e-03 -3.757045e-06 1.212355e-08
+
+#polynomial coefficients for the inverse mapping function (ocam_model.invpol in MATLAB). These are used by world2cam
+
+12 311.618 190.434 -12.316 26.127 19.456 -1.337 6.341 5.012 -1.131 -1.471 0.224 0.217
+
+#center: "row" and "column" coordinates (x and y) of the center of the distortion
+
+385.291 513.617
+
+#affine parameters "c", "d", and "e"
+
+1.000284 0.000106 -0.000190
+
+#image size: "height" and "width"
+
+768 1024
+"""
+    m = from_ocamcalib_text(text)
+    assert m.image_size == (1024, 768)
+    ss = [-2.110692e+02, 0.0, 2.075037e-03, -3.757045e-06, 1.212355e-08]
+    rng = np.random.default_rng(3)
+    q = rng.uniform([0, 0], [1023, 767], (200, 2))  # calibkit (x, y), 0-based
+    ref = _ocamcalib_cam2world(ss, 385.291, 513.617, 1.000284, 0.000106, -0.000190, q[:, 1] + 1, q[:, 0] + 1)
+    # OCamCalib (row, column, backward) -> calibkit (x right, y down, z forward)
+    expected = np.stack([ref[:, 1], ref[:, 0], -ref[:, 2]], 1)
+    assert np.allclose(m.cam2world(q), expected, atol=1e-12)
+    # and back through calibkit's writer
+    m2 = from_ocamcalib_text(to_ocamcalib_text(m))
+    assert np.allclose(m2.params, m.params, rtol=1e-12, atol=1e-12)
+
+
+def test_load_model_tells_formats_apart(lens, tmp_path):
+    a = save_model(lens, tmp_path / "a.whatever")
+    b = save_ocamcalib(lens, tmp_path / "calib_results.txt")
+    ma, mb = load_model(a), load_model(b)
+    q = pixel_grid(lens, 7)
+    assert np.allclose(ma.cam2world(q), mb.cam2world(q), atol=1e-12)
+    (tmp_path / "junk.txt").write_text("hello\n")
+    with pytest.raises(CalibkitError, match="neither"):
+        load_model(tmp_path / "junk.txt")
+    with pytest.raises(CalibkitError, match="no such model file"):
+        load_model(tmp_path / "missing.json")
