@@ -11,6 +11,7 @@ from ..boards import Board, board_points
 from ..errors import CalibkitError
 from ..lens import ocam
 from ..lens.model import CameraModel, image_rho, make_model
+from ..poses import rvec_of
 from . import refine
 from .center import find_center
 
@@ -39,6 +40,7 @@ class Calibration:
     sigma_px: float = float("nan")
     iterations: int = 0
     seconds: float = 0.0
+    cov_intrinsics: np.ndarray | None = None  # (n, n) over a0, a2..aN, cx, cy, c, e (d = e)
 
     @property
     def errors(self):
@@ -107,76 +109,80 @@ def solve(corners, images, board: Board, image_size, order=4, warp=True, robust=
     if found is None:
         raise CalibkitError("the linear initialisation found no forward-looking solution: "
                             "check the board size and that the images show one board each")
-    center, (poly, rvecs, tvecs), _ = found
+    center, (poly, R, tvecs), _ = found
+    rvecs = np.array([rvec_of(r) for r in R])
     _check_diversity(rvecs, tvecs, images)
     rho_bracket = 1.05 * image_rho(np.concatenate([poly, center, [1.0, 0.0, 0.0]]), order, image_size)
-    weights = np.ones(q.shape[:2])
-    x = np.concatenate([poly, center, [1.0, 0.0], np.column_stack([rvecs, tvecs]).ravel()])
+    x = refine.pack(np.concatenate([poly, center, [1.0, 0.0]]), rvecs, tvecs, np.zeros(refine.N_WARP))
+    ni = refine.n_intrinsics(order)
     iters = 0
 
-    def lm(x, weights, use_warp, q=q):
+    def lm(x, weights, free, q):
         nonlocal iters
-        x, it = refine.solve(x, P, q, weights, order, use_warp, extent, rho_bracket)
+        x, it = refine.solve(x, P, q, weights, order, free, extent, rho_bracket)
         iters += it
         return x
 
     say("Levenberg-Marquardt refinement")
-    x = lm(x, weights, False)
-    use_warp = bool(warp)
-    if use_warp:
-        x = np.concatenate([x, np.zeros(refine.N_WARP)])
-        x = lm(x, weights, True)
-    inlier = np.isfinite(q[..., 0])
+    observed = np.isfinite(q[..., 0])
+    # rigid board first: the bow is a small correction, estimated from a converged start
+    x = lm(x, observed.astype(float), _free(x.size, False), q)
+    free = _free(x.size, warp)
+    if warp:
+        x = lm(x, observed.astype(float), free, q)
+    inlier = observed
     if robust:
         for _ in range(3):
-            res = _residuals(x, P, q, order, use_warp, extent, rho_bracket)
-            sigma = _robust_sigma(res[inlier])
+            res = _residuals(x, P, q, order, extent, rho_bracket)
             e = np.linalg.norm(res, axis=-1)
-            weights = np.where(e <= HUBER_SIGMAS * sigma, 1.0, HUBER_SIGMAS * sigma / np.maximum(e, 1e-12))
-            x = lm(x, np.where(inlier, weights, 0.0), use_warp)
-        res = _residuals(x, P, q, order, use_warp, extent, rho_bracket)
+            sigma = _robust_sigma(res[inlier])
+            huber = np.where(e <= HUBER_SIGMAS * sigma, 1.0, HUBER_SIGMAS * sigma / np.maximum(e, 1e-12))
+            x = lm(x, np.where(inlier, huber, 0.0), free, q)
+        res = _residuals(x, P, q, order, extent, rho_bracket)
         sigma = _robust_sigma(res[inlier])
-        e = np.linalg.norm(res, axis=-1)
-        inlier = inlier & (e <= OUTLIER_SIGMAS * sigma)
+        inlier = inlier & (np.linalg.norm(res, axis=-1) <= OUTLIER_SIGMAS * sigma)
         # an image whose corners mostly fail the gate is a bad detection, not noise
-        frac = inlier.sum(1) / np.isfinite(q[..., 0]).sum(1)
+        frac = inlier.sum(1) / observed.sum(1)
         bad = np.nonzero(frac < 0.5)[0]
         if bad.size and q.shape[0] - bad.size >= MIN_VIEWS:
             for i in bad:
                 rejected.append({"image": images[i], "reason": f"{100 * (1 - frac[i]):.0f}% of its corners are "
                                  f"outliers (> {OUTLIER_SIGMAS:.1f} sigma, sigma = {sigma:.3f} px)"})
             keep = np.setdiff1d(np.arange(q.shape[0]), bad)
-            ni = refine.n_intrinsics(order)
-            poses = x[ni:ni + 6 * q.shape[0]].reshape(-1, 6)[keep].ravel()
-            x = np.concatenate([x[:ni], poses, x[ni + 6 * q.shape[0]:]])
-            q, inlier, images = q[keep], inlier[keep], [images[i] for i in keep]
-        x = lm(x, inlier.astype(float), use_warp, q=q)
-    res = _residuals(x, P, q, order, use_warp, extent, rho_bracket)
+            xi, poses, w = refine.unpack(x, order, q.shape[0])
+            x = refine.pack(xi, poses[keep, :3], poses[keep, 3:], w)
+            q, inlier, observed, images = q[keep], inlier[keep], observed[keep], [images[i] for i in keep]
+            free = _free(x.size, warp)
+        x = lm(x, inlier.astype(float), free, q)
+    res = _residuals(x, P, q, order, extent, rho_bracket)
     e = np.linalg.norm(res, axis=-1)
     outliers = [{"image": images[i], "corner": int(j), "error_px": float(e[i, j]),
                  "reason": f"error {e[i, j]:.2f} px > {OUTLIER_SIGMAS:.1f} sigma"}
-                for i, j in zip(*np.nonzero(np.isfinite(q[..., 0]) & ~inlier))]
+                for i, j in zip(*np.nonzero(observed & ~inlier))]
     say("uncertainty")
-    cov, sigma2 = refine.covariance(x, P, q, inlier.astype(float), order, use_warp, extent, rho_bracket)
-    ni = refine.n_intrinsics(order)
+    cov, sigma2 = refine.covariance(x, P, q, inlier.astype(float), order, free, extent, rho_bracket)
     sd = np.sqrt(np.maximum(np.diag(cov)[:ni], 0.0))
     stdev = np.asarray(refine.full_params(sd, order))
-    params = np.asarray(refine.full_params(x[:ni], order))
+    xi, poses, w = refine.unpack(x, order, q.shape[0])
+    params = np.asarray(refine.full_params(xi, order))
     try:
         model = make_model(ocam.lensmodel_name(order), params, image_size, stdev=stdev, provenance=provenance)
     except ValueError as err:
         raise CalibkitError(f"the refinement ended on an invalid lens ({err}); try a lower --order") from None
-    V = q.shape[0]
-    poses = x[ni:ni + 6 * V].reshape(V, 6)
     return Calibration(model=model, images=images, rvecs=poses[:, :3], tvecs=poses[:, 3:],
-                       warp_m=x[ni + 6 * V:] if use_warp else None, observed=q, predicted=q + res,
+                       warp_m=w if warp else None, observed=q, predicted=q + res,
                        inlier=inlier, outliers=outliers, rejected=rejected, sigma_px=math.sqrt(sigma2),
-                       iterations=iters, seconds=time.perf_counter() - t0)
+                       iterations=iters, seconds=time.perf_counter() - t0, cov_intrinsics=cov[:ni, :ni])
 
 
-def _residuals(x, P, q, order, use_warp, extent, rho_bracket):
+def _free(n, warp):
+    """Which of n unknowns the LM moves: all, or all but the board's bow."""
+    return np.arange(n) < (n if warp else n - refine.N_WARP)
+
+
+def _residuals(x, P, q, order, extent, rho_bracket):
     """(V, N, 2) model - observed, px; NaN where unobserved."""
     from .._jax import jnp
-    pred = refine.project_views(jnp.asarray(x), jnp.asarray(P), jnp.asarray(extent), order, q.shape[0],
-                                use_warp, rho_bracket)
+    pred = refine.project_views_jit(jnp.asarray(x), jnp.asarray(P), jnp.asarray(extent), order, q.shape[0],
+                                    rho_bracket)
     return np.asarray(pred) - q

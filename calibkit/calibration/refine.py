@@ -47,17 +47,18 @@ def warped_board(P, warp, extent):
     return P.at[:, 2].set(z)
 
 
-def unpack(x, order, n_views, use_warp):
+def unpack(x, order, n_views):
     ni = n_intrinsics(order)
-    xi = x[:ni]
-    poses = x[ni:ni + 6 * n_views].reshape(n_views, 6)
-    warp = x[ni + 6 * n_views:] if use_warp else jnp.zeros(N_WARP)
-    return xi, poses, warp
+    return x[:ni], x[ni:ni + 6 * n_views].reshape(n_views, 6), x[ni + 6 * n_views:]
 
 
-def project_views(x, P, extent, order, n_views, use_warp, rho_bracket):
+def pack(xi, rvecs, tvecs, warp):
+    return np.concatenate([xi, np.column_stack([rvecs, tvecs]).ravel(), warp])
+
+
+def project_views(x, P, extent, order, n_views, rho_bracket):
     """Predicted pixels (V, N, 2) of the board corners in every view."""
-    xi, poses, warp = unpack(x, order, n_views, use_warp)
+    xi, poses, warp = unpack(x, order, n_views)
     params = full_params(xi, order)
     Pw = warped_board(P, warp, extent)
     pc = jax.vmap(lambda pose: transform(pose[:3], pose[3:], Pw))(poses)
@@ -65,66 +66,69 @@ def project_views(x, P, extent, order, n_views, use_warp, rho_bracket):
     return q.reshape(n_views, -1, 2)
 
 
-@partial(jax.jit, static_argnums=(4, 5, 6))
-def residuals(x, P, q, sqrt_w, order, n_views, use_warp, extent, rho_bracket):
-    pred = project_views(x, P, extent, order, n_views, use_warp, rho_bracket)
+project_views_jit = jax.jit(project_views, static_argnums=(3, 4))
+
+
+def residuals(x, P, q, sqrt_w, order, n_views, extent, rho_bracket):
+    pred = project_views(x, P, extent, order, n_views, rho_bracket)
     return ((pred - q) * sqrt_w[..., None]).ravel()
 
 
-def _scaled_residuals(z, x0, D, P, q, sqrt_w, extent, rho_bracket, order, n_views, use_warp):
-    return residuals(x0 + D * z, P, q, sqrt_w, order, n_views, use_warp, extent, rho_bracket)
+def _scaled_residuals(z, x0, D, P, q, sqrt_w, extent, rho_bracket, order, n_views):
+    return residuals(x0 + D * z, P, q, sqrt_w, order, n_views, extent, rho_bracket)
 
 
-@partial(jax.jit, static_argnums=(7, 8, 9, 10))
-def _lm(x0, D, P, q, sqrt_w, extent, rho_bracket, order, n_views, use_warp, maxiter):
+@partial(jax.jit, static_argnums=(7, 8, 9))
+def _lm(x0, D, P, q, sqrt_w, extent, rho_bracket, order, n_views, maxiter):
     from jaxopt import LevenbergMarquardt
-    fun = partial(_scaled_residuals, order=order, n_views=n_views, use_warp=use_warp)
+    fun = partial(_scaled_residuals, order=order, n_views=n_views)
     lm = LevenbergMarquardt(fun, maxiter=maxiter, solver="cholesky", materialize_jac=True,
                             stop_criterion="madsen-nielsen", xtol=1e-10, gtol=1e-9)
     sol = lm.run(jnp.zeros_like(x0), x0, D, P, q, sqrt_w, extent, rho_bracket)
     return x0 + D * sol.params, sol.state.iter_num
 
 
-def jacobian(x, P, q, sqrt_w, order, n_views, use_warp, extent, rho_bracket):
-    return jax.jacfwd(residuals)(x, P, q, sqrt_w, order, n_views, use_warp, extent, rho_bracket)
+_jacobian_jit = jax.jit(jax.jacfwd(residuals), static_argnums=(4, 5))
 
 
-_jacobian_jit = jax.jit(jacobian, static_argnums=(4, 5, 6))
+def _prepare(q, weights):
+    """Unobserved corners (NaN) get weight 0 and a finite placeholder."""
+    qz = np.where(np.isfinite(q), q, 0.0)
+    return jnp.asarray(qz), jnp.asarray(np.sqrt(np.where(np.isfinite(q[..., 0]), weights, 0.0)))
 
 
-def solve(x0, P, q, weights, order, use_warp, extent, rho_bracket, maxiter=100):
-    """LM from x0; returns (x, iterations).
+def solve(x0, P, q, weights, order, free, extent, rho_bracket, maxiter=100):
+    """LM from x0 over the unknowns where free (bool, like x0) is set; returns (x, iterations).
 
     Columns are scaled to unit norm at x0 so that jaxopt's damping (mu I) acts
-    evenly on coefficients whose sizes differ by 1e12 (a0 vs a4).
+    evenly on coefficients whose sizes differ by 1e12 (a0 vs a4). Fixed unknowns
+    get a zero scale, so one compiled solver serves every choice of free set.
     """
     n_views = q.shape[0]
-    qz = np.where(np.isfinite(q), q, 0.0)
-    sqrt_w = np.sqrt(np.where(np.isfinite(q[..., 0]), weights, 0.0))
-    args = (jnp.asarray(P), jnp.asarray(qz), jnp.asarray(sqrt_w), order, n_views, use_warp,
-            jnp.asarray(extent), rho_bracket)
-    J = np.asarray(_jacobian_jit(jnp.asarray(x0), *args))
+    qz, sqrt_w = _prepare(q, weights)
+    x0 = jnp.asarray(x0)
+    J = np.asarray(_jacobian_jit(x0, jnp.asarray(P), qz, sqrt_w, order, n_views, jnp.asarray(extent), rho_bracket))
     col = np.linalg.norm(J, axis=0)
-    D = np.where(col > 0, 1.0 / np.where(col > 0, col, 1.0), 1.0)
-    x, it = _lm(jnp.asarray(x0), jnp.asarray(D), jnp.asarray(P), jnp.asarray(qz), jnp.asarray(sqrt_w),
-                jnp.asarray(extent), rho_bracket, order, n_views, use_warp, maxiter)
+    D = np.where(free & (col > 0), 1.0 / np.where(col > 0, col, 1.0), 0.0)
+    x, it = _lm(x0, jnp.asarray(D), jnp.asarray(P), qz, sqrt_w, jnp.asarray(extent), rho_bracket,
+                order, n_views, maxiter)
     return np.asarray(x), int(it)
 
 
-def covariance(x, P, q, weights, order, use_warp, extent, rho_bracket):
-    """Parameter covariance sigma^2 (J^T W J)^-1 at the solution, with sigma^2 the
-    observed residual variance per coordinate. Measures the sampling error of the
-    parameters under the model; it says nothing about model error."""
+def covariance(x, P, q, weights, order, free, extent, rho_bracket):
+    """Covariance (n_free, n_free) of the free unknowns, sigma^2 (J^T W J)^-1 at the
+    solution, with sigma^2 the observed residual variance per coordinate, and sigma^2.
+
+    It measures the sampling error of the parameters under the model; it says
+    nothing about model error.
+    """
     n_views = q.shape[0]
-    qz = np.where(np.isfinite(q), q, 0.0)
-    sqrt_w = np.sqrt(np.where(np.isfinite(q[..., 0]), weights, 0.0))
-    args = (jnp.asarray(P), jnp.asarray(qz), jnp.asarray(sqrt_w), order, n_views, use_warp,
-            jnp.asarray(extent), rho_bracket)
-    J = np.asarray(_jacobian_jit(jnp.asarray(x), *args))
-    r = np.asarray(residuals(jnp.asarray(x), *args))
-    m = int(np.count_nonzero(sqrt_w)) * 2
-    dof = max(m - x.size, 1)
-    sigma2 = float(r @ r) / dof
+    qz, sqrt_w = _prepare(q, weights)
+    args = (jnp.asarray(P), qz, sqrt_w, order, n_views, jnp.asarray(extent), rho_bracket)
+    J = np.asarray(_jacobian_jit(jnp.asarray(x), *args))[:, free]
+    r = np.asarray(jax.jit(residuals, static_argnums=(4, 5))(jnp.asarray(x), *args))
+    m = int(np.count_nonzero(np.asarray(sqrt_w))) * 2
+    sigma2 = float(r @ r) / max(m - J.shape[1], 1)
     col = np.linalg.norm(J, axis=0)
     col[col == 0] = 1.0
     Js = J / col
