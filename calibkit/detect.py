@@ -14,7 +14,7 @@ import hashlib
 import json
 import os
 import sys
-from concurrent.futures import ThreadPoolExecutor, as_completed
+from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, as_completed, wait
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -30,15 +30,16 @@ DETECTOR_VERSION = "detect-1"
 
 CLASSIC_FLAGS = cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE
 SB_FLAGS = cv2.CALIB_CB_NORMALIZE_IMAGE | cv2.CALIB_CB_EXHAUSTIVE | cv2.CALIB_CB_ACCURACY
-# FILTER_QUADS finds the same 15/15 real boards; it only rejects distorted
-# quads, which fisheye squares near the rim are, so it is left off.
+# FILTER_QUADS also finds 15/15 real boards, ~10 % slower; it filters quads
+# by squareness, a risk for rim squares of a fisheye, so it is left off.
+# SB with these flags: 11/15 real boards at ~400 ms each (fallback only).
 
 # cornerSubPix half-window (OpenCV's winSize; window = 2 w + 1 px) per corner:
 # w = WINDOW_FRACTION * local square size, clamped. Measured on rendered
-# fisheye boards: the error is flat from ~4 px up to ~0.5 x the square and
+# fisheye boards: the error is flat from ~5 px up to ~0.5 x the square and
 # explodes past ~0.6 x (the window reaches the far edges of the squares).
 # Pass 1 may use a wide window to pull in detector corners that are off by
-# up to ~15 % of a big blurred square (7-8 px on the real sessions); pass 2
+# up to ~30 % of a big blurred square (8.6 px on the real session); pass 2
 # caps the window because curved (fisheye) and defocused edges bias wide ones.
 WINDOW_FRACTION = 0.45
 MIN_HALF_WINDOW = 5    # below this, blur and bleeding squares beat the window
@@ -517,15 +518,23 @@ def detect_session(session: Session, *, workers=None, progress=True, use_cache=T
 
 # ------------------------------------------------------------ board size
 
+def _fits_in(small, big) -> bool:
+    return small[0] <= big[0] and small[1] <= big[1]
+
+
 def matching_board_sizes(path, candidates=DEFAULT_SIZE_CANDIDATES, *, max_side=640) -> list[tuple]:
     """Inner-corner sizes (cols, rows) the classic detector finds in one image.
 
     For messages like "board size 9x7 matches no image; 8x6 would". Sizes are
     normalised to cols >= rows; the image is downscaled to `max_side` px and
-    each size tried with CALIB_CB_FAST_CHECK, in parallel. Parts of the real
-    board are often found too, so the result is sorted by corner count,
-    largest first: the first entry is the best guess. Unreadable image: [].
-    About 1.5 s for the 55 default sizes on one 1032x778 image (2 cores).
+    the sizes tried with CALIB_CB_FAST_CHECK, largest first, in parallel.
+    OpenCV also "finds" some parts of a board, so a size that fits inside a
+    found one is not tried or not returned: the result holds the maximal
+    sizes, most corners first (usually just one).
+
+    FAST_CHECK rejects some strongly foreshortened fisheye boards that
+    `detect_image` finds (1 of the 15 real images), so ask several images.
+    Unreadable image: []. About 1 s on a 1032x778 image, 2 cores.
     """
     if isinstance(path, np.ndarray):
         gray = _as_gray_u8(path)
@@ -539,7 +548,7 @@ def matching_board_sizes(path, candidates=DEFAULT_SIZE_CANDIDATES, *, max_side=6
     scale = max_side / max(gray.shape)
     if scale < 1:
         gray = cv2.resize(gray, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
-    sizes = sorted({(max(c, r), min(c, r)) for c, r in candidates if min(c, r) >= 2},
+    queue = sorted({(max(c, r), min(c, r)) for c, r in candidates if min(c, r) >= 2},
                    key=lambda s: (-s[0] * s[1], -s[0]))
     flags = CLASSIC_FLAGS | cv2.CALIB_CB_FAST_CHECK
 
@@ -549,6 +558,22 @@ def matching_board_sizes(path, candidates=DEFAULT_SIZE_CANDIDATES, *, max_side=6
         except cv2.error:
             return False
 
-    with ThreadPoolExecutor(max_workers=os.cpu_count() or 1) as pool:
-        hits = list(pool.map(found, sizes))
-    return [s for s, ok in zip(sizes, hits) if ok]
+    # Skipping sizes inside a found one saves most calls that succeed; the
+    # result stays deterministic because a skipped size could only ever have
+    # been dropped as non-maximal.
+    hits, running = [], {}
+    n = os.cpu_count() or 1
+    with ThreadPoolExecutor(max_workers=n) as pool:
+        while queue or running:
+            while queue and len(running) < n:
+                size = queue.pop(0)
+                if not any(_fits_in(size, h) for h in hits):
+                    running[pool.submit(found, size)] = size
+            if running:
+                done, _ = wait(running, return_when=FIRST_COMPLETED)
+                for fut in done:
+                    size = running.pop(fut)
+                    if fut.result():
+                        hits.append(size)
+    maximal = [h for h in hits if not any(h != o and _fits_in(h, o) for o in hits)]
+    return sorted(maximal, key=lambda s: (-s[0] * s[1], -s[0]))

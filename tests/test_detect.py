@@ -239,11 +239,13 @@ def test_implausible_refinement_makes_image_not_found(synth, monkeypatch):
     assert "implausibly far" in r.reason and r.image_size == (800, 600)
 
 
-def test_matching_board_sizes_finds_the_board(synth):
-    sizes = detect.matching_board_sizes(synth[0])
-    assert sizes[0] == (9, 6)
-    assert all(c >= r for c, r in sizes)
-    assert (9, 7) not in sizes and (10, 6) not in sizes
+def test_matching_board_sizes_finds_the_board():
+    # A milder pose: FAST_CHECK (which this uses for speed) rejects boards
+    # whose squares span 8-83 px like `synth`; detect_image does not need it.
+    img, _ = render_board(9, 6, pose=(20, 10, 10, 5, -0.1, 0), ss=2)
+    assert detect.matching_board_sizes(img) == [(9, 6)]  # its parts are not reported
+    assert detect.matching_board_sizes(img, candidates=[(6, 9), (10, 7), (5, 4)]) == [(9, 6)]
+    assert detect.matching_board_sizes(img, candidates=[(10, 7), (10, 6), (9, 7)]) == []
 
 
 # ------------------------------------------------------------ bad input
@@ -404,6 +406,5 @@ def test_real_matching_board_sizes():
     t0 = time.perf_counter()
     sizes = detect.matching_board_sizes(session.images[0])
     elapsed = time.perf_counter() - t0
-    assert sizes[0] == (8, 6), sizes
-    assert (9, 7) not in sizes
+    assert sizes == [(8, 6)]
     assert elapsed < 10  # guard only; ~1.5 s on 2 cores
