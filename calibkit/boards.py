@@ -34,10 +34,11 @@ class Board:
     def symmetric(self) -> bool:
         """True when a 180-degree turn maps the printed board onto itself.
 
-        Then no detector can tell the two orders apart (squares (cols+1)x(rows+1),
-        both odd); either order is then a valid correspondence.
+        Square (a, b) is dark when a + b is even; the turn maps it to
+        (cols - a, rows - b), the same colour exactly when cols + rows is even.
+        Then no detector can tell the two orders apart; either is a valid correspondence.
         """
-        return self.cols % 2 == 0 and self.rows % 2 == 0
+        return (self.cols + self.rows) % 2 == 0
 
     def spec(self) -> str:
         return f"{self.cols}x{self.rows}@{self.square_m:g}m"

@@ -110,7 +110,7 @@ def cmd_calibrate(a):
     st = cal.stats()
     m = cal.model
     summary = {
-        "rms_px": st["rms_px"], "mean_px": st["mean_px"], "median_px": st["median_px"], "max_px": st["max_px"],
+        "rms_px": st["rms_px"], "rms_all_px": st["rms_all_px"], "mean_px": st["mean_px"], "median_px": st["median_px"], "max_px": st["max_px"],
         "rms_definition": "root mean square of the per-corner Euclidean error (mrcal's per-coordinate RMS "
                           "is smaller by sqrt(2))",
         "images_total": m.provenance["images_total"], "images_used": len(cal.images),
@@ -131,8 +131,11 @@ def cmd_calibrate(a):
     print(f"RMS     {st['rms_px']:.3f} px  (root mean square of the per-corner Euclidean error;"
           f" mrcal's per-coordinate figure would be {st['rms_px'] / 2 ** 0.5:.3f})")
     print(f"median  {st['median_px']:.3f} px   mean {st['mean_px']:.3f} px   worst {st['max_px']:.3f} px")
+    shown = 10
     print(f"outliers {st['outliers']} corner(s) of {st['corners_used'] + st['outliers']}"
-          + "".join(f"\n  {o['image']} corner {o['corner']}: {o['reason']}" for o in cal.outliers))
+          + (f"; RMS with them {st['rms_all_px']:.3f} px" if st["outliers"] else "")
+          + "".join(f"\n  {o['image']} corner {o['corner']}: {o['reason']}" for o in cal.outliers[:shown])
+          + (f"\n  ... and {len(cal.outliers) - shown} more (--json lists all)" if len(cal.outliers) > shown else ""))
     print(f"images  {len(cal.images)} used of {m.provenance['images_total']}"
           + "".join(f"\n  rejected {r['image']}: {r['reason']}" for r in cal.rejected))
     sd = dict(zip(m.params_info, m.stdev))

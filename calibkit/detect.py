@@ -242,9 +242,8 @@ def canonical_order(gray, corners, board: Board) -> tuple[np.ndarray, str]:
        cols == rows), keep those whose first square (corners 0, 1, cols,
        cols+1) is dark. The colour is judged over all squares (median of the
        first square's parity class vs the other), not from one sample. When
-       the turns cannot differ in colour (cols + rows even: 180-degree
-       symmetric boards, including odd x odd ones that `Board.symmetric`
-       calls asymmetric) or the contrast is below _MIN_CONTRAST grey levels:
+       the turns cannot differ in colour (cols + rows even: `Board.symmetric`)
+       or the contrast is below _MIN_CONTRAST grey levels:
     3. pick the turn whose corner 0 has the smallest x + y (then y), i.e.
        the start nearest the image's top-left.
 

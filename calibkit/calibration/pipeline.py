@@ -18,6 +18,9 @@ from .center import find_center
 # 2-dof chi-square at 99.99 %: a corner whose error exceeds sqrt(18.42) sigma is
 # an outlier with probability 1e-4 under Gaussian noise
 OUTLIER_SIGMAS = math.sqrt(18.42)
+# ... and beyond this: below a quarter pixel, the tail of a detector's sub-pixel
+# error is no gross error, and dropping it would only flatter the RMS
+OUTLIER_FLOOR_PX = 0.25
 HUBER_SIGMAS = 2.0
 MIN_VIEWS = 3
 
@@ -47,9 +50,12 @@ class Calibration:
         return np.linalg.norm(self.predicted - self.observed, axis=-1)
 
     def stats(self) -> dict:
-        """RMS, mean, median, worst Euclidean error over inlier corners, px."""
+        """RMS, mean, median, worst Euclidean error over inlier corners, px;
+        rms_all_px counts the outliers too."""
         e = self.errors[self.inlier]
-        return {"rms_px": float(np.sqrt(np.mean(e * e))), "mean_px": float(np.mean(e)),
+        a = self.errors[np.isfinite(self.observed[..., 0])]
+        return {"rms_px": float(np.sqrt(np.mean(e * e))), "rms_all_px": float(np.sqrt(np.mean(a * a))),
+                "mean_px": float(np.mean(e)),
                 "median_px": float(np.median(e)), "max_px": float(np.max(e)),
                 "corners_used": int(e.size), "outliers": len(self.outliers)}
 
@@ -140,14 +146,16 @@ def solve(corners, images, board: Board, image_size, order=4, warp=True, robust=
             x = lm(x, np.where(inlier, huber, 0.0), free, q)
         res = _residuals(x, P, q, order, extent, rho_bracket)
         sigma = _robust_sigma(res[inlier])
-        inlier = inlier & (np.linalg.norm(res, axis=-1) <= OUTLIER_SIGMAS * sigma)
+        gate = max(OUTLIER_SIGMAS * sigma, OUTLIER_FLOOR_PX)
+        inlier = inlier & (np.linalg.norm(res, axis=-1) <= gate)
         # an image whose corners mostly fail the gate is a bad detection, not noise
         frac = inlier.sum(1) / observed.sum(1)
         bad = np.nonzero(frac < 0.5)[0]
         if bad.size and q.shape[0] - bad.size >= MIN_VIEWS:
             for i in bad:
                 rejected.append({"image": images[i], "reason": f"{100 * (1 - frac[i]):.0f}% of its corners are "
-                                 f"outliers (> {OUTLIER_SIGMAS:.1f} sigma, sigma = {sigma:.3f} px)"})
+                                 f"outliers (error > {gate:.2f} px: {OUTLIER_SIGMAS:.1f} sigma, "
+                                 f"sigma = {sigma:.3f} px)"})
             keep = np.setdiff1d(np.arange(q.shape[0]), bad)
             xi, poses, w = refine.unpack(x, order, q.shape[0])
             x = refine.pack(xi, poses[keep, :3], poses[keep, 3:], w)
@@ -157,7 +165,7 @@ def solve(corners, images, board: Board, image_size, order=4, warp=True, robust=
     res = _residuals(x, P, q, order, extent, rho_bracket)
     e = np.linalg.norm(res, axis=-1)
     outliers = [{"image": images[i], "corner": int(j), "error_px": float(e[i, j]),
-                 "reason": f"error {e[i, j]:.2f} px > {OUTLIER_SIGMAS:.1f} sigma"}
+                 "reason": f"error {e[i, j]:.2f} px > {OUTLIER_SIGMAS:.1f} sigma and > {OUTLIER_FLOOR_PX} px"}
                 for i, j in zip(*np.nonzero(observed & ~inlier))]
     say("uncertainty")
     cov, sigma2 = refine.covariance(x, P, q, inlier.astype(float), order, free, extent, rho_bracket)

@@ -47,7 +47,12 @@ def calibrate(session, *, board=None, square_m=None, order=4, warp=True, robust=
     if not readable:
         raise CalibkitError(f"{s.path}: none of the {len(results)} image(s) could be read")
     if q is None:
-        sizes = matching_board_sizes(next(p for p in s.images if p.name == readable[0].image))
+        # a strongly distorted board can escape the quick check in one image: ask a few
+        sizes = []
+        for r in readable[:3]:
+            sizes = matching_board_sizes(next(p for p in s.images if p.name == r.image))
+            if sizes:
+                break
         hint = (f"; {', '.join(f'{c}x{r}' for c, r in sizes)} would match" if sizes
                 else "; no other board size matched either")
         raise CalibkitError(f"board {s.board.cols}x{s.board.rows} matches no image in {s.path}{hint}")
