@@ -63,3 +63,11 @@ def fit_mrcal(corners, board, image_size, lensmodel="LENSMODEL_OPENCV8", focal_p
     return {"lensmodel": lensmodel, "intrinsics": inputs["intrinsics"][0], "rms_px": float(np.sqrt(np.mean(e * e))),
             "median_px": float(np.median(e)), "max_px": float(e.max()), "outliers": int((~inl).sum()),
             "seconds": seconds, "optimization_inputs": inputs}
+
+
+def projection_difference(model, reference, q):
+    """(N,) px between two models at pixels q (N, 2): the reference's rays through q,
+    projected by `model` (exact path). No rotation between the two is fitted:
+    this is the difference a user of either model in the same camera frame sees."""
+    q = np.asarray(q, dtype=np.float64).reshape(-1, 2)
+    return np.linalg.norm(model.world2cam(reference.cam2world(q), exact=True) - q, axis=1)

@@ -5,12 +5,12 @@ bundled rendered session (pixels through detection), and the real session."""
 import numpy as np
 import pytest
 
-from calibkit.boards import Board, board_points
+from calibkit.boards import Board
 from calibkit.calibration import solve
 from calibkit.calibration.uncertainty import projection_sigma
 from calibkit.errors import CalibkitError
-from calibkit.poses import matrix_of
-from calibkit.synth import default_true_model, random_poses
+from calibkit.crosscheck import projection_difference as projection_error
+from calibkit.synth import default_true_model, noisy_corners
 
 from .conftest import real_session
 
@@ -18,19 +18,7 @@ BOARD = Board(9, 6, 0.04)
 
 
 def synthetic_corners(model, n_views=14, noise_px=0.1, seed=11):
-    """(V, N, 2) exact projections of posed board corners plus N(0, noise_px^2) per coordinate."""
-    rng = np.random.default_rng(seed)
-    poses = random_poses(model, BOARD, n_views, rng)
-    P = board_points(BOARD)
-    q = np.stack([model.world2cam(P @ matrix_of(r).T + t, exact=True) for r, t in poses])
-    return q + rng.normal(0.0, noise_px, q.shape), poses
-
-
-def projection_error(model, truth, q_observed):
-    """Pixel distance between the models over the observed region: rays of the true
-    model through the observed corners, projected by the other model."""
-    q = q_observed.reshape(-1, 2)
-    return np.linalg.norm(model.world2cam(truth.cam2world(q), exact=True) - q, axis=1)
+    return noisy_corners(model, BOARD, n_views, noise_px, seed)
 
 
 @pytest.fixture(scope="module")
