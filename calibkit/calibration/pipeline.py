@@ -148,14 +148,9 @@ def solve(corners, images, board: Board, image_size, order=4, warp=True, robust=
         sigma = _robust_sigma(res[inlier])
         gate = max(OUTLIER_SIGMAS * sigma, OUTLIER_FLOOR_PX)
         inlier = inlier & (np.linalg.norm(res, axis=-1) <= gate)
-        # an image whose corners mostly fail the gate is a bad detection, not noise
-        frac = inlier.sum(1) / observed.sum(1)
-        bad = np.nonzero(frac < 0.5)[0]
+        bad, reasons = _bad_images(inlier, observed, gate, sigma)
         if bad.size and q.shape[0] - bad.size >= MIN_VIEWS:
-            for i in bad:
-                rejected.append({"image": images[i], "reason": f"{100 * (1 - frac[i]):.0f}% of its corners are "
-                                 f"outliers (error > {gate:.2f} px: {OUTLIER_SIGMAS:.1f} sigma, "
-                                 f"sigma = {sigma:.3f} px)"})
+            rejected += [{"image": images[i], "reason": r} for i, r in zip(bad, reasons)]
             keep = np.setdiff1d(np.arange(q.shape[0]), bad)
             xi, poses, w = refine.unpack(x, order, q.shape[0])
             x = refine.pack(xi, poses[keep, :3], poses[keep, 3:], w)
@@ -167,7 +162,8 @@ def solve(corners, images, board: Board, image_size, order=4, warp=True, robust=
     outliers = [{"image": images[i], "corner": int(j), "error_px": float(e[i, j]),
                  "reason": f"error {e[i, j]:.2f} px > {OUTLIER_SIGMAS:.1f} sigma and > {OUTLIER_FLOOR_PX} px"}
                 for i, j in zip(*np.nonzero(observed & ~inlier))]
-    say("uncertainty")
+    say(f"{iters} LM iterations; RMS {np.sqrt(np.nanmean(e[inlier] ** 2)):.3f} px over {int(inlier.sum())} corners"
+        "; uncertainty")
     cov, sigma2 = refine.covariance(x, P, q, inlier.astype(float), order, free, extent, rho_bracket)
     sd = np.sqrt(np.maximum(np.diag(cov)[:ni], 0.0))
     stdev = np.asarray(refine.full_params(sd, order))
@@ -181,6 +177,14 @@ def solve(corners, images, board: Board, image_size, order=4, warp=True, robust=
                        warp_m=w if warp else None, observed=q, predicted=q + res,
                        inlier=inlier, outliers=outliers, rejected=rejected, sigma_px=math.sqrt(sigma2),
                        iterations=iters, seconds=time.perf_counter() - t0, cov_intrinsics=cov[:ni, :ni])
+
+
+def _bad_images(inlier, observed, gate, sigma):
+    """Views whose corners mostly fail the outlier gate: a wrong detection, not noise."""
+    frac = inlier.sum(1) / np.maximum(observed.sum(1), 1)
+    bad = np.nonzero(frac < 0.5)[0]
+    return bad, [f"{100 * (1 - frac[i]):.0f}% of its corners are outliers (error > {gate:.2f} px: "
+                 f"{OUTLIER_SIGMAS:.1f} sigma, sigma = {sigma:.3f} px)" for i in bad]
 
 
 def _free(n, warp):
