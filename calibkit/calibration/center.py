@@ -15,7 +15,7 @@ def _cost(P, q, center, order):
     return ray_error(P, q, center, *sol, order), sol
 
 
-def find_center(P, q, image_size, order, span=0.2, grid=7):
+def find_center(P, q, image_size, order, span=0.2, grid=5):
     """Best centre (cx, cy), px, with its linear solution (poly, rvecs, tvecs) and cost (rad).
 
     Searches +-span of the image size around the image centre: a fisheye's centre
@@ -35,7 +35,7 @@ def find_center(P, q, image_size, order, span=0.2, grid=7):
     step = 2 * half / (grid - 1)
     simplex = np.array([best[1], best[1] + [step[0], 0], best[1] + [0, step[1]]])
     res = minimize(lambda c: _cost(P, q, c, order)[0], best[1], method="Nelder-Mead",
-                   options={"initial_simplex": simplex, "xatol": 0.05, "fatol": 1e-9, "maxiter": 300})
+                   options={"initial_simplex": simplex, "xatol": 0.5, "fatol": 1e-9, "maxiter": 200})
     cost, sol = _cost(P, q, res.x, order)
     if sol is None or cost > best[0]:
         return best[1], best[2], best[0]
