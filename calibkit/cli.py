@@ -2,6 +2,11 @@
 
   calibkit detect SESSION                 find the checkerboard corners (cached)
   calibkit calibrate SESSION [-o MODEL]   calibrate the OCam model, print the error table
+  calibkit crosscheck SESSION             fit OpenCV's and mrcal's models to the same corners, compare
+  calibkit report SESSION|MODEL --out D   an HTML report with plots
+  calibkit export MODEL --to T -o FILE    to calibkit, ocamcalib, mrcal or opencv-fisheye
+  calibkit undistort IMAGE --model M      reproject a fisheye image (perspective, cylindrical, ...)
+  calibkit pattern --board 9x7 --square 30mm -o F.pdf   a printable checkerboard
   calibkit info MODEL                     print a model file (calibkit JSON or calib_results.txt)
   calibkit synth session OUT              render a synthetic session with ground truth
 
@@ -39,6 +44,39 @@ def _parser():
     c.add_argument("-o", "--output", metavar="MODEL.json",
                    help="model file to write (default: ./<session name>.model.json)")
     c.add_argument("--ocamcalib", metavar="FILE", help="also write OCamCalib's calib_results.txt")
+
+    x = sub.add_parser("crosscheck", help="fit OpenCV's and mrcal's models to the same corners and compare")
+    x.add_argument("session")
+    x.add_argument("--model", help="compare this model file too (calibkit JSON or calib_results.txt)")
+    x.add_argument("--report", metavar="DIR", help="also write the HTML report there")
+    x.add_argument("--order", type=int, default=4, choices=range(2, 7), metavar="N")
+    x.add_argument("--json", action="store_true")
+
+    r = sub.add_parser("report", help="write an HTML report (plots, tables) for a session or a model")
+    r.add_argument("target", help="session folder or model file")
+    r.add_argument("--out", required=True, metavar="DIR")
+    r.add_argument("--no-crosscheck", action="store_true", help="skip the OpenCV/mrcal fits")
+
+    e = sub.add_parser("export", help="write a model for another tool")
+    e.add_argument("model")
+    e.add_argument("--to", required=True, choices=["calibkit", "ocamcalib", "mrcal", "opencv-fisheye"])
+    e.add_argument("-o", "--output", required=True, metavar="FILE")
+    e.add_argument("--fov", type=float, metavar="DEG", help="the field of view the export must hold over")
+    e.add_argument("--json", action="store_true")
+
+    u = sub.add_parser("undistort", help="reproject a fisheye image through the model")
+    u.add_argument("image")
+    u.add_argument("--model", required=True)
+    u.add_argument("--to", default="perspective", choices=["perspective", "cylindrical", "equirectangular"])
+    u.add_argument("--fov", type=float, metavar="DEG", help="horizontal field of view of the output")
+    u.add_argument("--size", metavar="WxH", help="output size (default: the input's)")
+    u.add_argument("-o", "--output", required=True, metavar="OUT")
+
+    pt = sub.add_parser("pattern", help="a printable checkerboard at 1:1 scale (PDF, SVG, session.toml)")
+    pt.add_argument("--board", required=True, metavar="COLSxROWS", help="inner corners, e.g. 9x7")
+    pt.add_argument("--square", required=True, metavar="LENGTH", help="e.g. 30mm, 3cm, 0.03 (metres)")
+    pt.add_argument("--paper", default="A4")
+    pt.add_argument("-o", "--output", required=True, metavar="FILE.pdf")
 
     i = sub.add_parser("info", help="print a model file")
     i.add_argument("model")
@@ -177,12 +215,38 @@ def cmd_synth(a):
     return 0
 
 
+def cmd_crosscheck(a):
+    from .crosscheck import cmd_crosscheck as run
+    return run(a.session, model=a.model, report_dir=a.report, as_json=a.json, order=a.order)
+
+
+def cmd_report(a):
+    from .report import cmd_report as run
+    return run(a.target, a.out, crosscheck=not a.no_crosscheck)
+
+
+def cmd_export(a):
+    from .export import cmd_export as run
+    return run(a.model, a.to, a.output, as_json=a.json, fov_deg=a.fov)
+
+
+def cmd_undistort(a):
+    from .undistort import cmd_undistort as run
+    return run(a.image, a.model, a.to, a.fov, a.size, a.output)
+
+
+def cmd_pattern(a):
+    from .patterns import cmd_pattern as run
+    return run(a.board, a.square, a.paper, a.output)
+
+
 def main(argv=None):
     a = _parser().parse_args(argv)
     from .errors import CalibkitError
     try:
-        return {"detect": cmd_detect, "calibrate": cmd_calibrate, "info": cmd_info,
-                "synth": cmd_synth}[a.command](a)
+        return {"detect": cmd_detect, "calibrate": cmd_calibrate, "info": cmd_info, "synth": cmd_synth,
+                "crosscheck": cmd_crosscheck, "report": cmd_report, "export": cmd_export,
+                "undistort": cmd_undistort, "pattern": cmd_pattern}[a.command](a)
     except CalibkitError as e:
         _eprint(f"calibkit: error: {e}")
         return 2

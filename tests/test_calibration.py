@@ -15,6 +15,10 @@ from calibkit.synth import default_true_model, noisy_corners
 from .conftest import real_session
 
 BOARD = Board(9, 6, 0.04)
+# One draw's model error is dominated by a few modes correlated over the whole
+# image, so its z RMS scatters like |N(0, 1)|: 3 bounds it at 99.7 %. Over 20 draws
+# the RMS ratio is 0.97 (benchmarks/uncertainty_mc.py).
+Z_ONE_DRAW = 3.0
 
 
 def synthetic_corners(model, n_views=14, noise_px=0.1, seed=11):
@@ -41,7 +45,7 @@ def test_recovers_the_true_model_at_the_noise_level(truth, noisy):
     # the difference from the truth is the sampling error the covariance predicts:
     # E[err^2] = trace(C) = sigma^2, so z = err / sigma has RMS ~ 1 (measured 0.69)
     z, err = z_scores(cal, truth, q)
-    assert 0.3 < np.sqrt(np.mean(z ** 2)) < 2.0 and z.max() < 5.0
+    assert 0.3 < np.sqrt(np.mean(z ** 2)) < Z_ONE_DRAW and z.max() < 5.0
     assert err.max() < 0.3  # and in pixels: well below one
     # centre within 4 of its own standard deviations, and that deviation is sub-pixel
     sd = dict(zip(cal.model.params_info, cal.model.stdev))
@@ -66,7 +70,7 @@ def test_other_orders_on_order4_data(truth, noisy, order):
     cal = solve(q, names, BOARD, truth.image_size, order=order, warp=False, robust=False)
     z, err = z_scores(cal, truth, q)
     if order == 5:  # the truth is inside the family: no model error, only sampling error
-        assert np.sqrt(np.mean(z ** 2)) < 2.0 and err.max() < 0.3
+        assert np.sqrt(np.mean(z ** 2)) < Z_ONE_DRAW and err.max() < 0.3
         assert cal.stats()["rms_px"] < ref.stats()["rms_px"] * 1.01
     else:  # order 3 cannot follow this 190-degree lens: model error, far above the noise,
         # and beyond what the covariance (sampling error only) can explain
@@ -84,7 +88,7 @@ def test_outliers_are_found_and_harmless(truth, noisy):
     found = {(int(o["image"][1:]), o["corner"]) for o in cal.outliers}
     assert set(bad) <= found and len(found) <= len(bad) + 2
     z, _ = z_scores(cal, truth, q)
-    assert np.sqrt(np.mean(z ** 2)) < 2.0
+    assert np.sqrt(np.mean(z ** 2)) < Z_ONE_DRAW
 
 
 def test_a_wrong_detection_rejects_its_image(truth, noisy):
@@ -145,3 +149,14 @@ def test_real_fisheye1():
     # fitted to photos of a fisheye whose image circle is centred in the frame
     assert abs(cal.model.center[0] - 516) < 40 and abs(cal.model.center[1] - 389) < 30
     assert cal.model.fov_deg > 180
+
+
+@pytest.mark.parametrize("seed", [2, 8, 23, 41])
+def test_views_behind_the_centre_plane(truth, seed):
+    """These draws hold boards seen beyond 90 degrees (t3 < 0); the linear start
+    once refused them and the refinement fell into a wrong minimum (13 and 5.6 px)."""
+    q, poses = noisy_corners(truth, BOARD, 14, 0.1, seed)
+    cal = solve(q, [f"v{i}" for i in range(len(q))], BOARD, truth.image_size, warp=False, robust=False)
+    assert cal.stats()["rms_px"] < 0.16  # noise 0.1 px per coordinate: ~0.135 Euclidean
+    z, _ = z_scores(cal, truth, q)
+    assert np.sqrt(np.mean(z ** 2)) < Z_ONE_DRAW

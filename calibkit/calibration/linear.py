@@ -77,7 +77,7 @@ def linear_init(P, q, center, order):
     """Linear OCam estimate for a fixed centre (cx, cy), px.
 
     Returns (poly (order,) = a0, a2..aN, R (V, 3, 3), tvecs (V, 3)) or None when
-    the data admit no forward-looking solution (a0 <= 0 or a board behind the camera).
+    the data admit no forward-looking solution (a0 <= 0).
     """
     X, Y = P[:, 0], P[:, 1]
     u, v, ok = _centred(q, center)
@@ -92,7 +92,9 @@ def linear_init(P, q, center, order):
     sol = np.linalg.solve(np.swapaxes(Ms, -1, -2) @ Ms + 1e-12 * np.eye(3),
                           (np.swapaxes(Ms, -1, -2) @ b2[..., None]))[..., 0] / s[..., 0, :]
     res = np.linalg.norm(np.einsum("vcij,vcj->vci", M2, sol) - b2, axis=-1)
-    implausible = (sol[..., 0] <= 0) | (sol[..., -1] <= 0)
+    # a0 > 0 is a forward-looking lens; t3 may be negative: beyond 90 degrees a
+    # fisheye sees boards behind its own centre plane
+    implausible = sol[..., 0] <= 0
     pick = np.lexsort((res.T, implausible.T), axis=0)[0]  # plausible first, then smaller residual
     idx = np.arange(V)
     r1, r2, t1, t2 = r1[idx, pick], r2[idx, pick], t1[idx, pick], t2[idx, pick]
@@ -103,7 +105,7 @@ def linear_init(P, q, center, order):
     Mtx = np.concatenate([design, T], axis=-1).reshape(V * n, order + V)
     sol = _lstsq_scaled(Mtx, rhs.ravel())
     poly, t3 = sol[:order], sol[order:]
-    if poly[0] <= 0 or np.any(t3 <= 0):
+    if poly[0] <= 0:
         return None
     U, _, Vt = np.linalg.svd(np.stack([r1, r2, np.cross(r1, r2)], axis=-1))
     R = U @ Vt  # the nearest rotations; det = +1 since r3 = r1 x r2
