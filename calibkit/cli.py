@@ -50,6 +50,9 @@ def _parser():
     x.add_argument("--model", help="compare this model file too (calibkit JSON or calib_results.txt)")
     x.add_argument("--report", metavar="DIR", help="also write the HTML report there")
     x.add_argument("--order", type=int, default=4, choices=range(2, 7), metavar="N")
+    x.add_argument("--cross-validate", metavar="halves|SESSION_B",
+                   help="instead of the peer fits: calibrate two random halves (or a second session) and difference them")
+    x.add_argument("--seed", type=int, default=0, help="seed of the random halves")
     x.add_argument("--json", action="store_true")
 
     r = sub.add_parser("report", help="write an HTML report (plots, tables) for a session or a model")
@@ -217,7 +220,8 @@ def cmd_synth(a):
 
 def cmd_crosscheck(a):
     from .crosscheck import cmd_crosscheck as run
-    return run(a.session, model=a.model, report_dir=a.report, as_json=a.json, order=a.order)
+    return run(a.session, model=a.model, report_dir=a.report, as_json=a.json, order=a.order,
+               cross_validate_with=a.cross_validate, seed=a.seed)
 
 
 def cmd_report(a):

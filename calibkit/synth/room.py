@@ -611,8 +611,8 @@ def _laser_truth(model, room, pose, laser):
     dot_c = pose.world_to_cam(dot_w)
     px = _project(model, dot_c)[0] if ok else np.array([np.nan, np.nan])
     on_ceiling = bool(ok and 0 <= dot_w[0] <= room.width_m and 0 <= dot_w[1] <= room.length_m)
-    on_lamp = any(abs(dot_w[0] - lp.x_m) <= 0.5 * lp.width_m + RIM_M and abs(dot_w[1] - lp.y_m) <= 0.5 * lp.length_m + RIM_M
-                  for lp in room.lamps) if on_ceiling else False
+    on_lamp = on_ceiling and any(abs(dot_w[0] - lp.x_m) <= 0.5 * lp.width_m + RIM_M
+                                 and abs(dot_w[1] - lp.y_m) <= 0.5 * lp.length_m + RIM_M for lp in room.lamps)
     in_img = bool(_in_image(model, px[None])[0])
     beam_blocked = bool(on_ceiling and _occluded(room, o_w, dot_w[None])[0])
     seen_blocked = bool(on_ceiling and _occluded(room, t, dot_w[None])[0])
@@ -853,13 +853,13 @@ def random_scene(rng, *, heights=(2.2, 3.2), size_w=(3.0, 6.0), size_l=(4.0, 10.
                "y0": (a, 0.0, b, depth), "y1": (a, L - depth, b, L)}[wall]
         bgr = FURNITURE_PALETTE[int(rng.integers(len(FURNITURE_PALETTE)))]
         furniture.append(Box(*box, z0, z1, bgr))
-    wall_bgr = tuple(tuple(float(v) * float(rng.uniform(0.92, 1.05)) for v in WALL_PALETTE[int(rng.integers(len(WALL_PALETTE)))])
-                     for _ in range(4))
+    wall_bgr = tuple(tuple(float(v) * float(rng.uniform(0.92, 1.05))
+                           for v in WALL_PALETTE[int(rng.integers(len(WALL_PALETTE)))]) for _ in range(4))
     room = Room(W, L, H, tuple(lamps), tuple(frames), tuple(windows), tuple(furniture), wall_bgr=wall_bgr)
     m = camera_margin_m
     for _ in range(1000):
         x, y = float(rng.uniform(m, W - m)), float(rng.uniform(m, L - m))
-        if all(not (b.x0_m - m < x < b.x1_m + m and b.y0_m - m < y < b.y1_m + m) for b in furniture if b.z0_m < zc + 0.5):
+        if all(not (b.x0_m - m < x < b.x1_m + m and b.y0_m - m < y < b.y1_m + m) for b in furniture):  # not under one
             break
     else:
         raise CalibkitError("no free spot for the camera in the random room")
