@@ -1,7 +1,9 @@
 """Atomic file writes: a reader sees the old file or the new one, never half of one."""
 
+import contextlib
 import json
 import os
+import shutil
 import tempfile
 from pathlib import Path
 
@@ -35,3 +37,50 @@ def write_text(path, text: str) -> Path:
 
 def write_json(path, obj, indent=2) -> Path:
     return write_text(path, json.dumps(obj, indent=indent) + "\n")
+
+
+def is_empty_dir(p) -> bool:
+    p = Path(p)
+    return p.is_dir() and not any(p.iterdir())
+
+
+def check_dir_target(out, overwrite: bool):
+    """Refuse to replace a file, or a non-empty folder unless overwrite."""
+    from .errors import CalibkitError
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise CalibkitError(f"{out}: exists and is not a folder")
+    if out.is_dir() and not is_empty_dir(out) and not overwrite:
+        raise CalibkitError(f"{out}: folder exists and is not empty (pass overwrite=True to replace it)")
+
+
+@contextlib.contextmanager
+def building_dir(out, overwrite=False):
+    """Yield a temporary sibling folder to fill; when the block completes it
+    replaces `out` in one rename (the old folder is removed only after), and when
+    it fails it is deleted: a reader sees the old folder or the whole new one."""
+    out = Path(out)
+    check_dir_target(out, overwrite)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".partial", dir=out.parent))
+    try:
+        yield tmp
+        os.chmod(tmp, 0o755)  # mkdtemp makes it 0700
+        check_dir_target(out, overwrite)
+        if is_empty_dir(out):
+            out.rmdir()
+        if out.exists():
+            old = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".old", dir=out.parent))
+            os.replace(out, old / out.name)
+            try:
+                os.replace(tmp, out)
+            except BaseException:
+                os.replace(old / out.name, out)
+                old.rmdir()
+                raise
+            shutil.rmtree(old, ignore_errors=True)
+        else:
+            os.replace(tmp, out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise

@@ -8,7 +8,8 @@
   calibkit undistort IMAGE --model M      reproject a fisheye image (perspective, cylindrical, ...)
   calibkit pattern --board 9x7 --square 30mm -o F.pdf   a printable checkerboard
   calibkit info MODEL                     print a model file (calibkit JSON or calib_results.txt)
-  calibkit synth session OUT              render a synthetic session with ground truth
+  calibkit synth session OUT              render a synthetic checkerboard session with ground truth
+  calibkit synth room OUT                 render rooms seen by an upward fisheye, with ground truth
 
 Every command that writes does so atomically; bad input gives one line on
 stderr and exit status 2. `calibkit COMMAND --help` for the options.
@@ -97,6 +98,12 @@ def _parser():
     sp.add_argument("--noise", type=float, default=2.0, help="Gaussian noise sigma, grey levels")
     sp.add_argument("--blur", type=float, default=0.7, help="Gaussian blur sigma, px")
     sp.add_argument("--overwrite", action="store_true")
+    sr = ss.add_parser("room", help="an upward-looking fisheye's views of rooms, with laser dot and truth")
+    sr.add_argument("out", help="folder to create")
+    sr.add_argument("--model", help="camera model (default: calibkit's 170-degree upward fisheye)")
+    sr.add_argument("--n", type=int, default=12, help="number of images")
+    sr.add_argument("--seed", type=int, default=0)
+    sr.add_argument("--overwrite", action="store_true")
     return p
 
 
@@ -207,6 +214,9 @@ def cmd_info(a):
 
 
 def cmd_synth(a):
+    if a.what == "room":
+        from .synth.room import cmd_synth_room
+        return cmd_synth_room(a.out, a.model, n=a.n, seed=a.seed, overwrite=a.overwrite)
     from .boards import Board, parse_board_size
     from .lens.files import load_model
     from .synth import default_true_model, render_session

@@ -46,10 +46,7 @@ rounding and clipping to uint8. Radiance 1.0 is grey level 255 at exposure 1.
 
 import json
 import math
-import os
-import shutil
 import sys
-import tempfile
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -61,7 +58,8 @@ from tqdm import tqdm
 from ..errors import CalibkitError
 from ..lens.files import CONVENTIONS, model_to_dict, save_model
 from ..lens.model import CameraModel, image_rho, make_model
-from .session import OUTSIDE_LENS, _is_empty_dir, _subsample_rays
+from .. import atomic
+from .session import OUTSIDE_LENS, _subsample_rays
 
 WALLS = ("x0", "x1", "y0", "y1")
 TRUTH_FORMAT = "calibkit-synthetic-room-truth"
@@ -877,33 +875,6 @@ def random_scene(rng, *, heights=(2.2, 3.2), size_w=(3.0, 6.0), size_l=(4.0, 10.
     return room, pose, tuple(g)
 
 
-def _publish(tmp: Path, out: Path, overwrite: bool):
-    """Move the complete temporary folder into place (replacing out when overwrite)."""
-    os.chmod(tmp, 0o755)  # mkdtemp makes it 0700
-    _check_target(out, overwrite)
-    if out.is_dir() and _is_empty_dir(out):
-        out.rmdir()
-    if out.exists():  # overwrite: swap, then delete the old one
-        old = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".old", dir=out.parent))
-        os.replace(out, old / out.name)
-        try:
-            os.replace(tmp, out)
-        except BaseException:
-            os.replace(old / out.name, out)
-            old.rmdir()
-            raise
-        shutil.rmtree(old, ignore_errors=True)
-    else:
-        os.replace(tmp, out)
-
-
-def _check_target(out: Path, overwrite: bool):
-    if out.exists() and not out.is_dir():
-        raise CalibkitError(f"{out}: exists and is not a folder")
-    if out.is_dir() and not _is_empty_dir(out) and not overwrite:
-        raise CalibkitError(f"{out}: folder exists and is not empty (pass overwrite=True to replace it)")
-
-
 def _is_upward_default(model):
     return (model.lensmodel == "ocam4" and tuple(model.image_size) == UPWARD_SIZE
             and np.array_equal(model.params, np.array(UPWARD_PARAMS)))
@@ -932,12 +903,10 @@ def render_room_set(out_dir, model=None, *, n=12, seed=0, heights=(2.2, 3.2), pr
     lo, hi = (float(v) for v in heights)
     if not 0 < lo <= hi:
         raise CalibkitError(f"heights = {heights}: need 0 < low <= high (m above the camera)")
-    _check_target(out, overwrite)
+    atomic.check_dir_target(out, overwrite)
     seqs = np.random.SeedSequence(seed).spawn(n)
     digits = max(3, len(str(n - 1)))
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".partial", dir=out.parent))
-    try:
+    with atomic.building_dir(out, overwrite) as tmp:
         (tmp / "images").mkdir()
         records = []
         for k in tqdm(range(n), desc=f"render {out.name}", unit="image", disable=not progress, file=sys.stderr):
@@ -966,10 +935,6 @@ def render_room_set(out_dir, model=None, *, n=12, seed=0, heights=(2.2, 3.2), pr
                "model": model_to_dict(model), "images_dir": "images", "images": records}
         (tmp / "truth.json").write_text(json.dumps(doc, indent=1) + "\n")
         save_model(model, tmp / "model.json")
-        _publish(tmp, out, overwrite)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     return out
 
 

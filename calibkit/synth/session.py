@@ -13,10 +13,7 @@ corners are inner corners 0, 1, cols, cols+1 is black.
 """
 
 import json
-import os
-import shutil
 import sys
-import tempfile
 from pathlib import Path
 
 import cv2
@@ -25,6 +22,7 @@ from scipy.spatial.transform import Rotation
 from tqdm import tqdm
 
 from .._jax import jax, jnp
+from .. import atomic
 from ..boards import Board, board_points
 from ..errors import CalibkitError
 from ..lens.files import CONVENTIONS, model_to_dict, save_model
@@ -345,10 +343,6 @@ def _command_hint(out_dir, model, board, views, seed, noise_sigma, blur_px, vign
             f"supersample={supersample}, image_format='{image_format}')\"")
 
 
-def _is_empty_dir(p: Path) -> bool:
-    return p.is_dir() and not any(p.iterdir())
-
-
 def render_session(out_dir, model=None, *, board=Board(9, 6, 0.04), views=15, seed=0, noise_sigma=2.0,
                    blur_px=0.7, vignetting=0.3, supersample=3, progress=True, image_format="png",
                    overwrite=False) -> Path:
@@ -371,21 +365,13 @@ def render_session(out_dir, model=None, *, board=Board(9, 6, 0.04), views=15, se
     if views < 1:
         raise CalibkitError(f"views = {views}: need at least 1")
 
-    def check_target():
-        if out.exists() and not out.is_dir():
-            raise CalibkitError(f"{out}: exists and is not a folder")
-        if out.is_dir() and not _is_empty_dir(out) and not overwrite:
-            raise CalibkitError(f"{out}: folder exists and is not empty (pass overwrite=True to replace it)")
-
-    check_target()
+    atomic.check_dir_target(out, overwrite)
     seq = np.random.SeedSequence(seed)
     pose_seq, *view_seqs = seq.spawn(1 + views)  # one stream per view: view k's noise is independent of the others
     poses = random_poses(model, board, views, np.random.default_rng(pose_seq), margin_squares=MARGIN_SQUARES)
     pts = board_points(board)
     digits = max(2, len(str(views - 1)))
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".partial", dir=out.parent))
-    try:
+    with atomic.building_dir(out, overwrite) as tmp:
         (tmp / "images").mkdir()
         records = []
         for k in tqdm(range(views), desc=f"render {out.name}", unit="view", disable=not progress, file=sys.stderr):
@@ -428,23 +414,4 @@ def render_session(out_dir, model=None, *, board=Board(9, 6, 0.04), views=15, se
                      "command": _command_hint(out_dir, model, board, views, seed, noise_sigma, blur_px,
                                               vignetting, supersample, image_format)}
         (tmp / "session.toml").write_text(_session_toml(out.name, board, synthetic))
-        os.chmod(tmp, 0o755)  # mkdtemp makes it 0700
-        check_target()
-        if out.is_dir() and _is_empty_dir(out):
-            out.rmdir()
-        if out.exists():  # overwrite: swap, then delete the old one
-            old = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".old", dir=out.parent))
-            os.replace(out, old / out.name)
-            try:
-                os.replace(tmp, out)
-            except BaseException:
-                os.replace(old / out.name, out)
-                old.rmdir()
-                raise
-            shutil.rmtree(old, ignore_errors=True)
-        else:
-            os.replace(tmp, out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     return out
