@@ -1,4 +1,5 @@
-# Two commands do all set-up: `make demo` (the main job on the bundled session)
+# Two commands do all set-up: `make demo` (the main job on the bundled session:
+# calibration, then the HTML report in reports/synth-fisheye/)
 # and `make test`. Both create .venv with uv from the pinned Python 3.12.
 PY312 := $(or $(shell p=$$(pyenv prefix 3.12.1 2>/dev/null) && echo $$p/bin/python),$(shell command -v python3.12))
 VENV := .venv
@@ -17,6 +18,7 @@ $(STAMP): pyproject.toml uv.lock
 
 demo: $(STAMP)
 	$(VENV)/bin/calibkit calibrate sessions/synth-fisheye -o reports/synth-fisheye/model.json
+	$(VENV)/bin/calibkit report sessions/synth-fisheye --out reports/synth-fisheye
 
 test: $(STAMP)
 	$(VENV)/bin/python -m pytest -q
