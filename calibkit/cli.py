@@ -7,6 +7,7 @@
   calibkit export MODEL --to T -o FILE    to calibkit, ocamcalib, mrcal or opencv-fisheye
   calibkit undistort IMAGE --model M      reproject a fisheye image (perspective, cylindrical, ...)
   calibkit pattern --board 9x7 --square 30mm -o F.pdf   a printable checkerboard
+  calibkit laser IMAGE --model M          ceiling height from the laser dot
   calibkit info MODEL                     print a model file (calibkit JSON or calib_results.txt)
   calibkit synth session OUT              render a synthetic checkerboard session with ground truth
   calibkit synth room OUT                 render rooms seen by an upward fisheye, with ground truth
@@ -81,6 +82,20 @@ def _parser():
     pt.add_argument("--square", required=True, metavar="LENGTH", help="e.g. 30mm, 3cm, 0.03 (metres)")
     pt.add_argument("--paper", default="A4")
     pt.add_argument("-o", "--output", required=True, metavar="FILE.pdf")
+
+    la = sub.add_parser("laser", help="ceiling height from the laser dot (or: laser calibrate SHOTS ...)",
+                        description="calibkit laser IMAGE --model M [--baseline 0.22]: ceiling height from the "
+                        "laser dot.  calibkit laser calibrate (SHOTS.csv | IMAGE=HEIGHT ...) --model M "
+                        "--baseline 0.22 -o RIG.json: fit the laser's direction from shots at known heights.")
+    la.add_argument("args", nargs="+", metavar="IMAGE | calibrate SHOTS")
+    la.add_argument("--model", required=True)
+    la.add_argument("--baseline", type=float, default=0.22, metavar="METRES")
+    la.add_argument("--tilt", type=float, default=0.0, metavar="DEG", help="the laser's known tilt")
+    la.add_argument("--rig", metavar="RIG.json", help="a rig from `calibkit laser calibrate` (replaces --tilt)")
+    la.add_argument("--band", type=float, metavar="PX", help="search this far either side of the laser's curve")
+    la.add_argument("--fit", default="direction", choices=["direction", "tilt", "line"], help="(calibrate)")
+    la.add_argument("-o", "--output", metavar="RIG.json", help="(calibrate) where to write the rig")
+    la.add_argument("--json", action="store_true")
 
     i = sub.add_parser("info", help="print a model file")
     i.add_argument("model")
@@ -254,13 +269,26 @@ def cmd_pattern(a):
     return run(a.board, a.square, a.paper, a.output)
 
 
+def cmd_laser(a):
+    from .errors import CalibkitError
+    from .ceiling.laser import cmd_laser as run, cmd_laser_calibrate
+    if a.args[0] == "calibrate":
+        if not a.output or len(a.args) < 2:
+            raise CalibkitError("laser calibrate needs shots (SHOTS.csv or IMAGE=HEIGHT ...) and -o RIG.json")
+        shots = a.args[1] if len(a.args) == 2 and "=" not in a.args[1] else a.args[1:]
+        return cmd_laser_calibrate(shots, a.model, a.baseline, a.output, fit=a.fit, as_json=a.json)
+    if len(a.args) != 1:
+        raise CalibkitError("laser takes one IMAGE (or: laser calibrate SHOTS ...)")
+    return run(a.args[0], a.model, a.baseline, a.tilt, as_json=a.json, rig_path=a.rig, band_px=a.band)
+
+
 def main(argv=None):
     a = _parser().parse_args(argv)
     from .errors import CalibkitError
     try:
         return {"detect": cmd_detect, "calibrate": cmd_calibrate, "info": cmd_info, "synth": cmd_synth,
                 "crosscheck": cmd_crosscheck, "report": cmd_report, "export": cmd_export,
-                "undistort": cmd_undistort, "pattern": cmd_pattern}[a.command](a)
+                "undistort": cmd_undistort, "pattern": cmd_pattern, "laser": cmd_laser}[a.command](a)
     except CalibkitError as e:
         _eprint(f"calibkit: error: {e}")
         return 2

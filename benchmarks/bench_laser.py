@@ -1,0 +1,200 @@
+"""Laser height on rendered rooms: is the dot found where it is visible, never a wrong
+dot, how far the height is from the truth, and how honest the predicted sigma is.
+
+1. Rooms: N (default 40) random rooms (calibkit.synth.room.random_scene, seeded) seen by
+   the 170-degree upward fisheye, the ceiling 2.2-3.2 m above the camera, 1-4 lamps
+   each, red glints (red lamp rims, red spots) in two of three, a bright window in every
+   other one, the laser (0.22 m baseline, no tilt) off in every eighth; exposure,
+   noise and vignetting random as in the bundled set. Counted: truth-visible dots
+   (on the ceiling, in the image, not on a lamp, not occluded), and of those the
+   "washed out" ones: more than 90 % of the ring 5-9 px around the true dot has a
+   saturated red channel (the dot sits in a lamp's glow: nothing to see, by the pixels
+   alone, not by the detector). A found dot is correct if the truth is visible and it
+   is within 1 px of the true dot; anything else found is a WRONG dot.
+2. Impostors: the laser off and a red glint exactly where the dot would be (must be
+   refused), and the laser on with a glint 8-25 cm from it along the curve (found or
+   refused, never wrong).
+3. Tilt: a laser tilted 0.5 degree: the height an untilted rig gives at 2.7 m, and
+   after `calibrate_rig` from shots at 2.2, 2.7 and 3.2 m, at 5 other heights.
+
+Per-image time is find_dot's own (the image in memory; the first call, which loads
+jax's compiled programs, is reported apart).
+
+Run: .venv/bin/python benchmarks/bench_laser.py [N] [--seed S]
+"""
+
+import argparse
+import math
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+
+def red_saturated(img, dot_px):
+    """Fraction of the ring 5..9 px around the true dot whose red channel is saturated."""
+    x, y = dot_px
+    h, w = img.shape[:2]
+    yy, xx = np.mgrid[0:h, 0:w]
+    rr = np.hypot(xx - x, yy - y)
+    ring = (rr >= 5) & (rr <= 9)
+    return float((img[:, :, 2][ring] >= 250).mean())
+
+
+def render(model, rng, room, pose, laser, glints):
+    from calibkit.synth.room import render_room
+    return render_room(model, room, pose, laser=laser, glints=glints, exposure=float(rng.uniform(0.75, 1.3)),
+                       noise_sigma=float(rng.uniform(1.0, 2.5)), vignetting=float(rng.uniform(0.2, 0.45)), rng=rng)
+
+
+def judge(r, tr):
+    """'correct', 'wrong', 'refused' (and the px error when correct)."""
+    L = tr["laser"]
+    if not r.ok:
+        return "refused", None
+    if not L["visible"] or L["dot_px"] is None:
+        return "wrong", None
+    err = float(np.hypot(*(np.array(r.dot_px) - L["dot_px"])))
+    return ("correct", err) if err <= 1.0 else ("wrong", err)
+
+
+def rooms(model, n, seed):
+    from calibkit.ceiling.laser import LaserRig, find_dot
+    from calibkit.synth.room import Laser, random_scene
+    rig = LaserRig(0.22)
+    rows, times = [], []
+    first = None
+    for k, sq in enumerate(np.random.SeedSequence(seed).spawn(n)):
+        rng = np.random.default_rng(sq)
+        glints, window, on = k % 3 != 2, k % 2 == 0, k % 8 != 7
+        room, pose, g = random_scene(rng, heights=(2.2, 3.2), bright_window=window, glints=glints)
+        img, tr = render(model, rng, room, pose, Laser(on=on), g)
+        t = time.perf_counter()
+        r = find_dot(img, model, rig)
+        dt = time.perf_counter() - t
+        if first is None:
+            first = dt
+        else:
+            times.append(dt)
+        L = tr["laser"]
+        verdict, err = judge(r, tr)
+        rows.append({"k": k, "on": on, "visible": L["visible"], "on_lamp": L["on_lamp"],
+                     "red_sat": red_saturated(img, L["dot_px"]) if L["visible"] else None, "verdict": verdict, "px_err": err,
+                     "H": tr["ceiling_height_m"], "r": r, "glints": glints, "window": window})
+    return rows, times, first
+
+
+def impostors(model, n, seed):
+    from calibkit.ceiling.laser import LaserRig, find_dot
+    from calibkit.synth.room import Laser, random_scene
+    out = {"off": [], "near": []}
+    for k, sq in enumerate(np.random.SeedSequence(seed).spawn(2 * n)):
+        rng = np.random.default_rng(sq)
+        room, pose, g = random_scene(rng, heights=(2.2, 3.2), glints=True)
+        H = room.height_m - pose.z_m
+        R, t0 = pose.R_world_cam, pose.t_world_cam
+        dot_w = R @ np.array([0.22, 0.0, H]) + t0
+        fwd = R @ np.array([1.0, 0.0, 0.0])
+        if k < n:  # laser off, a red glint where the dot would be
+            g = (*g, (*(dot_w + rng.uniform(-0.01, 0.01) * fwd), float(rng.uniform(0.5, 3.0))))
+            img, tr = render(model, rng, room, pose, Laser(on=False), g)
+            out["off"].append(judge(find_dot(img, model, LaserRig(0.22)), tr)[0])
+        else:  # laser on, a glint 8-25 cm from the dot along the curve
+            a = float(rng.uniform(0.08, 0.25)) * (1 if rng.random() < 0.5 else -1)
+            g = (*g, (*(dot_w + a * fwd), float(rng.uniform(0.5, 3.0))))
+            img, tr = render(model, rng, room, pose, Laser(on=True), g)
+            out["near"].append(judge(find_dot(img, model, LaserRig(0.22)), tr)[0])
+    return out
+
+
+def tilt(model, seed):
+    from calibkit.ceiling.laser import LaserRig, calibrate_rig, find_dot
+    from calibkit.synth.room import CameraPose, Laser, Room, render_room
+    rng = np.random.default_rng(seed)
+
+    def shot(H):
+        room = Room(5.0, 6.0, H + 0.3, lamps=((1.2, 1.5, 0.6, 0.6),))
+        pose = CameraPose(2.4, 3.1, 0.3, float(rng.uniform(0, 2 * math.pi)))
+        img, _ = render_room(model, room, pose, laser=Laser(tilt_deg=0.5), rng=rng)
+        return img
+
+    r27 = find_dot(shot(2.7), model, LaserRig(0.22))
+    rig, res = calibrate_rig([(shot(H), H) for H in (2.2, 2.7, 3.2)], model, 0.22)
+    errs = []
+    for H in (2.3, 2.5, 2.7, 2.9, 3.1):
+        r = find_dot(shot(H), model, rig)
+        errs.append((H, r.height_m - H if r.ok else None, r.sigma_m))
+    return r27, rig, res, errs
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("n", nargs="?", type=int, default=40)
+    ap.add_argument("--seed", type=int, default=2027)
+    a = ap.parse_args()
+    from calibkit.synth.room import upward_fisheye_model
+    model = upward_fisheye_model()
+
+    t0 = time.perf_counter()
+    rows, times, first = rooms(model, a.n, a.seed)
+    for r in rows:
+        r["washed"] = bool(r["visible"] and r["red_sat"] > 0.9)
+    vis = [r for r in rows if r["visible"]]
+    seeable = [r for r in vis if not r["washed"]]
+    correct = [r for r in rows if r["verdict"] == "correct"]
+    wrong = [r for r in rows if r["verdict"] == "wrong"]
+    print(f"laser height: {a.n} rendered rooms (seed {a.seed}), ceiling 2.2-3.2 m above the camera, 1-4 lamps each, "
+          f"glints in {sum(r['glints'] for r in rows)}, bright window in {sum(r['window'] for r in rows)}, "
+          f"laser on in {sum(r['on'] for r in rows)}")
+    print(f"  truth-visible dots {len(vis)} (washed out in a lamp's glow: {len(vis) - len(seeable)}); "
+          f"laser on but not visible {sum(r['on'] and not r['visible'] for r in rows)} "
+          f"(on a lamp {sum(r['on'] and r['on_lamp'] for r in rows)})")
+    print(f"  found {len(correct)}/{len(vis)} visible, {sum(r['verdict'] == 'correct' for r in seeable)}/"
+          f"{len(seeable)} not washed out; WRONG dots {len(wrong)}")
+    for r in rows:
+        if r["visible"] and r["verdict"] != "correct":
+            print(f"    missed room {r['k']:2d}{' (washed out)' if r['washed'] else ''} (red saturated on "
+                  f"{100 * r['red_sat']:.0f}% of the ring round the true dot): {r['r'].reason[:220]}")
+        if r["verdict"] == "wrong":
+            print(f"    WRONG room {r['k']:2d}: {r['r'].dot_px} visible={r['visible']} px err={r['px_err']}")
+    if correct:
+        e = np.array([r["r"].height_m - r["H"] for r in correct])
+        s = np.array([r["r"].sigma_m for r in correct])
+        z = e / s
+        pe = np.array([r["px_err"] for r in correct])
+        conf = np.array([r["r"].confidence for r in correct])
+        print(f"  height error: mean {100 * e.mean():+.2f} cm, mean |e| {100 * np.abs(e).mean():.2f} cm, "
+              f"RMS {100 * np.sqrt((e ** 2).mean()):.2f} cm, worst {100 * np.abs(e).max():.2f} cm")
+        print(f"  dot pixel error: RMS {np.sqrt((pe ** 2).mean()):.3f} px, worst {pe.max():.3f} px")
+        print(f"  predicted sigma: median {100 * np.median(s):.2f} cm (range {100 * s.min():.2f}..{100 * s.max():.2f});"
+              f" error/sigma RMS {np.sqrt((z ** 2).mean()):.2f}, worst {np.abs(z).max():.2f} "
+              f"(model term: none, the synthetic model has no stdev)")
+        print(f"  confidence of the found dots: median {np.median(conf):.2f}, min {conf.min():.2f}")
+    refused_off = [r for r in rows if not r["visible"]]
+    print(f"  no visible dot: {len(refused_off)} images, all refused: {all(r['verdict'] == 'refused' for r in refused_off)}")
+    print(f"  per image: median {1e3 * statistics.median(times):.1f} ms, max {1e3 * max(times):.1f} ms "
+          f"(first call {1e3 * first:.0f} ms: loads jax's compiled programs)")
+    n_imp = max(4, a.n // 4)
+    imp = impostors(model, n_imp, a.seed + 1)
+    print(f"impostors ({n_imp} each): laser off, red glint where the dot would be: refused "
+          f"{imp['off'].count('refused')}/{len(imp['off'])}, wrong {imp['off'].count('wrong')}; "
+          f"laser on, glint 8-25 cm along the curve: found {imp['near'].count('correct')}, refused "
+          f"{imp['near'].count('refused')}, wrong {imp['near'].count('wrong')}")
+    r27, rig, res, errs = tilt(model, a.seed + 2)
+    print(f"tilt 0.5 deg: an untilted rig reads {r27.height_m:.3f} m at 2.700 m (bias {100 * (r27.height_m - 2.7):+.1f} cm; "
+          f"linearised (H^2/b) tilt = {100 * 2.7 ** 2 / 0.22 * math.radians(0.5):.1f} cm)")
+    print(f"  calibrated from 2.2/2.7/3.2 m: tilt {rig.tilt_deg:.4f} +- {rig.tilt_sigma_deg:.4f} deg, side tilt "
+          f"{rig.side_tilt_deg:+.4f} +- {rig.side_tilt_sigma_deg:.4f} deg; then at "
+          + ", ".join(f"{H:.1f} m {100 * e:+.2f} cm (sigma {100 * s:.2f})" if e is not None else f"{H:.1f} m refused"
+                      for H, e, s in errs))
+    print(f"total {time.perf_counter() - t0:.0f} s")
+    return 1 if wrong else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,311 @@
+"""Laser height (calibkit.ceiling.laser) on rendered rooms with known truth: the dot, the
+height against truth within the propagated sigma, no wrong dots (laser off, on a lamp,
+glints, laser-like spots off the curve), the tilt bias and its calibration, and bad input."""
+
+import json
+import math
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from calibkit.ceiling import laser as L
+from calibkit.ceiling.laser import LaserRig, calibrate_rig, find_dot, height_sigma, triangulate
+from calibkit.errors import CalibkitError
+from calibkit.lens.model import make_model
+from calibkit.synth.room import (UPWARD_PARAMS, CameraPose, Laser, Room, random_scene, render_room,
+                                 upward_fisheye_model)
+
+ROOMS = Path(__file__).resolve().parents[1] / "sessions" / "rooms"
+
+
+@pytest.fixture(scope="module")
+def model():
+    return upward_fisheye_model()
+
+
+def plain_room(model, H, *, seed=0, laser=None, glints=(), lamps=((1.0, 1.2),), yaw=0.0, **kw):
+    """A 5 x 6 m room, the camera at (2.5, 3.0), 0.3 m up, the ceiling H above it."""
+    rng = np.random.default_rng(seed)
+    room = Room(5.0, 6.0, H + 0.3, lamps=lamps)
+    pose = CameraPose(2.5, 3.0, 0.3, yaw)
+    return render_room(model, room, pose, laser=laser or Laser(), glints=glints, rng=rng, **kw)
+
+
+def red_saturated(img, dot_px):
+    """Fraction of the ring 5..9 px round a pixel whose red channel is saturated."""
+    yy, xx = np.mgrid[0:img.shape[0], 0:img.shape[1]]
+    rr = np.hypot(xx - dot_px[0], yy - dot_px[1])
+    return float((img[:, :, 2][(rr >= 5) & (rr <= 9)] >= 250).mean())
+
+
+def check_found(r, truth, k=4.0, px_tol=0.5):
+    assert r.ok, r.reason
+    err_px = float(np.hypot(*(np.array(r.dot_px) - truth["laser"]["dot_px"])))
+    assert err_px < px_tol, (r.dot_px, truth["laser"]["dot_px"])
+    err = r.height_m - truth["ceiling_height_m"]
+    assert abs(err) < k * r.sigma_m, (err, r.sigma_m)
+    assert 0 < r.confidence <= 1
+    return err
+
+
+# ---- geometry ---------------------------------------------------------------------------------
+
+def test_triangulate_parallel_and_tilted():
+    b, H = 0.22, 2.7
+    th = math.atan2(b, H)
+    h, miss, t, s = triangulate([[math.sin(th), 0.0, math.cos(th)]], [b, 0, 0], [0, 0, 1])
+    assert h[0] == pytest.approx(b / math.tan(th), abs=1e-12) and miss[0] < 1e-12
+    tau = math.radians(0.5)
+    d = [math.sin(tau), 0.0, math.cos(tau)]
+    p = np.array([b + H * math.tan(tau), 0.0, H])
+    h, miss, _, _ = triangulate(p[None] / np.linalg.norm(p), [b, 0, 0], d)
+    assert h[0] == pytest.approx(H, abs=1e-12) and miss[0] < 1e-12
+    # a ray 2 cm beside the beam (an unmodelled side tilt): the height is not moved by it
+    p = np.array([b + H * math.tan(tau), 0.02, H])
+    h, miss, _, _ = triangulate(p[None] / np.linalg.norm(p), [b, 0, 0], d)
+    assert h[0] == pytest.approx(H, abs=1e-9) and miss[0] == pytest.approx(0.02, rel=0.01)
+
+
+def test_curve_is_the_image_of_the_beam(model):
+    H, q = L.laser_curve(model, LaserRig(0.22))
+    assert H.min() == pytest.approx(0.8) and H.max() == pytest.approx(8.0)
+    assert np.allclose(q[:, 1], model.center[1], atol=1e-6)  # untilted, baseline along x: the centre's row
+    assert np.all(np.diff(q[:, 0]) < 0)  # higher ceiling, closer to the centre
+
+
+def test_height_sigma_jacobian_and_scale(model):
+    # a model with parameter stdevs: the jax Jacobian against central differences
+    sd = np.array([0.3, 2e-6, 5e-9, 1e-11, 0.2, 0.15, 1e-4, 5e-5, 5e-5])
+    m = make_model("ocam4", UPWARD_PARAMS, model.image_size, stdev=sd)
+    rig = LaserRig(0.22, 0.3)
+    q = m.world2cam(np.array([[0.22 + 2.7 * math.tan(math.radians(0.3)), 0.0, 2.7]]), exact=True)[0]
+    total, parts = height_sigma(m, rig, q, 0.1)
+    from calibkit.lens import ocam
+
+    def H(params, qq, tilt):
+        v, _ = ocam.cam2world(params, 4, qq[None], m.rho_max)
+        d = [math.sin(tilt), 0.0, math.cos(tilt)]
+        return triangulate(np.asarray(v), rig.origin, d)[0][0]
+
+    p0, t0 = np.asarray(m.params), math.radians(0.3)
+    assert H(p0, q, t0) == pytest.approx(2.7, abs=1e-6)
+    g = [(H(p0, q + dq, t0) - H(p0, q - dq, t0)) / 2e-3 for dq in (np.array([1e-3, 0]), np.array([0, 1e-3]))]
+    assert np.allclose(parts["dH_dpx"], g, rtol=1e-4, atol=1e-7)
+    assert parts["pixel_m"] == pytest.approx(0.1 * np.hypot(*g), rel=1e-4)
+    var = 0.0
+    for k, (name, s) in enumerate(zip(m.params_info, sd)):
+        if name == "d":
+            continue  # d moves with e (calibkit's gauge)
+        dp = np.zeros(9)
+        dp[k] = s * 1e-3
+        if name == "e":
+            dp[k - 1] = s * 1e-3
+        var += ((H(p0 + dp, q, t0) - H(p0 - dp, q, t0)) / 2e-3) ** 2
+    assert parts["model_m"] == pytest.approx(math.sqrt(var), rel=1e-3)
+    assert parts["rig_m"] == 0.0 and total == pytest.approx(math.hypot(parts["pixel_m"], parts["model_m"]))
+    # the issue's rule of thumb: sigma_H ~ (H^2 / b) sigma_theta, 1 mrad at 2.7 m ~ 3.3 cm
+    q0 = model.world2cam(np.array([[0.22, 0.0, 2.7]]), exact=True)[0]
+    px_per_mrad = L._px_per_rad(model, np.array([q0, q0])) * 1e-3
+    one_mrad, _ = height_sigma(model, LaserRig(0.22), q0, px_per_mrad)
+    assert one_mrad == pytest.approx(2.7 ** 2 / 0.22 * 1e-3, rel=0.03)
+
+
+# ---- the bundled rooms and rendered ones --------------------------------------------------------
+
+def test_bundled_rooms():
+    from calibkit.lens.files import load_model
+    m = load_model(ROOMS / "model.json")
+    doc = json.loads((ROOMS / "truth.json").read_text())
+    found = 0
+    for rec in doc["images"]:
+        img = cv2.imread(str(ROOMS / "images" / rec["image"]), cv2.IMREAD_COLOR)
+        r = find_dot(img, m, LaserRig(rec["laser"]["baseline_m"]))
+        if rec["laser"]["visible"]:
+            check_found(r, rec)
+            found += 1
+        else:
+            assert not r.ok and r.height_m is None and r.reason
+    assert found == 7
+
+
+def test_random_rooms_lamps_glints_window(model):
+    """Seeded random rooms, heights 2.2-3.2 m, lamps, red glints, a bright window in half:
+    every dot whose colour can be seen is found (0.5 px, 4 sigma), no wrong dot anywhere."""
+    n_found = 0
+    for k, sq in enumerate(np.random.SeedSequence(77).spawn(8)):
+        rng = np.random.default_rng(sq)
+        room, pose, g = random_scene(rng, heights=(2.2, 3.2), bright_window=k % 2 == 0, glints=True)
+        img, tr = render_room(model, room, pose, laser=Laser(on=k != 3), glints=g,
+                              exposure=float(rng.uniform(0.75, 1.3)), noise_sigma=float(rng.uniform(1.0, 2.5)),
+                              vignetting=float(rng.uniform(0.2, 0.45)), rng=rng)
+        r = find_dot(img, model)
+        lz = tr["laser"]
+        if lz["visible"] and red_saturated(img, lz["dot_px"]) < 0.5:
+            check_found(r, tr)
+            n_found += 1
+        elif r.ok:  # found something: it must be the true, visible dot
+            assert lz["visible"] and np.hypot(*(np.array(r.dot_px) - lz["dot_px"])) < 0.5
+        else:
+            assert r.height_m is None and r.dot_px is None
+    assert n_found >= 5
+
+
+@pytest.mark.parametrize("H", [2.2, 3.2])
+def test_extreme_heights_with_glints(model, H):
+    glints = ((3.0, 2.0, H + 0.3, 3.0), (1.8, 4.0, H + 0.3, 2.0))  # red spots elsewhere on the ceiling
+    img, tr = plain_room(model, H, seed=int(H * 10), glints=glints, lamps=((2.0, 2.2), (3.5, 4.4, 0.3, 1.2, 5, True)))
+    check_found(find_dot(img, model), tr)
+
+
+# ---- never a wrong dot ------------------------------------------------------------------------
+
+def test_laser_off_with_glint_where_the_dot_would_be(model):
+    # a strong red glint exactly at the beam's ceiling point, laser off: a glint, refused
+    img, tr = plain_room(model, 2.7, laser=Laser(on=False), glints=((2.72, 3.0, 3.0, 3.0),))
+    assert tr["glints"][0]["visible"]
+    r = find_dot(img, model)
+    assert not r.ok and r.height_m is None
+    assert any("glint" in c.reject for c in r.candidates), r.reason
+
+
+def test_laser_on_a_lamp(model):
+    img, tr = plain_room(model, 2.7, lamps=((2.72, 3.0, 0.6, 0.6, 4.0, True),))
+    assert tr["laser"]["on_lamp"] and not tr["laser"]["visible"]
+    r = find_dot(img, model)
+    assert not r.ok and r.dot_px is None
+
+
+def test_red_glint_off_the_curve_is_not_chosen(model):
+    # laser on, a red glint 10 cm sideways (about 10 px off the curve): the laser's dot is chosen
+    img, tr = plain_room(model, 2.7, glints=((2.72, 3.1, 3.0, 3.0),))
+    r = find_dot(img, model)
+    check_found(r, tr)
+
+
+def test_laser_like_spot_off_the_curve_is_refused(model):
+    # a real laser dot, but from a beam 7 cm beside the one the rig describes: off the curve
+    img, tr = plain_room(model, 2.7, laser=Laser(offset_m=(0.22, 0.07, 0.0)))
+    r = find_dot(img, model, LaserRig(0.22))
+    assert not r.ok and "off the laser's curve" in r.reason, r.reason
+    wide = find_dot(img, model, LaserRig(0.22), band_px=12.0)  # credible in a wider band: only geometry rejected it
+    assert wide.ok and np.hypot(*(np.array(wide.dot_px) - tr["laser"]["dot_px"])) < 0.5
+
+
+# ---- tilt ---------------------------------------------------------------------------------------
+
+def test_tilt_bias_and_calibration(model):
+    tilted = Laser(tilt_deg=0.5)
+    img, tr = plain_room(model, 2.7, laser=tilted, seed=5)
+    r0 = find_dot(img, model, LaserRig(0.22))
+    bias = r0.height_m - 2.7
+    # exact: H' = b H / (b + H tan 0.5 deg) = 2.438 m; linearised (H^2 / b) tau = 29 cm
+    assert -0.30 < bias < -0.23, bias
+    shots = [(plain_room(model, H, laser=tilted, seed=10 + i, yaw=0.7 * i)[0], H) for i, H in enumerate((2.2, 2.7, 3.2))]
+    rig, res = calibrate_rig(shots, model, 0.22)
+    assert rig.tilt_deg == pytest.approx(0.5, abs=0.02) and abs(rig.side_tilt_deg) < 0.02
+    assert all(abs(x["residual_m"]) < 0.01 for x in res) and rig.tilt_sigma_deg > 0
+    r1 = find_dot(img, model, rig)
+    assert r1.ok and abs(r1.height_m - 2.7) < 0.01 and abs(r1.height_m - 2.7) < 4 * r1.sigma_m
+    assert r1.sigma_parts["rig_m"] > 0
+    back = L.LaserRig.from_dict(json.loads(json.dumps(rig.to_dict())))
+    assert back == rig and back.calibration["shots"] == 3
+
+
+# ---- bad input and commands --------------------------------------------------------------------
+
+def test_black_white_and_bad_images(model):
+    w, h = model.image_size
+    r = find_dot(np.zeros((h, w, 3), np.uint8), model)
+    assert not r.ok and "black" in r.reason and r.height_m is None
+    r = find_dot(np.full((h, w, 3), 255, np.uint8), model)
+    assert not r.ok and "saturated" in r.reason and r.height_m is None
+    r = find_dot(np.full((h, w, 3), 128, np.uint8), model)  # flat grey: nothing there
+    assert not r.ok and r.height_m is None
+    with pytest.raises(CalibkitError, match="800x600 px but the model is for 640x480"):
+        find_dot(np.zeros((600, 800, 3), np.uint8), model)
+    with pytest.raises(CalibkitError, match="grey-level image"):
+        find_dot(np.zeros((h, w), np.uint8), model)
+    with pytest.raises(CalibkitError, match="tilt"):
+        LaserRig(0.22, 45.0)
+    with pytest.raises(CalibkitError, match="beside"):
+        LaserRig(0.0)
+
+
+def test_no_ceiling_edge_in_view(model):
+    # a 100 x 100 m hall: no wall or ceiling edge in the image; the laser does not need one
+    room = Room(100.0, 100.0, 3.0, lamps=((51.0, 49.0),))
+    img, tr = render_room(model, room, CameraPose(50.0, 50.0, 0.3, 1.0), rng=np.random.default_rng(3))
+    assert all(not c["in_image"] for c in tr["corners"]) and max(e["visible_fraction"] for e in tr["edges"]) == 0
+    check_found(find_dot(img, model), tr)
+
+
+def test_cmd_laser_exit_codes_and_json(model, tmp_path, capsys):
+    from calibkit.lens.files import save_model
+    mp = save_model(model, tmp_path / "model.json")
+    img, tr = plain_room(model, 2.6, seed=9)
+    cv2.imwrite(str(tmp_path / "dot.png"), img)
+    cv2.imwrite(str(tmp_path / "black.png"), np.zeros_like(img))
+    cv2.imwrite(str(tmp_path / "small.png"), cv2.resize(img, (320, 240)))
+    assert L.cmd_laser(tmp_path / "dot.png", mp, 0.22, as_json=True) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["ok"] is True and abs(doc["height_m"] - 2.6) < 4 * doc["sigma_m"]
+    assert {"height_m", "sigma_m", "dot_px", "confidence", "reason"} <= set(doc)
+    assert any("no parameter stdev" in n for n in doc["notes"])
+    assert L.cmd_laser(tmp_path / "dot.png", mp, 0.22) == 0
+    assert "ceiling 2.6" in capsys.readouterr().out
+    assert L.cmd_laser(tmp_path / "black.png", mp, 0.22, as_json=True) == 1
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["ok"] is False and doc["reason"] and doc["height_m"] is None and doc["sigma_m"] is None
+    for bad in ("small.png", "missing.png"):
+        with pytest.raises(CalibkitError):
+            L.cmd_laser(tmp_path / bad, mp, 0.22)
+    (tmp_path / "junk.png").write_bytes(b"not a png")
+    with pytest.raises(CalibkitError, match="not an image"):
+        L.cmd_laser(tmp_path / "junk.png", mp, 0.22)
+
+
+def test_cmd_laser_calibrate(model, tmp_path, capsys):
+    from calibkit.lens.files import save_model
+    mp = save_model(model, tmp_path / "model.json")
+    tilted = Laser(tilt_deg=-0.4)
+    lines = ["image,height_m", "# three shots"]
+    for i, H in enumerate((2.3, 2.8, 3.1)):
+        cv2.imwrite(str(tmp_path / f"s{i}.png"), plain_room(model, H, laser=tilted, seed=20 + i)[0])
+        lines.append(f"s{i}.png,{H}")
+    (tmp_path / "shots.csv").write_text("\n".join(lines) + "\n")
+    out = tmp_path / "rig.json"
+    assert L.cmd_laser_calibrate(tmp_path / "shots.csv", mp, 0.22, out) == 0
+    assert "tilt -0.4" in capsys.readouterr().out
+    rig = L.load_rig(out)
+    assert rig.tilt_deg == pytest.approx(-0.4, abs=0.02)
+    img, _ = plain_room(model, 2.6, laser=tilted, seed=30)
+    cv2.imwrite(str(tmp_path / "q.png"), img)
+    assert L.cmd_laser(tmp_path / "q.png", mp, as_json=True, rig_path=out) == 0
+    assert abs(json.loads(capsys.readouterr().out)["height_m"] - 2.6) < 0.015
+    # IMAGE=HEIGHT pairs; a shot with no dot is a clear error and nothing is written
+    cv2.imwrite(str(tmp_path / "off.png"), plain_room(model, 2.5, laser=Laser(on=False), seed=40)[0])
+    out2 = tmp_path / "rig2.json"
+    with pytest.raises(CalibkitError, match="off.png: no credible laser dot"):
+        L.cmd_laser_calibrate([f"{tmp_path / 's0.png'}=2.3", f"{tmp_path / 'off.png'}=2.5"], mp, 0.22, out2)
+    assert not out2.exists()
+    with pytest.raises(CalibkitError, match="IMAGE=HEIGHT"):
+        L.read_shots(["s0.png"])
+
+
+def test_model_stdev_enters_sigma():
+    """A model with parameter stdevs: the height's sigma gains the model term (the
+    distortion centre dominates near the axis) and the JSON notes say what it ignores."""
+    from calibkit.lens.files import load_model
+    m0 = load_model(ROOMS / "model.json")
+    sd = np.array([0.3, 2e-6, 5e-9, 1e-11, 0.2, 0.15, 1e-4, 5e-5, 5e-5])
+    m = make_model(m0.lensmodel, m0.params, m0.image_size, stdev=sd)
+    rec = json.loads((ROOMS / "truth.json").read_text())["images"][0]
+    img = cv2.imread(str(ROOMS / "images" / rec["image"]), cv2.IMREAD_COLOR)
+    r0, r = find_dot(img, m0), find_dot(img, m)
+    assert r0.ok and r.ok and r.dot_px == r0.dot_px
+    assert r0.sigma_parts["model_m"] is None and r.sigma_parts["model_m"] > 3 * r.sigma_parts["pixel_m"]
+    assert r.sigma_m == pytest.approx(math.hypot(r.sigma_parts["pixel_m"], r.sigma_parts["model_m"]))
+    doc = L._result_doc(r, "x.png", "m.json", LaserRig(), m)
+    assert any("correlations ignored" in n for n in doc["notes"])
