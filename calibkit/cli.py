@@ -8,6 +8,7 @@
   calibkit undistort IMAGE --model M      reproject a fisheye image (perspective, cylindrical, ...)
   calibkit pattern --board 9x7 --square 30mm -o F.pdf   a printable checkerboard
   calibkit laser IMAGE --model M          ceiling height from the laser dot
+  calibkit ceiling IMAGE --model M --height H   ceiling corners, room size, camera in the room
   calibkit info MODEL                     print a model file (calibkit JSON or calib_results.txt)
   calibkit synth session OUT              render a synthetic checkerboard session with ground truth
   calibkit synth room OUT                 render rooms seen by an upward fisheye, with ground truth
@@ -96,6 +97,16 @@ def _parser():
     la.add_argument("--fit", default="direction", choices=["direction", "tilt", "line"], help="(calibrate)")
     la.add_argument("-o", "--output", metavar="RIG.json", help="(calibrate) where to write the rig")
     la.add_argument("--json", action="store_true")
+
+    ce = sub.add_parser("ceiling", help="ceiling corners (ceilmarks) from an upward-looking fisheye image")
+    ce.add_argument("image")
+    ce.add_argument("--model", required=True)
+    hb = ce.add_mutually_exclusive_group(required=True)
+    hb.add_argument("--height", type=float, metavar="METRES", help="ceiling height above the camera")
+    hb.add_argument("--baseline", type=float, metavar="METRES", help="measure the height with the laser dot")
+    ce.add_argument("--sigma-height", type=float, default=0.0, metavar="METRES", help="1-sigma of --height")
+    ce.add_argument("--debug-image", metavar="OUT.png")
+    ce.add_argument("--json", action="store_true")
 
     i = sub.add_parser("info", help="print a model file")
     i.add_argument("model")
@@ -282,13 +293,20 @@ def cmd_laser(a):
     return run(a.args[0], a.model, a.baseline, a.tilt, as_json=a.json, rig_path=a.rig, band_px=a.band)
 
 
+def cmd_ceiling(a):
+    from .ceiling.corners import cmd_ceiling as run
+    return run(a.image, a.model, height_m=a.height, baseline_m=a.baseline, as_json=a.json,
+               debug_image=a.debug_image, sigma_height_m=a.sigma_height)
+
+
 def main(argv=None):
     a = _parser().parse_args(argv)
     from .errors import CalibkitError
     try:
         return {"detect": cmd_detect, "calibrate": cmd_calibrate, "info": cmd_info, "synth": cmd_synth,
                 "crosscheck": cmd_crosscheck, "report": cmd_report, "export": cmd_export,
-                "undistort": cmd_undistort, "pattern": cmd_pattern, "laser": cmd_laser}[a.command](a)
+                "undistort": cmd_undistort, "pattern": cmd_pattern, "laser": cmd_laser,
+                "ceiling": cmd_ceiling}[a.command](a)
     except CalibkitError as e:
         _eprint(f"calibkit: error: {e}")
         return 2

@@ -1,0 +1,272 @@
+"""Ceiling corners on rendered rooms (calibkit.ceiling.corners.find_ceiling).
+
+Seeded rooms from calibkit.synth.room.random_scene, rendered through the 170-degree upward
+fisheye as calibkit.synth.room.render_room_set does (3-6 m x 4-10 m, ceiling 2.2-3.2 m above
+the camera, any position and yaw, 1-4 lamps, door frames mostly up to the ceiling,
+furniture along the walls hiding parts of the edges, a bright window in every fourth, red
+glints in every third, exposure 0.75-1.3, noise 1-2.5 grey levels, vignetting 0.2-0.45),
+then a harder set (wall-hung cabinets flush with the ceiling along 30-60% of a wall,
+windows up to the ceiling on two walls, small and large rooms, exposures 0.5-1.6).
+
+Prints, per set: corners found of those in view, wrong corners (farther from every true
+corner than 4 of their own sigmas, and farther than 5 cm), the corner error (cm, mean and
+worst) and its ratio to the reported sigma, the room's width and length error (cm) where
+all four walls are seen, and the time per image against the seed's 2.2 s. Then the error
+budget on the default set: the line fit alone (the true height and lens), the height
+measured by the laser (calibkit.ceiling.laser; its part of a corner's error is
+|xy| / H * dH), and the lens model from a calibration (calibkit.solve on noisy corner
+observations of the same lens). Last, the robustness cases of `calibkit ceiling` with their
+exit codes.
+
+    .venv/bin/python benchmarks/bench_ceiling.py [--n 40] [--stress 24] [--seed 0]
+"""
+
+import argparse
+import contextlib
+import io
+import math
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from calibkit.boards import Board  # noqa: E402
+from calibkit.calibration.pipeline import solve  # noqa: E402
+from calibkit.ceiling.corners import cmd_ceiling, find_ceiling  # noqa: E402
+from calibkit.errors import CalibkitError  # noqa: E402
+from calibkit.lens.files import save_model  # noqa: E402
+from calibkit.synth import noisy_corners  # noqa: E402
+from calibkit.synth.room import (Box, CameraPose, Lamp, Room, Window, random_scene, render_room,  # noqa: E402
+                                 upward_fisheye_model)
+
+SEED_CORNER_DIM_CM = 8.0  # the seed implementation's mean room-dimension error
+SEED_SECONDS = 2.2        # and its time per image
+K = 4.0
+
+
+def default_scene(seed, k):
+    rng = np.random.default_rng([seed, k])
+    room, pose, glints = random_scene(rng, bright_window=k % 4 == 2, glints=k % 3 == 1)
+    return room, pose, glints, rng, dict(exposure=float(rng.uniform(0.75, 1.3)),
+                                         noise_sigma=float(rng.uniform(1.0, 2.5)),
+                                         vignetting=float(rng.uniform(0.2, 0.45)))
+
+
+def stress_scene(seed, k):
+    import dataclasses
+    rng = np.random.default_rng([seed, 1000 + k])
+    mode = k % 5
+    kw = {1: dict(size_w=(2.0, 3.0), size_l=(2.5, 4.0)), 2: dict(size_w=(6.0, 9.0), size_l=(8.0, 14.0))}.get(mode, {})
+    room, pose, glints = random_scene(rng, bright_window=mode == 3, glints=mode == 4, **kw)
+    W, L, H = room.width_m, room.length_m, room.height_m
+    if mode == 0:  # cabinets flush with (or just under) the ceiling along much of a wall
+        furn = list(room.furniture)
+        for _ in range(2):
+            wall = ["x0", "x1", "y0", "y1"][int(rng.integers(4))]
+            wl = L if wall in ("x0", "x1") else W
+            ln = float(rng.uniform(0.3, 0.6)) * wl
+            c = float(rng.uniform(0.2 + ln / 2, wl - 0.2 - ln / 2))
+            dep = float(rng.uniform(0.3, 0.6))
+            a, b = c - ln / 2, c + ln / 2
+            box = {"x0": (0.0, a, dep, b), "x1": (W - dep, a, W, b), "y0": (a, 0.0, b, dep), "y1": (a, L - dep, b, L)}[wall]
+            bx = Box(*box, H - 0.7, H - float(rng.choice([0.0, 0.0, 0.05, 0.15])), (0.3, 0.32, 0.34))
+            if not (bx.x0_m - 0.3 < pose.x_m < bx.x1_m + 0.3 and bx.y0_m - 0.3 < pose.y_m < bx.y1_m + 0.3):
+                furn.append(bx)
+        room = dataclasses.replace(room, furniture=tuple(furn))
+    if mode == 3:  # windows up to the ceiling on two walls
+        wins = list(room.windows)
+        for wall in ("x0", "y1"):
+            wl = L if wall in ("x0", "x1") else W
+            ww = float(rng.uniform(1.0, min(2.2, wl - 0.6)))
+            wins.append(Window(wall, float(rng.uniform(0.3 + ww / 2, wl - 0.3 - ww / 2)), ww, 0.9, None,
+                               float(rng.uniform(3, 6))))
+        room = dataclasses.replace(room, windows=tuple(wins), frames=())
+    exposure = float(rng.choice([0.5, 0.6, 1.45, 1.6])) if mode == 4 else float(rng.uniform(0.75, 1.3))
+    return room, pose, glints, rng, dict(exposure=exposure, noise_sigma=float(rng.uniform(1.0, 2.5)),
+                                         vignetting=float(rng.uniform(0.2, 0.45)))
+
+
+def render(model, make, seed, n):
+    out = []
+    for k in range(n):
+        room, pose, glints, rng, kw = make(seed, k)
+        img, truth = render_room(model, room, pose, glints=glints, rng=rng, **kw)
+        out.append((img, truth))
+    return out
+
+
+def evaluate(model, scenes, heights=None, sigmas=None):
+    """Per-set statistics of find_ceiling against the truth."""
+    rows = dict(found=0, visible=0, observed=0, corners=0, wrong=0, gross=0, err=[], z=[], dims=[], t=[],
+                xy_over_h=[], per_corner=[])
+    for i, (img, truth) in enumerate(scenes):
+        H = truth["ceiling_height_m"] if heights is None else heights[i]
+        if H is None:
+            rows["per_corner"].append(None)
+            continue
+        sH = 0.0 if sigmas is None else sigmas[i]
+        t0 = time.perf_counter()
+        res = find_ceiling(img, model, H, sH)
+        rows["t"].append(time.perf_counter() - t0)
+        T = np.array([c["xyz_m"] for c in truth["corners"]])
+        vis = [c["visible"] for c in truth["corners"]]
+        rows["visible"] += sum(vis)
+        pc = {}
+        for c in res.corners:
+            e = np.linalg.norm(T[:, :2] - np.array(c.xyz_m)[:2], axis=1)
+            j = int(np.argmin(e))
+            rows["corners"] += 1
+            rows["err"].append(e[j])
+            rows["z"].append(e[j] / c.sigma_m)
+            rows["wrong"] += e[j] > K * c.sigma_m
+            rows["gross"] += e[j] > 0.05
+            rows["observed"] += vis[j] and not c.extrapolated
+            rows["xy_over_h"].append(math.hypot(*T[j, :2]) / truth["ceiling_height_m"])
+            pc[j] = e[j]
+        rows["per_corner"].append(pc)
+        if res.room:
+            tw = sorted([truth["room"]["width_m"], truth["room"]["length_m"]])
+            rows["dims"] += [res.room["width_m"] - tw[0], res.room["length_m"] - tw[1]]
+    return rows
+
+
+def cm(v):
+    return 100.0 * v
+
+
+def report(name, r):
+    err, z, dims, t = (np.array(r[k]) for k in ("err", "z", "dims", "t"))
+    print(f"  {name}: {len(r['per_corner'])} images, corners in view {r['visible']}, found and observed "
+          f"{r['observed']} ({100 * r['observed'] / max(r['visible'], 1):.0f}%), reported {r['corners']} "
+          f"(extrapolated ones included)")
+    print(f"    wrong corners: {r['wrong']} beyond {K:g} sigma, {r['gross']} beyond 5 cm")
+    if len(err):
+        print(f"    corner error: mean {cm(err.mean()):.2f} cm, median {cm(np.median(err)):.2f}, worst {cm(err.max()):.2f};"
+              f" error / sigma: RMS {np.sqrt(np.mean(z ** 2)):.2f}, worst {z.max():.2f}")
+    if len(dims):
+        print(f"    room width and length ({len(dims) // 2} rooms with 4 walls): error mean {cm(np.abs(dims).mean()):.2f} cm, "
+              f"worst {cm(np.abs(dims).max()):.2f} (the seed: {SEED_CORNER_DIM_CM:g} cm mean)")
+    if len(t):
+        print(f"    time per image: median {1000 * np.median(t):.0f} ms, worst {1000 * t.max():.0f} ms "
+              f"(the seed: {SEED_SECONDS:g} s, {SEED_SECONDS / np.median(t):.0f}x slower)")
+
+
+def calibrated_models(truth_model, n, noise_px=0.2, views=15):
+    """Models calibrated from noisy corner observations of the true lens (9x6, 40 mm)."""
+    board = Board(9, 6, 0.04)
+    out = []
+    for seed in range(n):
+        q, _ = noisy_corners(truth_model, board, views, noise_px, seed=100 + seed)
+        cal = solve(q, [f"v{i}" for i in range(views)], board, truth_model.image_size)
+        out.append(cal.model)
+    return out
+
+
+def robustness(model):
+    print("robustness (calibkit ceiling IMAGE --model M --height 2.7; exit 0 corners, 1 nothing found, 2 bad input):")
+    hall, _ = render_room(model, Room(30.0, 30.0, 3.0, lamps=(Lamp(15.0, 15.8), Lamp(14.0, 14.0, 1.2, 0.3))),
+                          CameraPose(15.0, 15.0, 0.3, 0.4), rng=np.random.default_rng(0))
+    one, _ = render_room(model, Room(30.0, 30.0, 3.0, lamps=(Lamp(2.0, 15.8),)), CameraPose(1.2, 15.0, 0.3, 0.0),
+                         rng=np.random.default_rng(0))
+    cases = {"black": np.zeros((480, 640, 3), np.uint8), "white": np.full((480, 640, 3), 255, np.uint8),
+             "no ceiling edge (a 30 m hall)": hall, "one wall only": one,
+             "320x240 (the model is 640x480)": np.zeros((240, 320, 3), np.uint8)}
+    with tempfile.TemporaryDirectory() as d:
+        mp = save_model(model, Path(d) / "model.json")
+        for name, img in cases.items():
+            p = Path(d) / "img.png"
+            cv2.imwrite(str(p), img)
+            buf = io.StringIO()
+            try:
+                with contextlib.redirect_stdout(buf):
+                    code = cmd_ceiling(p, mp, height_m=2.7, as_json=True)
+                import json
+                msg = json.loads(buf.getvalue())["reason"]
+            except CalibkitError as e:
+                code, msg = 2, f"calibkit: error: {e}"
+            print(f"  {name:32s} exit {code}: {msg}")
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--n", type=int, default=40, help="default rooms")
+    ap.add_argument("--stress", type=int, default=25, help="harder rooms")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--calibrations", type=int, default=2, help="calibrated models for the model's share")
+    a = ap.parse_args(argv)
+    model = upward_fisheye_model()
+    t0 = time.perf_counter()
+    base = render(model, default_scene, a.seed, a.n)
+    hard = render(model, stress_scene, a.seed, a.stress)
+    print(f"rendered {a.n} + {a.stress} rooms in {time.perf_counter() - t0:.1f} s "
+          f"(640x480, 170 deg upward fisheye, seed {a.seed})")
+    find_ceiling(base[0][0], model, 2.5)  # warm up: jax compiles, per-model maps
+    print("corners with the true ceiling height (the tape measure's case):")
+    r0 = evaluate(model, base)
+    report("default rooms", r0)
+    if a.stress:
+        report("harder rooms", evaluate(model, hard))
+
+    print("error budget on the default rooms (corner error, cm):")
+    e0 = np.array(r0["err"])
+    print(f"  line fit (true height, true lens):       mean {cm(e0.mean()):.2f}, worst {cm(e0.max()):.2f}")
+    # the height by the laser
+    try:
+        from calibkit.ceiling.laser import LaserRig, find_dot
+    except ImportError:
+        find_dot = None
+    if find_dot is not None:
+        Hs, sHs, dH = [], [], []
+        for img, truth in base:
+            dot = find_dot(img, model, LaserRig(baseline_m=0.22))
+            Hs.append(dot.height_m if dot.ok else None)
+            sHs.append(dot.sigma_m if dot.ok else None)
+            if dot.ok:
+                dH.append(dot.height_m - truth["ceiling_height_m"])
+        dH = np.array(dH)
+        rl = evaluate(model, base, Hs, sHs)
+        el = np.array(rl["err"])
+        # the height's own part: |xy| / H * dH for each corner found with the laser's height
+        part = []
+        for (img, truth), H, pc in zip(base, Hs, rl["per_corner"]):
+            if H is None or pc is None:
+                continue
+            for j in pc:
+                part.append(math.hypot(*truth["corners"][j]["xyz_m"][:2]) / truth["ceiling_height_m"]
+                            * abs(H - truth["ceiling_height_m"]))
+        part = np.array(part)
+        dims = np.abs(rl["dims"])
+        print(f"  height by the laser ({len(dH)} of {len(base)} images with the dot): height error mean "
+              f"{cm(np.abs(dH).mean()):.2f} cm, worst {cm(np.abs(dH).max()):.2f}; its part of a corner's error "
+              f"|xy|/H dH: mean {cm(part.mean()):.2f}, worst {cm(part.max()):.2f}")
+        print(f"  with the laser's height (line fit + height): mean {cm(el.mean()):.2f}, worst {cm(el.max()):.2f};"
+              f" wrong beyond {K:g} sigma (sigma includes the height's): {rl['wrong']}; room dims mean "
+              f"{cm(dims.mean()):.2f} cm, worst {cm(dims.max()):.2f}")
+    else:
+        print("  height by the laser: calibkit.ceiling.laser is not available")
+    # the lens model from a calibration
+    t1 = time.perf_counter()
+    models = calibrated_models(model, a.calibrations)
+    em, dm = [], []
+    for cm_ in models:
+        rm = evaluate(cm_, base)
+        em += rm["err"]
+        dm += list(np.abs(rm["dims"]))
+    em, dm = np.array(em), np.array(dm)
+    sd = models[0].stdev
+    print(f"  lens from a calibration ({a.calibrations} calibrations of 15 noisy views, 0.2 px; centre sigma "
+          f"{sd[models[0].order]:.2f}, {sd[models[0].order + 1]:.2f} px; {time.perf_counter() - t1:.0f} s): "
+          f"corners mean {cm(em.mean()):.2f}, worst {cm(em.max()):.2f}; room dims mean {cm(dm.mean()):.2f} cm, "
+          f"worst {cm(dm.max()):.2f}")
+    print("  (what the calibrated lens adds comes mostly from its centre: a centre off by 0.5 px tilts the\n"
+          "   optical axis by ~0.1 deg, which moves a corner 3 m away by ~0.5 cm)")
+    robustness(model)
+
+
+if __name__ == "__main__":
+    main()

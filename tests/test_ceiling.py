@@ -1,0 +1,372 @@
+"""calibkit.ceiling.corners: the ceiling-wall edges as great circles, the corners on the
+ceiling plane with covariances, the room and the camera in it, on rendered rooms."""
+
+import json
+import math
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from calibkit.ceiling import corners as C
+from calibkit.ceiling.corners import GreatCircleModel, cmd_ceiling, draw_debug, find_ceiling
+from calibkit.errors import CalibkitError
+from calibkit.lens.files import save_model
+from calibkit.synth.room import (Box, CameraPose, Frame, Lamp, Laser, Room, Window, random_scene, render_room,
+                                 upward_fisheye_model)
+
+BUNDLED = Path(__file__).resolve().parents[1] / "sessions" / "rooms"
+# The bound on a reported corner: 4 of its own sigmas. sigma comes from the joint fit's
+# residuals (about 0.1 px on these renders: 1-2.5 grey levels of noise on edges of 30-100
+# levels), 3x for neighbouring edge points being correlated, plus a systematic shift of each
+# edge of 0.03 px (or 0.3 of its residual level): a few mm at 2-3 m. On 300 rendered rooms
+# the worst error is ~2.5 sigma (benchmarks/bench_ceiling.py), so 4 sigma is a bound that a
+# wrong corner (a cabinet's front, a lamp's edge: 0.3 m off or more) cannot meet.
+K_SIGMA = 4.0
+
+
+@pytest.fixture(scope="module")
+def model():
+    return upward_fisheye_model()
+
+
+def _render(model, room, pose, seed=0, **kw):
+    return render_room(model, room, pose, rng=np.random.default_rng(seed), **kw)
+
+
+def _match(res, truth):
+    """(truth index, horizontal error m) per reported corner: the nearest true corner."""
+    T = np.array([c["xyz_m"] for c in truth["corners"]])
+    out = []
+    for c in res.corners:
+        e = np.linalg.norm(T[:, :2] - np.array(c.xyz_m)[:2], axis=1)
+        j = int(np.argmin(e))
+        out.append((j, float(e[j])))
+    return out
+
+
+def _check_corners(res, truth, model):
+    """Every corner within K_SIGMA of a distinct true corner, z = the height, flags right."""
+    H = truth["ceiling_height_m"]
+    seen = set()
+    for c, (j, err) in zip(res.corners, _match(res, truth)):
+        assert err < K_SIGMA * c.sigma_m, (j, err, c.sigma_m)
+        assert j not in seen
+        seen.add(j)
+        assert c.xyz_m[2] == pytest.approx(H)
+        assert 0 < c.sigma_m < 0.05
+        cov = np.array(c.cov_m2)
+        assert np.allclose(cov, cov.T) and np.all(np.linalg.eigvalsh(cov) >= -1e-15)
+        assert c.sigma_m == pytest.approx(math.sqrt(cov[0, 0] + cov[1, 1]))
+        t = truth["corners"][j]
+        if c.pixel is None:
+            assert c.extrapolated and not t["in_image"]
+        else:
+            q = model.world2cam(np.array([c.xyz_m]), exact=True)[0]
+            np.testing.assert_allclose(c.pixel, q, atol=1e-6)
+        if not t["in_image"]:
+            assert c.extrapolated
+        a, b = c.walls
+        assert res.lines[a].wall and res.lines[b].wall
+    return seen
+
+
+# ---- the great-circle model -------------------------------------------------------------------
+
+def _data(model, px):
+    rays = model.cam2world(px)
+    g = C._geometry(model)
+    qi = np.rint(px).astype(int)
+    return np.concatenate([rays, g.J_ray[qi[:, 1], qi[:, 0]].reshape(-1, 6)], axis=1)
+
+
+def test_great_circle_model_fits_a_ceiling_line_and_measures_pixels(model):
+    H = 2.5
+    t = np.linspace(-2.0, 2.0, 60)
+    pts = np.stack([np.full_like(t, 1.5), t, np.full_like(t, H)], axis=1)  # the wall x = 1.5 m
+    px = model.world2cam(pts, exact=True)
+    data = _data(model, px)
+    m2 = GreatCircleModel.from_estimate(data[[3, 40]])
+    assert m2
+    n_true = np.array([1.0, 0.0, -1.5 / H]) / math.hypot(1.0, 1.5 / H)
+    assert abs(abs(m2.normal @ n_true) - 1) < 1e-9
+    assert np.max(np.abs(m2.residuals(data))) < 1e-6
+    # residuals are pixel distances: move the points 1 px along the image normal of the curve
+    tang = np.gradient(px, axis=0)
+    nrm = np.stack([-tang[:, 1], tang[:, 0]], axis=1) / np.linalg.norm(tang, axis=1)[:, None]
+    shifted = _data(model, px + nrm)
+    np.testing.assert_allclose(np.abs(m2.residuals(shifted))[5:-5], 1.0, atol=0.02)
+    n, a, s = C._circle_to_line(GreatCircleModel.from_estimate(data).normal)
+    np.testing.assert_allclose(a, [1.0, 0.0], atol=1e-9)
+    assert s * H == pytest.approx(1.5, abs=1e-9)  # the circle is the line on the ceiling, in units of H
+    bad = GreatCircleModel.from_estimate(data[[7, 7]])
+    assert not bad and "same" in bad.reason
+
+
+# ---- rendered rooms --------------------------------------------------------------------------
+
+def test_a_room_seen_whole_dimensions_and_camera_pose(model):
+    room = Room(4.2, 5.1, 2.75, lamps=(Lamp(2.0, 2.2, 0.6, 0.6, 5.0), Lamp(2.5, 3.8, 0.3, 1.2)),
+                frames=(Frame("x0", 3.0, 0.9), Frame("y1", 1.2, 0.9, top_m=2.05)))
+    pose = CameraPose(2.3, 2.4, 0.3, math.radians(33))
+    img, truth = _render(model, room, pose)
+    res = find_ceiling(img, model, truth["ceiling_height_m"])
+    assert len(res.corners) == 4 and not res.reason
+    assert _check_corners(res, truth, model) == {0, 1, 2, 3}
+    for c, (j, _) in zip(res.corners, _match(res, truth)):  # two are beyond the lens, two in view
+        assert c.extrapolated == (not truth["corners"][j]["visible"])
+    r = res.room
+    dims = sorted([room.width_m, room.length_m])
+    for got, sd, true in ((r["width_m"], r["sigma_width_m"], dims[0]), (r["length_m"], r["sigma_length_m"], dims[1])):
+        assert abs(got - true) < K_SIGMA * sd and abs(got - true) < 0.01
+    assert r["area_m2"] == pytest.approx(r["width_m"] * r["length_m"])
+    assert abs(r["area_m2"] - room.width_m * room.length_m) < K_SIGMA * r["sigma_area_m2"]
+    # the camera in the frame of a corner: its distances to the two walls and its yaw
+    cr = res.camera_in_room
+    j, _ = _match(res, truth)[cr["corner"]]
+    a = -j * math.pi / 2  # the frame of world corner j is the world frame turned by j x 90 deg
+    Rj = np.array([[math.cos(a), -math.sin(a)], [math.sin(a), math.cos(a)]])
+    exp = Rj @ (np.array([pose.x_m, pose.y_m]) - np.array(truth["corners"][j]["world_xyz_m"][:2]))
+    assert abs(cr["x_m"] - exp[0]) < K_SIGMA * cr["sigma_x_m"] + 1e-4
+    assert abs(cr["y_m"] - exp[1]) < K_SIGMA * cr["sigma_y_m"] + 1e-4
+    dyaw = C._wrap(cr["yaw_rad"] - (pose.yaw_rad - j * math.pi / 2))
+    assert abs(dyaw) < max(K_SIGMA * cr["sigma_yaw_rad"], math.radians(0.05))
+    assert cr["yaw_deg"] == pytest.approx(math.degrees(cr["yaw_rad"]))
+    # the walls: right angles by construction, distances as the truth
+    walls = [ln for ln in res.lines if ln.wall]
+    assert len(walls) == 4
+    for w in walls:
+        assert w.rms_px < 0.3 and w.inliers >= C.MIN_INLIERS
+        assert abs(math.remainder(w.direction_rad - walls[0].direction_rad, math.pi / 2)) < 1e-9
+    json.dumps(res.to_dict(), allow_nan=False)
+
+
+# scenes: (seed, random_scene options, render options); several sizes, heights, yaws, lamps,
+# door frames, furniture, a bright window, red glints, exposures
+SCENES = [
+    (1, {}, {}),
+    (2, {"bright_window": True}, {"exposure": 1.25}),
+    (3, {"glints": True}, {"exposure": 0.8, "noise_sigma": 2.5}),
+    (4, {"size_w": (3.0, 3.5), "size_l": (4.0, 4.5), "heights": (2.2, 2.4)}, {}),
+    (5, {"size_w": (5.5, 6.0), "size_l": (8.0, 10.0), "heights": (2.8, 3.2)}, {"vignetting": 0.45}),
+    (6, {"bright_window": True, "glints": True}, {}),
+    (7, {}, {"exposure": 1.3}),
+    (8, {"heights": (3.0, 3.2)}, {}),
+    (9, {}, {}),
+    (10, {"bright_window": True}, {"noise_sigma": 1.0}),
+    (11, {"glints": True}, {}),
+    (12, {"size_w": (3.0, 3.2)}, {"exposure": 0.75}),
+]
+
+
+@pytest.fixture(scope="module")
+def batch(model):
+    out = []
+    for seed, sk, rk in SCENES:
+        rng = np.random.default_rng([2026, seed])
+        room, pose, glints = random_scene(rng, **sk)
+        img, truth = render_room(model, room, pose, glints=glints, rng=rng, **rk)
+        out.append((seed, img, truth, find_ceiling(img, model, truth["ceiling_height_m"])))
+    return out
+
+
+def test_no_wrong_corner_over_a_batch_of_rooms(batch, model):
+    found = visible = observed = 0
+    for seed, img, truth, res in batch:
+        seen = _check_corners(res, truth, model)  # every reported corner is a true one, within 4 sigma
+        found += len(seen)
+        vis = {i for i, c in enumerate(truth["corners"]) if c["visible"]}
+        visible += len(vis)
+        observed += sum(1 for c, (j, _) in zip(res.corners, _match(res, truth)) if j in vis and not c.extrapolated)
+    assert visible > 20
+    assert observed >= 0.75 * visible  # most corners in view are found (and not flagged)
+    assert found >= observed
+
+
+def test_corner_errors_are_millimetres(batch):
+    errs = [e for _, _, truth, res in batch for _, e in _match(res, truth)]
+    assert len(errs) > 20
+    assert np.mean(errs) < 0.005 and np.max(errs) < 0.02
+
+
+def test_extrapolated_corner_outside_the_image(model):
+    # the camera near a corner, turned 45 deg: the far corner is beyond the lens, its walls in view
+    room = Room(4.0, 6.0, 2.7, lamps=(Lamp(1.5, 2.0), Lamp(1.5, 5.0)))
+    pose = CameraPose(1.0, 1.0, 0.3, math.radians(45))
+    img, truth = _render(model, room, pose, seed=3)
+    res = find_ceiling(img, model, truth["ceiling_height_m"])
+    _check_corners(res, truth, model)
+    off = [c for c in res.corners if c.pixel is None]
+    assert off and all(c.extrapolated for c in off)
+    assert any(not truth["corners"][j]["in_image"] for j, _ in _match(res, truth))
+    # extrapolation costs accuracy, and says so
+    assert max(c.sigma_m for c in off) > min(c.sigma_m for c in res.corners if not c.extrapolated)
+
+
+def test_lamps_door_frames_windows_and_a_cabinet_hiding_part_of_an_edge(model):
+    H = 2.9
+    room = Room(4.0, 5.5, H,
+                lamps=(Lamp(0.75, 2.5, 0.6, 1.2, 6.0), Lamp(2.0, 4.6, 1.2, 0.3, 5.0, True), Lamp(3.2, 1.0)),
+                frames=(Frame("y0", 1.0, 0.9), Frame("x1", 4.0, 0.9)),  # door frames up to the ceiling line
+                windows=(Window("x0", 4.2, 1.2, 0.9, None, 4.0),),     # a bright window up to the ceiling
+                furniture=(Box(3.5, 1.8, 4.0, 3.3, 1.5, H - 0.02),     # a wall-hung cabinet under the ceiling
+                           Box(0.0, 0.0, 0.5, 1.2, 0.0, 2.1)))         # a tall shelf in a corner
+    pose = CameraPose(1.9, 2.6, 0.35, math.radians(-17))
+    img, truth = _render(model, room, pose, seed=4, glints=((1.0, 3.5, H), (3.0, 0.0, 2.2)))
+    res = find_ceiling(img, model, truth["ceiling_height_m"])
+    seen = _check_corners(res, truth, model)
+    assert len(seen) >= 3
+    # the lamps' edges (lines on the ceiling too) are candidates at most, never walls
+    for ln in res.lines:
+        if ln.wall:
+            d = np.array(ln.normal)
+            assert min(abs(abs(d @ np.array(e["great_circle_normal"])) - 1) for e in truth["edges"]) < 1e-4
+
+
+def test_a_flush_cabinet_in_front_of_a_wall_does_not_make_corners(model):
+    # a cabinet touching the ceiling along most of a wall: its front edge is a line on the ceiling
+    # 0.45 m inside the room; where the wall's edge shows beyond its ends, the combination is refused
+    H = 2.8
+    room = Room(4.0, 5.0, H, lamps=(Lamp(2.0, 2.5),), furniture=(Box(0.0, 0.9, 0.45, 4.3, H - 0.6, H),))
+    pose = CameraPose(1.6, 2.4, 0.3, math.radians(200))
+    img, truth = _render(model, room, pose, seed=5)
+    res = find_ceiling(img, model, truth["ceiling_height_m"])
+    _check_corners(res, truth, model)
+    assert res.corners
+
+
+def test_height_scales_positions_and_enters_the_covariance(model):
+    img = cv2.imread(str(BUNDLED / "images" / "room_003.png"))
+    H = json.loads((BUNDLED / "truth.json").read_text())["images"][3]["ceiling_height_m"]
+    a = find_ceiling(img, model, H)
+    b = find_ceiling(img, model, 2 * H, sigma_height_m=0.02)
+    assert len(a.corners) == len(b.corners) == 4
+    for ca, cb in zip(a.corners, b.corners):
+        np.testing.assert_allclose(cb.xyz_m, 2 * np.array(ca.xyz_m), rtol=1e-9)  # a circle is a line at unit height
+        r = math.hypot(*cb.xyz_m[:2])
+        assert cb.sigma_m >= r / (2 * H) * 0.02  # sigma_xy >= |xy| / H sigma_H
+        assert math.sqrt(cb.cov_m2[2][2]) == pytest.approx(0.02)
+    assert b.room["width_m"] == pytest.approx(2 * a.room["width_m"], rel=1e-9)
+    again = find_ceiling(img, model, H)  # deterministic
+    assert [c.xyz_m for c in again.corners] == [c.xyz_m for c in a.corners]
+
+
+def test_bundled_rooms_and_the_grey_image(model):
+    doc = json.loads((BUNDLED / "truth.json").read_text())
+    for k in (0, 2, 6):
+        rec = doc["images"][k]
+        img = cv2.imread(str(BUNDLED / "images" / rec["image"]))
+        res = find_ceiling(img, model, rec["ceiling_height_m"])
+        _check_corners(res, rec, model)
+        assert res.corners and res.seconds < 5.0  # ~0.1 s on an idle core
+    grey = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
+    g = find_ceiling(grey, model, rec["ceiling_height_m"])
+    assert [c.xyz_m for c in g.corners] == [c.xyz_m for c in res.corners]
+
+
+# ---- robustness -----------------------------------------------------------------------------------
+
+def test_black_white_flat_and_noise_images_give_an_honest_empty_result(model):
+    rng = np.random.default_rng(0)
+    cases = {"black": np.zeros((480, 640, 3), np.uint8), "white": np.full((480, 640, 3), 255, np.uint8),
+             "flat": np.clip(rng.normal(128, 3, (480, 640, 3)), 0, 255).astype(np.uint8),
+             "noise": rng.integers(0, 256, (480, 640, 3)).astype(np.uint8)}
+    for name, img in cases.items():
+        res = find_ceiling(img, model, 2.7)
+        assert not res.corners and not res.ok and res.room is None and res.camera_in_room is None, name
+        assert "no ceiling" in res.reason or "flat" in res.reason or "saturated" in res.reason, (name, res.reason)
+        json.dumps(res.to_dict(), allow_nan=False)
+
+
+def test_no_ceiling_edge_in_view(model):
+    # a hall: no wall within the field of view
+    room = Room(30.0, 30.0, 3.0, lamps=(Lamp(15.0, 15.8), Lamp(14.0, 14.0, 1.2, 0.3)))
+    img, _ = _render(model, room, CameraPose(15.0, 15.0, 0.3, 0.4))
+    res = find_ceiling(img, model, 2.7)
+    assert not res.corners and "no ceiling-wall edge" in res.reason
+    # one wall only: a line, no corner
+    room = Room(30.0, 30.0, 3.0, lamps=(Lamp(2.0, 15.8),))
+    img, truth = _render(model, room, CameraPose(1.2, 15.0, 0.3, 0.0))
+    res = find_ceiling(img, model, truth["ceiling_height_m"])
+    assert not res.corners and "one wall" in res.reason
+    walls = [ln for ln in res.lines if ln.wall]
+    assert len(walls) == 1 and walls[0].distance_m == pytest.approx(1.2, abs=0.01)
+
+
+def test_bad_input_is_refused(model):
+    img = np.zeros((480, 640, 3), np.uint8)
+    with pytest.raises(CalibkitError, match="320x240 px but the model is for 640x480"):
+        find_ceiling(np.zeros((240, 320, 3), np.uint8), model, 2.7)
+    with pytest.raises(CalibkitError, match="height"):
+        find_ceiling(img, model, 0.0)
+    with pytest.raises(CalibkitError, match="height"):
+        find_ceiling(img, model, float("nan"))
+    with pytest.raises(CalibkitError, match="sigma"):
+        find_ceiling(img, model, 2.7, sigma_height_m=-1)
+    with pytest.raises(CalibkitError, match="type float32"):
+        find_ceiling(img.astype(np.float32), model, 2.7)
+    with pytest.raises(CalibkitError, match="shape"):
+        find_ceiling(np.zeros((480, 640, 2), np.uint8), model, 2.7)
+
+
+# ---- the command ------------------------------------------------------------------------------------
+
+def test_cmd_ceiling_exit_codes_json_and_debug_image(model, tmp_path, capsys):
+    mp = save_model(model, tmp_path / "model.json")
+    doc = json.loads((BUNDLED / "truth.json").read_text())
+    rec = doc["images"][3]
+    image = BUNDLED / "images" / rec["image"]
+    assert cmd_ceiling(image, mp, height_m=rec["ceiling_height_m"], as_json=True,
+                       debug_image=tmp_path / "dbg.png") == 0
+    out = json.loads(capsys.readouterr().out)
+    assert len(out["corners"]) == 4 and out["room"] and out["seconds"] > 0 and out["reason"] == ""
+    for c in out["corners"]:
+        assert set(c) >= {"pixel", "xyz_m", "extrapolated", "sigma_m"}
+    assert {"width_m", "length_m", "area_m2"} <= set(out["room"]) and out["lines"]
+    dbg = cv2.imread(str(tmp_path / "dbg.png"))
+    assert dbg.shape == (480, 640, 3)
+    assert draw_debug(cv2.imread(str(image)), model, find_ceiling(cv2.imread(str(image)), model, 2.8)).shape == dbg.shape
+    assert cmd_ceiling(image, mp, height_m=rec["ceiling_height_m"]) == 0
+    text = capsys.readouterr().out
+    assert "4 corner(s)" in text and "room" in text and "camera" in text
+    # nothing found: exit 1, the JSON says why
+    cv2.imwrite(str(tmp_path / "black.png"), np.zeros((480, 640, 3), np.uint8))
+    assert cmd_ceiling(tmp_path / "black.png", mp, height_m=2.7, as_json=True) == 1
+    out = json.loads(capsys.readouterr().out)
+    assert out["corners"] == [] and out["room"] is None and out["reason"]
+    assert cmd_ceiling(tmp_path / "black.png", mp, height_m=2.7) == 1
+    assert "nothing found" in capsys.readouterr().out
+    # bad input: CalibkitError (the CLI's exit 2)
+    cv2.imwrite(str(tmp_path / "small.png"), np.zeros((240, 320, 3), np.uint8))
+    (tmp_path / "junk.png").write_bytes(b"not an image")
+    for args, kw, msg in [((tmp_path / "small.png", mp), {"height_m": 2.7}, "320x240"),
+                          ((tmp_path / "nope.png", mp), {"height_m": 2.7}, "no such image"),
+                          ((tmp_path / "junk.png", mp), {"height_m": 2.7}, "not an image"),
+                          ((image, tmp_path / "nope.json"), {"height_m": 2.7}, "no such model"),
+                          ((image, mp), {}, "one of them"),
+                          ((image, mp), {"height_m": 2.7, "baseline_m": 0.22}, "one of them"),
+                          ((image, mp), {"height_m": -1.0}, "height"),
+                          ((image, mp), {"baseline_m": 0.0}, "baseline"),
+                          ((image, mp), {"height_m": 2.7, "debug_image": tmp_path / "x.nope"}, "cannot write")]:
+        with pytest.raises(CalibkitError, match=msg):
+            cmd_ceiling(*args, **kw)
+
+
+def test_cmd_ceiling_with_the_laser_height(model, tmp_path, capsys):
+    pytest.importorskip("calibkit.ceiling.laser")
+    mp = save_model(model, tmp_path / "model.json")
+    doc = json.loads((BUNDLED / "truth.json").read_text())
+    rec = doc["images"][3]  # laser on, 0.22 m beside the camera
+    assert cmd_ceiling(BUNDLED / "images" / rec["image"], mp, baseline_m=0.22, as_json=True) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["height_source"] == "laser" and out["sigma_height_m"] > 0
+    assert abs(out["height_m"] - rec["ceiling_height_m"]) < 4 * out["sigma_height_m"]
+    for c, (j, err) in zip(out["corners"], [(None, None)] * len(out["corners"])):
+        assert c["xyz_m"][2] == pytest.approx(out["height_m"])
+    # the laser off: no height, honestly nothing (exit 1)
+    rec5 = doc["images"][5]
+    assert not rec5["laser"]["visible"]
+    assert cmd_ceiling(BUNDLED / "images" / rec5["image"], mp, baseline_m=0.22, as_json=True) == 1
+    out = json.loads(capsys.readouterr().out)
+    assert out["corners"] == [] and "laser" in out["reason"] and out["height_m"] is None
