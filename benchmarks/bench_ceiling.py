@@ -24,6 +24,7 @@ exit codes.
 import argparse
 import contextlib
 import io
+import json
 import math
 import sys
 import tempfile
@@ -73,7 +74,8 @@ def stress_scene(seed, k):
             c = float(rng.uniform(0.2 + ln / 2, wl - 0.2 - ln / 2))
             dep = float(rng.uniform(0.3, 0.6))
             a, b = c - ln / 2, c + ln / 2
-            box = {"x0": (0.0, a, dep, b), "x1": (W - dep, a, W, b), "y0": (a, 0.0, b, dep), "y1": (a, L - dep, b, L)}[wall]
+            box = {"x0": (0.0, a, dep, b), "x1": (W - dep, a, W, b),
+                   "y0": (a, 0.0, b, dep), "y1": (a, L - dep, b, L)}[wall]
             bx = Box(*box, H - 0.7, H - float(rng.choice([0.0, 0.0, 0.05, 0.15])), (0.3, 0.32, 0.34))
             if not (bx.x0_m - 0.3 < pose.x_m < bx.x1_m + 0.3 and bx.y0_m - 0.3 < pose.y_m < bx.y1_m + 0.3):
                 furn.append(bx)
@@ -146,14 +148,15 @@ def report(name, r):
           f"(extrapolated ones included)")
     print(f"    wrong corners: {r['wrong']} beyond {K:g} sigma, {r['gross']} beyond 5 cm")
     if len(err):
-        print(f"    corner error: mean {cm(err.mean()):.2f} cm, median {cm(np.median(err)):.2f}, worst {cm(err.max()):.2f};"
-              f" error / sigma: RMS {np.sqrt(np.mean(z ** 2)):.2f}, worst {z.max():.2f}")
+        print(f"    corner error: mean {cm(err.mean()):.2f} cm, median {cm(np.median(err)):.2f}, "
+              f"worst {cm(err.max()):.2f}; error / sigma: RMS {np.sqrt(np.mean(z ** 2)):.2f}, worst {z.max():.2f}")
     if len(dims):
-        print(f"    room width and length ({len(dims) // 2} rooms with 4 walls): error mean {cm(np.abs(dims).mean()):.2f} cm, "
-              f"worst {cm(np.abs(dims).max()):.2f} (the seed: {SEED_CORNER_DIM_CM:g} cm mean)")
+        print(f"    room width and length ({len(dims) // 2} rooms with 4 walls): error mean "
+              f"{cm(np.abs(dims).mean()):.2f} cm, worst {cm(np.abs(dims).max()):.2f} "
+              f"(the seed: {SEED_CORNER_DIM_CM:g} cm mean)")
     if len(t):
         print(f"    time per image: median {1000 * np.median(t):.0f} ms, worst {1000 * t.max():.0f} ms "
-              f"(the seed: {SEED_SECONDS:g} s, {SEED_SECONDS / np.median(t):.0f}x slower)")
+              f"(the seed: {SEED_SECONDS:g} s; {SEED_SECONDS / np.median(t):.0f}x faster)")
 
 
 def calibrated_models(truth_model, n, noise_px=0.2, views=15):
@@ -185,7 +188,6 @@ def robustness(model):
             try:
                 with contextlib.redirect_stdout(buf):
                     code = cmd_ceiling(p, mp, height_m=2.7, as_json=True)
-                import json
                 msg = json.loads(buf.getvalue())["reason"]
             except CalibkitError as e:
                 code, msg = 2, f"calibkit: error: {e}"
@@ -252,19 +254,34 @@ def main(argv=None):
     # the lens model from a calibration
     t1 = time.perf_counter()
     models = calibrated_models(model, a.calibrations)
+    w, h = model.image_size
+    yy, xx = np.mgrid[0:h:8, 0:w:8]
+    grid = np.stack([xx.ravel(), yy.ravel()], axis=1).astype(float)
+    rt = model.cam2world(grid)
+    inner = np.degrees(np.arccos(np.clip(rt[:, 2], -1, 1))) < 70.0
+    f_px = model.rho_max / model.theta_max
     em, dm = [], []
-    for cm_ in models:
+    for i, cm_ in enumerate(models):
         rm = evaluate(cm_, base)
         em += rm["err"]
         dm += list(np.abs(rm["dims"]))
+        rc = cm_.cam2world(grid)
+        ang = np.arccos(np.clip(np.sum(rt * rc, axis=1), -1, 1))[inner] * f_px
+        axis = math.degrees(math.acos(min(1.0, cm_.cam2world(model.center[None])[0, 2])))
+        sd = cm_.stdev
+        dc, sc = np.linalg.norm(cm_.center - model.center), math.hypot(sd[cm_.order], sd[cm_.order + 1])
+        print(f"  lens from calibration {i + 1} (15 noisy views, 0.2 px): centre off by {dc:.2f} px (its sigma "
+              f"{sc:.2f}), the true axis {axis:.2f} deg off its z; rays within 70 deg of the axis off by RMS "
+              f"{np.sqrt(np.mean(ang ** 2)):.2f} px, worst {ang.max():.2f}:")
+        print(f"    corners mean {cm(np.mean(rm['err'])):.2f}, worst {cm(np.max(rm['err'])):.2f}, error / sigma RMS "
+              f"{np.sqrt(np.mean(np.square(rm['z']))):.2f} (sigma includes the centre's), {rm['wrong']} of "
+              f"{rm['corners']} beyond {K:g} sigma; room dims mean {cm(np.mean(np.abs(rm['dims']))):.2f}")
     em, dm = np.array(em), np.array(dm)
-    sd = models[0].stdev
-    print(f"  lens from a calibration ({a.calibrations} calibrations of 15 noisy views, 0.2 px; centre sigma "
-          f"{sd[models[0].order]:.2f}, {sd[models[0].order + 1]:.2f} px; {time.perf_counter() - t1:.0f} s): "
-          f"corners mean {cm(em.mean()):.2f}, worst {cm(em.max()):.2f}; room dims mean {cm(dm.mean()):.2f} cm, "
-          f"worst {cm(dm.max()):.2f}")
-    print("  (what the calibrated lens adds comes mostly from its centre: a centre off by 0.5 px tilts the\n"
-          "   optical axis by ~0.1 deg, which moves a corner 3 m away by ~0.5 cm)")
+    print(f"  lens from a calibration, all ({time.perf_counter() - t1:.0f} s): corners mean {cm(em.mean()):.2f}, "
+          f"worst {cm(em.max()):.2f}; room dims mean {cm(dm.mean()):.2f} cm, worst {cm(dm.max()):.2f}")
+    print("  (a calibration's error moves the rays of a region together: a centre off by 1 px tilts the\n"
+          "   optical axis by ~0.2 deg, which moves a corner 3 m away by ~1-2 cm; the corners' sigmas include\n"
+          "   the centre's sigma from model.stdev, not the polynomial's)")
     robustness(model)
 
 

@@ -13,16 +13,17 @@ from calibkit.ceiling import corners as C
 from calibkit.ceiling.corners import GreatCircleModel, cmd_ceiling, draw_debug, find_ceiling
 from calibkit.errors import CalibkitError
 from calibkit.lens.files import save_model
-from calibkit.synth.room import (Box, CameraPose, Frame, Lamp, Laser, Room, Window, random_scene, render_room,
+from calibkit.synth.room import (Box, CameraPose, Frame, Lamp, Room, Window, random_scene, render_room,
                                  upward_fisheye_model)
 
 BUNDLED = Path(__file__).resolve().parents[1] / "sessions" / "rooms"
 # The bound on a reported corner: 4 of its own sigmas. sigma comes from the joint fit's
 # residuals (about 0.1 px on these renders: 1-2.5 grey levels of noise on edges of 30-100
 # levels), 3x for neighbouring edge points being correlated, plus a systematic shift of each
-# edge of 0.03 px (or 0.3 of its residual level): a few mm at 2-3 m. On 300 rendered rooms
-# the worst error is ~2.5 sigma (benchmarks/bench_ceiling.py), so 4 sigma is a bound that a
-# wrong corner (a cabinet's front, a lamp's edge: 0.3 m off or more) cannot meet.
+# edge of 0.03 px (or half its residual level): a few mm at 2-3 m. On 600 rendered rooms
+# (1963 corners) the worst error is 1.5 sigma and 7 mm (benchmarks/bench_ceiling.py), so
+# 4 sigma is a bound that a wrong corner (a cabinet's front, a lamp's edge: 0.1 m off or
+# more) cannot meet.
 K_SIGMA = 4.0
 
 
@@ -326,7 +327,8 @@ def test_cmd_ceiling_exit_codes_json_and_debug_image(model, tmp_path, capsys):
     assert {"width_m", "length_m", "area_m2"} <= set(out["room"]) and out["lines"]
     dbg = cv2.imread(str(tmp_path / "dbg.png"))
     assert dbg.shape == (480, 640, 3)
-    assert draw_debug(cv2.imread(str(image)), model, find_ceiling(cv2.imread(str(image)), model, 2.8)).shape == dbg.shape
+    img = cv2.imread(str(image))
+    assert draw_debug(img, model, find_ceiling(img, model, 2.8)).shape == dbg.shape  # without debug data too
     assert cmd_ceiling(image, mp, height_m=rec["ceiling_height_m"]) == 0
     text = capsys.readouterr().out
     assert "4 corner(s)" in text and "room" in text and "camera" in text
@@ -362,11 +364,28 @@ def test_cmd_ceiling_with_the_laser_height(model, tmp_path, capsys):
     out = json.loads(capsys.readouterr().out)
     assert out["height_source"] == "laser" and out["sigma_height_m"] > 0
     assert abs(out["height_m"] - rec["ceiling_height_m"]) < 4 * out["sigma_height_m"]
-    for c, (j, err) in zip(out["corners"], [(None, None)] * len(out["corners"])):
-        assert c["xyz_m"][2] == pytest.approx(out["height_m"])
+    assert out["corners"] and all(c["xyz_m"][2] == pytest.approx(out["height_m"]) for c in out["corners"])
     # the laser off: no height, honestly nothing (exit 1)
     rec5 = doc["images"][5]
     assert not rec5["laser"]["visible"]
     assert cmd_ceiling(BUNDLED / "images" / rec5["image"], mp, baseline_m=0.22, as_json=True) == 1
     out = json.loads(capsys.readouterr().out)
     assert out["corners"] == [] and "laser" in out["reason"] and out["height_m"] is None
+
+
+def test_the_lens_centre_sigma_enters_the_covariance(model):
+    from dataclasses import replace
+    img = cv2.imread(str(BUNDLED / "images" / "room_003.png"))
+    H = json.loads((BUNDLED / "truth.json").read_text())["images"][3]["ceiling_height_m"]
+    exact = find_ceiling(img, model, H)
+    sd = np.zeros(len(model.params))
+    sd[model.order:model.order + 2] = 1.0  # cx, cy known to 1 px
+    calibrated = find_ceiling(img, replace(model, stdev=sd), H)
+    a0 = model.params[0]
+    for ce, cc in zip(exact.corners, calibrated.corners):
+        assert cc.xyz_m == ce.xyz_m
+        # a 1 px centre is a 1/a0 rad tilt: a wall at s = c / H moves by H (1 + s^2) / a0 along its normal
+        s1, s2 = (exact.lines[i].distance_m / H for i in ce.walls)
+        added = (H / a0) ** 2 * ((1 + s1 ** 2) ** 2 + (1 + s2 ** 2) ** 2)
+        assert cc.sigma_m ** 2 - ce.sigma_m ** 2 == pytest.approx(added, rel=1e-6)
+    assert calibrated.room["sigma_width_m"] > exact.room["sigma_width_m"]

@@ -51,11 +51,12 @@ Steps (:func:`find_ceiling`):
 Covariances: EDGE_CORRELATION (J^T W J)^-1 (the residuals' level per wall, inflated
 because Canny's smoothing correlates neighbouring edge points), plus a systematic
 shift of each wall's edge (SYSTEMATIC_FLOOR_PX, or SYSTEMATIC_FRACTION of its
-residual level) pushed through the fit, plus the height's sigma (positions scale
-with H: sigma_xy = |xy| / H * sigma_H). On rendered rooms the errors are well
-inside them (benchmarks/bench_ceiling.py: error / sigma RMS ~0.3, worst ~2). They
-do NOT include the lens model's error (rays are taken as exact; the benchmark
-measures what a calibration's error adds), a tilted camera (the ceiling is taken as
+residual level) pushed through the fit, plus the lens centre's sigma when the model
+has one (model.stdev: a tilt of the optical axis, which for a calibrated lens is the
+largest term), plus the height's sigma (positions scale with H: sigma_xy = |xy| / H
+* sigma_H). On rendered rooms with the true lens the errors are well inside them
+(benchmarks/bench_ceiling.py: error / sigma RMS ~0.3, worst ~2). They do NOT include
+the lens polynomial's uncertainty, a tilted camera (the ceiling is taken as
 perpendicular to the optical axis), or a room that is not a box.
 
 Not told apart in one image: a cabinet flush with the ceiling whose front spans all
@@ -572,8 +573,9 @@ def _profile(c, geo, region, sat):
     lo, hi = BAND_PX
     P = geo.P
     d = P[..., 0] * np.float32(a[0]) + P[..., 1] * np.float32(a[1]) - np.float32(s)
+    reach = np.float32(max(hi, INNER_BAND_PX[1], VIOLATION_BAND_PX[1]))
     with np.errstate(invalid="ignore"):
-        near = np.abs(d) <= np.float32(max(hi, INNER_BAND_PX[1], VIOLATION_BAND_PX[1])) * geo.stretch  # |d_px| <= hi is only possible here
+        near = np.abs(d) <= reach * geo.stretch  # only here can a pixel be within reach px of the circle
     ys, xs = np.nonzero(near & geo.valid)
     J = geo.J_P[ys, xs].astype(np.float64)
     ga = np.hypot(J[:, 0, 0] * a[0] + J[:, 1, 0] * a[1], J[:, 0, 1] * a[0] + J[:, 1, 1] * a[1])
@@ -755,6 +757,23 @@ def _joint_fit(walls, data, Pq, phi0):
     return ks, x, cov, scale.copy(), sets, rms
 
 
+def _centre_covariance(model, phi, ks, x):
+    """The lens centre's uncertainty (model.stdev's cx, cy) as a tilt of the optical axis,
+    pushed to the fitted (phi, s_k): a centre off by dc px turns every ray by about dc / a0
+    rad, and a wall at s_k moves by (1 + s_k^2) times the tilt's component along its normal.
+    Zero when the model has no stdev. The polynomial's uncertainty is not included."""
+    if model.stdev is None:
+        return np.zeros((len(x), len(x)))
+    o = model.order
+    a0 = float(model.params[0])
+    sig = np.array([model.stdev[o], model.stdev[o + 1]], float) / a0  # rad, about camera y and x
+    J = np.zeros((len(x), 2))
+    for j, k in enumerate(ks):
+        ang = phi + k * math.pi / 2
+        J[1 + j] = (1.0 + x[1 + j] ** 2) * np.array([math.cos(ang), math.sin(ang)])
+    return J @ np.diag(sig ** 2) @ J.T
+
+
 def _wrap(a):
     return (a + math.pi) % (2 * math.pi) - math.pi
 
@@ -881,6 +900,7 @@ def find_ceiling(image_bgr, model, height_m, sigma_height_m=0.0, *, debug=False,
     phi = x[0]
     s_of = {k: x[1 + j] for j, k in enumerate(ks)}
     col = {k: 1 + j for j, k in enumerate(ks)}
+    cov = cov + _centre_covariance(model, phi, ks, x)
     wall_line_index = {}
     lines = []
     for j, k in enumerate(ks):
@@ -1046,17 +1066,20 @@ def draw_debug(image, model, result) -> np.ndarray:
         else:
             cv2.circle(img, p, 5, (80, 230, 80), -1, cv2.LINE_AA)
         cv2.putText(img, label, (p[0] + 8, p[1] - 8), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (255, 255, 255), 1, cv2.LINE_AA)
-    y = 16
     lines = [f"H = {result.height_m:.3f} m, {len(result.corners)} corner(s), "
              f"{sum(ln.wall for ln in result.lines)} wall(s), {1000 * result.seconds:.0f} ms"]
     if result.room:
         r = result.room
         lines.append(f"room {r['width_m']:.2f} x {r['length_m']:.2f} m = {r['area_m2']:.2f} m2")
-    off = [c for c in result.corners if c.pixel is None]
-    for c in off:
-        lines.append(f"outside: ({c.xyz_m[0]:.2f}, {c.xyz_m[1]:.2f}) m +-{100 * c.sigma_m:.1f} cm")
+    for c in result.corners:
+        if c.pixel is None:
+            lines.append(f"outside: ({c.xyz_m[0]:.2f}, {c.xyz_m[1]:.2f}) m +-{100 * c.sigma_m:.1f} cm")
     if result.reason:
         lines.append(result.reason[:90])
+    y = img.shape[0] - 8 - 16 * (len(lines) - 1)  # the summary at the bottom left, on a dark band
+    width = max(cv2.getTextSize(t, cv2.FONT_HERSHEY_SIMPLEX, 0.45, 1)[0][0] for t in lines)
+    band = img[y - 14:, :width + 12]
+    band[:] = (band.astype(np.float32) * 0.35).astype(np.uint8)
     for t in lines:
         cv2.putText(img, t, (6, y), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (255, 255, 255), 1, cv2.LINE_AA)
         y += 16
@@ -1155,9 +1178,9 @@ def cmd_ceiling(image_path, model_path, height_m=None, baseline_m=None, as_json=
         return code
     name = Path(image_path).name
     if res.corners or any(ln.wall for ln in res.lines):
+        sig = f", +- {100 * res.sigma_height_m:.1f} cm" if res.sigma_height_m else ""
         print(f"{name}: {len(res.corners)} corner(s), {sum(ln.wall for ln in res.lines)} wall(s); ceiling "
-              f"{res.height_m:.3f} m above the camera ({source}"
-              + (f", +- {100 * res.sigma_height_m:.1f} cm" if res.sigma_height_m else "") + f"); {1000 * seconds:.0f} ms")
+              f"{res.height_m:.3f} m above the camera ({source}{sig}); {1000 * seconds:.0f} ms")
     else:
         print(f"{name}: nothing found: {res.reason}")
         return code
