@@ -49,6 +49,7 @@ import numpy as np
 
 from . import atomic
 from .errors import CalibkitError
+from .images import read_image
 
 KINDS = ("perspective", "cylindrical", "equirectangular")
 DEFAULT_FOV_DEG = {"perspective": 120.0, "cylindrical": 180.0, "equirectangular": 180.0}
@@ -339,12 +340,7 @@ def cmd_undistort(image_path, model_path, to, fov_deg, size, out_path, interpola
                             "(use .png, .jpg, .tif, .bmp)")
     model = load_model(model_path)
     geom = geometry(to, fov_deg, size, model)
-    if not image_path.is_file():
-        raise CalibkitError(f"{image_path}: no such image")
-    data = np.fromfile(image_path, dtype=np.uint8)
-    image = cv2.imdecode(data, cv2.IMREAD_UNCHANGED) if data.size else None
-    if image is None:
-        raise CalibkitError(f"{image_path}: not an image OpenCV can read")
+    image = read_image(image_path)
     try:
         out = undistort(image, model, geom, INTERPOLATIONS[interpolation], cache_dir)
     except CalibkitError as e:

@@ -72,6 +72,7 @@ import cv2
 import numpy as np
 
 from ..errors import CalibkitError
+from ..images import read_image
 
 # ---- settings (the defaults are what the tests and the benchmark use) ---------------------
 
@@ -1088,18 +1089,6 @@ def draw_debug(image, model, result) -> np.ndarray:
 
 # ---- the command --------------------------------------------------------------------------------
 
-def _read_image(path):
-    from pathlib import Path
-    path = Path(path)
-    if not path.is_file():
-        raise CalibkitError(f"{path}: no such image")
-    data = np.fromfile(path, dtype=np.uint8)
-    image = cv2.imdecode(data, cv2.IMREAD_UNCHANGED) if data.size else None
-    if image is None:
-        raise CalibkitError(f"{path}: not an image OpenCV can read")
-    return image
-
-
 def _laser_height(image, model, baseline_m):
     """(height_m, sigma_m, reason) from the laser stage (calibkit.ceiling.laser), imported here."""
     try:
@@ -1143,7 +1132,7 @@ def cmd_ceiling(image_path, model_path, height_m=None, baseline_m=None, as_json=
             raise CalibkitError(f"{debug_image}: cannot write images of type {ext or '(no extension)'!r} "
                                 "(use .png, .jpg, .tif, .bmp)")
     model = load_model(model_path)
-    image = _read_image(image_path)
+    image = read_image(image_path)
     t0 = time.perf_counter()
     source = "given"
     laser_reason = ""

@@ -67,6 +67,7 @@ import numpy as np
 
 from .. import atomic
 from ..errors import CalibkitError
+from ..images import read_image
 
 RIG_FORMAT = "calibkit-laser-rig"
 RIG_VERSION = 1
@@ -846,18 +847,6 @@ CAL_BAND_PX = 12.0  # calibration shots: a wider band, since the side tilt is no
 FITS = ("direction", "tilt", "line")
 
 
-def _read_image(path):
-    """An image file as a numpy array (any depth and channels), or CalibkitError."""
-    path = Path(path)
-    if not path.is_file():
-        raise CalibkitError(f"{path}: no such image")
-    data = np.fromfile(path, dtype=np.uint8)
-    img = cv2.imdecode(data, cv2.IMREAD_UNCHANGED) if data.size else None
-    if img is None:
-        raise CalibkitError(f"{path}: not an image OpenCV can read")
-    return img
-
-
 def _rig_from(x, fit, baseline_m, base_sigma=(0.0, 0.0), calibration=None):
     if fit == "tilt":
         return LaserRig(baseline_m, math.degrees(x[0]), 0.0, None, *base_sigma, calibration=calibration)
@@ -900,7 +889,7 @@ def calibrate_rig(shots, model, baseline_m=0.22, fit="direction", heights=HEIGHT
             raise CalibkitError(f"shot {i}: need (image, height_m)") from None
         name = str(image) if not isinstance(image, np.ndarray) else f"shot {i}"
         if not isinstance(image, np.ndarray):
-            image = _read_image(image)
+            image = read_image(image)
         try:
             H = float(H)
         except (TypeError, ValueError):
@@ -1008,7 +997,7 @@ def cmd_laser(image_path, model_path, baseline_m=0.22, tilt_deg=0.0, as_json=Fal
     from ..lens.files import load_model
     model = load_model(model_path)
     rig = load_rig(rig_path) if rig_path else LaserRig(baseline_m, tilt_deg)
-    image = _read_image(image_path)
+    image = read_image(image_path)
     try:
         r = find_dot(image, model, rig, band_px=band_px)
     except CalibkitError as e:
