@@ -7,9 +7,10 @@ dot, how far the height is from the truth, and how honest the predicted sigma is
    other one, the laser (0.22 m baseline, no tilt) off in every eighth; exposure,
    noise and vignetting random as in the bundled set. Counted: truth-visible dots
    (on the ceiling, in the image, not on a lamp, not occluded), and of those the
-   "washed out" ones: more than 90 % of the ring 5-9 px around the true dot has a
-   saturated red channel (the dot sits in a lamp's glow: nothing to see, by the pixels
-   alone, not by the detector). A found dot is correct if the truth is visible and it
+   discernible ones: the renderer's truth compares the image with and without the dot
+   (same noise) and calls it discernible when it changes some channel by 5 noise sigmas
+   or more (not: in a lamp's glow that saturates every channel round it; nothing to see
+   by the pixels alone, whatever the detector). A found dot is correct if the truth is visible and it
    is within 1 px of the true dot; anything else found is a WRONG dot.
 2. Impostors: the laser off and a red glint exactly where the dot would be (must be
    refused), and the laser on with a glint 8-25 cm from it along the curve (found or
@@ -28,6 +29,7 @@ import math
 import statistics
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -83,7 +85,8 @@ def rooms(model, n, seed):
             times.append(dt)
         L = tr["laser"]
         verdict, err = judge(r, tr)
-        rows.append({"k": k, "on": on, "visible": L["visible"], "on_lamp": L["on_lamp"],
+        rows.append({"k": k, "on": on, "visible": L["visible"], "discernible": L["discernible"],
+                     "contrast": L["contrast_bgr"], "on_lamp": L["on_lamp"],
                      "red_sat": red_saturated(img, L["dot_px"]) if L["visible"] else None, "verdict": verdict, "px_err": err,
                      "H": tr["ceiling_height_m"], "r": r, "glints": glints, "window": window})
     return rows, times, first
@@ -91,9 +94,9 @@ def rooms(model, n, seed):
 
 def impostors(model, n, seed):
     from calibkit.ceiling.laser import LaserRig, find_dot
-    from calibkit.synth.room import Laser, random_scene
-    out = {"off": [], "near": []}
-    for k, sq in enumerate(np.random.SeedSequence(seed).spawn(2 * n)):
+    from calibkit.synth.room import Lamp, Laser, random_scene
+    out = {"off": [], "near": [], "glow_off": [], "glow_on": []}
+    for k, sq in enumerate(np.random.SeedSequence(seed).spawn(4 * n)):
         rng = np.random.default_rng(sq)
         room, pose, g = random_scene(rng, heights=(2.2, 3.2), glints=True)
         H = room.height_m - pose.z_m
@@ -104,11 +107,23 @@ def impostors(model, n, seed):
             g = (*g, (*(dot_w + rng.uniform(-0.01, 0.01) * fwd), float(rng.uniform(0.5, 3.0))))
             img, tr = render(model, rng, room, pose, Laser(on=False), g)
             out["off"].append(judge(find_dot(img, model, LaserRig(0.22)), tr)[0])
-        else:  # laser on, a glint 8-25 cm from the dot along the curve
+        elif k < 2 * n:  # laser on, a glint 8-25 cm from the dot along the curve
             a = float(rng.uniform(0.08, 0.25)) * (1 if rng.random() < 0.5 else -1)
             g = (*g, (*(dot_w + a * fwd), float(rng.uniform(0.5, 3.0))))
             img, tr = render(model, rng, room, pose, Laser(on=True), g)
             out["near"].append(judge(find_dot(img, model, LaserRig(0.22)), tr)[0])
+        else:  # a bright lamp 0.4-0.5 m from the dot (its glow saturates the red there) and a
+            # glint on the curve: where the dot would be with the laser off, 5-20 cm off with it on
+            ang = float(rng.uniform(0, 2 * math.pi))
+            dl = float(rng.uniform(0.4, 0.5))
+            lamp = Lamp(float(dot_w[0] + dl * math.cos(ang)), float(dot_w[1] + dl * math.sin(ang)), 0.6, 0.6,
+                        float(rng.uniform(5.0, 8.0)))
+            room = replace(room, lamps=(*room.lamps, lamp))
+            on = k >= 3 * n
+            a = float(rng.uniform(0.05, 0.2)) * (1 if rng.random() < 0.5 else -1) if on else 0.0
+            g = (*g, (*(dot_w + a * fwd), float(rng.uniform(0.5, 3.0))))
+            img, tr = render(model, rng, room, pose, Laser(on=on), g)
+            out["glow_on" if on else "glow_off"].append(judge(find_dot(img, model, LaserRig(0.22)), tr)[0])
     return out
 
 
@@ -142,24 +157,25 @@ def main():
 
     t0 = time.perf_counter()
     rows, times, first = rooms(model, a.n, a.seed)
-    for r in rows:
-        r["washed"] = bool(r["visible"] and r["red_sat"] > 0.9)
     vis = [r for r in rows if r["visible"]]
-    seeable = [r for r in vis if not r["washed"]]
+    seeable = [r for r in vis if r["discernible"]]
     correct = [r for r in rows if r["verdict"] == "correct"]
     wrong = [r for r in rows if r["verdict"] == "wrong"]
     print(f"laser height: {a.n} rendered rooms (seed {a.seed}), ceiling 2.2-3.2 m above the camera, 1-4 lamps each, "
           f"glints in {sum(r['glints'] for r in rows)}, bright window in {sum(r['window'] for r in rows)}, "
           f"laser on in {sum(r['on'] for r in rows)}")
-    print(f"  truth-visible dots {len(vis)} (washed out in a lamp's glow: {len(vis) - len(seeable)}); "
+    print(f"  geometrically visible dots {len(vis)}, of which discernible {len(seeable)} (the dot changes the "
+          f"8-bit image by >= 5 noise sigmas; not: in a lamp's glow that saturates every channel round it); "
           f"laser on but not visible {sum(r['on'] and not r['visible'] for r in rows)} "
           f"(on a lamp {sum(r['on'] and r['on_lamp'] for r in rows)})")
-    print(f"  found {len(correct)}/{len(vis)} visible, {sum(r['verdict'] == 'correct' for r in seeable)}/"
-          f"{len(seeable)} not washed out; WRONG dots {len(wrong)}")
+    print(f"  found {sum(r['verdict'] == 'correct' for r in seeable)}/{len(seeable)} discernible dots "
+          f"({sum(bool(r['verdict'] == 'correct' and r['r'].candidates[0].features.get('white_core')) for r in seeable)}"
+          f" of them as a white core in a red-saturated glow); WRONG dots {len(wrong)}")
     for r in rows:
         if r["visible"] and r["verdict"] != "correct":
-            print(f"    missed room {r['k']:2d}{' (washed out)' if r['washed'] else ''} (red saturated on "
-                  f"{100 * r['red_sat']:.0f}% of the ring round the true dot): {r['r'].reason[:220]}")
+            print(f"    missed room {r['k']:2d}{'' if r['discernible'] else ' (not discernible)'} (the dot's contrast "
+                  f"BGR {r['contrast']}, red saturated on {100 * r['red_sat']:.0f}% of the ring round the true dot): "
+                  f"{r['r'].reason[:200]}")
         if r["verdict"] == "wrong":
             print(f"    WRONG room {r['k']:2d}: {r['r'].dot_px} visible={r['visible']} px err={r['px_err']}")
     if correct:
@@ -185,6 +201,10 @@ def main():
           f"{imp['off'].count('refused')}/{len(imp['off'])}, wrong {imp['off'].count('wrong')}; "
           f"laser on, glint 8-25 cm along the curve: found {imp['near'].count('correct')}, refused "
           f"{imp['near'].count('refused')}, wrong {imp['near'].count('wrong')}")
+    print(f"  in a bright lamp's glow (lamp 0.4-0.5 m from the dot): laser off, glint where the dot would be: refused "
+          f"{imp['glow_off'].count('refused')}/{n_imp}, wrong {imp['glow_off'].count('wrong')}; laser on, glint 5-20 cm "
+          f"along the curve: found {imp['glow_on'].count('correct')}, refused {imp['glow_on'].count('refused')}, "
+          f"wrong {imp['glow_on'].count('wrong')}")
     r27, rig, res, errs = tilt(model, a.seed + 2)
     print(f"tilt 0.5 deg: an untilted rig reads {r27.height_m:.3f} m at 2.700 m (bias {100 * (r27.height_m - 2.7):+.1f} cm; "
           f"linearised (H^2/b) tilt = {100 * 2.7 ** 2 / 0.22 * math.radians(0.5):.1f} cm)")
@@ -193,7 +213,8 @@ def main():
           + ", ".join(f"{H:.1f} m {100 * e:+.2f} cm (sigma {100 * s:.2f})" if e is not None else f"{H:.1f} m refused"
                       for H, e, s in errs))
     print(f"total {time.perf_counter() - t0:.0f} s")
-    return 1 if wrong else 0
+    n_wrong = len(wrong) + sum(v.count("wrong") for v in imp.values())
+    return 1 if n_wrong else 0
 
 
 if __name__ == "__main__":

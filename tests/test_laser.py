@@ -309,3 +309,38 @@ def test_model_stdev_enters_sigma():
     assert r.sigma_m == pytest.approx(math.hypot(r.sigma_parts["pixel_m"], r.sigma_parts["model_m"]))
     doc = L._result_doc(r, "x.png", "m.json", LaserRig(), m)
     assert any("correlations ignored" in n for n in doc["notes"])
+
+
+def _glow_scene(model, brightness, on, glint=False):
+    """A bright lamp 0.45 m from the dot: its glow saturates the red channel round it."""
+    from calibkit.synth.room import Lamp
+    pose, H = CameraPose(2.0, 2.5, 0.3, 0.3), 2.6
+    dot_w = pose.cam_to_world(np.array([0.22, 0.0, H]))
+    room = Room(5.0, 6.0, H + 0.3, lamps=(Lamp(dot_w[0] + 0.45, dot_w[1], 0.6, 0.6, brightness),))
+    g = ((*dot_w, 2.0),) if glint else ()
+    img, tr = render_room(model, room, pose, laser=Laser(on=on), glints=g, rng=np.random.default_rng(3),
+                          noise_sigma=1.5)
+    return img, tr, H
+
+
+def test_dot_in_a_red_saturated_glow_is_a_white_core(model):
+    img, tr, H = _glow_scene(model, 6.0, on=True)
+    lz = tr["laser"]
+    assert lz["visible"] and lz["discernible"] and min(lz["contrast_bgr"]) > 20
+    r = find_dot(img, model, LaserRig(0.22))
+    assert r.ok and r.candidates[0].features.get("white_core")
+    # located by position and shape only: low confidence, and the clipped core's centre
+    # error (WHITE_FLOOR_PX) in the sigma; the truth within 3 of them
+    assert r.confidence <= L.WHITE_CONFIDENCE
+    assert r.sigma_m > 0.03 and abs(r.height_m - H) < 3 * r.sigma_m
+    # the same glow with the laser off and a red glint where the dot would be: refused
+    img, tr, _ = _glow_scene(model, 6.0, on=False, glint=True)
+    assert not find_dot(img, model, LaserRig(0.22)).ok
+
+
+def test_a_dot_drowned_in_glow_is_not_discernible(model):
+    img, tr, _ = _glow_scene(model, 12.0, on=True)
+    lz = tr["laser"]
+    assert lz["visible"] and not lz["discernible"] and max(lz["contrast_bgr"]) < 5
+    r = find_dot(img, model, LaserRig(0.22))
+    assert not r.ok and "saturated" in r.reason

@@ -209,7 +209,9 @@ def test_room_set_folder(tmp_path, model, monkeypatch, capsys):
         assert Room.from_dict(room.to_dict()) == room
         again = R.room_truth(model, room, pose, Laser(on=rec["effects"]["laser_on"]),
                              [(*g["world_xyz_m"], g["gain"]) for g in rec["glints"]])
-        assert json.loads(json.dumps(again)) == {k: rec[k] for k in again}
+        # (the dot's contrast and discernibility need the pixels: only render_room has them)
+        laser = {k: v for k, v in rec["laser"].items() if k not in ("contrast_bgr", "discernible")}
+        assert json.loads(json.dumps(again)) == {k: rec[k] for k in again} | {"laser": laser}
         cam = rec["camera"]
         assert 0.3 <= cam["x_m"] <= rec["room"]["width_m"] - 0.3 and 0.3 <= cam["y_m"] <= rec["room"]["length_m"] - 0.3
     # deterministic per seed, byte for byte

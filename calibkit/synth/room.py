@@ -744,16 +744,43 @@ def render_room(model: CameraModel, room: Room, pose: CameraPose, *, laser=None,
 
     truth = room_truth(model, room, pose, laser, glints)
     lz = truth["laser"]
+    dotless = None
     if laser.on and lz["on_ceiling"] and lz["in_image"] and not lz["occluded"]:
+        dotless = img.copy()
         q = lz["dot_px"]
         k = laser.power * float(np.mean(room.ceiling_bgr))
         _blob(img, q, LASER_SIGMA_PX[0], k * LASER_CORE)
         _blob(img, q, LASER_SIGMA_PX[1], k * LASER_HALO)
     for g in truth["glints"]:
         if g["visible"]:
-            _blob(img, g["px"], GLINT_SIGMA_PX, g["gain"] * GLINT_BGR)
+            for im in (img, dotless) if dotless is not None else (img,):
+                _blob(im, g["px"], GLINT_SIGMA_PX, g["gain"] * GLINT_BGR)
+    noise = rng.normal(0.0, noise_sigma, img.shape).astype(np.float32) if noise_sigma > 0 else None
+    dev = dict(model=model, theta=theta, exposure=exposure, vignetting=vignetting, bloom=bloom, blur_px=blur_px,
+               noise=noise)
+    out = _develop(img, **dev)
+    lz["contrast_bgr"] = None
+    if dotless is not None:
+        # what the dot changes in the final 8-bit image (same noise): 0 where a lamp's
+        # glow saturates every channel round it; the truth's "visible" stays geometric
+        x0, y0 = np.rint(lz["dot_px"]).astype(int)
+        r = int(math.ceil(2 * LASER_SIGMA_PX[1]))
+        win = np.s_[max(y0 - r, 0):y0 + r + 1, max(x0 - r, 0):x0 + r + 1]
+        diff = out[win].astype(np.int16) - _develop(dotless, **dev)[win].astype(np.int16)
+        lz["contrast_bgr"] = [int(v) for v in diff.reshape(-1, 3).max(axis=0)]
+    # discernible: visible, and the dot raises some channel by 5 noise sigmas (and 5 grey
+    # levels) or more: what the pixels allow any detector to see
+    lz["discernible"] = bool(lz["visible"] and lz["contrast_bgr"] is not None
+                             and max(lz["contrast_bgr"]) >= max(5.0 * noise_sigma, 5.0))
+    truth["render"] = _jsonable({"exposure": exposure, "noise_sigma": noise_sigma, "vignetting": vignetting,
+                                 "supersample": s, "blur_px": blur_px, "bloom": bloom})
+    return out, truth
 
-    img *= np.float32(exposure)
+
+def _develop(img, *, model, theta, exposure, vignetting, bloom, blur_px, noise):
+    """Linear radiance (H, W, 3) float32 -> the 8-bit image: exposure, vignetting, bloom,
+    optical blur, x 255, the given noise, rounding and clipping (img is not changed)."""
+    img = img * np.float32(exposure)
     if vignetting:
         gain = 1.0 - vignetting * (theta / model.theta_max) ** 2
         img *= np.nan_to_num(gain, nan=1.0).astype(np.float32)[:, :, None]
@@ -765,12 +792,9 @@ def render_room(model: CameraModel, room: Room, pose: CameraPose, *, laser=None,
     if blur_px > 0:
         img = cv2.GaussianBlur(img, (0, 0), sigmaX=float(blur_px), borderType=cv2.BORDER_REFLECT)
     img *= 255.0
-    if noise_sigma > 0:
-        img += rng.normal(0.0, noise_sigma, img.shape).astype(np.float32)
-    out = np.clip(np.rint(img), 0, 255).astype(np.uint8)
-    truth["render"] = _jsonable({"exposure": exposure, "noise_sigma": noise_sigma, "vignetting": vignetting,
-                                 "supersample": s, "blur_px": blur_px, "bloom": bloom})
-    return out, truth
+    if noise is not None:
+        img += noise
+    return np.clip(np.rint(img), 0, 255).astype(np.uint8)
 
 
 # ---- random scenes and the bundled set ------------------------------------------------------
