@@ -89,6 +89,7 @@ RANSAC_TRIALS = 400
 CHUNK, SPLIT_PX = 15, 0.6  # an edge whose runs of CHUNK points split into groups this far apart is two
 MIN_INLIERS = 60           # edge points a wall needs
 MIN_EXTENT_DEG = 10.0       # arc a wall's support must span
+MAX_WALL_RMS_PX = 0.4      # an edge's RMS about its circle: walls 0.11 median, 0.17 at 99%, 0.33 worst (bench)
 MIN_S = 0.05               # walls closer to the camera axis than 5% of the height look vertical
 SATURATION_MARGIN_PX = 8    # edge points nearer a saturated pixel are not used
 MAX_SATURATED_BEYOND = 0.5  # a wall with more of its edge against saturation (a lamp?) is not trusted
@@ -609,6 +610,9 @@ def _check_candidate(c):
     arc = math.degrees(np.ptp(c.psi)) if len(c.psi) else 0.0
     if len(c.idx) < MIN_INLIERS or arc < MIN_EXTENT_DEG:
         return f"too little support ({len(c.idx)} points over {arc:.1f} deg)"
+    if c.rms_px > MAX_WALL_RMS_PX:
+        return (f"its points scatter {c.rms_px:.2f} px RMS about the circle (> {MAX_WALL_RMS_PX}): two edges "
+                "mixed (a cabinet's top beside the wall's?), not one straight edge")
     n_in, n_out = p["in"][supp].sum(), p["out"][supp].sum()
     if n_in < 20 or n_out < 20:
         return "too little of it inside the image"
