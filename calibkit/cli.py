@@ -12,6 +12,10 @@
   calibkit info MODEL                     print a model file (calibkit JSON or calib_results.txt)
   calibkit synth session OUT              render a synthetic checkerboard session with ground truth
   calibkit synth room OUT                 render rooms seen by an upward fisheye, with ground truth
+  calibkit synth sequence OUT             render a SLAM sequence (odometry, photos, truth)
+  calibkit slam experiment                the seed's EKF/UKF SLAM experiment, simulated, Monte Carlo
+  calibkit slam run SEQUENCE --model M    laser + ceiling + SLAM over an image sequence
+  calibkit demo [--out reports/demo]      everything end to end from a rendered lens, one HTML page
 
 Every command that writes does so atomically; bad input gives one line on
 stderr and exit status 2. `calibkit COMMAND --help` for the options.
@@ -130,6 +134,36 @@ def _parser():
     sr.add_argument("--n", type=int, default=12, help="number of images")
     sr.add_argument("--seed", type=int, default=0)
     sr.add_argument("--overwrite", action="store_true")
+    sq = ss.add_parser("sequence", help="a SLAM sequence: the seed's circle in the seed's room, with a table")
+    sq.add_argument("out", help="folder to create")
+    sq.add_argument("--model", help="camera model (default: calibkit's 170-degree upward fisheye)")
+    sq.add_argument("--seed", type=int, default=0)
+    sq.add_argument("--steps", type=int, default=150)
+    sq.add_argument("--photo-every", type=int, default=10)
+    sq.add_argument("--no-table", action="store_true", help="no table on the path")
+    sq.add_argument("--overwrite", action="store_true")
+
+    sl = sub.add_parser("slam", help="ceilmark SLAM: the seed's experiment, or a run over an image sequence")
+    sls = sl.add_subparsers(dest="what", required=True, metavar="WHAT")
+    se = sls.add_parser("experiment", help="the seed's experiment, simulated: odometry vs SLAM, EKF vs UKF")
+    se.add_argument("--runs", type=int, default=15)
+    se.add_argument("--filter", choices=["ekf", "ukf"], action="append", help="(repeatable; default both)")
+    se.add_argument("--landmarks", type=int, choices=[1, 3, 4], action="append", help="(repeatable; default 1, 3, 4)")
+    se.add_argument("--seed", type=int, default=0)
+    se.add_argument("--report", metavar="DIR")
+    se.add_argument("--json", action="store_true")
+    sn = sls.add_parser("run", help="laser + ceiling + SLAM over a sequence folder")
+    sn.add_argument("sequence")
+    sn.add_argument("--model", help="lens model (default: the one sequence.toml names)")
+    sn.add_argument("--filter", choices=["ekf", "ukf"], default="ekf")
+    sn.add_argument("--report", metavar="DIR")
+    sn.add_argument("--json", action="store_true")
+
+    dm = sub.add_parser("demo", help="end to end: render a lens's session, calibrate, cross-check, report, "
+                                     "render a ceiling sequence, laser + ceiling + SLAM with the calibrated model")
+    dm.add_argument("--out", default="reports/demo", metavar="DIR")
+    dm.add_argument("--seed", type=int, default=0)
+    dm.add_argument("--overwrite", action="store_true", help="replace DIR even if it holds something else")
     return p
 
 
@@ -240,6 +274,10 @@ def cmd_info(a):
 
 
 def cmd_synth(a):
+    if a.what == "sequence":
+        from .synth.sequence import cmd_synth_sequence
+        return cmd_synth_sequence(a.out, a.model, seed=a.seed, overwrite=a.overwrite, steps=a.steps,
+                                  photo_every=a.photo_every, table=not a.no_table)
     if a.what == "room":
         from .synth.room import cmd_synth_room
         return cmd_synth_room(a.out, a.model, n=a.n, seed=a.seed, overwrite=a.overwrite)
@@ -299,6 +337,21 @@ def cmd_ceiling(a):
                debug_image=a.debug_image, sigma_height_m=a.sigma_height)
 
 
+def cmd_slam(a):
+    if a.what == "experiment":
+        from .slam.experiment import cmd_slam_experiment
+        return cmd_slam_experiment(runs=a.runs, filters=tuple(a.filter or ("ekf", "ukf")),
+                                   landmarks=tuple(a.landmarks or (1, 3, 4)), as_json=a.json, report_dir=a.report,
+                                   seed=a.seed)
+    from .slam.run import cmd_slam_run
+    return cmd_slam_run(a.sequence, a.model, filter=a.filter, as_json=a.json, report_dir=a.report)
+
+
+def cmd_demo(a):
+    from .demo import cmd_demo as run
+    return run(a.out, seed=a.seed, overwrite=a.overwrite)
+
+
 def main(argv=None):
     a = _parser().parse_args(argv)
     from .errors import CalibkitError
@@ -306,7 +359,7 @@ def main(argv=None):
         return {"detect": cmd_detect, "calibrate": cmd_calibrate, "info": cmd_info, "synth": cmd_synth,
                 "crosscheck": cmd_crosscheck, "report": cmd_report, "export": cmd_export,
                 "undistort": cmd_undistort, "pattern": cmd_pattern, "laser": cmd_laser,
-                "ceiling": cmd_ceiling}[a.command](a)
+                "ceiling": cmd_ceiling, "slam": cmd_slam, "demo": cmd_demo}[a.command](a)
     except CalibkitError as e:
         _eprint(f"calibkit: error: {e}")
         return 2

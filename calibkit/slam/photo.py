@@ -1,0 +1,186 @@
+"""One photo through the measurement stages, for the SLAM loop: the laser's height,
+checked against the running height estimate, then the ceiling corners in the robot
+frame with their covariances.
+
+The ceiling is one plane, so its height above the (level) camera is the same wherever
+the robot is: every photo's laser height measures the same number, and
+:func:`fuse_height` keeps its running inverse-variance estimate. A laser height far
+from that estimate means the beam did not reach the ceiling: the robot is under a
+table or a shelf (the dot is on its underside, ~0.4 m above the camera) or a person
+is in the way. Then the whole photo is REJECTED: the "ceiling" it sees is not the
+ceiling, and corners computed at the ceiling's height from it would be wrong.
+
+Gate: |H_laser - H_prior| > GATE_SIGMAS sqrt(s_laser^2 + s_prior^2 + HEIGHT_FLOOR_M^2)
+rejects (a 3-sigma gate on one dof: 0.27 % of good photos rejected when the sigmas are
+right). HEIGHT_FLOOR_M = 0.03 m covers what neither sigma holds: a real ceiling is
+flat to 1-2 cm over a room (building tolerance; the laser hits a different spot each
+photo) and the fused prior's sigma shrinks as 1 / sqrt(photos) while such errors do
+not; 9 cm at 3 sigma is still 30 times smaller than the table case's 2.6 m.
+
+The laser is searched over HEIGHTS_M = 0.3 .. 8 m (find_dot's default starts at 0.8 m)
+so that a table's underside is found as such, not missed (a missed dot would fall back
+on the prior and the photo would be measured as if it saw the ceiling).
+
+Frames: camera (calibkit's: x right, y down in the image, z up the optical axis) to
+robot (x forward, y left, z up): camera x is the robot's forward turned by
+yaw_offset_rad counter-clockwise seen from above, so xy_robot = Rz(yaw_offset)
+xy_cam and cov_robot = Rz cov_cam Rz^T (the xy block of Corner.cov_m2). What the
+covariances hold and do not (lens polynomial, a tilted camera, a room that is not a
+box): see calibkit.ceiling.corners.
+"""
+
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..errors import CalibkitError
+
+GATE_SIGMAS = 3.0
+HEIGHT_FLOOR_M = 0.03
+HEIGHTS_M = (0.3, 8.0)
+STATUSES = ("ok", "prior", "rejected", "no_height")
+
+
+@dataclass(frozen=True, eq=False)
+class PhotoCorner:
+    """A ceiling corner in the robot frame: xy_m (2,) metres (x forward, y left),
+    cov_m2 (2, 2); sigma_m = sqrt(trace cov); extrapolated (outside the image or hidden:
+    see calibkit.ceiling.corners.Corner); pixel (x, y) or None; xyz_cam_m: the camera-frame
+    corner find_ceiling gave."""
+    xy_m: np.ndarray
+    cov_m2: np.ndarray
+    sigma_m: float
+    extrapolated: bool
+    pixel: tuple | None
+    xyz_cam_m: tuple
+
+
+@dataclass(frozen=True, eq=False)
+class PhotoMeasurement:
+    """What :func:`measure_photo` made of one photo.
+
+    status : 'ok' (the laser's height, consistent with the prior if one was given),
+    'prior' (no credible dot: the prior's height was used), 'rejected' (the laser's
+    height disagrees with the prior: no corners), 'no_height' (no dot and no prior: no
+    corners). reason : why (for 'prior', 'rejected', 'no_height', or when no corners
+    were found: find_ceiling's reason); '' otherwise. height_m, sigma_height_m : the
+    height the corners were computed at (None when none was); laser_height_m,
+    laser_sigma_m : the dot's (None without a dot). corners : [PhotoCorner]; ceiling :
+    the CeilingResult (None when not run); dot : the DotResult; seconds : wall time.
+    """
+    status: str
+    reason: str
+    height_m: float | None
+    sigma_height_m: float | None
+    corners: list
+    ceiling: object | None
+    dot: object
+    seconds: float
+    laser_height_m: float | None = None
+    laser_sigma_m: float | None = None
+
+    @property
+    def ok(self) -> bool:
+        """Corners were measured."""
+        return bool(self.corners)
+
+
+def fuse_height(prior, height_m, sigma_m):
+    """The running ceiling-height estimate: prior (mean_m, sigma_m) or None, fused with
+    one measurement by inverse-variance weighting; returns (mean_m, sigma_m). Pure.
+    A zero sigma on either side dominates (an exact value stays exact)."""
+    h, s = float(height_m), float(sigma_m)
+    if not (math.isfinite(h) and math.isfinite(s) and s >= 0):
+        raise CalibkitError(f"height {height_m} +- {sigma_m} m: need finite numbers, sigma >= 0")
+    if prior is None:
+        return h, s
+    m0, s0 = float(prior[0]), float(prior[1])
+    if not (math.isfinite(m0) and math.isfinite(s0) and s0 >= 0):
+        raise CalibkitError(f"height prior {prior}: need a finite (mean_m, sigma_m >= 0)")
+    if s0 == 0 and s == 0:
+        return 0.5 * (m0 + h), 0.0
+    if s0 == 0:
+        return m0, 0.0
+    if s == 0:
+        return h, 0.0
+    w0, w = 1.0 / s0 ** 2, 1.0 / s ** 2
+    return (w0 * m0 + w * h) / (w0 + w), math.sqrt(1.0 / (w0 + w))
+
+
+def height_gate(prior, height_m, sigma_m):
+    """(consistent, normalised difference): is the laser height within the gate of the
+    prior (module docstring)?"""
+    m0, s0 = float(prior[0]), float(prior[1])
+    d = abs(float(height_m) - m0) / math.sqrt(float(sigma_m) ** 2 + s0 ** 2 + HEIGHT_FLOOR_M ** 2)
+    return d <= GATE_SIGMAS, d
+
+
+def _rot(a):
+    c, s = math.cos(a), math.sin(a)
+    return np.array([[c, -s], [s, c]])
+
+
+def to_robot(corner, yaw_offset_rad=0.0) -> PhotoCorner:
+    """A calibkit.ceiling.corners.Corner (camera frame) as a PhotoCorner (robot frame)."""
+    Rz = _rot(yaw_offset_rad)
+    xy = Rz @ np.asarray(corner.xyz_m[:2], float)
+    cov = Rz @ np.asarray(corner.cov_m2, float)[:2, :2] @ Rz.T
+    cov = 0.5 * (cov + cov.T)
+    return PhotoCorner(xy, cov, float(math.sqrt(max(np.trace(cov), 0.0))), bool(corner.extrapolated),
+                       None if corner.pixel is None else tuple(float(v) for v in corner.pixel),
+                       tuple(float(v) for v in corner.xyz_m))
+
+
+def measure_photo(image_bgr, model, rig=None, height_prior=None, yaw_offset_rad=0.0, *, rng=0,
+                  fuse_prior=False) -> PhotoMeasurement:
+    """Laser height, gate, ceiling corners in the robot frame (module docstring).
+
+    image_bgr : (H, W, 3) uint8 BGR at model.image_size; model : CameraModel; rig :
+    calibkit.ceiling.laser.LaserRig (None: LaserRig(), 0.22 m); height_prior :
+    (mean_m, sigma_m) of the ceiling's height above the camera, or None; yaw_offset_rad :
+    camera x from the robot's forward; rng : find_ceiling's RANSAC seed.
+    fuse_prior : compute the corners at fuse_height(prior, laser) instead of the laser's
+    own height. Default False: each photo's corners then carry only that photo's height
+    error, independent between photos as a filter's measurement noise is taken to be
+    (the fused height's error would be common to all of them).
+    Bad input (image size, type) raises CalibkitError.
+    """
+    from ..ceiling.corners import find_ceiling
+    from ..ceiling.laser import LaserRig, find_dot
+    t0 = time.perf_counter()
+    rig = LaserRig() if rig is None else rig
+    if height_prior is not None:
+        m0, s0 = (float(v) for v in height_prior)
+        if not (math.isfinite(m0) and m0 > 0 and math.isfinite(s0) and s0 >= 0):
+            raise CalibkitError(f"height prior {height_prior}: need (mean_m > 0, sigma_m >= 0)")
+        height_prior = (m0, s0)
+    dot = find_dot(image_bgr, model, rig, heights=HEIGHTS_M)
+    lh = ls = None
+    reason = ""
+    if dot.ok:
+        lh, ls = float(dot.height_m), float(dot.sigma_m)
+        if height_prior is not None:
+            ok, d = height_gate(height_prior, lh, ls)
+            if not ok:
+                return PhotoMeasurement(
+                    "rejected", f"laser height {lh:.3f} +- {ls:.2g} m is {d:.1f} sigma from the ceiling's "
+                                f"{height_prior[0]:.3f} +- {height_prior[1]:.2g} m (gate {GATE_SIGMAS:g}): "
+                                "the beam hit something below the ceiling", None, None, [], None, dot,
+                    time.perf_counter() - t0, lh, ls)
+            h, s = fuse_height(height_prior, lh, ls) if fuse_prior else (lh, ls)
+        else:
+            h, s = lh, ls
+        status = "ok"
+    elif height_prior is not None:
+        h, s = height_prior
+        status, reason = "prior", f"no laser dot ({dot.reason}): the prior height {h:.3f} +- {s:.3f} m used"
+    else:
+        return PhotoMeasurement("no_height", f"no laser dot ({dot.reason}) and no height prior", None, None, [],
+                                None, dot, time.perf_counter() - t0)
+    ceiling = find_ceiling(image_bgr, model, h, s, rng=rng)
+    corners = [to_robot(c, yaw_offset_rad) for c in ceiling.corners]
+    if not corners:
+        reason = (reason + "; " if reason else "") + f"no corners: {ceiling.reason}"
+    return PhotoMeasurement(status, reason, h, s, corners, ceiling, dot, time.perf_counter() - t0, lh, ls)

@@ -1,0 +1,333 @@
+"""SLAM on an image sequence: odometry and ceiling photos through the laser and ceiling
+stages into the filter (`calibkit slam run SEQUENCE --model M`).
+
+Per step k of the sequence (calibkit.slam.sequence: row k's photo is taken at pose k,
+row k's control moves the robot to pose k + 1): the photo, if any, goes through
+:func:`calibkit.slam.photo.measure_photo` (the laser height, gated against the running
+height estimate, then the ceiling corners in the robot frame with their covariances)
+and its corners into :meth:`Slam.update`; then :meth:`Slam.predict` with the control.
+
+Frame: the SLAM world frame is the truth's when the sequence has truth (the filter
+starts at the true pose 0, anchored: P0 = 0, so the errors are those of the map and the
+path, not of an arbitrary frame), else the robot's start pose (0, 0, 0). The noise is
+the sequence's (``[robot]`` odometry sigmas) and the stages' (corner covariances from
+the ceiling stage, which holds the laser height's sigma): nothing is tuned here.
+"""
+
+import json
+import math
+import time
+
+import numpy as np
+
+from ..errors import CalibkitError
+from . import metrics
+
+P0_SIGMA = (1e-4, 1e-4, 1e-5)  # the anchored start, m, m, rad (zero would make P singular)
+
+
+def _say(msg):
+    import sys
+    print(f"calibkit: {msg}", file=sys.stderr, flush=True)
+
+
+def odometry_path(seq, pose0):
+    """(N+1, 3) dead reckoning of the sequence's odometry from pose0."""
+    from .motion import MODELS
+    f = MODELS[seq.robot.model]
+    out = [np.asarray(pose0, float)]
+    for u in seq.controls:
+        out.append(np.asarray(f(out[-1], u, seq.robot.ts_s, seq.robot.wheelbase_m)))
+    return np.array(out)
+
+
+def _polygon_sides(xy):
+    """Sides of the quadrilateral through 4 points taken in angular order about their
+    mean: (4,) m."""
+    c = xy.mean(axis=0)
+    o = np.argsort(np.arctan2(xy[:, 1] - c[1], xy[:, 0] - c[0]))
+    p = xy[o]
+    return np.linalg.norm(np.roll(p, -1, axis=0) - p, axis=1)
+
+
+def room_from_map(xy):
+    """Width and length (m) of the room whose 4 corners are xy (4, 2): the means of the
+    opposite sides (the shorter pair is the width); None for any other count."""
+    if len(xy) != 4:
+        return None
+    s = _polygon_sides(np.asarray(xy, float))
+    a, b = (s[0] + s[2]) / 2, (s[1] + s[3]) / 2
+    return {"width_m": float(min(a, b)), "length_m": float(max(a, b))}
+
+
+def run_sequence(seq, model, *, filter="ekf", observation="range_bearing", progress=True, rng=0):
+    """Run the SLAM over a read sequence (calibkit.slam.sequence.Sequence) with a camera
+    model. Returns a dict (JSON-ready apart from numpy arrays, see :func:`to_doc`):
+    poses (N+1, 3), pose_cov (N+1, 3, 3), odometry (N+1, 3), landmarks, photos (per photo:
+    step, status, reason, height, corners, associations), truth errors when known."""
+    from tqdm import tqdm
+
+    from ..images import read_image
+    from .filter import Slam, SlamConfig
+    from .photo import fuse_height, measure_photo
+    r = seq.robot
+    cfg = SlamConfig(filter=filter, motion=r.model, ts_s=r.ts_s, wheelbase_m=r.wheelbase_m,
+                     sigma_v_mps=max(r.sigma_v_mps, 1e-6), sigma_steer_rad=max(r.sigma_steer_rad, 1e-6),
+                     observation=observation)
+    pose0 = seq.truth_poses[0] if seq.truth_poses is not None else np.zeros(3)
+    slam = Slam(cfg, pose0, np.diag(np.square(P0_SIGMA)))
+    rig = seq.camera.rig()
+    prior = None
+    photos = []
+    t0 = time.perf_counter()
+    it = range(seq.n_steps)
+    bar = tqdm(it, desc="slam", unit="step", disable=not progress, leave=False)
+    for k in bar:
+        path = seq.images[k]
+        if path is not None:
+            img = read_image(path)
+            m = measure_photo(img, model, rig, prior, seq.camera.yaw_offset_rad, rng=rng)
+            rec = {"step": k, "image": str(path.name), "status": m.status, "reason": m.reason,
+                   "height_m": m.height_m, "sigma_height_m": m.sigma_height_m,
+                   "laser_height_m": m.laser_height_m, "corners": [], "associations": [], "new_tentative": [],
+                   "seconds": m.seconds}
+            if m.status in ("ok", "prior") and m.corners:
+                obs = [(c.xy_m, c.cov_m2) for c in m.corners]
+                rep = slam.update(obs)
+                rec["corners"] = [{"xy_m": [float(v) for v in c.xy_m], "sigma_m": float(c.sigma_m),
+                                   "extrapolated": bool(c.extrapolated)} for c in m.corners]
+                rec.update(associations=rep.associations, supported=rep.supported, new_tentative=rep.new_tentative,
+                           confirmed=rep.confirmed, dropped=rep.rejected, nis=rep.nis, dof=rep.dof)
+            if m.status == "ok":
+                prior = fuse_height(prior, m.height_m, m.sigma_height_m)
+            photos.append(rec)
+        slam.predict(seq.controls[k])
+    bar.close()
+    L = slam.log_arrays()
+    out = {"config": cfg, "poses": L["pose"], "pose_cov": L["pose_cov"], "map_det": L["map_det"],
+           "nis": L["nis"], "dof": L["dof"], "odometry": odometry_path(seq, pose0), "photos": photos,
+           "landmarks": slam.landmarks, "tentative": slam.tentative, "height_prior": prior,
+           "seconds": time.perf_counter() - t0}
+    if seq.truth_poses is not None:
+        out["errors"] = errors(out, seq)
+    return out
+
+
+def errors(run, seq):
+    """The run against the sequence's truth: position and heading RMSE, ATE, NEES, the
+    odometry's RMSE, and the map (each landmark's nearest true corner; room size)."""
+    T = np.asarray(seq.truth_poses, float)
+    P = np.asarray(run["poses"], float)
+    e = P - T
+    e[:, 2] = (e[:, 2] + math.pi) % (2 * math.pi) - math.pi
+    odo = np.asarray(run["odometry"]) - T
+    nees = np.array([metrics.nees(p, t, c) for p, t, c in zip(P, T, np.asarray(run["pose_cov"]))])
+    d = {"position_rmse_m": float(np.sqrt(np.mean(np.sum(e[:, :2] ** 2, axis=1)))),
+         "position_max_m": float(np.max(np.linalg.norm(e[:, :2], axis=1))),
+         "heading_rmse_deg": float(math.degrees(np.sqrt(np.mean(e[:, 2] ** 2)))),
+         "final_position_error_m": float(np.linalg.norm(e[-1, :2])),
+         "odometry_position_rmse_m": float(np.sqrt(np.mean(np.sum(odo[:, :2] ** 2, axis=1)))),
+         "anees": float(np.mean(nees[1:]))}
+    room = seq.truth_room
+    lm = run["landmarks"]
+    if room is not None and "ceiling_corners_world_m" in room:
+        C = np.asarray(room["ceiling_corners_world_m"], float)[:, :2]
+        errs = [float(np.min(np.linalg.norm(C - xy, axis=1))) for xy in lm["xy"]]
+        d["landmark_errors_m"] = errs
+        d["landmark_error_mean_m"] = float(np.mean(errs)) if errs else None
+        got = room_from_map(lm["xy"])
+        r = room.get("room", room)
+        if got is not None and "width_m" in r:
+            tw, tl = sorted([r["width_m"], r["length_m"]])
+            d["room"] = {**got, "true_width_m": tw, "true_length_m": tl,
+                         "width_error_m": got["width_m"] - tw, "length_error_m": got["length_m"] - tl}
+    return d
+
+
+# ---- output: the JSON document, the figures and the page ---------------------------------
+
+def to_doc(run, seq, model_path=None) -> dict:
+    """The run as a JSON-ready dict (``calibkit slam run --json``)."""
+    lm = run["landmarks"]
+    prior = run["height_prior"]
+    d = {"sequence": str(seq.path), "model": None if model_path is None else str(model_path),
+         "filter": run["config"].filter, "observation": run["config"].observation,
+         "steps": int(seq.n_steps), "photos_total": len(run["photos"]),
+         "photos_used": sum(p["status"] in ("ok", "prior") and bool(p["corners"]) for p in run["photos"]),
+         "photos_rejected": [{"step": p["step"], "image": p["image"], "reason": p["reason"]}
+                             for p in run["photos"] if p["status"] in ("rejected", "no_height")],
+         "ceiling_height_m": None if prior is None else float(prior[0]),
+         "ceiling_height_sigma_m": None if prior is None else float(prior[1]),
+         "trajectory": [{"step": k, "x_m": float(p[0]), "y_m": float(p[1]), "heading_rad": float(p[2]),
+                         "sigma_xy_m": float(math.sqrt(max(c[0, 0] + c[1, 1], 0.0)))}
+                        for k, (p, c) in enumerate(zip(run["poses"], run["pose_cov"]))],
+         "map": [{"id": int(i), "xy_m": [float(v) for v in xy], "cov_m2": [[float(v) for v in r] for r in cov]}
+                 for i, xy, cov in zip(lm["ids"], lm["xy"], lm["cov"])],
+         "room_from_map": room_from_map(lm["xy"]),
+         "tentative_left": len(run["tentative"]),
+         "photos": [{k: (float(v) if isinstance(v, (np.floating, float)) and v == v else v)
+                     for k, v in p.items() if k != "nis" or p.get("dof")} for p in run["photos"]],
+         "seconds": float(run["seconds"])}
+    if "errors" in run:
+        d["errors"] = run["errors"]
+    return json.loads(json.dumps(d, default=_jsonable))
+
+
+def _jsonable(x):
+    if isinstance(x, np.ndarray):
+        return x.tolist()
+    if isinstance(x, (np.integer,)):
+        return int(x)
+    if isinstance(x, (np.floating,)):
+        return float(x)
+    if isinstance(x, tuple):
+        return list(x)
+    raise TypeError(type(x).__name__)
+
+
+def trajectory_figure(run, seq) -> bytes:
+    """Plan view: true, estimated and dead-reckoned paths, the map's landmarks with 95 %
+    ellipses (x10), the true corners and room, the photos (rejected ones marked)."""
+    from .figures import _ellipse, _plt, _png
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(5.2, 8))
+    room = seq.truth_room
+    if room is not None and "ceiling_corners_world_m" in room:
+        C = np.asarray(room["ceiling_corners_world_m"], float)
+        ax.plot(*np.vstack([C, C[:1]])[:, :2].T, color="0.6", lw=1, label="true room")
+    if seq.truth_poses is not None:
+        ax.plot(seq.truth_poses[:, 0], seq.truth_poses[:, 1], "k-", lw=1.6, label="true")
+    P = np.asarray(run["poses"])
+    ax.plot(*run["odometry"][:, :2].T, "C7--", lw=1, label="odometry only")
+    ax.plot(P[:, 0], P[:, 1], "C0-", lw=1.1, label=f"SLAM ({run['config'].filter.upper()})")
+    for p in run["photos"]:
+        bad = p["status"] in ("rejected", "no_height")
+        ax.plot(*P[p["step"], :2], "rx" if bad else "C0.", ms=7 if bad else 4)
+    lm = run["landmarks"]
+    for k, (xy, cov) in enumerate(zip(lm["xy"], lm["cov"])):
+        ax.plot(*xy, "C1o", ms=3)
+        _ellipse(ax, xy, cov * 100.0, color="C1", lw=1, label="landmark 95 % (x10)" if k == 0 else None)
+    ax.set_aspect("equal")
+    ax.set_xlabel("world x, m")
+    ax.set_ylabel("world y, m")
+    ax.legend(fontsize=7, loc="center")
+    return _png(fig)
+
+
+def error_figure(run, seq) -> bytes:
+    """Position and heading error per step with the filter's own 2-sigma."""
+    from .figures import _plt, _png
+    plt = _plt()
+    T = np.asarray(seq.truth_poses, float)
+    P, C = np.asarray(run["poses"]), np.asarray(run["pose_cov"])
+    e = P - T
+    e[:, 2] = (e[:, 2] + math.pi) % (2 * math.pi) - math.pi
+    k = np.arange(len(P))
+    fig, axs = plt.subplots(3, 1, figsize=(7, 6), sharex=True)
+    for ax, j, name, s in ((axs[0], 0, "x error, cm", 100), (axs[1], 1, "y error, cm", 100),
+                           (axs[2], 2, "heading error, deg", math.degrees(1))):
+        sd = np.sqrt(np.maximum(C[:, j, j], 0)) * s
+        ax.fill_between(k, -2 * sd, 2 * sd, color="C0", alpha=0.2, lw=0, label="2 sigma")
+        ax.plot(k, e[:, j] * s, "C0-", lw=1)
+        ax.axhline(0, color="0.5", lw=0.5)
+        ax.set_ylabel(name)
+    for p in run["photos"]:
+        for ax in axs:
+            ax.axvline(p["step"], color="r" if p["status"] in ("rejected", "no_height") else "0.85", lw=0.6, zorder=0)
+    axs[0].legend(fontsize=7)
+    axs[2].set_xlabel("step")
+    return _png(fig)
+
+
+def write_run_report(out_dir, run, seq, doc, title="SLAM on an image sequence"):
+    """out_dir/index.html with the figures and tables of one run, slam-run.json beside it;
+    built beside the target and renamed (replaces a previous run report only)."""
+    from .. import atomic
+    from ..report.html import CSS, _e, _img, _num, _table
+    from pathlib import Path
+    out = Path(out_dir)
+    if out.exists() and not out.is_dir():
+        raise CalibkitError(f"{out}: exists and is not a folder")
+    with atomic.building_dir(out, overwrite=(out / "slam-run.json").exists()) as d:
+        atomic.write_json(d / "slam-run.json", doc)
+        atomic.write_bytes(d / "trajectory.png", trajectory_figure(run, seq))
+        parts = [f"<!doctype html><html><head><meta charset='utf-8'><title>{_e(title)}</title>"
+                 f"<style>{CSS}</style></head><body><h1>{_e(title)}</h1>",
+                 f"<p class='meta'>{_e(doc['sequence'])}; model {_e(doc['model'])}; {doc['filter'].upper()}, "
+                 f"{doc['steps']} steps, {doc['photos_used']} of {doc['photos_total']} photos used; "
+                 f"{_num(doc['seconds'], '.1f')} s.</p>"]
+        er = doc.get("errors")
+        if er:
+            atomic.write_bytes(d / "errors.png", error_figure(run, seq))
+            rows = [["position RMSE", _num(100 * er["position_rmse_m"], ".1f") + " cm"],
+                    ["position worst", _num(100 * er["position_max_m"], ".1f") + " cm"],
+                    ["heading RMSE", _num(er["heading_rmse_deg"], ".2f") + " deg"],
+                    ["odometry alone, position RMSE", _num(100 * er["odometry_position_rmse_m"], ".1f") + " cm"],
+                    ["ANEES (3 dof; one run)", _num(er["anees"], ".2f")]]
+            if er.get("landmark_error_mean_m") is not None:
+                rows.append(["landmarks, mean error", _num(100 * er["landmark_error_mean_m"], ".1f") + " cm"])
+            if er.get("room"):
+                r = er["room"]
+                rows.append(["room width / length from the map",
+                             f"{_num(r['width_m'])} / {_num(r['length_m'])} m (true {_num(r['true_width_m'])} / "
+                             f"{_num(r['true_length_m'])}; error {_num(100 * r['width_error_m'], '+.1f')} / "
+                             f"{_num(100 * r['length_error_m'], '+.1f')} cm)"])
+            parts += ["<h2>Against the truth</h2>", _table(["", ""], rows)]
+        parts += ["<h2>Trajectory and map</h2>", _img("trajectory.png", "trajectory")]
+        if er:
+            parts.append(_img("errors.png", "errors per step"))
+        rows = [[p["step"], p["image"], p["status"], _num(p["height_m"]), len(p["corners"]),
+                 ", ".join(f"{i}->{j}" for i, j in p["associations"]) or "—",
+                 ", ".join(f"{i}->new {j}" for i, j in p["new_tentative"]) or "—", p["reason"]] for p in run["photos"]]
+        parts += ["<h2>Photos</h2>", _table(["step", "image", "status", "height m", "corners", "matched",
+                                              "new tentative", "reason"], rows, num_cols=(0, 3, 4))]
+        if doc["map"]:
+            parts += ["<h2>Map</h2>", _table(["id", "x m", "y m", "sigma cm"],
+                                             [[m["id"], _num(m["xy_m"][0]), _num(m["xy_m"][1]),
+                                               _num(100 * math.sqrt(m["cov_m2"][0][0] + m["cov_m2"][1][1]), ".2f")]
+                                              for m in doc["map"]], num_cols=(1, 2, 3))]
+        parts.append("</body></html>")
+        atomic.write_text(d / "index.html", "\n".join(parts))
+    return out / "index.html"
+
+
+def cmd_slam_run(sequence, model_path=None, *, filter="ekf", as_json=False, report_dir=None) -> int:
+    """`calibkit slam run SEQUENCE --model M`: exit 0 with a map, 1 when no photo gave a
+    landmark (the path is still dead reckoning), 2 bad input (CalibkitError)."""
+    from ..lens.files import load_model
+    from .sequence import read_sequence
+    seq = read_sequence(sequence)
+    if model_path is None:
+        if seq.camera.model_path is None:
+            raise CalibkitError(f"{seq.path}: no --model given and sequence.toml names none ([camera] model)")
+        model_path = seq.camera.model_path
+    model = load_model(model_path)
+    run = run_sequence(seq, model, filter=filter, progress=not as_json)
+    doc = to_doc(run, seq, model_path)
+    if report_dir:
+        page = write_run_report(report_dir, run, seq, doc)
+        if not as_json:
+            _say(f"report {page}")
+    if as_json:
+        print(json.dumps(doc))
+        return 0 if doc["map"] else 1
+    print(f"{seq.path}: {doc['steps']} steps, {doc['photos_used']}/{doc['photos_total']} photos used, "
+          f"{len(doc['map'])} landmarks, ceiling {_fmt(doc['ceiling_height_m'])} m, {doc['seconds']:.1f} s")
+    for p in doc["photos_rejected"]:
+        print(f"  photo at step {p['step']} ({p['image']}) not used: {p['reason']}")
+    for m in doc["map"]:
+        print(f"  landmark {m['id']}: ({m['xy_m'][0]:.3f}, {m['xy_m'][1]:.3f}) m "
+              f"+- {100 * math.sqrt(m['cov_m2'][0][0] + m['cov_m2'][1][1]):.1f} cm")
+    if doc["room_from_map"]:
+        print(f"  room from the map: {doc['room_from_map']['width_m']:.3f} x {doc['room_from_map']['length_m']:.3f} m")
+    er = doc.get("errors")
+    if er:
+        print(f"  against the truth: position RMSE {100 * er['position_rmse_m']:.1f} cm (odometry alone "
+              f"{100 * er['odometry_position_rmse_m']:.1f} cm), heading RMSE {er['heading_rmse_deg']:.2f} deg, "
+              f"ANEES {er['anees']:.2f}" + (f", room error {100 * er['room']['width_error_m']:+.1f} / "
+                                             f"{100 * er['room']['length_error_m']:+.1f} cm" if er.get("room") else ""))
+    return 0 if doc["map"] else 1
+
+
+def _fmt(v):
+    return "?" if v is None else f"{v:.3f}"

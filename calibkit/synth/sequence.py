@@ -1,0 +1,327 @@
+"""Synthetic SLAM sequences: a tricycle robot drives a lap in a box room, its odometry
+is recorded with known noise and its upward fisheye takes a photo every few steps
+(rendered by :func:`calibkit.synth.room.render_room`, with the laser dot), with the
+ground truth. The folder format is :mod:`calibkit.slam.sequence`'s.
+
+The default is the seed's experiment: a 4 m x 10 m room, the ceiling 3.0 m above the
+camera (the camera 0.3 m above the floor: the room is 3.3 m high); a tricycle with a
+0.4 m wheelbase, steering 15 deg at 0.3 m/s, Ts = 0.2093 s: 150 steps make one lap
+(1.004 of one) of the circle of radius b / tan(15 deg) = 1.49 m centred in the room,
+counter-clockwise from (W/2 + r, L/2) heading +y; a photo every 10 steps (15 photos).
+
+Motion: the true controls are the commanded ones plus actuation noise (N(0,
+actuation_sigma) per step: the robot does not do exactly what it is told), the true
+poses are calibkit.slam.motion.tricycle of the true controls, and odometry.csv records
+the true controls plus the odometry error N(0, (sigma_v_mps, sigma_steer_rad)) per step:
+the sigmas written to sequence.toml are exactly those of the recorded controls'
+error against the true ones. Both noises are seeded.
+
+Scene: two ceiling lamps (off the laser dot's path), a door frame and a bright window
+reaching the ceiling line, a tall shelf, a low cabinet and a wall-hung cabinet along
+the walls (none hides a whole wall) and a table (0.85 m x 0.85 m, top 0.71-0.74 m above
+the floor, four 4 cm legs) standing over the path so that exactly one photo, the
+``table_photo``-th (default: the one of the second half of the lap with the most
+room around it), is taken from under it. The table is centred midway between that
+photo's camera and laser (true positions); that photo's camera and laser (0.22 m ahead) are at least 7 cm
+inside its footprint, every other photo's camera and laser at least 7 cm outside it,
+and the whole path keeps 7 cm from its legs (else CalibkitError).
+
+The laser dot under the table: render_room draws the dot only on the ceiling (a beam
+blocked by furniture gives none), so :func:`_dot_on_furniture` adds it where the beam
+meets a piece of furniture, with render_room's blob shapes scaled by that surface's
+albedo, through the same exposure, vignetting, bloom and blur (added to the finished
+image; bloom's threshold uses the rendered image). That photo's laser then sees a
+"ceiling" about 0.41 m above the camera.
+
+Truth: truth.csv (poses 0..N), truth.json (the room, its ceiling corners in the world
+frame, the table, the commanded and true controls, per photo render_room's truth
+record plus ``under_table`` and ``laser_hit``), model.json (the lens). The folder is
+built in a temporary sibling and renamed into place.
+"""
+
+import json
+import math
+import sys
+from pathlib import Path
+
+import cv2
+import numpy as np
+from tqdm import tqdm
+
+from .. import atomic
+from ..errors import CalibkitError
+from ..lens.files import CONVENTIONS, save_model
+from ..slam.sequence import CameraConfig, RobotConfig, sequence_files
+from . import room as R
+from .room import Box, CameraPose, Frame, Lamp, Laser, Room, Window, render_room, upward_fisheye_model
+
+TRUTH_FORMAT = "calibkit-synthetic-sequence-truth"
+TRUTH_VERSION = 1
+TABLE_SIZE_M = 0.85
+TABLE_Z_M = (0.71, 0.74)  # underside, top (above the floor)
+TABLE_LEG_M = 0.04
+TABLE_BGR = (0.50, 0.58, 0.66)  # light wood (BGR, linear)
+TABLE_CLEARANCE_M = 0.07  # photos off (and the one on) the footprint, the path off the legs, by this
+
+
+def _table_boxes(cx, cy):
+    s, (z0, z1), leg = 0.5 * TABLE_SIZE_M, TABLE_Z_M, TABLE_LEG_M
+    top = Box(cx - s, cy - s, cx + s, cy + s, z0, z1, TABLE_BGR)
+    legs = tuple(Box(x0, y0, x0 + leg, y0 + leg, 0.0, z0, TABLE_BGR)
+                 for x0 in (cx - s + 0.02, cx + s - 0.02 - leg) for y0 in (cy - s + 0.02, cy + s - 0.02 - leg))
+    return top, legs
+
+
+def seed_room(width_m=4.0, length_m=10.0, height_m=3.3) -> Room:
+    """The sequence's room without the table (module docstring), scaled to its size."""
+    W, L, H = float(width_m), float(length_m), float(height_m)
+    lamps = (Lamp(0.5 * W, 0.5 * L, 0.6, 0.6, 4.0), Lamp(0.5 * W, 0.84 * L, 0.3, 1.2, 4.5))
+    frames = (Frame("y0", 0.3 * W, 0.9),)  # the door, up to the ceiling line
+    windows = (Window("x1", 0.72 * L, 1.4, 0.9, None, 3.0),)
+    furniture = (Box(W - 0.4, 0.05 * L, W, 0.05 * L + 1.5, 0.0, min(2.0, H - 0.3), (0.16, 0.22, 0.30)),  # shelf
+                 Box(0.25 * W, L - 0.5, 0.25 * W + 1.4, L, 0.0, 0.9, (0.30, 0.32, 0.34)),  # low cabinet
+                 Box(0.0, 0.75 * L, 0.35, 0.75 * L + 1.5, 1.5, H - 0.2, (0.45, 0.46, 0.47)))  # wall-hung cabinet
+    wall_bgr = ((0.70, 0.76, 0.80), (0.62, 0.70, 0.74), (0.74, 0.74, 0.72), (0.66, 0.70, 0.78))
+    return Room(W, L, H, lamps, frames, windows, furniture, wall_bgr=wall_bgr)
+
+
+def _drive(start, u_true, ts_s, wheelbase_m):
+    """(N+1, 3) poses of calibkit.slam.motion.tricycle driven by u_true (N, 2)."""
+    from .._jax import jax, jnp
+    from ..slam.motion import tricycle
+
+    def step(p, u):
+        q = tricycle(p, u, ts_s, wheelbase_m)
+        return q, q
+    _, P = jax.lax.scan(step, jnp.asarray(start, jnp.float64), jnp.asarray(u_true, jnp.float64))
+    return np.concatenate([np.asarray(start, float)[None], np.asarray(P, float)])
+
+
+def _footprint_distance(p, box):
+    """How far the point p (x, y) is outside the box's footprint (negative: inside), m."""
+    return max(box.x0_m - p[0], p[0] - box.x1_m, box.y0_m - p[1], p[1] - box.y1_m)
+
+
+def _place_table(poses, photo_steps, room, table_photo, laser_xy):
+    """(table top, legs, photo index, clearance m) for the table over photo table_photo
+    (None: the photo of the second half with the most clearance). laser_xy : (N+1, 2)
+    where the laser's beam starts at each pose (world x, y)."""
+    n = len(photo_steps)
+    if n < 2:
+        raise CalibkitError(f"{n} photo(s): a table over exactly one photo needs at least 2")
+
+    def place(j):
+        k = photo_steps[j]
+        c = 0.5 * (poses[k, :2] + laser_xy[k])  # midway between the camera and the laser
+        top, legs = _table_boxes(*c)
+        # the other photos: neither the camera nor the laser under the table; this one: both under it
+        others = [min(_footprint_distance(poses[photo_steps[i], :2], top),
+                      _footprint_distance(laser_xy[photo_steps[i]], top)) for i in range(n) if i != j]
+        others += [-_footprint_distance(poses[photo_steps[j], :2], top),
+                   -_footprint_distance(laser_xy[photo_steps[j]], top)]
+        legs_d = min(min(_footprint_distance(p, leg) for leg in legs) for p in poses[:, :2])
+        inside_room = (top.x0_m > 0.05 and top.y0_m > 0.05 and top.x1_m < room.width_m - 0.05
+                       and top.y1_m < room.length_m - 0.05)
+        clear = min(min(others), legs_d) if inside_room else -math.inf
+        return top, legs, clear
+
+    cands = [table_photo] if table_photo is not None else list(range(max(1, n // 2), n))
+    for j in cands:
+        if not 0 <= j < n:
+            raise CalibkitError(f"table_photo = {j}: there are {n} photos (0..{n - 1})")
+    best = max(cands, key=lambda j: place(j)[2])
+    top, legs, clear = place(best)
+    if clear < TABLE_CLEARANCE_M:
+        raise CalibkitError(f"no place for the table over photo {best}: another photo or the path comes within "
+                            f"{clear:.3f} m of its footprint or legs (need {TABLE_CLEARANCE_M} m)")
+    return top, legs, best, clear
+
+
+def _dot_on_furniture(img, model, room, pose, laser, render):
+    """Add the laser dot where the beam meets a piece of furniture before the ceiling
+    (module docstring); returns (image, record or None)."""
+    Rm, t = pose.R_world_cam, pose.t_world_cam
+    o = Rm @ laser.origin_cam + t
+    d = Rm @ laser.direction_cam
+    if not room.furniture or d[2] <= 1e-9:
+        return img, None
+    with np.errstate(divide="ignore"):
+        inv = tuple(np.array([1.0 / d[k]]) for k in range(3))
+    t_ceil = (room.height_m - o[2]) / d[2]
+    hits = [(float(R._box_entry(o, inv, b)[0][0]), k) for k, b in enumerate(room.furniture)]
+    s, k = min(hits)
+    if not s < t_ceil:
+        return img, None
+    box = room.furniture[k]
+    dot_w = o + s * d
+    dot_c = pose.world_to_cam(dot_w)
+    px = R._project(model, dot_c)[0]
+    in_img = bool(R._in_image(model, px[None])[0])
+    seen_blocked = bool(R._occluded(room, t, (dot_w + 1e-3 * (t - dot_w) / np.linalg.norm(t - dot_w))[None])[0])
+    rec = {"surface": "furniture", "box": int(k), "dot_world_xyz_m": dot_w.tolist(), "dot_xyz_m": dot_c.tolist(),
+           "dot_px": px.tolist() if np.all(np.isfinite(px)) else None, "height_above_camera_m": float(dot_c[2]),
+           "in_image": in_img, "visible": bool(laser.on and in_img and not seen_blocked)}
+    if not rec["visible"]:
+        return img, rec
+    h, w = model.image_size[1], model.image_size[0]
+    dot = np.zeros((h, w, 3), np.float32)
+    kk = laser.power * float(np.mean(box.bgr))
+    R._blob(dot, px, R.LASER_SIGMA_PX[0], kk * R.LASER_CORE)
+    R._blob(dot, px, R.LASER_SIGMA_PX[1], kk * R.LASER_HALO)
+    dot *= np.float32(render["exposure"])
+    if render["vignetting"]:
+        theta = R._room_rays(model, int(render["supersample"]))[2]
+        gain = 1.0 - render["vignetting"] * (theta / model.theta_max) ** 2
+        dot *= np.nan_to_num(gain, nan=1.0).astype(np.float32)[:, :, None]
+    base = img.astype(np.float32) / 255.0
+    if render["bloom"]:
+        over = np.maximum(base + dot - 1.0, 0.0) - np.maximum(base - 1.0, 0.0)
+        if over.any():
+            dot += np.float32(render["bloom"]) * (0.22 * cv2.GaussianBlur(over, (0, 0), 3.0)
+                                                  + 0.10 * cv2.GaussianBlur(over, (0, 0), 14.0))
+    if render["blur_px"] > 0:
+        dot = cv2.GaussianBlur(dot, (0, 0), sigmaX=float(render["blur_px"]), borderType=cv2.BORDER_REFLECT)
+    out = np.clip(np.rint(img.astype(np.float32) + 255.0 * dot), 0, 255).astype(np.uint8)
+    return out, rec
+
+
+def render_sequence(out_dir, model=None, *, seed=0, steps=150, photo_every=10, progress=True, overwrite=False,
+                    width_m=4.0, length_m=10.0, ceiling_m=3.0, camera_z_m=0.3, wheelbase_m=0.4,
+                    steer_deg=15.0, v_mps=0.3, ts_s=0.2093, sigma_v_mps=0.01, sigma_steer_rad=math.radians(1.5),
+                    actuation_sigma=(0.005, math.radians(0.5)), baseline_m=0.22, yaw_offset_rad=0.0,
+                    table=True, table_photo=None) -> Path:
+    """Render a SLAM sequence folder (module docstring; format: calibkit.slam.sequence)
+    into out_dir and return its path. model=None: upward_fisheye_model().
+
+    steps : control steps N (poses 0..N); photo_every : a photo at steps 0, photo_every,
+    ... (< N); ceiling_m : the ceiling above the camera, camera_z_m : the camera above the
+    floor; steer_deg, v_mps : the commanded (constant) controls; sigma_v_mps,
+    sigma_steer_rad : the odometry error (written to sequence.toml); actuation_sigma :
+    (v, steer) noise of the true controls against the commanded; yaw_offset_rad : camera
+    x from the robot's forward; table : place the table over one photo (table_photo:
+    its index, None: chosen). Deterministic per seed. A non-empty out_dir is refused
+    unless overwrite=True.
+    """
+    out = Path(out_dir)
+    model = upward_fisheye_model() if model is None else model
+    steps, photo_every = int(steps), int(photo_every)
+    if steps < 1 or photo_every < 1:
+        raise CalibkitError(f"steps = {steps}, photo_every = {photo_every}: both must be >= 1")
+    if not (0 < camera_z_m and ceiling_m > 0.5 and 0 < abs(steer_deg) < 60 and ts_s > 0 and wheelbase_m > 0):
+        raise CalibkitError("render_sequence: need camera_z_m > 0, ceiling_m > 0.5, 0 < |steer_deg| < 60, "
+                            "ts_s > 0, wheelbase_m > 0")
+    if min(sigma_v_mps, sigma_steer_rad, *actuation_sigma) < 0:
+        raise CalibkitError("render_sequence: noise sigmas must be >= 0")
+    atomic.check_dir_target(out, overwrite)
+    H = camera_z_m + ceiling_m
+    room = seed_room(width_m, length_m, H)
+    steer = math.radians(steer_deg)
+    radius = wheelbase_m / math.tan(abs(steer))
+    cx, cy = 0.5 * width_m, 0.5 * length_m
+    if not (radius + 0.3 < min(cx, cy)):
+        raise CalibkitError(f"the circle of radius {radius:.2f} m does not fit the {width_m:g} x {length_m:g} m room")
+    side = 1.0 if steer > 0 else -1.0  # counter-clockwise for a left turn
+    start = np.array([cx + radius, cy, side * 0.5 * math.pi])
+    if side < 0:
+        start[0] = cx - radius
+
+    ss = np.random.SeedSequence(seed)
+    s_motion, s_odo, s_photos = ss.spawn(3)
+    u_cmd = np.tile([v_mps, steer], (steps, 1))
+    u_true = u_cmd + np.random.default_rng(s_motion).normal(0.0, 1.0, (steps, 2)) * np.asarray(actuation_sigma)
+    u_odo = u_true + np.random.default_rng(s_odo).normal(0.0, 1.0, (steps, 2)) * np.array([sigma_v_mps,
+                                                                                           sigma_steer_rad])
+    poses = _drive(start, u_true, ts_s, wheelbase_m)
+    photo_steps = list(range(0, steps, photo_every))
+
+    table_info = None
+    if table:
+        yaw = poses[:, 2] + yaw_offset_rad
+        laser_xy = poses[:, :2] + baseline_m * np.stack([np.cos(yaw), np.sin(yaw)], axis=1)
+        top, legs, j, clear = _place_table(poses, photo_steps, room, table_photo, laser_xy)
+        room = Room(room.width_m, room.length_m, room.height_m, room.lamps, room.frames, room.windows,
+                    (*room.furniture, top, *legs), room.ceiling_bgr, room.wall_bgr, room.floor_bgr)
+        table_info = {"photo": int(j), "step": int(photo_steps[j]), "top": R._jsonable(R.asdict(top)),
+                      "legs": [R._jsonable(R.asdict(b)) for b in legs],
+                      "furniture_indices": list(range(len(room.furniture) - 1 - len(legs), len(room.furniture))),
+                      "underside_above_camera_m": TABLE_Z_M[0] - camera_z_m, "clearance_m": float(clear)}
+
+    laser = Laser(baseline_m=baseline_m)
+    digits = max(4, len(str(steps - 1)))
+    images = [None] * steps
+    records = []
+    with atomic.building_dir(out, overwrite) as tmp:
+        (tmp / "images").mkdir()
+        prng = [np.random.default_rng(s) for s in s_photos.spawn(len(photo_steps))]
+        for i, k in enumerate(tqdm(photo_steps, desc=f"render {out.name}", unit="photo", disable=not progress,
+                                   file=sys.stderr)):
+            rng = prng[i]
+            x, y, h = poses[k]
+            pose = CameraPose(float(x), float(y), camera_z_m, float(h + yaw_offset_rad))
+            render = {"exposure": float(rng.uniform(0.85, 1.2)), "noise_sigma": float(rng.uniform(1.0, 2.0)),
+                      "vignetting": float(rng.uniform(0.2, 0.4))}
+            img, truth = render_room(model, room, pose, laser=laser, rng=rng, **render)
+            img, hit = _dot_on_furniture(img, model, room, pose, laser, truth["render"])
+            name = f"images/{k:0{digits}d}.png"
+            ok, buf = cv2.imencode(".png", img)
+            if not ok:
+                raise CalibkitError(f"OpenCV could not encode {name}")
+            (tmp / name).write_bytes(buf.tobytes())
+            images[k] = name
+            if hit is None:
+                lz = truth["laser"]
+                hit = {"surface": "ceiling" if lz["on_ceiling"] else "none", "dot_xyz_m": lz["dot_xyz_m"],
+                       "dot_px": lz["dot_px"], "height_above_camera_m": lz["dot_xyz_m"][2], "visible": lz["visible"]}
+            under = bool(table_info is not None and _footprint_distance((x, y), room.furniture[
+                table_info["furniture_indices"][0]]) < 0)
+            records.append({"photo": i, "step": int(k), "image": name, "under_table": under, "laser_hit": hit,
+                            **truth})
+        if table_info is not None:
+            unders = [r["photo"] for r in records if r["under_table"]]
+            if unders != [table_info["photo"]]:
+                raise CalibkitError(f"photos {unders} are under the table, expected exactly [{table_info['photo']}]")
+
+        robot = RobotConfig("tricycle", float(wheelbase_m), float(ts_s), float(sigma_v_mps), float(sigma_steer_rad))
+        camera = CameraConfig(float(baseline_m), float(yaw_offset_rad))
+        t_s = np.arange(steps) * ts_s
+        for name, text in sequence_files(u_odo, t_s, images, robot, camera, poses, "truth.json",
+                                         "model.json").items():
+            (tmp / name).write_text(text)
+        doc = {"format": TRUTH_FORMAT, "version": TRUTH_VERSION, "conventions": CONVENTIONS,
+               "frames": R.FRAMES_DOC + "; robot pose (x_m, y_m, heading_rad) in the same world frame, the camera "
+                                        "centre at (x_m, y_m, camera_z_m), camera yaw = heading + yaw_offset_rad",
+               "generator": "calibkit.synth.sequence.render_sequence",
+               "command": f"calibkit.synth.sequence.render_sequence({str(out_dir)!r}, seed={seed}, steps={steps}, "
+                          f"photo_every={photo_every})",
+               "seed": int(seed), "steps": steps, "photo_every": photo_every,
+               "camera_z_m": float(camera_z_m), "ceiling_height_above_camera_m": float(ceiling_m),
+               "yaw_offset_rad": float(yaw_offset_rad), "circle": {"centre_m": [cx, cy], "radius_m": radius},
+               "room": room.to_dict(), "ceiling_corners_world_m": room.corners_world().tolist(),
+               "table": table_info,
+               "controls": {"commanded": u_cmd.tolist(), "true": u_true.tolist(),
+                            "actuation_sigma": list(actuation_sigma),
+                            "odometry_sigma": [float(sigma_v_mps), float(sigma_steer_rad)]},
+               "photos": records}
+        (tmp / "truth.json").write_text(json.dumps(R._jsonable(doc), indent=1) + "\n")
+        save_model(model, tmp / "model.json")
+    return out
+
+
+def cmd_synth_sequence(out, model_path=None, seed=0, overwrite=False, steps=150, photo_every=10, table=True,
+                       progress=True) -> int:
+    """`calibkit synth sequence OUT [--model M] [--seed 0] [--steps 150] [--photo-every 10]
+    [--no-table] [--overwrite]`: render a SLAM sequence (default: the seed's experiment).
+    Raises CalibkitError on bad input (the CLI prints it); returns 0."""
+    from ..lens.files import load_model
+    model = load_model(model_path) if model_path else None
+    path = render_sequence(out, model, seed=seed, steps=steps, photo_every=photo_every, overwrite=overwrite,
+                           table=table, progress=progress)
+    doc = json.loads((path / "truth.json").read_text())
+    tab = doc["table"]
+    rm = doc["room"]
+    under = f", photo {tab['photo']} (step {tab['step']}) under the table" if tab else ""
+    print(f"wrote {path}")
+    print(f"{steps} steps, {len(doc['photos'])} photos{under}; circle r = {doc['circle']['radius_m']:.2f} m in a "
+          f"{rm['width_m']:g} x {rm['length_m']:g} x {rm['height_m']:g} m room, ceiling "
+          f"{doc['ceiling_height_above_camera_m']:g} m above the camera")
+    return 0
