@@ -1,12 +1,12 @@
-# Two commands do all set-up: `make demo` (the main job on the bundled session:
-# calibration, then the HTML report in reports/synth-fisheye/)
+# Two commands do all set-up: `make demo` (the main job, `calibkit demo`: every stage
+# end to end, one page in reports/demo/)
 # and `make test`. Both create .venv with uv from the pinned Python 3.12.
 PY312 := $(or $(shell p=$$(pyenv prefix 3.12.1 2>/dev/null) && echo $$p/bin/python),$(shell command -v python3.12))
 VENV := .venv
 STAMP := $(VENV)/.installed
 export UV_PYTHON_DOWNLOADS := never
 
-.PHONY: setup demo test bench clean
+.PHONY: setup demo calibrate-bundled test bench clean
 
 setup: $(STAMP)
 
@@ -17,6 +17,9 @@ $(STAMP): pyproject.toml uv.lock
 	@touch $(STAMP)
 
 demo: $(STAMP)
+	$(VENV)/bin/calibkit demo --out reports/demo
+
+calibrate-bundled: $(STAMP)
 	$(VENV)/bin/calibkit calibrate sessions/synth-fisheye -o reports/synth-fisheye/model.json
 	$(VENV)/bin/calibkit report sessions/synth-fisheye --out reports/synth-fisheye
 
@@ -24,7 +27,7 @@ test: $(STAMP)
 	$(VENV)/bin/python -m pytest -q
 
 bench: $(STAMP)
-	for b in bench_core bench_undistort bench_crosscheck ground_truth bench_laser bench_ceiling; do $(VENV)/bin/python benchmarks/$$b.py || exit 1; done
+	for b in bench_core bench_undistort bench_crosscheck ground_truth bench_laser bench_ceiling bench_slam; do $(VENV)/bin/python benchmarks/$$b.py || exit 1; done
 
 clean:
 	rm -rf $(VENV) .pytest_cache

@@ -1,0 +1,100 @@
+"""SLAM over a rendered image sequence (calibkit.slam.run) and the end-to-end demo."""
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from calibkit.cli import main
+from calibkit.lens.files import load_model
+from calibkit.slam.run import room_from_map, run_sequence, to_doc
+from calibkit.slam.sequence import read_sequence
+from calibkit.synth.sequence import render_sequence
+
+CHI2_2DOF_999 = 13.82  # a landmark's squared Mahalanobis error beyond this: 1 in 1000
+
+
+@pytest.fixture(scope="module")
+def seq_dir(tmp_path_factory):
+    return render_sequence(tmp_path_factory.mktemp("slam") / "seq", seed=3, progress=False)
+
+
+@pytest.fixture(scope="module")
+def ekf_run(seq_dir):
+    seq = read_sequence(seq_dir)
+    return seq, run_sequence(seq, load_model(seq_dir / "model.json"), filter="ekf", progress=False)
+
+
+def test_room_from_map_is_order_free():
+    xy = np.array([[4.0, 10.0], [0.0, 0.0], [0.0, 10.0], [4.0, 0.0]])
+    assert room_from_map(xy) == pytest.approx({"width_m": 4.0, "length_m": 10.0})
+    assert room_from_map(xy[:3]) is None
+
+
+def test_sequence_slam_with_the_true_lens(ekf_run):
+    seq, run = ekf_run
+    truth = json.loads((seq.path / "truth.json").read_text())
+    under = [p["step"] for p in truth["photos"] if p["under_table"]]
+    assert len(under) == 1
+    # the under-the-table photo is rejected by the laser's height gate, every other one used
+    st = {p["step"]: p["status"] for p in run["photos"]}
+    assert st[under[0]] == "rejected"
+    assert all(s in ("ok", "prior") for k, s in st.items() if k != under[0])
+    # the map holds the 4 true corners, each within its own covariance (99.9 %)
+    C = np.asarray(truth["ceiling_corners_world_m"], float)[:, :2]
+    lm = run["landmarks"]
+    assert len(lm["ids"]) == 4 and not run["tentative"]
+    for xy, cov in zip(lm["xy"], lm["cov"]):
+        e = C[np.argmin(np.linalg.norm(C - xy, axis=1))] - xy
+        assert e @ np.linalg.solve(cov, e) < CHI2_2DOF_999
+    er = run["errors"]
+    # far better than dead reckoning, and the filter's pose covariance believable (ANEES of
+    # one run over 151 correlated steps: within a factor ~3 of 3 dof, not orders off)
+    assert er["position_rmse_m"] < 0.5 * er["odometry_position_rmse_m"]
+    assert 0.3 < er["anees"] < 10
+    r = er["room"]
+    assert abs(r["width_error_m"]) < 0.01 and abs(r["length_error_m"]) < 0.01  # corner sigmas are ~3 mm
+
+
+def test_sequence_doc_is_json_and_cli(seq_dir, ekf_run, tmp_path, capsys):
+    seq, run = ekf_run
+    doc = to_doc(run, seq, seq_dir / "model.json")
+    json.dumps(doc)
+    assert len(doc["trajectory"]) == seq.n_steps + 1 and len(doc["map"]) == 4
+    assert [p["step"] for p in doc["photos_rejected"]] == [p["step"] for p in run["photos"] if p["status"] == "rejected"]
+    rc = main(["slam", "run", str(seq_dir), "--filter", "ukf", "--json", "--report", str(tmp_path / "rep")])
+    out = json.loads(capsys.readouterr().out)
+    assert rc == 0 and out["filter"] == "ukf" and len(out["map"]) == 4
+    assert out["errors"]["position_rmse_m"] < 0.5 * out["errors"]["odometry_position_rmse_m"]
+    assert (tmp_path / "rep" / "index.html").stat().st_size > 1000 and (tmp_path / "rep" / "trajectory.png").exists()
+
+
+def test_slam_run_bad_input(tmp_path, capsys):
+    assert main(["slam", "run", str(tmp_path / "nope"), "--model", "x.json"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("calibkit: error:") and len(err.strip().splitlines()) == 1
+
+
+def test_demo_end_to_end(tmp_path, capsys):
+    out = tmp_path / "demo"
+    assert main(["demo", "--out", str(out)]) == 0
+    s = json.loads((out / "demo.json").read_text())
+    assert (out / "index.html").exists() and (out / "calibration" / "index.html").exists()
+    c = s["calibration"]
+    # a 16-view rendered session: the calibrated lens within a fraction of a pixel of the truth
+    assert c["images_used"] == 16 and c["vs_truth_rms_px"] < 0.3
+    # at 3 m, 0.1 px of lens error is ~1 cm on a corner: the map and path stay at the cm level
+    for f in ("ekf", "ukf"):
+        er = s["slam"][f]
+        assert er["position_rmse_m"] < 0.05 and er["heading_rmse_deg"] < 2.0
+        assert abs(er["room"]["width_error_m"]) < 0.05 and abs(er["room"]["length_error_m"]) < 0.05
+    assert len(s["stages"]["photos_rejected"]) == 1
+
+
+
+def test_demo_refuses_a_foreign_folder(tmp_path, capsys):
+    (tmp_path / "mine.txt").write_text("keep me")
+    assert main(["demo", "--out", str(tmp_path)]) == 2
+    assert (tmp_path / "mine.txt").read_text() == "keep me"
+    assert "calibkit: error:" in capsys.readouterr().err
