@@ -73,3 +73,20 @@ def test_bad_arguments_are_one_line_errors():
         experiment.run_experiment(runs=0)
     with pytest.raises(CalibkitError, match="landmarks"):
         experiment.run_experiment(runs=1, landmarks=(5,))
+
+
+def test_experiment_report_pages(tmp_path, capsys):
+    cmd_slam_experiment = experiment.cmd_slam_experiment
+    out = tmp_path / "rep"
+    assert cmd_slam_experiment(runs=2, filters=("ekf",), landmarks=(4,), report_dir=out) == 0
+    page = (out / "index.html").read_text()
+    assert "EKF SLAM, 4 landmarks" in page and "odometry" in page
+    pngs = sorted(p.name for p in out.glob("*.png"))
+    assert "map-det.png" in pngs and any(n.startswith("trajectory-") for n in pngs)
+    # a second run replaces its own report; a foreign non-empty folder is refused
+    assert cmd_slam_experiment(runs=2, filters=("ekf",), landmarks=(4,), report_dir=out) == 0
+    (tmp_path / "other").mkdir()
+    (tmp_path / "other" / "keep.txt").write_text("x")
+    with pytest.raises(CalibkitError):
+        cmd_slam_experiment(runs=2, filters=("ekf",), landmarks=(4,), report_dir=tmp_path / "other")
+    assert (tmp_path / "other" / "keep.txt").read_text() == "x"

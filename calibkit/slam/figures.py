@@ -37,6 +37,17 @@ def _ellipse(ax, xy, cov, **kw):
     ax.plot(pts[0], pts[1], **kw)
 
 
+def draw_map(ax, lm):
+    """The landmarks {'xy' (L, 2), 'cov' (L, 2, 2)} with their 95 % ellipses (x10) on a plan
+    view in world metres, equal aspect."""
+    for k, (xy, cov) in enumerate(zip(lm["xy"], lm["cov"])):
+        ax.plot(*xy, "C1o", ms=3)
+        _ellipse(ax, xy, cov * 100.0, color="C1", lw=1, label="landmark 95 % (x10)" if k == 0 else None)
+    ax.set_aspect("equal")
+    ax.set_xlabel("world x, m")
+    ax.set_ylabel("world y, m")
+
+
 def trajectory_figure(case) -> bytes:
     """True vs estimated trajectory of run 0, the landmarks with their 95 % ellipses."""
     plt = _plt()
@@ -49,13 +60,7 @@ def trajectory_figure(case) -> bytes:
     ax.plot(c[:, 0], c[:, 1], "k+", ms=10, label="true corners")
     f = c[0] + np.asarray(FALSE_OFFSET_M)
     ax.plot(*f, "rx", ms=8, label="false ceilmark")
-    lm = r["landmarks"]
-    for k, (xy, cov) in enumerate(zip(lm["xy"], lm["cov"])):
-        ax.plot(*xy, "C1o", ms=3)
-        _ellipse(ax, xy, cov * 100.0, color="C1", lw=1, label="landmark 95 % (x10)" if k == 0 else None)
-    ax.set_aspect("equal")
-    ax.set_xlabel("world x, m")
-    ax.set_ylabel("world y, m")
+    draw_map(ax, r["landmarks"])
     ax.set_title(case["case"] + " (run 0)")
     ax.legend(fontsize=7, loc="center")
     return _png(fig)

@@ -188,7 +188,7 @@ def _jsonable(x):
 def trajectory_figure(run, seq) -> bytes:
     """Plan view: true, estimated and dead-reckoned paths, the map's landmarks with 95 %
     ellipses (x10), the true corners and room, the photos (rejected ones marked)."""
-    from .figures import _ellipse, _plt, _png
+    from .figures import _plt, _png, draw_map
     plt = _plt()
     fig, ax = plt.subplots(figsize=(5.2, 8))
     room = seq.truth_room
@@ -203,13 +203,7 @@ def trajectory_figure(run, seq) -> bytes:
     for p in run["photos"]:
         bad = p["status"] in ("rejected", "no_height")
         ax.plot(*P[p["step"], :2], "rx" if bad else "C0.", ms=7 if bad else 4)
-    lm = run["landmarks"]
-    for k, (xy, cov) in enumerate(zip(lm["xy"], lm["cov"])):
-        ax.plot(*xy, "C1o", ms=3)
-        _ellipse(ax, xy, cov * 100.0, color="C1", lw=1, label="landmark 95 % (x10)" if k == 0 else None)
-    ax.set_aspect("equal")
-    ax.set_xlabel("world x, m")
-    ax.set_ylabel("world y, m")
+    draw_map(ax, run["landmarks"])
     ax.legend(fontsize=7, loc="center")
     return _png(fig)
 
