@@ -118,15 +118,11 @@ def errors(run, seq):
     odometry's RMSE, and the map (each landmark's nearest true corner; room size)."""
     T = np.asarray(seq.truth_poses, float)
     P = np.asarray(run["poses"], float)
-    e = P - T
-    e[:, 2] = (e[:, 2] + math.pi) % (2 * math.pi) - math.pi
-    odo = np.asarray(run["odometry"]) - T
-    nees = np.array([metrics.nees(p, t, c) for p, t, c in zip(P, T, np.asarray(run["pose_cov"]))])
-    d = {"position_rmse_m": float(np.sqrt(np.mean(np.sum(e[:, :2] ** 2, axis=1)))),
-         "position_max_m": float(np.max(np.linalg.norm(e[:, :2], axis=1))),
-         "heading_rmse_deg": float(math.degrees(np.sqrt(np.mean(e[:, 2] ** 2)))),
-         "final_position_error_m": float(np.linalg.norm(e[-1, :2])),
-         "odometry_position_rmse_m": float(np.sqrt(np.mean(np.sum(odo[:, :2] ** 2, axis=1)))),
+    pe = metrics.position_errors(P, T)
+    nees = metrics.nees(P, T, np.asarray(run["pose_cov"]))
+    d = {"position_rmse_m": metrics.position_rmse(P, T), "position_max_m": float(pe.max()),
+         "heading_rmse_deg": math.degrees(metrics.heading_rmse(P, T)), "final_position_error_m": float(pe[-1]),
+         "odometry_position_rmse_m": metrics.position_rmse(run["odometry"], T),
          "anees": float(np.mean(nees[1:]))}
     room = seq.truth_room
     lm = run["landmarks"]
@@ -212,11 +208,9 @@ def error_figure(run, seq) -> bytes:
     """Position and heading error per step with the filter's own 2-sigma."""
     from .figures import _plt, _png
     plt = _plt()
-    T = np.asarray(seq.truth_poses, float)
-    P, C = np.asarray(run["poses"]), np.asarray(run["pose_cov"])
-    e = P - T
-    e[:, 2] = (e[:, 2] + math.pi) % (2 * math.pi) - math.pi
-    k = np.arange(len(P))
+    C = np.asarray(run["pose_cov"])
+    e = metrics.pose_error(run["poses"], seq.truth_poses)
+    k = np.arange(len(e))
     fig, axs = plt.subplots(3, 1, figsize=(7, 6), sharex=True)
     for ax, j, name, s in ((axs[0], 0, "x error, cm", 100), (axs[1], 1, "y error, cm", 100),
                            (axs[2], 2, "heading error, deg", math.degrees(1))):

@@ -599,6 +599,29 @@ def _blob(img, centre, sigma, peak_bgr, radius_sigmas=5.0):
 
 # ---- truth ------------------------------------------------------------------------------
 
+def _furniture_hit(model, room, pose, o_w, d_w, laser):
+    """Where the beam (origin o_w, direction d_w, world) meets furniture before the
+    ceiling: {surface 'furniture', box index, dot_world_xyz_m, dot_xyz_m (camera frame),
+    dot_px, height_above_camera_m, in_image, visible}; None when it reaches the ceiling."""
+    if not room.furniture:
+        return None
+    with np.errstate(divide="ignore"):
+        inv = tuple(np.array([1.0 / d_w[k]]) for k in range(3))
+    s, k = min((float(_box_entry(o_w, inv, b)[0][0]), k) for k, b in enumerate(room.furniture))
+    if not s < (room.height_m - o_w[2]) / d_w[2]:
+        return None
+    t = pose.t_world_cam
+    dot_w = o_w + s * d_w
+    dot_c = pose.world_to_cam(dot_w)
+    px = _project(model, dot_c)[0]
+    in_img = bool(_in_image(model, px[None])[0])
+    # nudged towards the camera, off the box's own face
+    seen_blocked = bool(_occluded(room, t, (dot_w + 1e-3 * (t - dot_w) / np.linalg.norm(t - dot_w))[None])[0])
+    return {"surface": "furniture", "box": int(k), "dot_world_xyz_m": dot_w, "dot_xyz_m": dot_c,
+            "dot_px": px if np.all(np.isfinite(px)) else None, "height_above_camera_m": float(dot_c[2]),
+            "in_image": in_img, "visible": bool(laser.on and in_img and not seen_blocked)}
+
+
 def _laser_truth(model, room, pose, laser):
     R, t = pose.R_world_cam, pose.t_world_cam
     o_w = R @ laser.origin_cam + t
@@ -615,7 +638,11 @@ def _laser_truth(model, room, pose, laser):
     beam_blocked = bool(on_ceiling and _occluded(room, o_w, dot_w[None])[0])
     seen_blocked = bool(on_ceiling and _occluded(room, t, dot_w[None])[0])
     visible = bool(laser.on and on_ceiling and in_img and not on_lamp and not beam_blocked and not seen_blocked)
-    return {"on": bool(laser.on), "baseline_m": float(np.linalg.norm(laser.origin_cam[:2])),
+    hit = _furniture_hit(model, room, pose, o_w, d_w, laser) if ok else None
+    if hit is None:
+        hit = {"surface": "ceiling" if on_ceiling else "none", "dot_xyz_m": dot_c, "dot_px": px,
+               "height_above_camera_m": float(dot_c[2]), "visible": visible}
+    return {"hit": hit, "on": bool(laser.on), "baseline_m": float(np.linalg.norm(laser.origin_cam[:2])),
             "tilt_deg": float(laser.tilt_deg), "origin_xyz_m": laser.origin_cam, "direction": laser.direction_cam,
             "dot_xyz_m": dot_c, "dot_world_xyz_m": dot_w, "dot_px": px, "in_image": in_img,
             "on_ceiling": on_ceiling, "on_lamp": bool(on_lamp), "occluded": beam_blocked or seen_blocked,
@@ -751,6 +778,11 @@ def render_room(model: CameraModel, room: Room, pose: CameraPose, *, laser=None,
         k = laser.power * float(np.mean(room.ceiling_bgr))
         _blob(img, q, LASER_SIGMA_PX[0], k * LASER_CORE)
         _blob(img, q, LASER_SIGMA_PX[1], k * LASER_HALO)
+    hit = lz["hit"]
+    if hit["surface"] == "furniture" and hit["visible"]:  # the dot on a table top, say
+        k = laser.power * float(np.mean(room.furniture[hit["box"]].bgr))
+        _blob(img, hit["dot_px"], LASER_SIGMA_PX[0], k * LASER_CORE)
+        _blob(img, hit["dot_px"], LASER_SIGMA_PX[1], k * LASER_HALO)
     for g in truth["glints"]:
         if g["visible"]:
             for im in (img, dotless) if dotless is not None else (img,):

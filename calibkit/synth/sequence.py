@@ -26,12 +26,9 @@ photo's camera and laser (true positions); that photo's camera and laser (0.22 m
 inside its footprint, every other photo's camera and laser at least 7 cm outside it,
 and the whole path keeps 7 cm from its legs (else CalibkitError).
 
-The laser dot under the table: render_room draws the dot only on the ceiling (a beam
-blocked by furniture gives none), so :func:`_dot_on_furniture` adds it where the beam
-meets a piece of furniture, with render_room's blob shapes scaled by that surface's
-albedo, through the same exposure, vignetting, bloom and blur (added to the finished
-image; bloom's threshold uses the rendered image). That photo's laser then sees a
-"ceiling" about 0.41 m above the camera.
+The laser dot under the table: render_room draws the dot on the first surface the beam
+meets (truth ``laser.hit``), here the table top, so that photo's laser sees a "ceiling"
+about 0.41 m above the camera.
 
 Truth: truth.csv (poses 0..N), truth.json (the room, its ceiling corners in the world
 frame, the table, the commanded and true controls, per photo render_room's truth
@@ -137,54 +134,6 @@ def _place_table(poses, photo_steps, room, table_photo, laser_xy):
     return top, legs, best, clear
 
 
-def _dot_on_furniture(img, model, room, pose, laser, render):
-    """Add the laser dot where the beam meets a piece of furniture before the ceiling
-    (module docstring); returns (image, record or None)."""
-    Rm, t = pose.R_world_cam, pose.t_world_cam
-    o = Rm @ laser.origin_cam + t
-    d = Rm @ laser.direction_cam
-    if not room.furniture or d[2] <= 1e-9:
-        return img, None
-    with np.errstate(divide="ignore"):
-        inv = tuple(np.array([1.0 / d[k]]) for k in range(3))
-    t_ceil = (room.height_m - o[2]) / d[2]
-    hits = [(float(R._box_entry(o, inv, b)[0][0]), k) for k, b in enumerate(room.furniture)]
-    s, k = min(hits)
-    if not s < t_ceil:
-        return img, None
-    box = room.furniture[k]
-    dot_w = o + s * d
-    dot_c = pose.world_to_cam(dot_w)
-    px = R._project(model, dot_c)[0]
-    in_img = bool(R._in_image(model, px[None])[0])
-    seen_blocked = bool(R._occluded(room, t, (dot_w + 1e-3 * (t - dot_w) / np.linalg.norm(t - dot_w))[None])[0])
-    rec = {"surface": "furniture", "box": int(k), "dot_world_xyz_m": dot_w.tolist(), "dot_xyz_m": dot_c.tolist(),
-           "dot_px": px.tolist() if np.all(np.isfinite(px)) else None, "height_above_camera_m": float(dot_c[2]),
-           "in_image": in_img, "visible": bool(laser.on and in_img and not seen_blocked)}
-    if not rec["visible"]:
-        return img, rec
-    h, w = model.image_size[1], model.image_size[0]
-    dot = np.zeros((h, w, 3), np.float32)
-    kk = laser.power * float(np.mean(box.bgr))
-    R._blob(dot, px, R.LASER_SIGMA_PX[0], kk * R.LASER_CORE)
-    R._blob(dot, px, R.LASER_SIGMA_PX[1], kk * R.LASER_HALO)
-    dot *= np.float32(render["exposure"])
-    if render["vignetting"]:
-        theta = R._room_rays(model, int(render["supersample"]))[2]
-        gain = 1.0 - render["vignetting"] * (theta / model.theta_max) ** 2
-        dot *= np.nan_to_num(gain, nan=1.0).astype(np.float32)[:, :, None]
-    base = img.astype(np.float32) / 255.0
-    if render["bloom"]:
-        over = np.maximum(base + dot - 1.0, 0.0) - np.maximum(base - 1.0, 0.0)
-        if over.any():
-            dot += np.float32(render["bloom"]) * (0.22 * cv2.GaussianBlur(over, (0, 0), 3.0)
-                                                  + 0.10 * cv2.GaussianBlur(over, (0, 0), 14.0))
-    if render["blur_px"] > 0:
-        dot = cv2.GaussianBlur(dot, (0, 0), sigmaX=float(render["blur_px"]), borderType=cv2.BORDER_REFLECT)
-    out = np.clip(np.rint(img.astype(np.float32) + 255.0 * dot), 0, 255).astype(np.uint8)
-    return out, rec
-
-
 def render_sequence(out_dir, model=None, *, seed=0, steps=150, photo_every=10, progress=True, overwrite=False,
                     width_m=4.0, length_m=10.0, ceiling_m=3.0, camera_z_m=0.3, wheelbase_m=0.4,
                     steer_deg=15.0, v_mps=0.3, ts_s=0.2093, sigma_v_mps=0.01, sigma_steer_rad=math.radians(1.5),
@@ -261,17 +210,13 @@ def render_sequence(out_dir, model=None, *, seed=0, steps=150, photo_every=10, p
             render = {"exposure": float(rng.uniform(0.85, 1.2)), "noise_sigma": float(rng.uniform(1.0, 2.0)),
                       "vignetting": float(rng.uniform(0.2, 0.4))}
             img, truth = render_room(model, room, pose, laser=laser, rng=rng, **render)
-            img, hit = _dot_on_furniture(img, model, room, pose, laser, truth["render"])
             name = f"images/{k:0{digits}d}.png"
             ok, buf = cv2.imencode(".png", img)
             if not ok:
                 raise CalibkitError(f"OpenCV could not encode {name}")
             (tmp / name).write_bytes(buf.tobytes())
             images[k] = name
-            if hit is None:
-                lz = truth["laser"]
-                hit = {"surface": "ceiling" if lz["on_ceiling"] else "none", "dot_xyz_m": lz["dot_xyz_m"],
-                       "dot_px": lz["dot_px"], "height_above_camera_m": lz["dot_xyz_m"][2], "visible": lz["visible"]}
+            hit = truth["laser"]["hit"]
             under = bool(table_info is not None and _footprint_distance((x, y), room.furniture[
                 table_info["furniture_indices"][0]]) < 0)
             records.append({"photo": i, "step": int(k), "image": name, "under_table": under, "laser_hit": hit,
