@@ -1,8 +1,6 @@
 """Calibrate a session folder: detect (or read cached) corners, check them, solve."""
 
 import math
-import shlex
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -60,7 +58,7 @@ def calibrate(session, *, board=None, square_m=None, order=4, warp=True, robust=
         raise CalibkitError(f"only {len(names)} of {len(results)} image(s) show the board; "
                             f"calibration needs at least {MIN_VIEWS}")
     prov = {"date": now_iso(), "calibkit_version": calibkit_version(),
-            "command": command or shlex.join(["calibkit"] + sys.argv[1:]),
+            "command": command or "calibkit.calibrate (Python API)",
             "session": str(Path(s.path).resolve()), "board": s.board.spec()}
     cal = solve(q, names, s.board, size, order=order, warp=warp, robust=robust, provenance=prov, log=log)
     cal.rejected = rejected + cal.rejected

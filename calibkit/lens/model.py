@@ -59,24 +59,52 @@ class CameraModel:
     def cam2world(self, px, with_mask=False):
         """(N, 2) pixels -> (N, 3) unit rays; NaN rows beyond the valid region."""
         q = _as_points(px, 2)
-        v, ok = ocam.cam2world_jit(jnp.asarray(self.params), self.order, jnp.asarray(q), self.rho_max)
-        return (np.asarray(v), np.asarray(ok)) if with_mask else np.asarray(v)
+        n = q.shape[0]
+        v, ok = ocam.cam2world_jit(jnp.asarray(self.params), self.order, jnp.asarray(padded(q, self.center)),
+                                   self.rho_max)
+        v, ok = np.asarray(v)[:n], np.asarray(ok)[:n]
+        return (v, ok) if with_mask else v
 
     def world2cam(self, points, exact=False, with_mask=False):
         """(N, 3) points in the camera frame -> (N, 2) pixels; NaN rows outside the field of view.
 
         exact=False uses the fitted inverse (error <= fast_error_px); exact=True root-finds.
         """
-        p = jnp.asarray(_as_points(points, 3))
+        p = _as_points(points, 3)
+        n = p.shape[0]
+        p = jnp.asarray(padded(p, (0.0, 0.0, 1.0)))
         prm = jnp.asarray(self.params)
         if exact:
             q, ok = ocam.world2cam_jit(prm, self.order, p, self.rho_max, self.theta_max)
         else:
             q, ok = ocam.world2cam_fast_jit(prm, self.order, p, jnp.asarray(self.inverse), self.theta_max)
-        return (np.asarray(q), np.asarray(ok)) if with_mask else np.asarray(q)
+        q, ok = np.asarray(q)[:n], np.asarray(ok)[:n]
+        return (q, ok) if with_mask else q
 
     def with_provenance(self, **kw):
         return replace(self, provenance={**self.provenance, **kw})
+
+
+MIN_BUCKET = 64
+
+
+def bucket(n: int) -> int:
+    """The padded length for n rows: a power of two, at least MIN_BUCKET.
+
+    jax compiles once per shape; padding every call to one of a few lengths keeps
+    that to a handful of compilations per lens model instead of one per call."""
+    return max(MIN_BUCKET, 1 << max(int(n) - 1, 0).bit_length())
+
+
+def padded(a, fill) -> np.ndarray:
+    """(N, D) rows followed by copies of ``fill`` (D,) up to ``bucket(N)`` rows.
+
+    The fill must be a harmless input (the centre pixel, the forward ray)."""
+    a = np.asarray(a, dtype=np.float64)
+    out = np.empty((bucket(a.shape[0]), a.shape[1]))
+    out[:a.shape[0]] = a
+    out[a.shape[0]:] = fill
+    return out
 
 
 def _as_points(x, dim):
@@ -105,12 +133,9 @@ def monotonic_limit(params, order, rho_hi, n=4096) -> float:
 
 
 def _exact_rho(params, order, theta, rho_max):
-    # pad to a power of two so that jax compiles a handful of shapes, not one per call
     theta = np.asarray(theta, dtype=np.float64)
-    n = theta.shape[0]
-    padded = np.zeros(max(64, 1 << (n - 1).bit_length()))
-    padded[:n] = theta
-    return np.asarray(ocam.solve_rho_jit(jnp.asarray(params), order, jnp.asarray(padded), rho_max))[:n]
+    th = padded(theta[:, None], 0.0)[:, 0]
+    return np.asarray(ocam.solve_rho_jit(jnp.asarray(params), order, jnp.asarray(th), rho_max))[:theta.shape[0]]
 
 
 def fit_inverse(params, order, rho_max, theta_max, target_px=FAST_PATH_TARGET_PX):

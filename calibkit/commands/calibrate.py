@@ -1,0 +1,110 @@
+"""calibkit detect SESSION, calibrate SESSION: corners, then the OCam model and its error table."""
+
+from .common import board_args, command_line, eprint, print_json
+
+
+def _session_args(sp):
+    sp.add_argument("session", help="session folder: images/ and session.toml")
+    sp.add_argument("--board", metavar="COLSxROWS", help="inner corners, overrides session.toml (e.g. 8x6)")
+    sp.add_argument("--square", type=float, metavar="METRES", help="square edge, metres, overrides session.toml")
+    sp.add_argument("--no-cache", action="store_true", help="detect again, ignoring the corner cache")
+    sp.add_argument("--json", action="store_true", help="one JSON object on stdout")
+
+
+def register(sub):
+    d = sub.add_parser("detect", help="detect checkerboard corners in a session")
+    _session_args(d)
+    d.set_defaults(run=run_detect)
+
+    c = sub.add_parser("calibrate", help="calibrate the OCam model from a session")
+    _session_args(c)
+    c.add_argument("--order", type=int, default=4, choices=range(2, 7), metavar="N",
+                   help="polynomial order, 2..6 (default 4)")
+    c.add_argument("--no-warp", action="store_true", help="do not estimate the board's out-of-plane bow")
+    c.add_argument("--no-robust", action="store_true", help="plain least squares, no outlier rejection")
+    c.add_argument("-o", "--output", metavar="MODEL.json",
+                   help="model file to write (default: ./<session name>.model.json)")
+    c.add_argument("--ocamcalib", metavar="FILE", help="also write OCamCalib's calib_results.txt")
+    c.set_defaults(run=run_calibrate)
+
+
+def run_detect(a):
+    from ..boards import read_session
+    from ..detect import detect_session
+    s = read_session(a.session, *board_args(a))
+    res = detect_session(s, progress=not a.json, use_cache=not a.no_cache)
+    found = sum(r.status == "found" for r in res)
+    if a.json:
+        print_json({"session": str(s.path), "board": s.board.spec(), "images_total": len(res),
+                    "images_found": found,
+                    "images": [{"image": r.image, "status": r.status, "detector": r.detector,
+                                "reason": r.reason} for r in res]})
+    else:
+        for r in res:
+            print(f"{r.image:32s} {r.status:11s} {r.detector or '':8s} {r.reason}")
+        print(f"{found}/{len(res)} images show the {s.board.cols}x{s.board.rows} board")
+    return 0 if found else 1
+
+
+def _table(cal):
+    rows = cal.per_image()
+    w = max(len(r["image"]) for r in rows)
+    out = [f"{'image':{w}s}  corners  mean px  std px  max px  outliers",
+           *(f"{r['image']:{w}s}  {r['n']:7d}  {r['mean_px']:7.3f}  {r['std_px']:6.3f}  {r['max_px']:6.3f}  "
+             f"{r['outliers']:8d}" for r in rows)]
+    return "\n".join(out)
+
+
+def run_calibrate(a):
+    from pathlib import Path
+    from ..calibration.session import calibrate
+    from ..lens.files import save_model, save_ocamcalib
+    board, square = board_args(a)
+    log = (lambda s: None) if a.json else (lambda s: eprint(f"calibkit: {s}"))
+    cal = calibrate(a.session, board=board, square_m=square, order=a.order, warp=not a.no_warp,
+                    robust=not a.no_robust, progress=not a.json, use_cache=not a.no_cache, log=log,
+                    command=command_line())
+    out = Path(a.output or f"{Path(a.session).resolve().name}.model.json")
+    save_model(cal.model, out)
+    if a.ocamcalib:
+        save_ocamcalib(cal.model, a.ocamcalib)
+    st = cal.stats()
+    m = cal.model
+    summary = {
+        "rms_px": st["rms_px"], "rms_all_px": st["rms_all_px"], "mean_px": st["mean_px"],
+        "median_px": st["median_px"], "max_px": st["max_px"],
+        "rms_definition": "root mean square of the per-corner Euclidean error (mrcal's per-coordinate RMS "
+                          "is smaller by sqrt(2))",
+        "images_total": m.provenance["images_total"], "images_used": len(cal.images),
+        "images_rejected": cal.rejected, "outliers": st["outliers"], "outlier_list": cal.outliers,
+        "corners_used": st["corners_used"], "order": m.order, "lensmodel": m.lensmodel,
+        "center": [float(v) for v in m.center], "params": dict(zip(m.params_info, map(float, m.params))),
+        "params_stdev": dict(zip(m.params_info, map(float, m.stdev))),
+        "board_warp_m": m.provenance.get("board_warp_m"), "fov_deg": m.fov_deg,
+        "observed_fov_deg": m.provenance.get("observed_fov_deg"), "fast_path_error_px": m.fast_error_px,
+        "sigma_px": cal.sigma_px, "iterations": cal.iterations,
+        "per_image": cal.per_image(), "model_path": str(out.resolve()), "seconds": cal.seconds,
+    }
+    if a.json:
+        print_json(summary)
+        return 0
+    print(_table(cal))
+    print()
+    print(f"RMS     {st['rms_px']:.3f} px  (root mean square of the per-corner Euclidean error;"
+          f" mrcal's per-coordinate figure would be {st['rms_px'] / 2 ** 0.5:.3f})")
+    print(f"median  {st['median_px']:.3f} px   mean {st['mean_px']:.3f} px   worst {st['max_px']:.3f} px")
+    shown = 10
+    print(f"outliers {st['outliers']} corner(s) of {st['corners_used'] + st['outliers']}"
+          + (f"; RMS with them {st['rms_all_px']:.3f} px" if st["outliers"] else "")
+          + "".join(f"\n  {o['image']} corner {o['corner']}: {o['reason']}" for o in cal.outliers[:shown])
+          + (f"\n  ... and {len(cal.outliers) - shown} more (--json lists all)" if len(cal.outliers) > shown else ""))
+    print(f"images  {len(cal.images)} used of {m.provenance['images_total']}"
+          + "".join(f"\n  rejected {r['image']}: {r['reason']}" for r in cal.rejected))
+    sd = dict(zip(m.params_info, m.stdev))
+    print(f"centre  ({m.center[0]:.2f} +- {sd['cx']:.2f}, {m.center[1]:.2f} +- {sd['cy']:.2f}) px;"
+          f" order {m.order}; field of view {m.fov_deg:.1f} deg to the image corners,"
+          f" {summary['observed_fov_deg']:.1f} deg covered by corners")
+    if summary["board_warp_m"] is not None:
+        print(f"board   bow {1000 * summary['board_warp_m'][0]:.2f} mm x, {1000 * summary['board_warp_m'][1]:.2f} mm y")
+    print(f"model   {out}  ({cal.seconds:.1f} s)")
+    return 0

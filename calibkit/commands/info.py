@@ -1,0 +1,27 @@
+"""calibkit info MODEL: print a model file (calibkit JSON or OCamCalib calib_results.txt)."""
+
+from .common import print_json
+
+
+def register(sub):
+    i = sub.add_parser("info", help="print a model file")
+    i.add_argument("model")
+    i.add_argument("--json", action="store_true")
+    i.set_defaults(run=run)
+
+
+def run(a):
+    from ..lens.files import load_model, model_to_dict
+    m = load_model(a.model)
+    if a.json:
+        print_json(model_to_dict(m))
+        return 0
+    sd = m.stdev if m.stdev is not None else [float("nan")] * len(m.params)
+    print(f"{m.lensmodel}  image {m.image_size[0]}x{m.image_size[1]}  field of view {m.fov_deg:.1f} deg"
+          f"  fast-path error {m.fast_error_px:.2g} px")
+    for name, v, s in zip(m.params_info, m.params, sd):
+        print(f"  {name:3s} {v: .9g}" + ("" if s != s else f"  +- {s:.3g}"))
+    for k in ("date", "command", "rms_px", "images_used", "outliers"):
+        if k in m.provenance:
+            print(f"  {k}: {m.provenance[k]}")
+    return 0

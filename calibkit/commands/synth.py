@@ -1,0 +1,56 @@
+"""calibkit synth session|room|sequence OUT: rendered data with ground truth."""
+
+
+def register(sub):
+    s = sub.add_parser("synth", help="render synthetic data with ground truth")
+    ss = s.add_subparsers(dest="what", required=True, metavar="WHAT")
+    sp = ss.add_parser("session", help="a checkerboard session rendered through a known model")
+    sp.add_argument("out", help="folder to create")
+    sp.add_argument("--model", help="true model (default: calibkit's built-in 190-degree fisheye)")
+    sp.add_argument("--views", type=int, default=15)
+    sp.add_argument("--seed", type=int, default=0)
+    sp.add_argument("--board", default="9x6", metavar="COLSxROWS")
+    sp.add_argument("--square", type=float, default=0.04, metavar="METRES")
+    sp.add_argument("--noise", type=float, default=2.0, help="Gaussian noise sigma, grey levels")
+    sp.add_argument("--blur", type=float, default=0.7, help="Gaussian blur sigma, px")
+    sp.add_argument("--overwrite", action="store_true")
+    sp.set_defaults(run=run_session)
+    sr = ss.add_parser("room", help="an upward-looking fisheye's views of rooms, with laser dot and truth")
+    sr.add_argument("out", help="folder to create")
+    sr.add_argument("--model", help="camera model (default: calibkit's 170-degree upward fisheye)")
+    sr.add_argument("--n", type=int, default=12, help="number of images")
+    sr.add_argument("--seed", type=int, default=0)
+    sr.add_argument("--overwrite", action="store_true")
+    sr.set_defaults(run=run_room)
+    sq = ss.add_parser("sequence", help="a SLAM sequence: the seed's circle in the seed's room, with a table")
+    sq.add_argument("out", help="folder to create")
+    sq.add_argument("--model", help="camera model (default: calibkit's 170-degree upward fisheye)")
+    sq.add_argument("--seed", type=int, default=0)
+    sq.add_argument("--steps", type=int, default=150)
+    sq.add_argument("--photo-every", type=int, default=10)
+    sq.add_argument("--no-table", action="store_true", help="no table on the path")
+    sq.add_argument("--overwrite", action="store_true")
+    sq.set_defaults(run=run_sequence)
+
+
+def run_session(a):
+    from ..boards import Board, parse_board_size
+    from ..lens.files import load_model
+    from ..synth import default_true_model, render_session
+    cols, rows = parse_board_size(a.board)
+    model = load_model(a.model) if a.model else default_true_model()
+    out = render_session(a.out, model, board=Board(cols, rows, a.square), views=a.views, seed=a.seed,
+                         noise_sigma=a.noise, blur_px=a.blur, overwrite=a.overwrite)
+    print(f"wrote {out}")
+    return 0
+
+
+def run_room(a):
+    from ..synth.room import cmd_synth_room
+    return cmd_synth_room(a.out, a.model, n=a.n, seed=a.seed, overwrite=a.overwrite)
+
+
+def run_sequence(a):
+    from ..synth.sequence import cmd_synth_sequence
+    return cmd_synth_sequence(a.out, a.model, seed=a.seed, overwrite=a.overwrite, steps=a.steps,
+                              photo_every=a.photo_every, table=not a.no_table)
