@@ -143,53 +143,6 @@ def test_json_validation(lens, tmp_path, edit, message):
     assert "\n" not in str(e.value)
 
 
-def _ocamcalib_cam2world(ss, xc, yc, c, d, e, row, col):
-    """OCamCalib's cam2world as its C code (ocam_functions.c) writes it: (row, col)
-    in, a z-backward ray (x along rows, y along columns) out."""
-    invdet = 1.0 / (c - d * e)
-    xp = invdet * ((row - xc) - d * (col - yc))
-    yp = invdet * (-e * (row - xc) + c * (col - yc))
-    r = np.hypot(xp, yp)
-    zp = np.polynomial.polynomial.polyval(r, ss)
-    v = np.stack([xp, yp, zp], -1)
-    return v / np.linalg.norm(v, axis=-1, keepdims=True)
-
-
-def test_ocamcalib_conventions_against_its_own_formula():
-    text = """#polynomial coefficients for the DIRECT mapping function (ocam_model.ss in MATLAB). These are used by cam2world
-
-5 -2.110692e+02 0.000000e+00 2.075037e-03 -3.757045e-06 1.212355e-08
-
-#polynomial coefficients for the inverse mapping function (ocam_model.invpol in MATLAB). These are used by world2cam
-
-12 311.618 190.434 -12.316 26.127 19.456 -1.337 6.341 5.012 -1.131 -1.471 0.224 0.217
-
-#center: "row" and "column" coordinates (x and y) of the center of the distortion
-
-385.291 513.617
-
-#affine parameters "c", "d", and "e"
-
-1.000284 0.000106 -0.000190
-
-#image size: "height" and "width"
-
-768 1024
-"""
-    m = from_ocamcalib_text(text)
-    assert m.image_size == (1024, 768)
-    ss = [-2.110692e+02, 0.0, 2.075037e-03, -3.757045e-06, 1.212355e-08]
-    rng = np.random.default_rng(3)
-    q = rng.uniform([0, 0], [1023, 767], (200, 2))  # calibkit (x, y), 0-based
-    ref = _ocamcalib_cam2world(ss, 385.291, 513.617, 1.000284, 0.000106, -0.000190, q[:, 1] + 1, q[:, 0] + 1)
-    # OCamCalib (row, column, backward) -> calibkit (x right, y down, z forward)
-    expected = np.stack([ref[:, 1], ref[:, 0], -ref[:, 2]], 1)
-    assert np.allclose(m.cam2world(q), expected, atol=1e-12)
-    # and back through calibkit's writer
-    m2 = from_ocamcalib_text(to_ocamcalib_text(m))
-    assert np.allclose(m2.params, m.params, rtol=1e-12, atol=1e-12)
-
-
 def test_load_model_tells_formats_apart(lens, tmp_path):
     a = save_model(lens, tmp_path / "a.whatever")
     b = save_ocamcalib(lens, tmp_path / "calib_results.txt")

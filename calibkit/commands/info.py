@@ -21,6 +21,12 @@ def run(a):
           f"  fast-path error {m.fast_error_px:.2g} px")
     for name, v, s in zip(m.params_info, m.params, sd):
         print(f"  {name:3s} {v: .9g}" + ("" if s != s else f"  +- {s:.3g}"))
+    cx, cy = (float(v) for v in m.center)
+    print(f"  centre  calibkit (x, y) = ({cx:.6f}, {cy:.6f}), 0-based, integer = pixel centre")
+    print(f"          calib_results.txt (row, column) = ({cy:.6f}, {cx:.6f}), 0-based (C convention)")
+    print(f"          OCamCalib MATLAB ocam_model.xc = {cy + 1:.6f}, .yc = {cx + 1:.6f}, 1-based")
+    if "centre_convention" in m.provenance:
+        print(f"          this file's centre: {m.provenance['centre_convention']}")
     for k in ("date", "command", "rms_px", "images_used", "outliers"):
         if k in m.provenance:
             print(f"  {k}: {m.provenance[k]}")

@@ -1,8 +1,15 @@
 """Model files: calibkit's versioned JSON and OCamCalib's ``calib_results.txt``.
 
 This is the only place that knows OCamCalib's conventions: (row, column) pixel
-order, 1-based (MATLAB) centre, a z-backward frame (its polynomial ss = -g),
-and an inverse polynomial in theta' = theta - pi/2.
+order, a z-backward frame (its polynomial ss = -g), and an inverse polynomial
+in theta' = theta - pi/2. The file's centre is 0-based (C convention): OCamCalib's
+``export_data.m`` writes ``xc - 1, yc - 1`` of its 1-based MATLAB model, and its C
+code (``ocam_functions.c``) uses the value as it stands on 0-based pixels. So
+calibkit reads and writes it with no shift; only the order (row, column) changes.
+
+calibkit before 0.2 wrote the centre 1-based under a header of its own
+(``OLD_CALIBKIT_CENTRE_HEADER``); such files are still read, and their centre
+is converted (minus one) with a note in the provenance.
 """
 
 import datetime
@@ -21,7 +28,17 @@ FORMAT = "calibkit-camera-model"
 VERSION = 1
 CONVENTIONS = ("pixels (x = column, y = row), 0-based, integer = pixel centre; "
                "camera frame x right, y down, z forward; metres, radians")
-OCAM_CENTRE_BASE = 1  # OCamCalib's centre comes from MATLAB: 1-based (row, column)
+# The header lines of OCamCalib v3.0's export_data.m, written exactly so its users recognise the file.
+OCAM_HEADERS = (
+    "#polynomial coefficients for the DIRECT mapping function (ocam_model.ss in MATLAB). These are used by cam2world",
+    "#polynomial coefficients for the inverse mapping function (ocam_model.invpol in MATLAB). These are used by world2cam",
+    '#center: "row" and "column", starting from 0 (C convention)',
+    '#affine parameters "c", "d", "e"',
+    '#image size: "height" and "width"',
+)
+# calibkit < 0.2 wrote this centre header over a 1-based centre (MATLAB's xc, yc)
+OLD_CALIBKIT_CENTRE_HEADER = '#center: "row" and "column" coordinates (x and y) of the center of the distortion'
+OCAM_INVPOL_TARGET_PX = 1e-3  # the inverse polynomial's worst pixel error we fit to; OCamCalib's C world2cam uses it
 
 
 def calibkit_version() -> str:
@@ -113,21 +130,29 @@ def save_model(m: CameraModel, path) -> Path:
 
 # ---- OCamCalib calib_results.txt -------------------------------------------------
 
-def _ocam_invpol(m: CameraModel, target_px=0.01):
-    """OCamCalib's inverse polynomial rho(theta'), theta' = theta - pi/2, descending as
-    its file lists it ascending; degree grows until the worst error is below target."""
-    from .model import _exact_rho
+def _ocam_invpol(m: CameraModel, target_px=OCAM_INVPOL_TARGET_PX):
+    """OCamCalib's inverse polynomial rho(theta'), theta' = theta - pi/2, ascending (as its
+    file lists it and its C world2cam evaluates it), and its worst error, px.
+
+    The degree grows until the worst pixel error (the radial error times the affine's
+    largest gain) over [0, theta_max] is below ``target_px``."""
+    from .model import _exact_rho, affine_gain
     th = np.linspace(0.0, m.theta_max, 4001)
     rho = _exact_rho(m.params, m.order, th, m.rho_max)
+    gain = affine_gain(m.params, m.order)
+    best = None
     for deg in range(4, 31):
         c = np.polynomial.polynomial.polyfit(th - math.pi / 2, rho, deg)
-        err = np.max(np.abs(np.polynomial.polynomial.polyval(th - math.pi / 2, c) - rho))
+        err = gain * float(np.max(np.abs(np.polynomial.polynomial.polyval(th - math.pi / 2, c) - rho)))
+        if best is None or err < best[1]:
+            best = (c, err)
         if err < target_px:
             break
-    return c, float(err)
+    return best
 
 
 def to_ocamcalib_text(m: CameraModel) -> str:
+    """calib_results.txt as OCamCalib v3.0 writes it: 0-based (row, column) centre."""
     o = m.order
     g = np.concatenate([[m.params[0], 0.0], m.params[1:o]])
     ss = 0.0 - g  # not -g: no "-0" for the fixed a1
@@ -135,24 +160,17 @@ def to_ocamcalib_text(m: CameraModel) -> str:
     invpol, _ = _ocam_invpol(m)
     w, h = m.image_size
     f = lambda a: " ".join(f"{v:.15e}" for v in a)  # noqa: E731
-    return (
-        "#polynomial coefficients for the DIRECT mapping function (ocam_model.ss in MATLAB). "
-        "These are used by cam2world\n\n"
-        f"{len(ss)} {f(ss)} \n\n"
-        "#polynomial coefficients for the inverse mapping function (ocam_model.invpol in MATLAB). "
-        "These are used by world2cam\n\n"
-        f"{len(invpol)} {f(invpol)} \n\n"
-        "#center: \"row\" and \"column\" coordinates (x and y) of the center of the distortion\n\n"
-        f"{cy + OCAM_CENTRE_BASE:.15g} {cx + OCAM_CENTRE_BASE:.15g}\n\n"
-        "#affine parameters \"c\", \"d\", and \"e\"\n\n"
-        f"{c:.15g} {d:.15g} {e:.15g}\n\n"
-        "#image size: \"height\" and \"width\"\n\n"
-        f"{h} {w}\n\n"
-    )
+    ss_h, inv_h, ctr_h, aff_h, size_h = OCAM_HEADERS
+    return (f"{ss_h}\n\n{len(ss)} {f(ss)} \n\n"
+            f"{inv_h}\n\n{len(invpol)} {f(invpol)} \n\n"
+            f"{ctr_h}\n\n{cy:.17g} {cx:.17g}\n\n"
+            f"{aff_h}\n\n{c:.17g} {d:.17g} {e:.17g}\n\n"
+            f"{size_h}\n\n{h} {w}\n\n")
 
 
 def from_ocamcalib_text(text: str, where="calib_results.txt") -> CameraModel:
     rows = []
+    old_writer = OLD_CALIBKIT_CENTRE_HEADER in text
     for line in text.splitlines():
         line = line.strip()
         if not line or line.startswith("#"):
@@ -164,7 +182,9 @@ def from_ocamcalib_text(text: str, where="calib_results.txt") -> CameraModel:
     if len(rows) != 5:
         raise CalibkitError(f"{where}: expected 5 data lines (ss, invpol, centre, affine, size), found {len(rows)}")
     ss_line, _inv, ctr, aff, size = rows
-    n = int(ss_line[0]) if ss_line else 0
+    if not all(math.isfinite(v) for r in rows for v in r):
+        raise CalibkitError(f"{where}: contains NaN or infinity")
+    n = int(ss_line[0]) if ss_line and ss_line[0] == int(ss_line[0]) else 0
     if n < 3 or len(ss_line) != n + 1 or len(ctr) != 2 or len(aff) != 3 or len(size) != 2:
         raise CalibkitError(f"{where}: malformed OCamCalib file (line lengths do not match the format)")
     ss = np.array(ss_line[1:])
@@ -177,10 +197,16 @@ def from_ocamcalib_text(text: str, where="calib_results.txt") -> CameraModel:
     row, col = ctr
     c, d, e = aff
     h, w = size
-    params = np.concatenate([[g[0]], g[2:], [col - OCAM_CENTRE_BASE, row - OCAM_CENTRE_BASE, c, d, e]])
+    if h != int(h) or w != int(w) or h < 1 or w < 1:
+        raise CalibkitError(f"{where}: image size {h:g} x {w:g} (height, width) is not two positive integers")
+    prov = {"imported_from": "OCamCalib calib_results.txt", "source": where,
+            "centre_convention": "0-based (row, column), as OCamCalib v3.0 writes it"}
+    if old_writer:  # calibkit < 0.2 added one to the centre: undo it
+        row, col = row - 1, col - 1
+        prov["centre_convention"] = "1-based (written by calibkit < 0.2), converted to 0-based"
+    params = np.concatenate([[g[0]], g[2:], [col, row, c, d, e]])
     try:
-        return make_model(ocam.lensmodel_name(order), params, (int(w), int(h)),
-                          provenance={"imported_from": "OCamCalib calib_results.txt", "source": where})
+        return make_model(ocam.lensmodel_name(order), params, (int(w), int(h)), provenance=prov)
     except ValueError as e:
         raise CalibkitError(f"{where}: {e}") from None
 

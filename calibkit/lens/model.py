@@ -138,6 +138,15 @@ def _exact_rho(params, order, theta, rho_max):
     return np.asarray(ocam.solve_rho_jit(jnp.asarray(params), order, jnp.asarray(th), rho_max))[:theta.shape[0]]
 
 
+def affine_gain(params, order) -> float:
+    """Largest factor by which the affine stretch lengthens a sensor radius: a radial
+    error of 1 px becomes at most this many pixels. The largest singular value,
+    sampled over 16 azimuths as the fast-path fit always has."""
+    az = np.linspace(0, 2 * np.pi, 16, endpoint=False)
+    A = np.array([[1.0, params[order + 4]], [params[order + 3], params[order + 2]]])
+    return float(np.max(np.linalg.norm(A @ np.stack([np.cos(az), np.sin(az)]), axis=0)))
+
+
 def fit_inverse(params, order, rho_max, theta_max, target_px=FAST_PATH_TARGET_PX):
     """Chebyshev interpolant of rho(theta) on [0, theta_max] and its measured worst error, px.
 
@@ -147,9 +156,7 @@ def fit_inverse(params, order, rho_max, theta_max, target_px=FAST_PATH_TARGET_PX
     cheb = np.polynomial.chebyshev.Chebyshev
     th_test = np.linspace(0.0, theta_max, 20001)
     rho_test = _exact_rho(params, order, th_test, rho_max)
-    az = np.linspace(0, 2 * np.pi, 16, endpoint=False)
-    A = np.array([[1.0, params[order + 4]], [params[order + 3], params[order + 2]]])
-    gain = np.max(np.linalg.norm(A @ np.stack([np.cos(az), np.sin(az)]), axis=0))
+    gain = affine_gain(params, order)
     best = None
     for deg in range(6, _MAX_INVERSE_DEGREE + 1, 2):
         fit = cheb.interpolate(lambda t: _exact_rho(params, order, t, rho_max), deg, domain=[0.0, theta_max])
