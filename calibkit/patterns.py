@@ -348,15 +348,13 @@ def write_pattern(board: Board, paper, out_path) -> list:
     return paths
 
 
-def cmd_pattern(board_text, square_text, paper, out_path) -> int:
-    """`calibkit pattern --board COLSxROWS --square LENGTH [--paper A4] -o NAME.pdf`."""
+def make_pattern(board_text, square_text, paper, out_path) -> dict:
+    """Parse the board (COLSxROWS), square (LENGTH) and paper, and write the pattern's three
+    files (`write_pattern`): {"board": Board, "paper": name, "layout": Layout, "paths": [...]}.
+    Bad input or a board that does not fit raises CalibkitError, nothing written."""
     cols, rows = parse_board_size(board_text)
     board = Board(cols, rows, parse_length(square_text))
     paper = paper_name(paper or "A4")
     lay = layout(board, paper)
     paths = write_pattern(board, paper, out_path)
-    W, H = lay.page_mm
-    print(f"{board.cols}x{board.rows} inner corners, {board.square_m * 1000:g} mm squares on {paper} "
-          f"{lay.orientation} ({W:g}x{H:g} mm): " + ", ".join(str(p) for p in paths))
-    print("print at 100% / actual size and check the 100 mm scale bar")
-    return 0
+    return {"board": board, "paper": paper, "layout": lay, "paths": paths}

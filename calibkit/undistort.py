@@ -54,7 +54,7 @@ from .images import read_image
 KINDS = ("perspective", "cylindrical", "equirectangular")
 DEFAULT_FOV_DEG = {"perspective": 120.0, "cylindrical": 180.0, "equirectangular": 180.0}
 TABLE_VERSION = 1  # bump when the table's meaning changes: old cache files are then not found
-_CHUNK = 1 << 18  # points per world2cam call: one padded shape, so jax compiles once per lens model
+_CHUNK = 1 << 18  # points per world2cam call: bounds the memory of one call (jax pads each internally)
 _MEMORY_ENTRIES = 8  # tables kept in memory (6.4 MB each at 1032x778)
 
 INTERPOLATIONS = {"nearest": cv2.INTER_NEAREST, "linear": cv2.INTER_LINEAR, "cubic": cv2.INTER_CUBIC,
@@ -210,18 +210,9 @@ def remap_table(model, geom: OutputGeometry):
     rays = output_rays(geom).reshape(-1, 3)
     n = rays.shape[0]
     out = np.empty((n, 2), dtype=np.float64)
-    pad = np.zeros((_CHUNK, 3))
-    pad[:, 2] = 1.0
     for i in range(0, n, _CHUNK):
-        k = min(_CHUNK, n - i)
-        chunk = rays[i:i + k]
-        if k < _CHUNK:  # one shape for jax: it would compile again for every new length
-            buf = pad.copy()
-            buf[:k] = chunk
-            chunk = buf
-        q, ok = model.world2cam(chunk, with_mask=True)
-        q = np.where(np.asarray(ok)[:, None] & np.all(np.isfinite(q), axis=1, keepdims=True), q, -1.0)
-        out[i:i + k] = q[:k]
+        q, ok = model.world2cam(rays[i:i + _CHUNK], with_mask=True)
+        out[i:i + _CHUNK] = np.where(ok[:, None] & np.all(np.isfinite(q), axis=1, keepdims=True), q, -1.0)
     w, h = geom.size
     mx = np.ascontiguousarray(out[:, 0].reshape(h, w), dtype=np.float32)
     my = np.ascontiguousarray(out[:, 1].reshape(h, w), dtype=np.float32)
@@ -323,13 +314,11 @@ def undistort(image, model, geom: OutputGeometry, interpolation=cv2.INTER_LINEAR
     return cv2.remap(image, mx, my, interpolation, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
 
 
-def cmd_undistort(image_path, model_path, to, fov_deg, size, out_path, interpolation="linear",
-                  cache_dir=None) -> int:
-    """`calibkit undistort IMAGE --model M --to KIND [--fov DEG] [--size WxH] -o OUT`.
-
-    fov_deg None: DEFAULT_FOV_DEG[to]; size None: the model's image size (or 'WxH' / (w, h)).
-    Prints one line; bad input raises CalibkitError. Returns 0.
-    """
+def undistort_file(image_path, model_path, to, fov_deg, size, out_path, interpolation="linear",
+                   cache_dir=None) -> OutputGeometry:
+    """Read IMAGE and the model file, reproject into `to` and write OUT atomically; the
+    geometry used. fov_deg None: DEFAULT_FOV_DEG[to]; size None: the model's image size (or
+    'WxH' / (w, h)). Bad input raises CalibkitError before anything is written."""
     from .lens.files import load_model
     if interpolation not in INTERPOLATIONS:
         raise CalibkitError(f"interpolation {interpolation!r} unknown: use one of {', '.join(INTERPOLATIONS)}")
@@ -349,5 +338,4 @@ def cmd_undistort(image_path, model_path, to, fov_deg, size, out_path, interpola
     if not ok:
         raise CalibkitError(f"{out_path}: OpenCV could not encode a {out.dtype} image as {ext}")
     atomic.write_bytes(out_path, enc.tobytes())
-    print(f"{out_path}: {geom.describe()} from {image_path.name}")
-    return 0
+    return geom

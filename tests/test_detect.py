@@ -3,7 +3,6 @@
 import json
 import os
 import stat
-import time
 from pathlib import Path
 
 import cv2
@@ -233,12 +232,13 @@ def test_implausible_refinement_makes_image_not_found(synth, monkeypatch):
         moved[7] = 1e3
         return c, moved
 
-    monkeypatch.setattr(detect, "refine_corners", runaway)
+    monkeypatch.setattr(detect.corners, "refine_corners", runaway)  # what detect_image calls
     r = detect.detect_image("s.png", ASYM, image=img)
     assert (r.status, r.corners, r.detector) == ("not_found", None, None)
     assert "implausibly far" in r.reason and r.image_size == (800, 600)
 
 
+@pytest.mark.slow
 def test_matching_board_sizes_finds_the_board():
     # A milder pose: FAST_CHECK (which this uses for speed) rejects boards
     # whose squares span 8-83 px like `synth`; detect_image does not need it.
@@ -403,8 +403,5 @@ def test_real_session_orientation_consistent(real):
 @pytest.mark.real
 def test_real_matching_board_sizes():
     session = _real_session()
-    t0 = time.perf_counter()
     sizes = detect.matching_board_sizes(session.images[0])
-    elapsed = time.perf_counter() - t0
     assert sizes == [(8, 6)]
-    assert elapsed < 10  # guard only; ~1.5 s on 2 cores

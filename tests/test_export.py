@@ -75,18 +75,22 @@ def test_calibkit_json_round_trip(exported, lens):
 
 def _ocamcalib_world2cam(text, v):
     """OCamCalib's own world2cam (ocam_functions.cpp) on calibkit rays, from the file's numbers:
-    OCamCalib's frame is (row, column, backward), its pixels (row, column) 1-based."""
+    OCamCalib's frame is (row, column, backward), its C pixels (row, column) 0-based, as the
+    file's centre is (OCamCalib v3.0's convention, calibkit >= 0.2)."""
     rows = [[float(t) for t in ln.split()] for ln in text.splitlines() if ln.strip() and not ln.startswith("#")]
     inv = rows[1][1:]
     yc, xc = rows[2]          # OCamCalib's xc is the row, yc the column
     c, d, e = rows[3]
     P = np.stack([v[:, 1], v[:, 0], -v[:, 2]], 1)
     norm = np.linalg.norm(P[:, :2], axis=1)
+    on_axis = norm == 0                       # world2cam's `norm != 0` branch: the centre itself
+    norm = np.where(on_axis, 1.0, norm)
     theta = np.arctan(P[:, 2] / norm)
     rho = sum(a * theta ** i for i, a in enumerate(inv))
     x, y = P[:, 0] / norm * rho, P[:, 1] / norm * rho
     row, col = x * c + y * d + yc, x * e + y + xc
-    return np.stack([col - 1, row - 1], 1)
+    row, col = np.where(on_axis, yc, row), np.where(on_axis, xc, col)
+    return np.stack([col, row], 1)
 
 
 @pytest.mark.parametrize("lens", LENSES)
@@ -162,7 +166,49 @@ def test_stated_region_within_the_model(exported):
     for (lens, target), (m, _, fit) in exported.items():
         assert 0 < fit.fov_deg <= m.fov_deg + 1e-9, (lens, target)
         assert fit.target == target and fit.ok and fit.samples > 1000
-        assert fit.max_px >= fit.rms_px >= 0
+
+
+def _file_pixels(target, path, v):
+    """Pixels of rays v (N, 3) through the exported file, read and projected by the target's
+    own code; for "calibkit", the reloaded model's (fast) world2cam."""
+    if target == "calibkit":
+        return load_model(path).world2cam(v)
+    if target == "ocamcalib":
+        return _ocamcalib_world2cam(path.read_text(), v)
+    if target == "mrcal":
+        import mrcal
+        return mrcal.project(np.ascontiguousarray(v), *mrcal.cameramodel(str(path)).intrinsics())
+    import cv2
+    fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
+    K, D = fs.getNode("K").mat(), fs.getNode("D").mat()
+    fs.release()
+    return cv2.fisheye.projectPoints(np.ascontiguousarray(v).reshape(-1, 1, 3), np.zeros(3), np.zeros(3), K, D)[0]
+
+
+# The stated rms and max are measured on the export's own evaluation samples (a dense grid
+# of the region plus its boundary), with the target's code on the numbers as the file holds
+# them. Projecting the same samples through the file as written, read back by the target's
+# own reader, must give the same figures: the inputs are the same doubles, so only the order
+# of floating-point operations differs (OCamCalib's world2cam below takes atan(z/|xy|) where
+# the export takes atan2 - pi/2), a few 1e-13 px on pixel coordinates of ~1e3 px. 1e-9 px
+# leaves room for that and nothing else: a stated figure from other intrinsics than the
+# file's (e.g. before rounding to the digits written) is off by far more.
+REPRODUCE_PX = 1e-9
+
+
+@pytest.mark.parametrize("target", ["calibkit", "ocamcalib", "mrcal", "opencv-fisheye"])
+@pytest.mark.parametrize("lens", LENSES)
+def test_stated_fit_error_is_what_the_file_gives(exported, lens, target):
+    from calibkit.export.sampling import Region
+    m, path, fit = exported[lens, target]
+    region = Region(m)
+    lim = region.theta_max if target != "opencv-fisheye" else math.radians(fit.fov_deg) / 2
+    q, v = region.samples(lim, "eval")
+    ref = m.world2cam(v) if target == "calibkit" else q
+    err = np.linalg.norm(np.asarray(_file_pixels(target, path, v), float).reshape(-1, 2) - ref, axis=1)
+    assert err.size == fit.samples and np.isfinite(err).all()
+    assert np.sqrt(np.mean(err ** 2)) == pytest.approx(fit.rms_px, rel=0, abs=REPRODUCE_PX)
+    assert err.max() == pytest.approx(fit.max_px, rel=0, abs=REPRODUCE_PX)
 
 
 def test_mrcal_narrow_region_and_opencv8():
@@ -229,15 +275,21 @@ def test_unknown_target_and_bad_yaml(tmp_path):
 
 
 def test_cmd_export(tmp_path, capsys):
+    from calibkit.cli import main
     from calibkit.lens.files import save_model
     src = save_model(_narrow(), tmp_path / "m.json")
-    assert ex.cmd_export(src, "opencv-fisheye", tmp_path / "kb.yaml") == 0
+    assert main(["export", str(src), "--to", "opencv-fisheye", "-o", str(tmp_path / "kb.yaml")]) == 0
     line = capsys.readouterr().out
     assert line.count("\n") == 1 and "KANNALA_BRANDT4" in line and "max" in line and "deg" in line
-    assert ex.cmd_export(src, "ocamcalib", tmp_path / "c.txt", as_json=True) == 0
+    assert line.startswith("opencv-fisheye: ") and f"-> {tmp_path / 'kb.yaml'}  (" in line
+    assert main(["export", str(src), "--to", "ocamcalib", "-o", str(tmp_path / "c.txt"), "--json"]) == 0
     doc = json.loads(capsys.readouterr().out)
     assert doc["target"] == "ocamcalib" and doc["ok"] and doc["path"].endswith("c.txt")
-    assert {"lensmodel", "fov_deg", "rms_px", "max_px", "note"} <= set(doc)
+    assert {"lensmodel", "fov_deg", "rms_px", "max_px", "note", "source", "source_fov_deg", "seconds"} <= set(doc)
+    # a refused export: exit 2, one line on stderr, nothing written
+    assert main(["export", str(src), "--to", "ocamcalib", "--fov", "90", "-o", str(tmp_path / "d.txt")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith("calibkit: error: ") and not (tmp_path / "d.txt").exists()
 
 
 @pytest.mark.real

@@ -12,6 +12,7 @@ import pytest
 
 from calibkit import patterns as P
 from calibkit.boards import Board
+from calibkit.cli import main
 from calibkit.detect import detect_image
 from calibkit.errors import CalibkitError
 
@@ -200,9 +201,13 @@ def test_landscape_when_only_landscape_fits(tmp_path):
 def test_too_large_is_refused_and_nothing_written(tmp_path, capsys):
     out = tmp_path / "big.pdf"
     with pytest.raises(CalibkitError) as e:
-        P.cmd_pattern("9x6", "40mm", "A4", out)
+        P.make_pattern("9x6", "40mm", "A4", out)
     msg = str(e.value)
     assert "\n" not in msg and "does not fit A4" in msg
+    # the command: exit 2, that one line on stderr, nothing on stdout
+    assert main(["pattern", "--board", "9x6", "--square", "40mm", "-o", str(out)]) == 2
+    got = capsys.readouterr()
+    assert got.out == "" and got.err == f"calibkit: error: {msg}\n"
     big = P.largest_square_m(Board(9, 6, 0.04), "A4")
     assert f"largest square that fits is {big * 1000:.1f} mm" in msg
     assert list(tmp_path.iterdir()) == []
@@ -213,16 +218,18 @@ def test_too_large_is_refused_and_nothing_written(tmp_path, capsys):
 
 
 def test_cmd_pattern_writes_three_files(tmp_path, capsys):
-    assert P.cmd_pattern("7x5", "25mm", "a4", tmp_path / "sub" / "seven.pdf") == 0
+    out = tmp_path / "sub" / "seven.pdf"
+    assert main(["pattern", "--board", "7x5", "--square", "25mm", "--paper", "a4", "-o", str(out)]) == 0
     names = sorted(p.name for p in (tmp_path / "sub").iterdir())
     assert names == ["seven.pdf", "seven.session.toml", "seven.svg"]  # and no temporary files
-    assert "landscape" in capsys.readouterr().out
-    with pytest.raises(CalibkitError):
-        P.cmd_pattern("7x5", "25mm", "A4", tmp_path / "seven.png")
-    with pytest.raises(CalibkitError):
-        P.cmd_pattern("7", "25mm", "A4", tmp_path / "x.pdf")
-    with pytest.raises(CalibkitError):
-        P.cmd_pattern("7x5", "25mm", "B9", tmp_path / "x.pdf")
+    lines = capsys.readouterr().out.splitlines()
+    assert len(lines) == 2 and "landscape" in lines[0] and str(out) in lines[0] and "100 mm" in lines[1]
+    for board, paper, name in (("7x5", "A4", "seven.png"), ("7", "A4", "x.pdf"), ("7x5", "B9", "x.pdf")):
+        with pytest.raises(CalibkitError):
+            P.make_pattern(board, "25mm", paper, tmp_path / name)
+        assert main(["pattern", "--board", board, "--square", "25mm", "--paper", paper,
+                     "-o", str(tmp_path / name)]) == 2
+        assert capsys.readouterr().err.startswith("calibkit: error: ")
 
 
 SHIPPED = [("checkerboard-7x5-25mm-A4", Board(7, 5, 0.025), "A4"),

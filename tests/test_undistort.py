@@ -10,6 +10,7 @@ from scipy.spatial.transform import Rotation
 
 from calibkit import undistort as U
 from calibkit.boards import Board, board_points
+from calibkit.cli import main
 from calibkit.errors import CalibkitError
 from calibkit.lens.files import save_model
 from calibkit.lens.model import make_model
@@ -204,24 +205,28 @@ def test_default_cache_dir_follows_xdg(model, tmp_path, monkeypatch):
     assert (tmp_path / "calibkit" / "remap" / f"{U.table_key(model, geom)}.npz").is_file()
 
 
-def test_cmd_undistort_writes_the_image(model, model_path, tmp_path):
+def test_cmd_undistort_writes_the_image(model, model_path, tmp_path, capsys):
     R, t = _pose([15, -25, 5], [0.06, 0.03, 0.26])
     img = render_view(model, BOARD, Rotation.from_matrix(R).as_rotvec(), t, rng=np.random.default_rng(2))
     src = tmp_path / "in.png"
     cv2.imwrite(str(src), img)
     out = tmp_path / "out" / "persp.png"
-    assert U.cmd_undistort(src, model_path, "perspective", 100, "640x480", out) == 0
+    assert main(["undistort", str(src), "--model", str(model_path), "--to", "perspective", "--fov", "100",
+                 "--size", "640x480", "-o", str(out)]) == 0
+    geom = U.OutputGeometry("perspective", (640, 480), 100)
+    assert capsys.readouterr().out == f"{out}: {geom.describe()} from in.png\n"
     got = cv2.imread(str(out), cv2.IMREAD_UNCHANGED)
-    np.testing.assert_array_equal(got, U.undistort(img, model, U.OutputGeometry("perspective", (640, 480), 100)))
+    np.testing.assert_array_equal(got, U.undistort(img, model, geom))
     # defaults: the model's image size
     out2 = tmp_path / "eq.png"
-    U.cmd_undistort(src, model_path, "equirectangular", None, None, out2)
+    assert U.undistort_file(src, model_path, "equirectangular", None, None, out2) == U.geometry(
+        "equirectangular", model=model)
     assert cv2.imread(str(out2), cv2.IMREAD_UNCHANGED).shape == (778, 1032)
 
 
 @pytest.mark.parametrize("case", ["missing", "not-an-image", "wrong-size", "fov-180", "fov-0", "kind", "size",
                                   "equirect-too-tall", "extension"])
-def test_cmd_undistort_bad_input(model_path, tmp_path, case):
+def test_cmd_undistort_bad_input(model_path, tmp_path, case, capsys):
     good = tmp_path / "good.png"
     cv2.imwrite(str(good), np.zeros((778, 1032), np.uint8))
     args = dict(image_path=good, model_path=model_path, to="perspective", fov_deg=120, size=None,
@@ -247,6 +252,15 @@ def test_cmd_undistort_bad_input(model_path, tmp_path, case):
     elif case == "extension":
         args["out_path"] = tmp_path / "out.xyz"
     with pytest.raises(CalibkitError) as e:
-        U.cmd_undistort(**args)
+        U.undistort_file(**args)
     assert "\n" not in str(e.value)
     assert not args["out_path"].exists()
+    if case != "kind":  # argparse refuses an unknown --to itself
+        argv = ["undistort", str(args["image_path"]), "--model", str(model_path), "--to", args["to"],
+                "-o", str(args["out_path"])]
+        argv += ["--fov", str(args["fov_deg"])] * (args["fov_deg"] is not None)
+        argv += ["--size", args["size"]] * (args["size"] is not None)
+        assert main(argv) == 2
+        got = capsys.readouterr()
+        assert got.out == "" and got.err == f"calibkit: error: {e.value}\n"
+        assert not args["out_path"].exists()

@@ -9,6 +9,7 @@ import numpy as np
 
 from ..boards import Board, board_points
 from ..errors import CalibkitError
+from ..errorstats import error_stats, robust_sigma
 from ..lens import ocam
 from ..lens.model import CameraModel, image_rho, make_model
 from ..poses import rvec_of
@@ -52,12 +53,10 @@ class Calibration:
     def stats(self) -> dict:
         """RMS, mean, median, worst Euclidean error over inlier corners, px;
         rms_all_px counts the outliers too."""
-        e = self.errors[self.inlier]
-        a = self.errors[np.isfinite(self.observed[..., 0])]
-        return {"rms_px": float(np.sqrt(np.mean(e * e))), "rms_all_px": float(np.sqrt(np.mean(a * a))),
-                "mean_px": float(np.mean(e)),
-                "median_px": float(np.median(e)), "max_px": float(np.max(e)),
-                "corners_used": int(e.size), "outliers": len(self.outliers)}
+        st = error_stats(self.errors, self.inlier)
+        return {"rms_px": st["rms_px"], "rms_all_px": st["rms_all_px"], "mean_px": st["mean_px"],
+                "median_px": st["median_px"], "max_px": st["max_px"],
+                "corners_used": st["n"], "outliers": len(self.outliers)}
 
     def per_image(self) -> list:
         """Per-image figures over inliers, worst first (mean error decides)."""
@@ -72,9 +71,9 @@ class Calibration:
 
 
 def _robust_sigma(r):
-    """Per-coordinate noise sigma, px, from the median absolute residual."""
-    r = r[np.isfinite(r)]
-    return float(1.4826 * np.median(np.abs(r))) if r.size else float("nan")
+    """Per-coordinate noise sigma, px, from the median absolute residual (about 0: a
+    reprojection residual's expectation is zero, so its median is not estimated)."""
+    return robust_sigma(r, center=0.0)
 
 
 def _check_diversity(rvecs, tvecs, images):

@@ -1,5 +1,7 @@
 """calibkit export MODEL --to T -o FILE: a model for another tool."""
 
+from .common import print_json
+
 
 def register(sub):
     e = sub.add_parser("export", help="write a model for another tool")
@@ -12,5 +14,18 @@ def register(sub):
 
 
 def run(a):
-    from ..export import cmd_export
-    return cmd_export(a.model, a.to, a.output, as_json=a.json, fov_deg=a.fov)
+    """One line (or one JSON object) with the target, its lens model, the region and the fit
+    error. CalibkitError (bad model file, refused export) propagates for the CLI to print."""
+    import time
+    from ..export import export_model
+    from ..lens.files import load_model
+    t0 = time.perf_counter()
+    model = load_model(a.model)
+    fit = export_model(model, a.to, a.output, fov_deg=a.fov, source=a.model)
+    seconds = time.perf_counter() - t0
+    if a.json:
+        print_json({**fit.to_dict(), "path": str(a.output), "source": str(a.model),
+                    "source_fov_deg": model.fov_deg, "seconds": seconds})
+    else:
+        print(f"{fit.summary()} -> {a.output}  ({seconds:.1f} s)")
+    return 0

@@ -11,5 +11,12 @@ def register(sub):
 
 
 def run(a):
-    from ..patterns import cmd_pattern
-    return cmd_pattern(a.board, a.square, a.paper, a.output)
+    """Two lines: the board, paper and files written; how to print it."""
+    from ..patterns import make_pattern
+    r = make_pattern(a.board, a.square, a.paper, a.output)
+    board, lay = r["board"], r["layout"]
+    W, H = lay.page_mm
+    print(f"{board.cols}x{board.rows} inner corners, {board.square_m * 1000:g} mm squares on {r['paper']} "
+          f"{lay.orientation} ({W:g}x{H:g} mm): " + ", ".join(str(p) for p in r["paths"]))
+    print("print at 100% / actual size and check the 100 mm scale bar")
+    return 0

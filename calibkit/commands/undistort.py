@@ -13,5 +13,9 @@ def register(sub):
 
 
 def run(a):
-    from ..undistort import cmd_undistort
-    return cmd_undistort(a.image, a.model, a.to, a.fov, a.size, a.output)
+    """One line: the output, its geometry and the input's name."""
+    from pathlib import Path
+    from ..undistort import undistort_file
+    geom = undistort_file(a.image, a.model, a.to, a.fov, a.size, a.output)
+    print(f"{Path(a.output)}: {geom.describe()} from {Path(a.image).name}")
+    return 0

@@ -1,0 +1,74 @@
+"""Which board sizes an image shows: for messages like "board size 9x7 matches no image; 8x6 would"."""
+
+import os
+from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from .corners import CLASSIC_FLAGS
+from .decode import _as_gray_u8, _decode
+
+DEFAULT_SIZE_CANDIDATES = tuple((c, r) for c in range(3, 13) for r in range(3, c + 1))
+
+
+def _fits_in(small, big) -> bool:
+    return small[0] <= big[0] and small[1] <= big[1]
+
+
+def matching_board_sizes(path, candidates=DEFAULT_SIZE_CANDIDATES, *, max_side=640) -> list[tuple]:
+    """Inner-corner sizes (cols, rows) the classic detector finds in one image.
+
+    For messages like "board size 9x7 matches no image; 8x6 would". Sizes are
+    normalised to cols >= rows; the image is downscaled to `max_side` px and
+    the sizes tried with CALIB_CB_FAST_CHECK, largest first, in parallel.
+    OpenCV also "finds" some parts of a board, so a size that fits inside a
+    found one is not tried or not returned: the result holds the maximal
+    sizes, most corners first (usually just one).
+
+    FAST_CHECK rejects some strongly foreshortened fisheye boards that
+    `detect_image` finds (1 of the 15 real images), so ask several images.
+    Unreadable image: []. About 1 s on a 1032x778 image, 2 cores.
+    """
+    if isinstance(path, np.ndarray):
+        gray = _as_gray_u8(path)
+    else:
+        try:
+            gray, _ = _decode(Path(path).read_bytes())
+        except OSError:
+            gray = None
+        if gray is None:
+            return []
+    scale = max_side / max(gray.shape)
+    if scale < 1:
+        gray = cv2.resize(gray, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
+    queue = sorted({(max(c, r), min(c, r)) for c, r in candidates if min(c, r) >= 2},
+                   key=lambda s: (-s[0] * s[1], -s[0]))
+    flags = CLASSIC_FLAGS | cv2.CALIB_CB_FAST_CHECK
+
+    def found(size):
+        try:
+            return bool(cv2.findChessboardCorners(gray, size, flags=flags)[0])
+        except cv2.error:
+            return False
+
+    # Skipping sizes inside a found one saves most calls that succeed; the
+    # result stays deterministic because a skipped size could only ever have
+    # been dropped as non-maximal.
+    hits, running = [], {}
+    n = os.cpu_count() or 1
+    with ThreadPoolExecutor(max_workers=n) as pool:
+        while queue or running:
+            while queue and len(running) < n:
+                size = queue.pop(0)
+                if not any(_fits_in(size, h) for h in hits):
+                    running[pool.submit(found, size)] = size
+            if running:
+                done, _ = wait(running, return_when=FIRST_COMPLETED)
+                for fut in done:
+                    size = running.pop(fut)
+                    if fut.result():
+                        hits.append(size)
+    maximal = [h for h in hits if not any(h != o and _fits_in(h, o) for o in hits)]
+    return sorted(maximal, key=lambda s: (-s[0] * s[1], -s[0]))

@@ -1,0 +1,93 @@
+"""The corner cache of a session: one JSON file of ImageCorners keyed by each image's sha256,
+valid for one board, DETECTOR_VERSION and OpenCV version.
+
+SESSION/.calibkit/corners.json where writable, else
+$XDG_CACHE_HOME/calibkit/corners/<sha256 of the resolved session path>.json.
+"""
+
+import hashlib
+import json
+import os
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from ..atomic import write_json
+from ..boards import Board, Session
+from .corners import DETECTOR_VERSION, ImageCorners
+
+def _writable_dir(d: Path) -> bool:
+    """Writable and meant to be: root passes os.access on a r-x folder, so the
+    mode's write bits are checked too (the shared sessions are r-x)."""
+    try:
+        mode = d.stat().st_mode
+    except OSError:
+        return False
+    return d.is_dir() and os.access(d, os.W_OK) and bool(mode & 0o222)
+
+
+def _user_cache_file(session: Session) -> Path:
+    xdg = os.environ.get("XDG_CACHE_HOME", "")
+    base = Path(xdg) if xdg and os.path.isabs(xdg) else Path.home() / ".cache"
+    key = hashlib.sha256(str(Path(session.path).resolve()).encode()).hexdigest()
+    return base / "calibkit" / "corners" / f"{key}.json"
+
+
+def cache_path(session: Session) -> Path:
+    """Where `detect_session` caches corners for this session.
+
+    SESSION/.calibkit/corners.json if that folder (or the session folder, to
+    create it) is writable, else $XDG_CACHE_HOME/calibkit/corners/<sha256 of
+    the resolved session path>.json (default ~/.cache).
+    """
+    own = Path(session.path) / ".calibkit"
+    if _writable_dir(own) or (not own.exists() and _writable_dir(Path(session.path))):
+        return own / "corners.json"
+    return _user_cache_file(session)
+
+
+def _cache_header(board: Board) -> dict:
+    return {"format": 1, "detector_version": DETECTOR_VERSION, "opencv": cv2.__version__,
+            "board": board.spec()}
+
+
+def _load_cache(path: Path, board: Board) -> list:
+    """The cached entries; [] when missing, corrupt or for another detector/board."""
+    try:
+        doc = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return []
+    if not isinstance(doc, dict) or any(doc.get(k) != v for k, v in _cache_header(board).items()):
+        return []
+    entries = doc.get("images")
+    if not isinstance(entries, list):
+        return []
+    return [e for e in entries if isinstance(e, dict) and isinstance(e.get("sha256"), str)]
+
+
+def _to_entry(r: ImageCorners, sha: str) -> dict:
+    return {"image": r.image, "sha256": sha, "status": r.status,
+            "corners": None if r.corners is None else r.corners.tolist(),
+            "image_size": None if r.image_size is None else list(r.image_size),
+            "detector": r.detector, "reason": r.reason}
+
+
+def _from_entry(name: str, e: dict, n_corners: int) -> ImageCorners | None:
+    try:
+        corners = None if e["corners"] is None else np.asarray(e["corners"], np.float64).reshape(n_corners, 2)
+        size = None if e["image_size"] is None else tuple(int(v) for v in e["image_size"])
+        return ImageCorners(name, e["status"], corners, size, e["detector"], e["reason"])
+    except (KeyError, TypeError, ValueError):
+        return None
+
+
+def _save_cache(path: Path, session: Session, doc: dict) -> None:
+    """Write atomically; a read-only place falls back to the user cache, then gives up."""
+    for target in dict.fromkeys([path, _user_cache_file(session)]):
+        try:
+            write_json(target, doc)
+            return
+        except OSError:
+            continue
+

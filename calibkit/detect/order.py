@@ -1,0 +1,121 @@
+"""The one canonical board order of detected corners: orientation, then the colour of the
+first square, then position.
+
+Corner k of the canonical order sits at board position (k % cols, k // cols); the first
+square (corners 0, 1, cols, cols + 1) is dark where the board's colours can say so.
+"""
+
+import cv2
+import numpy as np
+
+from ..boards import Board
+from .decode import _as_gray_u8
+
+# Colour test: dark and light squares must differ by this many grey levels.
+_MIN_CONTRAST = 8.0
+
+
+def grid_orientation(corners, board: Board) -> float:
+    """Signed area (px^2) enclosed by the grid's boundary, walked in board order.
+
+    Positive (x right, y down) when board x turns into board y clockwise on
+    screen, i.e. the board's z axis (x cross y) points away from the camera.
+    The whole boundary, not two vectors at the centre, so that fisheye
+    bending cannot flip the sign.
+    """
+    g = np.asarray(corners, np.float64).reshape(board.rows, board.cols, 2)
+    ring = np.concatenate([g[0, :-1], g[:-1, -1], g[-1, :0:-1], g[:0:-1, 0]])
+    x, y = ring[:, 0], ring[:, 1]
+    return 0.5 * float(np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y))
+
+
+def _bilinear(img: np.ndarray, pts: np.ndarray) -> np.ndarray:
+    h, w = img.shape
+    x = np.clip(pts[:, 0], 0, w - 1.001)
+    y = np.clip(pts[:, 1], 0, h - 1.001)
+    x0, y0 = np.floor(x).astype(int), np.floor(y).astype(int)
+    fx, fy = x - x0, y - y0
+    return ((1 - fy) * ((1 - fx) * img[y0, x0] + fx * img[y0, x0 + 1])
+            + fy * ((1 - fx) * img[y0 + 1, x0] + fx * img[y0 + 1, x0 + 1]))
+
+
+def _square_contrast(gray: np.ndarray, corners: np.ndarray, board: Board) -> float:
+    """Median grey of odd squares minus even squares of the given grid, levels.
+
+    Squares are those between inner corners, indexed (col, row) by their
+    top-left corner; even = (col + row) even, which includes the first
+    square. Positive: the first square is dark.
+    """
+    g = corners.reshape(board.rows, board.cols, 2)
+    centres = 0.25 * (g[:-1, :-1] + g[:-1, 1:] + g[1:, :-1] + g[1:, 1:])
+    smooth = cv2.blur(gray.astype(np.float32), (3, 3))
+    grey = _bilinear(smooth, centres.reshape(-1, 2)).reshape(centres.shape[:2])
+    r, c = np.indices(grey.shape)
+    odd = (r + c) % 2 == 1
+    if not odd.any():
+        return 0.0
+    return float(np.median(grey[odd]) - np.median(grey[~odd]))
+
+
+def canonical_order(gray, corners, board: Board) -> tuple[np.ndarray, str]:
+    """Reorder detected corners to the one canonical board order.
+
+    OpenCV returns `rows` rows of `cols` corners starting at any board corner.
+    1. Mirror fix: if `grid_orientation` < 0 (board z towards the camera),
+       reverse each row.
+    2. Of the remaining proper turns (0/180 degrees; also 90/270 when
+       cols == rows), keep those whose first square (corners 0, 1, cols,
+       cols+1) is dark. The colour is judged over all squares (median of the
+       first square's parity class vs the other), not from one sample. When
+       the turns cannot differ in colour (cols + rows even: `Board.symmetric`)
+       or the contrast is below _MIN_CONTRAST grey levels:
+    3. pick the turn whose corner 0 has the smallest x + y (then y), i.e.
+       the start nearest the image's top-left.
+
+    Parameters
+    ----------
+    gray : (H, W) image the corners were found in.
+    corners : (N, 2) px in any board-grid order.
+
+    Returns
+    -------
+    corners : (N, 2) float64 px, canonical order.
+    note : "" when unchanged, else e.g. "reordered: mirrored; turned 180
+        (first square dark)".
+    """
+    gray = _as_gray_u8(gray)
+    c = np.asarray(corners, np.float64).reshape(-1, 2)
+    idx = np.arange(board.n_corners).reshape(board.rows, board.cols)
+    mirrored = grid_orientation(c, board) < 0
+    if mirrored:
+        idx = idx[:, ::-1]
+    turns = (0, 1, 2, 3) if board.cols == board.rows else (0, 2)
+    cands = {k: np.rot90(idx, k) for k in turns}
+
+    # Contrast is measured once on the detector's grid; a candidate's first
+    # square is dark iff its parity there matches the dark class.
+    contrast = _square_contrast(gray, c, board)
+    parity = {}
+    for k, ix in cands.items():
+        first = np.array([divmod(int(v), board.cols) for v in (ix[0, 0], ix[0, 1], ix[1, 0], ix[1, 1])])
+        parity[k] = int(first[:, 0].min() + first[:, 1].min()) % 2
+    why = "first square dark"
+    if len(set(parity.values())) > 1:
+        if abs(contrast) >= _MIN_CONTRAST:
+            dark = 0 if contrast > 0 else 1
+            cands = {k: ix for k, ix in cands.items() if parity[k] == dark}
+        else:
+            why = f"colour contrast {abs(contrast):.1f} too low: corner 0 nearest top-left"
+    else:
+        why = "symmetric board: corner 0 nearest top-left"
+    if len(cands) > 1:
+        key = lambda k: (round(c[cands[k][0, 0]].sum(), 6), round(c[cands[k][0, 0]][1], 6))
+        k = min(cands, key=key)
+    else:
+        (k,) = cands
+    out = c[cands[k].ravel()]
+    parts = (["mirrored"] if mirrored else []) + ([f"turned {90 * k} ({why})"] if k else [])
+    note = "reordered: " + "; ".join(parts) if parts else ""
+    if why.startswith("colour") and not k:
+        note = "; ".join(filter(None, [note, why]))
+    return out, note

@@ -1,0 +1,80 @@
+"""Corners in every image of a session, in parallel threads, through the corner cache."""
+
+import hashlib
+import os
+import sys
+from concurrent.futures import ThreadPoolExecutor, as_completed
+from pathlib import Path
+
+from tqdm import tqdm
+
+from ..boards import Board, Session
+from .cache import _cache_header, _from_entry, _load_cache, _save_cache, _to_entry, cache_path
+from .corners import ImageCorners, _result
+from .decode import _decode
+
+def _image_name(session: Session, p: Path) -> str:
+    folder = Path(session.path) / "images"
+    folder = folder if folder.is_dir() else Path(session.path)
+    try:
+        return Path(p).relative_to(folder).as_posix()
+    except ValueError:
+        return Path(p).name
+
+
+def _detect_file(p: Path, name: str, board: Board, cached: dict):
+    """-> (ImageCorners, sha256 | None, from_cache)."""
+    try:
+        data = Path(p).read_bytes()
+    except OSError as e:
+        return ImageCorners(name, "unreadable", None, None, None, f"cannot read: {e.strerror or e}"), None, False
+    sha = hashlib.sha256(data).hexdigest()
+    if sha in cached:
+        hit = _from_entry(name, cached[sha], board.n_corners)
+        if hit is not None:
+            return hit, sha, True
+    gray, why = _decode(data)
+    if gray is None:
+        return ImageCorners(name, "unreadable", None, None, None, why), sha, False
+    return _result(name, gray, board), sha, False
+
+
+def detect_session(session: Session, *, workers=None, progress=True, use_cache=True) -> list[ImageCorners]:
+    """Detect corners in every image of a session, in parallel, cached.
+
+    Parameters
+    ----------
+    session : from `boards.read_session`.
+    workers : threads (OpenCV releases the GIL); default os.cpu_count().
+    progress : tqdm bar on stderr.
+    use_cache : read and write the cache at `cache_path(session)`; entries
+        are keyed by each image's sha256, the board spec, DETECTOR_VERSION and
+        the OpenCV version, so only new or changed images are detected.
+
+    Returns
+    -------
+    One ImageCorners per image, in `session.images` order; never raises for
+    a bad image (status "unreadable").
+    """
+    board = session.board
+    images = list(session.images)
+    path = cache_path(session) if use_cache else None
+    old = _load_cache(path, board) if use_cache else []
+    cached = {e["sha256"]: e for e in old}
+    results = [None] * len(images)
+    n = max(1, min(workers or os.cpu_count() or 1, len(images) or 1))
+    with ThreadPoolExecutor(max_workers=n) as pool, \
+            tqdm(total=len(images), desc=f"corners {session.name}", unit="img",
+                 file=sys.stderr, disable=not progress) as bar:
+        futures = {pool.submit(_detect_file, p, _image_name(session, p), board, cached): i
+                   for i, p in enumerate(images)}
+        for fut in as_completed(futures):
+            results[futures[fut]] = fut.result()
+            bar.update()
+    if use_cache:
+        entries = sorted((_to_entry(r, sha) for r, sha, _ in results if sha is not None),
+                         key=lambda e: e["image"])
+        if entries != old:
+            _save_cache(path, session, {**_cache_header(board), "images": entries})
+    return [r for r, _, _ in results]
+

@@ -1,0 +1,114 @@
+"""What an export achieved (ExportFit), its error figures and the search for the largest
+region that holds to the tolerance.
+
+Errors are Euclidean pixel distances, px; angles theta are radians off the optical axis;
+a region's field of view is the full angle 2 theta_lim, degrees.
+"""
+
+import math
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from ..errors import CalibkitError
+from ..errorstats import error_stats
+
+TOL_PX = 0.1
+MIN_FOV_DEG = 10.0           # an opencv-fisheye export that holds over less is refused
+SEARCH_RESOLUTION_DEG = 0.25  # of the full field of view, when a region limit is searched
+SEARCH_GUARD = 0.98           # a searched region's measured max stays below 98 % of the tolerance
+
+
+@dataclass
+class ExportFit:
+    """What an export achieved: the target's fit to calibkit's projection over its region."""
+    target: str        # "calibkit" | "ocamcalib" | "mrcal" | "opencv-fisheye"
+    lensmodel: str     # e.g. "LENSMODEL_SPLINED_STEREOGRAPHIC_order=3_Nx=..." or "KANNALA_BRANDT4"
+    fov_deg: float     # full field of view of the region (theta <= fov/2, inside the image)
+    rms_px: float
+    max_px: float
+    ok: bool           # max_px <= tol_px
+    note: str
+    tol_px: float = TOL_PX
+    samples: int = 0   # pixels the error was measured on
+    holds_fov_deg: float | None = None  # when not ok: the largest region found to pass (None: none)
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    def summary(self) -> str:
+        return (f"{self.target}: {self.lensmodel} over {self.fov_deg:.1f} deg (theta <= "
+                f"{self.fov_deg / 2:.2f} deg, inside the image): fit error rms {self.rms_px:.4f} px,"
+                f" max {self.max_px:.4f} px ({'within' if self.ok else 'beyond'} {self.tol_px:g} px)")
+
+
+def errors(q_target, q_ref) -> np.ndarray:
+    """(N,) distances, px, between the target's pixels and calibkit's; inf where the target
+    gives no finite pixel (so that it fails the tolerance, never drops out)."""
+    e = np.linalg.norm(np.asarray(q_target, float) - q_ref, axis=1)
+    return np.where(np.isfinite(e), e, np.inf)
+
+
+def rms_max(e) -> tuple:
+    """(rms, max) of `errors` output, px: (0, 0) for no samples, (inf, inf) when any is inf."""
+    e = np.asarray(e, float)
+    if e.size == 0:
+        return 0.0, 0.0
+    if not np.isfinite(e).all():
+        return math.inf, math.inf
+    s = error_stats(e)
+    return s["rms_px"], s["max_px"]
+
+
+def largest_passing(fit_at, lo, hi, tol, resolution=math.radians(SEARCH_RESOLUTION_DEG / 2)):
+    """Largest theta limit in [lo, hi] whose fit passes (max <= tol, less a guard band for
+    what lies between the samples), by bisection; (limit, fit there), or (None, None) when
+    even lo fails. fit_at(lim) -> (ExportFit, result)."""
+    tol = tol * SEARCH_GUARD
+    top = fit_at(hi)
+    if top[0].max_px <= tol:
+        return hi, top
+    bottom = fit_at(lo)
+    if bottom[0].max_px > tol:
+        return None, None
+    good = (lo, bottom)
+    while hi - lo > resolution:
+        mid = 0.5 * (lo + hi)
+        r = fit_at(mid)
+        if r[0].max_px <= tol:
+            lo, good = mid, (mid, r)
+        else:
+            hi = mid
+    return good
+
+
+def holds_to(theta, err, tol) -> float:
+    """Largest theta such that every sample at or inside it has error <= tol (0 if none)."""
+    order = np.argsort(theta)
+    run = np.maximum.accumulate(err[order])
+    n = int(np.searchsorted(run, tol, side="right"))
+    return 0.0 if n == 0 else float(theta[order][n - 1])
+
+
+def rad2fov(theta) -> float:
+    """Full field of view, degrees, of a half-angle theta, radians."""
+    return 2 * math.degrees(theta)
+
+
+def join(a, b) -> str:
+    return f"{a}; {b}" if a else b
+
+
+def source_name(model) -> str:
+    """How export files name the model they came from."""
+    p = model.provenance or {}
+    return str(p.get("model_path") or p.get("source") or p.get("session") or "calibkit model")
+
+
+def refusal(target, fit) -> CalibkitError:
+    """The one-line error of an export that does not hold over its region."""
+    largest = None if fit.holds_fov_deg is None else math.floor(fit.holds_fov_deg * 10) / 10
+    where = (f"it holds to {fit.tol_px:g} px over {largest:.1f} deg (export that region: --fov {largest:g})" if largest
+             else f"no region of {MIN_FOV_DEG:g} deg or more holds to {fit.tol_px:g} px")
+    return CalibkitError(f"{target} export refused, nothing written: {fit.lensmodel} over {fit.fov_deg:.1f} deg "
+                         f"has a worst error of {fit.max_px:.3g} px (rms {fit.rms_px:.3g}) > {fit.tol_px:g} px; {where}")
