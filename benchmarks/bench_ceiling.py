@@ -22,9 +22,6 @@ exit codes.
 """
 
 import argparse
-import contextlib
-import io
-import json
 import math
 import sys
 import tempfile
@@ -38,7 +35,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from calibkit.boards import Board  # noqa: E402
 from calibkit.calibration.pipeline import solve  # noqa: E402
-from calibkit.ceiling.corners import cmd_ceiling, find_ceiling  # noqa: E402
+from calibkit.ceiling.corners import ceiling_from_files, find_ceiling  # noqa: E402
 from calibkit.errors import CalibkitError  # noqa: E402
 from calibkit.lens.files import save_model  # noqa: E402
 from calibkit.synth import noisy_corners  # noqa: E402
@@ -184,11 +181,9 @@ def robustness(model):
         for name, img in cases.items():
             p = Path(d) / "img.png"
             cv2.imwrite(str(p), img)
-            buf = io.StringIO()
             try:
-                with contextlib.redirect_stdout(buf):
-                    code = cmd_ceiling(p, mp, height_m=2.7, as_json=True)
-                msg = json.loads(buf.getvalue())["reason"]
+                res, doc = ceiling_from_files(p, mp, height_m=2.7)  # what `calibkit ceiling --json` prints
+                code, msg = (0 if res.corners else 1), doc["reason"]
             except CalibkitError as e:
                 code, msg = 2, f"calibkit: error: {e}"
             print(f"  {name:32s} exit {code}: {msg}")

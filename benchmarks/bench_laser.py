@@ -128,7 +128,7 @@ def impostors(model, n, seed):
 
 
 def tilt(model, seed):
-    from calibkit.ceiling.laser import LaserRig, calibrate_rig, find_dot
+    from calibkit.ceiling import LaserRig, calibrate_rig, find_dot
     from calibkit.synth.room import CameraPose, Laser, Room, render_room
     rng = np.random.default_rng(seed)
 

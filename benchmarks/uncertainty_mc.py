@@ -11,7 +11,7 @@ error is the truth's ray through the pixel projected by the recovered model,
 minus the pixel; the prediction is projection_sigma over the same pixels.
 Both are pooled over draws per region, as RMS: observed/predicted =
 sqrt(sum |err|^2 / sum sigma^2). "covered" pixels lie inside the image of some
-board (calibkit.report.covered_mask); "centre" and "edge" split them at 45 deg off
+board (calibkit.crosscheck.covered_region); "centre" and "edge" split them at 45 deg off
 axis; "extrapolated" is the rest of the image. The interval is a bootstrap over
 draws (90 %).
 
@@ -82,15 +82,15 @@ def jacobians(model, rays):
     """J (M, 2, n) = d pixel / d (optimised intrinsics) and K (M, 2, 3) = d pixel / d
     (camera-frame rotation vector at 0) of world2cam(rays), exact path."""
     from calibkit._jax import jax, jnp
-    from calibkit.calibration import refine
+    from calibkit.lens import gauge
     from calibkit.lens import ocam
     from calibkit.poses import rotation_matrix
     order = model.order
-    xi = jnp.asarray(refine.reduced_params(model.params, order))
+    xi = jnp.asarray(gauge.reduced_params(model.params, order))
     v = jnp.asarray(rays)
 
     def by_xi(xi):
-        return ocam.world2cam(refine.full_params(xi, order), order, v, model.rho_max, model.theta_max)[0]
+        return ocam.world2cam(gauge.full_params(xi, order), order, v, model.rho_max, model.theta_max)[0]
 
     def by_rot(r):
         return ocam.world2cam(jnp.asarray(model.params), order, v @ rotation_matrix(r).T, model.rho_max,
@@ -145,7 +145,8 @@ def main(argv=None):
     from calibkit.calibration import solve
     from calibkit.errors import CalibkitError
     from calibkit.calibration.uncertainty import projection_sigma
-    from calibkit.report import covered_mask, pixel_grid
+    from calibkit.crosscheck import covered_region
+    from calibkit.report import pixel_grid
     from calibkit.synth import default_true_model, noisy_corners
 
     truth = default_true_model()
@@ -186,7 +187,7 @@ def main(argv=None):
             print(f"draw {k + 1:2d}/{a.draws}  FAILED: {failed[-1][1]}: the solver ended in a wrong minimum; "
                   "excluded", flush=True)
             continue
-        cov = covered_mask(cal.observed, G, board)
+        cov = covered_region(cal, gx, gy).ravel()
         ok = np.all(np.isfinite(v_true), axis=1) & np.all(np.isfinite(m.world2cam(v_true, exact=True)), axis=1)
         region = {"covered": cov & ok, "centre": cov & ok & (theta < CENTRE_DEG),
                   "edge": cov & ok & (theta >= CENTRE_DEG), "extrapolated": ~cov & ok}

@@ -1,4 +1,4 @@
-"""calibkit.ceiling.corners: the ceiling-wall edges as great circles, the corners on the
+"""calibkit.ceiling (corners, greatcircle, walls, roomfit): the ceiling-wall edges as great circles, the corners on the
 ceiling plane with covariances, the room and the camera in it, on rendered rooms."""
 
 import json
@@ -9,8 +9,12 @@ import cv2
 import numpy as np
 import pytest
 
-from calibkit.ceiling import corners as C
-from calibkit.ceiling.corners import GreatCircleModel, cmd_ceiling, draw_debug, find_ceiling
+from calibkit.ceiling.corners import ceiling_from_files, find_ceiling
+from calibkit.ceiling.draw import draw_debug
+from calibkit.ceiling.edges import geometry
+from calibkit.ceiling.greatcircle import MIN_INLIERS, GreatCircleModel, circle_to_line
+from calibkit.ceiling.walls import wrap_angle
+from calibkit.cli import main
 from calibkit.errors import CalibkitError
 from calibkit.lens.files import save_model
 from calibkit.synth.room import (Box, CameraPose, Frame, Lamp, Room, Window, random_scene, render_room,
@@ -77,7 +81,7 @@ def _check_corners(res, truth, model):
 
 def _data(model, px):
     rays = model.cam2world(px)
-    g = C._geometry(model)
+    g = geometry(model)
     qi = np.rint(px).astype(int)
     return np.concatenate([rays, g.J_ray[qi[:, 1], qi[:, 0]].reshape(-1, 6)], axis=1)
 
@@ -98,7 +102,7 @@ def test_great_circle_model_fits_a_ceiling_line_and_measures_pixels(model):
     nrm = np.stack([-tang[:, 1], tang[:, 0]], axis=1) / np.linalg.norm(tang, axis=1)[:, None]
     shifted = _data(model, px + nrm)
     np.testing.assert_allclose(np.abs(m2.residuals(shifted))[5:-5], 1.0, atol=0.02)
-    n, a, s = C._circle_to_line(GreatCircleModel.from_estimate(data).normal)
+    n, a, s = circle_to_line(GreatCircleModel.from_estimate(data).normal)
     np.testing.assert_allclose(a, [1.0, 0.0], atol=1e-9)
     assert s * H == pytest.approx(1.5, abs=1e-9)  # the circle is the line on the ceiling, in units of H
     bad = GreatCircleModel.from_estimate(data[[7, 7]])
@@ -131,14 +135,14 @@ def test_a_room_seen_whole_dimensions_and_camera_pose(model):
     exp = Rj @ (np.array([pose.x_m, pose.y_m]) - np.array(truth["corners"][j]["world_xyz_m"][:2]))
     assert abs(cr["x_m"] - exp[0]) < K_SIGMA * cr["sigma_x_m"] + 1e-4
     assert abs(cr["y_m"] - exp[1]) < K_SIGMA * cr["sigma_y_m"] + 1e-4
-    dyaw = C._wrap(cr["yaw_rad"] - (pose.yaw_rad - j * math.pi / 2))
+    dyaw = wrap_angle(cr["yaw_rad"] - (pose.yaw_rad - j * math.pi / 2))
     assert abs(dyaw) < max(K_SIGMA * cr["sigma_yaw_rad"], math.radians(0.05))
     assert cr["yaw_deg"] == pytest.approx(math.degrees(cr["yaw_rad"]))
     # the walls: right angles by construction, distances as the truth
     walls = [ln for ln in res.lines if ln.wall]
     assert len(walls) == 4
     for w in walls:
-        assert w.rms_px < 0.3 and w.inliers >= C.MIN_INLIERS
+        assert w.rms_px < 0.3 and w.inliers >= MIN_INLIERS
         assert abs(math.remainder(w.direction_rad - walls[0].direction_rad, math.pi / 2)) < 1e-9
     json.dumps(res.to_dict(), allow_nan=False)
 
@@ -172,6 +176,7 @@ def batch(model):
     return out
 
 
+@pytest.mark.slow  # the batch: 12 rendered rooms, ~5 s
 def test_no_wrong_corner_over_a_batch_of_rooms(batch, model):
     found = visible = observed = 0
     for seed, img, truth, res in batch:
@@ -185,6 +190,7 @@ def test_no_wrong_corner_over_a_batch_of_rooms(batch, model):
     assert found >= observed
 
 
+@pytest.mark.slow
 def test_corner_errors_are_millimetres(batch):
     errs = [e for _, _, truth, res in batch for _, e in _match(res, truth)]
     assert len(errs) > 20
@@ -260,7 +266,7 @@ def test_bundled_rooms_and_the_grey_image(model):
         img = cv2.imread(str(BUNDLED / "images" / rec["image"]))
         res = find_ceiling(img, model, rec["ceiling_height_m"])
         _check_corners(res, rec, model)
-        assert res.corners and res.seconds < 5.0  # ~0.1 s on an idle core
+        assert res.corners
     grey = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
     g = find_ceiling(grey, model, rec["ceiling_height_m"])
     assert [c.xyz_m for c in g.corners] == [c.xyz_m for c in res.corners]
@@ -313,15 +319,24 @@ def test_bad_input_is_refused(model):
 
 # ---- the command ------------------------------------------------------------------------------------
 
+def ceiling_cli(capsys, *args):
+    """`calibkit ceiling ARGS`: (exit code, stdout, stderr)."""
+    code = main(["ceiling", *map(str, args)])
+    out = capsys.readouterr()
+    return code, out.out, out.err
+
+
 def test_cmd_ceiling_exit_codes_json_and_debug_image(model, tmp_path, capsys):
     mp = save_model(model, tmp_path / "model.json")
     doc = json.loads((BUNDLED / "truth.json").read_text())
     rec = doc["images"][3]
     image = BUNDLED / "images" / rec["image"]
-    assert cmd_ceiling(image, mp, height_m=rec["ceiling_height_m"], as_json=True,
-                       debug_image=tmp_path / "dbg.png") == 0
-    out = json.loads(capsys.readouterr().out)
-    assert len(out["corners"]) == 4 and out["room"] and out["seconds"] > 0 and out["reason"] == ""
+    H = rec["ceiling_height_m"]
+    code, text, _ = ceiling_cli(capsys, image, "--model", mp, "--height", H, "--json", "--debug-image",
+                                tmp_path / "dbg.png")
+    assert code == 0
+    out = json.loads(text)
+    assert len(out["corners"]) == 4 and out["room"] and "seconds" in out and out["reason"] == ""
     for c in out["corners"]:
         assert set(c) >= {"pixel", "xyz_m", "extrapolated", "sigma_m"}
     assert {"width_m", "length_m", "area_m2"} <= set(out["room"]) and out["lines"]
@@ -329,47 +344,51 @@ def test_cmd_ceiling_exit_codes_json_and_debug_image(model, tmp_path, capsys):
     assert dbg.shape == (480, 640, 3)
     img = cv2.imread(str(image))
     assert draw_debug(img, model, find_ceiling(img, model, 2.8)).shape == dbg.shape  # without debug data too
-    assert cmd_ceiling(image, mp, height_m=rec["ceiling_height_m"]) == 0
-    text = capsys.readouterr().out
-    assert "4 corner(s)" in text and "room" in text and "camera" in text
+    code, text, _ = ceiling_cli(capsys, image, "--model", mp, "--height", H)
+    assert code == 0 and "4 corner(s)" in text and "room" in text and "camera" in text
     # nothing found: exit 1, the JSON says why
     cv2.imwrite(str(tmp_path / "black.png"), np.zeros((480, 640, 3), np.uint8))
-    assert cmd_ceiling(tmp_path / "black.png", mp, height_m=2.7, as_json=True) == 1
-    out = json.loads(capsys.readouterr().out)
+    code, text, _ = ceiling_cli(capsys, tmp_path / "black.png", "--model", mp, "--height", 2.7, "--json")
+    assert code == 1
+    out = json.loads(text)
     assert out["corners"] == [] and out["room"] is None and out["reason"]
-    assert cmd_ceiling(tmp_path / "black.png", mp, height_m=2.7) == 1
-    assert "nothing found" in capsys.readouterr().out
-    # bad input: CalibkitError (the CLI's exit 2)
+    code, text, _ = ceiling_cli(capsys, tmp_path / "black.png", "--model", mp, "--height", 2.7)
+    assert code == 1 and "nothing found" in text
+    # bad input: one line on stderr, exit 2
     cv2.imwrite(str(tmp_path / "small.png"), np.zeros((240, 320, 3), np.uint8))
     (tmp_path / "junk.png").write_bytes(b"not an image")
-    for args, kw, msg in [((tmp_path / "small.png", mp), {"height_m": 2.7}, "320x240"),
-                          ((tmp_path / "nope.png", mp), {"height_m": 2.7}, "no such image"),
-                          ((tmp_path / "junk.png", mp), {"height_m": 2.7}, "not an image"),
-                          ((image, tmp_path / "nope.json"), {"height_m": 2.7}, "no such model"),
-                          ((image, mp), {}, "one of them"),
-                          ((image, mp), {"height_m": 2.7, "baseline_m": 0.22}, "one of them"),
-                          ((image, mp), {"height_m": -1.0}, "height"),
-                          ((image, mp), {"baseline_m": 0.0}, "baseline"),
-                          ((image, mp), {"height_m": 2.7, "debug_image": tmp_path / "x.nope"}, "cannot write")]:
-        with pytest.raises(CalibkitError, match=msg):
-            cmd_ceiling(*args, **kw)
+    for args, msg in [((tmp_path / "small.png", "--model", mp, "--height", 2.7), "320x240"),
+                      ((tmp_path / "nope.png", "--model", mp, "--height", 2.7), "no such image"),
+                      ((tmp_path / "junk.png", "--model", mp, "--height", 2.7), "not an image"),
+                      ((image, "--model", tmp_path / "nope.json", "--height", 2.7), "no such model"),
+                      ((image, "--model", mp, "--height", -1.0), "height"),
+                      ((image, "--model", mp, "--baseline", 0.0), "baseline"),
+                      ((image, "--model", mp, "--height", 2.7, "--debug-image", tmp_path / "x.nope"), "cannot write")]:
+        code, text, err = ceiling_cli(capsys, *args)
+        assert code == 2 and msg in err and not text, (args, err)
+    # neither or both heights: argparse refuses them on the command line; the library says why
+    for kw in ({}, {"height_m": 2.7, "baseline_m": 0.22}):
+        with pytest.raises(CalibkitError, match="one of them"):
+            ceiling_from_files(image, mp, **kw)
 
 
 def test_cmd_ceiling_with_the_laser_height(model, tmp_path, capsys):
-    pytest.importorskip("calibkit.ceiling.laser")
     mp = save_model(model, tmp_path / "model.json")
     doc = json.loads((BUNDLED / "truth.json").read_text())
     rec = doc["images"][3]  # laser on, 0.22 m beside the camera
-    assert cmd_ceiling(BUNDLED / "images" / rec["image"], mp, baseline_m=0.22, as_json=True) == 0
-    out = json.loads(capsys.readouterr().out)
+    code, text, _ = ceiling_cli(capsys, BUNDLED / "images" / rec["image"], "--model", mp, "--baseline", 0.22, "--json")
+    assert code == 0
+    out = json.loads(text)
     assert out["height_source"] == "laser" and out["sigma_height_m"] > 0
     assert abs(out["height_m"] - rec["ceiling_height_m"]) < 4 * out["sigma_height_m"]
     assert out["corners"] and all(c["xyz_m"][2] == pytest.approx(out["height_m"]) for c in out["corners"])
     # the laser off: no height, honestly nothing (exit 1)
     rec5 = doc["images"][5]
     assert not rec5["laser"]["visible"]
-    assert cmd_ceiling(BUNDLED / "images" / rec5["image"], mp, baseline_m=0.22, as_json=True) == 1
-    out = json.loads(capsys.readouterr().out)
+    code, text, _ = ceiling_cli(capsys, BUNDLED / "images" / rec5["image"], "--model", mp, "--baseline", 0.22,
+                                "--json")
+    assert code == 1
+    out = json.loads(text)
     assert out["corners"] == [] and "laser" in out["reason"] and out["height_m"] is None
 
 

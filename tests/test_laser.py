@@ -1,4 +1,4 @@
-"""Laser height (calibkit.ceiling.laser) on rendered rooms with known truth: the dot, the
+"""Laser height (calibkit.ceiling: laser, rig, rigfit, triangulate) on rendered rooms with known truth: the dot, the
 height against truth within the propagated sigma, no wrong dots (laser off, on a lamp,
 glints, laser-like spots off the curve), the tilt bias and its calibration, and bad input."""
 
@@ -10,8 +10,13 @@ import cv2
 import numpy as np
 import pytest
 
-from calibkit.ceiling import laser as L
-from calibkit.ceiling.laser import LaserRig, calibrate_rig, find_dot, height_sigma, triangulate
+from calibkit.ceiling.curve import laser_curve, px_per_rad
+from calibkit.ceiling.laser import find_dot, result_doc
+from calibkit.ceiling.rig import LaserRig, load_rig
+from calibkit.ceiling.rigfit import calibrate_rig, read_shots
+from calibkit.ceiling.triangulate import height_sigma, triangulate
+from calibkit.ceiling.whitecore import WHITE_CONFIDENCE
+from calibkit.cli import main
 from calibkit.errors import CalibkitError
 from calibkit.lens.model import make_model
 from calibkit.synth.room import (UPWARD_PARAMS, CameraPose, Laser, Room, random_scene, render_room,
@@ -69,7 +74,7 @@ def test_triangulate_parallel_and_tilted():
 
 
 def test_curve_is_the_image_of_the_beam(model):
-    H, q = L.laser_curve(model, LaserRig(0.22))
+    H, q = laser_curve(model, LaserRig(0.22))
     assert H.min() == pytest.approx(0.8) and H.max() == pytest.approx(8.0)
     assert np.allclose(q[:, 1], model.center[1], atol=1e-6)  # untilted, baseline along x: the centre's row
     assert np.all(np.diff(q[:, 0]) < 0)  # higher ceiling, closer to the centre
@@ -107,7 +112,7 @@ def test_height_sigma_jacobian_and_scale(model):
     assert parts["rig_m"] == 0.0 and total == pytest.approx(math.hypot(parts["pixel_m"], parts["model_m"]))
     # the issue's rule of thumb: sigma_H ~ (H^2 / b) sigma_theta, 1 mrad at 2.7 m ~ 3.3 cm
     q0 = model.world2cam(np.array([[0.22, 0.0, 2.7]]), exact=True)[0]
-    px_per_mrad = L._px_per_rad(model, np.array([q0, q0])) * 1e-3
+    px_per_mrad = px_per_rad(model, np.array([q0, q0])) * 1e-3
     one_mrad, _ = height_sigma(model, LaserRig(0.22), q0, px_per_mrad)
     assert one_mrad == pytest.approx(2.7 ** 2 / 0.22 * 1e-3, rel=0.03)
 
@@ -209,7 +214,7 @@ def test_tilt_bias_and_calibration(model):
     r1 = find_dot(img, model, rig)
     assert r1.ok and abs(r1.height_m - 2.7) < 0.01 and abs(r1.height_m - 2.7) < 4 * r1.sigma_m
     assert r1.sigma_parts["rig_m"] > 0
-    back = L.LaserRig.from_dict(json.loads(json.dumps(rig.to_dict())))
+    back = LaserRig.from_dict(json.loads(json.dumps(rig.to_dict())))
     assert back == rig and back.calibration["shots"] == 3
 
 
@@ -241,6 +246,13 @@ def test_no_ceiling_edge_in_view(model):
     check_found(find_dot(img, model), tr)
 
 
+def laser_cli(capsys, *args):
+    """`calibkit laser ARGS`: (exit code, stdout, stderr)."""
+    code = main(["laser", *map(str, args)])
+    out = capsys.readouterr()
+    return code, out.out, out.err
+
+
 def test_cmd_laser_exit_codes_and_json(model, tmp_path, capsys):
     from calibkit.lens.files import save_model
     mp = save_model(model, tmp_path / "model.json")
@@ -248,22 +260,25 @@ def test_cmd_laser_exit_codes_and_json(model, tmp_path, capsys):
     cv2.imwrite(str(tmp_path / "dot.png"), img)
     cv2.imwrite(str(tmp_path / "black.png"), np.zeros_like(img))
     cv2.imwrite(str(tmp_path / "small.png"), cv2.resize(img, (320, 240)))
-    assert L.cmd_laser(tmp_path / "dot.png", mp, 0.22, as_json=True) == 0
-    doc = json.loads(capsys.readouterr().out)
+    code, out, _ = laser_cli(capsys, tmp_path / "dot.png", "--model", mp, "--baseline", 0.22, "--json")
+    assert code == 0
+    doc = json.loads(out)
     assert doc["ok"] is True and abs(doc["height_m"] - 2.6) < 4 * doc["sigma_m"]
     assert {"height_m", "sigma_m", "dot_px", "confidence", "reason"} <= set(doc)
     assert any("no parameter stdev" in n for n in doc["notes"])
-    assert L.cmd_laser(tmp_path / "dot.png", mp, 0.22) == 0
-    assert "ceiling 2.6" in capsys.readouterr().out
-    assert L.cmd_laser(tmp_path / "black.png", mp, 0.22, as_json=True) == 1
-    doc = json.loads(capsys.readouterr().out)
+    code, out, _ = laser_cli(capsys, tmp_path / "dot.png", "--model", mp, "--baseline", 0.22)
+    assert code == 0 and "ceiling 2.6" in out
+    code, out, _ = laser_cli(capsys, tmp_path / "black.png", "--model", mp, "--json")
+    assert code == 1
+    doc = json.loads(out)
     assert doc["ok"] is False and doc["reason"] and doc["height_m"] is None and doc["sigma_m"] is None
-    for bad in ("small.png", "missing.png"):
-        with pytest.raises(CalibkitError):
-            L.cmd_laser(tmp_path / bad, mp, 0.22)
+    # bad input: one line on stderr, exit 2
+    for bad, msg in (("small.png", "320x240 px but the model is for 640x480"), ("missing.png", "no such image")):
+        code, out, err = laser_cli(capsys, tmp_path / bad, "--model", mp)
+        assert code == 2 and msg in err and not out
     (tmp_path / "junk.png").write_bytes(b"not a png")
-    with pytest.raises(CalibkitError, match="not an image"):
-        L.cmd_laser(tmp_path / "junk.png", mp, 0.22)
+    code, _, err = laser_cli(capsys, tmp_path / "junk.png", "--model", mp)
+    assert code == 2 and "not an image" in err
 
 
 def test_cmd_laser_calibrate(model, tmp_path, capsys):
@@ -276,22 +291,23 @@ def test_cmd_laser_calibrate(model, tmp_path, capsys):
         lines.append(f"s{i}.png,{H}")
     (tmp_path / "shots.csv").write_text("\n".join(lines) + "\n")
     out = tmp_path / "rig.json"
-    assert L.cmd_laser_calibrate(tmp_path / "shots.csv", mp, 0.22, out) == 0
-    assert "tilt -0.4" in capsys.readouterr().out
-    rig = L.load_rig(out)
+    code, text, _ = laser_cli(capsys, "calibrate", tmp_path / "shots.csv", "--model", mp, "--baseline", 0.22, "-o", out)
+    assert code == 0 and "tilt -0.4" in text
+    rig = load_rig(out)
     assert rig.tilt_deg == pytest.approx(-0.4, abs=0.02)
     img, _ = plain_room(model, 2.6, laser=tilted, seed=30)
     cv2.imwrite(str(tmp_path / "q.png"), img)
-    assert L.cmd_laser(tmp_path / "q.png", mp, as_json=True, rig_path=out) == 0
-    assert abs(json.loads(capsys.readouterr().out)["height_m"] - 2.6) < 0.015
+    code, text, _ = laser_cli(capsys, tmp_path / "q.png", "--model", mp, "--json", "--rig", out)
+    assert code == 0 and abs(json.loads(text)["height_m"] - 2.6) < 0.015
     # IMAGE=HEIGHT pairs; a shot with no dot is a clear error and nothing is written
     cv2.imwrite(str(tmp_path / "off.png"), plain_room(model, 2.5, laser=Laser(on=False), seed=40)[0])
     out2 = tmp_path / "rig2.json"
-    with pytest.raises(CalibkitError, match="off.png: no credible laser dot"):
-        L.cmd_laser_calibrate([f"{tmp_path / 's0.png'}=2.3", f"{tmp_path / 'off.png'}=2.5"], mp, 0.22, out2)
+    code, _, err = laser_cli(capsys, "calibrate", f"{tmp_path / 's0.png'}=2.3", f"{tmp_path / 'off.png'}=2.5",
+                             "--model", mp, "--baseline", 0.22, "-o", out2)
+    assert code == 2 and "off.png: no credible laser dot" in err
     assert not out2.exists()
     with pytest.raises(CalibkitError, match="IMAGE=HEIGHT"):
-        L.read_shots(["s0.png"])
+        read_shots(["s0.png"])
 
 
 def test_model_stdev_enters_sigma():
@@ -307,7 +323,7 @@ def test_model_stdev_enters_sigma():
     assert r0.ok and r.ok and r.dot_px == r0.dot_px
     assert r0.sigma_parts["model_m"] is None and r.sigma_parts["model_m"] > 3 * r.sigma_parts["pixel_m"]
     assert r.sigma_m == pytest.approx(math.hypot(r.sigma_parts["pixel_m"], r.sigma_parts["model_m"]))
-    doc = L._result_doc(r, "x.png", "m.json", LaserRig(), m)
+    doc = result_doc(r, "x.png", "m.json", LaserRig(), m)
     assert any("correlations ignored" in n for n in doc["notes"])
 
 
@@ -331,7 +347,7 @@ def test_dot_in_a_red_saturated_glow_is_a_white_core(model):
     assert r.ok and r.candidates[0].features.get("white_core")
     # located by position and shape only: low confidence, and the clipped core's centre
     # error (WHITE_FLOOR_PX) in the sigma; the truth within 3 of them
-    assert r.confidence <= L.WHITE_CONFIDENCE
+    assert r.confidence <= WHITE_CONFIDENCE
     assert r.sigma_m > 0.03 and abs(r.height_m - H) < 3 * r.sigma_m
     # the same glow with the laser off and a red glint where the dot would be: refused
     img, tr, _ = _glow_scene(model, 6.0, on=False, glint=True)

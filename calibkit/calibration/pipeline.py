@@ -10,7 +10,7 @@ import numpy as np
 from ..boards import Board, board_points
 from ..errors import CalibkitError
 from ..errorstats import error_stats, robust_sigma
-from ..lens import ocam
+from ..lens import gauge, ocam
 from ..lens.model import CameraModel, image_rho, make_model
 from ..poses import rvec_of
 from . import refine
@@ -119,7 +119,7 @@ def solve(corners, images, board: Board, image_size, order=4, warp=True, robust=
     _check_diversity(rvecs, tvecs, images)
     rho_bracket = 1.05 * image_rho(np.concatenate([poly, center, [1.0, 0.0, 0.0]]), order, image_size)
     x = refine.pack(np.concatenate([poly, center, [1.0, 0.0]]), rvecs, tvecs, np.zeros(refine.N_WARP))
-    ni = refine.n_intrinsics(order)
+    ni = gauge.n_intrinsics(order)
     iters = 0
 
     def lm(x, weights, free, q):
@@ -165,9 +165,9 @@ def solve(corners, images, board: Board, image_size, order=4, warp=True, robust=
         "; uncertainty")
     cov, sigma2 = refine.covariance(x, P, q, inlier.astype(float), order, free, extent, rho_bracket)
     sd = np.sqrt(np.maximum(np.diag(cov)[:ni], 0.0))
-    stdev = np.asarray(refine.full_params(sd, order))
+    stdev = np.asarray(gauge.full_params(sd, order))
     xi, poses, w = refine.unpack(x, order, q.shape[0])
-    params = np.asarray(refine.full_params(xi, order))
+    params = np.asarray(gauge.full_params(xi, order))
     try:
         model = make_model(ocam.lensmodel_name(order), params, image_size, stdev=stdev, provenance=provenance)
     except ValueError as err:

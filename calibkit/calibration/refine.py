@@ -2,9 +2,9 @@
 Levenberg-Marquardt (jaxopt) on reprojection residuals with jax's exact Jacobians.
 
 Unknowns x = [a0, a2..aN, cx, cy, c, e | rvec_1, tvec_1, ... | warp_x, warp_y].
-The affine's d is tied to e (symmetric stretch): a free d would trade one
-degree of freedom with a common roll of all boards about the optical axis and
-make the normal equations singular.
+The affine's d is tied to e (symmetric stretch, calibkit.lens.gauge): a free d
+would trade one degree of freedom with a common roll of all boards about the
+optical axis and make the normal equations singular.
 
 The board may bow out of its plane as mrcal models it: z = warp_x (1 - xn^2) +
 warp_y (1 - yn^2), metres, xn and yn running -1..1 across the corner grid.
@@ -19,24 +19,10 @@ import numpy as np
 
 from .._jax import jax, jnp
 from ..lens import ocam
+from ..lens.gauge import full_params, n_intrinsics
 from ..poses import transform
 
 N_WARP = 2
-
-
-def n_intrinsics(order):
-    return order + 4  # a0, a2..aN, cx, cy, c, e
-
-
-def full_params(xi, order):
-    """Optimised intrinsics -> the model's params (d = e)."""
-    return jnp.concatenate([xi[:order + 3], xi[order + 3:order + 4], xi[order + 3:order + 4]])
-
-
-def reduced_params(params, order):
-    """Model params -> optimised intrinsics; d is dropped (tied to e)."""
-    params = np.asarray(params)
-    return np.concatenate([params[:order + 3], params[order + 4:order + 5]])
 
 
 def warped_board(P, warp, extent):

@@ -9,8 +9,7 @@ frame. It does NOT measure model error, nor errors shared by all corners.
 import numpy as np
 
 from .._jax import jax, jnp
-from ..lens import ocam
-from . import refine
+from ..lens import gauge, ocam
 
 
 def projection_sigma(model, cov_intrinsics, rays):
@@ -20,11 +19,11 @@ def projection_sigma(model, cov_intrinsics, rays):
     rays : (N, 3) directions in the camera frame. NaN where a ray is outside the FOV.
     """
     order = model.order
-    xi = jnp.asarray(refine.reduced_params(model.params, order))
+    xi = jnp.asarray(gauge.reduced_params(model.params, order))
     v = jnp.asarray(rays)
 
     def project(xi):
-        q, _ = ocam.world2cam(refine.full_params(xi, order), order, v, model.rho_max, model.theta_max)
+        q, _ = ocam.world2cam(gauge.full_params(xi, order), order, v, model.rho_max, model.theta_max)
         return q
 
     J = np.asarray(jax.jacfwd(project)(xi))  # (N, 2, n)

@@ -20,12 +20,66 @@ def register(sub):
 
 def run(a):
     from ..errors import CalibkitError
-    from ..ceiling.laser import cmd_laser, cmd_laser_calibrate
     if a.args[0] == "calibrate":
         if not a.output or len(a.args) < 2:
             raise CalibkitError("laser calibrate needs shots (SHOTS.csv or IMAGE=HEIGHT ...) and -o RIG.json")
         shots = a.args[1] if len(a.args) == 2 and "=" not in a.args[1] else a.args[1:]
-        return cmd_laser_calibrate(shots, a.model, a.baseline, a.output, fit=a.fit, as_json=a.json)
+        return run_calibrate(shots, a.model, a.baseline, a.output, fit=a.fit, as_json=a.json)
     if len(a.args) != 1:
         raise CalibkitError("laser takes one IMAGE (or: laser calibrate SHOTS ...)")
-    return cmd_laser(a.args[0], a.model, a.baseline, a.tilt, as_json=a.json, rig_path=a.rig, band_px=a.band)
+    return run_height(a.args[0], a.model, a.baseline, a.tilt, as_json=a.json, rig_path=a.rig, band_px=a.band)
+
+
+def run_height(image_path, model_path, baseline_m=0.22, tilt_deg=0.0, as_json=False, rig_path=None,
+               band_px=None) -> int:
+    """`calibkit laser IMAGE --model M [--baseline 0.22] [--tilt DEG] [--rig RIG.json] [--json]`.
+
+    Prints the height, its 1-sigma uncertainty, the dot pixel and the confidence (or one
+    JSON object: ok, reason, height_m, sigma_m, dot_px, confidence, sigma_px,
+    sigma_parts, miss_m, image, model, rig, candidates, seconds, notes). Returns 0 when
+    a dot is found, 1 when there is no credible dot (ok false and the reason; no height);
+    bad input raises CalibkitError (exit 2).
+    """
+    from ..ceiling.laser import height_from_files
+    from .common import print_json
+    r, doc = height_from_files(image_path, model_path, baseline_m, tilt_deg, rig_path=rig_path, band_px=band_px)
+    if as_json:
+        print_json(doc)
+        return 0 if r.ok else 1
+    if not r.ok:
+        print(f"{image_path}: no laser dot: {r.reason}")
+        return 1
+    p = r.sigma_parts
+    model_part = "no stdev in the model" if p["model_m"] is None else f"model {100 * p['model_m']:.1f} cm"
+    print(f"{image_path}: ceiling {r.height_m:.3f} m +- {r.sigma_m:.3f} m (1 sigma) above the camera; "
+          f"dot ({r.dot_px[0]:.2f}, {r.dot_px[1]:.2f}) px +- {r.sigma_px:.2f} px; confidence {r.confidence:.2f}")
+    print(f"  sigma: pixel {100 * p['pixel_m']:.1f} cm, {model_part}, rig {100 * p['rig_m']:.1f} cm; "
+          f"the ray misses the beam by {1000 * r.miss_m:.1f} mm; {1000 * r.seconds:.0f} ms")
+    return 0
+
+
+def run_calibrate(shots, model_path, baseline_m, out_path, fit="direction", as_json=False) -> int:
+    """`calibkit laser calibrate (SHOTS.csv | IMAGE=HEIGHT ...) --model M --baseline 0.22 -o RIG.json
+    [--fit direction|tilt|line] [--json]`: fit the laser's direction and write the rig.
+    Prints the tilts and the per-shot residuals (or one JSON object: rig, residuals,
+    height_rms_m, rig_path). Returns 0; bad input or a shot without a credible dot
+    raises CalibkitError (exit 2), nothing written."""
+    from pathlib import Path
+    from ..ceiling.rigfit import calibrate_from_files
+    from .common import print_json
+    doc = calibrate_from_files(shots, model_path, baseline_m, out_path, fit)
+    if as_json:
+        print_json(doc)
+        return 0
+    res, rig, rms = doc["residuals"], doc["rig"], doc["height_rms_m"]
+    w = max(len(Path(r["image"]).name) for r in res)
+    print(f"{'shot':{w}s}  height m  fitted m  residual cm  miss mm")
+    for r in res:
+        print(f"{Path(r['image']).name:{w}s}  {r['height_m']:8.3f}  {r['height_fit_m']:8.3f}  "
+              f"{100 * r['residual_m']:11.2f}  {1000 * r['miss_m']:7.1f}")
+    o = rig["origin_m"]
+    print(f"laser: origin ({o[0]:.3f}, {o[1]:.3f}, {o[2]:.3f}) m, tilt {rig['tilt_deg']:.3f} +- "
+          f"{rig['tilt_sigma_deg']:.3f} deg, side tilt {rig['side_tilt_deg']:.3f} +- {rig['side_tilt_sigma_deg']:.3f} "
+          f"deg; height RMS {100 * rms:.2f} cm over {len(res)} shot(s)")
+    print(f"rig    {doc['rig_path']}")
+    return 0

@@ -1,0 +1,147 @@
+"""The dot's sub-pixel centre and its 1-sigma pixel uncertainty.
+
+The centre: an intensity-weighted centroid (R + G + B above a plane fitted to the
+background ring) under a Gaussian window re-centred until it stops moving
+(:func:`centroid`), then refined to the centre of point symmetry of the blob's
+unsaturated flanks (:func:`symmetric_centre`: a dot on a sloping bright ceiling
+saturates further out on the bright side, which pulls a plain centroid 0.1-0.15 px
+towards the dark side; about 1.5 cm at 2.7 m).
+
+Its uncertainty (:func:`centre_sigma_px`, px per axis): the centre's pixel noise (the
+measurement repeated on the window with NOISE_DRAWS draws of the measured noise level
+added to its unsaturated samples; seeded, :func:`centroid_noise`) plus a floor and a
+part growing with the measured asymmetry (CENTROID_FLOOR_PX, ASYM_GAIN; set on
+rendered rooms, see :func:`centre_sigma_px`).
+
+Windows are (h, w, 3) float BGR crops; coordinates are window pixels (x = column,
+y = row, 0-based). A measuring context ``ctx`` (made by calibkit.ceiling.dot) holds
+the window ``win``, its unsaturated background ``ring``, the centre ``c``, the
+centroid's window ``sig_w``, the symmetric fit's ``radius``, ``symmetric`` (refined
+yet), the masked-out pixels ``excl`` and the window's ``offset`` in the region.
+"""
+
+import math
+
+import numpy as np
+from scipy.ndimage import map_coordinates
+from scipy.optimize import least_squares
+
+SAT = 250  # grey level counted as saturated
+SYMFIT = True  # refine the centroid to the symmetric centre of the unsaturated flanks
+NOISE_DRAWS = 12  # noise draws for the centroid's noise sigma
+CENTROID_FLOOR_PX = 0.02  # systematic floor of the centre's error, px (see centre_sigma_px)
+ASYM_GAIN = 0.3  # px of systematic error of the centre per unit of asymmetry (see centre_sigma_px)
+
+
+def refine_centre(ctx):
+    """The candidate's centre refined by :func:`symmetric_centre` (in place in ctx);
+    returns it in ROI coordinates."""
+    if SYMFIT and not ctx["symmetric"]:
+        cs = symmetric_centre(ctx["win"], ctx["ring"], ctx["c"], ctx["radius"], excl=ctx["excl"])
+        if cs is not None:
+            ctx["c"], ctx["symmetric"] = cs, True
+    return ctx["c"][0] + ctx["offset"][0], ctx["c"][1] + ctx["offset"][1]
+
+
+def centroid(win, ring, c0, sig_w, excl=None):
+    """Sub-pixel centre of the blob in a window (h, w, 3) float: R + G + B above a plane
+    fitted to the background ring (a quadric was tried: it extrapolates worse beside a
+    lamp's glow), weighted by a Gaussian window (sigma sig_w) re-centred until it
+    settles. Returns (centre (2,), weights) or None when nothing is above the plane."""
+    I = win.sum(axis=2)
+    yy, xx = np.mgrid[0:I.shape[0], 0:I.shape[1]]
+    A = np.column_stack([np.ones(int(ring.sum())), xx[ring], yy[ring]]).astype(float)
+    coef, *_ = np.linalg.lstsq(A, I[ring].astype(float), rcond=None)
+    wgt = np.maximum(I - (coef[0] + coef[1] * xx + coef[2] * yy), 0.0)
+    if excl is not None:
+        wgt[excl] = 0.0
+    c = np.array(c0, float)
+    for _ in range(30):
+        ww = wgt * np.exp(-((xx - c[0]) ** 2 + (yy - c[1]) ** 2) / (2 * sig_w ** 2))
+        s = ww.sum()
+        if s <= 0:
+            return None
+        cn = np.array([(ww * xx).sum() / s, (ww * yy).sum() / s])
+        done = np.hypot(*(cn - c)) < 1e-4
+        c = cn
+        if done:
+            break
+    return c, wgt
+
+
+def symmetric_centre(win, ring, c0, radius, iters=2, excl=None):
+    """Refine the centre as the point of symmetry of the blob's unsaturated flanks.
+
+    A dot on a sloping background saturates further out on the bright side, which pulls
+    a plain centroid towards the dark side (0.1-0.15 px on bright ceilings). Per channel,
+    with a plane fitted to the background ring subtracted, the centre c minimises the sum
+    over the disk of (J(x) - J(2c - x))^2 over the pixel pairs where neither sample is
+    saturated (the pairs chosen at the current centre, twice). Returns c (2,) or None."""
+    h, w = win.shape[:2]
+    yy, xx = np.mgrid[0:h, 0:w]
+    A = np.column_stack([np.ones(int(ring.sum())), xx[ring], yy[ring]]).astype(float)
+    chans = []
+    for k in range(3):
+        ch = win[:, :, k].astype(np.float64)
+        coef, *_ = np.linalg.lstsq(A, ch[ring], rcond=None)
+        chans.append((ch - (coef[0] + coef[1] * xx + coef[2] * yy), (ch < SAT) if excl is None else (ch < SAT) & ~excl))
+    c = np.array(c0, float)
+    for _ in range(iters):
+        sel = np.hypot(xx - c[0], yy - c[1]) <= radius
+        pairs = []
+        for J, live in chans:
+            ok = sel & live
+            rx, ry = 2 * c[0] - xx, 2 * c[1] - yy
+            inside = (rx >= 0) & (rx <= w - 1) & (ry >= 0) & (ry <= h - 1)
+            lv = map_coordinates(live.astype(float), [np.clip(ry, 0, h - 1), np.clip(rx, 0, w - 1)], order=1)
+            ok &= inside & (lv > 0.999)  # all four neighbours of the reflected sample unsaturated
+            if ok.sum() >= 8:
+                pairs.append((J, xx[ok].astype(float), yy[ok].astype(float), J[ok]))
+        if not pairs:
+            return None
+
+        def res(p):
+            out = []
+            for J, px, py, Jv in pairs:
+                out.append(Jv - map_coordinates(J, [2 * p[1] - py, 2 * p[0] - px], order=1, mode="nearest"))
+            return np.concatenate(out)
+
+        sol = least_squares(res, c, diff_step=1e-3)
+        if not sol.success or np.hypot(*(sol.x - c0)) > 1.5:
+            return None
+        c = sol.x
+    return c
+
+
+def centroid_noise(ctx, sigma_n, n=NOISE_DRAWS, seed=0):
+    """1-sigma (per axis, px) of the centre from the image noise: the measurement
+    (background planes, the symmetric centre from the found one, one pass) repeated on the
+    window with n draws of Gaussian noise of the measured level added to its unsaturated
+    samples (saturated ones carry no noise), rounded and clipped as the camera would.
+    Seeded: the same image gives the same sigma."""
+    rng = np.random.default_rng(seed)
+    win = ctx["win"]
+    live = win < SAT
+    cs = []
+    for _ in range(n):
+        noisy = np.where(live, np.clip(np.rint(win + rng.normal(0.0, sigma_n, win.shape)), 0, 255), win)
+        if ctx["symmetric"]:
+            c = symmetric_centre(noisy, ctx["ring"], ctx["c"], ctx["radius"], iters=1, excl=ctx["excl"])
+        else:
+            got = centroid(noisy, ctx["ring"], ctx["c"], ctx["sig_w"], ctx["excl"])
+            c = None if got is None else got[0]
+        if c is not None:
+            cs.append(c)
+    if len(cs) < n // 2:
+        return float("inf")
+    cs = np.array(cs)
+    return float(np.sqrt(np.mean(np.sum((cs - ctx["c"]) ** 2, axis=1)) / 2))
+
+
+def centre_sigma_px(noise_px, asymmetry):
+    """The centre's 1-sigma pixel uncertainty (per axis): its noise (:func:`centroid_noise`),
+    a floor CENTROID_FLOOR_PX and a systematic part ASYM_GAIN x the blob's measured
+    asymmetry, in quadrature. The two constants were set on rendered rooms (other seeds
+    than benchmarks/bench_laser.py's, with glints beside the dot and lamps near it) so
+    that error / sigma has an RMS of about 0.7 there and stays below 2."""
+    return float(math.sqrt(noise_px ** 2 + CENTROID_FLOOR_PX ** 2 + (ASYM_GAIN * (asymmetry or 0.0)) ** 2))

@@ -1,0 +1,172 @@
+"""Great circles of the unit sphere fitted to edge rays: the images of straight 3D lines.
+
+A straight 3D line images onto a great circle: the rays r with n . r = 0. No
+undistorted image is made; edge pixels are unprojected through the lens model
+(calibkit.ceiling.edges) and great circles are fitted to the rays. A ceiling-wall
+edge {a . p = c, z = H} (a a unit 2D vector pointing from the camera's vertical axis
+to the wall, c > 0 the wall's distance) has the circle normal n ~ (a, -c/H): a fitted
+circle *is* a line on the ceiling, in units of the height (s = c / H,
+:func:`circle_to_line`).
+
+The circles are found by sequential RANSAC (skimage.measure.ransac with
+:class:`GreatCircleModel`; residual = the pixel distance, n . r / |J^T n| with
+J = dr/dq), refined on all inliers; an edge that runs along two parallel structures
+(a shelf's top just inside the ceiling's edge) keeps the outer one (:func:`outer_part`).
+
+Data rows are (N, 9): (r, d r / dx, d r / dy), a unit ray in the camera frame and
+its derivatives along the pixel axes (px^-1). Unit-height ceiling points P are
+r_xy / r_z.
+"""
+
+import math
+
+import numpy as np
+from skimage.measure import ransac
+
+RANSAC_THRESHOLD_PX = 1.0  # inlier distance from a great circle
+RANSAC_TRIALS = 400
+CHUNK, SPLIT_PX = 15, 0.6  # an edge whose runs of CHUNK points split into groups this far apart is two
+MIN_INLIERS = 60           # edge points a wall needs
+
+
+class GreatCircleModel:
+    """A great circle n . r = 0 of the unit sphere, for skimage.measure.ransac.
+
+    data : (N, 9) rows (r, d r / dx, d r / dy): a unit ray and its derivatives along the
+    pixel axes (px^-1), so that residuals are pixel distances. A falsy
+    instance means the estimate failed (degenerate sample)."""
+
+    def __init__(self, normal=None, reason=""):
+        self.normal = None if normal is None else np.asarray(normal, float)
+        self.reason = reason
+
+    def __bool__(self):
+        return self.normal is not None
+
+    @classmethod
+    def from_estimate(cls, data):
+        r = np.asarray(data, float)[:, :3]
+        if len(r) < 2:
+            return cls(reason="fewer than 2 rays")
+        if len(r) == 2:
+            (a0, a1, a2), (b0, b1, b2) = r
+            n = np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
+            nn = math.sqrt(n @ n)
+            if nn < 1e-4:
+                return cls(reason="the two rays are (nearly) the same")
+            return cls(n / nn)
+        return cls(fit_circle(np.asarray(data, float)))
+
+    def residuals(self, data):
+        return circle_residuals_px(self.normal, np.asarray(data, float))
+
+
+def circle_residuals_px(n, data):
+    v = data[:, :9].reshape(-1, 3, 3) @ n  # (n . r, n . dr/dx, n . dr/dy)
+    return v[:, 0] / np.maximum(np.sqrt(v[:, 1] ** 2 + v[:, 2] ** 2), 1e-12)
+
+
+def fit_circle(data, iterations=2):
+    """Least-squares great circle: smallest eigenvector of the weighted scatter, weights
+    1 / |J^T n|^2 (pixel distances) re-evaluated."""
+    r = data[:, :3]
+    wgt = np.ones(len(r))
+    n = None
+    for _ in range(iterations):
+        S = (r * wgt[:, None]).T @ r
+        _, V = np.linalg.eigh(S)
+        n = V[:, 0]
+        v = data[:, 3:9].reshape(-1, 2, 3) @ n
+        wgt = 1.0 / np.maximum(v[:, 0] ** 2 + v[:, 1] ** 2, 1e-24)
+    return n
+
+
+def circle_to_line(n):
+    """The circle normal n (3,) as a line on the unit-height ceiling: (n with n_z <= 0,
+    a (2,) the outward unit normal, s the distance; inf for a circle through the zenith)."""
+    n = np.asarray(n, float)
+    if n[2] > 0:
+        n = -n
+    nxy = math.hypot(n[0], n[1])
+    if nxy < 1e-9:
+        return n, np.array([1.0, 0.0]), math.inf
+    return n, n[:2] / nxy, -n[2] / nxy
+
+
+def psi_along(a, s, P):
+    """Position along the circle of the line (a, s), rad, of unit-height points P (..., 2)."""
+    ap = np.array([-a[1], a[0]])
+    return np.arctan((P @ ap) / math.sqrt(1.0 + s * s))
+
+
+def ransac_circles(data, rng):
+    """Sequential RANSAC: up to 12 great circles with MIN_INLIERS or more, each refined on
+    all points; [(normal (3,), inlier indices into data)]."""
+    remaining = np.arange(len(data))
+    found = []
+    for _ in range(12):
+        if len(remaining) < MIN_INLIERS:
+            break
+        model, inl = ransac(data[remaining], GreatCircleModel, min_samples=2,
+                            residual_threshold=RANSAC_THRESHOLD_PX, max_trials=RANSAC_TRIALS,
+                            stop_probability=0.999, rng=rng)
+        if model is None or inl is None or not model or inl.sum() < MIN_INLIERS:
+            break
+        n = model.normal
+        # refine on all points (not only the remaining ones), twice
+        for _ in range(2):
+            res = np.abs(circle_residuals_px(n, data))
+            sel = res < RANSAC_THRESHOLD_PX
+            if sel.sum() < 3:
+                break
+            n = fit_circle(data[sel])
+        res = np.abs(circle_residuals_px(n, data))
+        sel = np.flatnonzero(res < RANSAC_THRESHOLD_PX)
+        found.append((n, sel))
+        remaining = remaining[~inl]
+    return found
+
+
+def outer_part(n, idx, data, Pq):
+    """Drop the inner part of an edge that runs along two parallel structures a pixel or two
+    apart: a shelf or cabinet whose top edge, seen from below, lies just inside the
+    ceiling's edge takes over along its length. Along the circle, the median offsets of
+    runs of CHUNK inliers jump by more than SPLIT_PX where the structures meet; each side is
+    fitted alone, and the outer one (away from the zenith: occluders are inside the room)
+    is the wall's. Returns (n, idx), refitted; unchanged when the edge is one structure."""
+    for _ in range(3):
+        if len(idx) < 4 * CHUNK:
+            break
+        n, a, s = circle_to_line(n)
+        res = circle_residuals_px(n, data[idx])
+        order = np.argsort(psi_along(a, s, Pq[idx]))
+        chunks = np.array_split(order, len(idx) // CHUNK)
+        med = np.array([np.median(res[c]) for c in chunks])
+        jumps = np.abs(np.diff(med))
+        jumps[:1] = jumps[-1:] = 0.0  # a side needs two runs at least
+        g = int(np.argmax(jumps))
+        if jumps[g] < SPLIT_PX:
+            break
+        A = idx[np.concatenate(chunks[:g + 1])]
+        B = idx[np.concatenate(chunks[g + 1:])]
+        nA, _, _ = circle_to_line(fit_circle(data[A]))
+        # B inside A's line (on the zenith side): keep A; else keep B
+        keep = A if np.median(circle_residuals_px(nA, data[B])) < 0 else B
+        n, _, _ = circle_to_line(fit_circle(data[keep]))
+        idx = idx[np.abs(circle_residuals_px(n, data[idx])) < RANSAC_THRESHOLD_PX]
+    return n, idx
+
+
+def long_runs(psi, gap):
+    """Split sorted positions into runs separated by more than gap; returns a mask of the
+    points in runs long enough to count (the others are stray points of the circle)."""
+    order = np.argsort(psi)
+    ps = psi[order]
+    keep = np.zeros(len(psi), bool)
+    start = 0
+    for i in range(1, len(ps) + 1):
+        if i == len(ps) or ps[i] - ps[i - 1] > gap:
+            if i - start >= 12:
+                keep[order[start:i]] = True
+            start = i
+    return keep

@@ -1,0 +1,72 @@
+"""The ceiling region: the bright area round the zenith that the walls' edges bound.
+
+A flood from the zenith pixel over unsaturated pixels above a low threshold (between
+Otsu's classes), stopped by Canny's stronger edges (so a wall lit as brightly as the
+ceiling stays out), with the lamps (saturated holes it encloses) filled in.
+Saturated areas it does not enclose (windows up to the ceiling line, lamps cut by the
+image border) stay outside. Masks are (h, w) bool over the image's pixels.
+"""
+
+import cv2
+import numpy as np
+from skimage.filters import threshold_otsu
+
+from .edges import CANNY_SIGMA, SATURATED
+
+REGION_LEVEL = 0.15         # the region's threshold, from the darker Otsu class's mean towards the brighter's
+BARRIER_FRACTION = 0.06    # a barrier edge's gradient (grey/px) at least this times the ceiling-rest contrast
+MIN_CONTRAST = 12.0        # grey levels between the ceiling and the rest, else "no ceiling region"
+
+
+def ceiling_region(grey, geo, edges):
+    """(region, saturated, reason): the ceiling region around the zenith with the lamps it
+    encloses. The flood from the zenith runs over unsaturated pixels brighter than a low
+    threshold (between Otsu's two classes, nearer the darker: the ceiling's shading and
+    vignetting make its far parts dim) and stops at Canny's edges (so a wall lit as brightly
+    as the ceiling stays out)."""
+    v = geo.valid
+    sat = grey >= SATURATED
+    vals = grey[v & ~sat]
+    if vals.size < 0.02 * max(v.sum(), 1):
+        return None, sat, "the image is saturated: no ceiling region"
+    p2, p98 = np.percentile(vals, [2, 98])
+    if p98 - p2 < MIN_CONTRAST:
+        return None, sat, f"the image is flat (grey levels {p2:.0f}..{p98:.0f}): no ceiling region"
+    T = float(threshold_otsu(vals))
+    lo_mean, hi_mean = float(vals[vals <= T].mean()), float(vals[vals > T].mean())
+    t_low = lo_mean + REGION_LEVEL * (hi_mean - lo_mean)
+    # barriers: Canny's edges that are steps of some size (its quantile thresholds also keep the
+    # faint iso-contours of a lamp's glow, which would cut the dim ceiling off)
+    sm = cv2.GaussianBlur(grey, (0, 0), CANNY_SIGMA)
+    mag = np.hypot(cv2.Sobel(sm, cv2.CV_32F, 1, 0, ksize=3), cv2.Sobel(sm, cv2.CV_32F, 0, 1, ksize=3)) / 8.0
+    strong = edges & (mag >= BARRIER_FRACTION * (hi_mean - lo_mean))
+    barrier = cv2.dilate(strong.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
+    allowed = (grey > t_low) & v & ~sat & ~barrier
+    n, lab = cv2.connectedComponents(allowed.astype(np.uint8), connectivity=4)
+    h, w = grey.shape
+    zx, zy = geo.zenith_px
+    # the component nearest the zenith (the zenith ray meets the ceiling, maybe on a lamp):
+    # the one with the most pixels in the smallest disc around it that holds enough of any
+    yy, xx = np.ogrid[0:h, 0:w]
+    r2 = (xx - zx) ** 2 + (yy - zy) ** 2
+    counts = None
+    for rad in np.arange(4.0, 0.3 * min(w, h), 4.0):
+        disc = r2 <= rad * rad
+        counts = np.bincount(lab[disc].ravel(), minlength=n)
+        counts[0] = 0
+        if counts.max() >= min(60, 0.2 * disc.sum()):
+            break
+    if n < 2 or counts.max() < 20:
+        return None, sat, "no bright region around the zenith: the ceiling is not seen"
+    ceil = lab == int(np.argmax(counts))
+    # back over the barrier's width, then fill the holes (lamps): what a flood from the border misses
+    ceil = cv2.dilate(ceil.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
+    inv = np.pad((~ceil).astype(np.uint8), 1, constant_values=1)
+    cv2.floodFill(inv, None, (0, 0), 2)
+    region = (inv[1:-1, 1:-1] != 2)
+    rest = v & ~region & ~sat
+    if rest.sum() < 0.01 * v.sum():
+        return region, sat, ""  # the ceiling fills the view: no walls to find (said later)
+    if np.median(grey[ceil & ~sat]) - np.median(grey[rest]) < MIN_CONTRAST:
+        return None, sat, "the bright region around the zenith does not stand out: no ceiling region"
+    return region, sat, ""
