@@ -37,6 +37,7 @@ def main():
         return 1
     import calibkit
     from calibkit import crosscheck as xc
+    from calibkit.commands.crosscheck import print_crosscheck
     board = calibkit.read_session(SESSION).board
     t = time.perf_counter()
     calibkit.calibrate(SESSION)  # detection (or its cache) and jax's compiled programs
@@ -57,7 +58,7 @@ def main():
         f.seconds, _ = best_of(timers[f.name])
     res["calibkit"]["seconds"] = warm
     print()
-    xc.print_crosscheck(res)
+    print_crosscheck(res)
     sp = next(f for f in res["fits"] if f.name == "mrcal-splined")
     print(f"  mrcal-splined configuration: {sp.lensmodel}")
     pc, uc = xc.ocam_callables(cal.model)

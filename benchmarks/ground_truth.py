@@ -23,8 +23,8 @@ sys.path.insert(0, str(ROOT))
 
 def report(name, cal, truth, q):
     from calibkit.calibration.uncertainty import projection_sigma
-    from calibkit.crosscheck import projection_difference
-    err = projection_difference(cal.model, truth, q)
+    from calibkit.crosscheck import projection_diff_px
+    err = projection_diff_px(cal.model, truth, q)
     sig = projection_sigma(cal.model, cal.cov_intrinsics, truth.cam2world(q.reshape(-1, 2)))
     dc = cal.model.center - truth.center
     sd = dict(zip(cal.model.params_info, cal.model.stdev))

@@ -40,7 +40,8 @@ def _parser():
 
 def main(argv=None):
     a = _parser().parse_args(argv)
-    from .commands.common import eprint
+    from .commands.common import eprint, set_argv
+    set_argv(argv)
     from .errors import CalibkitError
     try:
         return a.run(a)

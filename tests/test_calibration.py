@@ -9,7 +9,7 @@ from calibkit.boards import Board
 from calibkit.calibration import solve
 from calibkit.calibration.uncertainty import projection_sigma
 from calibkit.errors import CalibkitError
-from calibkit.crosscheck import projection_difference as projection_error
+from calibkit.crosscheck import projection_diff_px as projection_error
 from calibkit.synth import default_true_model, noisy_corners
 
 from .conftest import real_session

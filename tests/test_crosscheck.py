@@ -13,6 +13,8 @@ from scipy.spatial.transform import Rotation
 from calibkit import crosscheck as xc
 from calibkit.boards import Board
 from calibkit.calibration import solve
+from calibkit.cli import main
+from calibkit.commands.crosscheck import print_crosscheck
 from calibkit.synth import default_true_model, noisy_corners
 
 from .conftest import real_session
@@ -136,16 +138,23 @@ def test_opencv_fisheye_traces_named_and_unnamed_errors(synth_cal, monkeypatch):
         return [next(i for i in range(len(q)) if np.any(np.all(q[i] == a.reshape(-1, 2)[0], axis=1)))
                 for a in img]
 
+    def cv_error(code, kind, func, err):
+        """A cv2.error as OpenCV raises it: its text, and the attributes it sets (instance
+        attributes here: a bare cv2.error(...) would show the last real error's)."""
+        e = cv2.error(f"OpenCV(5.1.0) fisheye.cpp:950: error: ({code}:{kind}) in function '{func}'\n{err}")
+        e.code, e.func, e.err, e.msg = code, func, err, str(e)
+        return e
+
     def fake(obj, img, *a, **kw):
         views = which(img)
         if unnamed in views:
-            raise cv2.error("OpenCV(5.1.0) fisheye.cpp:950: error: (-2:Unspecified error) in function "
-                            "'bool cv::internal::InitExtrinsics(const cv::Mat&)'\n> Too few image points can "
-                            "be undistorted to estimate the initial pose (expected: 'a >= b'), where\n>  'a' is 0\n")
+            raise cv_error(-2, "Unspecified error", "bool cv::internal::InitExtrinsics(const cv::Mat&)",
+                           "> Too few image points can be undistorted to estimate the initial pose "
+                           "(expected: 'a >= b'), where\n>     'a' is 0\n> must be greater than or equal to\n"
+                           ">     'b' is 4\n")
         if named in views:
-            raise cv2.error("OpenCV(5.1.0) fisheye.cpp:1449: error: (-3:Internal error) CALIB_CHECK_COND - "
-                            f"Ill-conditioned matrix for input array {views.index(named)} in function "
-                            "'CalibrateExtrinsics'\n")
+            raise cv_error(-3, "Internal error", "CalibrateExtrinsics",
+                           f"CALIB_CHECK_COND - Ill-conditioned matrix for input array {views.index(named)}")
         return real(obj, img, *a, **kw)
 
     monkeypatch.setattr(cv2.fisheye, "calibrate", fake)
@@ -176,6 +185,7 @@ def real_cal():
 
 
 @pytest.mark.real
+@pytest.mark.slow
 def test_real_crosscheck_end_to_end(real_cal):
     cal, board = real_cal
     res = xc.run_crosscheck(cal, board)
@@ -186,10 +196,14 @@ def test_real_crosscheck_end_to_end(real_cal):
         assert f.ok, f"{f.name}: {f.reason}"
         assert f.rms_px < 0.6 and f.median_px < f.rms_px <= f.rms_all_px + 1e-12 and f.max_px < 2.0
         assert len(f.images_used) + len(f.images_dropped) == len(cal.images)
-        assert f.seconds > 0
-    # figures of the order an earlier study found on these corners (0.37-0.39 px, splined 0.30)
-    assert 0.33 < fits["opencv-fisheye"].rms_px < 0.42 and 0.33 < fits["opencv-omnidir"].rms_px < 0.42
-    assert 0.33 < fits["mrcal-opencv8"].rms_px < 0.42
+    # Each peer is fitted to every corner calibkit was given (its outliers included), so it
+    # sees the same noise: if it follows the lens as well as calibkit's model, its RMS lies
+    # between calibkit's over its inliers and over all corners. 5% either side allows the
+    # difference in parameter count (8-10 intrinsics over ~1400 coordinates: under 1% of RMS)
+    # and a model error of up to sqrt(1.05^2 - 1) = 0.32 of the noise in either model.
+    for name in ("opencv-fisheye", "opencv-omnidir", "mrcal-opencv8"):
+        assert 0.95 * ck["rms_px"] < fits[name].rms_px < 1.05 * ck["rms_all_px"], name
+    # the spline has hundreds of parameters: it follows the noise as well as the lens
     assert fits["mrcal-splined"].rms_px < ck["rms_px"]
     assert len(res["diffs"]) == 4
     for d in res["diffs"]:
@@ -201,7 +215,7 @@ def test_real_crosscheck_end_to_end(real_cal):
     by = {d.name.split(" vs ")[1]: d for d in res["diffs"]}
     assert by["mrcal-opencv8"].agree_fraction > 0.7 and by["opencv-fisheye"].agree_fraction > 0.7
     out = io.StringIO()
-    xc.print_crosscheck(res, file=out)
+    print_crosscheck(res, file=out)
     text = out.getvalue()
     for name in xc.PEERS:
         assert name in text
@@ -210,6 +224,7 @@ def test_real_crosscheck_end_to_end(real_cal):
 
 
 @pytest.mark.real
+@pytest.mark.slow
 def test_mrcal_opencv8_is_stable_run_to_run(real_cal):
     cal, board = real_cal
     a, b = xc.fit_mrcal_opencv8(cal, board), xc.fit_mrcal_opencv8(cal, board)
@@ -217,6 +232,7 @@ def test_mrcal_opencv8_is_stable_run_to_run(real_cal):
 
 
 @pytest.mark.real
+@pytest.mark.slow
 def test_real_cross_validation_of_two_halves():
     res = xc.cross_validate(real_session("ocam-fisheye1"), seed=0)
     a, b, d = res["a"], res["b"], res["diff"]
@@ -224,20 +240,26 @@ def test_real_cross_validation_of_two_halves():
     assert sorted(a["images_used"] + b["images_used"]) == sorted(f"Fisheye1_{i}.jpg" for i in range(1, 16))
     assert not set(a["images_used"]) & set(b["images_used"])
     assert d.covered.any() and np.isfinite(d.median_px) and np.isfinite(d.p95_px)
-    assert 0.0 < d.median_px < 3.0  # two independent calibrations differ, by a fraction of a pixel here
+    # Each half is fitted to ~350 corners of per-coordinate noise sigma (~0.28 px here), so
+    # each model is far more precise than one corner (roughly sigma sqrt(p / n) with p ~ 9
+    # intrinsics): over the region both cover, two independent calibrations must differ by
+    # less than one corner's Euclidean noise, sqrt(2) sigma: a fraction of a pixel.
+    sigma = max(a["sigma_px"], b["sigma_px"])
+    assert 0.0 < d.median_px < np.sqrt(2) * sigma < 1.0, (d.median_px, sigma)
     assert np.all(np.isfinite(d.diff_px[d.covered]))
     out = io.StringIO()
-    xc.print_crosscheck(res, file=out)
+    print_crosscheck(res, file=out)
     assert "half A" in out.getvalue() and " within " in out.getvalue()
 
 
 @pytest.mark.real
-def test_cmd_crosscheck_json_against_a_model_file(real_cal, tmp_path, capsys):
+@pytest.mark.slow
+def test_crosscheck_command_json_against_a_model_file(real_cal, tmp_path, capsys):
     import calibkit
     cal, _ = real_cal
     path = tmp_path / "m.json"
     calibkit.save_model(cal.model, path)
-    assert xc.cmd_crosscheck(real_session("ocam-fisheye1"), model=str(path), as_json=True) == 0
+    assert main(["crosscheck", str(real_session("ocam-fisheye1")), "--model", str(path), "--json"]) == 0
     doc = json.loads(capsys.readouterr().out)
     assert doc["reference"] == "model-file"
     names = [d["name"] for d in doc["diffs"]]

@@ -119,6 +119,7 @@ def _standin_crosscheck(n_diffs=2):
     return {"calibkit": {"rms_px": 0.14, "median_px": 0.12, "max_px": 0.4}, "fits": fits, "diffs": diffs}
 
 
+@pytest.mark.slow
 def test_report_has_every_section_and_figure(cal, tmp_path):
     from calibkit.lens.files import calibkit_version
     from calibkit.report import write_report
@@ -150,8 +151,9 @@ def test_report_has_every_section_and_figure(cal, tmp_path):
     assert (index.parent / "report-model.json").is_file()
 
 
+@pytest.mark.slow
 def test_crosscheck_table_and_one_map_per_diff(cal, tmp_path):
-    from calibkit.report import write_report
+    from calibkit.report import DEFAULT_COMMAND, write_report
     cc = _standin_crosscheck(2)
     index = write_report(tmp_path / "r", cal=cal, board=BOARD, crosscheck=cc, command=COMMAND)
     page = _parse(index)
@@ -166,11 +168,13 @@ def test_crosscheck_table_and_one_map_per_diff(cal, tmp_path):
     assert "view_03.png" in " ".join(page.text)  # a peer's dropped image, with its reason
     # a second report without the cross-check replaces the first whole: no stale difference map
     (index.parent / "notes.txt").write_text("mine")
-    write_report(tmp_path / "r", cal=cal, board=BOARD, command=COMMAND)
+    write_report(tmp_path / "r", cal=cal, board=BOARD)  # no command given: the page says it came from the API
+    assert DEFAULT_COMMAND in " ".join(_parse(index).text) and COMMAND not in index.read_text()
     assert not list(index.parent.glob("crosscheck-*.png"))
     assert (index.parent / "notes.txt").read_text() == "mine"  # a file the report did not write is kept
 
 
+@pytest.mark.slow
 def test_failed_report_leaves_no_partial_folder(cal, tmp_path, monkeypatch):
     from calibkit.report import figures, write_report
 
@@ -203,12 +207,13 @@ def test_report_refuses_a_folder_it_did_not_write(cal, tmp_path):
 
 def test_uncertainty_map_finite_near_data_and_larger_far_away(cal):
     from scipy.spatial import cKDTree
-    from calibkit.report import covered_mask, uncertainty_map
+    from calibkit.crosscheck import covered_region
+    from calibkit.report import uncertainty_map
     gx, gy, sig = uncertainty_map(cal, grid=(48, 36))
     assert gx.shape == (48,) and gy.shape == (36,) and sig.shape == (36, 48)
     X, Y = np.meshgrid(gx, gy)
     px = np.column_stack([X.ravel(), Y.ravel()])
-    covered = covered_mask(cal.observed, px, BOARD).reshape(sig.shape)
+    covered = covered_region(cal, gx, gy)
     assert covered.mean() > 0.15
     assert np.all(np.isfinite(sig[covered])) and np.all(sig[covered] > 0)
     # the same NaN pattern as the model's valid region
@@ -222,19 +227,19 @@ def test_uncertainty_map_finite_near_data_and_larger_far_away(cal):
 
 
 def test_model_only_report(tmp_path, capsys):
+    from calibkit.cli import main
     from calibkit.lens.files import save_model
-    from calibkit.report import cmd_report
     from calibkit.synth import default_true_model
     path = save_model(default_true_model(), tmp_path / "truth.json")
-    assert cmd_report(path, tmp_path / "rep", command="calibkit report truth.json --out rep") == 0
+    assert main(["report", str(path), "--out", str(tmp_path / "rep")]) == 0
     index = tmp_path / "rep" / "index.html"
-    assert "wrote" in capsys.readouterr().out
+    assert f"wrote {index}" in capsys.readouterr().out
     page = _parse(index)
     for sid in ("summary", "parameters", "rho-theta", "fov", "limits", "provenance"):
         assert sid in page.ids
     assert "per-image" not in page.ids and "uncertainty" not in page.ids
     _check_images(index, page)
     assert "names no session" in " ".join(page.text)
-    with pytest.raises(CalibkitError, match="no such session folder or model file"):
-        cmd_report(tmp_path / "missing", tmp_path / "rep2")
+    assert main(["report", str(tmp_path / "missing"), "--out", str(tmp_path / "rep2")]) == 2  # bad input
+    assert "no such session folder or model file" in capsys.readouterr().err
     assert not (tmp_path / "rep2").exists()

@@ -14,9 +14,17 @@ def print_json(doc):
     print(dumps(doc), flush=True)
 
 
+_ARGV = None  # the arguments cli.main was given; None: this process's command line
+
+
+def set_argv(argv):
+    global _ARGV
+    _ARGV = None if argv is None else list(argv)
+
+
 def command_line() -> str:
-    """The command as the user typed it, for provenance."""
-    return shlex.join(["calibkit", *sys.argv[1:]])
+    """The command as the user typed it (or as cli.main was called), for provenance."""
+    return shlex.join(["calibkit", *(sys.argv[1:] if _ARGV is None else _ARGV)])
 
 
 def board_args(a):

@@ -7,23 +7,21 @@ relative path, so the folder opens from file:// and can be moved or zipped whole
 """
 
 import datetime
-import html
-import json
 import math
-import os
 import re
 import shutil
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
+from ..crosscheck import covered_region
 from ..errors import CalibkitError
 from . import figures
+from .folder import INDEX, MODEL_FILE, check_target, make_tmp, swap_into_place, write_manifest
+from .page import document, escape, img, num, table
+from .uncertainty import uncertainty_map
 
-MANIFEST = ".calibkit-report.json"  # the files a report wrote: only those are replaced next time
-INDEX = "index.html"
-MODEL_FILE = "report-model.json"  # the model the page describes (not model.json: `make demo` writes that)
+DEFAULT_COMMAND = "calibkit.report.write_report (Python API)"  # the provenance when none is given
 
 DATA_SECTIONS = [
     ("summary", "Summary"),
@@ -47,56 +45,6 @@ MODEL_SECTIONS = [
     ("limits", "What these numbers do not measure"),
     ("provenance", "Provenance"),
 ]
-
-CSS = """
-body{font:15px/1.45 system-ui,-apple-system,"Segoe UI",Roboto,Helvetica,Arial,sans-serif;color:#1d232a;
- max-width:1180px;margin:0 auto;padding:14px 22px 60px;background:#fff}
-h1{font-size:1.6em;margin:.3em 0 .1em} h2{font-size:1.22em;margin:1.7em 0 .4em;padding-top:.4em;
- border-top:1px solid #d9dee3} h3{font-size:1.02em;margin:1.1em 0 .3em}
-.meta{color:#4a5561;font-size:.92em} code{font:13px ui-monospace,Menlo,Consolas,monospace;background:#f2f4f6;
- padding:1px 4px;border-radius:3px;word-break:break-all}
-table{border-collapse:collapse;margin:.4em 0 .8em;font-size:.9em} th,td{border:1px solid #d0d6dc;padding:3px 8px}
-th{background:#eef1f4;text-align:left} td.num{text-align:right;font-variant-numeric:tabular-nums}
-tr:nth-child(even) td{background:#fafbfc} tr.worst td{background:#fff3e0}
-img{max-width:100%;height:auto;border:1px solid #e3e7eb;margin:.3em 0}
-nav{font-size:.9em;background:#f6f8fa;padding:6px 12px;border-radius:4px} nav a{margin-right:12px;white-space:nowrap}
-.note{background:#fff8e1;border-left:4px solid #f0b400;padding:6px 12px;margin:.6em 0}
-.bad{color:#b00020;font-weight:600} .good{color:#1b7a2f;font-weight:600}
-ul{margin:.3em 0 .6em}
-"""
-
-
-def _e(x) -> str:
-    return html.escape(str(x), quote=True)
-
-
-def _num(v, fmt=".3f", none="—"):
-    try:
-        v = float(v)
-    except (TypeError, ValueError):
-        return none
-    return none if not math.isfinite(v) else format(v, fmt)
-
-
-def _table(headers, rows, num_cols=(), row_class=None, table_id=None):
-    """HTML table; num_cols are right-aligned; cells are escaped unless given as ('raw', html)."""
-    head = ("<thead><tr>" + "".join(f"<th>{_e(h)}</th>" for h in headers) + "</tr></thead>"
-            if any(headers) else "")
-    out = [f'<table{f" id={chr(34)}{table_id}{chr(34)}" if table_id else ""}>{head}<tbody>']
-    for k, r in enumerate(rows):
-        cls = row_class(k) if row_class else None
-        cells = []
-        for j, c in enumerate(r):
-            txt = c[1] if isinstance(c, tuple) and c[0] == "raw" else _e(c)
-            cells.append(f'<td class="num">{txt}</td>' if j in num_cols else f"<td>{txt}</td>")
-        out.append(f'<tr{f" class={chr(34)}{cls}{chr(34)}" if cls else ""}>' + "".join(cells) + "</tr>")
-    out.append("</tbody></table>")
-    return "\n".join(out)
-
-
-def _img(name, alt):
-    return f'<a href="{_e(name)}"><img src="{_e(name)}" alt="{_e(alt)}"></a>'
-
 
 def _slug(s):
     return re.sub(r"[^A-Za-z0-9]+", "-", str(s)).strip("-").lower() or "model"
@@ -122,15 +70,6 @@ def _fov_facts(model):
     return {"horizontal_deg": hor, "vertical_deg": ver, "valid_deg": model.fov_deg}
 
 
-def default_command() -> str:
-    """This process's command line: `calibkit ...` when it is the calibkit CLI."""
-    import shlex
-    import sys
-    if Path(sys.argv[0]).name in ("calibkit", "cli.py", "__main__.py"):
-        return shlex.join(["calibkit"] + sys.argv[1:])
-    return shlex.join(sys.argv) + " (Python API: calibkit.report.write_report)"
-
-
 # ---- the page -------------------------------------------------------------------------
 
 def write_report(out_dir, *, cal, board=None, crosscheck=None, command=None, title=None,
@@ -143,7 +82,9 @@ def write_report(out_dir, *, cal, board=None, crosscheck=None, command=None, tit
     board : the calibration's Board (default: parsed from the model's provenance);
     without one the pose figure is left out, saying why. crosscheck : the result of
     calibkit.crosscheck.run_crosscheck, or None, or {"skipped": reason}.
-    command : the command line stated on the page. notes : extra lines shown at the top.
+    command : the command line stated on the page (the caller's provenance; default
+    DEFAULT_COMMAND, "calibkit.report.write_report (Python API)"). notes : extra lines
+    shown at the top.
 
     Rendered into a temporary sibling folder and moved into place only when complete;
     an existing report at out_dir is replaced, other files there are kept.
@@ -151,81 +92,29 @@ def write_report(out_dir, *, cal, board=None, crosscheck=None, command=None, tit
     if cal is None and model is None:
         raise CalibkitError("a report needs a calibration or a model")
     out = Path(out_dir).absolute()
-    parent = out.parent
-    parent.mkdir(parents=True, exist_ok=True)
-    carry = _check_target(out)
-    tmp = Path(tempfile.mkdtemp(dir=parent, prefix=f".{out.name}.tmp-"))
+    out.parent.mkdir(parents=True, exist_ok=True)
+    carry = check_target(out)
+    tmp = make_tmp(out)
     try:
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o777 & ~umask)
         written = _render(tmp, cal=cal, model=model if model is not None else cal.model, board=board,
                           crosscheck=crosscheck, command=command, title=title, notes=list(notes or []))
-        (tmp / MANIFEST).write_text(json.dumps({"format": "calibkit-report", "files": sorted(written)}) + "\n")
-        _swap_into_place(tmp, out, carry)
+        write_manifest(tmp, written)
+        swap_into_place(tmp, out, carry)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
     return out / INDEX
 
 
-def _check_target(out: Path):
-    """Names in an existing out_dir to keep (not written by an earlier report);
-    refuses a folder whose own files a report would overwrite."""
-    if not out.exists():
-        return []
-    if not out.is_dir():
-        raise CalibkitError(f"{out} exists and is not a folder")
-    man = out / MANIFEST
-    ours = set()
-    if man.is_file():
-        try:
-            ours = set(json.loads(man.read_text())["files"]) | {MANIFEST}
-        except (ValueError, KeyError, TypeError):
-            raise CalibkitError(f"{man} is damaged; remove {out} or choose another --out") from None
-    names = set(os.listdir(out))
-    foreign = names - ours
-    clash = [n for n in foreign if n == INDEX or n.endswith(".png") or n == MODEL_FILE]
-    if clash:
-        raise CalibkitError(f"{out} holds files that are not from a calibkit report ({', '.join(sorted(clash)[:3])}); "
-                            "choose another --out")
-    return sorted(foreign)
-
-
-def _swap_into_place(tmp: Path, out: Path, carry):
-    """Move the finished tmp folder to out, keeping the foreign files of an old out."""
-    if not out.exists():
-        os.rename(tmp, out)
-        return
-    old = Path(tempfile.mkdtemp(dir=out.parent, prefix=f".{out.name}.old-"))
-    os.rmdir(old)
-    os.rename(out, old)
-    moved = []
-    try:
-        for name in carry:
-            os.rename(old / name, tmp / name)
-            moved.append(name)
-        os.rename(tmp, out)
-    except BaseException:
-        for name in moved:
-            if (tmp / name).exists():
-                os.rename(tmp / name, old / name)
-        if not out.exists():
-            os.rename(old, out)
-        raise
-    shutil.rmtree(old, ignore_errors=True)
-
-
 def _render(d: Path, *, cal, model, board, crosscheck, command, title, notes):
     from ..lens.files import calibkit_version, save_model
-    from . import uncertainty_map
     version = calibkit_version()
     now = datetime.datetime.now(datetime.timezone.utc).astimezone().isoformat(timespec="seconds")
     prov = model.provenance or {}
     if board is None:
         board = parse_board_spec(prov.get("board"))
     if command is None:
-        command = default_command()
+        command = DEFAULT_COMMAND
     name = title or f"calibkit report: {Path(str(prov.get('session') or 'model')).name}"
     written = [INDEX, MODEL_FILE]
     save_model(model, d / MODEL_FILE)
@@ -261,77 +150,81 @@ def _render(d: Path, *, cal, model, board, crosscheck, command, title, notes):
         + ("The shaded band is the range of ρ where corners were observed; outside it the polynomial is "
            "extrapolated. " if theta_obs is not None else "")
         + "The right panel shows which ideal projection the lens is closest to, and where it departs.</p>"
-        + _img(f, "theta(rho) against ideal projections"))
+        + img(f, "theta(rho) against ideal projections"))
 
-    sigma_facts = {}
     if cal is not None:
-        st = cal.stats()
-        per = cal.per_image()
-        body["per-image"] = _per_image_section(cal, per)
-        f = fig(figures.residuals, "residuals.png", cal)
-        body["residuals"] = (
-            "<p>Each arrow starts at an observed corner and points to where the model puts it "
-            "(predicted − observed), magnified by the factor in the title; the key arrow gives the scale. "
-            "Outliers (rejected from the fit) are circled in red. A pattern in the arrows "
-            "(all pointing outwards at the edge, swirls) is model error; random directions are noise.</p>"
-            + _img(f, "residual vectors"))
-        f = fig(figures.histogram, "histogram.png", cal)
-        body["histogram"] = (
-            f"<p>Euclidean error of every corner, px: RMS {st['rms_px']:.3f}, median {st['median_px']:.3f}, "
-            f"worst {st['max_px']:.3f} (inliers); with the {st['outliers']} outlier(s) the RMS is "
-            f"{st['rms_all_px']:.3f}. The grey curve is the error distribution Gaussian noise of the fitted "
-            f"level (σ = {cal.sigma_px:.3f} px per coordinate) would give; a heavy tail beyond it means "
-            "gross detection errors or model error.</p>" + _img(f, "residual histogram"))
-        f = fig(figures.coverage, "coverage.png", cal.model, observed=cal.observed, images=cal.images,
-                theta_obs=theta_obs)
-        body["coverage"] = (
-            f"<p>Every corner used, coloured by image, over the image frame; dotted curves are off-axis angles every "
-            f"30°, the dashed curve is the edge of the model's valid region, the dash-dotted one the largest "
-            f"angle a corner reached (θ = {math.degrees(theta_obs):.1f}°: a field of view of "
-            f"{2 * math.degrees(theta_obs):.1f}° of the {model.fov_deg:.1f}° the image spans). "
-            "Where there are no corners the model is constrained only by the polynomial's shape.</p>"
-            + _img(f, "observation coverage"))
-        if board is not None:
-            f = fig(figures.poses, "poses.png", cal, board)
-            body["poses"] = (
-                f"<p>Each board ({board.cols}×{board.rows} inner corners, {1000 * board.square_m:g} mm squares) as the "
-                "outline of its inner-corner grid in the camera frame (x right, y down, z forward; drawn with up = −y), "
-                "the dot at its first corner. Left: 3D view at equal scale; right: seen from above.</p>"
-                + _img(f, "board poses"))
-        else:
-            body["poses"] = ('<p class="note">Not drawn: the board geometry is unknown (no board given and '
-                             "none in the model's provenance).</p>")
-        gx, gy, sig = uncertainty_map(cal)
-        f = fig(figures.uncertainty, "uncertainty.png", gx, gy, sig, image_size=model.image_size,
-                observed=cal.observed, model=cal.model)
-        body["uncertainty"], sigma_facts = _uncertainty_section(cal, gx, gy, sig, board, f)
-        body["crosscheck"] = _crosscheck_section(crosscheck, cal, fig)
+        sigma_facts = _data_sections(body, cal, model, board, crosscheck, theta_obs, fig)
     else:
-        f = fig(figures.coverage, "fov.png", model, theta_obs=theta_obs)
-        body["fov"] = (
-            f"<p>The image frame with off-axis angles every 30° and the edge of the valid region: "
-            f"{fov['horizontal_deg']:.1f}° horizontally and {fov['vertical_deg']:.1f}° vertically through the "
-            f"centre, {model.fov_deg:.1f}° to the farthest image corner"
-            + (f"; the calibration's corners covered {2 * math.degrees(theta_obs):.1f}° (dash-dotted)"
-               if theta_obs is not None else "") + ".</p>" + _img(f, "field of view"))
+        sigma_facts = {}
+        body["fov"] = _fov_section(model, fov, theta_obs, fig)
     body["limits"] = _limits_section(cal, model, theta_obs, crosscheck, sigma_facts)
     body["provenance"] = _provenance_section(model, version, now, command)
     body["summary"] = _summary_section(cal, model, fov, theta_obs, sigma_facts, notes)
 
-    nav = " ".join(f'<a href="#{sid}">{_e(h)}</a>' for sid, h in sections)
-    parts = [f"<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\">",
-             '<meta name="viewport" content="width=device-width, initial-scale=1">',
-             f'<meta name="generator" content="calibkit {_e(version)}">',
-             f"<title>{_e(name)}</title><style>{CSS}</style></head><body>",
-             f"<header><h1>{_e(name)}</h1>",
-             f'<p class="meta">Made by calibkit <b id="calibkit-version">{_e(version)}</b> on {_e(now)} with '
-             f'<code id="command">{_e(command)}</code></p></header>',
-             f"<nav>{nav}</nav>"]
-    for sid, heading in sections:
-        parts.append(f'<section id="{sid}"><h2>{_e(heading)}</h2>\n{body[sid]}\n</section>')
-    parts.append("</body></html>\n")
-    (d / INDEX).write_text("\n".join(parts), encoding="utf-8")
+    meta = (f'Made by calibkit <b id="calibkit-version">{escape(version)}</b> on {escape(now)} with '
+            f'<code id="command">{escape(command)}</code>')
+    page = document(name, meta, [(sid, heading, body[sid]) for sid, heading in sections],
+                    generator=f"calibkit {version}")
+    (d / INDEX).write_text(page, encoding="utf-8")
     return written
+
+
+def _data_sections(body, cal, model, board, crosscheck, theta_obs, fig):
+    """The sections only a calibration has (per image, residuals, histogram, coverage, poses,
+    uncertainty, cross-check), into body; returns the uncertainty facts."""
+    st = cal.stats()
+    per = cal.per_image()
+    body["per-image"] = _per_image_section(cal, per)
+    f = fig(figures.residuals, "residuals.png", cal)
+    body["residuals"] = (
+        "<p>Each arrow starts at an observed corner and points to where the model puts it "
+        "(predicted − observed), magnified by the factor in the title; the key arrow gives the scale. "
+        "Outliers (rejected from the fit) are circled in red. A pattern in the arrows "
+        "(all pointing outwards at the edge, swirls) is model error; random directions are noise.</p>"
+        + img(f, "residual vectors"))
+    f = fig(figures.histogram, "histogram.png", cal)
+    body["histogram"] = (
+        f"<p>Euclidean error of every corner, px: RMS {st['rms_px']:.3f}, median {st['median_px']:.3f}, "
+        f"worst {st['max_px']:.3f} (inliers); with the {st['outliers']} outlier(s) the RMS is "
+        f"{st['rms_all_px']:.3f}. The grey curve is the error distribution Gaussian noise of the fitted "
+        f"level (σ = {cal.sigma_px:.3f} px per coordinate) would give; a heavy tail beyond it means "
+        "gross detection errors or model error.</p>" + img(f, "residual histogram"))
+    f = fig(figures.coverage, "coverage.png", cal.model, observed=cal.observed, images=cal.images,
+            theta_obs=theta_obs)
+    body["coverage"] = (
+        f"<p>Every corner used, coloured by image, over the image frame; dotted curves are off-axis angles every "
+        f"30°, the dashed curve is the edge of the model's valid region, the dash-dotted one the largest "
+        f"angle a corner reached (θ = {math.degrees(theta_obs):.1f}°: a field of view of "
+        f"{2 * math.degrees(theta_obs):.1f}° of the {model.fov_deg:.1f}° the image spans). "
+        "Where there are no corners the model is constrained only by the polynomial's shape.</p>"
+        + img(f, "observation coverage"))
+    if board is not None:
+        f = fig(figures.poses, "poses.png", cal, board)
+        body["poses"] = (
+            f"<p>Each board ({board.cols}×{board.rows} inner corners, {1000 * board.square_m:g} mm squares) as the "
+            "outline of its inner-corner grid in the camera frame (x right, y down, z forward; drawn with up = −y), "
+            "the dot at its first corner. Left: 3D view at equal scale; right: seen from above.</p>"
+            + img(f, "board poses"))
+    else:
+        body["poses"] = ('<p class="note">Not drawn: the board geometry is unknown (no board given and '
+                         "none in the model's provenance).</p>")
+    gx, gy, sig = uncertainty_map(cal)
+    f = fig(figures.uncertainty, "uncertainty.png", gx, gy, sig, image_size=model.image_size,
+            observed=cal.observed, model=cal.model)
+    body["uncertainty"], sigma_facts = _uncertainty_section(cal, gx, gy, sig, f)
+    body["crosscheck"] = _crosscheck_section(crosscheck, cal, fig)
+    return sigma_facts
+
+
+def _fov_section(model, fov, theta_obs, fig):
+    """The model-only page's field-of-view section."""
+    f = fig(figures.coverage, "fov.png", model, theta_obs=theta_obs)
+    return (
+        f"<p>The image frame with off-axis angles every 30° and the edge of the valid region: "
+        f"{fov['horizontal_deg']:.1f}° horizontally and {fov['vertical_deg']:.1f}° vertically through the "
+        f"centre, {model.fov_deg:.1f}° to the farthest image corner"
+        + (f"; the calibration's corners covered {2 * math.degrees(theta_obs):.1f}° (dash-dotted)"
+           if theta_obs is not None else "") + ".</p>" + img(f, "field of view"))
 
 
 def _summary_section(cal, model, fov, theta_obs, sigma_facts, notes):
@@ -356,34 +249,32 @@ def _summary_section(cal, model, fov, theta_obs, sigma_facts, notes):
                                                    f"up to {sigma_facts['max_image']:.3f} px in the image (1σ)"))
         if cal.warp_m is not None:
             rows.append(("board bow", f"{1000 * cal.warp_m[0]:.2f} mm (x), {1000 * cal.warp_m[1]:.2f} mm (y)"))
-    out = "".join(f'<p class="note">{_e(n)}</p>' for n in notes)
-    return out + _table(["", ""], rows)
+    out = "".join(f'<p class="note">{escape(n)}</p>' for n in notes)
+    return out + table(["", ""], rows)
 
 
 def _per_image_section(cal, per):
-    rows = [(r["image"], r["n"], _num(r["mean_px"]), _num(r["std_px"]), _num(r["rms_px"]), _num(r["max_px"]),
+    rows = [(r["image"], r["n"], num(r["mean_px"]), num(r["std_px"]), num(r["rms_px"]), num(r["max_px"]),
              r["outliers"]) for r in per]
     out = ["<p>Euclidean reprojection error over each image's inlier corners, px, worst image (largest mean) "
            "first, as OCamCalib's per-image table.</p>",
-           _table(["image", "corners", "mean px", "std px", "RMS px", "max px", "outliers"], rows,
+           table(["image", "corners", "mean px", "std px", "RMS px", "max px", "outliers"], rows,
                   num_cols=(1, 2, 3, 4, 5, 6), row_class=lambda k: "worst" if k == 0 else None,
                   table_id="per-image-table")]
     if cal.rejected:
         out.append("<h3>Images not used</h3>")
-        out.append(_table(["image", "reason"], [(r["image"], r["reason"]) for r in cal.rejected]))
+        out.append(table(["image", "reason"], [(r["image"], r["reason"]) for r in cal.rejected]))
     if cal.outliers:
         shown = sorted(cal.outliers, key=lambda o: -o["error_px"])[:40]
         out.append(f"<h3>Outlier corners ({len(cal.outliers)}{', worst 40 shown' if len(cal.outliers) > 40 else ''})</h3>")
-        out.append(_table(["image", "corner", "error px", "reason"],
-                          [(o["image"], o["corner"], _num(o["error_px"]), o["reason"]) for o in shown], num_cols=(1, 2)))
+        out.append(table(["image", "corner", "error px", "reason"],
+                          [(o["image"], o["corner"], num(o["error_px"]), o["reason"]) for o in shown], num_cols=(1, 2)))
     return "\n".join(out)
 
 
-def _uncertainty_section(cal, gx, gy, sig, board, fname):
-    from . import covered_mask
+def _uncertainty_section(cal, gx, gy, sig, fname):
     X, Y = np.meshgrid(gx, gy)
-    px = np.column_stack([X.ravel(), Y.ravel()])
-    cov = covered_mask(cal.observed, px, board).reshape(sig.shape)
+    cov = covered_region(cal, gx, gy)
     fin = np.isfinite(sig)
     c = cal.model.center
     k = np.unravel_index(np.nanargmin(np.where(fin, np.hypot(X - c[0], Y - c[1]), np.inf)), sig.shape)
@@ -397,19 +288,19 @@ def _uncertainty_section(cal, gx, gy, sig, board, fname):
         f"(σ² (JᵀJ)⁻¹ from the refinement's Jacobian, with σ = {cal.sigma_px:.3f} px the observed residual level) "
         "propagated through world2cam at each pixel's ray, as mrcal's <code>projection_uncertainty</code> does. "
         "The dots are the observed corners: the uncertainty grows where they are thin.</p>"
-        + _table(["where", "1σ px"], [
-            ("at the distortion centre", _num(facts["centre"])),
+        + table(["where", "1σ px"], [
+            ("at the distortion centre", num(facts["centre"])),
             (f"median over the region the boards covered ({100 * facts['covered_fraction']:.0f}% of the valid image)",
-             _num(facts["median_covered"])),
-            ("worst inside that region", _num(facts["max_covered"])),
-            ("worst anywhere in the image (extrapolated)", _num(facts["max_image"]))], num_cols=(1,))
+             num(facts["median_covered"])),
+            ("worst inside that region", num(facts["max_covered"])),
+            ("worst anywhere in the image (extrapolated)", num(facts["max_image"]))], num_cols=(1,))
         + "<p>The rays are held fixed in the camera frame, so this includes the part of the centre's uncertainty "
           "that a small rotation of the camera frame would absorb (the board poses absorb it in the fit); "
           "mrcal's figure removes that part, so it is smaller near the data. On a known lens "
           "(<code>benchmarks/uncertainty_mc.py</code>: repeated noise draws of 0.1 px, 14 views) the actual "
           "error of the fitted model at fixed rays is 0.97 of this prediction; after the best rotation of the "
           "camera frame it is about 0.65 of it.</p>"
-        + _img(fname, "projection uncertainty map"))
+        + img(fname, "projection uncertainty map"))
     return text, facts
 
 
@@ -429,32 +320,32 @@ def _crosscheck_section(cc, cal, fig):
     if cc is None or (isinstance(cc, dict) and "fits" not in cc):
         why = cc.get("skipped") if isinstance(cc, dict) else None
         return ('<p class="note">The cross-check was not run'
-                + (f": {_e(why)}" if why else "") + ". Without it nothing on this page shows model error.</p>")
+                + (f": {escape(why)}" if why else "") + ". Without it nothing on this page shows model error.</p>")
     st = cal.stats()
     ck = cc.get("calibkit") or {}
-    rows = [(_attr(ck, "name", "calibkit"), _attr(ck, "lensmodel", cal.model.lensmodel), _num(_attr(ck, "rms_px", st["rms_px"])),
-             _num(_attr(ck, "median_px", st["median_px"])), _num(_attr(ck, "max_px", st["max_px"])),
+    rows = [(_attr(ck, "name", "calibkit"), _attr(ck, "lensmodel", cal.model.lensmodel), num(_attr(ck, "rms_px", st["rms_px"])),
+             num(_attr(ck, "median_px", st["median_px"])), num(_attr(ck, "max_px", st["max_px"])),
              _count(_attr(ck, "outliers", st["outliers"])), _count(_attr(ck, "images_used", len(cal.images))),
-             _count(_attr(ck, "images_dropped", cal.rejected)), _num(_attr(ck, "seconds", cal.seconds), ".1f"), "")]
+             _count(_attr(ck, "images_dropped", cal.rejected)), num(_attr(ck, "seconds", cal.seconds), ".1f"), "")]
     dropped = []
     for p in cc.get("fits") or []:
         ok = bool(_attr(p, "ok", True))
-        rows.append((_attr(p, "name", "?"), _attr(p, "lensmodel", ""), _num(_attr(p, "rms_px")),
-                     _num(_attr(p, "median_px")), _num(_attr(p, "max_px")), _count(_attr(p, "outliers")),
+        rows.append((_attr(p, "name", "?"), _attr(p, "lensmodel", ""), num(_attr(p, "rms_px")),
+                     num(_attr(p, "median_px")), num(_attr(p, "max_px")), _count(_attr(p, "outliers")),
                      _count(_attr(p, "images_used")), _count(_attr(p, "images_dropped")),
-                     _num(_attr(p, "seconds"), ".1f"),
+                     num(_attr(p, "seconds"), ".1f"),
                      ("raw", '<span class="good">ok</span>') if ok
-                     else ("raw", f'<span class="bad">failed</span>: {_e(_attr(p, "reason", ""))}')))
+                     else ("raw", f'<span class="bad">failed</span>: {escape(_attr(p, "reason", ""))}')))
         for r in _attr(p, "images_dropped") or []:
             if isinstance(r, dict):
                 dropped.append((_attr(p, "name", "?"), r.get("image", "?"), r.get("reason", "")))
     out = ["<p>Independent lens models fitted to the very corners calibkit used. Figures are comparable: RMS, "
            "median and worst of the per-corner Euclidean error over each fit's inliers, px.</p>",
-           _table(["fit", "lens model", "RMS px", "median px", "worst px", "outliers", "images used",
+           table(["fit", "lens model", "RMS px", "median px", "worst px", "outliers", "images used",
                    "images dropped", "time s", "status"], rows, num_cols=(2, 3, 4, 5, 6, 7, 8),
                   table_id="crosscheck-table")]
     if dropped:
-        out.append("<h3>Images a peer fit dropped</h3>" + _table(["fit", "image", "reason"], dropped))
+        out.append("<h3>Images a peer fit dropped</h3>" + table(["fit", "image", "reason"], dropped))
     diffs = cc.get("diffs") or []
     if diffs:
         out.append("<h3>Projection differences</h3><p>For each pair “A vs B”: A's rays through a grid of pixels, "
@@ -463,18 +354,18 @@ def _crosscheck_section(cc, cal, fig):
                    "the region the corners cover (white dashes) a difference beyond the sampling error is model "
                    "error of one of them; outside it both models extrapolate. The verdict compares it with the "
                    "threshold.</p>")
-        out.append(_table(["peer", "within threshold", "threshold px", "median px", "p95 px", "rotation deg", "verdict"],
+        out.append(table(["peer", "within threshold", "threshold px", "median px", "p95 px", "rotation deg", "verdict"],
                           [(_attr(x, "name"), f"{100 * float(_attr(x, 'agree_fraction', float('nan'))):.1f}%",
-                            _num(_attr(x, "threshold_px"), ".3g"), _num(_attr(x, "median_px")), _num(_attr(x, "p95_px")),
-                            _num(math.degrees(float(np.linalg.norm(np.asarray(_attr(x, "rotation_rad", [np.nan] * 3),
+                            num(_attr(x, "threshold_px"), ".3g"), num(_attr(x, "median_px")), num(_attr(x, "p95_px")),
+                            num(math.degrees(float(np.linalg.norm(np.asarray(_attr(x, "rotation_rad", [np.nan] * 3),
                                                                                 float)))), ".4f"),
                             _attr(x, "verdict", "")) for x in diffs], num_cols=(1, 2, 3, 4, 5),
                           table_id="diff-table"))
         for i, x in enumerate(diffs):
             f = fig(figures.crosscheck_diff, f"crosscheck-{i}-{_slug(_attr(x, 'name'))}.png", x,
                     image_size=cal.model.image_size, observed=cal.observed)
-            out.append(f'<h3 id="diff-{i}">{_e(_attr(x, "name"))}</h3>'
-                       + _img(f, f"projection difference {_attr(x, 'name')}"))
+            out.append(f'<h3 id="diff-{i}">{escape(_attr(x, "name"))}</h3>'
+                       + img(f, f"projection difference {_attr(x, 'name')}"))
     else:
         out.append("<p>No projection differences were computed.</p>")
     return "\n".join(out)
@@ -490,7 +381,7 @@ def _parameters_section(model, fov, theta_obs, cal):
     out = ["<p>In calibkit's conventions: g(ρ) = a0 + a2 ρ² + … ; pixel = A s + (cx, cy) with A = [[1, e], [d, c]], "
            "centre 0-based (x = column, y = row). Standard deviations are σ² (JᵀJ)⁻¹ at the solution "
            "(sampling error only; d is tied to e in the fit, so they share one figure).</p>",
-           _table(["parameter", "value", "1σ", "relative"], rows, num_cols=(1, 2, 3), table_id="params-table")]
+           table(["parameter", "value", "1σ", "relative"], rows, num_cols=(1, 2, 3), table_id="params-table")]
     if model.stdev is None:
         out.append('<p class="note">This model file carries no standard deviations.</p>')
     facts = [("field of view, valid region", f"{model.fov_deg:.2f}° (θ max {math.degrees(model.theta_max):.2f}°, "
@@ -499,7 +390,7 @@ def _parameters_section(model, fov, theta_obs, cal):
              ("fast inverse's worst error", f"{model.fast_error_px:.2g} px (against the exact root)")]
     if theta_obs is not None:
         facts.append(("covered by the calibration's corners", f"{2 * math.degrees(theta_obs):.2f}°"))
-    return "\n".join(out) + _table(["", ""], facts)
+    return "\n".join(out) + table(["", ""], facts)
 
 
 def _limits_section(cal, model, theta_obs, cc, sf):
@@ -541,7 +432,7 @@ def _limits_section(cal, model, theta_obs, cc, sf):
 
 def _provenance_section(model, version, now, command):
     prov = model.provenance or {}
-    rows = [("report made by", f"calibkit {version}"), ("report date", now), ("report command", ("raw", f"<code>{_e(command)}</code>"))]
+    rows = [("report made by", f"calibkit {version}"), ("report date", now), ("report command", ("raw", f"<code>{escape(command)}</code>"))]
     for key, label in (("calibkit_version", "model made by calibkit"), ("date", "model date"),
                        ("command", "model command"), ("session", "session"), ("board", "board"),
                        ("images_total", "images in the session"), ("images_used", "images used"),
@@ -551,7 +442,7 @@ def _provenance_section(model, version, now, command):
         if key in prov and prov[key] is not None:
             v = prov[key]
             v = f"{v:.4g}" if isinstance(v, float) else v
-            rows.append((label, ("raw", f"<code>{_e(v)}</code>") if key == "command" else v))
+            rows.append((label, ("raw", f"<code>{escape(v)}</code>") if key == "command" else v))
     rows.append(("model file", ("raw", f'<a href="{MODEL_FILE}">{MODEL_FILE}</a> (the model this page describes, '
                                        "calibkit JSON, beside it)")))
-    return _table(["", ""], rows)
+    return table(["", ""], rows)
