@@ -23,6 +23,7 @@ OUTLIER_SIGMAS = math.sqrt(18.42)
 # error is no gross error, and dropping it would only flatter the RMS
 OUTLIER_FLOOR_PX = 0.25
 HUBER_SIGMAS = 2.0
+OUTLIER_WARN_FRACTION = 0.02
 MIN_VIEWS = 3
 
 
@@ -45,6 +46,26 @@ class Calibration:
     iterations: int = 0
     seconds: float = 0.0
     cov_intrinsics: np.ndarray | None = None  # (n, n) over a0, a2..aN, cx, cy, c, e (d = e)
+    order_selection: list | None = None  # the table --order auto chose from (calibration.order)
+
+    def warnings(self) -> list:
+        """What a user should know before trusting the figures, in words.
+
+        More than OUTLIER_WARN_FRACTION of the corners rejected by the gate usually
+        means the model cannot follow the lens there (model error), not bad corners:
+        the inlier RMS then hides it."""
+        st = self.stats()
+        total = st["corners_used"] + st["outliers"]
+        out = []
+        if total and st["outliers"] > OUTLIER_WARN_FRACTION * total:
+            order = self.model.order
+            hint = (f"; try a higher order (--order {order + 1}, or --order auto)" if order < max(ocam.ORDERS)
+                    else "")
+            out.append(f"{st['outliers']} of {total} corners ({100 * st['outliers'] / total:.1f}%) were rejected as "
+                       f"outliers; above {100 * OUTLIER_WARN_FRACTION:.0f}% this usually means model error, not bad "
+                       f"corners: the RMS over all corners is {st['rms_all_px']:.3f} px against "
+                       f"{st['rms_px']:.3f} px over inliers{hint}")
+        return out
 
     @property
     def errors(self):

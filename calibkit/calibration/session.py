@@ -34,6 +34,7 @@ def calibrate(session, *, board=None, square_m=None, order=4, warp=True, robust=
     """Calibrate the session folder `session` (``images/`` + ``session.toml``).
 
     board : (cols, rows) inner corners, overriding session.toml; square_m likewise.
+    order : 2..6, or "auto": chosen by error on held-out views (calibration.order).
     Returns a Calibration whose ``rejected`` lists every image not used and why.
     """
     from ..detect import detect_session, matching_board_sizes
@@ -60,7 +61,13 @@ def calibrate(session, *, board=None, square_m=None, order=4, warp=True, robust=
     prov = {"date": now_iso(), "calibkit_version": calibkit_version(),
             "command": command or "calibkit.calibrate (Python API)",
             "session": str(Path(s.path).resolve()), "board": s.board.spec()}
-    cal = solve(q, names, s.board, size, order=order, warp=warp, robust=robust, provenance=prov, log=log)
+    selection = None
+    if order == "auto":
+        from .order import select_order
+        _, cal, selection = select_order(q, names, s.board, size, warp=warp, robust=robust, provenance=prov,
+                                         log=log)
+    else:
+        cal = solve(q, names, s.board, size, order=order, warp=warp, robust=robust, provenance=prov, log=log)
     cal.rejected = rejected + cal.rejected
     st = cal.stats()
     theta_obs = observed_theta_max(cal)
@@ -70,6 +77,9 @@ def calibrate(session, *, board=None, square_m=None, order=4, warp=True, robust=
         images_rejected=cal.rejected, sigma_px=cal.sigma_px,
         board_warp_m=None if cal.warp_m is None else [float(v) for v in cal.warp_m],
         observed_fov_deg=math.degrees(2 * theta_obs))
+    if selection is not None:
+        cal.model = cal.model.with_provenance(order_selection=selection)
+    cal.order_selection = selection
     return cal
 
 

@@ -11,6 +11,27 @@ def _session_args(sp):
     sp.add_argument("--json", action="store_true", help="one JSON object on stdout")
 
 
+def _order(text):
+    import argparse
+    if text == "auto":
+        return text
+    if text.isdigit() and 2 <= int(text) <= 6:
+        return int(text)
+    raise argparse.ArgumentTypeError(f"{text!r}: an order 2..6 or 'auto'")
+
+
+def _order_table(rows):
+    out = ["order  params  RMS px  RMS all px  outliers  held-out RMS px  held-out median px"]
+    for r in rows:
+        if "failed" in r:
+            out.append(f"{r['order']:5d}  {r['params']:6d}  failed: {r['failed']}")
+            continue
+        out.append(f"{r['order']:5d}  {r['params']:6d}  {r['rms_px']:6.3f}  {r['rms_all_px']:10.3f}  "
+                   f"{r['outliers']:8d}  {r['heldout_rms_px']:15.3f}  {r['heldout_median_px']:18.3f}"
+                   + ("  <- chosen" if r["chosen"] else ""))
+    return "\n".join(out)
+
+
 def register(sub):
     d = sub.add_parser("detect", help="detect checkerboard corners in a session")
     _session_args(d)
@@ -18,8 +39,8 @@ def register(sub):
 
     c = sub.add_parser("calibrate", help="calibrate the OCam model from a session")
     _session_args(c)
-    c.add_argument("--order", type=int, default=4, choices=range(2, 7), metavar="N",
-                   help="polynomial order, 2..6 (default 4)")
+    c.add_argument("--order", type=_order, default=4, metavar="N|auto",
+                   help="polynomial order, 2..6 (default 4), or auto: chosen by error on held-out views")
     c.add_argument("--no-warp", action="store_true", help="do not estimate the board's out-of-plane bow")
     c.add_argument("--no-robust", action="store_true", help="plain least squares, no outlier rejection")
     c.add_argument("-o", "--output", metavar="MODEL.json",
@@ -84,13 +105,19 @@ def run_calibrate(a):
         "observed_fov_deg": m.provenance.get("observed_fov_deg"), "fast_path_error_px": m.fast_error_px,
         "sigma_px": cal.sigma_px, "iterations": cal.iterations,
         "per_image": cal.per_image(), "model_path": str(out.resolve()), "seconds": cal.seconds,
+        "warnings": cal.warnings(), "order_selection": cal.order_selection,
     }
     if a.json:
         print_json(summary)
         return 0
+    if cal.order_selection:
+        print("order chosen by error on held-out views (each fold's poses refitted, intrinsics fixed):")
+        print(_order_table(cal.order_selection))
+        print()
     print(_table(cal))
     print()
-    print(f"RMS     {st['rms_px']:.3f} px  (root mean square of the per-corner Euclidean error;"
+    print(f"RMS     {st['rms_px']:.3f} px over inliers, {st['rms_all_px']:.3f} px over all corners"
+          f"  (root mean square of the per-corner Euclidean error;"
           f" mrcal's per-coordinate figure would be {st['rms_px'] / 2 ** 0.5:.3f})")
     print(f"median  {st['median_px']:.3f} px   mean {st['mean_px']:.3f} px   worst {st['max_px']:.3f} px")
     shown = 10
@@ -107,4 +134,6 @@ def run_calibrate(a):
     if summary["board_warp_m"] is not None:
         print(f"board   bow {1000 * summary['board_warp_m'][0]:.2f} mm x, {1000 * summary['board_warp_m'][1]:.2f} mm y")
     print(f"model   {out}  ({cal.seconds:.1f} s)")
+    for w in summary["warnings"]:
+        eprint(f"calibkit: warning: {w}")
     return 0
