@@ -13,7 +13,7 @@
   calibkit synth session OUT              render a synthetic checkerboard session with ground truth
   calibkit synth room OUT                 render rooms seen by an upward fisheye, with ground truth
   calibkit synth sequence OUT             render a SLAM sequence (odometry, photos, truth)
-  calibkit slam experiment                the seed's EKF/UKF SLAM experiment, simulated, Monte Carlo
+  calibkit slam experiment                the 2017 thesis's EKF/UKF SLAM experiment, simulated, Monte Carlo
   calibkit slam run SEQUENCE --model M    laser + ceiling + SLAM over an image sequence
   calibkit demo [--out reports/demo]      everything end to end from a rendered lens, one HTML page
 

@@ -1,21 +1,20 @@
 """The end-to-end demo (`calibkit demo [--out reports/demo]`): from nothing but calibkit.
 
 1. render a checkerboard session through a ground-truth lens (the 170-degree upward
-   fisheye, 640x480, calibkit.synth.room.upward_fisheye_model);
+   fisheye, 640x480, calibkit.lens.presets.upward_fisheye_model);
 2. calibrate it, cross-check it (OpenCV's and mrcal's models on the same corners) and
    write the calibration report (out/calibration/);
-3. render a ceiling sequence through the same TRUE lens (the seed's circle in the seed's
+3. render a ceiling sequence through the same TRUE lens (the 2017 thesis's circle in its
    4 x 10 m room, a table on the path: calibkit.synth.sequence);
 4. run laser + ceiling + SLAM over it with the CALIBRATED model (calibkit.slam.run);
 5. write out/index.html: each stage's result against the truth.
 
 Everything under out/ is built in a temporary sibling folder and renamed into place at
 the end; a folder that holds something other than a previous demo is refused unless
-overwrite. Progress goes to stderr.
+overwrite. Progress: tqdm bars on stderr and one line per stage to the log callback.
 """
 
 import json
-import sys
 import time
 from pathlib import Path
 
@@ -26,10 +25,6 @@ from .errors import CalibkitError
 
 DEMO_MARK = "demo.json"
 VIEWS = 16
-
-
-def _say(msg):
-    print(f"calibkit demo: {msg}", file=sys.stderr, flush=True)
 
 
 def _lens_error_px(model, truth):
@@ -45,18 +40,20 @@ def _lens_error_px(model, truth):
     return float(np.sqrt(np.mean(e ** 2))), float(e.max()), [float(v) for v in model.center - truth.center]
 
 
-def run_demo(out_dir, *, seed=0, overwrite=False) -> dict:
-    """Run every stage into out_dir; returns the summary (also out/demo.json)."""
+def run_demo(out_dir, *, seed=0, overwrite=False, log=None) -> dict:
+    """Run every stage into out_dir; returns the summary (also out/demo.json).
+    log : called with one line per stage (None: silent)."""
     from .boards import Board
     from .calibration.session import calibrate
     from .crosscheck import run_crosscheck
     from .lens.files import save_model
+    from .lens.presets import upward_fisheye_model
     from .report import write_report
     from .slam.run import run_sequence, to_doc, write_run_report
     from .slam.sequence import read_sequence
-    from .synth.room import upward_fisheye_model
     from .synth.sequence import render_sequence
     from .synth.session import render_session
+    _say = log or (lambda msg: None)
     out = Path(out_dir)
     if out.exists() and not out.is_dir():
         raise CalibkitError(f"{out}: exists and is not a folder")
@@ -91,7 +88,7 @@ def run_demo(out_dir, *, seed=0, overwrite=False) -> dict:
                  "diffs": [{"name": x.name, "median_px": getattr(x, "median_px", None)} for x in cc["diffs"]]}
 
         t = time.perf_counter()
-        _say("3/5 rendering the ceiling sequence through the true lens (the seed's circle, a table on the path)")
+        _say("3/5 rendering the ceiling sequence through the true lens (the 2017 thesis's circle, a table on the path)")
         seq_dir = render_sequence(d / "sequence", truth, seed=seed)
         times["render_sequence_s"] = time.perf_counter() - t
 
@@ -145,7 +142,7 @@ def _stage_truth(run, seq):
 
 
 def _page(s, docs):
-    from .report.html import CSS, _e, _img, _num, _table
+    from .report.page import CSS, escape as _e, img as _img, num as _num, table as _table
     c, st = s["calibration"], s["stages"]
     rows = [["calibration", f"RMS {_num(c['rms_px'])} px on {c['images_used']}/{c['images_total']} views",
              f"calibrated vs true lens: RMS {_num(c['vs_truth_rms_px'])} px, worst {_num(c['vs_truth_worst_px'])} px; "
@@ -188,26 +185,3 @@ def _page(s, docs):
         _img("slam-ekf/errors.png", "errors"),
         "<h2>Time</h2>", _table(["stage", "s"], [[k, _num(v, ".1f")] for k, v in t.items()], num_cols=(1,)),
         "</body></html>"])
-
-
-def cmd_demo(out_dir="reports/demo", seed=0, overwrite=False) -> int:
-    s = run_demo(out_dir, seed=seed, overwrite=overwrite)
-    c, st = s["calibration"], s["stages"]
-    print(f"calibration: RMS {c['rms_px']:.3f} px on {c['images_used']}/{c['images_total']} views; calibrated vs "
-          f"true lens RMS {c['vs_truth_rms_px']:.3f} px, worst {c['vs_truth_worst_px']:.3f} px")
-    lh, ce = st["laser_height_error_cm"], st["corner_error_cm"]
-    if lh["n"]:
-        print(f"laser: {lh['n']} heights, error mean {lh['mean']:+.2f} cm, worst {lh['worst']:.2f} cm")
-    if ce["n"]:
-        print(f"ceiling: {ce['n']} corners, error mean {ce['mean']:.2f} cm, worst {ce['worst']:.2f} cm")
-    for p in st["photos_rejected"]:
-        print(f"photo at step {p['step']} rejected: {p['reason']}")
-    for f, er in s["slam"].items():
-        if er:
-            room = er.get("room")
-            print(f"SLAM {f.upper()}: position RMSE {100 * er['position_rmse_m']:.1f} cm, heading RMSE "
-                  f"{er['heading_rmse_deg']:.2f} deg, odometry alone {100 * er['odometry_position_rmse_m']:.1f} cm"
-                  + (f"; room {room['width_m']:.3f} x {room['length_m']:.3f} m (true {room['true_width_m']:g} x "
-                     f"{room['true_length_m']:g})" if room else ""))
-    print(f"wrote {Path(out_dir) / 'index.html'} ({s['seconds']['total_s']:.0f} s)")
-    return 0

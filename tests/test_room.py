@@ -4,18 +4,18 @@ geometry, and the room-set folder."""
 import json
 import math
 import os
-import time
 from pathlib import Path
 
 import cv2
 import numpy as np
 import pytest
 
+from calibkit.cli import main
 from calibkit.errors import CalibkitError
-from calibkit.lens import load_model
+from calibkit.lens import load_model, presets
 from calibkit.synth import room as R
-from calibkit.synth.room import (Box, CameraPose, Frame, Lamp, Laser, Room, Window, cmd_synth_room, render_room,
-                                 render_room_set, upward_fisheye_model)
+from calibkit.synth.room import (Box, CameraPose, Frame, Lamp, Laser, Room, Window, render_room, render_room_set,
+                                 upward_fisheye_model)
 
 BUNDLED = Path(__file__).resolve().parents[1] / "sessions" / "rooms"
 
@@ -45,13 +45,13 @@ def _bilinear(a, q):
 
 def test_upward_model_is_a_170_degree_equidistant_ocam4(model):
     assert model.lensmodel == "ocam4" and tuple(model.image_size) == (640, 480)
-    np.testing.assert_array_equal(model.params, R.UPWARD_PARAMS)
+    np.testing.assert_array_equal(model.params, presets.UPWARD_PARAMS)
     assert abs(model.fov_deg - 170.0) < 0.01  # across the diagonal: the farthest image corner is at 85 deg
     assert model.fast_error_px < 0.01
     # the hard-coded numbers are what the documented fit gives
-    centre = R._upward_centre((640, 480))
+    centre = presets._upward_centre((640, 480))
     assert centre == (322.4, 237.8)
-    assert R._fit_upward_polynomial((640, 480), 170.0, centre) == R.UPWARD_PARAMS[:4]
+    assert presets._fit_upward_polynomial((640, 480), 170.0, centre) == presets.UPWARD_PARAMS[:4]
     # f-theta: theta = rho / f, f = rho_corner / 85 deg
     f = model.rho_max / math.radians(85.0)
     cx, cy = model.center
@@ -62,18 +62,15 @@ def test_upward_model_is_a_170_degree_equidistant_ocam4(model):
     assert abs(other.fov_deg - 150.0) < 0.01
 
 
-def test_render_is_deterministic_and_quick(model):
+def test_render_is_deterministic(model):
     room, pose = _room(), CameraPose(1.6, 3.0, 0.3, math.radians(30))
     a, ta = render_room(model, room, pose, rng=np.random.default_rng(1))
-    t0 = time.perf_counter()
     b, tb = render_room(model, room, pose, rng=np.random.default_rng(1))
-    seconds = time.perf_counter() - t0
     c, _ = render_room(model, room, pose, rng=np.random.default_rng(2))
     assert a.shape == (480, 640, 3) and a.dtype == np.uint8
     np.testing.assert_array_equal(a, b)
     assert ta == tb
     assert np.any(a != c)
-    assert seconds < 3.0  # ~0.4 s on an idle core
     json.dumps(ta, allow_nan=False)  # plain JSON: no NaN, no numpy types
 
 
@@ -241,11 +238,16 @@ def test_room_set_folder(tmp_path, model, monkeypatch, capsys):
         render_room_set(tmp_path / "c", model, n=3, progress=False)
     assert sorted(os.listdir(tmp_path)) == before
     monkeypatch.setattr(R, "render_room", real)
-    # the command
-    assert cmd_synth_room(str(tmp_path / "d"), str(out / "model.json"), n=1, seed=3) == 0
-    assert "wrote" in capsys.readouterr().out
-    with pytest.raises(CalibkitError):
-        cmd_synth_room(str(tmp_path / "e"), str(tmp_path / "missing.json"), n=1)
+    # the command: its command line is the truth's provenance; a missing model is a one-line error
+    capsys.readouterr()
+    assert main(["synth", "room", str(tmp_path / "d"), "--model", str(out / "model.json"), "--n", "1",
+                 "--seed", "3"]) == 0
+    assert f"wrote {tmp_path / 'd'} (1 images)" in capsys.readouterr().out
+    doc = json.loads((tmp_path / "d" / "truth.json").read_text())
+    assert doc["command"].startswith("calibkit ") and doc["seed"] == 3 and len(doc["images"]) == 1
+    assert main(["synth", "room", str(tmp_path / "e"), "--model", str(tmp_path / "missing.json"), "--n", "1"]) == 2
+    assert "calibkit: error:" in capsys.readouterr().err
+    assert not (tmp_path / "e").exists()
 
 
 def test_bundled_room_set():

@@ -8,12 +8,13 @@ import cv2
 import numpy as np
 import pytest
 
+from calibkit.cli import main
 from calibkit.errors import CalibkitError
 from calibkit.slam import photo as P
 from calibkit.slam.photo import fuse_height, height_gate, measure_photo
 from calibkit.slam.sequence import CameraConfig, RobotConfig, read_sequence, sequence_files
 from calibkit.synth.room import CameraPose, Laser, Room, render_room
-from calibkit.synth.sequence import cmd_synth_sequence, render_sequence
+from calibkit.synth.sequence import render_sequence
 
 YAW_OFFSET = 0.3  # rad: the camera turned from the robot's forward, so the frame change is tested
 STEPS, EVERY = 50, 10  # 5 photos: steps 0, 10, 20, 30, 40
@@ -53,7 +54,7 @@ def test_rendered_sequence_reads_back(seq, seq_dir):
     assert seq.camera.baseline_m == 0.22 and seq.camera.yaw_offset_rad == YAW_OFFSET
     assert seq.camera.model_path == seq_dir / "model.json"
     assert seq.truth_poses.shape == (STEPS + 1, 3)
-    # the seed's lap: from (W/2 + r, L/2) heading +y, r = b / tan 15 deg
+    # the 2017 thesis's lap: from (W/2 + r, L/2) heading +y, r = b / tan 15 deg
     r = 0.4 / math.tan(math.radians(15))
     np.testing.assert_allclose(seq.truth_poses[0], [2.0 + r, 5.0, math.pi / 2], atol=1e-12)
     room = seq.truth_room
@@ -108,8 +109,8 @@ def test_render_refuses_a_non_empty_folder(seq_dir):
         render_sequence(seq_dir, steps=5, photo_every=5, table=False, progress=False)
 
 
-def test_cmd_synth_sequence(tmp_path, capsys):
-    assert cmd_synth_sequence(tmp_path / "s", steps=6, photo_every=5, table=False, progress=False) == 0
+def test_synth_sequence_command(tmp_path, capsys):
+    assert main(["synth", "sequence", str(tmp_path / "s"), "--steps", "6", "--photo-every", "5", "--no-table"]) == 0
     out = capsys.readouterr().out
     assert f"wrote {tmp_path / 's'}" in out and "6 steps, 2 photos" in out
     s = read_sequence(tmp_path / "s")

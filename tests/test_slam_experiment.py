@@ -1,4 +1,4 @@
-"""The seed's simulated experiment: a short seeded Monte Carlo, the measurement-noise
+"""The 2017 thesis's simulated experiment: a short seeded Monte Carlo, the measurement-noise
 derivation, and the command's JSON."""
 
 import json
@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pytest
 
+from calibkit.cli import main
 from calibkit.errors import CalibkitError
 from calibkit.slam import experiment
 
@@ -56,8 +57,11 @@ def test_measurement_covariance_is_derived_from_pixel_and_height_sigmas():
     np.testing.assert_allclose(cov[1], cov[1].T)
 
 
-def test_cmd_slam_experiment_json(capsys):
-    assert experiment.cmd_slam_experiment(runs=2, filters=("ekf",), landmarks=(4,), as_json=True) == 0
+ARGS = ["slam", "experiment", "--runs", "2", "--filter", "ekf", "--landmarks", "4"]
+
+
+def test_slam_experiment_command_json(capsys):
+    assert main([*ARGS, "--json"]) == 0
     doc = json.loads(capsys.readouterr().out)
     assert doc["format"] == experiment.FORMAT and doc["settings"]["runs"] == 2
     assert [c["case"] for c in doc["cases"]] == ["odometry only", "EKF SLAM, 4 landmarks"]
@@ -75,18 +79,32 @@ def test_bad_arguments_are_one_line_errors():
         experiment.run_experiment(runs=1, landmarks=(5,))
 
 
+@pytest.mark.slow
 def test_experiment_report_pages(tmp_path, capsys):
-    cmd_slam_experiment = experiment.cmd_slam_experiment
     out = tmp_path / "rep"
-    assert cmd_slam_experiment(runs=2, filters=("ekf",), landmarks=(4,), report_dir=out) == 0
+    assert main([*ARGS, "--report", str(out)]) == 0
+    assert f"report: {out / 'index.html'}" in capsys.readouterr().out
     page = (out / "index.html").read_text()
     assert "EKF SLAM, 4 landmarks" in page and "odometry" in page
     pngs = sorted(p.name for p in out.glob("*.png"))
     assert "map-det.png" in pngs and any(n.startswith("trajectory-") for n in pngs)
     # a second run replaces its own report; a foreign non-empty folder is refused
-    assert cmd_slam_experiment(runs=2, filters=("ekf",), landmarks=(4,), report_dir=out) == 0
+    assert main([*ARGS, "--report", str(out)]) == 0
     (tmp_path / "other").mkdir()
     (tmp_path / "other" / "keep.txt").write_text("x")
-    with pytest.raises(CalibkitError):
-        cmd_slam_experiment(runs=2, filters=("ekf",), landmarks=(4,), report_dir=tmp_path / "other")
+    capsys.readouterr()
+    assert main([*ARGS, "--report", str(tmp_path / "other")]) == 2
+    assert "calibkit: error:" in capsys.readouterr().err
     assert (tmp_path / "other" / "keep.txt").read_text() == "x"
+
+
+@pytest.mark.slow
+def test_slam_does_not_import_synth():
+    # dependencies point one way: synth and the demo may use slam, never the reverse
+    import subprocess
+    import sys
+    code = ("import sys, calibkit.slam.experiment, calibkit.slam.figures, calibkit.slam.run, calibkit.slam.photo, "
+            "calibkit.slam.scenario, calibkit.slam.sequence; "
+            "bad = sorted(m for m in sys.modules if m.startswith('calibkit.synth') or m == 'calibkit.demo'); "
+            "assert not bad, bad")
+    subprocess.run([sys.executable, "-c", code], check=True)

@@ -1,7 +1,6 @@
 """SLAM over a rendered image sequence (calibkit.slam.run) and the end-to-end demo."""
 
 import json
-import math
 
 import numpy as np
 import pytest
@@ -32,6 +31,7 @@ def test_room_from_map_is_order_free():
     assert room_from_map(xy[:3]) is None
 
 
+@pytest.mark.slow
 def test_sequence_slam_with_the_true_lens(ekf_run):
     seq, run = ekf_run
     truth = json.loads((seq.path / "truth.json").read_text())
@@ -57,6 +57,7 @@ def test_sequence_slam_with_the_true_lens(ekf_run):
     assert abs(r["width_error_m"]) < 0.01 and abs(r["length_error_m"]) < 0.01  # corner sigmas are ~3 mm
 
 
+@pytest.mark.slow
 def test_sequence_doc_is_json_and_cli(seq_dir, ekf_run, tmp_path, capsys):
     seq, run = ekf_run
     doc = to_doc(run, seq, seq_dir / "model.json")
@@ -76,6 +77,7 @@ def test_slam_run_bad_input(tmp_path, capsys):
     assert err.startswith("calibkit: error:") and len(err.strip().splitlines()) == 1
 
 
+@pytest.mark.slow
 def test_demo_end_to_end(tmp_path, capsys):
     out = tmp_path / "demo"
     assert main(["demo", "--out", str(out)]) == 0

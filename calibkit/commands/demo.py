@@ -1,5 +1,7 @@
 """calibkit demo: every stage end to end from a rendered lens, one HTML page."""
 
+from .common import eprint
+
 
 def register(sub):
     dm = sub.add_parser("demo", help="end to end: render a lens's session, calibrate, cross-check, report, "
@@ -11,5 +13,26 @@ def register(sub):
 
 
 def run(a):
-    from ..demo import cmd_demo
-    return cmd_demo(a.out, seed=a.seed, overwrite=a.overwrite)
+    """Run the demo; print each stage's figures against the truth."""
+    from pathlib import Path
+    from ..demo import run_demo
+    s = run_demo(a.out, seed=a.seed, overwrite=a.overwrite, log=lambda msg: eprint(f"calibkit demo: {msg}"))
+    c, st = s["calibration"], s["stages"]
+    print(f"calibration: RMS {c['rms_px']:.3f} px on {c['images_used']}/{c['images_total']} views; calibrated vs "
+          f"true lens RMS {c['vs_truth_rms_px']:.3f} px, worst {c['vs_truth_worst_px']:.3f} px")
+    lh, ce = st["laser_height_error_cm"], st["corner_error_cm"]
+    if lh["n"]:
+        print(f"laser: {lh['n']} heights, error mean {lh['mean']:+.2f} cm, worst {lh['worst']:.2f} cm")
+    if ce["n"]:
+        print(f"ceiling: {ce['n']} corners, error mean {ce['mean']:.2f} cm, worst {ce['worst']:.2f} cm")
+    for p in st["photos_rejected"]:
+        print(f"photo at step {p['step']} rejected: {p['reason']}")
+    for f, er in s["slam"].items():
+        if er:
+            room = er.get("room")
+            print(f"SLAM {f.upper()}: position RMSE {100 * er['position_rmse_m']:.1f} cm, heading RMSE "
+                  f"{er['heading_rmse_deg']:.2f} deg, odometry alone {100 * er['odometry_position_rmse_m']:.1f} cm"
+                  + (f"; room {room['width_m']:.3f} x {room['length_m']:.3f} m (true {room['true_width_m']:g} x "
+                     f"{room['true_length_m']:g})" if room else ""))
+    print(f"wrote {Path(a.out) / 'index.html'} ({s['seconds']['total_s']:.0f} s)")
+    return 0

@@ -1,5 +1,7 @@
 """calibkit synth session|room|sequence OUT: rendered data with ground truth."""
 
+from .common import command_line
+
 
 def register(sub):
     s = sub.add_parser("synth", help="render synthetic data with ground truth")
@@ -22,7 +24,8 @@ def register(sub):
     sr.add_argument("--seed", type=int, default=0)
     sr.add_argument("--overwrite", action="store_true")
     sr.set_defaults(run=run_room)
-    sq = ss.add_parser("sequence", help="a SLAM sequence: the seed's circle in the seed's room, with a table")
+    sq = ss.add_parser("sequence", help="a SLAM sequence: the 2017 thesis's circle in its 4 m x 10 m room, "
+                                        "with a table")
     sq.add_argument("out", help="folder to create")
     sq.add_argument("--model", help="camera model (default: calibkit's 170-degree upward fisheye)")
     sq.add_argument("--seed", type=int, default=0)
@@ -33,12 +36,19 @@ def register(sub):
     sq.set_defaults(run=run_sequence)
 
 
+def _model(path):
+    """The --model file, or None (the renderer's default lens)."""
+    if not path:
+        return None
+    from ..lens.files import load_model
+    return load_model(path)
+
+
 def run_session(a):
     from ..boards import Board, parse_board_size
-    from ..lens.files import load_model
     from ..synth import default_true_model, render_session
     cols, rows = parse_board_size(a.board)
-    model = load_model(a.model) if a.model else default_true_model()
+    model = _model(a.model) if a.model else default_true_model()
     out = render_session(a.out, model, board=Board(cols, rows, a.square), views=a.views, seed=a.seed,
                          noise_sigma=a.noise, blur_px=a.blur, overwrite=a.overwrite)
     print(f"wrote {out}")
@@ -46,11 +56,26 @@ def run_session(a):
 
 
 def run_room(a):
-    from ..synth.room import cmd_synth_room
-    return cmd_synth_room(a.out, a.model, n=a.n, seed=a.seed, overwrite=a.overwrite)
+    """Render a room set (default model: the 170-degree upward fisheye)."""
+    from ..synth.room import render_room_set
+    path = render_room_set(a.out, _model(a.model), n=a.n, seed=a.seed, overwrite=a.overwrite,
+                           command=command_line())
+    print(f"wrote {path} ({a.n} images)")
+    return 0
 
 
 def run_sequence(a):
-    from ..synth.sequence import cmd_synth_sequence
-    return cmd_synth_sequence(a.out, a.model, seed=a.seed, overwrite=a.overwrite, steps=a.steps,
-                              photo_every=a.photo_every, table=not a.no_table)
+    """Render a SLAM sequence (default: the 2017 thesis's experiment) and say what it holds."""
+    import json
+    from ..synth.sequence import render_sequence
+    path = render_sequence(a.out, _model(a.model), seed=a.seed, steps=a.steps, photo_every=a.photo_every,
+                           overwrite=a.overwrite, table=not a.no_table, command=command_line())
+    doc = json.loads((path / "truth.json").read_text())
+    tab = doc["table"]
+    rm = doc["room"]
+    under = f", photo {tab['photo']} (step {tab['step']}) under the table" if tab else ""
+    print(f"wrote {path}")
+    print(f"{a.steps} steps, {len(doc['photos'])} photos{under}; circle r = {doc['circle']['radius_m']:.2f} m in a "
+          f"{rm['width_m']:g} x {rm['length_m']:g} x {rm['height_m']:g} m room, ceiling "
+          f"{doc['ceiling_height_above_camera_m']:g} m above the camera")
+    return 0

@@ -1,11 +1,11 @@
-"""The seed's simulated SLAM experiment (no images), done without its hand tuning.
+"""The 2017 thesis's simulated SLAM experiment (no images), done without its hand tuning.
 
-Geometry (the seed's): a tricycle, wheelbase b = 0.4 m, steering 15 deg, v = 0.3 m/s,
-Ts = 0.2093 s; 150 steps = one lap of the circle of radius b / tan(15 deg) = 1.49 m about
-the centre of a 4 m x 10 m room (world frame as calibkit.synth.room: origin at a floor
-corner, x along the 4 m side); a photo every 10 steps from the start (steps 0, 10, .., 140:
-15 photos); the ceiling 3 m above
-the camera; the room's corners as ceilmarks.
+Geometry (the thesis's, :mod:`calibkit.slam.scenario`): a tricycle, wheelbase b = 0.4 m,
+steering 15 deg, v = 0.3 m/s, Ts = 0.2093 s; 150 steps = one lap of the circle of radius
+b / tan(15 deg) = 1.49 m about the centre of a 4 m x 10 m room (world frame as
+calibkit.synth.room: origin at a floor corner, x along the 4 m side); a photo every 10
+steps from the start (steps 0, 10, .., 140: 15 photos); the ceiling 3 m above the camera;
+the room's corners as ceilmarks.
 
 Truth and odometry: the odometry reads the commanded controls plus a reading spread
 (READING_SIGMA_*); the true controls are the reading plus the odometry's error
@@ -17,7 +17,7 @@ E[tan(a + w)] - tan(a) of the steering's curvature.)
 
 Measurement noise is DERIVED from the measurement stages: a corner at robot-frame (x, y)
 is seen at the pixel q = world2cam((x, y, H)) of the upward 170-degree lens
-(calibkit.synth.room.upward_fisheye_model, camera x = robot forward, y = robot left) with
+(calibkit.lens.presets.upward_fisheye_model, camera x = robot forward, y = robot left) with
 isotropic pixel noise SIGMA_CORNER_PX, and H has the laser stage's sigma
 (calibkit.ceiling.laser.height_sigma of the dot of LaserRig(0.22) at that height). The
 point p = H r_xy / r_z (r = cam2world(q)) gets cov = Jq sigma_px^2 Jq^T + JH sigma_H^2 JH^T
@@ -27,37 +27,31 @@ What this does not model: in a real photo the height error is common to all its 
 measurement interface, corners are independent; nor lens-model error or corner bias.
 
 One photo (FALSE_PHOTO, the same in every run) also holds a false ceilmark FALSE_OFFSET_M
-from corner 0 (the seed's photo under a table).
+from corner 0 (the thesis's photo under a table).
 """
 
-import json
 import math
 import sys
-import time
-from pathlib import Path
 
 import numpy as np
 
 from .._jax import jax, jnp
+from ..ceiling.laser import LaserRig, height_sigma
 from ..errors import CalibkitError
+from ..lens import ocam
+from ..lens.presets import upward_fisheye_model
 from . import metrics, observe
 from .filter import Slam, SlamConfig
 from .motion import tricycle
+from .scenario import (CEILING_ABOVE_CAMERA_M, FALSE_OFFSET_M, FALSE_PHOTO, LASER_BASELINE_M, PHOTO_EVERY,
+                       ROOM_M, STEER_RAD, STEPS, THESIS_FIGURES, TS_S, V_MPS, WHEELBASE_M, false_ceilmark,
+                       room_corners, start_pose)
 
-WHEELBASE_M = 0.4
-STEER_RAD = math.radians(15.0)
-V_MPS = 0.3
-TS_S = 0.2093
-STEPS = 150
-PHOTO_EVERY = 10
-ROOM_M = (4.0, 10.0)
-CEILING_ABOVE_CAMERA_M = 3.0
-LASER_BASELINE_M = 0.22
 SIGMA_CORNER_PX = 0.3  # the ceiling corners' line-fit error, px (calibkit.ceiling.corners on rendered rooms)
 SIGMA_LASER_PX = 0.3   # the laser dot's centroid error, px (calibkit.ceiling.laser, same order)
-# Odometry noise, per step. White control noise on a closed 1.49 m-radius lap cannot reach the seed's
+# Odometry noise, per step. White control noise on a closed 1.49 m-radius lap cannot reach the thesis's
 # 4.6 m RMS (it saturates near 3 m at a 40-degree steering sigma, where tan's pole at 90 deg is 1.9 sigma
-# away); the seed's figure needs a systematic bias it does not describe. 10 deg gives ~0.55 m RMS after
+# away); the thesis's figure needs a systematic bias it does not describe. 10 deg gives ~0.55 m RMS after
 # one lap (heading ~17 deg RMS). 15 deg (~1 m) was tried: the heavy tail of tan(steer + w) then produced
 # heading misses of ~4 predicted sigma between photos and lost tracks in 2 of 19 runs (no Gaussian filter
 # represents that tail), so 10 deg is the largest we found honest. sigma_v = 10 % of v.
@@ -65,31 +59,17 @@ ODOMETRY_SIGMA_V_MPS = 0.03
 ODOMETRY_SIGMA_STEER_RAD = math.radians(10.0)
 READING_SIGMA_V_MPS = 0.01   # the odometry's readings wander about the command
 READING_SIGMA_STEER_RAD = math.radians(1.0)
-FALSE_PHOTO = 7            # 0-based photo index (step 70)
-FALSE_OFFSET_M = (0.7, 0.7)  # 0.99 m from corner 0
 P0_SIGMA = (1e-3, 1e-3, 1e-3)  # the start pose is known (it defines the world frame)
-SEED_FIGURES = {"odometry": {"position_rmse_m": 4.6},
-                "slam": {"position_rmse_m": 0.13, "position_std_m": 0.16, "heading_rmse_deg": 3.5,
-                         "note": "4 corners, hand-tuned noise, quadrant association, false ceilmark removed by hand"}}
 FORMAT = "calibkit-slam-experiment"
 VERSION = 1
 
-
-def room_corners(n=4):
-    """The first n (1..4) of the room's corners, world (n, 2), m."""
-    w, l = ROOM_M
-    return np.array([[0.0, 0.0], [w, 0.0], [w, l], [0.0, l]])[:n]
-
-
-def start_pose():
-    """On the circle about the room's centre, heading +y (the lap turns left)."""
-    r = WHEELBASE_M / math.tan(STEER_RAD)
-    return np.array([ROOM_M[0] / 2 + r, ROOM_M[1] / 2, math.pi / 2])
+__all__ = ["CEILING_ABOVE_CAMERA_M", "FALSE_OFFSET_M", "FALSE_PHOTO", "LASER_BASELINE_M", "PHOTO_EVERY", "ROOM_M",
+           "STEER_RAD", "STEPS", "THESIS_FIGURES", "TS_S", "V_MPS", "WHEELBASE_M", "room_corners", "start_pose",
+           "MeasurementModel", "simulate_run", "run_case", "run_experiment", "experiment_doc", "false_in_map",
+           "public", "format_table"]
 
 
 def _point_fn(order):
-    from ..lens import ocam
-
     def p(q, H, params, rho_max):
         r = ocam.cam2world(params, order, q[None, :], rho_max)[0][0]
         return H * r[:2] / r[2]
@@ -106,8 +86,6 @@ class MeasurementModel:
 
     def __init__(self, model=None, height_m=CEILING_ABOVE_CAMERA_M, sigma_px=SIGMA_CORNER_PX,
                  sigma_laser_px=SIGMA_LASER_PX):
-        from ..ceiling.laser import LaserRig, height_sigma
-        from ..synth.room import upward_fisheye_model
         self.model = model or upward_fisheye_model()
         self.H = float(height_m)
         self.sigma_px = float(sigma_px)
@@ -141,7 +119,7 @@ def simulate_run(rng, meas: MeasurementModel):
     f = jax.jit(lambda p, u: tricycle(p, u, TS_S, WHEELBASE_M))
     for k in range(STEPS):
         true[k + 1] = np.asarray(f(true[k], u_true[k]))
-    false_world = room_corners()[0] + np.asarray(FALSE_OFFSET_M)
+    false_world = false_ceilmark()
     photos = []
     for j, k in enumerate(range(0, STEPS, PHOTO_EVERY)):
         pts = np.vstack([room_corners(), false_world])
@@ -177,7 +155,7 @@ def run_case(data, filter_name, n_landmarks, slam=True):
             false_dropped |= false_tent in rep.rejected
     log = s.log_arrays()
     lm = s.landmarks
-    corners = np.vstack([room_corners(), room_corners()[0] + np.asarray(FALSE_OFFSET_M)])
+    corners = np.vstack([room_corners(), false_ceilmark()])
     map_err = [float(np.hypot(*(xy - corners[corner_of[i]]))) for xy, i in zip(lm["xy"], lm["ids"])]
     wrong = sum(corner_of[i] == 4 for i in lm["ids"])
     return {"est": log["pose"], "cov": log["pose_cov"], "nis": log["nis"], "dof": log["dof"],
@@ -274,52 +252,40 @@ def _fmt_bounds(v, b, inside):
     return f"{v:6.2f} [{b[0]:.2f}, {b[1]:.2f}]{'' if inside else ' !'}"
 
 
-def format_table(cases, settings):
+def format_table(cases, settings) -> str:
+    """The cases as a text table beside the 2017 thesis's figures."""
     M = settings["runs"]
     head = (f"{'case':<26} {'mean m':>7} {'std m':>7} {'RMSE m':>7} {'head deg':>8} {'ATE m':>7}  "
-            f"{'ANEES [95%]':<22} {'ANIS [95%]':<22} {'false rej.':>10}  seed")
+            f"{'ANEES [95%]':<22} {'ANIS [95%]':<22} {'false rej.':>10}  thesis")
     lines = [head, "-" * len(head)]
     for c in cases:
         if c["filter"] is None:
-            seed = f"odometry {SEED_FIGURES['odometry']['position_rmse_m']:.1f} m RMS"
+            thesis = f"odometry {THESIS_FIGURES['odometry']['position_rmse_m']:.1f} m RMS"
         elif c["landmarks"] == 4:
-            s = SEED_FIGURES["slam"]
-            seed = f"{s['position_rmse_m']:.2f} m RMS, {s['position_std_m']:.2f} std, {s['heading_rmse_deg']:.1f} deg"
+            s = THESIS_FIGURES["slam"]
+            thesis = f"{s['position_rmse_m']:.2f} m RMS, {s['position_std_m']:.2f} std, {s['heading_rmse_deg']:.1f} deg"
         else:
-            seed = ""
+            thesis = ""
         fr = "—" if c["false_rejected"] is None else f"{c['false_rejected']}/{M}"
         lines.append(f"{c['case']:<26} {c['position_mean_m']:7.3f} {c['position_std_m']:7.3f} "
                      f"{c['position_rmse_m']:7.3f} {c['heading_rmse_deg']:8.2f} {c['ate_m']:7.3f}  "
                      f"{_fmt_bounds(c['anees'], c['anees_bounds'], c['anees_inside']):<22} "
-                     f"{_fmt_bounds(c['anis'], c['anis_bounds'], c['anis_inside']):<22} {fr:>10}  {seed}")
+                     f"{_fmt_bounds(c['anis'], c['anis_bounds'], c['anis_inside']):<22} {fr:>10}  {thesis}")
     lines.append(f"{M} runs; ANEES: pose, 3 dof, time-mean of the per-step average over runs, bounds for an "
                  f"average of {M}; ANIS: NIS per update pooled over all updates and runs (bounds from their "
                  f"total dof); '!' = outside. "
                  f"Odometry sigma {settings['odometry_sigma_v_mps']} m/s, {settings['odometry_sigma_steer_deg']:.0f} deg; "
-                 f"height sigma {settings['sigma_height_m'] * 100:.1f} cm; seed's figures hand-tuned.")
+                 f"height sigma {settings['sigma_height_m'] * 100:.1f} cm; the 2017 thesis's figures hand-tuned.")
     return "\n".join(lines)
 
 
-def cmd_slam_experiment(runs=15, filters=("ekf", "ukf"), landmarks=(1, 3, 4), as_json=False, report_dir=None,
-                        seed=0) -> int:
-    """Run the seed's simulated experiment; print the table (or a JSON document); with report_dir write
-    figures and index.html there. Returns the exit code (0; 1 if a false ceilmark entered a map)."""
-    t0 = time.perf_counter()
-    cases, settings = run_experiment(runs, tuple(filters), tuple(landmarks), seed, progress=True)
-    elapsed = time.perf_counter() - t0
-    settings["elapsed_s"] = round(elapsed, 2)
-    doc = {"format": FORMAT, "version": VERSION, "settings": settings, "seed_figures": SEED_FIGURES,
-           "cases": [public(c) for c in cases]}
-    if report_dir is not None:
-        from .figures import write_report
-        write_report(report_dir, cases, settings, doc)
-    if as_json:
-        print(json.dumps(doc, indent=2))
-    else:
-        print(format_table(cases, settings))
-        print(f"time {elapsed:.1f} s" + (f"; report: {Path(report_dir) / 'index.html'}" if report_dir else ""))
-    bad = [c["case"] for c in cases if c["false_rejected"] is not None and c["false_rejected"] < runs]
-    if bad:
-        print(f"the false ceilmark entered the map in: {', '.join(bad)}", file=sys.stderr)
-        return 1
-    return 0
+def experiment_doc(cases, settings) -> dict:
+    """The experiment's JSON document (``calibkit slam experiment --json``, slam-experiment.json).
+    The thesis's figures stay under the key ``seed_figures`` (the document's format, version 1)."""
+    return {"format": FORMAT, "version": VERSION, "settings": settings, "seed_figures": THESIS_FIGURES,
+            "cases": [public(c) for c in cases]}
+
+
+def false_in_map(cases, runs) -> list:
+    """The names of the SLAM cases in which the false ceilmark entered the map in some run."""
+    return [c["case"] for c in cases if c["false_rejected"] is not None and c["false_rejected"] < runs]

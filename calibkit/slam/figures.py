@@ -1,5 +1,6 @@
-"""Figures and the index.html of the SLAM experiment (matplotlib Agg, written atomically:
-the folder is built beside the target and renamed into place)."""
+"""Figures and the index.html of the SLAM experiment, from its results (the cases of
+:func:`calibkit.slam.experiment.run_experiment`): matplotlib Agg PNGs, written atomically
+(the folder is built beside the target and renamed into place). World metres, plan view."""
 
 import io
 import warnings
@@ -9,8 +10,8 @@ import numpy as np
 
 from .. import atomic
 from ..errors import CalibkitError
-from ..report.html import CSS, _e, _img, _num, _table
-from .experiment import FALSE_OFFSET_M, ROOM_M, room_corners
+from ..report.page import CSS, escape as _e, img as _img, num as _num, table as _table
+from .scenario import ROOM_M, THESIS, false_ceilmark, room_corners
 
 RESULT_JSON = "slam-experiment.json"
 CHI2_2DOF_95 = 5.991  # chi2.ppf(0.95, 2): the 95 % ellipse
@@ -58,8 +59,7 @@ def trajectory_figure(case) -> bytes:
     ax.plot(r["est"][:, 0], r["est"][:, 1], "C0-", lw=1, label="estimate")
     c = room_corners()
     ax.plot(c[:, 0], c[:, 1], "k+", ms=10, label="true corners")
-    f = c[0] + np.asarray(FALSE_OFFSET_M)
-    ax.plot(*f, "rx", ms=8, label="false ceilmark")
+    ax.plot(*false_ceilmark(), "rx", ms=8, label="false ceilmark")
     draw_map(ax, r["landmarks"])
     ax.set_title(case["case"] + " (run 0)")
     ax.legend(fontsize=7, loc="center")
@@ -141,7 +141,7 @@ def write_report(out_dir, cases, settings, doc):
         atomic.write_json(d / RESULT_JSON, doc)
         parts = [f"<!doctype html><html><head><meta charset='utf-8'><title>SLAM experiment</title>"
                  f"<style>{CSS}</style></head><body>",
-                 "<h1>The seed's SLAM experiment, simulated</h1>",
+                 "<h1>The 2017 thesis's SLAM experiment, simulated</h1>",
                  f"<p class='meta'>{M} Monte Carlo runs, seed {_e(settings['seed'])}; odometry sigma "
                  f"{_e(settings['odometry_sigma_v_mps'])} m/s, {_num(settings['odometry_sigma_steer_deg'], '.1f')} deg; "
                  f"corner sigma {_e(settings['sigma_corner_px'])} px, height sigma "
@@ -149,7 +149,8 @@ def write_report(out_dir, cases, settings, doc):
                  f"{_e(settings['false_photo_step'])}; {_num(settings.get('elapsed_s'), '.1f')} s.</p>",
                  _table(["case", "mean m", "std m", "RMSE m", "heading RMSE deg", "ATE m", "ANEES [95 %]", "inside",
                          "ANIS [95 %]", "false ceilmark rejected", "map RMSE m"], rows, num_cols=(1, 2, 3, 4, 5, 10)),
-                 "<p class='note'>The seed (hand-tuned, quadrant association, false ceilmark removed by hand): "
+                 f"<p class='note'>The thesis ({_e(THESIS)}; hand-tuned, quadrant association, false ceilmark "
+                 "removed by hand): "
                  "odometry 4.6 m RMS; SLAM 0.13 m RMS, 0.16 m std, ~3.5 deg heading. Errors are absolute, without "
                  "alignment (the start pose is known). Not measured here: image processing, lens-model error, the "
                  "per-photo correlation of the height error.</p>",

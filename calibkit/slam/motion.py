@@ -14,7 +14,7 @@ def wrap(a):
 
 
 def tricycle(pose, u, ts_s, wheelbase_m):
-    """One step of the seed's tricycle: pose (3,), u = (v_mps, steer_rad) -> pose (3,).
+    """One step of the 2017 thesis's tricycle: pose (3,), u = (v_mps, steer_rad) -> pose (3,).
 
     x' = x + Ts v cos h, y' = y + Ts v sin h, h' = h + Ts v tan(steer) / b (heading wrapped).
     """

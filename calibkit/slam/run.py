@@ -14,21 +14,16 @@ the sequence's (``[robot]`` odometry sigmas) and the stages' (corner covariances
 the ceiling stage, which holds the laser height's sigma): nothing is tuned here.
 """
 
-import json
 import math
 import time
 
 import numpy as np
 
 from ..errors import CalibkitError
+from ..jsonable import jsonable
 from . import metrics
 
 P0_SIGMA = (1e-4, 1e-4, 1e-5)  # the anchored start, m, m, rad (zero would make P singular)
-
-
-def _say(msg):
-    import sys
-    print(f"calibkit: {msg}", file=sys.stderr, flush=True)
 
 
 def odometry_path(seq, pose0):
@@ -143,7 +138,7 @@ def errors(run, seq):
 # ---- output: the JSON document, the figures and the page ---------------------------------
 
 def to_doc(run, seq, model_path=None) -> dict:
-    """The run as a JSON-ready dict (``calibkit slam run --json``)."""
+    """The run as a JSON-ready dict (``calibkit slam run --json``; NaN as None)."""
     lm = run["landmarks"]
     prior = run["height_prior"]
     d = {"sequence": str(seq.path), "model": None if model_path is None else str(model_path),
@@ -161,24 +156,11 @@ def to_doc(run, seq, model_path=None) -> dict:
                  for i, xy, cov in zip(lm["ids"], lm["xy"], lm["cov"])],
          "room_from_map": room_from_map(lm["xy"]),
          "tentative_left": len(run["tentative"]),
-         "photos": [{k: (float(v) if isinstance(v, (np.floating, float)) and v == v else v)
-                     for k, v in p.items() if k != "nis" or p.get("dof")} for p in run["photos"]],
+         "photos": [{k: v for k, v in p.items() if k != "nis" or p.get("dof")} for p in run["photos"]],
          "seconds": float(run["seconds"])}
     if "errors" in run:
         d["errors"] = run["errors"]
-    return json.loads(json.dumps(d, default=_jsonable))
-
-
-def _jsonable(x):
-    if isinstance(x, np.ndarray):
-        return x.tolist()
-    if isinstance(x, (np.integer,)):
-        return int(x)
-    if isinstance(x, (np.floating,)):
-        return float(x)
-    if isinstance(x, tuple):
-        return list(x)
-    raise TypeError(type(x).__name__)
+    return jsonable(d)
 
 
 def trajectory_figure(run, seq) -> bytes:
@@ -231,7 +213,7 @@ def write_run_report(out_dir, run, seq, doc, title="SLAM on an image sequence"):
     """out_dir/index.html with the figures and tables of one run, slam-run.json beside it;
     built beside the target and renamed (replaces a previous run report only)."""
     from .. import atomic
-    from ..report.html import CSS, _e, _img, _num, _table
+    from ..report.page import CSS, escape as _e, img as _img, num as _num, table as _table
     from pathlib import Path
     out = Path(out_dir)
     if out.exists() and not out.is_dir():
@@ -279,43 +261,10 @@ def write_run_report(out_dir, run, seq, doc, title="SLAM on an image sequence"):
     return out / "index.html"
 
 
-def cmd_slam_run(sequence, model_path=None, *, filter="ekf", as_json=False, report_dir=None) -> int:
-    """`calibkit slam run SEQUENCE --model M`: exit 0 with a map, 1 when no photo gave a
-    landmark (the path is still dead reckoning), 2 bad input (CalibkitError)."""
-    from ..lens.files import load_model
-    from .sequence import read_sequence
-    seq = read_sequence(sequence)
-    if model_path is None:
-        if seq.camera.model_path is None:
-            raise CalibkitError(f"{seq.path}: no --model given and sequence.toml names none ([camera] model)")
-        model_path = seq.camera.model_path
-    model = load_model(model_path)
-    run = run_sequence(seq, model, filter=filter, progress=not as_json)
-    doc = to_doc(run, seq, model_path)
-    if report_dir:
-        page = write_run_report(report_dir, run, seq, doc)
-        if not as_json:
-            _say(f"report {page}")
-    if as_json:
-        print(json.dumps(doc))
-        return 0 if doc["map"] else 1
-    print(f"{seq.path}: {doc['steps']} steps, {doc['photos_used']}/{doc['photos_total']} photos used, "
-          f"{len(doc['map'])} landmarks, ceiling {_fmt(doc['ceiling_height_m'])} m, {doc['seconds']:.1f} s")
-    for p in doc["photos_rejected"]:
-        print(f"  photo at step {p['step']} ({p['image']}) not used: {p['reason']}")
-    for m in doc["map"]:
-        print(f"  landmark {m['id']}: ({m['xy_m'][0]:.3f}, {m['xy_m'][1]:.3f}) m "
-              f"+- {100 * math.sqrt(m['cov_m2'][0][0] + m['cov_m2'][1][1]):.1f} cm")
-    if doc["room_from_map"]:
-        print(f"  room from the map: {doc['room_from_map']['width_m']:.3f} x {doc['room_from_map']['length_m']:.3f} m")
-    er = doc.get("errors")
-    if er:
-        print(f"  against the truth: position RMSE {100 * er['position_rmse_m']:.1f} cm (odometry alone "
-              f"{100 * er['odometry_position_rmse_m']:.1f} cm), heading RMSE {er['heading_rmse_deg']:.2f} deg, "
-              f"ANEES {er['anees']:.2f}" + (f", room error {100 * er['room']['width_error_m']:+.1f} / "
-                                             f"{100 * er['room']['length_error_m']:+.1f} cm" if er.get("room") else ""))
-    return 0 if doc["map"] else 1
-
-
-def _fmt(v):
-    return "?" if v is None else f"{v:.3f}"
+def model_path_for(seq, model_path=None):
+    """The lens model file to use: model_path, else the one sequence.toml names (CalibkitError if none)."""
+    if model_path is not None:
+        return model_path
+    if seq.camera.model_path is None:
+        raise CalibkitError(f"{seq.path}: no --model given and sequence.toml names none ([camera] model)")
+    return seq.camera.model_path

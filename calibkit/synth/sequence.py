@@ -3,11 +3,12 @@ is recorded with known noise and its upward fisheye takes a photo every few step
 (rendered by :func:`calibkit.synth.room.render_room`, with the laser dot), with the
 ground truth. The folder format is :mod:`calibkit.slam.sequence`'s.
 
-The default is the seed's experiment: a 4 m x 10 m room, the ceiling 3.0 m above the
-camera (the camera 0.3 m above the floor: the room is 3.3 m high); a tricycle with a
-0.4 m wheelbase, steering 15 deg at 0.3 m/s, Ts = 0.2093 s: 150 steps make one lap
-(1.004 of one) of the circle of radius b / tan(15 deg) = 1.49 m centred in the room,
-counter-clockwise from (W/2 + r, L/2) heading +y; a photo every 10 steps (15 photos).
+The default is the 2017 thesis's experiment (:mod:`calibkit.slam.scenario`): a 4 m x 10 m
+room, the ceiling 3.0 m above the camera (the camera 0.3 m above the floor: the room is
+3.3 m high); a tricycle with a 0.4 m wheelbase, steering 15 deg at 0.3 m/s, Ts = 0.2093 s:
+150 steps make one lap (1.004 of one) of the circle of radius b / tan(15 deg) = 1.49 m
+centred in the room, counter-clockwise from (W/2 + r, L/2) heading +y; a photo every 10
+steps (15 photos).
 
 Motion: the true controls are the commanded ones plus actuation noise (N(0,
 actuation_sigma) per step: the robot does not do exactly what it is told), the true
@@ -45,12 +46,17 @@ import cv2
 import numpy as np
 from tqdm import tqdm
 
+from .._jax import jax, jnp
 from .. import atomic
 from ..errors import CalibkitError
+from ..jsonable import jsonable
 from ..lens.files import CONVENTIONS, save_model
+from ..lens.presets import upward_fisheye_model
+from ..slam import scenario as thesis
+from ..slam.motion import tricycle
 from ..slam.sequence import CameraConfig, RobotConfig, sequence_files
-from . import room as R
-from .room import Box, CameraPose, Frame, Lamp, Laser, Room, Window, render_room, upward_fisheye_model
+from .room import FRAMES_DOC, render_room
+from .scene import Box, CameraPose, Frame, Lamp, Laser, Room, Window
 
 TRUTH_FORMAT = "calibkit-synthetic-sequence-truth"
 TRUTH_VERSION = 1
@@ -69,8 +75,10 @@ def _table_boxes(cx, cy):
     return top, legs
 
 
-def seed_room(width_m=4.0, length_m=10.0, height_m=3.3) -> Room:
-    """The sequence's room without the table (module docstring), scaled to its size."""
+def thesis_room(width_m=thesis.ROOM_M[0], length_m=thesis.ROOM_M[1],
+                height_m=thesis.CAMERA_Z_M + thesis.CEILING_ABOVE_CAMERA_M) -> Room:
+    """The sequence's room without the table (module docstring): the 2017 thesis's 4 m x 10 m
+    room (3.3 m high) with lamps, a door, a window and furniture, scaled to its size."""
     W, L, H = float(width_m), float(length_m), float(height_m)
     lamps = (Lamp(0.5 * W, 0.5 * L, 0.6, 0.6, 4.0), Lamp(0.5 * W, 0.84 * L, 0.3, 1.2, 4.5))
     frames = (Frame("y0", 0.3 * W, 0.9),)  # the door, up to the ceiling line
@@ -84,8 +92,6 @@ def seed_room(width_m=4.0, length_m=10.0, height_m=3.3) -> Room:
 
 def _drive(start, u_true, ts_s, wheelbase_m):
     """(N+1, 3) poses of calibkit.slam.motion.tricycle driven by u_true (N, 2)."""
-    from .._jax import jax, jnp
-    from ..slam.motion import tricycle
 
     def step(p, u):
         q = tricycle(p, u, ts_s, wheelbase_m)
@@ -134,36 +140,10 @@ def _place_table(poses, photo_steps, room, table_photo, laser_xy):
     return top, legs, best, clear
 
 
-def render_sequence(out_dir, model=None, *, seed=0, steps=150, photo_every=10, progress=True, overwrite=False,
-                    width_m=4.0, length_m=10.0, ceiling_m=3.0, camera_z_m=0.3, wheelbase_m=0.4,
-                    steer_deg=15.0, v_mps=0.3, ts_s=0.2093, sigma_v_mps=0.01, sigma_steer_rad=math.radians(1.5),
-                    actuation_sigma=(0.005, math.radians(0.5)), baseline_m=0.22, yaw_offset_rad=0.0,
-                    table=True, table_photo=None) -> Path:
-    """Render a SLAM sequence folder (module docstring; format: calibkit.slam.sequence)
-    into out_dir and return its path. model=None: upward_fisheye_model().
-
-    steps : control steps N (poses 0..N); photo_every : a photo at steps 0, photo_every,
-    ... (< N); ceiling_m : the ceiling above the camera, camera_z_m : the camera above the
-    floor; steer_deg, v_mps : the commanded (constant) controls; sigma_v_mps,
-    sigma_steer_rad : the odometry error (written to sequence.toml); actuation_sigma :
-    (v, steer) noise of the true controls against the commanded; yaw_offset_rad : camera
-    x from the robot's forward; table : place the table over one photo (table_photo:
-    its index, None: chosen). Deterministic per seed. A non-empty out_dir is refused
-    unless overwrite=True.
-    """
-    out = Path(out_dir)
-    model = upward_fisheye_model() if model is None else model
-    steps, photo_every = int(steps), int(photo_every)
-    if steps < 1 or photo_every < 1:
-        raise CalibkitError(f"steps = {steps}, photo_every = {photo_every}: both must be >= 1")
-    if not (0 < camera_z_m and ceiling_m > 0.5 and 0 < abs(steer_deg) < 60 and ts_s > 0 and wheelbase_m > 0):
-        raise CalibkitError("render_sequence: need camera_z_m > 0, ceiling_m > 0.5, 0 < |steer_deg| < 60, "
-                            "ts_s > 0, wheelbase_m > 0")
-    if min(sigma_v_mps, sigma_steer_rad, *actuation_sigma) < 0:
-        raise CalibkitError("render_sequence: noise sigmas must be >= 0")
-    atomic.check_dir_target(out, overwrite)
-    H = camera_z_m + ceiling_m
-    room = seed_room(width_m, length_m, H)
+def _lap(width_m, length_m, wheelbase_m, steer_deg, v_mps, ts_s, steps, sigma_v_mps, sigma_steer_rad,
+         actuation_sigma, s_motion, s_odo):
+    """The circle about the room's centre and its drive: (centre (cx, cy), radius, commanded,
+    true and odometry controls (N, 2) each, true poses (N+1, 3))."""
     steer = math.radians(steer_deg)
     radius = wheelbase_m / math.tan(abs(steer))
     cx, cy = 0.5 * width_m, 0.5 * length_m
@@ -173,59 +153,111 @@ def render_sequence(out_dir, model=None, *, seed=0, steps=150, photo_every=10, p
     start = np.array([cx + radius, cy, side * 0.5 * math.pi])
     if side < 0:
         start[0] = cx - radius
-
-    ss = np.random.SeedSequence(seed)
-    s_motion, s_odo, s_photos = ss.spawn(3)
     u_cmd = np.tile([v_mps, steer], (steps, 1))
     u_true = u_cmd + np.random.default_rng(s_motion).normal(0.0, 1.0, (steps, 2)) * np.asarray(actuation_sigma)
     u_odo = u_true + np.random.default_rng(s_odo).normal(0.0, 1.0, (steps, 2)) * np.array([sigma_v_mps,
                                                                                            sigma_steer_rad])
-    poses = _drive(start, u_true, ts_s, wheelbase_m)
-    photo_steps = list(range(0, steps, photo_every))
+    return (cx, cy), radius, u_cmd, u_true, u_odo, _drive(start, u_true, ts_s, wheelbase_m)
 
-    table_info = None
-    if table:
-        yaw = poses[:, 2] + yaw_offset_rad
-        laser_xy = poses[:, :2] + baseline_m * np.stack([np.cos(yaw), np.sin(yaw)], axis=1)
-        top, legs, j, clear = _place_table(poses, photo_steps, room, table_photo, laser_xy)
-        room = Room(room.width_m, room.length_m, room.height_m, room.lamps, room.frames, room.windows,
-                    (*room.furniture, top, *legs), room.ceiling_bgr, room.wall_bgr, room.floor_bgr)
-        table_info = {"photo": int(j), "step": int(photo_steps[j]), "top": R._jsonable(R.asdict(top)),
-                      "legs": [R._jsonable(R.asdict(b)) for b in legs],
-                      "furniture_indices": list(range(len(room.furniture) - 1 - len(legs), len(room.furniture))),
-                      "underside_above_camera_m": TABLE_Z_M[0] - camera_z_m, "clearance_m": float(clear)}
 
-    laser = Laser(baseline_m=baseline_m)
+def _with_table(room, poses, photo_steps, table_photo, yaw_offset_rad, baseline_m, camera_z_m):
+    """The room with the table over one photo added to its furniture, and the table's truth record."""
+    yaw = poses[:, 2] + yaw_offset_rad
+    laser_xy = poses[:, :2] + baseline_m * np.stack([np.cos(yaw), np.sin(yaw)], axis=1)
+    top, legs, j, clear = _place_table(poses, photo_steps, room, table_photo, laser_xy)
+    room = Room(room.width_m, room.length_m, room.height_m, room.lamps, room.frames, room.windows,
+                (*room.furniture, top, *legs), room.ceiling_bgr, room.wall_bgr, room.floor_bgr)
+    info = {"photo": int(j), "step": int(photo_steps[j]), "top": jsonable(top), "legs": [jsonable(b) for b in legs],
+            "furniture_indices": list(range(len(room.furniture) - 1 - len(legs), len(room.furniture))),
+            "underside_above_camera_m": TABLE_Z_M[0] - camera_z_m, "clearance_m": float(clear)}
+    return room, info
+
+
+def _render_photos(tmp, model, room, poses, photo_steps, s_photos, laser, camera_z_m, yaw_offset_rad, table_info,
+                   steps, progress, desc):
+    """Render and write the photos into tmp/images; returns (the N image names, None where no
+    photo, and the per-photo truth records)."""
     digits = max(4, len(str(steps - 1)))
     images = [None] * steps
     records = []
+    prng = [np.random.default_rng(s) for s in s_photos.spawn(len(photo_steps))]
+    for i, k in enumerate(tqdm(photo_steps, desc=desc, unit="photo", disable=not progress, file=sys.stderr)):
+        rng = prng[i]
+        x, y, h = poses[k]
+        pose = CameraPose(float(x), float(y), camera_z_m, float(h + yaw_offset_rad))
+        render = {"exposure": float(rng.uniform(0.85, 1.2)), "noise_sigma": float(rng.uniform(1.0, 2.0)),
+                  "vignetting": float(rng.uniform(0.2, 0.4))}
+        img, truth = render_room(model, room, pose, laser=laser, rng=rng, **render)
+        name = f"images/{k:0{digits}d}.png"
+        ok, buf = cv2.imencode(".png", img)
+        if not ok:
+            raise CalibkitError(f"OpenCV could not encode {name}")
+        (tmp / name).write_bytes(buf.tobytes())
+        images[k] = name
+        hit = truth["laser"]["hit"]
+        under = bool(table_info is not None and _footprint_distance((x, y), room.furniture[
+            table_info["furniture_indices"][0]]) < 0)
+        records.append({"photo": i, "step": int(k), "image": name, "under_table": under, "laser_hit": hit, **truth})
+    if table_info is not None:
+        unders = [r["photo"] for r in records if r["under_table"]]
+        if unders != [table_info["photo"]]:
+            raise CalibkitError(f"photos {unders} are under the table, expected exactly [{table_info['photo']}]")
+    return images, records
+
+
+def _check_args(steps, photo_every, camera_z_m, ceiling_m, steer_deg, ts_s, wheelbase_m, sigmas):
+    if steps < 1 or photo_every < 1:
+        raise CalibkitError(f"steps = {steps}, photo_every = {photo_every}: both must be >= 1")
+    if not (0 < camera_z_m and ceiling_m > 0.5 and 0 < abs(steer_deg) < 60 and ts_s > 0 and wheelbase_m > 0):
+        raise CalibkitError("render_sequence: need camera_z_m > 0, ceiling_m > 0.5, 0 < |steer_deg| < 60, "
+                            "ts_s > 0, wheelbase_m > 0")
+    if min(sigmas) < 0:
+        raise CalibkitError("render_sequence: noise sigmas must be >= 0")
+
+
+def render_sequence(out_dir, model=None, *, seed=0, steps=thesis.STEPS, photo_every=thesis.PHOTO_EVERY,
+                    progress=True, overwrite=False, width_m=thesis.ROOM_M[0], length_m=thesis.ROOM_M[1],
+                    ceiling_m=thesis.CEILING_ABOVE_CAMERA_M, camera_z_m=thesis.CAMERA_Z_M,
+                    wheelbase_m=thesis.WHEELBASE_M, steer_deg=thesis.STEER_DEG, v_mps=thesis.V_MPS,
+                    ts_s=thesis.TS_S, sigma_v_mps=0.01, sigma_steer_rad=math.radians(1.5),
+                    actuation_sigma=(0.005, math.radians(0.5)), baseline_m=thesis.LASER_BASELINE_M,
+                    yaw_offset_rad=0.0, table=True, table_photo=None, command=None) -> Path:
+    """Render a SLAM sequence folder (module docstring; format: calibkit.slam.sequence)
+    into out_dir and return its path. model=None: upward_fisheye_model().
+
+    steps : control steps N (poses 0..N); photo_every : a photo at steps 0, photo_every,
+    ... (< N); ceiling_m : the ceiling above the camera, camera_z_m : the camera above the
+    floor; steer_deg, v_mps : the commanded (constant) controls; sigma_v_mps,
+    sigma_steer_rad : the odometry error (written to sequence.toml); actuation_sigma :
+    (v, steer) noise of the true controls against the commanded; yaw_offset_rad : camera
+    x from the robot's forward; table : place the table over one photo (table_photo:
+    its index, None: chosen). command : the provenance written as truth.json's
+    ``command`` (None: the Python call). Deterministic per seed. A non-empty out_dir is
+    refused unless overwrite=True.
+    """
+    out = Path(out_dir)
+    model = upward_fisheye_model() if model is None else model
+    steps, photo_every = int(steps), int(photo_every)
+    _check_args(steps, photo_every, camera_z_m, ceiling_m, steer_deg, ts_s, wheelbase_m,
+                (sigma_v_mps, sigma_steer_rad, *actuation_sigma))
+    atomic.check_dir_target(out, overwrite)
+    room = thesis_room(width_m, length_m, camera_z_m + ceiling_m)
+    s_motion, s_odo, s_photos = np.random.SeedSequence(seed).spawn(3)
+    (cx, cy), radius, u_cmd, u_true, u_odo, poses = _lap(width_m, length_m, wheelbase_m, steer_deg, v_mps, ts_s,
+                                                         steps, sigma_v_mps, sigma_steer_rad, actuation_sigma,
+                                                         s_motion, s_odo)
+    photo_steps = list(range(0, steps, photo_every))
+    table_info = None
+    if table:
+        room, table_info = _with_table(room, poses, photo_steps, table_photo, yaw_offset_rad, baseline_m, camera_z_m)
+    if command is None:
+        command = (f"calibkit.synth.sequence.render_sequence({str(out_dir)!r}, seed={seed}, steps={steps}, "
+                   f"photo_every={photo_every})")
+
     with atomic.building_dir(out, overwrite) as tmp:
         (tmp / "images").mkdir()
-        prng = [np.random.default_rng(s) for s in s_photos.spawn(len(photo_steps))]
-        for i, k in enumerate(tqdm(photo_steps, desc=f"render {out.name}", unit="photo", disable=not progress,
-                                   file=sys.stderr)):
-            rng = prng[i]
-            x, y, h = poses[k]
-            pose = CameraPose(float(x), float(y), camera_z_m, float(h + yaw_offset_rad))
-            render = {"exposure": float(rng.uniform(0.85, 1.2)), "noise_sigma": float(rng.uniform(1.0, 2.0)),
-                      "vignetting": float(rng.uniform(0.2, 0.4))}
-            img, truth = render_room(model, room, pose, laser=laser, rng=rng, **render)
-            name = f"images/{k:0{digits}d}.png"
-            ok, buf = cv2.imencode(".png", img)
-            if not ok:
-                raise CalibkitError(f"OpenCV could not encode {name}")
-            (tmp / name).write_bytes(buf.tobytes())
-            images[k] = name
-            hit = truth["laser"]["hit"]
-            under = bool(table_info is not None and _footprint_distance((x, y), room.furniture[
-                table_info["furniture_indices"][0]]) < 0)
-            records.append({"photo": i, "step": int(k), "image": name, "under_table": under, "laser_hit": hit,
-                            **truth})
-        if table_info is not None:
-            unders = [r["photo"] for r in records if r["under_table"]]
-            if unders != [table_info["photo"]]:
-                raise CalibkitError(f"photos {unders} are under the table, expected exactly [{table_info['photo']}]")
-
+        images, records = _render_photos(tmp, model, room, poses, photo_steps, s_photos, Laser(baseline_m=baseline_m),
+                                         camera_z_m, yaw_offset_rad, table_info, steps, progress, f"render {out.name}")
         robot = RobotConfig("tricycle", float(wheelbase_m), float(ts_s), float(sigma_v_mps), float(sigma_steer_rad))
         camera = CameraConfig(float(baseline_m), float(yaw_offset_rad))
         t_s = np.arange(steps) * ts_s
@@ -233,11 +265,9 @@ def render_sequence(out_dir, model=None, *, seed=0, steps=150, photo_every=10, p
                                          "model.json").items():
             (tmp / name).write_text(text)
         doc = {"format": TRUTH_FORMAT, "version": TRUTH_VERSION, "conventions": CONVENTIONS,
-               "frames": R.FRAMES_DOC + "; robot pose (x_m, y_m, heading_rad) in the same world frame, the camera "
-                                        "centre at (x_m, y_m, camera_z_m), camera yaw = heading + yaw_offset_rad",
-               "generator": "calibkit.synth.sequence.render_sequence",
-               "command": f"calibkit.synth.sequence.render_sequence({str(out_dir)!r}, seed={seed}, steps={steps}, "
-                          f"photo_every={photo_every})",
+               "frames": FRAMES_DOC + "; robot pose (x_m, y_m, heading_rad) in the same world frame, the camera "
+                                      "centre at (x_m, y_m, camera_z_m), camera yaw = heading + yaw_offset_rad",
+               "generator": "calibkit.synth.sequence.render_sequence", "command": command,
                "seed": int(seed), "steps": steps, "photo_every": photo_every,
                "camera_z_m": float(camera_z_m), "ceiling_height_above_camera_m": float(ceiling_m),
                "yaw_offset_rad": float(yaw_offset_rad), "circle": {"centre_m": [cx, cy], "radius_m": radius},
@@ -247,26 +277,6 @@ def render_sequence(out_dir, model=None, *, seed=0, steps=150, photo_every=10, p
                             "actuation_sigma": list(actuation_sigma),
                             "odometry_sigma": [float(sigma_v_mps), float(sigma_steer_rad)]},
                "photos": records}
-        (tmp / "truth.json").write_text(json.dumps(R._jsonable(doc), indent=1) + "\n")
+        (tmp / "truth.json").write_text(json.dumps(jsonable(doc), indent=1) + "\n")
         save_model(model, tmp / "model.json")
     return out
-
-
-def cmd_synth_sequence(out, model_path=None, seed=0, overwrite=False, steps=150, photo_every=10, table=True,
-                       progress=True) -> int:
-    """`calibkit synth sequence OUT [--model M] [--seed 0] [--steps 150] [--photo-every 10]
-    [--no-table] [--overwrite]`: render a SLAM sequence (default: the seed's experiment).
-    Raises CalibkitError on bad input (the CLI prints it); returns 0."""
-    from ..lens.files import load_model
-    model = load_model(model_path) if model_path else None
-    path = render_sequence(out, model, seed=seed, steps=steps, photo_every=photo_every, overwrite=overwrite,
-                           table=table, progress=progress)
-    doc = json.loads((path / "truth.json").read_text())
-    tab = doc["table"]
-    rm = doc["room"]
-    under = f", photo {tab['photo']} (step {tab['step']}) under the table" if tab else ""
-    print(f"wrote {path}")
-    print(f"{steps} steps, {len(doc['photos'])} photos{under}; circle r = {doc['circle']['radius_m']:.2f} m in a "
-          f"{rm['width_m']:g} x {rm['length_m']:g} x {rm['height_m']:g} m room, ceiling "
-          f"{doc['ceiling_height_above_camera_m']:g} m above the camera")
-    return 0

@@ -26,36 +26,21 @@ from .. import atomic
 from ..boards import Board, board_points
 from ..errors import CalibkitError
 from ..lens.files import CONVENTIONS, model_to_dict, save_model
-from ..lens.model import CameraModel, make_model
+from ..lens.model import CameraModel
+from ..lens.presets import DEFAULT_PARAMS, DEFAULT_SIZE, default_true_model, is_default_true_model
+from .sensor import OUTSIDE_LENS, develop, sensor_noise, subsample_rays
 
 BLACK = 30.0  # grey levels of the printed squares, as a well-exposed photo of paper
 WHITE = 220.0
 BOARD_BACK = 170.0  # the unprinted back, seen only when a pose shows it
-OUTSIDE_LENS = 4.0  # pixels whose ray is beyond the model's valid region get no light
 MARGIN_SQUARES = 1.0  # white border around the outer squares, in squares
 
 TRUTH_FORMAT = "calibkit-synthetic-truth"
 TRUTH_VERSION = 1
 IMAGE_FORMATS = {"png": ".png", "bmp": ".bmp", "tif": ".tif", "tiff": ".tif", "jpg": ".jpg", "jpeg": ".jpg"}
 
-# The true lens, an exact ocam4 model: a0, a2, a3, a4 are the linear least-squares
-# fit of g(rho) = rho / tan(theta(rho)) to the equisolid mapping rho = 2 f sin(theta / 2),
-# f = 350 px, over rho in [0, 653.3] px (out to the farthest image corner), rounded to 5
-# significant digits. f = 350 rather than 330 puts the left and right image edges at
-# 96.7 and 93.4 deg off-axis: a 190 deg horizontal field of view (f = 330 gives ~209).
-DEFAULT_SIZE = (1032, 778)
-DEFAULT_PARAMS = (3.6241e+02, -3.2496e-03, 1.0595e-05, -1.4081e-08,  # a0, a2, a3, a4
-                  521.3, 384.6,                                       # cx, cy
-                  1.0006, 0.0004, 0.0004)                             # c, d, e
-
-
-def default_true_model() -> CameraModel:
-    """The fixed ocam4 truth: a 1032x778 fisheye with a 190 deg horizontal field of
-    view (about 268 deg across the diagonal), centre (521.3, 384.6) px, affine
-    c = 1.0006, d = e = 0.0004 (calibkit's symmetric gauge)."""
-    return make_model("ocam4", DEFAULT_PARAMS, DEFAULT_SIZE,
-                      provenance={"source": "calibkit.synth.default_true_model",
-                                  "note": "synthetic truth: equisolid f=350 px fitted by ocam4, 5 significant digits"})
+__all__ = ["DEFAULT_PARAMS", "DEFAULT_SIZE", "OUTSIDE_LENS", "default_true_model", "random_poses",
+           "default_background", "render_view", "render_session"]
 
 
 # ---- poses ----------------------------------------------------------------------
@@ -190,38 +175,6 @@ def _near_duplicate(rv, t, c, rvs, ts, cs, diag):
 
 # ---- rendering --------------------------------------------------------------------
 
-_ray_cache = {}  # one entry, ~90 MB for 1032x778 at s = 3
-
-
-def _subsample_rays(model: CameraModel, s: int):
-    """Unit rays (H*s*W*s, 3) float32 (a jax array) of the s x s sub-pixel samples of every
-    pixel, in row-major order of the (H*s, W*s) sample grid, and theta (H, W) of the pixel centres."""
-    # keyed by content, not identity: default_true_model() builds a new but equal model each call
-    key = (model.lensmodel, np.asarray(model.params).tobytes(), tuple(model.image_size), model.rho_max, s)
-    if key in _ray_cache:
-        return _ray_cache[key]
-    w, h = model.image_size
-    off = (np.arange(s) + 0.5) / s - 0.5  # box filter: samples tile the pixel's square
-    xs = (np.arange(w)[:, None] + off).ravel()
-    rows_per_chunk = 64  # bounds jax's working memory; one padded shape, one compilation
-    chunk = rows_per_chunk * s * xs.size
-    rays = np.empty((h * s * w * s, 3))
-    for r0 in range(0, h, rows_per_chunk):
-        ys = (np.arange(r0, min(r0 + rows_per_chunk, h))[:, None] + off).ravel()
-        q = np.stack(np.broadcast_arrays(xs[None, :], ys[:, None]), axis=-1).reshape(-1, 2)
-        n = len(q)
-        q = np.concatenate([q, np.zeros((chunk - n, 2))]) if n < chunk else q
-        rays[r0 * s * w * s:r0 * s * w * s + n] = model.cam2world(q)[:n]
-    xc, yc = np.meshgrid(np.arange(w, dtype=float), np.arange(h, dtype=float))
-    centre = model.cam2world(np.stack([xc.ravel(), yc.ravel()], 1))
-    theta = np.arccos(np.clip(centre[:, 2], -1, 1)).reshape(h, w)  # NaN beyond the valid region
-    # float32 on the device: 0.1 um at 1 m is far below a pixel, and it halves the memory traffic
-    rays = jnp.asarray(rays, dtype=jnp.float32)
-    _ray_cache.clear()
-    _ray_cache[key] = (rays, theta)
-    return rays, theta
-
-
 def _shade(rays, R, t, square, cols, rows, margin, h, w, s):
     """Per pixel (each (h, w)), over its s x s samples: the mean board grey level (0 where
     a sample misses the sheet), the fraction hitting the sheet, the fraction beyond the lens."""
@@ -291,21 +244,15 @@ def render_view(model: CameraModel, board: Board, rvec, tvec, *, supersample=3, 
         bg = default_background(model.image_size)
     else:
         bg = np.broadcast_to(np.asarray(background, dtype=np.float32), (h, w))
-    rays, theta = _subsample_rays(model, s)
+    rays, theta = subsample_rays(model, s)
     R = Rotation.from_rotvec(np.asarray(rvec, dtype=np.float64).reshape(3)).as_matrix()
     t = np.asarray(tvec, dtype=np.float64).reshape(3)
     val, hitf, lens = (np.asarray(a) for a in _shade_jit(
         rays, jnp.asarray(R, jnp.float32), jnp.asarray(t, jnp.float32), jnp.float32(board.square_m),
         jnp.float32(board.cols), jnp.float32(board.rows), jnp.float32(margin_squares), h, w, s))
     img = (val + (1.0 - hitf - lens) * bg + lens * OUTSIDE_LENS).astype(np.float32)
-    if blur_px > 0:
-        img = cv2.GaussianBlur(img, (0, 0), sigmaX=float(blur_px), borderType=cv2.BORDER_REFLECT)
-    if vignetting:
-        gain = 1.0 - vignetting * (theta / model.theta_max) ** 2
-        img = img * np.nan_to_num(gain, nan=1.0).astype(np.float32)
-    if noise_sigma > 0:
-        img = img + rng.normal(0.0, noise_sigma, img.shape).astype(np.float32)
-    return np.clip(np.rint(img), 0, 255).astype(np.uint8)
+    return develop(img, theta, model.theta_max, vignetting=vignetting, blur_px=blur_px, blur_first=True,
+                   noise=sensor_noise(rng, noise_sigma, img.shape))
 
 
 # ---- sessions ---------------------------------------------------------------------
@@ -330,9 +277,7 @@ def _session_toml(name, board, synthetic) -> str:
 
 
 def _command_hint(out_dir, model, board, views, seed, noise_sigma, blur_px, vignetting, supersample, image_format):
-    is_default = (model.lensmodel == "ocam4" and tuple(model.image_size) == DEFAULT_SIZE
-                  and np.array_equal(model.params, np.array(DEFAULT_PARAMS)))
-    if is_default:
+    if is_default_true_model(model):
         imports, m = "from calibkit.synth import default_true_model, render_session", "default_true_model()"
     else:
         imports = "from calibkit.lens import load_model; from calibkit.synth import render_session"
