@@ -130,8 +130,23 @@ def test_json_round_trip(lens, tmp_path):
     (lambda d: d["params"].__setitem__(1, float("nan")), "NaN"),
     # a2 > 0 so large that theta turns back well inside the image
     (lambda d: d["params"].__setitem__(1, 50 * abs(d["params"][0]) / d["field_of_view"]["rho_max_px"] ** 2),
-     "not monotonic"),
+     "does not describe one lens"),
     (lambda d: d.update(lensmodel="kb4"), "unknown lens model"),
+    # derived data must be what the params give: a0 edited by hand leaves a stale inverse
+    (lambda d: d["params"].__setitem__(0, d["params"][0] * 1.1), "inverse|field_of_view"),
+    (lambda d: d["field_of_view"].update(theta_max_rad=3.0), "field_of_view.theta_max_rad"),
+    (lambda d: d["field_of_view"].update(fov_deg=343.8), "field_of_view.fov_deg"),
+    (lambda d: d["inverse"].update(max_error_px=1e-9), "inverse.max_error_px"),
+    (lambda d: d["inverse"]["coefficients"].__setitem__(0, d["inverse"]["coefficients"][0] + 0.5),
+     "inverse.max_error_px"),
+    (lambda d: d["params"].__setitem__(-3, 0.0) or d["params"].__setitem__(-2, 0.0)
+     or d["params"].__setitem__(-1, 0.0), "singular"),
+    (lambda d: d.update(provenance="yesterday"), "'provenance' must be an object"),
+    (lambda d: d.update(params_stdev=[-1.0] * len(d["params"])), "standard deviation is >= 0"),
+    (lambda d: d.update(image_size=[640.5, 480]), "two positive integers"),
+    (lambda d: d.update(image_size=[0, 480]), "two positive integers"),
+    (lambda d: d.update(image_size=[True, 480]), "two positive integers"),
+    (lambda d: d.update(order=d["order"] + 1), "field 'order'"),
 ])
 def test_json_validation(lens, tmp_path, edit, message):
     d = model_to_dict(lens)

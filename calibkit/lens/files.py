@@ -21,8 +21,8 @@ import numpy as np
 
 from .. import atomic
 from ..errors import CalibkitError
-from . import ocam
-from .model import CameraModel, make_model, monotonic_limit
+from . import derived, names
+from .model import CameraModel, make_model
 
 FORMAT = "calibkit-camera-model"
 VERSION = 1
@@ -69,14 +69,18 @@ def model_to_dict(m: CameraModel) -> dict:
     }
 
 
-def _require(doc, key, where):
+def _require(doc, key, where, prefix=""):
     if key not in doc:
-        raise CalibkitError(f"{where}: missing field {key!r}")
+        raise CalibkitError(f"{where}: missing field {prefix + key!r}")
     return doc[key]
 
 
+def _number(x) -> bool:
+    return isinstance(x, (int, float)) and not isinstance(x, bool)
+
+
 def _finite_list(v, n, key, where):
-    if not isinstance(v, list) or len(v) != n or not all(isinstance(x, (int, float)) for x in v):
+    if not isinstance(v, list) or len(v) != n or not all(_number(x) for x in v):
         raise CalibkitError(f"{where}: field {key!r} must be a list of {n} numbers")
     a = np.array(v, dtype=np.float64)
     if not np.all(np.isfinite(a)):
@@ -84,8 +88,31 @@ def _finite_list(v, n, key, where):
     return a
 
 
+def _finite(v, key, where) -> float:
+    return float(_finite_list([v], 1, key, where)[0]) if _number(v) else _finite_list(v, 1, key, where)[0]
+
+
+# How far a file's stored derived fields may be from what its params give: float64
+# rounding of a JSON round trip is ~1e-15 relative; these leave room for another
+# platform's libm and nothing more.
+DERIVED_RTOL = 1e-9
+INVERSE_ERROR_SLACK_PX = 1e-6
+
+
+def _object(doc, key, where):
+    v = doc.get(key)
+    if v is not None and not isinstance(v, dict):
+        raise CalibkitError(f"{where}: field {key!r} must be an object, not {type(v).__name__}")
+    return v or {}
+
+
 def model_from_dict(doc: dict, where="model") -> CameraModel:
-    """Validate a JSON document and build the model; CalibkitError says what is wrong."""
+    """Validate a JSON document and build the model; CalibkitError says what is wrong.
+
+    The derived fields (field_of_view, inverse.max_error_px) are recomputed from
+    params and image_size and must agree with the stored ones, and the stored
+    inverse must hold to its stated error: a file that describes two lenses is
+    refused, naming the field (README, "The model file")."""
     if not isinstance(doc, dict) or doc.get("format") != FORMAT:
         raise CalibkitError(f"{where}: not a calibkit model file (format is not {FORMAT!r})")
     ver = _require(doc, "version", where)
@@ -93,34 +120,55 @@ def model_from_dict(doc: dict, where="model") -> CameraModel:
         raise CalibkitError(f"{where}: model file version {ver!r} unknown (this calibkit reads version {VERSION})")
     lensmodel = _require(doc, "lensmodel", where)
     try:
-        order = ocam.order_of(str(lensmodel))
+        order = names.order_of(lensmodel)
     except ValueError as e:
         raise CalibkitError(f"{where}: {e}") from None
-    params = _finite_list(_require(doc, "params", where), ocam.n_params(order), "params", where)
-    size = _finite_list(_require(doc, "image_size", where), 2, "image_size", where)
+    if "order" in doc and doc["order"] != order:
+        raise CalibkitError(f"{where}: field 'order' is {doc['order']!r} but lensmodel {lensmodel!r} has order {order}")
+    n = names.n_params(order)
+    params = _finite_list(_require(doc, "params", where), n, "params", where)
+    size = _require(doc, "image_size", where)
+    if (not isinstance(size, list) or len(size) != 2 or not all(_number(v) and v == int(v) and v >= 1 for v in size)):
+        raise CalibkitError(f"{where}: field 'image_size' must be [width, height], two positive integers, not {size!r}")
+    size = (int(size[0]), int(size[1]))
+    stdev = doc.get("params_stdev")
+    if stdev is not None:
+        stdev = _finite_list(stdev, n, "params_stdev", where)
+        if np.any(stdev < 0):
+            k = int(np.argmax(stdev < 0))
+            raise CalibkitError(f"{where}: field 'params_stdev' has {stdev[k]:g} for {names.params_info(order)[k]}: "
+                                "a standard deviation is >= 0")
+    provenance = _object(doc, "provenance", where)
+    try:
+        derived.check_params(params, order)
+        rho_max, theta_max = derived.valid_region(params, order, size)
+    except ValueError as e:
+        raise CalibkitError(f"{where}: {e}") from None
     fov = _require(doc, "field_of_view", where)
     if not isinstance(fov, dict):
         raise CalibkitError(f"{where}: field 'field_of_view' must be an object")
-    theta_max = float(_finite_list([_require(fov, "theta_max_rad", where)], 1, "theta_max_rad", where)[0])
-    rho_max = float(_finite_list([_require(fov, "rho_max_px", where)], 1, "rho_max_px", where)[0])
+    for key, want in (("theta_max_rad", theta_max), ("rho_max_px", rho_max)):
+        got = _finite(_require(fov, key, where, "field_of_view."), f"field_of_view.{key}", where)
+        if not math.isclose(got, want, rel_tol=DERIVED_RTOL, abs_tol=1e-12):
+            raise CalibkitError(f"{where}: field 'field_of_view.{key}' is {got:.12g} but the params and image "
+                                f"size give {want:.12g}: the file does not describe one lens")
+    if "fov_deg" in fov:
+        got = _finite(fov["fov_deg"], "field_of_view.fov_deg", where)
+        if not math.isclose(got, math.degrees(2 * theta_max), rel_tol=DERIVED_RTOL):
+            raise CalibkitError(f"{where}: field 'field_of_view.fov_deg' is {got:.9g} but the params give "
+                                f"{math.degrees(2 * theta_max):.9g}")
     inv = _require(doc, "inverse", where)
-    coef = _require(inv, "coefficients", where) if isinstance(inv, dict) else None
+    coef = inv.get("coefficients") if isinstance(inv, dict) else None
     if not isinstance(coef, list) or len(coef) < 2:
         raise CalibkitError(f"{where}: field 'inverse.coefficients' must be a list of numbers")
     coef = _finite_list(coef, len(coef), "inverse.coefficients", where)
-    err = float(_finite_list([_require(inv, "max_error_px", where)], 1, "max_error_px", where)[0])
-    stdev = doc.get("params_stdev")
-    if stdev is not None:
-        stdev = _finite_list(stdev, ocam.n_params(order), "params_stdev", where)
-    if params[0] <= 0:
-        raise CalibkitError(f"{where}: a0 = {params[0]:g} must be > 0 (calibkit's z points forward)")
-    if not (0 < theta_max < math.pi) or rho_max <= 0:
-        raise CalibkitError(f"{where}: field of view theta_max={theta_max:g} rad, rho_max={rho_max:g} px is not valid")
-    if monotonic_limit(params, order, rho_max) < rho_max:
-        raise CalibkitError(f"{where}: the mapping is not monotonic inside the stated field of view "
-                            f"({math.degrees(2 * theta_max):.1f} deg)")
-    return CameraModel(lensmodel, params, (int(size[0]), int(size[1])), rho_max, theta_max, coef, err,
-                       stdev, dict(doc.get("provenance") or {}))
+    err = _finite(_require(inv, "max_error_px", where, "inverse."), "inverse.max_error_px", where)
+    actual = derived.inverse_error_px(params, order, rho_max, theta_max, coef)
+    if abs(actual - err) > INVERSE_ERROR_SLACK_PX + 1e-3 * err:
+        raise CalibkitError(f"{where}: field 'inverse.max_error_px' says {err:.3g} px but the stored inverse is "
+                            f"{actual:.3g} px off the params' exact projection: the inverse does not belong to "
+                            "these params (remove 'inverse' and 'field_of_view' and re-export, or recalibrate)")
+    return CameraModel(lensmodel, params, size, rho_max, theta_max, coef, err, stdev, dict(provenance))
 
 
 def save_model(m: CameraModel, path) -> Path:
@@ -136,10 +184,9 @@ def _ocam_invpol(m: CameraModel, target_px=OCAM_INVPOL_TARGET_PX):
 
     The degree grows until the worst pixel error (the radial error times the affine's
     largest gain) over [0, theta_max] is below ``target_px``."""
-    from .model import _exact_rho, affine_gain
     th = np.linspace(0.0, m.theta_max, 4001)
-    rho = _exact_rho(m.params, m.order, th, m.rho_max)
-    gain = affine_gain(m.params, m.order)
+    rho = derived.exact_rho(m.params, m.order, th, m.rho_max)
+    gain = derived.affine_gain(m.params, m.order)
     best = None
     for deg in range(4, 31):
         c = np.polynomial.polynomial.polyfit(th - math.pi / 2, rho, deg)
@@ -189,7 +236,7 @@ def from_ocamcalib_text(text: str, where="calib_results.txt") -> CameraModel:
         raise CalibkitError(f"{where}: malformed OCamCalib file (line lengths do not match the format)")
     ss = np.array(ss_line[1:])
     order = n - 1
-    if order not in ocam.ORDERS:
+    if order not in names.ORDERS:
         raise CalibkitError(f"{where}: polynomial order {order} unsupported (2..6)")
     if abs(ss[1]) > 1e-9 * max(1.0, abs(ss[0])):
         raise CalibkitError(f"{where}: ss[1] = {ss[1]:g}; the OCam model needs a1 = 0")
@@ -206,7 +253,7 @@ def from_ocamcalib_text(text: str, where="calib_results.txt") -> CameraModel:
         prov["centre_convention"] = "1-based (written by calibkit < 0.2), converted to 0-based"
     params = np.concatenate([[g[0]], g[2:], [col, row, c, d, e]])
     try:
-        return make_model(ocam.lensmodel_name(order), params, (int(w), int(h)), provenance=prov)
+        return make_model(names.lensmodel_name(order), params, (int(w), int(h)), provenance=prov)
     except ValueError as e:
         raise CalibkitError(f"{where}: {e}") from None
 

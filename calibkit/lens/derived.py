@@ -1,0 +1,124 @@
+"""What an OCam model's parameters and image size determine, in numpy (no jax):
+the valid region (rho_max, theta_max), the exact inverse rho(theta), the fast
+Chebyshev inverse and its measured worst error. make_model derives them; a
+model file's stored copies are checked against them on load (lens.files).
+
+params : (N + 5,) as names.params_info(N); rho px on the sensor; theta rad off axis.
+"""
+
+import numpy as np
+
+FAST_PATH_TARGET_PX = 1e-3  # we fit the inverse to this; the contract is < 0.01 px
+MAX_INVERSE_DEGREE = 48
+AFFINE_SINGULAR = 1e-6      # |c - d e| below this: the affine has no usable inverse
+
+
+def g_of_rho(params, order, rho):
+    """g(rho) = a0 + a2 rho^2 + ... + aN rho^N."""
+    coef = np.concatenate([[params[0], 0.0], params[1:order]])
+    return np.polynomial.polynomial.polyval(rho, coef)
+
+
+def theta_of_rho(params, order, rho):
+    """Off-axis angle (rad) of the ray at sensor radius rho (px)."""
+    rho = np.asarray(rho, dtype=np.float64)
+    return np.arctan2(rho, g_of_rho(params, order, rho))
+
+
+def _dtheta_drho(params, order, rho):
+    coef = np.concatenate([[params[0], 0.0], params[1:order]])
+    g = np.polynomial.polynomial.polyval(rho, coef)
+    dg = np.polynomial.polynomial.polyval(rho, np.polynomial.polynomial.polyder(coef))
+    return (g - rho * dg) / (rho * rho + g * g)
+
+
+def affine(params, order):
+    """A (2, 2) and the centre (2,): pixel q = A s + centre for a sensor point s."""
+    cx, cy, c, d, e = params[order:order + 5]
+    return np.array([[1.0, e], [d, c]]), np.array([cx, cy])
+
+
+def image_rho(params, order, image_size) -> float:
+    """Largest sensor radius (px) inside the image: the farthest image corner."""
+    w, h = image_size
+    corners = np.array([[-0.5, -0.5], [w - 0.5, -0.5], [-0.5, h - 0.5], [w - 0.5, h - 0.5]])
+    A, ctr = affine(params, order)
+    s = np.linalg.solve(A, (corners - ctr).T).T
+    return float(np.max(np.linalg.norm(s, axis=1)))
+
+
+def monotonic_limit(params, order, rho_hi, n=4096) -> float:
+    """Largest rho <= rho_hi with theta(rho) strictly increasing on [0, rho]; 0 if none."""
+    rho = np.linspace(0.0, rho_hi, n + 1)
+    th = np.unwrap(theta_of_rho(params, order, rho))
+    bad = np.nonzero(np.diff(th) <= 0)[0]
+    return float(rho_hi if bad.size == 0 else rho[bad[0]])
+
+
+def exact_rho(params, order, theta, rho_max, iters_bisect=34, iters_newton=3):
+    """rho in [0, rho_max] with theta_of_rho(rho) = theta, by bisection then Newton
+    (the same root lens.ocam's jax world2cam finds)."""
+    theta = np.asarray(theta, dtype=np.float64)
+    lo, hi = np.zeros_like(theta), np.full_like(theta, rho_max)
+    for _ in range(iters_bisect):
+        mid = 0.5 * (lo + hi)
+        up = theta_of_rho(params, order, mid) < theta
+        lo, hi = np.where(up, mid, lo), np.where(up, hi, mid)
+    r = 0.5 * (lo + hi)
+    for _ in range(iters_newton):
+        r = np.clip(r - (theta_of_rho(params, order, r) - theta) / _dtheta_drho(params, order, r), lo, hi)
+    return r
+
+
+def affine_gain(params, order) -> float:
+    """Largest factor by which the affine stretch lengthens a sensor radius: a radial
+    error of 1 px becomes at most this many pixels (sampled over 16 azimuths)."""
+    az = np.linspace(0, 2 * np.pi, 16, endpoint=False)
+    A, _ = affine(params, order)
+    return float(np.max(np.linalg.norm(A @ np.stack([np.cos(az), np.sin(az)]), axis=0)))
+
+
+def inverse_error_px(params, order, rho_max, theta_max, coefficients) -> float:
+    """Worst pixel error of a Chebyshev inverse (coefficients of rho on [0, theta_max],
+    variable 2 theta / theta_max - 1) against the exact root, over a dense theta grid."""
+    th = np.linspace(0.0, theta_max, 20001)
+    fast = np.polynomial.chebyshev.chebval(2.0 * th / theta_max - 1.0, coefficients)
+    return float(np.max(np.abs(fast - exact_rho(params, order, th, rho_max))) * affine_gain(params, order))
+
+
+def fit_inverse(params, order, rho_max, theta_max, target_px=FAST_PATH_TARGET_PX):
+    """Chebyshev interpolant of rho(theta) on [0, theta_max] and its measured worst error, px.
+
+    The degree grows until the worst pixel error over a dense grid of theta
+    (times the affine's gain) is below ``target_px``."""
+    cheb = np.polynomial.chebyshev.Chebyshev
+    best = None
+    for deg in range(6, MAX_INVERSE_DEGREE + 1, 2):
+        fit = cheb.interpolate(lambda t: exact_rho(params, order, t, rho_max), deg, domain=[0.0, theta_max])
+        err = inverse_error_px(params, order, rho_max, theta_max, fit.coef)
+        if best is None or err < best[1]:
+            best = (fit.coef.copy(), err)
+        if err < target_px:
+            break
+    return best
+
+
+def check_params(params, order):
+    """ValueError naming what makes ``params`` no lens: non-finite, a0 <= 0, a singular affine."""
+    if not np.all(np.isfinite(params)):
+        raise ValueError("parameters contain NaN or infinity")
+    if params[0] <= 0:
+        raise ValueError(f"a0 = {params[0]:g}: must be > 0 (z forward; OCamCalib's ss[0] is -a0)")
+    c, d, e = params[order + 2:order + 5]
+    if abs(c - d * e) < AFFINE_SINGULAR:
+        raise ValueError(f"affine c={c:g} d={d:g} e={e:g} is singular (|c - d e| < {AFFINE_SINGULAR:g})")
+
+
+def valid_region(params, order, image_size):
+    """(rho_max px, theta_max rad): out to the farthest image corner, or to where
+    theta(rho) stops increasing. ValueError when that leaves no lens."""
+    rho_img = image_rho(params, order, image_size)
+    rho_max = monotonic_limit(params, order, rho_img)
+    if rho_max <= 0.05 * rho_img:
+        raise ValueError("theta(rho) is not increasing away from the centre: not a valid lens")
+    return rho_max, float(theta_of_rho(params, order, rho_max))
