@@ -1,6 +1,6 @@
 # Two commands do all set-up: `make demo` (the main job, `calibkit demo`: every stage
 # end to end, one page in reports/demo/)
-# and `make test`. Both create .venv with uv from the pinned Python 3.12.
+# and `make test`. Both create .venv with uv from the pinned Python 3.12, with bytecode compiled.
 PY312 := $(or $(shell p=$$(pyenv prefix 3.12.1 2>/dev/null) && echo $$p/bin/python),$(shell command -v python3.12))
 VENV := .venv
 STAMP := $(VENV)/.installed
@@ -13,7 +13,8 @@ setup: $(STAMP)
 $(STAMP): pyproject.toml uv.lock
 	@test -n "$(PY312)" || { echo "Python 3.12 not found (pyenv 3.12.1 or python3.12 on PATH)"; exit 1; }
 	$(PY312) -m pip install -q --disable-pip-version-check uv
-	$(PY312) -m uv sync --frozen --python $(PY312) --extra test
+	$(PY312) -m uv sync --frozen --python $(PY312) --extra test --compile-bytecode
+	$(VENV)/bin/python -m compileall -q calibkit  # imports never compile source, whatever PYTHONDONTWRITEBYTECODE says
 	@touch $(STAMP)
 
 demo: $(STAMP)
