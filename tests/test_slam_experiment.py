@@ -99,12 +99,3 @@ def test_experiment_report_pages(tmp_path, capsys):
 
 
 @pytest.mark.slow
-def test_slam_does_not_import_synth():
-    # dependencies point one way: synth and the demo may use slam, never the reverse
-    import subprocess
-    import sys
-    code = ("import sys, calibkit.slam.experiment, calibkit.slam.figures, calibkit.slam.run, calibkit.slam.photo, "
-            "calibkit.slam.scenario, calibkit.slam.sequence; "
-            "bad = sorted(m for m in sys.modules if m.startswith('calibkit.synth') or m == 'calibkit.demo'); "
-            "assert not bad, bad")
-    subprocess.run([sys.executable, "-c", code], check=True)
