@@ -161,7 +161,27 @@ BROKEN = [
     ("infinite", "odometry.csv", ("1,0.2,0.3,", "1,0.2,inf,"), r"odometry\.csv row 3: v_mps 'inf' is not finite"),
     ("step gap", "odometry.csv", ("\n2,", "\n5,"), r"odometry\.csv row 4: step 5, expected 2"),
     ("step not integer", "odometry.csv", ("\n1,", "\n1.5,"), r"odometry\.csv row 3: step '1\.5' is not an integer"),
-    ("time backwards", "odometry.csv", ("3,0.6000000000000001,", "3,0.1,"), r"odometry\.csv row 5: t_s 0\.1 is before"),
+    ("time backwards", "odometry.csv", ("3,0.6000000000000001,", "3,0.1,"),
+     r"odometry\.csv row 5: t_s 0\.1 is not after the previous row's 0\.4"),
+    ("time repeated", "odometry.csv", ("3,0.6000000000000001,", "3,0.4,"), r"odometry\.csv row 5: t_s 0\.4 is not after"),
+    ("time nan", "odometry.csv", ("1,0.2,", "1,nan,"), r"odometry\.csv row 3: t_s 'nan' is not finite"),
+    ("speed", "odometry.csv", ("2,0.4,0.3,", "2,0.4,1e6,"),
+     r"odometry\.csv row 4: v_mps 1e\+06 beyond max_speed_mps = 2 m/s"),
+    ("reverse speed", "odometry.csv", ("2,0.4,0.3,", "2,0.4,-2.5,"), r"odometry\.csv row 4: v_mps -2\.5 beyond"),
+    ("steer pi/2", "odometry.csv", ("1,0.2,0.3,0.26", "1,0.2,0.3,1.5707963267948966"),
+     r"odometry\.csv row 3: steer_rad 1\.5708 is not within \(-pi/2, pi/2\)"),
+    ("time jump", "odometry.csv", ("3,0.6000000000000001,", "3,1.5,"),
+     r"odometry\.csv row 5: t_s 1\.5 is 1\.1 s after the previous row's, beyond max_dt_s = 1 s"),
+    ("image absolute", "odometry.csv", ("images/0002.png", "/etc/passwd"),
+     r"odometry\.csv row 4: image '/etc/passwd' is an absolute path"),
+    ("image outside", "odometry.csv", ("images/0002.png", "images/../../../x.png"),
+     r"odometry\.csv row 4: image 'images/\.\./\.\./\.\./x\.png' resolves to .*, outside the sequence folder"),
+    ("max steer", "sequence.toml", ("wheelbase_m = 0.4", "wheelbase_m = 0.4\nmax_steer_rad = 0.2"),
+     r"odometry\.csv row 2: steer_rad 0\.26 beyond max_steer_rad = 0\.2 rad"),
+    ("max steer > pi/2", "sequence.toml", ("wheelbase_m = 0.4", "wheelbase_m = 0.4\nmax_steer_rad = 2.0"),
+     r"\[robot\]: max_steer_rad = 2\.0 must be <= pi/2"),
+    ("max speed", "sequence.toml", ("wheelbase_m = 0.4", "wheelbase_m = 0.4\nmax_speed_mps = 0.2"),
+     r"odometry\.csv row 2: v_mps 0\.3 beyond max_speed_mps = 0\.2"),
     ("image missing", "odometry.csv", ("images/0002.png", "images/0003.png"),
      r"odometry\.csv row 4: image 'images/0003\.png' not found"),
     ("short row", "odometry.csv", (",images/0002.png", ""), r"odometry\.csv row 4: expected 5 fields"),
@@ -193,6 +213,90 @@ def test_read_sequence_rejects(tmp_path, what, name, edit, pattern):
     with pytest.raises(CalibkitError, match=pattern) as e:
         read_sequence(folder)
     assert "\n" not in str(e.value)
+
+
+def test_read_sequence_refuses_an_image_symlinked_outside(tmp_path):
+    folder = _write_seq(tmp_path / "s")
+    (tmp_path / "elsewhere.png").write_bytes((folder / "images/0002.png").read_bytes())
+    (folder / "images/0002.png").unlink()
+    (folder / "images/0002.png").symlink_to(tmp_path / "elsewhere.png")
+    with pytest.raises(CalibkitError, match=r"odometry\.csv row 4: image 'images/0002\.png' resolves to "
+                                            r".*elsewhere\.png, outside the sequence folder"):
+        read_sequence(folder)
+    # a symlink that stays inside the folder is fine
+    (folder / "images/0002.png").unlink()
+    (folder / "images/0002.png").symlink_to(folder / "images/0000.png")
+    assert read_sequence(folder).images[2] == folder / "images/0002.png"
+
+
+def test_slam_run_refuses_odometry_beyond_the_limits(tmp_path, capsys):
+    folder = _write_seq(tmp_path / "s")
+    _edit(folder / "odometry.csv", "2,0.4,0.3,", "2,0.4,1000000.0,")
+    assert main(["slam", "run", str(folder), "--model", str(folder / "nope.json")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "odometry.csv row 4: v_mps 1e+06 beyond max_speed_mps" in err
+
+
+def _drop_ts(folder):
+    text = (folder / "sequence.toml").read_text()
+    (folder / "sequence.toml").write_text("\n".join(l for l in text.splitlines() if not l.startswith("ts_s")) + "\n")
+
+
+def test_read_sequence_without_ts_s(tmp_path):
+    folder = _write_seq(tmp_path / "s")
+    _drop_ts(folder)
+    s = read_sequence(folder)
+    assert s.robot.ts_s is None and s.warnings == ()
+    np.testing.assert_allclose(s.dt_s, [0.2] * 4)  # the last step: the previous one's period
+    # one row and no ts_s: nothing gives the step's period
+    lines = (folder / "odometry.csv").read_text().splitlines()
+    (folder / "odometry.csv").write_text("\n".join(lines[:2]) + "\n")
+    (folder / "sequence.toml").write_text((folder / "sequence.toml").read_text().split("[truth]")[0])
+    with pytest.raises(CalibkitError, match=r"odometry\.csv: one row and no \[robot\] ts_s"):
+        read_sequence(folder)
+
+
+IRREGULAR_T = (0.0, 0.2, 0.5, 0.6)
+
+
+def _irregular(folder):
+    text = (folder / "odometry.csv").read_text().splitlines()
+    rows = [text[0]] + [",".join([r.split(",")[0], repr(t)] + r.split(",")[2:]) for r, t in zip(text[1:], IRREGULAR_T)]
+    (folder / "odometry.csv").write_text("\n".join(rows) + "\n")
+
+
+def test_irregular_periods_are_used_as_they_are(tmp_path):
+    from calibkit.slam.filter import Slam, SlamConfig
+    from calibkit.slam.run import odometry_path
+    folder = _write_seq(tmp_path / "s")
+    _drop_ts(folder)
+    _irregular(folder)
+    s = read_sequence(folder)
+    np.testing.assert_allclose(s.dt_s, [0.2, 0.3, 0.1, 0.1])
+    # dead reckoning and both filters integrate each step over its own period
+    path = odometry_path(s, np.zeros(3))
+    p = np.zeros(3)
+    for k in range(4):
+        p = _tricycle_np(p, s.controls[k], s.dt_s[k], 0.4)
+        np.testing.assert_allclose(path[k + 1], p, atol=1e-12)
+    for f in ("ekf", "ukf"):
+        slam = Slam(SlamConfig(filter=f, ts_s=0.2, wheelbase_m=0.4, sigma_v_mps=1e-3, sigma_steer_rad=1e-3),
+                    np.zeros(3), np.eye(3) * 1e-8)
+        for k in range(4):
+            slam.predict(s.controls[k], s.dt_s[k])
+        np.testing.assert_allclose(slam.pose, path[-1], atol=1e-6)
+    with pytest.raises(CalibkitError, match="dt_s"):
+        slam.predict(s.controls[0], 0.0)
+
+
+def test_ts_s_disagreeing_with_t_s_is_a_warning(tmp_path):
+    folder = _write_seq(tmp_path / "s")
+    _irregular(folder)  # ts_s = 0.2 in sequence.toml; periods 0.2, 0.3, 0.1
+    s = read_sequence(folder)
+    np.testing.assert_allclose(s.dt_s, [0.2, 0.3, 0.1, 0.2])  # the last step: ts_s
+    assert len(s.warnings) == 1 and "\n" not in s.warnings[0]
+    assert "odometry.csv: 2 of 3 periods from t_s differ from [robot] ts_s = 0.2 s by more than 10 %" in s.warnings[0]
+    assert "t_s used" in s.warnings[0]
 
 
 def test_read_sequence_truth_row_count(tmp_path):
@@ -284,7 +388,7 @@ def test_under_the_table_photo_is_rejected(seq, model):
     m = measure_photo(img, model, seq.camera.rig(), (3.0, 0.01), seq.camera.yaw_offset_rad)
     assert m.status == "rejected" and not m.corners and m.ceiling is None and not m.ok
     assert abs(m.laser_height_m - 0.41) < 0.02
-    assert "0.41" in m.reason and "3.000" in m.reason
+    assert "the beam hit something below the ceiling: 0.41 m vs 3.00 m" in m.reason and "3.000" in m.reason
     # without a prior nothing tells the table from a low ceiling: the laser's height is used
     m0 = measure_photo(img, model, seq.camera.rig(), None, seq.camera.yaw_offset_rad)
     assert m0.status == "ok" and abs(m0.height_m - 0.41) < 0.02
@@ -342,3 +446,23 @@ def test_height_gate():
     ok, d = height_gate((3.0, 0.01), 3.0 - 3.01 * s, 0.02)
     assert not ok and d == pytest.approx(3.01)
     assert not height_gate((3.0, 0.001), 0.41, 0.0001)[0]
+
+
+def test_ceiling_height_is_the_largest_consistent_cluster():
+    from calibkit.slam.photo import ceiling_height
+    rng = np.random.default_rng(4)
+    good = list(3.0 + rng.normal(0, 0.01, 14))
+    sig = [0.01] * 15
+    # a photo under the table first, then 14 of the ceiling: the table is outvoted
+    e = ceiling_height([0.41] + good, sig)
+    assert e.outliers == (0,) and e.members == tuple(range(1, 15))
+    assert abs(e.mean_m - np.mean(good)) < 1e-12 and e.sigma_m == pytest.approx(0.01 / math.sqrt(14))
+    # a photo from a room 0.5 m higher first
+    e = ceiling_height([3.5] + good, sig)
+    assert e.outliers == (0,) and abs(e.mean_m - 3.0) < 0.01
+    # a tie goes to the higher height: what blocks a beam is below the ceiling
+    e = ceiling_height([0.41, 3.0], [0.01, 0.01])
+    assert e.mean_m == 3.0 and e.outliers == (0,)
+    assert ceiling_height([], []) is None
+    with pytest.raises(CalibkitError):
+        ceiling_height([3.0, float("nan")], [0.01, 0.01])

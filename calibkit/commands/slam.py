@@ -65,6 +65,8 @@ def run_sequence(a):
     model = load_model(model_path)
     result = run(seq, model, filter=a.filter, progress=not a.json)
     doc = to_doc(result, seq, model_path)
+    for w in doc["warnings"]:
+        eprint(f"calibkit: warning: {w}")
     if a.report:
         page = write_run_report(a.report, result, seq, doc)
         if not a.json:

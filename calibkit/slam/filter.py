@@ -105,7 +105,7 @@ class UpdateReport:
 
 
 class Slam:
-    """Slam(config, pose0 (3,) world (x_m, y_m, heading_rad), P0 (3, 3)); .predict(u (2,));
+    """Slam(config, pose0 (3,) world (x_m, y_m, heading_rad), P0 (3, 3)); .predict(u (2,), dt_s=None);
     .update([(xy_m (2,) robot frame, cov_m2 (2, 2)), ...]) -> UpdateReport."""
 
     def __init__(self, config: SlamConfig, pose0, P0):
@@ -172,10 +172,14 @@ class Slam:
                          "n_landmarks": len(self._slots(True)), "nis": nis, "dof": dof})
 
     # ---- the loop ----
-    def predict(self, u):
+    def predict(self, u, dt_s=None):
+        """One motion step with the controls u (2,) over dt_s seconds (None: config.ts_s)."""
         c = self.config
         geom = c.wheelbase_m if c.motion == "tricycle" else 0.0
-        self.x, self.P = self._f.predict(self.x, self.P, np.asarray(u, float), c.Qu, c.motion, c.ts_s, geom, c.Qx)
+        dt = c.ts_s if dt_s is None else float(dt_s)
+        if not (math.isfinite(dt) and dt > 0):
+            raise CalibkitError(f"slam predict: dt_s = {dt_s!r} must be a finite number > 0")
+        self.x, self.P = self._f.predict(self.x, self.P, np.asarray(u, float), c.Qu, c.motion, dt, geom, c.Qx)
         self.step += 1
         self._log(float("nan"), 0)
 

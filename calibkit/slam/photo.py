@@ -1,14 +1,20 @@
 """One photo through the measurement stages, for the SLAM loop: the laser's height,
-checked against the running height estimate, then the ceiling corners in the robot
+checked against the ceiling's height estimate, then the ceiling corners in the robot
 frame with their covariances.
 
 The ceiling is one plane, so its height above the (level) camera is the same wherever
-the robot is: every photo's laser height measures the same number, and
-:func:`fuse_height` keeps its running inverse-variance estimate. A laser height far
-from that estimate means the beam did not reach the ceiling: the robot is under a
-table or a shelf (the dot is on its underside, ~0.4 m above the camera) or a person
-is in the way. Then the whole photo is REJECTED: the "ceiling" it sees is not the
-ceiling, and corners computed at the ceiling's height from it would be wrong.
+the robot is: every photo's laser height measures the same number. A laser height far
+from the ceiling's means the beam did not reach the ceiling: the robot is under a
+table or a shelf (the dot is on its underside, ~0.4 m above the camera), a person is
+in the way, or the photo is from another room. Then the whole photo is REJECTED: the
+"ceiling" it sees is not this ceiling, and corners computed at its height would be wrong.
+
+The ceiling's height is not whichever photo came first: :func:`ceiling_height` takes
+all photos' laser heights (``slam run`` has them all on disk and finds every dot before
+the filter starts) and keeps the largest cluster of heights consistent under the gate
+below, fused by inverse variance (:func:`fuse_height`). A majority outvotes an early
+photo under a table; a tie goes to the higher cluster (what blocks a beam is below the
+ceiling, never above it). The photos outside the cluster are rejected with their reason.
 
 Gate: |H_laser - H_prior| > GATE_SIGMAS sqrt(s_laser^2 + s_prior^2 + HEIGHT_FLOOR_M^2)
 rejects (a 3-sigma gate on one dof: 0.27 % of good photos rejected when the sigmas are
@@ -117,6 +123,57 @@ def height_gate(prior, height_m, sigma_m):
     return d <= GATE_SIGMAS, d
 
 
+@dataclass(frozen=True)
+class HeightEstimate:
+    """The ceiling's height from many photos (:func:`ceiling_height`): mean_m, sigma_m
+    (the fused sigma of the members: it does not hold a common bias of the laser rig);
+    members : indices of the heights in the cluster; outliers : the others' indices."""
+    mean_m: float
+    sigma_m: float
+    members: tuple
+    outliers: tuple
+
+    @property
+    def prior(self):
+        return (self.mean_m, self.sigma_m)
+
+
+def _fuse_all(h, s, idx):
+    est = None
+    for i in idx:
+        est = fuse_height(est, h[i], s[i])
+    return est
+
+
+def ceiling_height(heights_m, sigmas_m) -> HeightEstimate | None:
+    """The largest set of laser heights consistent with their fused mean under
+    :func:`height_gate` (module docstring); None without any height. Each height
+    seeds a candidate cluster (the heights within the gate of it), which is fused and
+    re-gated until it stops changing; the largest wins, ties to the higher mean. Pure,
+    O(n^2) in the photos."""
+    h, s = np.asarray(heights_m, float).ravel(), np.asarray(sigmas_m, float).ravel()
+    if len(h) != len(s) or not (np.all(np.isfinite(h)) and np.all(np.isfinite(s)) and np.all(s >= 0)):
+        raise CalibkitError("ceiling_height: need as many finite heights as sigmas >= 0")
+    if not len(h):
+        return None
+    best = None
+    for i in range(len(h)):
+        est, members = (h[i], s[i]), None
+        for _ in range(10):
+            new = tuple(j for j in range(len(h)) if height_gate(est, h[j], s[j])[0])
+            if new == members or not new:
+                break
+            members, est = new, _fuse_all(h, s, new)
+        if not members:
+            continue
+        key = (len(members), est[0])
+        if best is None or key > best[0]:
+            best = (key, est, members)
+    _, est, members = best
+    outliers = tuple(j for j in range(len(h)) if j not in members)
+    return HeightEstimate(float(est[0]), float(est[1]), members, outliers)
+
+
 def _rot(a):
     c, s = math.cos(a), math.sin(a)
     return np.array([[c, -s], [s, c]])
@@ -134,7 +191,7 @@ def to_robot(corner, yaw_offset_rad=0.0) -> PhotoCorner:
 
 
 def measure_photo(image_bgr, model, rig=None, height_prior=None, yaw_offset_rad=0.0, *, rng=0,
-                  fuse_prior=False) -> PhotoMeasurement:
+                  fuse_prior=False, dot=None) -> PhotoMeasurement:
     """Laser height, gate, ceiling corners in the robot frame (module docstring).
 
     image_bgr : (H, W, 3) uint8 BGR at model.image_size; model : CameraModel; rig :
@@ -144,7 +201,8 @@ def measure_photo(image_bgr, model, rig=None, height_prior=None, yaw_offset_rad=
     fuse_prior : compute the corners at fuse_height(prior, laser) instead of the laser's
     own height. Default False: each photo's corners then carry only that photo's height
     error, independent between photos as a filter's measurement noise is taken to be
-    (the fused height's error would be common to all of them).
+    (the fused height's error would be common to all of them). dot : this photo's
+    find_dot result when already found (None: found here, over HEIGHTS_M).
     Bad input (image size, type) raises CalibkitError.
     """
     from ..ceiling.corners import find_ceiling
@@ -156,7 +214,7 @@ def measure_photo(image_bgr, model, rig=None, height_prior=None, yaw_offset_rad=
         if not (math.isfinite(m0) and m0 > 0 and math.isfinite(s0) and s0 >= 0):
             raise CalibkitError(f"height prior {height_prior}: need (mean_m > 0, sigma_m >= 0)")
         height_prior = (m0, s0)
-    dot = find_dot(image_bgr, model, rig, heights=HEIGHTS_M)
+    dot = find_dot(image_bgr, model, rig, heights=HEIGHTS_M) if dot is None else dot
     lh = ls = None
     reason = ""
     if dot.ok:
@@ -164,10 +222,12 @@ def measure_photo(image_bgr, model, rig=None, height_prior=None, yaw_offset_rad=
         if height_prior is not None:
             ok, d = height_gate(height_prior, lh, ls)
             if not ok:
+                what = ("the beam hit something below the ceiling" if lh < height_prior[0] else
+                        "the beam met a surface above the ceiling (another room, an opening?)")
                 return PhotoMeasurement(
-                    "rejected", f"laser height {lh:.3f} +- {ls:.2g} m is {d:.1f} sigma from the ceiling's "
-                                f"{height_prior[0]:.3f} +- {height_prior[1]:.2g} m (gate {GATE_SIGMAS:g}): "
-                                "the beam hit something below the ceiling", None, None, [], None, dot,
+                    "rejected", f"{what}: {lh:.2f} m vs {height_prior[0]:.2f} m (laser {lh:.3f} +- {ls:.2g} m, "
+                                f"{d:.1f} sigma from the ceiling's {height_prior[0]:.3f} +- {height_prior[1]:.2g} m; "
+                                f"gate {GATE_SIGMAS:g})", None, None, [], None, dot,
                     time.perf_counter() - t0, lh, ls)
             h, s = fuse_height(height_prior, lh, ls) if fuse_prior else (lh, ls)
         else:

@@ -1,11 +1,14 @@
 """SLAM on an image sequence: odometry and ceiling photos through the laser and ceiling
 stages into the filter (`calibkit slam run SEQUENCE --model M`).
 
-Per step k of the sequence (calibkit.slam.sequence: row k's photo is taken at pose k,
-row k's control moves the robot to pose k + 1): the photo, if any, goes through
-:func:`calibkit.slam.photo.measure_photo` (the laser height, gated against the running
-height estimate, then the ceiling corners in the robot frame with their covariances)
-and its corners into :meth:`Slam.update`; then :meth:`Slam.predict` with the control.
+First pass: every photo's laser dot, and the ceiling's height from all of them
+(:func:`calibkit.slam.photo.ceiling_height`: the largest consistent cluster, so an early
+photo under a table or from another room does not set it). Then per step k of the
+sequence (calibkit.slam.sequence: row k's photo is taken at pose k, row k's control
+moves the robot to pose k + 1, over step k's own period dt_s[k]): the photo, if any,
+goes through :func:`calibkit.slam.photo.measure_photo` (its laser height gated against
+that estimate, then the ceiling corners in the robot frame with their covariances) and
+its corners into :meth:`Slam.update`; then :meth:`Slam.predict` with the control.
 
 Frame: the SLAM world frame is the truth's when the sequence has truth (the filter
 starts at the true pose 0, anchored: P0 = 0, so the errors are those of the map and the
@@ -31,8 +34,8 @@ def odometry_path(seq, pose0):
     from .motion import MODELS
     f = MODELS[seq.robot.model]
     out = [np.asarray(pose0, float)]
-    for u in seq.controls:
-        out.append(np.asarray(f(out[-1], u, seq.robot.ts_s, seq.robot.wheelbase_m)))
+    for u, dt in zip(seq.controls, seq.dt_s):
+        out.append(np.asarray(f(out[-1], u, float(dt), seq.robot.wheelbase_m)))
     return np.array(out)
 
 
@@ -55,33 +58,53 @@ def room_from_map(xy):
     return {"width_m": float(min(a, b)), "length_m": float(max(a, b))}
 
 
+def laser_pass(seq, model, rig, progress=False):
+    """Every photo's laser dot ({step: DotResult}) and the ceiling's height from the dots
+    found (a calibkit.slam.photo.HeightEstimate, None when no photo has a dot)."""
+    from tqdm import tqdm
+
+    from ..ceiling.laser import find_dot
+    from ..images import read_image
+    from .photo import HEIGHTS_M, ceiling_height
+    dots = {}
+    for k in tqdm(seq.photo_steps, desc="laser", unit="photo", disable=not progress, leave=False):
+        dots[int(k)] = find_dot(read_image(seq.images[k]), model, rig, heights=HEIGHTS_M)
+    ok = [d for d in dots.values() if d.ok]
+    est = ceiling_height([d.height_m for d in ok], [d.sigma_m for d in ok])
+    return dots, est
+
+
 def run_sequence(seq, model, *, filter="ekf", observation="range_bearing", progress=True, rng=0):
     """Run the SLAM over a read sequence (calibkit.slam.sequence.Sequence) with a camera
     model. Returns a dict (JSON-ready apart from numpy arrays, see :func:`to_doc`):
     poses (N+1, 3), pose_cov (N+1, 3, 3), odometry (N+1, 3), landmarks, photos (per photo:
-    step, status, reason, height, corners, associations), truth errors when known."""
+    step, status, reason, height, corners, associations), height_prior (the ceiling's
+    height, mean_m and sigma_m, from :func:`laser_pass`), warnings (the sequence's),
+    truth errors when known."""
     from tqdm import tqdm
 
     from ..images import read_image
     from .filter import Slam, SlamConfig
-    from .photo import fuse_height, measure_photo
+    from .photo import measure_photo
     r = seq.robot
-    cfg = SlamConfig(filter=filter, motion=r.model, ts_s=r.ts_s, wheelbase_m=r.wheelbase_m,
+    ts = r.ts_s if r.ts_s is not None else float(np.median(seq.dt_s))
+    cfg = SlamConfig(filter=filter, motion=r.model, ts_s=ts, wheelbase_m=r.wheelbase_m,
                      sigma_v_mps=max(r.sigma_v_mps, 1e-6), sigma_steer_rad=max(r.sigma_steer_rad, 1e-6),
                      observation=observation)
     pose0 = seq.truth_poses[0] if seq.truth_poses is not None else np.zeros(3)
     slam = Slam(cfg, pose0, np.diag(np.square(P0_SIGMA)))
     rig = seq.camera.rig()
-    prior = None
-    photos = []
     t0 = time.perf_counter()
+    dots, est = laser_pass(seq, model, rig, progress)
+    prior = None if est is None else est.prior
+    photos = []
     it = range(seq.n_steps)
     bar = tqdm(it, desc="slam", unit="step", disable=not progress, leave=False)
     for k in bar:
         path = seq.images[k]
         if path is not None:
             img = read_image(path)
-            m = measure_photo(img, model, rig, prior, seq.camera.yaw_offset_rad, rng=rng)
+            m = measure_photo(img, model, rig, prior, seq.camera.yaw_offset_rad, rng=rng, dot=dots[k])
             rec = {"step": k, "image": str(path.name), "status": m.status, "reason": m.reason,
                    "height_m": m.height_m, "sigma_height_m": m.sigma_height_m,
                    "laser_height_m": m.laser_height_m, "corners": [], "associations": [], "new_tentative": [],
@@ -93,15 +116,14 @@ def run_sequence(seq, model, *, filter="ekf", observation="range_bearing", progr
                                    "extrapolated": bool(c.extrapolated)} for c in m.corners]
                 rec.update(associations=rep.associations, supported=rep.supported, new_tentative=rep.new_tentative,
                            confirmed=rep.confirmed, dropped=rep.rejected, nis=rep.nis, dof=rep.dof)
-            if m.status == "ok":
-                prior = fuse_height(prior, m.height_m, m.sigma_height_m)
             photos.append(rec)
-        slam.predict(seq.controls[k])
+        slam.predict(seq.controls[k], seq.dt_s[k])
     bar.close()
     L = slam.log_arrays()
     out = {"config": cfg, "poses": L["pose"], "pose_cov": L["pose_cov"], "map_det": L["map_det"],
            "nis": L["nis"], "dof": L["dof"], "odometry": odometry_path(seq, pose0), "photos": photos,
            "landmarks": slam.landmarks, "tentative": slam.tentative, "height_prior": prior,
+           "warnings": list(seq.warnings),
            "seconds": time.perf_counter() - t0}
     if seq.truth_poses is not None:
         out["errors"] = errors(out, seq)
@@ -149,6 +171,7 @@ def to_doc(run, seq, model_path=None) -> dict:
                              for p in run["photos"] if p["status"] in ("rejected", "no_height")],
          "ceiling_height_m": None if prior is None else float(prior[0]),
          "ceiling_height_sigma_m": None if prior is None else float(prior[1]),
+         "warnings": list(run.get("warnings", [])),
          "trajectory": [{"step": k, "x_m": float(p[0]), "y_m": float(p[1]), "heading_rad": float(p[2]),
                          "sigma_xy_m": float(math.sqrt(max(c[0, 0] + c[1, 1], 0.0)))}
                         for k, (p, c) in enumerate(zip(run["poses"], run["pose_cov"]))],

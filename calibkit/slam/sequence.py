@@ -15,9 +15,12 @@ A sequence folder::
     [robot]
     model = "tricycle"          # calibkit.slam.motion.MODELS; the controls are (v_mps, steer_rad)
     wheelbase_m = 0.4           # > 0
-    ts_s = 0.2093               # the control period, s (> 0)
+    ts_s = 0.2093               # optional: the nominal control period, s (> 0); see "Periods"
     sigma_v_mps = 0.01          # 1-sigma error of one step's odometry v against the true v
     sigma_steer_rad = 0.0262    # 1-sigma error of one step's odometry steer against the true steer
+    max_speed_mps = 2.0         # optional: |v_mps| above this is refused (default 2.0)
+    max_steer_rad = 1.5707963   # optional: |steer_rad| above this is refused (default pi/2, itself refused)
+    max_dt_s = 1.0              # optional: a t_s step longer than this is refused (default 1.0)
     [camera]
     baseline_m = 0.22           # the laser's distance from the optical axis, along camera +x
     yaw_offset_rad = 0.0        # optional: camera x's angle from the robot's forward, CCW from above
@@ -30,8 +33,19 @@ Conventions:
 
 - **Steps**: odometry.csv has N rows, steps 0..N-1 consecutive. Row k's image (if any)
   is taken at pose k; row k's control (v_mps, steer_rad) moves the robot from pose k
-  to pose k+1 (over ts_s). So truth.csv has the N+1 poses of steps 0..N. t_s is the
-  time of pose k (finite, non-decreasing).
+  to pose k+1 (over step k's period, below). So truth.csv has the N+1 poses of steps
+  0..N. t_s is the time of pose k (finite, strictly increasing).
+- **Periods**: step k's period is t_s[k+1] - t_s[k], the recorder's own clock, irregular
+  periods used as they are (the motion model integrates each step with its own dt); the
+  last step, which has no next row, takes ts_s when given, else the previous step's
+  period. ``[robot] ts_s`` is optional; when it is given and a period differs from it by
+  more than TS_TOLERANCE (10 %), t_s is used and :attr:`Sequence.warnings` says so
+  (how many periods, the worst row); the run reports the warning, it does not refuse.
+- **Physical limits**: a row with |v_mps| > max_speed_mps, |steer_rad| > max_steer_rad
+  (or >= pi/2, where the tricycle's tan is infinite), or a period > max_dt_s is refused
+  (a recorder's glitch would otherwise throw the map kilometres away).
+- **Images**: an image cell is a path relative to the folder; an absolute path, or one
+  that resolves (after symlinks) outside the folder, is refused.
 - **Robot frame**: x forward, y left, z up; a pose is (x_m, y_m, heading_rad) in the
   SLAM world frame (x, y on the floor, heading counter-clockwise from world +x seen
   from above), as :mod:`calibkit.slam.motion` has it. The camera centre is at the
@@ -48,8 +62,9 @@ Conventions:
   the room's ceiling corners in the world frame (x, y on the floor, z up from the floor).
 
 :func:`read_sequence` validates everything: a missing file, a missing column, a
-value that is not a finite number, steps that are not 0..N-1, an image listed but
-absent, an unknown robot model, a wheelbase or period that is not positive: one
+value that is not a finite number, steps that are not 0..N-1, t_s not increasing, a
+control or period beyond the [robot] limits, an image listed but absent or outside the
+folder, an unknown robot model, a wheelbase or period that is not positive: one
 :class:`calibkit.errors.CalibkitError` line naming the file and the row.
 """
 
@@ -67,6 +82,10 @@ from ..errors import CalibkitError
 ODOMETRY_COLUMNS = ("step", "t_s", "v_mps", "steer_rad", "image")
 TRUTH_COLUMNS = ("step", "x_m", "y_m", "heading_rad")
 ROBOT_MODELS = ("tricycle",)  # the models whose controls are (v_mps, steer_rad)
+MAX_SPEED_MPS = 2.0             # [robot] max_speed_mps default: a fast indoor robot
+MAX_STEER_RAD = 0.5 * math.pi   # [robot] max_steer_rad default (pi/2 itself is always refused)
+MAX_DT_S = 1.0                  # [robot] max_dt_s default: the longest step between two rows
+TS_TOLERANCE = 0.10             # a t_s period this far (relative) from ts_s gives a warning
 
 
 @dataclass(frozen=True)
@@ -74,9 +93,12 @@ class RobotConfig:
     """[robot] of sequence.toml (module docstring)."""
     model: str
     wheelbase_m: float
-    ts_s: float
+    ts_s: float | None
     sigma_v_mps: float
     sigma_steer_rad: float
+    max_speed_mps: float = MAX_SPEED_MPS
+    max_steer_rad: float = MAX_STEER_RAD
+    max_dt_s: float = MAX_DT_S
 
     @property
     def control_cov(self) -> np.ndarray:
@@ -108,10 +130,11 @@ class CameraConfig:
 class Sequence:
     """A sequence read by :func:`read_sequence` (conventions in the module docstring).
 
-    step, t_s, v_mps, steer_rad : (N,) arrays of odometry.csv; images : N absolute
-    paths, None where no photo was taken; robot, camera : the configuration;
-    truth_poses : (N+1, 3) (x_m, y_m, heading_rad) of poses 0..N, or None;
-    truth_room : the truth.json dict, or None.
+    step, t_s, v_mps, steer_rad : (N,) arrays of odometry.csv; dt_s : (N,) each step's
+    period (module docstring, "Periods"); images : N absolute paths, None where no photo
+    was taken; robot, camera : the configuration; truth_poses : (N+1, 3) (x_m, y_m,
+    heading_rad) of poses 0..N, or None; truth_room : the truth.json dict, or None;
+    warnings : one-line notes on the input that did not refuse it (e.g. ts_s against t_s).
     """
     path: Path
     step: np.ndarray
@@ -123,6 +146,12 @@ class Sequence:
     camera: CameraConfig
     truth_poses: np.ndarray | None = None
     truth_room: dict | None = field(default=None, repr=False)
+    dt_s: np.ndarray | None = None
+    warnings: tuple = ()
+
+    def __post_init__(self):
+        if self.dt_s is None:
+            object.__setattr__(self, "dt_s", step_periods(self.t_s, self.robot.ts_s))
 
     @property
     def n_steps(self) -> int:
@@ -246,10 +275,15 @@ def read_config(folder):
     model = rt.get("model")
     if model not in ROBOT_MODELS:
         raise CalibkitError(f"{w}: model {model!r} unknown (known: {', '.join(ROBOT_MODELS)})")
+    max_steer = _toml_number(rt, "max_steer_rad", w, default=MAX_STEER_RAD, positive=True)
+    if max_steer > MAX_STEER_RAD:
+        raise CalibkitError(f"{w}: max_steer_rad = {max_steer!r} must be <= pi/2")
     robot = RobotConfig(model, _toml_number(rt, "wheelbase_m", w, positive=True),
-                        _toml_number(rt, "ts_s", w, positive=True),
+                        _toml_number(rt, "ts_s", w, positive=True) if "ts_s" in rt else None,
                         _toml_number(rt, "sigma_v_mps", w, nonneg=True),
-                        _toml_number(rt, "sigma_steer_rad", w, nonneg=True))
+                        _toml_number(rt, "sigma_steer_rad", w, nonneg=True),
+                        _toml_number(rt, "max_speed_mps", w, default=MAX_SPEED_MPS, positive=True), max_steer,
+                        _toml_number(rt, "max_dt_s", w, default=MAX_DT_S, positive=True))
     ct = _table(doc, "camera", path)
     w = f"{path} [camera]"
     baseline = _toml_number(ct, "baseline_m", w, positive=True)
@@ -268,29 +302,10 @@ def read_sequence(path) -> Sequence:
     robot, camera, truth = read_config(folder)
 
     odo = folder / "odometry.csv"
-    rows = _read_csv(odo, ODOMETRY_COLUMNS)
-    lines, steps, t, v, a, images = [], [], [], [], [], []
-    for line, row in rows:
-        where = f"{odo} row {line}"
-        lines.append(line)
-        steps.append(_number(row["step"], where, "step", integer=True))
-        t.append(_number(row["t_s"], where, "t_s"))
-        v.append(_number(row["v_mps"], where, "v_mps"))
-        a.append(_number(row["steer_rad"], where, "steer_rad"))
-        if abs(a[-1]) >= 0.5 * math.pi:
-            raise CalibkitError(f"{where}: steer_rad {a[-1]:g} is not within (-pi/2, pi/2)")
-        name = row["image"].strip()
-        if name:
-            p = folder / name
-            if not p.is_file():
-                raise CalibkitError(f"{where}: image {name!r} not found ({p})")
-            images.append(p)
-        else:
-            images.append(None)
-        if len(t) > 1 and t[-1] < t[-2]:
-            raise CalibkitError(f"{where}: t_s {t[-1]:g} is before the previous row's {t[-2]:g}")
-    _check_steps(odo, lines, steps)
+    lines, steps, t, v, a, images = _read_odometry(folder, odo, robot)
     n = len(steps)
+    dt = step_periods(t, robot.ts_s)
+    warnings = _period_warnings(odo, lines, dt, robot.ts_s)
 
     poses = room = None
     if truth is not None:
@@ -311,7 +326,81 @@ def read_sequence(path) -> Sequence:
         if rp is not None:
             room = _read_room(rp)
     return Sequence(folder, np.array(steps, int), np.array(t, float), np.array(v, float), np.array(a, float),
-                    tuple(images), robot, camera, poses, room)
+                    tuple(images), robot, camera, poses, room, dt, tuple(warnings))
+
+
+def _image_in(folder, name, where):
+    """The image cell's file, confined to the sequence folder (after symlinks)."""
+    if Path(name).is_absolute():
+        raise CalibkitError(f"{where}: image {name!r} is an absolute path (it must be relative to the "
+                            "sequence folder)")
+    p = folder / name
+    real, root = p.resolve(), folder.resolve()
+    if not real.is_relative_to(root):
+        raise CalibkitError(f"{where}: image {name!r} resolves to {real}, outside the sequence folder {root}")
+    if not p.is_file():
+        raise CalibkitError(f"{where}: image {name!r} not found ({p})")
+    return p
+
+
+def _check_limits(where, robot, v, a, t, t_prev):
+    """A row's control and time against the physical limits of [robot] (module docstring)."""
+    lim = "([robot] of sequence.toml)"
+    if abs(v) > robot.max_speed_mps:
+        raise CalibkitError(f"{where}: v_mps {v:g} beyond max_speed_mps = {robot.max_speed_mps:g} m/s {lim}")
+    if abs(a) >= 0.5 * math.pi:
+        raise CalibkitError(f"{where}: steer_rad {a:g} is not within (-pi/2, pi/2)")
+    if abs(a) > robot.max_steer_rad:
+        raise CalibkitError(f"{where}: steer_rad {a:g} beyond max_steer_rad = {robot.max_steer_rad:g} rad {lim}")
+    if t_prev is not None:
+        if not t > t_prev:
+            raise CalibkitError(f"{where}: t_s {t:g} is not after the previous row's {t_prev:g} "
+                                "(t_s must increase)")
+        if t - t_prev > robot.max_dt_s:
+            raise CalibkitError(f"{where}: t_s {t:g} is {t - t_prev:g} s after the previous row's, beyond "
+                                f"max_dt_s = {robot.max_dt_s:g} s {lim}")
+
+
+def _read_odometry(folder, odo, robot):
+    """odometry.csv's rows checked (module docstring): (lines, steps, t, v, steer, images)."""
+    rows = _read_csv(odo, ODOMETRY_COLUMNS)
+    lines, steps, t, v, a, images = [], [], [], [], [], []
+    for line, row in rows:
+        where = f"{odo} row {line}"
+        lines.append(line)
+        steps.append(_number(row["step"], where, "step", integer=True))
+        t.append(_number(row["t_s"], where, "t_s"))
+        v.append(_number(row["v_mps"], where, "v_mps"))
+        a.append(_number(row["steer_rad"], where, "steer_rad"))
+        _check_limits(where, robot, v[-1], a[-1], t[-1], t[-2] if len(t) > 1 else None)
+        name = row["image"].strip()
+        images.append(_image_in(folder, name, where) if name else None)
+    _check_steps(odo, lines, steps)
+    if len(t) == 1 and robot.ts_s is None:
+        raise CalibkitError(f"{odo}: one row and no [robot] ts_s in sequence.toml: the step's period is unknown")
+    return lines, steps, t, v, a, images
+
+
+def step_periods(t_s, ts_s=None) -> np.ndarray:
+    """(N,) each step's period from the times t_s (N,) of poses 0..N-1: t_s[k+1] - t_s[k];
+    the last step's is ts_s, or (None) the previous step's (module docstring, "Periods")."""
+    t = np.asarray(t_s, float)
+    d = np.diff(t)
+    last = ts_s if ts_s is not None else (d[-1] if len(d) else float("nan"))
+    return np.append(d, float(last))
+
+
+def _period_warnings(odo, lines, dt, ts_s):
+    """A warning when t_s's periods disagree with the nominal ts_s beyond TS_TOLERANCE."""
+    if ts_s is None or len(dt) < 2:
+        return []
+    rel = np.abs(dt[:-1] - ts_s) / ts_s
+    bad = np.nonzero(rel > TS_TOLERANCE)[0]
+    if not len(bad):
+        return []
+    k = int(bad[np.argmax(rel[bad])])
+    return [f"{odo}: {len(bad)} of {len(dt) - 1} periods from t_s differ from [robot] ts_s = {ts_s:g} s by more "
+            f"than {100 * TS_TOLERANCE:g} % (worst: {dt[k]:g} s before row {lines[k + 1]}); t_s used"]
 
 
 def _read_room(path):
@@ -355,7 +444,7 @@ def sequence_files(controls, t_s, images, robot: RobotConfig, camera: CameraConf
     toml = ["# calibkit SLAM sequence (calibkit.slam.sequence): row k of odometry.csv is taken at",
             "# pose k and its control moves the robot from pose k to pose k+1; truth.csv: poses 0..N",
             "[robot]", f'model = "{robot.model}"', f"wheelbase_m = {_fmt(robot.wheelbase_m)}",
-            f"ts_s = {_fmt(robot.ts_s)}",
+            *([] if robot.ts_s is None else [f"ts_s = {_fmt(robot.ts_s)}"]),
             f"sigma_v_mps = {_fmt(robot.sigma_v_mps)}      # odometry v error per step, 1 sigma",
             f"sigma_steer_rad = {_fmt(robot.sigma_steer_rad)}  # odometry steer error per step, 1 sigma",
             "", "[camera]  # looks up; camera x = robot forward turned by yaw_offset_rad, camera y = its left",

@@ -66,12 +66,15 @@ def _unscented(fn, a, Pa, ang_out, wm, wc, gamma):
 
 
 @lru_cache(maxsize=None)
-def _predict_ut(name, ts_s, geometry):
+def _predict_ut(name):
+    """jit'd (a (5,), Pa (5, 5), ts_s, geometry): ts_s is traced, so irregular periods
+    do not compile one program per period."""
     f = MOTIONS[name]
     d = 5
     wm, wc, g = weights(d)
     ang = jnp.array([False, False, True])
-    return jax.jit(lambda a, Pa: _unscented(lambda s: f(s[:3], s[3:], ts_s, geometry), a, Pa, ang, wm, wc, g))
+    return jax.jit(lambda a, Pa, ts_s, geometry: _unscented(lambda s: f(s[:3], s[3:], ts_s, geometry), a, Pa, ang,
+                                                            wm, wc, g))
 
 
 @lru_cache(maxsize=None)
@@ -106,8 +109,8 @@ def predict(x, P, u, Qu, motion, ts_s, geometry, Qx=None):
     Pa = np.zeros((5, 5))
     Pa[:3, :3] = P[:3, :3]
     Pa[3:, 3:] = Qu
-    mean, Pyy, Cay = (np.asarray(v) for v in _predict_ut(motion, float(ts_s), float(geometry))(jnp.asarray(a),
-                                                                                                jnp.asarray(Pa)))
+    mean, Pyy, Cay = (np.asarray(v) for v in _predict_ut(motion)(jnp.asarray(a), jnp.asarray(Pa),
+                                                                                 float(ts_s), float(geometry)))
     C = _regress(P, np.arange(3), P[:3, :3], Cay[:3])  # Cov(x_old, pose_new) (n, 3)
     x, P = x.copy(), P.copy()
     x[:3] = mean
