@@ -100,3 +100,75 @@ def test_demo_refuses_a_foreign_folder(tmp_path, capsys):
     assert main(["demo", "--out", str(tmp_path)]) == 2
     assert (tmp_path / "mine.txt").read_text() == "keep me"
     assert "calibkit: error:" in capsys.readouterr().err
+
+
+# ---- the ceiling's height when the first photo is not of this ceiling ---------------------
+
+def _first_photo_replaced(seq_dir, out, room):
+    """A copy of the sequence whose first photo (step 0) is rendered in another room (a
+    calibkit.synth.scene.Room) from the same camera pose, with the laser."""
+    import shutil
+
+    import cv2
+    from calibkit.synth.room import CameraPose, Laser, render_room
+    shutil.copytree(seq_dir, out)
+    truth = json.loads((seq_dir / "truth.json").read_text())
+    rec = truth["photos"][0]
+    assert rec["step"] == 0 and not rec["under_table"]
+    img, t = render_room(load_model(seq_dir / "model.json"), room, CameraPose.from_dict(rec["camera"]),
+                         laser=Laser(baseline_m=0.22), rng=np.random.default_rng(11))
+    assert cv2.imwrite(str(out / rec["image"]), img)
+    return out, t["laser"]["hit"]
+
+
+def _table_over_first_photo(truth):
+    """The sequence's room with a second table over photo 0 (camera and laser under it)."""
+    from calibkit.synth.room import Room
+    from calibkit.synth.sequence import _table_boxes
+    room = Room.from_dict(truth["room"])
+    cam = truth["photos"][0]["camera"]
+    x, y, yaw = cam["x_m"], cam["y_m"], cam["yaw_rad"]
+    top, legs = _table_boxes(x + 0.11 * np.cos(yaw), y + 0.11 * np.sin(yaw))
+    return Room(room.width_m, room.length_m, room.height_m, room.lamps, room.frames, room.windows,
+                (*room.furniture, top, *legs), room.ceiling_bgr, room.wall_bgr, room.floor_bgr)
+
+
+def _another_room(truth, height_m):
+    from calibkit.synth.sequence import thesis_room
+    r = truth["room"]
+    return thesis_room(r["width_m"], r["length_m"], height_m)
+
+
+def _check_first_photo_overturned(seq_dir, ekf_run, out, room, expect):
+    seq0, normal = ekf_run
+    folder, hit = _first_photo_replaced(seq_dir, out, room)
+    seq = read_sequence(folder)
+    run = run_sequence(seq, load_model(folder / "model.json"), filter="ekf", progress=False)
+    table_step = next(p["step"] for p in json.loads((seq_dir / "truth.json").read_text())["photos"] if p["under_table"])
+    rejected = {p["step"]: p["reason"] for p in run["photos"] if p["status"] == "rejected"}
+    # the first photo and the sequence's own table photo are rejected, every other one used
+    assert set(rejected) == {0, table_step}
+    assert expect.format(hit["height_above_camera_m"]) in rejected[0], rejected[0]
+    assert all(p["status"] == "ok" for p in run["photos"] if p["step"] not in rejected)
+    assert abs(run["height_prior"][0] - 3.0) < 0.01
+    assert len(run["landmarks"]["ids"]) == 4
+    er, er0 = run["errors"], normal["errors"]
+    # one good photo fewer than the normal run: the path within 1 cm of its RMSE
+    assert er["position_rmse_m"] < er0["position_rmse_m"] + 0.01, (er["position_rmse_m"], er0["position_rmse_m"])
+    return run
+
+
+@pytest.mark.slow
+def test_a_first_photo_under_a_table_does_not_set_the_ceiling(seq_dir, ekf_run, tmp_path):
+    truth = json.loads((seq_dir / "truth.json").read_text())
+    _check_first_photo_overturned(seq_dir, ekf_run, tmp_path / "s", _table_over_first_photo(truth),
+                                  "the beam hit something below the ceiling: {:.2f} m vs 3.00 m")
+
+
+@pytest.mark.slow
+def test_a_first_photo_from_another_room_does_not_set_the_ceiling(seq_dir, ekf_run, tmp_path):
+    truth = json.loads((seq_dir / "truth.json").read_text())
+    room = _another_room(truth, truth["room"]["height_m"] + 0.5)  # its ceiling 3.5 m above the camera
+    _check_first_photo_overturned(seq_dir, ekf_run, tmp_path / "s", room,
+                                  "the beam met a surface above the ceiling (another room, an opening?): "
+                                  "{:.2f} m vs 3.00 m")
