@@ -11,7 +11,7 @@ windows up to the ceiling on two walls, small and large rooms, exposures 0.5-1.6
 Prints, per set: corners found of those in view, wrong corners (farther from every true
 corner than 4 of their own sigmas, and farther than 5 cm), the corner error (cm, mean and
 worst) and its ratio to the reported sigma, the room's width and length error (cm) where
-all four walls are seen, and the time per image against the seed's 2.2 s. Then the error
+all four walls are seen, and the time per image against the 2017 thesis's MATLAB's 2.2 s. Then the error
 budget on the default set: the line fit alone (the true height and lens), the height
 measured by the laser (calibkit.ceiling.laser; its part of a corner's error is
 |xy| / H * dH), and the lens model from a calibration (calibkit.solve on noisy corner
@@ -42,8 +42,8 @@ from calibkit.synth import noisy_corners  # noqa: E402
 from calibkit.synth.room import (Box, CameraPose, Lamp, Room, Window, random_scene, render_room,  # noqa: E402
                                  upward_fisheye_model)
 
-SEED_CORNER_DIM_CM = 8.0  # the seed implementation's mean room-dimension error
-SEED_SECONDS = 2.2        # and its time per image
+THESIS_CORNER_DIM_CM = 8.0  # the 2017 thesis's implementation: its mean room-dimension error
+THESIS_SECONDS = 2.2        # and its time per image
 K = 4.0
 
 
@@ -150,10 +150,10 @@ def report(name, r):
     if len(dims):
         print(f"    room width and length ({len(dims) // 2} rooms with 4 walls): error mean "
               f"{cm(np.abs(dims).mean()):.2f} cm, worst {cm(np.abs(dims).max()):.2f} "
-              f"(the seed: {SEED_CORNER_DIM_CM:g} cm mean)")
+              f"(the thesis: {THESIS_CORNER_DIM_CM:g} cm mean)")
     if len(t):
         print(f"    time per image: median {1000 * np.median(t):.0f} ms, worst {1000 * t.max():.0f} ms "
-              f"(the seed: {SEED_SECONDS:g} s; {SEED_SECONDS / np.median(t):.0f}x faster)")
+              f"(the thesis: {THESIS_SECONDS:g} s; {THESIS_SECONDS / np.median(t):.0f}x faster)")
 
 
 def calibrated_models(truth_model, n, noise_px=0.2, views=15):

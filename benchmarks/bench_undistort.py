@@ -1,4 +1,4 @@
-"""Undistortion speed against the seed's 1.25 s per image (load the model + undistort),
+"""Undistortion speed against the 2017 thesis's 1.25 s per image (load the model + undistort),
 and the remap-table build time.
 
 For a 1032x778 photo of the bundled synthetic session (its true model), to
@@ -26,7 +26,7 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
-SEED_SECONDS_PER_IMAGE = 1.25  # the seed: load the model and undistort one image
+THESIS_SECONDS_PER_IMAGE = 1.25  # the thesis's implementation: load the model and undistort one image
 IMAGE = ROOT / "sessions" / "synth-fisheye" / "images" / "view_00.png"
 
 
@@ -63,7 +63,7 @@ def run(cache):
              U.OutputGeometry("cylindrical", (1032, 778), 190.0)]
     print(f"image {IMAGE.relative_to(ROOT)} {img.shape[1]}x{img.shape[0]}, model fast-path error "
           f"{model.fast_error_px:.1e} px; {cv2.getNumThreads()} OpenCV threads")
-    print(f"seed: {SEED_SECONDS_PER_IMAGE:.2f} s per image (load model + undistort)")
+    print(f"seed: {THESIS_SECONDS_PER_IMAGE:.2f} s per image (load model + undistort)")
     worst = 0.0
     for k, g in enumerate(geoms):
         U.clear_memory_cache()
@@ -83,7 +83,7 @@ def run(cache):
         grey, grey_med = timed(lambda: remap(img), 50)
         bgr, bgr_med = timed(lambda: remap(colour), 50)
 
-        def warm_image():  # what the seed did per image: load the model, undistort
+        def warm_image():  # what the thesis's implementation did per image: load the model, undistort
             U.clear_memory_cache()
             m = load_model(model_path)
             U.undistort(img, m, g, cache_dir=cache)
@@ -104,13 +104,13 @@ def run(cache):
         print(f"  warm table load: from disk {ms(disk)} (median {ms(disk_med)}), from memory {mem * 1e6:.0f} us")
         print(f"  remap per image: grey {ms(grey)} (median {ms(grey_med)}), colour {ms(bgr)} (median {ms(bgr_med)})")
         print(f"  per image, warm table (load model + table from disk + remap): {ms(warm)} (median {ms(warm_med)})"
-              f" = {SEED_SECONDS_PER_IMAGE / warm_med:.0f}x faster than the seed")
+              f" = {THESIS_SECONDS_PER_IMAGE / warm_med:.0f}x faster than the thesis's")
         print(f"  file to file (+ PNG read and write): median {ms(f2f_med)}"
-              f" = {SEED_SECONDS_PER_IMAGE / f2f_med:.0f}x faster")
-        print(f"  remap alone: {SEED_SECONDS_PER_IMAGE / grey_med:.0f}x faster")
+              f" = {THESIS_SECONDS_PER_IMAGE / f2f_med:.0f}x faster")
+        print(f"  remap alone: {THESIS_SECONDS_PER_IMAGE / grey_med:.0f}x faster")
     print(f"\nworst per-image median (load model + warm table + remap): {ms(worst)} = "
-          f"{SEED_SECONDS_PER_IMAGE / worst:.0f}x faster than the seed's {SEED_SECONDS_PER_IMAGE} s "
-          f"(target >= 100x: {'met' if SEED_SECONDS_PER_IMAGE / worst >= 100 else 'NOT met'})")
+          f"{THESIS_SECONDS_PER_IMAGE / worst:.0f}x faster than the thesis's {THESIS_SECONDS_PER_IMAGE} s "
+          f"(target >= 100x: {'met' if THESIS_SECONDS_PER_IMAGE / worst >= 100 else 'NOT met'})")
 
 
 if __name__ == "__main__":
