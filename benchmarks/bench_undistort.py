@@ -63,7 +63,7 @@ def run(cache):
              U.OutputGeometry("cylindrical", (1032, 778), 190.0)]
     print(f"image {IMAGE.relative_to(ROOT)} {img.shape[1]}x{img.shape[0]}, model fast-path error "
           f"{model.fast_error_px:.1e} px; {cv2.getNumThreads()} OpenCV threads")
-    print(f"seed: {THESIS_SECONDS_PER_IMAGE:.2f} s per image (load model + undistort)")
+    print(f"the 2017 thesis: {THESIS_SECONDS_PER_IMAGE:.2f} s per image (load model + undistort)")
     worst = 0.0
     for k, g in enumerate(geoms):
         U.clear_memory_cache()
