@@ -223,19 +223,70 @@ def test_symmetric_board_order_is_positional_and_deterministic(synth_sym):
     assert "turned 180 (symmetric board" in sorted([note_a, note_b])[1]
 
 
-def test_implausible_refinement_makes_image_not_found(synth, monkeypatch):
+def _runaway(moves):
+    """A refinement that leaves corners where they are, but moves the given input
+    corners by the given vectors (px)."""
+    real = detect.corners.refine_corners
+
+    def refine(gray, corners, board):
+        out, _ = real(gray, corners, board)
+        start = np.asarray(corners, np.float64).reshape(-1, 2)
+        for k, v in moves.items():
+            out[k] = start[k] + v
+        return out, np.linalg.norm(out - start, axis=1)
+    return refine
+
+
+def test_implausible_refinement_drops_that_corner_and_keeps_the_view(synth, monkeypatch):
+    img, truth = synth
+    clean = detect.detect_image("s.png", ASYM, image=img)
+    assert clean.status == "found" and clean.dropped == () and clean.n_used == ASYM.n_corners
+    # the detector's 8th corner (input order) jumps 1000 px; which canonical index that is
+    # follows from where it sits: the clean corner nearest the detector's raw corner 7
+    ok, raw = cv2.findChessboardCorners(img, ASYM.pattern_size, flags=detect.CLASSIC_FLAGS)
+    k = int(np.argmin(np.linalg.norm(clean.corners - raw.reshape(-1, 2)[7], axis=1)))
+    monkeypatch.setattr(detect.corners, "refine_corners", _runaway({7: (1000.0, 0.0)}))
+    r = detect.detect_image("s.png", ASYM, image=img)
+    assert r.status == "found" and r.detector == "classic" and r.image_size == (800, 600)
+    assert [d["corner"] for d in r.dropped] == [k] and "refinement moved it 1000.0 px" in r.dropped[0]["reason"]
+    assert np.isnan(r.corners[k]).all() and r.n_used == ASYM.n_corners - 1
+    others = np.arange(ASYM.n_corners) != k
+    np.testing.assert_array_equal(r.corners[others], clean.corners[others])  # same order, same corners
+    assert "1 corner(s) dropped" in r.reason
+
+
+def test_corner_collapsed_onto_its_neighbour_is_dropped(synth, monkeypatch):
     img, _ = synth
+    ok, raw = cv2.findChessboardCorners(img, ASYM.pattern_size, flags=detect.CLASSIC_FLAGS)
+    raw = raw.reshape(-1, 2).astype(np.float64)
+    step = raw[11] - raw[10]  # corner 10 slides onto 11 (a short way when the square is small)
+    bad = detect.corner_checks(img, raw, np.where(np.arange(len(raw))[:, None] == 10, raw + 0.95 * step, raw), ASYM)
+    assert 10 in bad and set(bad) <= {10, 11}
 
-    def runaway(gray, corners, board):
-        c = np.asarray(corners, np.float64).reshape(-1, 2)
-        moved = np.zeros(len(c))
-        moved[7] = 1e3
-        return c, moved
 
-    monkeypatch.setattr(detect.corners, "refine_corners", runaway)  # what detect_image calls
+def test_too_few_good_corners_make_the_view_not_found(synth, monkeypatch):
+    img, _ = synth
+    moves = {k: (500.0, 500.0) for k in range(ASYM.n_corners // 2 + 1)}
+    monkeypatch.setattr(detect.corners, "refine_corners", _runaway(moves))
     r = detect.detect_image("s.png", ASYM, image=img)
     assert (r.status, r.corners, r.detector) == ("not_found", None, None)
-    assert "implausibly far" in r.reason and r.image_size == (800, 600)
+    assert f"only {ASYM.n_corners - len(moves)} of {ASYM.n_corners} corners passed" in r.reason
+
+
+def test_dropped_corners_survive_the_cache(tmp_path, synth, monkeypatch):
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
+    sess = tmp_path / "s"
+    (sess / "images").mkdir(parents=True)
+    (sess / "session.toml").write_text("[board]\ninner_corners = [9, 6]\nsquare_m = 0.03\n")
+    cv2.imwrite(str(sess / "images" / "a.png"), synth[0])
+    monkeypatch.setattr(detect.corners, "refine_corners", _runaway({3: (0.0, 900.0)}))
+    first = detect.detect_session(read_session(sess), progress=False)[0]
+    monkeypatch.setattr(detect.session, "_result", lambda *a: pytest.fail("cache not used"))
+    again = detect.detect_session(read_session(sess), progress=False)[0]
+    assert again.dropped == first.dropped and len(first.dropped) == 1
+    np.testing.assert_array_equal(again.corners, first.corners)
+    doc = json.loads(detect.cache_path(read_session(sess)).read_text())
+    assert doc["images"][0]["corners"].count(None) == 1  # strict JSON: null, not NaN
 
 
 @pytest.mark.slow

@@ -6,8 +6,9 @@ order: corner k sits at board position (k % cols, k // cols), the order of
 `boards.board_points`.
 
 Pipeline for one image (`corners`): OpenCV's classic detector, then
-`refine.refine_corners` (cornerSubPix with a window sized per corner), then
-`order.canonical_order`; the sector-based detector (findChessboardCornersSB) runs
+`refine.refine_corners` (cornerSubPix with a window sized per corner), the per-corner
+checks (`corners.corner_checks`: a doubtful corner becomes NaN with its reason, the view
+keeps the others), then `order.canonical_order`; the sector-based detector (findChessboardCornersSB) runs
 only when that fails. `session.detect_session` runs it over a session through the
 corner cache (`cache`); `board_size.matching_board_sizes` says which sizes an image
 shows. Image decoding is in `decode`.
@@ -15,13 +16,15 @@ shows. Image decoding is in `decode`.
 
 from .board_size import DEFAULT_SIZE_CANDIDATES, matching_board_sizes
 from .cache import cache_path
-from .corners import CLASSIC_FLAGS, DETECTOR_VERSION, SB_FLAGS, ImageCorners, detect_image
-from .order import canonical_order, grid_orientation
+from .corners import (CLASSIC_FLAGS, DETECTOR_VERSION, MIN_GOOD_FRACTION, SB_FLAGS, ImageCorners, corner_checks,
+                      detect_image, finish_corners)
+from .order import canonical_order, canonical_permutation, grid_orientation
 from .refine import (_SUBPIX_CRITERIA, MAX_MOVE_FRACTION, MIN_HALF_WINDOW, PASS_MAX_HALF_WINDOW, WINDOW_FRACTION,
                      local_square_px, refine_corners)
 from .session import detect_session
 
-__all__ = ["CLASSIC_FLAGS", "DEFAULT_SIZE_CANDIDATES", "DETECTOR_VERSION", "MAX_MOVE_FRACTION", "MIN_HALF_WINDOW",
+__all__ = ["CLASSIC_FLAGS", "DEFAULT_SIZE_CANDIDATES", "DETECTOR_VERSION", "MAX_MOVE_FRACTION", "MIN_GOOD_FRACTION",
+           "MIN_HALF_WINDOW", "canonical_permutation", "corner_checks", "finish_corners",
            "PASS_MAX_HALF_WINDOW", "SB_FLAGS", "WINDOW_FRACTION", "ImageCorners", "cache_path", "canonical_order",
            "detect_image", "detect_session", "grid_orientation", "local_square_px", "matching_board_sizes",
            "refine_corners"]

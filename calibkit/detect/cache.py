@@ -67,17 +67,20 @@ def _load_cache(path: Path, board: Board) -> list:
 
 
 def _to_entry(r: ImageCorners, sha: str) -> dict:
+    """A JSON entry; a dropped (NaN) corner is null."""
     return {"image": r.image, "sha256": sha, "status": r.status,
-            "corners": None if r.corners is None else r.corners.tolist(),
+            "corners": None if r.corners is None else [c if np.isfinite(c[0]) else None for c in r.corners.tolist()],
             "image_size": None if r.image_size is None else list(r.image_size),
-            "detector": r.detector, "reason": r.reason}
+            "detector": r.detector, "reason": r.reason, "dropped": [dict(d) for d in r.dropped]}
 
 
 def _from_entry(name: str, e: dict, n_corners: int) -> ImageCorners | None:
     try:
-        corners = None if e["corners"] is None else np.asarray(e["corners"], np.float64).reshape(n_corners, 2)
+        corners = None if e["corners"] is None else np.asarray(
+            [(np.nan, np.nan) if c is None else c for c in e["corners"]], np.float64).reshape(n_corners, 2)
         size = None if e["image_size"] is None else tuple(int(v) for v in e["image_size"])
-        return ImageCorners(name, e["status"], corners, size, e["detector"], e["reason"])
+        dropped = tuple({"corner": int(d["corner"]), "reason": str(d["reason"])} for d in e["dropped"])
+        return ImageCorners(name, e["status"], corners, size, e["detector"], e["reason"], dropped)
     except (KeyError, TypeError, ValueError):
         return None
 

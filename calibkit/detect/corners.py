@@ -14,11 +14,12 @@ import numpy as np
 
 from ..boards import Board
 from .decode import _as_gray_u8, _decode, cv2_error_text
-from .order import canonical_order
+from .order import canonical_permutation
 from .refine import MAX_MOVE_FRACTION, local_square_px, refine_corners
 
 # Bump whenever a change can alter any detected corner: it invalidates caches.
-DETECTOR_VERSION = "detect-1"
+# detect-2: a doubtful corner is dropped (NaN, with its reason), not its whole view.
+DETECTOR_VERSION = "detect-2"
 
 CLASSIC_FLAGS = cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE
 SB_FLAGS = cv2.CALIB_CB_NORMALIZE_IMAGE | cv2.CALIB_CB_EXHAUSTIVE | cv2.CALIB_CB_ACCURACY
@@ -26,51 +27,122 @@ SB_FLAGS = cv2.CALIB_CB_NORMALIZE_IMAGE | cv2.CALIB_CB_EXHAUSTIVE | cv2.CALIB_CB
 # by squareness, a risk for rim squares of a fisheye, so it is left off.
 # SB with these flags: 11/15 real boards at ~400 ms each (fallback only).
 
+# A view keeps its board when at least this fraction of the corners pass the
+# per-corner checks (and the rest become NaN, unobserved): half a grid still
+# spans two dimensions of the board, which a pose and the lens need.
+MIN_GOOD_FRACTION = 0.5
+# A refined corner nearer than this fraction of its local square to a grid
+# neighbour has converged onto the neighbour's feature.
+MIN_NEIGHBOUR_FRACTION = 0.5
+
 
 @dataclass(frozen=True)
 class ImageCorners:
     image: str            # file name relative to the session's images folder
     status: str           # "found" | "not_found" | "unreadable"
-    corners: np.ndarray | None   # (N, 2) float64 px, board order, or None
+    corners: np.ndarray | None   # (N, 2) float64 px, board order, NaN rows dropped, or None
     image_size: tuple | None     # (width, height) or None when unreadable
-    detector: str | None  # "classic" | "sb" | None
+    detector: str | None  # "classic" | "sb" | "rectified" | None: the method that found it
     reason: str = ""      # why not found/unreadable, or notes (e.g. "reordered: mirrored")
+    dropped: tuple = ()   # ({"corner": k, "reason": str}, ...) corners set to NaN, board order
+
+    @property
+    def n_used(self) -> int:
+        return 0 if self.corners is None else int(np.isfinite(self.corners[:, 0]).sum())
 
 
+def corner_checks(gray: np.ndarray, start: np.ndarray, refined: np.ndarray, board: Board) -> dict:
+    """{input index: reason} of refined corners that fail a per-corner check.
 
-def _finish(gray: np.ndarray, raw, board: Board):
-    """Refine, check, order raw detector corners -> (corners | None, note)."""
-    start = np.asarray(raw, np.float64).reshape(-1, 2)
-    refined, moved = refine_corners(gray, start, board)
+    A corner fails when the refinement moved it more than MAX_MOVE_FRACTION x its
+    local square (measured on `start`; it landed on another feature), when it left
+    the image, or when it ended nearer than MIN_NEIGHBOUR_FRACTION x its square to
+    a grid neighbour (two corners on one feature).
+    """
+    h, w = gray.shape[:2]
     size = local_square_px(start, board)
-    bad = np.flatnonzero(moved > MAX_MOVE_FRACTION * size)
-    if bad.size:
-        k = int(bad[np.argmax(moved[bad] / size[bad])])
-        return None, (f"refinement moved {bad.size} corner(s) implausibly far, e.g. one by "
-                      f"{moved[k]:.1f} px in a {size[k]:.1f} px square")
-    return canonical_order(gray, refined, board)
+    moved = np.linalg.norm(refined - start, axis=1)
+    bad = {}
+    for k in np.flatnonzero(moved > MAX_MOVE_FRACTION * size):
+        bad[int(k)] = (f"refinement moved it {moved[k]:.1f} px in a {size[k]:.1f} px square "
+                       f"(limit {MAX_MOVE_FRACTION} x)")
+    g = refined.reshape(board.rows, board.cols, 2)
+    near = np.full((board.rows, board.cols), np.inf)
+    dr = np.linalg.norm(np.diff(g, axis=0), axis=-1)
+    dc = np.linalg.norm(np.diff(g, axis=1), axis=-1)
+    near[:-1] = np.minimum(near[:-1], dr)
+    near[1:] = np.minimum(near[1:], dr)
+    near[:, :-1] = np.minimum(near[:, :-1], dc)
+    near[:, 1:] = np.minimum(near[:, 1:], dc)
+    for k in np.flatnonzero(near.ravel() < MIN_NEIGHBOUR_FRACTION * size):
+        bad.setdefault(int(k), f"refined onto a neighbour's feature ({near.ravel()[k]:.1f} px from it "
+                               f"in a {size[k]:.1f} px square)")
+    out = ~((refined[:, 0] >= 0) & (refined[:, 0] <= w - 1) & (refined[:, 1] >= 0) & (refined[:, 1] <= h - 1))
+    for k in np.flatnonzero(out):
+        bad.setdefault(int(k), "refined outside the image")
+    return bad
+
+
+def finish_corners(gray: np.ndarray, raw, board: Board):
+    """Refine, check and order raw detector corners (any board-grid order).
+
+    Returns (corners | None, note, dropped): corners (N, 2) px in canonical order
+    with the corners failing `corner_checks` NaN; dropped lists them
+    ({"corner": canonical index, "reason"}, ...) by index. None (with the reason
+    as note) when fewer than MIN_GOOD_FRACTION of the corners pass.
+    """
+    start = np.asarray(raw, np.float64).reshape(-1, 2)
+    refined, _ = refine_corners(gray, start, board)
+    bad = corner_checks(gray, start, refined, board)
+    good = board.n_corners - len(bad)
+    if good < MIN_GOOD_FRACTION * board.n_corners:
+        k = next(iter(sorted(bad)))
+        return None, (f"only {good} of {board.n_corners} corners passed the per-corner checks "
+                      f"(need {MIN_GOOD_FRACTION:.0%}); e.g. {bad[k]}"), ()
+    # order on the full grid (the dropped corners at their detector positions), then drop them
+    filled = refined.copy()
+    idx = np.fromiter(bad, int, len(bad))
+    filled[idx] = start[idx]
+    perm, note = canonical_permutation(gray, filled, board)
+    corners = refined[perm]
+    inv = np.argsort(perm)
+    dropped = tuple({"corner": int(inv[j]), "reason": bad[j]} for j in sorted(bad, key=lambda j: inv[j]))
+    corners[[d["corner"] for d in dropped]] = np.nan
+    if dropped:
+        note = "; ".join(filter(None, [note, f"{len(dropped)} corner(s) dropped"]))
+    return corners, note, dropped
 
 
 def _detect_gray(gray: np.ndarray, board: Board):
-    """-> (status, corners, detector, reason) for a uint8 grayscale image."""
+    """-> (status, corners, detector, reason, dropped) for a uint8 grayscale image.
+
+    The classic detector first; the sector-based one when the classic finds no
+    usable board or dropped corners (the result with fewer dropped corners wins,
+    the classic one on a tie).
+    """
     size = f"{board.cols}x{board.rows}"
-    notes = []
+    notes, best = [], None
     for name, find, flags in (("classic", cv2.findChessboardCorners, CLASSIC_FLAGS),
                               ("sb", cv2.findChessboardCornersSB, SB_FLAGS)):
         try:
             ok, raw = find(gray, board.pattern_size, flags=flags)
         except cv2.error as e:
-            ok, raw = False, None
             notes.append(f"{name}: OpenCV error {cv2_error_text(e)}")
             continue
         if not ok or raw is None or len(raw) != board.n_corners:
             notes.append(f"{name}: no {size} board")
             continue
-        corners, note = _finish(gray, raw, board)
-        if corners is not None:
-            return "found", corners, name, "; ".join(notes + [note] if note else notes)
-        notes.append(f"{name}: {note}")
-    return "not_found", None, None, "; ".join(notes)
+        corners, note, dropped = finish_corners(gray, raw, board)
+        if corners is None:
+            notes.append(f"{name}: {note}")
+        elif best is None or len(dropped) < len(best[2]):
+            best = (name, corners, dropped, note)
+        if best is not None and not best[2]:
+            break
+    if best is None:
+        return "not_found", None, None, "; ".join(notes), ()
+    name, corners, dropped, note = best
+    return "found", corners, name, "; ".join(notes + [note] if note else notes), dropped
 
 
 def detect_image(path, board: Board, *, image=None) -> ImageCorners:
@@ -86,10 +158,10 @@ def detect_image(path, board: Board, *, image=None) -> ImageCorners:
     Returns
     -------
     ImageCorners with status "found" (corners (N, 2) px in canonical order,
-    see `canonical_order`), "not_found" (no board, or refinement moved a
-    corner more than MAX_MOVE_FRACTION x its local square, which makes the
-    whole image not_found rather than trusting a flagged grid) or
-    "unreadable" (missing, corrupt or truncated file).
+    see `canonical_order`; a corner failing `corner_checks` is NaN and listed
+    in `dropped` with its reason), "not_found" (no board, or fewer than
+    MIN_GOOD_FRACTION of its corners pass the checks) or "unreadable"
+    (missing, corrupt or truncated file).
     """
     name = Path(path).name
     if image is None:
@@ -106,6 +178,6 @@ def detect_image(path, board: Board, *, image=None) -> ImageCorners:
 
 
 def _result(name: str, gray: np.ndarray, board: Board) -> ImageCorners:
-    status, corners, detector, reason = _detect_gray(gray, board)
-    return ImageCorners(name, status, corners, (int(gray.shape[1]), int(gray.shape[0])), detector, reason)
+    status, corners, detector, reason, dropped = _detect_gray(gray, board)
+    return ImageCorners(name, status, corners, (int(gray.shape[1]), int(gray.shape[0])), detector, reason, dropped)
 

@@ -58,7 +58,14 @@ def _square_contrast(gray: np.ndarray, corners: np.ndarray, board: Board) -> flo
 
 
 def canonical_order(gray, corners, board: Board) -> tuple[np.ndarray, str]:
-    """Reorder detected corners to the one canonical board order.
+    """Reorder detected corners to the one canonical board order: `corners[perm]` of
+    `canonical_permutation` -> (corners (N, 2) float64 px, note)."""
+    perm, note = canonical_permutation(gray, corners, board)
+    return np.asarray(corners, np.float64).reshape(-1, 2)[perm], note
+
+
+def canonical_permutation(gray, corners, board: Board) -> tuple[np.ndarray, str]:
+    """The permutation that puts detected corners in the one canonical board order.
 
     OpenCV returns `rows` rows of `cols` corners starting at any board corner.
     1. Mirror fix: if `grid_orientation` < 0 (board z towards the camera),
@@ -79,7 +86,7 @@ def canonical_order(gray, corners, board: Board) -> tuple[np.ndarray, str]:
 
     Returns
     -------
-    corners : (N, 2) float64 px, canonical order.
+    perm : (N,) int: canonical corner k is input corner perm[k].
     note : "" when unchanged, else e.g. "reordered: mirrored; turned 180
         (first square dark)".
     """
@@ -113,9 +120,9 @@ def canonical_order(gray, corners, board: Board) -> tuple[np.ndarray, str]:
         k = min(cands, key=key)
     else:
         (k,) = cands
-    out = c[cands[k].ravel()]
+    perm = cands[k].ravel()
     parts = (["mirrored"] if mirrored else []) + ([f"turned {90 * k} ({why})"] if k else [])
     note = "reordered: " + "; ".join(parts) if parts else ""
     if why.startswith("colour") and not k:
         note = "; ".join(filter(None, [note, why]))
-    return out, note
+    return perm, note
