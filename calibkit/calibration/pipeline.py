@@ -45,6 +45,9 @@ class Calibration:
     iterations: int = 0
     seconds: float = 0.0
     cov_intrinsics: np.ndarray | None = None  # (n, n) over a0, a2..aN, cx, cy, c, e (d = e)
+    # per image of the session (set by calibration.session.calibrate): status, method
+    # ("classic" | "sb" | "rectified"), corners_used, dropped, dropped_corners, reason
+    detections: dict = field(default_factory=dict)
 
     @property
     def errors(self):
@@ -59,11 +62,14 @@ class Calibration:
                 "corners_used": st["n"], "outliers": len(self.outliers)}
 
     def per_image(self) -> list:
-        """Per-image figures over inliers, worst first (mean error decides)."""
+        """Per-image figures over inliers, worst first (mean error decides); method and
+        dropped (corners the detection dropped) where `detections` knows the image."""
         rows = []
         for i, name in enumerate(self.images):
             e = self.errors[i][self.inlier[i]]
-            rows.append({"image": name, "n": int(e.size), "mean_px": float(np.mean(e)),
+            det = self.detections.get(name, {})
+            rows.append({"image": name, "method": det.get("method"), "dropped": det.get("dropped", 0),
+                         "n": int(e.size), "mean_px": float(np.mean(e)),
                          "std_px": float(np.std(e)), "rms_px": float(np.sqrt(np.mean(e * e))),
                          "max_px": float(np.max(e)),
                          "outliers": int(np.sum(~self.inlier[i] & np.isfinite(self.observed[i, :, 0])))})

@@ -1,6 +1,7 @@
 """Calibrate a session folder: detect (or read cached) corners, check them, solve."""
 
 import math
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -8,6 +9,11 @@ import numpy as np
 from ..boards import read_session
 from ..errors import CalibkitError
 from .pipeline import MIN_VIEWS, Calibration, solve
+
+
+# The rectified search covers the off-axis angles the first-pass corners span, widened
+# by this much each way (rad): a missed board is often just beyond them, at the rim.
+RECTIFIED_MARGIN = np.radians(15.0)
 
 
 def usable_views(results, board):
@@ -30,11 +36,17 @@ def usable_views(results, board):
 
 
 def calibrate(session, *, board=None, square_m=None, order=4, warp=True, robust=True,
-              progress=False, use_cache=True, log=None, command=None) -> Calibration:
+              progress=False, use_cache=True, log=None, command=None, rectified=True) -> Calibration:
     """Calibrate the session folder `session` (``images/`` + ``session.toml``).
 
+    Two passes: the views the detectors find in the images are calibrated; then, with
+    rectified=True, each image where no board was found is searched again in rectified
+    perspective views through that first model (`detect.rectified`), and when that
+    finds boards, everything is calibrated again.
+
     board : (cols, rows) inner corners, overriding session.toml; square_m likewise.
-    Returns a Calibration whose ``rejected`` lists every image not used and why.
+    Returns a Calibration whose ``rejected`` lists every image not used and why, and
+    whose ``detections`` gives per image the method that found it and its dropped corners.
     """
     from ..detect import detect_session, matching_board_sizes
     from ..lens.files import calibkit_version, now_iso
@@ -60,8 +72,18 @@ def calibrate(session, *, board=None, square_m=None, order=4, warp=True, robust=
     prov = {"date": now_iso(), "calibkit_version": calibkit_version(),
             "command": command or "calibkit.calibrate (Python API)",
             "session": str(Path(s.path).resolve()), "board": s.board.spec()}
-    cal = solve(q, names, s.board, size, order=order, warp=warp, robust=robust, provenance=prov, log=log)
+    run = lambda q, names: solve(q, names, s.board, size, order=order, warp=warp, robust=robust,  # noqa: E731
+                                 provenance=prov, log=log)
+    cal = run(q, names)
+    if rectified:
+        again = redetect_missed(cal, results, s, log=log)
+        results = [again.get(r.image, r) for r in results]
+        q, names, rejected, size = usable_views(results, s.board)
+        if any(r.status == "found" for r in again.values()):
+            (log or (lambda m: None))(f"second pass: calibrating {len(names)} views")
+            cal = run(q, names)
     cal.rejected = rejected + cal.rejected
+    cal.detections = {r.image: detection_summary(r) for r in results}
     st = cal.stats()
     theta_obs = observed_theta_max(cal)
     cal.model = cal.model.with_provenance(
@@ -71,6 +93,45 @@ def calibrate(session, *, board=None, square_m=None, order=4, warp=True, robust=
         board_warp_m=None if cal.warp_m is None else [float(v) for v in cal.warp_m],
         observed_fov_deg=math.degrees(2 * theta_obs))
     return cal
+
+
+def detection_summary(r) -> dict:
+    """Per image: status, the method that found it, corners used and dropped (with reasons)."""
+    return {"status": r.status, "method": r.detector, "corners_used": r.n_used, "dropped": len(r.dropped),
+            "dropped_corners": [dict(d) for d in r.dropped], "reason": r.reason}
+
+
+def _facing(cal: Calibration) -> int:
+    """The side (+1 / -1, see `detect.rectified.pose_fit`) most first-pass boards show."""
+    from ..poses import matrix_of
+    side = np.sign([matrix_of(r)[:, 2] @ t for r, t in zip(cal.rvecs, cal.tvecs)])
+    return int(np.sign(side.sum()))
+
+
+def redetect_missed(cal: Calibration, results, session, log=None) -> dict:
+    """{image: ImageCorners} for the images with no board found, searched again in rectified
+    views through cal.model over the off-axis angles the first pass covers (+- RECTIFIED_MARGIN)."""
+    from ..detect.decode import _decode
+    from ..detect.rectified import detect_rectified, rectified_views
+    from ..detect.session import _image_name
+    missed = [r for r in results if r.status == "not_found" and r.image_size == tuple(cal.model.image_size)]
+    if not missed:
+        return {}
+    rays = cal.model.cam2world(cal.observed[cal.inlier])
+    theta = np.arccos(np.clip(rays[:, 2], -1, 1))
+    lo = max(0.0, float(np.nanmin(theta)) - RECTIFIED_MARGIN)
+    hi = min(float(cal.model.theta_max), float(np.nanmax(theta)) + RECTIFIED_MARGIN)
+    (log or (lambda m: None))(f"rectified search in {len(missed)} image(s) without a board, "
+                              f"{np.degrees(lo):.0f}..{np.degrees(hi):.0f} deg off-axis")
+    views = rectified_views(cal.model, (lo, hi))
+    facing = _facing(cal)
+    paths = {_image_name(session, p): p for p in session.images}
+    out = {}
+    for r in missed:
+        gray, _ = _decode(Path(paths[r.image]).read_bytes())
+        got = detect_rectified(gray, session.board, cal.model, r.image, facing=facing, cameras=views)
+        out[r.image] = got if got.status == "found" else replace(r, reason=f"{r.reason}; rectified: {got.reason}")
+    return out
 
 
 def observed_theta_max(cal: Calibration) -> float:

@@ -14,6 +14,8 @@ def _session_args(sp):
 def register(sub):
     d = sub.add_parser("detect", help="detect checkerboard corners in a session")
     _session_args(d)
+    d.add_argument("--model", metavar="MODEL.json",
+                   help="a model of the lens: images without a board are searched again in rectified views")
     d.set_defaults(run=run_detect)
 
     c = sub.add_parser("calibrate", help="calibrate the OCam model from a session")
@@ -30,28 +32,50 @@ def register(sub):
 
 def run_detect(a):
     from ..boards import read_session
+    from ..calibration.session import detection_summary
     from ..detect import detect_session
     s = read_session(a.session, *board_args(a))
     res = detect_session(s, progress=not a.json, use_cache=not a.no_cache)
+    if a.model:
+        res = _rectified(s, res, a.model)
     found = sum(r.status == "found" for r in res)
     if a.json:
         print_json({"session": str(s.path), "board": s.board.spec(), "images_total": len(res),
                     "images_found": found,
-                    "images": [{"image": r.image, "status": r.status, "detector": r.detector,
-                                "reason": r.reason} for r in res]})
+                    "images": [{"image": r.image, **detection_summary(r), "detector": r.detector} for r in res]})
     else:
         for r in res:
-            print(f"{r.image:32s} {r.status:11s} {r.detector or '':8s} {r.reason}")
+            print(f"{r.image:32s} {r.status:11s} {r.detector or '':9s} {r.n_used:4d} used {len(r.dropped):3d} dropped"
+                  f"  {r.reason}" + "".join(f"\n    corner {d['corner']}: {d['reason']}" for d in r.dropped))
         print(f"{found}/{len(res)} images show the {s.board.cols}x{s.board.rows} board")
     return 0 if found else 1
+
+
+def _rectified(s, res, model_path):
+    """Search the images without a board again, in rectified views through the model."""
+    from dataclasses import replace
+    from ..detect.decode import _decode
+    from ..detect.rectified import detect_rectified, rectified_views
+    from ..detect.session import _image_name
+    from ..lens.files import load_model
+    model = load_model(model_path)
+    paths = {_image_name(s, p): p for p in s.images}
+    views, out = None, []
+    for r in res:
+        if r.status == "not_found" and r.image_size == tuple(model.image_size):
+            views = views or rectified_views(model)
+            got = detect_rectified(_decode(paths[r.image].read_bytes())[0], s.board, model, r.image, cameras=views)
+            r = got if got.status == "found" else replace(r, reason=f"{r.reason}; rectified: {got.reason}")
+        out.append(r)
+    return out
 
 
 def _table(cal):
     rows = cal.per_image()
     w = max(len(r["image"]) for r in rows)
-    out = [f"{'image':{w}s}  corners  mean px  std px  max px  outliers",
+    out = [f"{'image':{w}s}  corners  mean px  std px  max px  outliers  method     dropped",
            *(f"{r['image']:{w}s}  {r['n']:7d}  {r['mean_px']:7.3f}  {r['std_px']:6.3f}  {r['max_px']:6.3f}  "
-             f"{r['outliers']:8d}" for r in rows)]
+             f"{r['outliers']:8d}  {r['method'] or '':9s}  {r['dropped']:7d}" for r in rows)]
     return "\n".join(out)
 
 

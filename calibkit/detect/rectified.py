@@ -1,0 +1,219 @@
+"""Boards the whole-image detectors miss, found in locally rectified perspective views.
+
+A fisheye bends a board near the rim so much that OpenCV's detectors lose it. Given a
+first model of the lens, this renders virtual pinhole cameras (same centre, rotated,
+a 70 or 100 degree field of view) whose directions tile the observed part of the
+field of view, runs OpenCV's detectors on each, maps the corners found back to the
+fisheye image through the model (virtual pixel -> ray -> `model.world2cam`), and then
+treats them exactly as first-pass corners: sub-pixel refinement, per-corner checks
+and the canonical order, all in the original image (`corners.finish_corners`).
+Before a board is accepted its corners must fit one board pose under the model.
+
+Pixels (x = column, y = row), 0-based, integer = pixel centre; a virtual camera's
+frame is x right, y down, z forward, p_cam = R p_virtual.
+"""
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from ..boards import Board, board_points
+from ..lens.model import CameraModel
+from .corners import CLASSIC_FLAGS, ImageCorners, finish_corners
+from .decode import _as_gray_u8
+from .refine import local_square_px
+
+FOV_DEG = (70.0, 100.0)   # virtual fields of view: tight first (less stretch), wider for big boards
+MAX_SIDE_PX = 1000        # a virtual image's side, px (bounds the work; the fisheye has no more detail)
+# The sector detector without EXHAUSTIVE: a rectified board is near-perspective, and
+# the exhaustive search costs ~10x on every virtual view that shows no board.
+RECT_SB_FLAGS = cv2.CALIB_CB_NORMALIZE_IMAGE | cv2.CALIB_CB_ACCURACY
+# A re-detected board is accepted when its corners fit one pose under the model to
+# this fraction of the median local square (RMS): a first model extrapolated to the rim
+# may be off by a few px, a corner order slipped by one row or column is off by a square.
+MAX_FIT_FRACTION = 0.25
+
+
+@dataclass(frozen=True)
+class VirtualCamera:
+    R: np.ndarray      # (3, 3): p_cam = R p_virtual (columns: the virtual x, y, z axes)
+    f: float           # focal length, px
+    size: tuple        # (width, height) px
+
+    def rays(self, q) -> np.ndarray:
+        """(N, 2) virtual pixels -> (N, 3) rays in the camera frame (not normalised)."""
+        q = np.asarray(q, np.float64).reshape(-1, 2)
+        c = (np.asarray(self.size, np.float64) - 1) / 2
+        v = np.column_stack([(q - c) / self.f, np.ones(len(q))])
+        return v @ self.R.T
+
+
+def _frame(direction) -> np.ndarray:
+    """A rotation whose z column is `direction` (unit), its x column in the camera's x-z plane
+    when it can be (no roll about the view direction, so images look upright)."""
+    z = np.asarray(direction, np.float64) / np.linalg.norm(direction)
+    ref = np.array([0.0, 1.0, 0.0]) if abs(z[1]) < 0.9 else np.array([1.0, 0.0, 0.0])
+    x = np.cross(ref, z)
+    x /= np.linalg.norm(x)
+    return np.column_stack([x, np.cross(z, x), z])
+
+
+def _local_scale(model: CameraModel, d: np.ndarray) -> float:
+    """Largest image scale (px per radian) of the fisheye around direction d, over
+    the radial and tangential directions; NaN where the model does not see d."""
+    frame = _frame(d)
+    eps = 2e-3
+    pts = np.array([d, d + eps * frame[:, 0], d + eps * frame[:, 1]])
+    q = model.world2cam(pts)
+    return float(np.nanmax(np.linalg.norm(q[1:] - q[0], axis=1)) / eps) if np.isfinite(q[0]).all() else np.nan
+
+
+def virtual_cameras(model: CameraModel, theta_range, fov_deg: float) -> list:
+    """Virtual cameras tiling off-axis angles theta_range (rad, lo..hi) at all azimuths.
+
+    Directions step by half the field of view (so a board up to half the field of
+    view across lies wholly inside at least one), azimuths likewise on each ring. The
+    focal length matches the fisheye's largest local scale in that direction (no
+    detail lost), capped so the side stays within MAX_SIDE_PX.
+    """
+    fov = np.radians(fov_deg)
+    step = fov / 2
+    lo, hi = theta_range
+    n_rings = max(1, int(np.ceil((hi - lo) / step)) + 1)
+    cams = []
+    for th in np.linspace(lo, hi, n_rings):
+        n_az = 1 if np.sin(th) < 1e-6 else max(1, int(np.ceil(2 * np.pi * np.sin(th) / step)))
+        for phi in np.arange(n_az) * 2 * np.pi / n_az:
+            d = np.array([np.sin(th) * np.cos(phi), np.sin(th) * np.sin(phi), np.cos(th)])
+            scale = _local_scale(model, d)
+            if not np.isfinite(scale):
+                continue
+            f = min(scale, MAX_SIDE_PX / (2 * np.tan(fov / 2)))
+            side = int(np.ceil(2 * f * np.tan(fov / 2)))
+            cams.append(VirtualCamera(_frame(d), float(f), (side, side)))
+    return cams
+
+
+def remap_tables(model: CameraModel, cam: VirtualCamera):
+    """(map_x, map_y) float32 (H, W) for cv2.remap: each virtual pixel's fisheye pixel,
+    -1 where the model does not see its ray."""
+    w, h = cam.size
+    u, v = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
+    q = model.world2cam(cam.rays(np.column_stack([u.ravel(), v.ravel()])))
+    q = np.where(np.isfinite(q), q, -1.0).astype(np.float32)
+    return q[:, 0].reshape(h, w), q[:, 1].reshape(h, w)
+
+
+def _find(view: np.ndarray, board: Board):
+    """[(name, (N, 2) virtual px)] of the detectors that find the whole board in view."""
+    out = []
+    for name, find, flags in (("classic", cv2.findChessboardCorners, CLASSIC_FLAGS),
+                              ("sb", cv2.findChessboardCornersSB, RECT_SB_FLAGS)):
+        try:
+            ok, raw = find(view, board.pattern_size, flags=flags)
+        except cv2.error:
+            continue
+        if ok and raw is not None and len(raw) == board.n_corners:
+            out.append((name, raw.reshape(-1, 2).astype(np.float64)))
+    return out
+
+
+def pose_fit(model: CameraModel, cam: VirtualCamera, corners: np.ndarray, board: Board):
+    """Fit one board pose to the corners under the model -> (rms_px, facing) or None.
+
+    The rays of the (finite) corners are turned into the virtual camera, where the
+    board is in front, and fitted by a planar PnP (IPPE, then iterative); the board
+    points are projected back through the model. facing: +1 when the board's z axis
+    points away from the camera (n . t > 0), -1 when towards it.
+    """
+    ok = np.isfinite(corners[:, 0])
+    rays = model.cam2world(corners[ok]) @ cam.R  # into the virtual frame
+    if not np.isfinite(rays).all() or np.any(rays[:, 2] <= 1e-6) or ok.sum() < 4:
+        return None
+    img = (rays[:, :2] / rays[:, 2:3]).reshape(-1, 1, 2)
+    P = board_points(board)[ok].reshape(-1, 1, 3)
+    good, rvec, tvec = cv2.solvePnP(P, img, np.eye(3), None, flags=cv2.SOLVEPNP_IPPE)
+    if not good:
+        return None
+    good, rvec, tvec = cv2.solvePnP(P, img, np.eye(3), None, rvec, tvec, useExtrinsicGuess=True,
+                                    flags=cv2.SOLVEPNP_ITERATIVE)
+    Rb = cv2.Rodrigues(rvec)[0]
+    p_cam = (P.reshape(-1, 3) @ Rb.T + tvec.ravel()) @ cam.R.T
+    err = np.linalg.norm(model.world2cam(p_cam, exact=True) - corners[ok], axis=1)
+    facing = 1 if Rb[:, 2] @ tvec.ravel() > 0 else -1
+    return float(np.sqrt(np.nanmean(err ** 2))) if np.isfinite(err).all() else np.inf, facing
+
+
+def _check(model, cam, corners, board, facing):
+    """"" when the re-detected corners fit one pose facing as the first-pass boards do, else why not."""
+    fit = pose_fit(model, cam, corners, board)
+    if fit is None:
+        return "no board pose fits its corners under the first model"
+    rms, side = fit
+    limit = MAX_FIT_FRACTION * float(np.nanmedian(local_square_px(corners, board)))
+    if facing and side != facing:
+        return "its corner order makes the board face the other way from the first-pass boards"
+    if not rms <= limit:
+        return (f"its corners fit one board pose to {rms:.2f} px RMS under the first model "
+                f"(limit {limit:.2f} px, {MAX_FIT_FRACTION} x the median square)")
+    return ""
+
+
+def detect_rectified(gray, board: Board, model: CameraModel, name: str = "", *, theta_range=None,
+                     facing: int = 0, cameras=None) -> ImageCorners:
+    """Look for the board in rectified perspective views of one image through `model`.
+
+    Parameters
+    ----------
+    gray : (H, W) image (uint8 grayscale or BGR), the size the model was made for.
+    board : the board.  model : a first model of the lens (e.g. from the first-pass views).
+    name : the image name to report.
+    theta_range : (lo, hi) off-axis angles (rad) the virtual cameras cover; default
+        the model's whole field of view.
+    facing : +1 / -1: the side the first-pass boards show (`pose_fit`), 0 = any.
+    cameras : precomputed [(VirtualCamera, (map_x, map_y))] (`rectified_views`); built
+        when None.
+
+    Returns
+    -------
+    ImageCorners with detector "rectified" when found (corners refined, checked and
+    ordered in the original image, as in the first pass), else "not_found" with the
+    reason of the last refusal. Views are tried in order, 70-degree ones first; the
+    first board that passes wins.
+    """
+    gray = _as_gray_u8(gray)
+    size = (int(gray.shape[1]), int(gray.shape[0]))
+    if cameras is None:
+        cameras = rectified_views(model, theta_range)
+    why = f"no {board.cols}x{board.rows} board in {len(cameras)} rectified views"
+    fill = int(np.median(gray))
+    for i, (cam, (mx, my)) in enumerate(cameras):
+        view = cv2.remap(gray, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=fill)
+        for det, raw in _find(view, board):
+            start = model.world2cam(cam.rays(raw), exact=True)
+            if not np.isfinite(start).all():
+                why = f"view {i} ({det}): a corner maps beyond the lens"
+                continue
+            corners, note, dropped = finish_corners(gray, start, board)
+            if corners is None:
+                why = f"view {i} ({det}): {note}"
+                continue
+            refused = _check(model, cam, corners, board, facing)
+            if refused:
+                why = f"view {i} ({det}): refused: {refused}"
+                continue
+            note = "; ".join(filter(None, [f"rectified view {i} ({det}, f {cam.f:.0f} px)", note]))
+            return ImageCorners(name, "found", corners, size, "rectified", note, dropped)
+    return ImageCorners(name, "not_found", None, size, None, why)
+
+
+def rectified_views(model: CameraModel, theta_range=None) -> list:
+    """[(VirtualCamera, remap tables)] for `detect_rectified`, 70-degree views first."""
+    if theta_range is None:
+        theta_range = (0.0, float(model.theta_max))
+    out = []
+    for fov in FOV_DEG:
+        for cam in virtual_cameras(model, theta_range, fov):
+            out.append((cam, remap_tables(model, cam)))
+    return out
