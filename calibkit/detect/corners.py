@@ -34,6 +34,11 @@ MIN_GOOD_FRACTION = 0.5
 # A refined corner nearer than this fraction of its local square to a grid
 # neighbour has converged onto the neighbour's feature.
 MIN_NEIGHBOUR_FRACTION = 0.5
+# A corner further than this fraction of its square from where its 3 x 3 neighbours'
+# homography puts it (`grid_residuals`, reach 1) is off the grid. Rendered fisheye
+# boards (190-degree lens, squares of 6-80 px): the true corners reach 0.17 (the
+# lens's curvature); a 5 x 5 reach would flag correct corners of big, bent boards.
+MAX_GRID_FRACTION = 0.35
 
 
 @dataclass(frozen=True)
@@ -56,8 +61,9 @@ def corner_checks(gray: np.ndarray, start: np.ndarray, refined: np.ndarray, boar
 
     A corner fails when the refinement moved it more than MAX_MOVE_FRACTION x its
     local square (measured on `start`; it landed on another feature), when it left
-    the image, or when it ended nearer than MIN_NEIGHBOUR_FRACTION x its square to
-    a grid neighbour (two corners on one feature).
+    the image, when it ended nearer than MIN_NEIGHBOUR_FRACTION x its square to
+    a grid neighbour (two corners on one feature), or when it lies more than
+    MAX_GRID_FRACTION x its square off its neighbours' local grid (`grid_residuals`).
     """
     h, w = gray.shape[:2]
     size = local_square_px(start, board)
@@ -77,6 +83,15 @@ def corner_checks(gray: np.ndarray, start: np.ndarray, refined: np.ndarray, boar
     for k in np.flatnonzero(near.ravel() < MIN_NEIGHBOUR_FRACTION * size):
         bad.setdefault(int(k), f"refined onto a neighbour's feature ({near.ravel()[k]:.1f} px from it "
                                f"in a {size[k]:.1f} px square)")
+    off = refined.copy()
+    off[list(bad)] = np.nan
+    while True:  # the worst first, since a wrong corner also pulls its neighbours' predictions
+        r = grid_residuals(off, board) / size
+        if not np.nanmax(r, initial=0.0) > MAX_GRID_FRACTION:
+            break
+        k = int(np.nanargmax(r))
+        bad[k] = f"{r[k] * size[k]:.1f} px off the grid of its neighbours in a {size[k]:.1f} px square"
+        off[k] = np.nan
     out = ~((refined[:, 0] >= 0) & (refined[:, 0] <= w - 1) & (refined[:, 1] >= 0) & (refined[:, 1] <= h - 1))
     for k in np.flatnonzero(out):
         bad.setdefault(int(k), "refined outside the image")
@@ -181,3 +196,30 @@ def _result(name: str, gray: np.ndarray, board: Board) -> ImageCorners:
     status, corners, detector, reason, dropped = _detect_gray(gray, board)
     return ImageCorners(name, status, corners, (int(gray.shape[1]), int(gray.shape[0])), detector, reason, dropped)
 
+
+
+def grid_residuals(corners: np.ndarray, board: Board, reach: int = 1) -> np.ndarray:
+    """(N,) distance (px) of each corner from where its grid neighbours put it.
+
+    For each corner, a homography from board to image is fitted (least squares) to the
+    corners within `reach` grid steps of it (itself excluded, NaN neighbours skipped)
+    and the corner compared with its prediction: locally a checkerboard's image is
+    projective, so a corner off its neighbours' grid sits on the wrong feature. NaN
+    where fewer than 5 neighbours are known (4 would fit any point exactly).
+    """
+    c = np.asarray(corners, np.float64).reshape(-1, 2)
+    rc = np.indices((board.rows, board.cols)).reshape(2, -1).T  # (N, 2) row, col
+    grid = rc[:, ::-1].astype(np.float64)  # board (x, y) in squares
+    out = np.full(len(c), np.nan)
+    known = np.isfinite(c[:, 0])
+    for k in range(len(c)):
+        near = known & (np.abs(rc - rc[k]).max(axis=1) <= reach)
+        near[k] = False
+        if near.sum() < 5 or not known[k]:
+            continue
+        H, _ = cv2.findHomography(grid[near], c[near], 0)
+        if H is None:
+            continue
+        p = H @ np.array([grid[k, 0], grid[k, 1], 1.0])
+        out[k] = float(np.linalg.norm(p[:2] / p[2] - c[k]))
+    return out

@@ -72,13 +72,14 @@ def _local_scale(model: CameraModel, d: np.ndarray) -> float:
 def virtual_cameras(model: CameraModel, theta_range, fov_deg: float) -> list:
     """Virtual cameras tiling off-axis angles theta_range (rad, lo..hi) at all azimuths.
 
-    Directions step by half the field of view (so a board up to half the field of
-    view across lies wholly inside at least one), azimuths likewise on each ring. The
+    Directions step by a third of the field of view, azimuths likewise on each ring:
+    every direction is then within about a quarter of the field of view of some
+    view's axis, so a board up to half the field of view across lies wholly inside one. The
     focal length matches the fisheye's largest local scale in that direction (no
     detail lost), capped so the side stays within MAX_SIDE_PX.
     """
     fov = np.radians(fov_deg)
-    step = fov / 2
+    step = fov / 3
     lo, hi = theta_range
     n_rings = max(1, int(np.ceil((hi - lo) / step)) + 1)
     cams = []

@@ -1,0 +1,154 @@
+"""Rectified re-detection: boards found in perspective views through a model, mapped back
+to the fisheye image exactly; the two-pass calibration; the real sessions' image counts."""
+
+import json
+
+import cv2
+import numpy as np
+import pytest
+
+from calibkit import detect
+from calibkit.boards import Board, read_session
+from calibkit.detect import rectified
+from calibkit.synth import default_true_model, render_session
+
+from .conftest import real_session
+
+BOARD = Board(9, 6, 0.04)
+
+
+@pytest.fixture(scope="module")
+def rendered(tmp_path_factory):
+    """A 6-view session through the 190-degree default lens, with its truth."""
+    out = render_session(tmp_path_factory.mktemp("rect") / "s", board=BOARD, views=6, seed=5, progress=False)
+    truth = {v["image"]: np.array(v["corners_px"]) for v in json.loads((out / "truth.json").read_text())["views"]}
+    return out, truth
+
+
+def _rms(a, b):
+    e = np.linalg.norm(a - b, axis=1)
+    return float(np.sqrt(np.nanmean(e ** 2))), float(np.nanmax(e))
+
+
+def test_remap_tables_and_corner_mapping_agree():
+    model = default_true_model()
+    cam = rectified.virtual_cameras(model, (np.radians(60), np.radians(60)), 70.0)[1]
+    mx, my = rectified.remap_tables(model, cam)
+    # the table at an integer virtual pixel is that pixel's fisheye position: no half-pixel slip
+    uv = np.array([[0, 0], [cam.size[0] - 1, 3], [cam.size[0] // 2, cam.size[1] // 2]])
+    q = model.world2cam(cam.rays(uv))
+    np.testing.assert_allclose(np.column_stack([mx[uv[:, 1], uv[:, 0]], my[uv[:, 1], uv[:, 0]]]), q, atol=1e-3)
+    # the virtual view's optical axis is the camera's direction
+    c = (np.array(cam.size) - 1) / 2
+    d = cam.rays(c[None])[0]
+    np.testing.assert_allclose(d / np.linalg.norm(d), cam.R[:, 2], atol=1e-12)
+
+
+def test_views_tile_the_field_of_view():
+    model = default_true_model()
+    cams = rectified.virtual_cameras(model, (0.0, np.radians(95)), 70.0)
+    dirs = np.array([c.R[:, 2] for c in cams])
+    # any direction up to 95 deg off-axis is within 20 deg of some view's axis
+    rng = np.random.default_rng(1)
+    th, ph = np.radians(rng.uniform(0, 95, 500)), rng.uniform(0, 2 * np.pi, 500)
+    v = np.column_stack([np.sin(th) * np.cos(ph), np.sin(th) * np.sin(ph), np.cos(th)])
+    assert np.degrees(np.arccos(np.clip(v @ dirs.T, -1, 1)).min(axis=1)).max() < 20.0
+
+
+def test_rectified_finds_the_board_at_the_truth_in_board_order(rendered, monkeypatch):
+    out, truth = rendered
+    model = default_true_model()
+    s = read_session(out)
+    starts = []
+    real_finish = rectified.finish_corners
+    monkeypatch.setattr(rectified, "finish_corners", lambda g, start, b: (starts.append(start), real_finish(g, start, b))[1])
+    views = rectified.rectified_views(model, (0.0, np.radians(100)))
+    for p in s.images[:2]:
+        gray = cv2.imread(str(p), cv2.IMREAD_GRAYSCALE)
+        first = detect.detect_image(p, s.board)
+        r = rectified.detect_rectified(gray, s.board, model, p.name, cameras=views)
+        assert r.status == "found" and r.detector == "rectified", r.reason
+        rms, worst = _rms(r.corners, truth[p.name])
+        # as accurate as the first pass on the same image (render noise 2 levels, blur 0.7 px:
+        # first-pass corners sit ~0.05 px RMS from the truth); a one-square order slip is >= 6 px
+        rms1, worst1 = _rms(first.corners, truth[p.name])
+        assert rms <= max(1.5 * rms1, 0.1) and worst <= max(1.5 * worst1, 0.4)
+        # the mapped-back detector corners, before any refinement in the fisheye image, are
+        # already at the truth: the virtual -> fisheye mapping has no offset
+        s0 = starts[-1]
+        near = np.linalg.norm(s0[:, None] - truth[p.name][None], axis=-1).min(axis=1)
+        assert np.median(near) < 0.5
+
+
+def test_wrong_corner_order_is_refused(rendered):
+    out, truth = rendered
+    model = default_true_model()
+    cam = rectified.virtual_cameras(model, (0.0, 0.0), 100.0)[0]
+    c = truth[sorted(truth)[0]]
+    assert rectified._check(model, cam, c, BOARD, 0) == ""
+    slipped = np.roll(c.reshape(BOARD.rows, BOARD.cols, 2), 1, axis=1).reshape(-1, 2)
+    assert "fit one board pose" in rectified._check(model, cam, slipped, BOARD, 0)
+    mirrored = c.reshape(BOARD.rows, BOARD.cols, 2)[:, ::-1].reshape(-1, 2)
+    fit = rectified.pose_fit(model, cam, c, BOARD)
+    assert "face the other way" in rectified._check(model, cam, mirrored, BOARD, fit[1])
+
+
+@pytest.mark.slow
+def test_two_pass_calibration_recovers_a_missed_board(rendered, monkeypatch):
+    from calibkit.calibration.session import calibrate
+    out, truth = rendered
+    missed = "view_02.png"
+    real = detect.corners._detect_gray
+    calls = {"n": 0}
+
+    def blind(gray, board):  # the first pass misses one board; the rectified views are other sizes
+        if gray.shape == (778, 1032) and calls.setdefault("seen", 0) is not None:
+            calls["n"] += 1
+            if calls["n"] == 1 + sorted(truth).index(missed):
+                return "not_found", None, None, "classic: no 9x6 board; sb: no 9x6 board", ()
+        return real(gray, board)
+    monkeypatch.setattr(detect.corners, "_detect_gray", blind)
+    monkeypatch.setattr(detect.session, "ThreadPoolExecutor", _Serial)
+    cal = calibrate(out, use_cache=False)
+    d = cal.detections[missed]
+    assert d["status"] == "found" and d["method"] == "rectified", d["reason"]
+    assert missed in cal.images and len(cal.images) == 6
+    i = cal.images.index(missed)
+    rms, worst = _rms(cal.observed[i], truth[missed])
+    assert rms < 0.1 and worst < 0.4
+    rows = {r["image"]: r for r in cal.per_image()}
+    assert rows[missed]["method"] == "rectified" and rows["view_00.png"]["method"] in ("classic", "sb")
+
+
+class _Serial:
+    """ThreadPoolExecutor stand-in running tasks in submission order (deterministic call count)."""
+
+    def __init__(self, max_workers=None):
+        pass
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *a):
+        return False
+
+    def submit(self, fn, *a):
+        from concurrent.futures import Future
+        f = Future()
+        f.set_result(fn(*a))
+        return f
+
+
+# Images used by the code before issue 11 (f99afba) and found by OpenCV's bare classic detector
+BEFORE = {"ocam-fisheye1": 15, "ocam-miniomni": 13, "ocam-ladybug": 9, "ocam-vmrimage": 10}
+CLASSIC = {"ocam-fisheye1": 15, "ocam-miniomni": 10, "ocam-ladybug": 9, "ocam-vmrimage": 10}
+
+
+@pytest.mark.real
+@pytest.mark.slow
+@pytest.mark.parametrize("name", sorted(BEFORE))
+def test_real_sessions_use_no_fewer_images(name):
+    from calibkit.calibration.session import calibrate
+    cal = calibrate(real_session(name), use_cache=False)
+    assert len(cal.images) >= max(BEFORE[name], CLASSIC[name])
+    assert cal.stats()["rms_px"] < 0.5
