@@ -78,16 +78,18 @@ def real_sessions():
 def renders():
     from calibkit.calibration.session import calibrate
     from calibkit.synth import render_session
-    print(f"{'render':15s} {'used':>7s} {'truth_rms':>9s} {'truth_max':>9s} {'corners':>8s}  methods")
+    print(f"{'render':15s} {'used':>7s} {'truth_rms':>9s} {'truth_max':>9s} {'corners':>8s} {'inl_rms':>8s} "
+          f"{'inl_max':>8s}  methods   (truth_*: all used corners; inl_*: the calibration's inliers)")
     for seed, views in RENDERS:
         with tempfile.TemporaryDirectory() as tmp:
             out = render_session(Path(tmp) / "s", views=views, seed=seed, progress=False)
             truth = {v["image"]: np.array(v["corners_px"]) for v in json.loads((out / "truth.json").read_text())["views"]}
             cal = calibrate(out, use_cache=False)
-            err = np.concatenate([np.linalg.norm(cal.observed[i] - truth[n], axis=1) for i, n in enumerate(cal.images)])
+            err = np.stack([np.linalg.norm(cal.observed[i] - truth[n], axis=1) for i, n in enumerate(cal.images)])
+            inl = err[cal.inlier]
             err = err[np.isfinite(err)]
             print(f"seed {seed:<10d} {len(cal.images):3d}/{views:<3d} {np.sqrt(np.mean(err ** 2)):9.4f} "
-                  f"{err.max():9.4f} {err.size:8d}  {methods(cal)}")
+                  f"{err.max():9.4f} {err.size:8d} {np.sqrt(np.mean(inl ** 2)):8.4f} {inl.max():8.4f}  {methods(cal)}")
 
 
 def main():

@@ -24,7 +24,10 @@ from .corners import CLASSIC_FLAGS, ImageCorners, finish_corners
 from .decode import _as_gray_u8
 from .refine import local_square_px
 
-FOV_DEG = (70.0, 100.0)   # virtual fields of view: tight first (less stretch), wider for big boards
+# virtual fields of view (deg) and the step between view axes (fraction of the field of view):
+# tight, densely tiled views first (less stretch), then wider ones for big boards. The
+# MiniOmni8 board of ocam-miniomni is found only by the 100-degree tiling at half steps.
+VIEWS = ((70.0, 1 / 3), (100.0, 1 / 2))
 MAX_SIDE_PX = 1000        # a virtual image's side, px (bounds the work; the fisheye has no more detail)
 # The sector detector without EXHAUSTIVE: a rectified board is near-perspective, and
 # the exhaustive search costs ~10x on every virtual view that shows no board.
@@ -69,17 +72,18 @@ def _local_scale(model: CameraModel, d: np.ndarray) -> float:
     return float(np.nanmax(np.linalg.norm(q[1:] - q[0], axis=1)) / eps) if np.isfinite(q[0]).all() else np.nan
 
 
-def virtual_cameras(model: CameraModel, theta_range, fov_deg: float) -> list:
+def virtual_cameras(model: CameraModel, theta_range, fov_deg: float, step_fraction: float = 1 / 3) -> list:
     """Virtual cameras tiling off-axis angles theta_range (rad, lo..hi) at all azimuths.
 
-    Directions step by a third of the field of view, azimuths likewise on each ring:
-    every direction is then within about a quarter of the field of view of some
-    view's axis, so a board up to half the field of view across lies wholly inside one. The
+    Directions step by step_fraction of the field of view, azimuths likewise on each
+    ring: at a third, every direction is within about a quarter of the field of view
+    of some view's axis, so a board up to half the field of view across lies wholly
+    inside one. The
     focal length matches the fisheye's largest local scale in that direction (no
     detail lost), capped so the side stays within MAX_SIDE_PX.
     """
     fov = np.radians(fov_deg)
-    step = fov / 3
+    step = fov * step_fraction
     lo, hi = theta_range
     n_rings = max(1, int(np.ceil((hi - lo) / step)) + 1)
     cams = []
@@ -214,7 +218,7 @@ def rectified_views(model: CameraModel, theta_range=None) -> list:
     if theta_range is None:
         theta_range = (0.0, float(model.theta_max))
     out = []
-    for fov in FOV_DEG:
-        for cam in virtual_cameras(model, theta_range, fov):
+    for fov, step in VIEWS:
+        for cam in virtual_cameras(model, theta_range, fov, step):
             out.append((cam, remap_tables(model, cam)))
     return out
