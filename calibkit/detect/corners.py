@@ -15,11 +15,12 @@ import numpy as np
 from ..boards import Board
 from .decode import _as_gray_u8, _decode, cv2_error_text
 from .order import canonical_permutation
-from .refine import MAX_MOVE_FRACTION, local_square_px, refine_corners
+from .refine import MAX_MOVE_FRACTION, SADDLE_BELOW_PX, local_square_px, refine_corners
 
 # Bump whenever a change can alter any detected corner: it invalidates caches.
 # detect-2: a doubtful corner is dropped (NaN, with its reason), not its whole view.
-DETECTOR_VERSION = "detect-2"
+# detect-3: corners in squares below refine.SADDLE_BELOW_PX located by a saddle-point fit.
+DETECTOR_VERSION = "detect-3"
 
 CLASSIC_FLAGS = cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE
 SB_FLAGS = cv2.CALIB_CB_NORMALIZE_IMAGE | cv2.CALIB_CB_EXHAUSTIVE | cv2.CALIB_CB_ACCURACY
@@ -59,7 +60,8 @@ class ImageCorners:
 def corner_checks(gray: np.ndarray, start: np.ndarray, refined: np.ndarray, board: Board) -> dict:
     """{input index: reason} of refined corners that fail a per-corner check.
 
-    A corner fails when the refinement moved it more than MAX_MOVE_FRACTION x its
+    A corner fails when the refinement found no corner (NaN: no saddle in a small
+    square, `refine.saddle_points`), when it moved it more than MAX_MOVE_FRACTION x its
     local square (measured on `start`; it landed on another feature), when it left
     the image, when it ended nearer than MIN_NEIGHBOUR_FRACTION x its square to
     a grid neighbour (two corners on one feature), or when it lies more than
@@ -69,6 +71,9 @@ def corner_checks(gray: np.ndarray, start: np.ndarray, refined: np.ndarray, boar
     size = local_square_px(start, board)
     moved = np.linalg.norm(refined - start, axis=1)
     bad = {}
+    for k in np.flatnonzero(~np.isfinite(refined).all(axis=1)):
+        bad[int(k)] = (f"square {size[k]:.1f} px: no saddle point found (squares below "
+                       f"{SADDLE_BELOW_PX:g} px are located by a saddle-point fit)")
     for k in np.flatnonzero(moved > MAX_MOVE_FRACTION * size):
         bad[int(k)] = (f"refinement moved it {moved[k]:.1f} px in a {size[k]:.1f} px square "
                        f"(limit {MAX_MOVE_FRACTION} x)")
@@ -76,10 +81,10 @@ def corner_checks(gray: np.ndarray, start: np.ndarray, refined: np.ndarray, boar
     near = np.full((board.rows, board.cols), np.inf)
     dr = np.linalg.norm(np.diff(g, axis=0), axis=-1)
     dc = np.linalg.norm(np.diff(g, axis=1), axis=-1)
-    near[:-1] = np.minimum(near[:-1], dr)
-    near[1:] = np.minimum(near[1:], dr)
-    near[:, :-1] = np.minimum(near[:, :-1], dc)
-    near[:, 1:] = np.minimum(near[:, 1:], dc)
+    near[:-1] = np.fmin(near[:-1], dr)
+    near[1:] = np.fmin(near[1:], dr)
+    near[:, :-1] = np.fmin(near[:, :-1], dc)
+    near[:, 1:] = np.fmin(near[:, 1:], dc)
     for k in np.flatnonzero(near.ravel() < MIN_NEIGHBOUR_FRACTION * size):
         bad.setdefault(int(k), f"refined onto a neighbour's feature ({near.ravel()[k]:.1f} px from it "
                                f"in a {size[k]:.1f} px square)")

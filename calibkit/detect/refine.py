@@ -21,6 +21,18 @@ WINDOW_FRACTION = 0.45
 MIN_HALF_WINDOW = 5    # below this, blur and bleeding squares beat the window
 PASS_MAX_HALF_WINDOW = (40, 12)
 MAX_MOVE_FRACTION = 0.5  # a corner that moves further landed on another feature
+# Small squares: below SADDLE_BELOW_PX the adaptive window is clamped at MIN_HALF_WINDOW
+# (0.45 x 11.1 px = 5) and so reaches past the square; cornerSubPix then ends 0.5-4.7 px off
+# on rendered 190-degree boards (seeds 3, 7, 11: RMS 0.07 px for 9-10 px squares, 0.10 at
+# 8-9, 0.12 at 7.5-8, > 0.6 below 7.5). There the corner is the saddle point of a quadratic
+# surface fitted to a SADDLE_SIGMA-smoothed (2 SADDLE_RADIUS + 1)^2 patch (as in ROCHADE /
+# OCamCalib): RMS 0.05-0.08 px from 6 to 14 px squares on the same renders (sigma 1-2.5 and
+# radius 2-4 measured; sigma 2, radius 2 best). A corner whose patch is no saddle (an edge,
+# a bad detector corner) or whose fit does not converge is NaN: `corner_checks` drops it.
+SADDLE_BELOW_PX = 11.0
+SADDLE_SIGMA = 2.0
+SADDLE_RADIUS = 2
+SADDLE_ITERATIONS = 5
 _SUBPIX_CRITERIA = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 100, 1e-3)
 
 
@@ -76,12 +88,53 @@ def _subpix(gray: np.ndarray, corners: np.ndarray, half: np.ndarray) -> np.ndarr
     return out
 
 
+def saddle_points(gray, corners) -> np.ndarray:
+    """(N, 2) saddle point of the smoothed image near each corner, px; NaN where none.
+
+    The image is smoothed with a Gaussian of SADDLE_SIGMA px; around the pixel
+    nearest the corner, f = a x^2 + b xy + c y^2 + d x + e y + g is fitted (least
+    squares) to the (2 SADDLE_RADIUS + 1)^2 patch and the corner moved to the
+    stationary point of f, up to SADDLE_ITERATIONS times until it stays in the
+    same pixel. NaN when f has no saddle (4 a c >= b^2), the point leaves the
+    patch or the image, or it does not settle.
+    """
+    g = cv2.GaussianBlur(_as_gray_u8(gray).astype(np.float64), (0, 0), SADDLE_SIGMA)
+    r = SADDLE_RADIUS
+    yy, xx = (a.ravel() for a in np.mgrid[-r:r + 1, -r:r + 1].astype(np.float64))
+    fit = np.linalg.pinv(np.stack([xx * xx, xx * yy, yy * yy, xx, yy, np.ones_like(xx)], 1))
+    h, w = g.shape
+    pts = np.asarray(corners, np.float64).reshape(-1, 2)
+    out = np.full_like(pts, np.nan)
+    for k, p in enumerate(pts):
+        if not np.all(np.isfinite(p)):
+            continue
+        cx, cy = int(round(p[0])), int(round(p[1]))
+        for _ in range(SADDLE_ITERATIONS):
+            if cx - r < 0 or cy - r < 0 or cx + r >= w or cy + r >= h:
+                break
+            a, b, c, d, e, _g = fit @ g[cy - r:cy + r + 1, cx - r:cx + r + 1].ravel()
+            hess = np.array([[2 * a, b], [b, 2 * c]])
+            if np.linalg.det(hess) >= 0:
+                break  # no saddle: an edge, a blob or a flat patch
+            o = np.linalg.solve(hess, [-d, -e])
+            if np.abs(o).max() > r:
+                break
+            step = np.round(o).astype(int)
+            if not step.any():
+                out[k] = (cx + o[0], cy + o[1])
+                break
+            cx, cy = cx + int(step[0]), cy + int(step[1])
+    return out
+
+
 def refine_corners(gray, corners, board: Board) -> tuple[np.ndarray, np.ndarray]:
     """Sub-pixel corners with a window sized per corner from its local square.
 
     Two cornerSubPix passes; half-window = WINDOW_FRACTION x `local_square_px`
     clamped to [MIN_HALF_WINDOW, PASS_MAX_HALF_WINDOW[pass]], sizes recomputed
-    from the corners of the previous pass.
+    from the corners of the previous pass. Corners whose local square (on the
+    input corners) is below SADDLE_BELOW_PX are instead located by `saddle_points`
+    from the input corners, NaN where it finds no saddle.
 
     Parameters
     ----------
@@ -91,8 +144,8 @@ def refine_corners(gray, corners, board: Board) -> tuple[np.ndarray, np.ndarray]
 
     Returns
     -------
-    refined : (N, 2) float64 px.
-    moved_px : (N,) distance each corner moved, px. This function does not
+    refined : (N, 2) float64 px; NaN for a small-square corner without a saddle.
+    moved_px : (N,) distance each corner moved, px (NaN with it). This function does not
         judge it; `detect_image` rejects moves beyond MAX_MOVE_FRACTION x the
         local square.
     """
@@ -103,4 +156,8 @@ def refine_corners(gray, corners, board: Board) -> tuple[np.ndarray, np.ndarray]
         size = local_square_px(out, board)
         half = np.clip(np.round(WINDOW_FRACTION * size), MIN_HALF_WINDOW, cap).astype(int)
         out = _subpix(gray, out, half)
+    small = local_square_px(start, board) < SADDLE_BELOW_PX
+    if small.any():
+        out = out.copy()
+        out[small] = saddle_points(gray, start[small])
     return out, np.linalg.norm(out - start, axis=1)
