@@ -456,3 +456,71 @@ def test_real_matching_board_sizes():
     session = _real_session()
     sizes = detect.matching_board_sizes(session.images[0])
     assert sizes == [(8, 6)]
+
+
+# Far board at the rim: squares 6.6-8.9 px, below refine.SADDLE_BELOW_PX, where the
+# adaptive cornerSubPix window (clamped at 11 x 11 px) spans the squares.
+SMALL_POSE = (40, -25, -15, 22.0, 0.6, -0.4)
+
+
+def test_small_squares_located_by_saddle_fit():
+    """Corner accuracy against truth on a board of small squares.
+
+    Tolerance from the render: noise sigma_n = 2 levels, smoothed by the fit's
+    Gaussian (sigma_f = 2 px) to sigma_n / (2 sqrt(pi) sigma_f) = 0.28 levels; the
+    corner's saddle curvature for contrast C ~ 190 levels under a total blur
+    s = sqrt(0.7^2 (defocus here < 0.3) + 2^2) ~ 2.1 px is f_xy = C / (pi s^2) ~ 13
+    levels/px^2, and the 5 x 5 fit's slope has sigma 0.28 / sqrt(50) = 0.04
+    levels/px, so noise moves a corner by ~0.04 / 13 = 0.003 px (measured: the
+    same figures for noise seeds 0-2). What remains is the fit's bias on
+    foreshortened, curved, pixel-integrated corners: measured RMS 0.035-0.037 px,
+    worst 0.06 px. Tolerance 0.08 / 0.15 px: above the bias with margin, below
+    what the cornerSubPix window gives on these squares (RMS 0.17, worst 0.72-0.77 px).
+    """
+    img, truth = render_board(9, 6, pose=SMALL_POSE, seed=1)
+    sizes = detect.local_square_px(truth, ASYM)
+    assert sizes.max() < detect.refine.SADDLE_BELOW_PX  # every corner takes the small-square rule
+    r = detect.detect_image("small.png", ASYM, image=img)
+    assert r.status == "found" and not r.dropped
+    np.testing.assert_array_equal(_nearest_truth(r.corners, truth), np.arange(ASYM.n_corners))
+    err = np.linalg.norm(r.corners - truth, axis=1)
+    assert np.sqrt(np.mean(err ** 2)) < 0.08 and err.max() < 0.15, (np.sqrt(np.mean(err ** 2)), err.max())
+
+
+def test_no_saddle_drops_the_corner_with_its_reason():
+    """A small-square corner whose patch holds no saddle (here a bright blob) is NaN, then dropped with the reason."""
+    img, truth = render_board(9, 6, pose=SMALL_POSE, seed=1)
+    blob = img.astype(np.float64)
+    x, y = np.round(truth[20]).astype(int)
+    yy, xx = np.mgrid[-10:11, -10:11]
+    blob[y - 10:y + 11, x - 10:x + 11] = 100 + 120 * np.exp(-(xx ** 2 + yy ** 2) / 18.0)
+    blob = blob.astype(np.uint8)
+    assert np.isnan(detect.refine.saddle_points(blob, truth[20:21])).all()
+    assert np.isfinite(detect.refine.saddle_points(img, truth[20:21])).all()
+    refined, _ = detect.refine_corners(blob, truth, ASYM)
+    assert np.isnan(refined[20]).all() and np.isfinite(refined).all(axis=1).sum() > ASYM.n_corners // 2
+    bad = detect.corner_checks(blob, truth, refined, ASYM)
+    assert "no saddle point" in bad[20], bad
+
+
+@pytest.mark.slow
+def test_rendered_session_small_squares_accuracy(tmp_path):
+    """Every corner kept on a rendered 190-degree session (seed 11, not used to tune) is
+    within the first-pass accuracy of before the small-square rule: before, on the views
+    it kept, RMS 0.05-0.06 px and worst 0.25 px (seeds 3, 7); render noise 2 levels and
+    blur 0.7 px as above, so the bound is the estimators' bias; 0.07 / 0.3 px."""
+    from calibkit.synth import render_session
+    out = render_session(tmp_path / "s", views=15, seed=11, progress=False)
+    truth = {v["image"]: np.array(v["corners_px"]) for v in json.loads((out / "truth.json").read_text())["views"]}
+    board = read_session(out).board
+    errs, small = [], 0
+    for name, t in truth.items():
+        r = detect.detect_image(out / "images" / name, board)
+        if r.corners is None:
+            continue
+        e = np.linalg.norm(r.corners - t, axis=1)
+        errs.append(e[np.isfinite(e)])
+        small += int((detect.local_square_px(t, board) < detect.refine.SADDLE_BELOW_PX).sum())
+    e = np.concatenate(errs)
+    assert small > 50  # the session really has small squares
+    assert np.sqrt(np.mean(e ** 2)) < 0.07 and e.max() < 0.3, (np.sqrt(np.mean(e ** 2)), e.max())
