@@ -32,7 +32,13 @@ Tables are cached per model and geometry, in memory and on disk in
 ``$XDG_CACHE_HOME/calibkit/remap/<key>.npz`` (``~/.cache`` without
 XDG_CACHE_HOME), written atomically; the key hashes the model's lens, parameters,
 image size, field of view and fast inverse (as ``model_to_dict`` writes them)
-with the geometry, so a recalibrated model never reuses an old table.
+with the geometry, so a recalibrated model never reuses an old table. Each entry
+carries the SHA-256 of its tables: an entry that fails to load or to verify (a
+truncated or damaged file) is deleted and rebuilt, never an error. The folder is
+capped at ``CALIBKIT_REMAP_CACHE_MB`` megabytes (default 1024; 0 disables the disk
+cache): after a write, the least recently used entries (by modification time, which
+a hit refreshes) are deleted until the folder fits; a table larger than the cap is
+not stored.
 """
 
 import hashlib
@@ -53,9 +59,10 @@ from .images import read_image
 
 KINDS = ("perspective", "cylindrical", "equirectangular")
 DEFAULT_FOV_DEG = {"perspective": 120.0, "cylindrical": 180.0, "equirectangular": 180.0}
-TABLE_VERSION = 1  # bump when the table's meaning changes: old cache files are then not found
+TABLE_VERSION = 2  # bump when the table's meaning changes: old cache files are then not found
 _CHUNK = 1 << 18  # points per world2cam call: bounds the memory of one call (jax pads each internally)
 _MEMORY_ENTRIES = 8  # tables kept in memory (6.4 MB each at 1032x778)
+DEFAULT_DISK_CAP_MB = 1024
 
 INTERPOLATIONS = {"nearest": cv2.INTER_NEAREST, "linear": cv2.INTER_LINEAR, "cubic": cv2.INTER_CUBIC,
                   "lanczos": cv2.INTER_LANCZOS4}
@@ -247,26 +254,81 @@ def clear_memory_cache():
     _memory.clear()
 
 
+def disk_cap_bytes() -> int:
+    """The remap cache folder's size cap, bytes (CALIBKIT_REMAP_CACHE_MB, default 1024; 0: no disk cache)."""
+    try:
+        mb = float(os.environ.get("CALIBKIT_REMAP_CACHE_MB", DEFAULT_DISK_CAP_MB))
+    except ValueError:
+        mb = DEFAULT_DISK_CAP_MB
+    return int(max(mb, 0.0) * 1e6) if math.isfinite(mb) else int(DEFAULT_DISK_CAP_MB * 1e6)
+
+
+def _digest(mx, my) -> str:
+    h = hashlib.sha256()
+    h.update(np.ascontiguousarray(mx).data)
+    h.update(np.ascontiguousarray(my).data)
+    return h.hexdigest()
+
+
 def _read_table(path: Path, key: str, geom: OutputGeometry):
-    """The table in `path`, or None when it is missing, unreadable or not this key's."""
+    """The table in `path`, or None when it is missing, or not this key's; a file that does not
+    load or whose checksum fails is deleted (it is rebuilt), whatever the failure."""
+    if not path.is_file():
+        return None
     try:
         with np.load(path, allow_pickle=False) as z:
             if str(z["key"]) != key:
                 return None
-            mx, my = z["map_x"], z["map_y"]
-    except (OSError, KeyError, ValueError, EOFError):
+            mx, my, digest = z["map_x"], z["map_y"], str(z["sha256"])
+        w, h = geom.size
+        ok = (mx.shape == (h, w) and my.shape == (h, w) and mx.dtype == np.float32 and my.dtype == np.float32
+              and digest == _digest(mx, my))
+    except Exception:  # noqa: BLE001 - a damaged cache entry (zip, npy or checksum) is rebuilt, not fatal
+        ok = False
+    if not ok:
+        try:
+            path.unlink()
+        except OSError:
+            pass
         return None
-    w, h = geom.size
-    if mx.shape != (h, w) or my.shape != (h, w) or mx.dtype != np.float32 or my.dtype != np.float32:
-        return None
+    try:
+        os.utime(path)  # least recently *used*: a hit counts
+    except OSError:
+        pass
     return mx, my
 
 
+def _evict(folder: Path, cap: int, keep: Path) -> None:
+    """Delete the least recently used entries of `folder` until it holds at most `cap` bytes."""
+    entries = []
+    for p in folder.glob("*.npz"):
+        try:
+            st = p.stat()
+        except OSError:
+            continue
+        entries.append((st.st_mtime, st.st_size, p))
+    total = sum(e[1] for e in entries)
+    for _, size, p in sorted(entries, key=lambda e: e[0]):
+        if total <= cap:
+            break
+        if p == keep:
+            continue
+        try:
+            p.unlink()
+            total -= size
+        except OSError:
+            pass
+
+
 def _write_table(path: Path, key: str, mx, my) -> bool:
+    cap = disk_cap_bytes()
+    if mx.nbytes + my.nbytes > cap:
+        return False  # larger than the whole cache (or the disk cache is off): not stored
     buf = io.BytesIO()
-    np.savez(buf, key=np.array(key), map_x=mx, map_y=my)  # uncompressed: a warm load is a plain read
+    np.savez(buf, key=np.array(key), sha256=np.array(_digest(mx, my)), map_x=mx, map_y=my)  # uncompressed
     try:
         atomic.write_bytes(path, buf.getvalue())
+        _evict(path.parent, cap, keep=path)
     except OSError:
         return False  # a read-only cache costs a rebuild next time, not an error
     return True
@@ -314,6 +376,27 @@ def undistort(image, model, geom: OutputGeometry, interpolation=cv2.INTER_LINEAR
     return cv2.remap(image, mx, my, interpolation, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
 
 
+# What each output format holds (OpenCV's encoders): sample types, and whether it keeps an alpha channel.
+_FORMATS = {".png": ({"uint8", "uint16"}, True), ".tif": ({"uint8", "uint16", "float32"}, True),
+            ".tiff": ({"uint8", "uint16", "float32"}, True), ".jpg": ({"uint8"}, False),
+            ".jpeg": ({"uint8"}, False), ".jpe": ({"uint8"}, False), ".bmp": ({"uint8"}, True),
+            ".webp": ({"uint8"}, True), ".ppm": ({"uint8", "uint16"}, False), ".pgm": ({"uint8", "uint16"}, False),
+            ".exr": ({"float32"}, True)}
+_WHICH = {"uint8": ".png, .jpg or .tif", "uint16": ".png or .tif for 16-bit", "float32": ".tif for float32"}
+
+
+def check_format(image, ext, out_path) -> None:
+    """Refuse an output format that cannot hold the image's sample type and channels, saying
+    which would: undistort writes the input's depth, never a silently converted one."""
+    kinds, alpha = _FORMATS.get(ext, ({"uint8"}, False))
+    dt = str(image.dtype)
+    if dt not in kinds:
+        which = _WHICH.get(dt, "none of OpenCV's formats (convert the image to 8-bit, 16-bit or float32)")
+        raise CalibkitError(f"{out_path}: a {ext} file cannot hold this {dt} image: use {which}")
+    if image.ndim == 3 and image.shape[2] == 4 and not alpha:
+        raise CalibkitError(f"{out_path}: a {ext} file has no alpha channel for this 4-channel image: use .png or .tif")
+
+
 def undistort_file(image_path, model_path, to, fov_deg, size, out_path, interpolation="linear",
                    cache_dir=None) -> OutputGeometry:
     """Read IMAGE and the model file, reproject into `to` and write OUT atomically; the
@@ -327,9 +410,12 @@ def undistort_file(image_path, model_path, to, fov_deg, size, out_path, interpol
     if not ext or not cv2.haveImageWriter(f"x{ext}"):
         raise CalibkitError(f"{out_path}: cannot write images of type {ext or '(no extension)'!r} "
                             "(use .png, .jpg, .tif, .bmp)")
+    if image_path.exists() and out_path.exists() and os.path.samefile(image_path, out_path):
+        raise CalibkitError(f"{out_path}: is the input image; write the output elsewhere")
     model = load_model(model_path)
     geom = geometry(to, fov_deg, size, model)
     image = read_image(image_path)
+    check_format(image, ext, out_path)
     try:
         out = undistort(image, model, geom, INTERPOLATIONS[interpolation], cache_dir)
     except CalibkitError as e:

@@ -47,6 +47,7 @@ from .. import atomic
 from ..errors import CalibkitError
 from ..images import read_image
 from ..lens.files import load_model
+from ..lens.model import scale_model
 from .draw import draw_debug
 from .edges import as_grey, detect_edges, edge_data, edge_points, geometry
 from .greatcircle import MIN_INLIERS, ransac_circles
@@ -104,6 +105,45 @@ def _check_height(height_m, sigma_height_m):
     return h_m, sig_h
 
 
+DECIMATE_ABOVE_PX = 2048  # an image larger than this a side is decimated by an integer factor ...
+TARGET_SIDE_PX = 1024     # ... to at most this many px a side (the edge and region steps' scale)
+
+
+def decimation(image_size) -> int:
+    """The integer factor find_ceiling decimates an image of `image_size` by (1: none)."""
+    side = max(image_size)
+    return 1 if side <= DECIMATE_ABOVE_PX else math.ceil(side / TARGET_SIDE_PX)
+
+
+def _decimated(image, model, k, height_m, sigma_height_m, debug, rng) -> CeilingResult:
+    """find_ceiling on the image decimated by k (INTER_AREA) with the model scaled to match;
+    pixels (corners, debug points, masks) mapped back to the full image."""
+    small = cv2.resize(image, None, fx=1.0 / k, fy=1.0 / k, interpolation=cv2.INTER_AREA)
+    sm = scale_model(model, 1.0 / k, (small.shape[1], small.shape[0]))
+    res = find_ceiling(small, sm, height_m, sigma_height_m, debug=debug, rng=rng)
+
+    def up(q):
+        return None if q is None else (np.asarray(q, dtype=np.float64) + 0.5) * k - 0.5
+
+    from dataclasses import replace
+    corners = [replace(c, pixel=None if c.pixel is None else tuple(float(v) for v in up(c.pixel)))
+               for c in res.corners]
+    lines = [replace(ln, rms_px=ln.rms_px * k) for ln in res.lines]
+    dbg = res.debug
+    if dbg is not None:
+        h, w = image.shape[:2]
+        for key in ("region", "saturated"):
+            if dbg.get(key) is not None:
+                dbg[key] = cv2.resize(dbg[key].astype(np.uint8), (w, h), interpolation=cv2.INTER_NEAREST) > 0
+        for key in ("edges_px", "q"):
+            if dbg.get(key) is not None:
+                dbg[key] = up(dbg[key])
+        dbg["decimated_by"] = k
+    note = f"decimated {k}x ({small.shape[1]}x{small.shape[0]} px) for speed"
+    return replace(res, corners=corners, lines=lines, debug=dbg,
+                   reason=f"{res.reason}; {note}" if res.reason else "")
+
+
 def _no_walls_reason(cands):
     return ("no ceiling-wall edge found" if not cands else
             "no candidate edge passed the checks: " + "; ".join(sorted({c.reason for c in cands})))
@@ -131,11 +171,17 @@ def find_ceiling(image_bgr, model, height_m, sigma_height_m=0.0, *, debug=False,
     forward) from the room's x, counter-clockwise seen from above, and their sigmas.
 
     Bad input (size, type, height) raises CalibkitError; an image without a ceiling or
-    without walls gives a result with no corners and the ``reason``.
+    without walls gives a result with no corners and the ``reason``. An image larger than
+    DECIMATE_ABOVE_PX a side is searched decimated by an integer factor with the model scaled to
+    match (:func:`calibkit.lens.model.scale_model`) to about TARGET_SIDE_PX; pixels are given
+    in the full image.
     """
     t0 = time.perf_counter()
     h_m, sig_h = _check_height(height_m, sigma_height_m)
     grey = as_grey(image_bgr, model)
+    k = decimation(model.image_size)
+    if k > 1:
+        return _decimated(image_bgr, model, k, h_m, sig_h, debug, rng)
     geo = geometry(model)
     dbg = {} if debug else None
     canny_edges = detect_edges(grey, geo)

@@ -25,7 +25,10 @@ def run(a):
     import math
     from pathlib import Path
     from ..ceiling.corners import ceiling_from_files
-    from .common import print_json
+    from .common import check_flag, check_output, print_json
+    for flag, v in (("--height", a.height), ("--sigma-height", a.sigma_height), ("--baseline", a.baseline)):
+        check_flag("ceiling", flag, v)
+    check_output(a.debug_image, inputs=(a.image, a.model), flag="--debug-image")
     res, doc = ceiling_from_files(a.image, a.model, height_m=a.height, baseline_m=a.baseline,
                                   sigma_height_m=a.sigma_height, debug_image=a.debug_image)
     code = 0 if res.corners else 1

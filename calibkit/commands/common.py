@@ -31,3 +31,121 @@ def board_args(a):
     """(cols, rows) or None, and the square in metres or None, from --board/--square."""
     from ..boards import parse_board_size
     return (parse_board_size(a.board) if a.board else None), a.square
+
+
+# ---- checks made before any work ------------------------------------------------------------
+
+def _same_file(a, b) -> bool:
+    import os
+    try:
+        if os.path.realpath(a) == os.path.realpath(b):
+            return True
+        return os.path.exists(a) and os.path.exists(b) and os.path.samefile(a, b)
+    except OSError:
+        return False
+
+
+def _writable_dir(d) -> bool:
+    """True when files can be created in folder `d`. os.access first; as root (which
+    permission bits do not stop) also a real temporary file, since a read-only mount still would."""
+    import os
+    import tempfile
+    if not os.access(d, os.W_OK | os.X_OK):
+        return False
+    if hasattr(os, "geteuid") and os.geteuid() == 0:
+        try:
+            with tempfile.TemporaryFile(dir=d):
+                pass
+        except OSError:
+            return False
+    return True
+
+
+def check_output(path, *, inputs=(), kind="file", flag="-o"):
+    """Refuse, before any work, an output `path` (kind "file" or "dir") that cannot be written:
+    a file target that is an existing folder (a dir target that is an existing file), a parent
+    folder that does not exist or is not writable, or the same file as one of `inputs`.
+    Raises CalibkitError naming the flag and the path; returns the path."""
+    import os
+    from ..errors import CalibkitError
+    if path is None:
+        return path
+    p = os.fspath(path)
+    if not p:
+        raise CalibkitError(f"{flag}: an empty path")
+    if kind == "file" and os.path.isdir(p):
+        raise CalibkitError(f"{flag} {p}: is an existing folder, not a file name")
+    if kind == "dir" and os.path.exists(p) and not os.path.isdir(p):
+        raise CalibkitError(f"{flag} {p}: exists and is not a folder")
+    for src in inputs:
+        if src is not None and _same_file(p, src):
+            raise CalibkitError(f"{flag} {p}: is the input {src}; write the output elsewhere")
+    parent = os.path.dirname(os.path.abspath(p))
+    if kind == "dir" and os.path.isdir(p):
+        if not _writable_dir(p):
+            raise CalibkitError(f"{flag} {p}: the folder is not writable")
+        parent = os.path.dirname(os.path.abspath(p.rstrip("/") or p))
+    if not os.path.isdir(parent):
+        if kind == "dir":  # folders are created with their parents: the nearest existing one must be writable
+            probe = parent
+            while probe and not os.path.exists(probe):
+                probe = os.path.dirname(probe)
+            if os.path.isdir(probe) and _writable_dir(probe):
+                return path
+        raise CalibkitError(f"{flag} {p}: the folder {parent} does not exist")
+    if not _writable_dir(parent):
+        raise CalibkitError(f"{flag} {p}: the folder {parent} is not writable")
+    return path
+
+
+def check_range(value, flag, lo=None, hi=None, *, lo_open=False, hi_open=False, unit="", override=None):
+    """Refuse a value outside its plausible range (see README, "Plausible ranges") with one line
+    naming the flag and the range. NaN and infinities never pass. `override`: (the environment
+    variable or flag that lifts the upper limit, whether it is set); the hard limits stay.
+    Returns the value (None passes through)."""
+    import math
+    from ..errors import CalibkitError
+    if value is None:
+        return value
+    v = float(value)
+    env, lifted = override if override else (None, False)
+    lo_ok = lo is None or (v > lo if lo_open else v >= lo)
+    hi_ok = lifted or hi is None or (v < hi if hi_open else v <= hi)
+    if math.isfinite(v) and lo_ok and hi_ok:
+        return value
+    left = "" if lo is None else f"{lo:g} {'<' if lo_open else '<='} "
+    right = "" if hi is None or lifted else f" {'<' if hi_open else '<='} {hi:g}"
+    rng = f"{left}{flag.lstrip('-')}{right}{(' ' + unit) if unit else ''}"
+    more = f" ({env} lifts the upper limit)" if env and math.isfinite(v) and lo_ok else ""
+    raise CalibkitError(f"{flag} {value:g}: outside the plausible range {rng}{more}")
+
+
+def implausible_allowed() -> bool:
+    """CALIBKIT_ALLOW_IMPLAUSIBLE=1 lifts the upper plausibility limits (a hall, a long rig)."""
+    import os
+    return os.environ.get("CALIBKIT_ALLOW_IMPLAUSIBLE", "") not in ("", "0")
+
+
+# The plausible ranges of numeric flags: flag -> (low, high, unit, low excluded, high excluded).
+# The low limits are physical (a height, a baseline, a band must be > 0) and always hold; the high
+# limits are plausibility and CALIBKIT_ALLOW_IMPLAUSIBLE=1 lifts them. README "Plausible ranges".
+RANGES = {
+    "ceiling --height": (0.1, 20.0, "m", False, False),
+    "ceiling --sigma-height": (0.0, 2.0, "m", False, False),
+    "ceiling --baseline": (0.0, 2.0, "m", True, False),
+    "laser --baseline": (0.0, 2.0, "m", True, False),
+    "laser --band": (0.0, 500.0, "px", True, False),
+    "laser --tilt": (-45.0, 45.0, "deg", False, False),
+    "export --fov": (0.0, 360.0, "deg", True, False),
+    "undistort --fov": (0.0, 360.0, "deg", True, False),
+    "slam experiment --runs": (1, 1000, "", False, False),
+}
+HARD_HIGH = {"export --fov", "undistort --fov", "laser --tilt"}  # limits of geometry, never lifted
+
+
+def check_flag(command, flag, value):
+    """check_range with the range RANGES[f"{command} {flag}"]."""
+    lo, hi, unit, lo_open, hi_open = RANGES[f"{command} {flag}"]
+    key = f"{command} {flag}"
+    override = None if key in HARD_HIGH else ("CALIBKIT_ALLOW_IMPLAUSIBLE=1", implausible_allowed())
+    return check_range(value, flag, lo, hi, lo_open=lo_open, hi_open=hi_open, unit=unit, override=override)

@@ -16,7 +16,7 @@ import math
 import re
 import sys
 
-from .common import command_line, eprint, print_json
+from .common import check_output, command_line, eprint, print_json
 
 
 def register(sub):
@@ -37,6 +37,7 @@ def run(a):
     CalibkitError (bad session, model of another image size) propagates for the CLI; 0."""
     from ..crosscheck import crosscheck_to_json, cross_validate, run_crosscheck
     log = (lambda s: None) if a.json else (lambda s: eprint(f"calibkit: {s}"))
+    check_output(a.report, inputs=(a.session, a.model), kind="dir", flag="--report")
     if a.cross_validate is not None:
         other = None if str(a.cross_validate) == "halves" else a.cross_validate
         res = cross_validate(a.session, other, seed=a.seed, order=a.order, log=log)

@@ -1,6 +1,6 @@
 """calibkit demo: every stage end to end from a rendered lens, one HTML page."""
 
-from .common import eprint
+from .common import check_output, eprint
 
 
 def register(sub):
@@ -16,6 +16,7 @@ def run(a):
     """Run the demo; print each stage's figures against the truth."""
     from pathlib import Path
     from ..demo import run_demo
+    check_output(a.out, kind="dir", flag="--out")
     s = run_demo(a.out, seed=a.seed, overwrite=a.overwrite, log=lambda msg: eprint(f"calibkit demo: {msg}"))
     c, st = s["calibration"], s["stages"]
     print(f"calibration: RMS {c['rms_px']:.3f} px on {c['images_used']}/{c['images_total']} views; calibrated vs "

@@ -20,10 +20,15 @@ def register(sub):
 
 def run(a):
     from ..errors import CalibkitError
+    from .common import check_flag, check_output
+    for flag, v in (("--baseline", a.baseline), ("--tilt", a.tilt), ("--band", a.band)):
+        check_flag("laser", flag, v)
     if a.args[0] == "calibrate":
         if not a.output or len(a.args) < 2:
             raise CalibkitError("laser calibrate needs shots (SHOTS.csv or IMAGE=HEIGHT ...) and -o RIG.json")
         shots = a.args[1] if len(a.args) == 2 and "=" not in a.args[1] else a.args[1:]
+        inputs = [a.model, a.rig] + ([shots] if isinstance(shots, str) else [s.split("=")[0] for s in shots])
+        check_output(a.output, inputs=inputs)
         return run_calibrate(shots, a.model, a.baseline, a.output, fit=a.fit, as_json=a.json)
     if len(a.args) != 1:
         raise CalibkitError("laser takes one IMAGE (or: laser calibrate SHOTS ...)")

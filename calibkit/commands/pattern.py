@@ -13,6 +13,8 @@ def register(sub):
 def run(a):
     """Two lines: the board, paper and files written; how to print it."""
     from ..patterns import make_pattern
+    from .common import check_output
+    check_output(a.output)
     r = make_pattern(a.board, a.square, a.paper, a.output)
     board, lay = r["board"], r["layout"]
     W, H = lay.page_mm

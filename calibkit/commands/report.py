@@ -9,7 +9,7 @@ DIR/index.html and its figures, prints "wrote DIR/index.html".
 
 from pathlib import Path
 
-from .common import command_line, eprint
+from .common import check_output, command_line, eprint
 
 
 def register(sub):
@@ -30,6 +30,7 @@ def run(a):
     p = Path(a.target)
     command = command_line()
     crosscheck = not a.no_crosscheck
+    check_output(a.out, inputs=(a.target,), kind="dir", flag="--out")
     if not p.exists():
         raise CalibkitError(f"{a.target}: no such session folder or model file")
     if p.is_dir():

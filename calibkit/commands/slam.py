@@ -1,6 +1,6 @@
 """calibkit slam experiment | run SEQUENCE: ceilmark SLAM, simulated or over photos."""
 
-from .common import eprint
+from .common import check_flag, check_output, eprint
 
 
 def register(sub):
@@ -32,6 +32,8 @@ def run_experiment(a):
     from pathlib import Path
     from ..jsonable import dumps
     from ..slam.experiment import experiment_doc, false_in_map, format_table, run_experiment as run
+    check_flag("slam experiment", "--runs", a.runs)
+    check_output(a.report, kind="dir", flag="--report")
     t0 = time.perf_counter()
     cases, settings = run(a.runs, tuple(a.filter or ("ekf", "ukf")), tuple(a.landmarks or (1, 3, 4)), a.seed,
                           progress=True)
@@ -60,6 +62,7 @@ def run_sequence(a):
     from ..slam.run import model_path_for, run_sequence as run, to_doc, write_run_report
     from ..slam.sequence import read_sequence
     from .common import print_json
+    check_output(a.report, inputs=(a.sequence,), kind="dir", flag="--report")
     seq = read_sequence(a.sequence)
     model_path = model_path_for(seq, a.model)
     model = load_model(model_path)

@@ -15,6 +15,8 @@ from ..errorstats import error_stats
 
 TOL_PX = 0.1
 MIN_FOV_DEG = 10.0           # an opencv-fisheye export that holds over less is refused
+MIN_REGION_DEG = 5.0         # any export over a region narrower than this is refused: it says nothing
+MAX_COEFFICIENT = 1e6        # a distortion coefficient beyond this is a degenerate fit, not a lens
 SEARCH_RESOLUTION_DEG = 0.25  # of the full field of view, when a region limit is searched
 SEARCH_GUARD = 0.98           # a searched region's measured max stays below 98 % of the tolerance
 
@@ -103,6 +105,36 @@ def source_name(model) -> str:
     """How export files name the model they came from."""
     p = model.provenance or {}
     return str(p.get("model_path") or p.get("source") or p.get("session") or "calibkit model")
+
+
+def check_region(model, region, fov_deg) -> None:
+    """Refuse, before any fit, a region narrower than MIN_REGION_DEG: a requested --fov, or the
+    model's whole valid region inside the image (e.g. a centre far outside the image)."""
+    if fov_deg is not None and not (math.isfinite(float(fov_deg)) and float(fov_deg) >= MIN_REGION_DEG):
+        raise CalibkitError(f"export refused, nothing written: --fov {float(fov_deg):g} deg is narrower than "
+                            f"{MIN_REGION_DEG:g} deg, too little of the lens for a fit to mean anything")
+    fov = rad2fov(region.theta_max) if math.isfinite(region.theta_max) else 0.0
+    if fov < MIN_REGION_DEG:
+        cx, cy = (float(v) for v in model.center)
+        w, h = model.image_size
+        raise CalibkitError(f"export refused, nothing written: the model's valid region inside its {w}x{h} image "
+                            f"spans {fov:.1f} deg < {MIN_REGION_DEG:g} deg (centre ({cx:g}, {cy:g}) px)")
+
+
+def check_coefficients(target, model, focal_centre, coefficients) -> None:
+    """Refuse an export whose numbers are not finite or absurd: a focal length or centre (px)
+    beyond 1000 image sizes, a distortion coefficient beyond MAX_COEFFICIENT."""
+    size = float(max(model.image_size))
+    fc = np.asarray(focal_centre, float).ravel()
+    co = np.asarray(coefficients, float).ravel()
+    if not (np.isfinite(fc).all() and np.isfinite(co).all()):
+        raise CalibkitError(f"{target} export refused, nothing written: the fit gave coefficients that are not finite")
+    if fc.size and np.abs(fc).max() > 1000 * size:
+        raise CalibkitError(f"{target} export refused, nothing written: the fit gave a focal length or centre of "
+                            f"{np.abs(fc).max():.3g} px for a {size:g} px image")
+    if co.size and np.abs(co).max() > MAX_COEFFICIENT:
+        raise CalibkitError(f"{target} export refused, nothing written: the fit gave a distortion coefficient of "
+                            f"{co[np.argmax(np.abs(co))]:.3g} (|c| > {MAX_COEFFICIENT:g}: a degenerate fit)")
 
 
 def refusal(target, fit) -> CalibkitError:

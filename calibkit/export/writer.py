@@ -7,7 +7,7 @@ import json
 from .. import atomic
 from ..errors import CalibkitError
 from ..lens.files import model_from_dict, model_to_dict
-from .fit import TOL_PX, ExportFit, errors, rad2fov, refusal, rms_max
+from .fit import TOL_PX, ExportFit, check_coefficients, check_region, errors, rad2fov, refusal, rms_max
 from .mrcal_model import DEFAULT_CANDIDATES, fit_mrcal_model, mrcal_note
 from .ocamcalib import ocamcalib_export
 from .opencv_fisheye import fit_opencv_fisheye, opencv_fisheye_text
@@ -31,6 +31,7 @@ def _calibkit_fit(model, text, region, tol) -> ExportFit:
 def export_text(model, target, fov_deg=None, tol_px=TOL_PX, candidates=DEFAULT_CANDIDATES):
     """(file text, ExportFit) of `model` as `target`; CalibkitError when it does not hold."""
     region = Region(model)
+    check_region(model, region, fov_deg)
     if target == "calibkit":
         text = json.dumps(model_to_dict(model), indent=2) + "\n"
         return text, _calibkit_fit(model, text, region, tol_px)
@@ -45,12 +46,15 @@ def export_text(model, target, fov_deg=None, tol_px=TOL_PX, candidates=DEFAULT_C
         cm, fit = fit_mrcal_model(model, candidates=candidates, fov_deg=fov_deg, tol_px=tol_px, region=region)
         if not fit.ok:
             raise refusal("mrcal", fit)
+        x = cm.intrinsics()[1]
+        check_coefficients("mrcal", model, x[:4], x[4:])
         f = io.StringIO()
         cm.write(f, note=mrcal_note(model, fit))
         return f.getvalue(), fit
     K, D, fit = fit_opencv_fisheye(model, fov_deg=fov_deg, tol_px=tol_px, region=region)
     if not fit.ok:
         raise refusal("opencv-fisheye", fit)
+    check_coefficients("opencv-fisheye", model, [K[0][0], K[1][1], K[0][2], K[1][2]], D)
     return opencv_fisheye_text(model, K, D, fit), fit
 
 

@@ -5,6 +5,6 @@ functions) loads when something projects, or when imported by name.
 """
 
 from .files import load_model, save_model, save_ocamcalib
-from .model import CameraModel, make_model
+from .model import CameraModel, make_model, scale_model
 
-__all__ = ["CameraModel", "make_model", "load_model", "save_model", "save_ocamcalib"]
+__all__ = ["CameraModel", "make_model", "scale_model", "load_model", "save_model", "save_ocamcalib"]

@@ -148,3 +148,25 @@ def make_model(lensmodel, params, image_size, stdev=None, provenance=None) -> Ca
     return CameraModel(lensmodel, params, (w, h), rho_max, theta_max, inverse, err,
                        None if stdev is None else np.asarray(stdev, dtype=np.float64),
                        dict(provenance or {}))
+
+
+def scale_model(model: CameraModel, s: float, image_size=None) -> CameraModel:
+    """The model of the same camera whose images are resized by `s` (s < 1: decimated),
+    as ``cv2.resize(image, None, fx=s, fy=s)`` makes them: pixel centres map by
+    x' = (x + 0.5) s - 0.5, so cx' = (cx + 0.5) s - 0.5 (and cy); the sensor radius scales
+    by s, so g'(rho') = s g(rho' / s): a_k' = a_k s^(1 - k); the affine (c, d, e) is unitless
+    and stays. Every ray sees pixel q' of the new model exactly where it sees q of the old.
+    image_size : the new (w, h), default round(w s), round(h s). Stdevs scale like their
+    parameters."""
+    s = float(s)
+    if not (np.isfinite(s) and s > 0):
+        raise ValueError(f"scale {s!r} is not > 0")
+    order = model.order
+    powers = np.array([0] + list(range(2, order + 1)), dtype=np.float64)
+    factor = np.concatenate([s ** (1.0 - powers), [s, s], [1.0, 1.0, 1.0]])
+    p = np.asarray(model.params, dtype=np.float64) * factor
+    p[order:order + 2] += 0.5 * s - 0.5
+    w, h = model.image_size
+    size = (max(1, round(w * s)), max(1, round(h * s))) if image_size is None else tuple(image_size)
+    stdev = None if model.stdev is None else np.asarray(model.stdev) * factor
+    return make_model(model.lensmodel, p, size, stdev, {**model.provenance, "scaled_by": s})
