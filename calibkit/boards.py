@@ -102,7 +102,7 @@ def read_session(path, board_size=None, square_m=None) -> Session:
         square_m = b.get("square_m")
         if square_m is None:
             raise CalibkitError(f"{path}: no square size: give --square METRES or [board] square_m in session.toml")
-    if not isinstance(square_m, (int, float)) or not (0 < square_m < 10):
+    if isinstance(square_m, bool) or not isinstance(square_m, (int, float)) or not (0 < square_m < 10):
         raise CalibkitError(f"square size {square_m!r} m is not a length in (0, 10) metres")
     img_dir = path / "images" if (path / "images").is_dir() else path
     images = sorted((p for p in img_dir.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES),

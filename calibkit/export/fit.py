@@ -113,12 +113,26 @@ def check_region(model, region, fov_deg) -> None:
     if fov_deg is not None and not (math.isfinite(float(fov_deg)) and float(fov_deg) >= MIN_REGION_DEG):
         raise CalibkitError(f"export refused, nothing written: --fov {float(fov_deg):g} deg is narrower than "
                             f"{MIN_REGION_DEG:g} deg, too little of the lens for a fit to mean anything")
+    from .sampling import in_image
+    q, _, th = region.fit
+    inside = in_image(model, q)
+    nearest = float(th[inside].min()) if inside.any() else math.inf  # the image's pixel nearest the axis
     fov = rad2fov(region.theta_max) if math.isfinite(region.theta_max) else 0.0
-    if fov < MIN_REGION_DEG:
+    if fov < MIN_REGION_DEG or rad2fov(nearest) > MIN_REGION_DEG / 2:
         cx, cy = (float(v) for v in model.center)
         w, h = model.image_size
+        why = (f"spans {fov:.1f} deg" if fov < MIN_REGION_DEG else
+               f"holds no pixel within {MIN_REGION_DEG / 2:g} deg of the optical axis (the nearest is "
+               f"{math.degrees(nearest):.1f} deg off it), so no region about the axis lies in the image")
         raise CalibkitError(f"export refused, nothing written: the model's valid region inside its {w}x{h} image "
-                            f"spans {fov:.1f} deg < {MIN_REGION_DEG:g} deg (centre ({cx:g}, {cy:g}) px)")
+                            f"{why} (centre ({cx:g}, {cy:g}) px)")
+
+
+def check_fit_region(target, fit) -> None:
+    """Refuse an export whose region came out narrower than MIN_REGION_DEG."""
+    if not fit.fov_deg >= MIN_REGION_DEG:
+        raise CalibkitError(f"{target} export refused, nothing written: its region spans {fit.fov_deg:.1f} deg "
+                            f"< {MIN_REGION_DEG:g} deg, too little of the lens for the fit to mean anything")
 
 
 def check_coefficients(target, model, focal_centre, coefficients) -> None:

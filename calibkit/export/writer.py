@@ -7,7 +7,7 @@ import json
 from .. import atomic
 from ..errors import CalibkitError
 from ..lens.files import model_from_dict, model_to_dict
-from .fit import TOL_PX, ExportFit, check_coefficients, check_region, errors, rad2fov, refusal, rms_max
+from .fit import TOL_PX, ExportFit, check_coefficients, check_fit_region, check_region, errors, rad2fov, refusal, rms_max
 from .mrcal_model import DEFAULT_CANDIDATES, fit_mrcal_model, mrcal_note
 from .ocamcalib import ocamcalib_export
 from .opencv_fisheye import fit_opencv_fisheye, opencv_fisheye_text
@@ -75,5 +75,6 @@ def export_model(model, target, path, fov_deg=None, tol_px=TOL_PX, candidates=DE
     if source is not None and target not in ("calibkit", "ocamcalib"):
         model = model.with_provenance(model_path=str(source))  # named in the file's comments only
     text, fit = export_text(model, target, fov_deg=fov_deg, tol_px=tol_px, candidates=candidates)
+    check_fit_region(target, fit)
     atomic.write_text(path, text)
     return fit

@@ -1,0 +1,354 @@
+"""Issue 12: every bad input gives exit 2 and one line naming it, checked before any work,
+with nothing written and existing outputs untouched. Runs calibkit.cli.main in process
+(the same code path as the `calibkit` command: parse, run, CalibkitError -> exit 2)."""
+
+import json
+import os
+import shutil
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from calibkit.cli import main
+
+ROOT = Path(__file__).resolve().parents[1]
+ROOMS = ROOT / "sessions" / "rooms"
+IMG = ROOMS / "images" / "room_000.png"
+MODEL = ROOMS / "model.json"
+H = str(json.loads((ROOMS / "truth.json").read_text())["heights_m"][0])
+
+
+def cli(capsys, *args):
+    code = main([str(a) for a in args])
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def assert_refused(capsys, args, *words, folder=None, untouched=()):
+    """Exit 2, one stderr line `calibkit: error: ...` holding `words`; nothing new in `folder`
+    (no partial or temporary file), the files `untouched` byte for byte as they were."""
+    before = {p: p.read_bytes() for p in untouched}
+    listing = sorted(os.listdir(folder)) if folder else None
+    code, out, err = cli(capsys, *args)
+    lines = err.strip().splitlines()
+    assert code == 2, err
+    assert len(lines) == 1 and lines[0].startswith("calibkit: error: "), err
+    for w in words:
+        assert w in lines[0], lines[0]
+    if folder:
+        assert sorted(os.listdir(folder)) == listing
+    for p, b in before.items():
+        assert p.read_bytes() == b
+    return lines[0]
+
+
+def edited(tmp_path, name, change):
+    d = json.loads(MODEL.read_text())
+    change(d)
+    p = tmp_path / name
+    p.write_text(json.dumps(d))
+    return p
+
+
+@pytest.fixture()
+def out(tmp_path):
+    d = tmp_path / "out"
+    d.mkdir()
+    (d / "existing.json").write_text("old\n")
+    (d / "adir").mkdir()
+    return d
+
+
+# ---- item 1 through the CLI: a file that contradicts itself --------------------------------------
+
+@pytest.mark.parametrize("name,change,field", [
+    ("prov", lambda d: d.__setitem__("provenance", "x"), "provenance"),
+    ("a0", lambda d: d["params"].__setitem__(0, 300.0), "field_of_view"),
+    ("thmax", lambda d: d["field_of_view"].__setitem__("theta_max_rad", 3.0), "theta_max_rad"),
+    ("sing", lambda d: d["params"].__setitem__(slice(-3, None), [0.0, 0.0, 0.0]), "singular"),
+    ("zsize", lambda d: d.__setitem__("image_size", [0, 480]), "image_size"),
+    ("negsd", lambda d: d.__setitem__("params_stdev", [-1.0] * len(d["params"])), "params_stdev"),
+])
+def test_self_contradicting_model_file_in_every_command(tmp_path, out, capsys, name, change, field):
+    m = edited(tmp_path, f"{name}.json", change)
+    for args in (["info", m], ["undistort", IMG, "--model", m, "-o", out / "u.png"],
+                 ["export", m, "--to", "calibkit", "-o", out / "e.json"], ["laser", IMG, "--model", m],
+                 ["ceiling", IMG, "--model", m, "--height", H]):
+        assert_refused(capsys, args, str(m), field, folder=out)
+
+
+def test_calib_results_with_inf(tmp_path, out, capsys):
+    p = out / "calib_results.txt"
+    assert cli(capsys, "export", MODEL, "--to", "ocamcalib", "-o", p)[0] == 0
+    t = p.read_text().splitlines()
+    i = next(i for i, ln in enumerate(t) if ln.startswith("#polynomial coefficients for the DIRECT")) + 2
+    t[i] = " ".join(["inf"] + t[i].split()[1:])
+    bad = tmp_path / "calib_inf.txt"
+    bad.write_text("\n".join(t) + "\n")
+    assert_refused(capsys, ["info", bad], str(bad))
+    assert_refused(capsys, ["export", bad, "--to", "calibkit", "-o", out / "x.json"], str(bad), folder=out)
+
+
+# ---- item 2: output paths, before any work -------------------------------------------------------
+
+def _writers(out, src):
+    """(name, args, the output flag) of every command that writes, -o given as {o}."""
+    return [
+        ("export", ["export", MODEL, "--to", "calibkit", "-o", "{o}"], "-o"),
+        ("undistort", ["undistort", src, "--model", MODEL, "-o", "{o}"], "-o"),
+        ("ceiling", ["ceiling", src, "--model", MODEL, "--height", H, "--debug-image", "{o}"], "--debug-image"),
+        ("laser calibrate", ["laser", "calibrate", f"{src}={H}", "--model", MODEL, "-o", "{o}"], "-o"),
+        ("pattern", ["pattern", "--board", "9x7", "--square", "30mm", "-o", "{o}"], "-o"),
+    ]
+
+
+@pytest.mark.parametrize("case", ["existing dir", "missing parent"])
+@pytest.mark.parametrize("which", ["export", "undistort", "ceiling", "laser calibrate", "pattern"])
+def test_output_checked_before_work(out, capsys, case, which):
+    src = out / "src.png"
+    shutil.copy(IMG, src)
+    _, args, flag = next(w for w in _writers(out, src) if w[0] == which)
+    target = out / "adir" if case == "existing dir" else out / "nodir" / "sub" / "x.png"
+    if which == "export" and case == "missing parent":
+        target = out / "nodir" / "x.json"
+    if which == "pattern" and case == "missing parent":
+        target = out / "nodir" / "p.pdf"
+    words = ["existing folder"] if case == "existing dir" else ["does not exist"]
+    assert_refused(capsys, [str(target) if a == "{o}" else a for a in args], flag, str(target), *words,
+                   folder=out, untouched=[src, out / "existing.json"])
+    assert not (out / "nodir").exists() and not any((out / "adir").iterdir())
+
+
+@pytest.mark.parametrize("which", ["export", "undistort", "ceiling", "laser calibrate"])
+def test_output_equal_to_an_input(out, tmp_path, capsys, which):
+    src = out / "src.png"
+    shutil.copy(IMG, src)
+    model = tmp_path / "model.json"
+    shutil.copy(MODEL, model)
+    args = next(w for w in _writers(out, src) if w[0] == which)[1]
+    args = [model if a == MODEL else a for a in args]
+    target = model if which == "export" else src
+    assert_refused(capsys, [str(target) if a == "{o}" else a for a in args], "is the input",
+                   folder=out, untouched=[src, model])
+
+
+def test_undistort_output_equal_to_input_through_a_symlink(out, capsys):
+    src = out / "src.png"
+    shutil.copy(IMG, src)
+    (out / "link.png").symlink_to(src)
+    assert_refused(capsys, ["undistort", src, "--model", MODEL, "-o", out / "link.png"], "is the input",
+                   folder=out, untouched=[src])
+
+
+def test_folder_outputs(out, tmp_path, capsys):
+    f = out / "existing.json"
+    assert_refused(capsys, ["report", MODEL, "--out", f, "--no-crosscheck"], "--out", "not a folder",
+                   folder=out, untouched=[f])
+    assert_refused(capsys, ["slam", "experiment", "--runs", "1", "--report", f], "--report", "not a folder",
+                   folder=out, untouched=[f])
+    assert_refused(capsys, ["demo", "--out", f], "--out", folder=out, untouched=[f])
+
+
+def test_unwritable_folder_is_refused(out, capsys, monkeypatch):
+    # root ignores permission bits and there is no read-only mount here: the probe is what decides
+    from calibkit.commands import common
+    monkeypatch.setattr(common, "_writable_dir", lambda d: False)
+    assert_refused(capsys, ["export", MODEL, "--to", "calibkit", "-o", out / "x.json"], "not writable", folder=out)
+
+
+def test_writable_dir_probe(tmp_path):
+    from calibkit.commands.common import _writable_dir
+    assert _writable_dir(tmp_path)
+    assert not _writable_dir(tmp_path / "missing")
+
+
+# ---- item 3: depth and channels ------------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def deep_images(tmp_path_factory):
+    d = tmp_path_factory.mktemp("deep")
+    img8 = cv2.imread(str(IMG), cv2.IMREAD_UNCHANGED)
+    cv2.imwrite(str(d / "img16.png"), img8.astype(np.uint16) * 257)
+    cv2.imwrite(str(d / "imgf.tif"), img8.astype(np.float32) / 255.0)
+    return d
+
+
+@pytest.mark.parametrize("src,ext,which", [("img16.png", ".jpg", ".png or .tif for 16-bit"),
+                                           ("img16.png", ".bmp", ".png or .tif for 16-bit"),
+                                           ("imgf.tif", ".png", ".tif for float32"),
+                                           ("imgf.tif", ".jpg", ".tif for float32")])
+def test_undistort_refuses_a_format_that_cannot_hold_the_depth(deep_images, out, capsys, src, ext, which):
+    assert_refused(capsys, ["undistort", deep_images / src, "--model", MODEL, "-o", out / f"u{ext}"], which,
+                   f"u{ext}", folder=out)
+
+
+@pytest.mark.parametrize("src,ext,dtype", [("img16.png", ".png", np.uint16), ("img16.png", ".tif", np.uint16),
+                                           ("imgf.tif", ".tif", np.float32)])
+def test_undistort_keeps_depth_and_channels(deep_images, out, capsys, src, ext, dtype):
+    o = out / f"u{ext}"
+    code, _, err = cli(capsys, "undistort", deep_images / src, "--model", MODEL, "-o", o)
+    assert code == 0, err
+    a = cv2.imread(str(o), cv2.IMREAD_UNCHANGED)
+    assert a.dtype == dtype and a.shape == (480, 640, 3)
+    assert float(a.max()) > 0.5 * float(cv2.imread(str(deep_images / src), cv2.IMREAD_UNCHANGED).max())
+
+
+# ---- item 7: the remap cache ---------------------------------------------------------------------
+
+def test_truncated_remap_cache_entry_is_rebuilt(out, tmp_path, capsys, monkeypatch):
+    from calibkit import undistort
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
+    undistort.clear_memory_cache()
+    assert cli(capsys, "undistort", IMG, "--model", MODEL, "-o", out / "a.png")[0] == 0
+    [entry] = (tmp_path / "xdg" / "calibkit" / "remap").glob("*.npz")
+    for damage in (lambda b: b[: len(b) // 2], lambda b: b[:100] + bytes(len(b) - 100), lambda b: b""):
+        entry.write_bytes(damage(entry.read_bytes()))
+        undistort.clear_memory_cache()
+        code, _, err = cli(capsys, "undistort", IMG, "--model", MODEL, "-o", out / "b.png")
+        assert code == 0, err
+        assert (out / "a.png").read_bytes() == (out / "b.png").read_bytes()
+        undistort.clear_memory_cache()  # the rebuilt entry loads again
+        assert cli(capsys, "undistort", IMG, "--model", MODEL, "-o", out / "c.png")[0] == 0
+
+
+def test_remap_cache_is_capped_lru(tmp_path, monkeypatch):
+    from calibkit import undistort
+    from calibkit.lens.files import load_model
+    model = load_model(MODEL)
+    geoms = [undistort.geometry("perspective", fov, (200, 150)) for fov in (60, 70, 80)]
+    one = 2 * 200 * 150 * 4
+    monkeypatch.setenv("CALIBKIT_REMAP_CACHE_MB", str(2.5 * one / 1e6))  # room for two entries
+    d = tmp_path / "remap"
+    for i, g in enumerate(geoms[:2]):
+        undistort.cached_remap_table(model, g, d)
+        os.utime(d / f"{undistort.table_key(model, g)}.npz", (1000 + i, 1000 + i))
+    undistort.clear_memory_cache()
+    undistort.cached_remap_table(model, geoms[0], d)  # a hit: the first is now the most recent
+    undistort.cached_remap_table(model, geoms[2], d)
+    names = {p.name for p in d.glob("*.npz")}
+    assert names == {f"{undistort.table_key(model, g)}.npz" for g in (geoms[0], geoms[2])}
+    monkeypatch.setenv("CALIBKIT_REMAP_CACHE_MB", "0")  # off: nothing stored
+    undistort.clear_memory_cache()
+    undistort.cached_remap_table(model, geoms[1], d)
+    assert len(list(d.glob("*.npz"))) == 2
+
+
+# ---- item 5: plausible ranges --------------------------------------------------------------------
+
+@pytest.mark.parametrize("args,words", [
+    (["ceiling", IMG, "--model", MODEL, "--height", "1e-9"], ["--height", "0.1 <= height <= 20 m"]),
+    (["ceiling", IMG, "--model", MODEL, "--height", "1e9"], ["--height", "CALIBKIT_ALLOW_IMPLAUSIBLE"]),
+    (["ceiling", IMG, "--model", MODEL, "--height", "nan"], ["--height"]),
+    (["ceiling", IMG, "--model", MODEL, "--height", H, "--sigma-height", "-1"], ["--sigma-height"]),
+    (["ceiling", IMG, "--model", MODEL, "--baseline", "50"], ["--baseline", "<= 2 m"]),
+    (["ceiling", IMG, "--model", MODEL, "--baseline", "0"], ["--baseline", "0 < baseline"]),
+    (["laser", IMG, "--model", MODEL, "--band", "0"], ["--band", "0 < band"]),
+    (["laser", IMG, "--model", MODEL, "--band", "nan", "--json"], ["--band"]),
+    (["laser", IMG, "--model", MODEL, "--tilt", "inf"], ["--tilt"]),
+    (["laser", IMG, "--model", MODEL, "--tilt", "60"], ["--tilt", "-45 <= tilt <= 45 deg"]),
+    (["laser", IMG, "--model", MODEL, "--baseline", "-1"], ["--baseline"]),
+    (["slam", "experiment", "--runs", "0"], ["--runs"]),
+    (["undistort", IMG, "--model", MODEL, "--fov", "0", "-o", "{o}/u.png"], ["--fov"]),
+    (["undistort", IMG, "--model", MODEL, "--fov", "nan", "-o", "{o}/u.png"], ["--fov"]),
+    (["undistort", IMG, "--model", MODEL, "--size", "0x0", "-o", "{o}/u.png"], ["size"]),
+    (["export", MODEL, "--to", "mrcal", "--fov", "400", "-o", "{o}/m.cameramodel"], ["--fov", "<= 360"]),
+    (["export", MODEL, "--to", "mrcal", "--fov", "-5", "-o", "{o}/m.cameramodel"], ["--fov"]),
+])
+def test_implausible_numbers_are_refused(out, capsys, args, words):
+    args = [a.replace("{o}", str(out)) if isinstance(a, str) else a for a in args]
+    assert_refused(capsys, args, *words, folder=out)
+
+
+def test_implausible_height_with_the_override(capsys, monkeypatch):
+    monkeypatch.setenv("CALIBKIT_ALLOW_IMPLAUSIBLE", "1")
+    code, out, err = cli(capsys, "ceiling", IMG, "--model", MODEL, "--height", "25", "--json")
+    assert code in (0, 1) and json.loads(out)["height_m"] == 25.0, err
+    assert_refused(capsys, ["ceiling", IMG, "--model", MODEL, "--height", "0.01"], "--height")  # low stays
+
+
+def test_square_m_true_is_not_one_metre(tmp_path):
+    from calibkit.boards import read_session
+    from calibkit.errors import CalibkitError
+    s = tmp_path / "s"
+    (s / "images").mkdir(parents=True)
+    shutil.copy(IMG, s / "images" / "a.png")
+    (s / "session.toml").write_text('[board]\nkind = "checkerboard"\ninner_corners = [9, 6]\nsquare_m = true\n')
+    with pytest.raises(CalibkitError, match="square size True"):
+        read_session(s)
+
+
+# ---- item 6: exports that mean nothing -----------------------------------------------------------
+
+def test_export_refuses_a_tiny_fov(out, capsys):
+    assert_refused(capsys, ["export", MODEL, "--to", "mrcal", "--fov", "1e-9", "-o", out / "m.cameramodel"],
+                   "--fov 1e-09", "narrower than 5 deg", folder=out)
+
+
+@pytest.mark.parametrize("to", ["mrcal", "opencv-fisheye", "calibkit", "ocamcalib"])
+def test_export_refuses_a_centre_far_outside_the_image(tmp_path, out, capsys, to):
+    from calibkit.lens import make_model, save_model
+    d = json.loads(MODEL.read_text())
+    p = np.array(d["params"])
+    p[-5] = 5000.0
+    m = tmp_path / "c5000.json"
+    save_model(make_model(d["lensmodel"], p, tuple(d["image_size"])), m)
+    assert_refused(capsys, ["export", m, "--to", to, "-o", out / "x.out"], "valid region", "centre (5000",
+                   folder=out)
+
+
+def test_absurd_coefficients_are_refused():
+    from calibkit.errors import CalibkitError
+    from calibkit.export.fit import check_coefficients
+    from calibkit.lens.files import load_model
+    model = load_model(MODEL)
+    check_coefficients("mrcal", model, [300, 300, 320, 240], [0.1, -0.01, 0, 0, 0, 0, 0, 0])
+    with pytest.raises(CalibkitError, match="9e\\+63"):
+        check_coefficients("mrcal", model, [300, 300, 320, 240], [9e63, 0, 0, 0, 0, 0, 0, 0])
+    with pytest.raises(CalibkitError, match="not finite"):
+        check_coefficients("opencv-fisheye", model, [300, 300, 320, 240], [np.nan, 0, 0, 0])
+
+
+# ---- item 8: a scaled model, and ceiling on a large image ----------------------------------------
+
+@pytest.mark.parametrize("s", [0.125, 0.5, 2.0, 12.5])
+def test_scale_model_projects_like_the_original(s):
+    from calibkit.lens import scale_model
+    from calibkit.lens.files import load_model
+    m = load_model(MODEL)
+    sm = scale_model(m, s)
+    assert sm.image_size == (round(640 * s), round(480 * s))
+    q = np.random.default_rng(0).uniform([0, 0], [639, 479], (400, 2))
+    v = m.cam2world(q)
+    ok = np.isfinite(v).all(axis=1)
+    assert ok.sum() > 300
+    np.testing.assert_allclose(sm.world2cam(v[ok], exact=True), (q[ok] + 0.5) * s - 0.5, atol=1e-6 * max(s, 1))
+    np.testing.assert_allclose(sm.cam2world((q[ok] + 0.5) * s - 0.5), v[ok], atol=1e-9)
+    assert abs(sm.fov_deg - m.fov_deg) < 1e-6
+
+
+def test_ceiling_on_a_large_image_is_decimated(tmp_path):
+    import resource
+    import time
+    from calibkit.ceiling.corners import decimation, find_ceiling
+    from calibkit.lens import scale_model
+    from calibkit.lens.files import load_model
+    m = load_model(MODEL)
+    big_model = scale_model(m, 12.5)  # 8000 x 6000
+    img = cv2.resize(cv2.imread(str(IMG)), big_model.image_size, interpolation=cv2.INTER_CUBIC)
+    assert decimation(big_model.image_size) == 8 and decimation((1280, 720)) == 1
+    t0 = time.perf_counter()
+    small = find_ceiling(cv2.imread(str(IMG)), m, float(H))
+    t_small = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    res = find_ceiling(img, big_model, float(H), debug=True)
+    t_big = time.perf_counter() - t0
+    assert t_big < 10 * max(t_small, 0.5)
+    assert resource.getrusage(resource.RUSAGE_SELF).ru_maxrss < 2_000_000  # kB: the whole test process
+    assert len(res.corners) == len(small.corners) == 4
+    for a, b in zip(res.corners, small.corners):
+        assert np.linalg.norm(np.subtract(a.xyz_m, b.xyz_m)) < 0.05
+        if a.pixel is not None and b.pixel is not None:
+            assert np.linalg.norm((np.asarray(b.pixel) + 0.5) * 12.5 - 0.5 - a.pixel) < 12.5
+    assert res.debug["region"].shape == (6000, 8000)
