@@ -100,7 +100,7 @@ def _writers(out, src):
         ("undistort", ["undistort", src, "--model", MODEL, "-o", "{o}"], "-o"),
         ("ceiling", ["ceiling", src, "--model", MODEL, "--height", H, "--debug-image", "{o}"], "--debug-image"),
         ("laser calibrate", ["laser", "calibrate", f"{src}={H}", "--model", MODEL, "-o", "{o}"], "-o"),
-        ("pattern", ["pattern", "--board", "9x7", "--square", "30mm", "-o", "{o}"], "-o"),
+        ("pattern", ["pattern", "--board", "9x7", "--square", "20mm", "-o", "{o}"], "-o"),
     ]
 
 
@@ -250,8 +250,8 @@ def test_remap_cache_is_capped_lru(tmp_path, monkeypatch):
     (["laser", IMG, "--model", MODEL, "--tilt", "60"], ["--tilt", "-45 <= tilt <= 45 deg"]),
     (["laser", IMG, "--model", MODEL, "--baseline", "-1"], ["--baseline"]),
     (["slam", "experiment", "--runs", "0"], ["--runs"]),
-    (["undistort", IMG, "--model", MODEL, "--fov", "0", "-o", "{o}/u.png"], ["--fov"]),
-    (["undistort", IMG, "--model", MODEL, "--fov", "nan", "-o", "{o}/u.png"], ["--fov"]),
+    (["undistort", IMG, "--model", MODEL, "--fov", "0", "-o", "{o}/u.png"], ["field of view 0"]),
+    (["undistort", IMG, "--model", MODEL, "--fov", "nan", "-o", "{o}/u.png"], ["field of view nan"]),
     (["undistort", IMG, "--model", MODEL, "--size", "0x0", "-o", "{o}/u.png"], ["size"]),
     (["export", MODEL, "--to", "mrcal", "--fov", "400", "-o", "{o}/m.cameramodel"], ["--fov", "<= 360"]),
     (["export", MODEL, "--to", "mrcal", "--fov", "-5", "-o", "{o}/m.cameramodel"], ["--fov"]),

@@ -219,6 +219,7 @@ def test_too_large_is_refused_and_nothing_written(tmp_path, capsys):
 
 def test_cmd_pattern_writes_three_files(tmp_path, capsys):
     out = tmp_path / "sub" / "seven.pdf"
+    out.parent.mkdir()  # a missing output folder is refused (tests/test_bad_input.py)
     assert main(["pattern", "--board", "7x5", "--square", "25mm", "--paper", "a4", "-o", str(out)]) == 0
     names = sorted(p.name for p in (tmp_path / "sub").iterdir())
     assert names == ["seven.pdf", "seven.session.toml", "seven.svg"]  # and no temporary files

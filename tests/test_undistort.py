@@ -211,6 +211,7 @@ def test_cmd_undistort_writes_the_image(model, model_path, tmp_path, capsys):
     src = tmp_path / "in.png"
     cv2.imwrite(str(src), img)
     out = tmp_path / "out" / "persp.png"
+    out.parent.mkdir()  # a missing output folder is refused (tests/test_bad_input.py)
     assert main(["undistort", str(src), "--model", str(model_path), "--to", "perspective", "--fov", "100",
                  "--size", "640x480", "-o", str(out)]) == 0
     geom = U.OutputGeometry("perspective", (640, 480), 100)

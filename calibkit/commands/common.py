@@ -137,10 +137,9 @@ RANGES = {
     "laser --band": (0.0, 500.0, "px", True, False),
     "laser --tilt": (-45.0, 45.0, "deg", False, False),
     "export --fov": (0.0, 360.0, "deg", True, False),
-    "undistort --fov": (0.0, 360.0, "deg", True, False),
     "slam experiment --runs": (1, 1000, "", False, False),
 }
-HARD_HIGH = {"export --fov", "undistort --fov", "laser --tilt"}  # limits of geometry, never lifted
+HARD_HIGH = {"export --fov", "laser --tilt"}  # limits of geometry, never lifted
 
 
 def check_flag(command, flag, value):

@@ -16,8 +16,7 @@ def run(a):
     """One line: the output, its geometry and the input's name."""
     from pathlib import Path
     from ..undistort import undistort_file
-    from .common import check_flag, check_output
-    check_flag("undistort", "--fov", a.fov)
+    from .common import check_output  # --fov and --size: OutputGeometry checks them (README, Plausible ranges)
     check_output(a.output, inputs=(a.image, a.model))
     geom = undistort_file(a.image, a.model, a.to, a.fov, a.size, a.output)
     print(f"{Path(a.output)}: {geom.describe()} from {Path(a.image).name}")
