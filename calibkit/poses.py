@@ -3,11 +3,10 @@ B coordinates to A (T_AB, as mrcal writes it); rvec is axis * angle, radians."""
 
 import numpy as np
 
-from ._jax import jnp
-
 
 def rotation_matrix(rvec):
     """(3,) axis-angle -> (3, 3) rotation (Rodrigues), jax; exact and smooth at 0."""
+    from ._jax import jnp
     th2 = jnp.sum(rvec * rvec)
     small = th2 < 1e-12
     th2s = jnp.where(small, 1.0, th2)
@@ -21,7 +20,7 @@ def rotation_matrix(rvec):
 
 
 def transform(rvec, tvec, p):
-    """(N, 3) points in B -> A."""
+    """(N, 3) points in B -> A (jax)."""
     return p @ rotation_matrix(rvec).T + tvec
 
 

@@ -16,7 +16,7 @@ import numpy as np
 
 from ..errors import CalibkitError
 from ..errorstats import error_stats
-from ..lens import gauge, ocam
+from ..lens import gauge, names
 from . import refine
 from .pipeline import MIN_VIEWS, solve
 
@@ -48,9 +48,7 @@ def heldout_errors(train, q_test, P, board, rvecs0, tvecs0):
     rho_bracket = 1.05 * m.rho_max
     observed = np.isfinite(q_test[..., 0]).astype(float)
     x, _ = refine.solve(x0, P, q_test, observed, order, free, extent, rho_bracket)
-    from .._jax import jnp
-    pred = np.asarray(refine.project_views_jit(jnp.asarray(x), jnp.asarray(P), jnp.asarray(extent), order,
-                                               len(q_test), rho_bracket))
+    pred = refine.project(x, P, extent, order, len(q_test), rho_bracket)
     return np.linalg.norm(pred - q_test, axis=-1)
 
 
@@ -76,7 +74,7 @@ def select_order(q, images, board, image_size, *, orders=ORDERS, folds=FOLDS, se
             full = solve(q, images, board, image_size, order=order, warp=warp, robust=robust,
                          provenance=provenance)
         except CalibkitError as e:
-            rows.append({"order": order, "params": ocam.n_params(order), "failed": str(e)})
+            rows.append({"order": order, "params": names.n_params(order), "failed": str(e)})
             continue
         idx = {name: i for i, name in enumerate(full.images)}
         errs = []
@@ -96,7 +94,7 @@ def select_order(q, images, board, image_size, *, orders=ORDERS, folds=FOLDS, se
         st_in = full.stats()
         held = error_stats(np.concatenate([e.ravel() for e in errs])) if errs else error_stats([])
         fits[order] = full
-        rows.append({"order": order, "params": ocam.n_params(order), "rms_px": st_in["rms_px"],
+        rows.append({"order": order, "params": names.n_params(order), "rms_px": st_in["rms_px"],
                      "rms_all_px": st_in["rms_all_px"], "outliers": st_in["outliers"],
                      "heldout_rms_px": held["rms_all_px"], "heldout_median_px": held["median_px"]})
     scored = [r for r in rows if "failed" not in r and np.isfinite(r["heldout_rms_px"])]

@@ -10,7 +10,7 @@ import numpy as np
 from ..boards import Board, board_points
 from ..errors import CalibkitError
 from ..errorstats import error_stats, robust_sigma
-from ..lens import gauge, ocam
+from ..lens import gauge, names
 from ..lens.model import CameraModel, image_rho, make_model
 from ..poses import rvec_of
 from . import refine
@@ -59,7 +59,7 @@ class Calibration:
         out = []
         if total and st["outliers"] > OUTLIER_WARN_FRACTION * total:
             order = self.model.order
-            hint = (f"; try a higher order (--order {order + 1}, or --order auto)" if order < max(ocam.ORDERS)
+            hint = (f"; try a higher order (--order {order + 1}, or --order auto)" if order < max(names.ORDERS)
                     else "")
             out.append(f"{st['outliers']} of {total} corners ({100 * st['outliers'] / total:.1f}%) were rejected as "
                        f"outliers; above {100 * OUTLIER_WARN_FRACTION:.0f}% this usually means model error, not bad "
@@ -121,7 +121,7 @@ def solve(corners, images, board: Board, image_size, order=4, warp=True, robust=
     """
     t0 = time.perf_counter()
     say = log or (lambda s: None)
-    if order not in ocam.ORDERS:
+    if order not in names.ORDERS:
         raise CalibkitError(f"order {order} unsupported (2..6)")
     q = np.asarray(corners, dtype=np.float64)
     images = list(images)
@@ -190,7 +190,7 @@ def solve(corners, images, board: Board, image_size, order=4, warp=True, robust=
     xi, poses, w = refine.unpack(x, order, q.shape[0])
     params = np.asarray(gauge.full_params(xi, order))
     try:
-        model = make_model(ocam.lensmodel_name(order), params, image_size, stdev=stdev, provenance=provenance)
+        model = make_model(names.lensmodel_name(order), params, image_size, stdev=stdev, provenance=provenance)
     except ValueError as err:
         raise CalibkitError(f"the refinement ended on an invalid lens ({err}); try a lower --order") from None
     return Calibration(model=model, images=images, rvecs=poses[:, :3], tvecs=poses[:, 3:],
@@ -214,7 +214,4 @@ def _free(n, warp):
 
 def _residuals(x, P, q, order, extent, rho_bracket):
     """(V, N, 2) model - observed, px; NaN where unobserved."""
-    from .._jax import jnp
-    pred = refine.project_views_jit(jnp.asarray(x), jnp.asarray(P), jnp.asarray(extent), order, q.shape[0],
-                                    rho_bracket)
-    return np.asarray(pred) - q
+    return refine.project(x, P, extent, order, q.shape[0], rho_bracket) - q

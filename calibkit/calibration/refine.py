@@ -1,104 +1,105 @@
 """Nonlinear refinement of every intrinsic and every board pose together, by
-Levenberg-Marquardt (jaxopt) on reprojection residuals with jax's exact Jacobians.
+Levenberg-Marquardt on reprojection residuals with their analytic Jacobian (numpy).
 
-Unknowns x = [a0, a2..aN, cx, cy, c, e | rvec_1, tvec_1, ... | warp_x, warp_y].
-The affine's d is tied to e (symmetric stretch, calibkit.lens.gauge): a free d
-would trade one degree of freedom with a common roll of all boards about the
-optical axis and make the normal equations singular.
+Unknowns x = [a0, a2..aN, cx, cy, c, e | rvec_1, tvec_1, ... | warp_x, warp_y]
+(calibration.residuals). The affine's d is tied to e (symmetric stretch,
+calibkit.lens.gauge): a free d would trade one degree of freedom with a common
+roll of all boards about the optical axis and make the normal equations singular.
 
 The board may bow out of its plane as mrcal models it: z = warp_x (1 - xn^2) +
 warp_y (1 - yn^2), metres, xn and yn running -1..1 across the corner grid.
 
 Residuals are pixel differences (model - observed), (V, N, 2), scaled by
 sqrt(weight) per corner: weight 0 drops a corner, IRLS weights make the loss robust.
+
+The LM is Madsen and Nielsen's (Introduction to Optimization and Data Fitting,
+algorithm 6.18) step for step as jaxopt's LevenbergMarquardt runs it, which
+calibkit used until the problem moved to numpy (calibration.refine_jax keeps it):
+the same iterates, so the same solutions, without jax's tracing and compiling.
 """
 
-from functools import partial
-
 import numpy as np
+from scipy.linalg import cho_factor, cho_solve
 
-from .._jax import jax, jnp
-from ..lens import ocam
-from ..lens.gauge import full_params, n_intrinsics
-from ..poses import transform
+from .residuals import N_WARP, pack, project, residuals, unpack, warped_board  # noqa: F401 (the API)
 
-N_WARP = 2
-
-
-def warped_board(P, warp, extent):
-    """(N, 3) board points bowed by warp (2,), metres; extent (2,) = grid size, metres."""
-    xn = 2.0 * P[:, 0] / extent[0] - 1.0
-    yn = 2.0 * P[:, 1] / extent[1] - 1.0
-    z = warp[0] * (1.0 - xn * xn) + warp[1] * (1.0 - yn * yn)
-    return P.at[:, 2].set(z)
-
-
-def unpack(x, order, n_views):
-    ni = n_intrinsics(order)
-    return x[:ni], x[ni:ni + 6 * n_views].reshape(n_views, 6), x[ni + 6 * n_views:]
-
-
-def pack(xi, rvecs, tvecs, warp):
-    return np.concatenate([xi, np.column_stack([rvecs, tvecs]).ravel(), warp])
-
-
-def project_views(x, P, extent, order, n_views, rho_bracket):
-    """Predicted pixels (V, N, 2) of the board corners in every view."""
-    xi, poses, warp = unpack(x, order, n_views)
-    params = full_params(xi, order)
-    Pw = warped_board(P, warp, extent)
-    pc = jax.vmap(lambda pose: transform(pose[:3], pose[3:], Pw))(poses)
-    q, _ = ocam.world2cam(params, order, pc.reshape(-1, 3), rho_bracket, jnp.pi)
-    return q.reshape(n_views, -1, 2)
-
-
-project_views_jit = jax.jit(project_views, static_argnums=(3, 4))
-
-
-def residuals(x, P, q, sqrt_w, order, n_views, extent, rho_bracket):
-    pred = project_views(x, P, extent, order, n_views, rho_bracket)
-    return ((pred - q) * sqrt_w[..., None]).ravel()
-
-
-def _scaled_residuals(z, x0, D, P, q, sqrt_w, extent, rho_bracket, order, n_views):
-    return residuals(x0 + D * z, P, q, sqrt_w, order, n_views, extent, rho_bracket)
-
-
-@partial(jax.jit, static_argnums=(7, 8, 9))
-def _lm(x0, D, P, q, sqrt_w, extent, rho_bracket, order, n_views, maxiter):
-    from jaxopt import LevenbergMarquardt
-    fun = partial(_scaled_residuals, order=order, n_views=n_views)
-    lm = LevenbergMarquardt(fun, maxiter=maxiter, solver="cholesky", materialize_jac=True,
-                            stop_criterion="madsen-nielsen", xtol=1e-10, gtol=1e-9)
-    sol = lm.run(jnp.zeros_like(x0), x0, D, P, q, sqrt_w, extent, rho_bracket)
-    return x0 + D * sol.params, sol.state.iter_num
-
-
-_jacobian_jit = jax.jit(jax.jacfwd(residuals), static_argnums=(4, 5))
+XTOL = 1e-10
+GTOL = 1e-9
+DAMPING = 1e-6       # initial mu, relative to the largest diagonal entry of J^T J
+FACTOR_MAX = 2.0 ** 32
 
 
 def _prepare(q, weights):
     """Unobserved corners (NaN) get weight 0 and a finite placeholder."""
     qz = np.where(np.isfinite(q), q, 0.0)
-    return jnp.asarray(qz), jnp.asarray(np.sqrt(np.where(np.isfinite(q[..., 0]), weights, 0.0)))
+    return qz, np.sqrt(np.where(np.isfinite(q[..., 0]), weights, 0.0))
+
+
+def _step(JtJ, g, mu):
+    """The LM step v solving (J^T J + mu I) v = g (Cholesky; LU if not positive definite)."""
+    M = JtJ + mu * np.eye(len(g))
+    try:
+        return cho_solve(cho_factor(M), g)
+    except np.linalg.LinAlgError:
+        return np.linalg.solve(M, g)
+
+
+def levenberg_marquardt(fun, z0, maxiter):
+    """Minimise |r(z)|^2 / 2 from z0; fun(z) -> (r (m,), J (m, n)). Returns (z, iterations).
+
+    Madsen-Nielsen damping (mu scaled by max(1/3, 1 - (2 rho - 1)^3) on a good
+    step, by a doubling factor on a bad one); stops when |J^T r|_inf <= GTOL or
+    |step| <= XTOL (|z| - XTOL), as jaxopt's "madsen-nielsen" criterion.
+    """
+    z = np.asarray(z0, np.float64).copy()
+    r, J = fun(z)
+    g = J.T @ r
+    JtJ = J.T @ J
+    mu, nu = DAMPING * float(np.max(np.diag(JtJ))), 2.0
+    loss = 0.5 * float(r @ r)
+    it = 0
+    while it < maxiter:
+        delta = -_step(JtJ, g, mu)
+        z_new = z + delta
+        r_new = fun(z_new, jacobian=False)
+        loss_new = 0.5 * float(r_new @ r_new)
+        gain = (loss - loss_new) / (0.5 * float(delta @ (mu * delta - g)))
+        if gain > 0.0:
+            z = z_new
+            r, J = fun(z)
+            g, JtJ, loss = J.T @ r, J.T @ J, 0.5 * float(r @ r)
+            mu *= max(1.0 / 3.0, 1.0 - (2.0 * gain - 1.0) ** 3)
+            nu = 2.0
+        else:
+            mu, nu = min(mu * nu, FACTOR_MAX), min(2.0 * nu, FACTOR_MAX)
+        it += 1
+        if np.max(np.abs(g)) <= GTOL or np.linalg.norm(delta) <= XTOL * (np.linalg.norm(z) - XTOL):
+            break
+    return z, it
 
 
 def solve(x0, P, q, weights, order, free, extent, rho_bracket, maxiter=100):
     """LM from x0 over the unknowns where free (bool, like x0) is set; returns (x, iterations).
 
-    Columns are scaled to unit norm at x0 so that jaxopt's damping (mu I) acts
-    evenly on coefficients whose sizes differ by 1e12 (a0 vs a4). Fixed unknowns
-    get a zero scale, so one compiled solver serves every choice of free set.
+    P (N, 3) board points, m; q (V, N, 2) px, NaN = unobserved; weights (V, N).
+    Columns are scaled to unit norm at x0 so that the damping (mu I) acts evenly
+    on coefficients whose sizes differ by 1e12 (a0 vs a4); fixed unknowns get a
+    zero scale.
     """
     n_views = q.shape[0]
     qz, sqrt_w = _prepare(q, weights)
-    x0 = jnp.asarray(x0)
-    J = np.asarray(_jacobian_jit(x0, jnp.asarray(P), qz, sqrt_w, order, n_views, jnp.asarray(extent), rho_bracket))
+    x0 = np.asarray(x0, np.float64)
+    args = (P, qz, sqrt_w, order, n_views, extent, rho_bracket)
+    _, J = residuals(x0, *args, jacobian=True)
     col = np.linalg.norm(J, axis=0)
     D = np.where(free & (col > 0), 1.0 / np.where(col > 0, col, 1.0), 0.0)
-    x, it = _lm(x0, jnp.asarray(D), jnp.asarray(P), qz, sqrt_w, jnp.asarray(extent), rho_bracket,
-                order, n_views, maxiter)
-    return np.asarray(x), int(it)
+
+    def fun(z, jacobian=True):
+        out = residuals(x0 + D * z, *args, jacobian=jacobian)
+        return (out[0], out[1] * D) if jacobian else out
+
+    z, it = levenberg_marquardt(fun, np.zeros_like(x0), maxiter)
+    return x0 + D * z, it
 
 
 def covariance(x, P, q, weights, order, free, extent, rho_bracket):
@@ -108,12 +109,11 @@ def covariance(x, P, q, weights, order, free, extent, rho_bracket):
     It measures the sampling error of the parameters under the model; it says
     nothing about model error.
     """
-    n_views = q.shape[0]
     qz, sqrt_w = _prepare(q, weights)
-    args = (jnp.asarray(P), qz, sqrt_w, order, n_views, jnp.asarray(extent), rho_bracket)
-    J = np.asarray(_jacobian_jit(jnp.asarray(x), *args))[:, free]
-    r = np.asarray(jax.jit(residuals, static_argnums=(4, 5))(jnp.asarray(x), *args))
-    m = int(np.count_nonzero(np.asarray(sqrt_w))) * 2
+    r, J = residuals(np.asarray(x, np.float64), P, qz, sqrt_w, order, q.shape[0], extent, rho_bracket,
+                     jacobian=True)
+    J = J[:, free]
+    m = int(np.count_nonzero(sqrt_w)) * 2
     sigma2 = float(r @ r) / max(m - J.shape[1], 1)
     col = np.linalg.norm(J, axis=0)
     col[col == 0] = 1.0

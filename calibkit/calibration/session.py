@@ -86,6 +86,6 @@ def calibrate(session, *, board=None, square_m=None, order=4, warp=True, robust=
 def observed_theta_max(cal: Calibration) -> float:
     """Largest off-axis angle (rad) among the observed corners: the model is
     extrapolated beyond it."""
-    obs = cal.observed[cal.inlier]
-    rays = cal.model.cam2world(obs)
-    return float(np.nanmax(np.arccos(np.clip(rays[:, 2], -1, 1))))
+    from ..lens.derived import theta_of_pixels
+    m = cal.model
+    return float(np.nanmax(theta_of_pixels(m.params, m.order, cal.observed[cal.inlier], m.rho_max)))

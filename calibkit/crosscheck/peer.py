@@ -170,10 +170,9 @@ def opencv_board(cal, board, board_warp):
     fits estimate independently)."""
     P = board_points(board).astype(np.float64)
     if board_warp == "calibkit" and cal.warp_m is not None:
-        from .._jax import jnp
-        from ..calibration.refine import warped_board
+        from ..calibration.residuals import warped_board
         extent = np.array([(board.cols - 1) * board.square_m, (board.rows - 1) * board.square_m])
-        P = np.asarray(warped_board(jnp.asarray(P), jnp.asarray(cal.warp_m), jnp.asarray(extent)))
+        P = warped_board(P, cal.warp_m, extent)
         return P, [float(v) for v in cal.warp_m]
     if board_warp not in (None, "flat", "calibkit"):
         raise ValueError(f"board_warp {board_warp!r}: 'calibkit' or 'flat'")

@@ -38,6 +38,15 @@ def affine(params, order):
     return np.array([[1.0, e], [d, c]]), np.array([cx, cy])
 
 
+def theta_of_pixels(params, order, q, rho_max=np.inf):
+    """(N,) off-axis angle, rad, of the rays of pixels q (N, 2); NaN beyond rho_max
+    (as CameraModel.cam2world's rays)."""
+    A, ctr = affine(params, order)
+    s = np.linalg.solve(A, (np.asarray(q, np.float64) - ctr).T).T
+    rho = np.linalg.norm(s, axis=-1)
+    return np.where(rho <= rho_max * (1 + 1e-12), theta_of_rho(params, order, rho), np.nan)
+
+
 def image_rho(params, order, image_size) -> float:
     """Largest sensor radius (px) inside the image: the farthest image corner."""
     w, h = image_size

@@ -15,8 +15,6 @@ sampling error of the calibration as the file states it, not model error.
 
 import numpy as np
 
-from .._jax import jnp
-
 
 def n_intrinsics(order: int) -> int:
     """Number of optimised intrinsics: a0, a2..aN, cx, cy, c, e."""
@@ -24,8 +22,10 @@ def n_intrinsics(order: int) -> int:
 
 
 def full_params(xi, order: int):
-    """Optimised intrinsics (N + 4,) -> the model's params (N + 5,), d = e (jax-traceable)."""
-    return jnp.concatenate([xi[:order + 3], xi[order + 3:order + 4], xi[order + 3:order + 4]])
+    """Optimised intrinsics (N + 4,) -> the model's params (N + 5,), d = e.
+
+    A gather, so numpy arrays stay numpy and jax arrays (and tracers) stay jax."""
+    return xi[np.r_[np.arange(order + 4), order + 3]]
 
 
 def reduced_params(params, order: int) -> np.ndarray:

@@ -1,0 +1,149 @@
+"""Reprojection residuals of the board corners and their analytic Jacobian, in numpy.
+
+The unknowns are those of the refinement (calibration.refine), one flat vector::
+
+    x = [a0, a2..aN, cx, cy, c, e | rvec_1, tvec_1, ... rvec_V, tvec_V | warp_x, warp_y]
+
+with the gauge d = e (calibkit.lens.gauge). A corner's camera-frame point is
+p = R(rvec) P_w + t, P_w the board point bowed by the warp (mrcal's model,
+:func:`warped_board`); its pixel is the exact world2cam of lens.ocam: the
+off-axis angle theta = atan2(|p_xy|, p_z), the root rho of theta(rho) = theta
+(lens.derived.exact_rho, then one Newton step, as ocam.world2cam takes), the
+sensor point s = rho p_xy / |p_xy| and q = A s + (cx, cy), A = [[1, e], [e, c]].
+
+The Jacobian is exact: d rho comes from the implicit function theorem at the root,
+d rho = (d theta - (d theta / d a) da) / (d theta / d rho). It is block-sparse
+(a view's corners depend on the intrinsics, the warp and that view's 6 pose
+numbers) and built dense: for a calibration's sizes (1e3 rows, 1e2 columns) dense
+products are faster than sparse ones. tests/test_residuals.py checks it against
+jax.jacfwd of the jax reference (calibration.refine_jax).
+"""
+
+import numpy as np
+
+from ..lens import derived
+from ..lens.gauge import full_params, n_intrinsics
+
+N_WARP = 2
+
+
+def unpack(x, order, n_views):
+    """x -> intrinsics (N + 4,), poses (V, 6) = (rvec, tvec), warp (2,)."""
+    ni = n_intrinsics(order)
+    return x[:ni], x[ni:ni + 6 * n_views].reshape(n_views, 6), x[ni + 6 * n_views:]
+
+
+def pack(xi, rvecs, tvecs, warp):
+    """The inverse of :func:`unpack`: (N + 4,), (V, 3), (V, 3), (2,) -> x."""
+    return np.concatenate([xi, np.column_stack([rvecs, tvecs]).ravel(), warp])
+
+
+def warp_basis(P, extent):
+    """(N, 2) d z / d warp of each board point: (1 - xn^2, 1 - yn^2), xn and yn
+    running -1..1 across the corner grid; P (N, 3) metres, extent (2,) metres."""
+    xn = 2.0 * P[:, 0] / extent[0] - 1.0
+    yn = 2.0 * P[:, 1] / extent[1] - 1.0
+    return np.column_stack([1.0 - xn * xn, 1.0 - yn * yn])
+
+
+def warped_board(P, warp, extent):
+    """(N, 3) board points bowed out of their plane by warp (2,), metres."""
+    out = np.array(P, dtype=np.float64)
+    out[:, 2] = warp_basis(P, extent) @ np.asarray(warp, np.float64)
+    return out
+
+
+def rodrigues(rvecs):
+    """Rotations (V, 3, 3) of rotation vectors (V, 3) and their derivatives
+    (V, 3, 3, 3): [v, k] = d R / d rvec_k (the rotation vector is axis times angle, rad)."""
+    import cv2
+    R = np.empty((len(rvecs), 3, 3))
+    dR = np.empty((len(rvecs), 3, 3, 3))
+    for i, r in enumerate(np.asarray(rvecs, np.float64)):
+        Ri, jac = cv2.Rodrigues(r.reshape(3, 1))
+        R[i], dR[i] = Ri, jac.reshape(3, 3, 3)
+    return R, dR
+
+
+def _rho_and_partials(params, order, theta, rho_bracket):
+    """rho (M,) of each theta (M,), with d rho / d theta (M,) and d rho / d (a0, a2..aN) (M, N)."""
+    r0 = derived.exact_rho(params, order, theta, rho_bracket)
+    coef = np.concatenate([[params[0], 0.0], params[1:order]])
+    g = np.polynomial.polynomial.polyval(r0, coef)
+    dg = np.polynomial.polynomial.polyval(r0, np.polynomial.polynomial.polyder(coef))
+    den = r0 * r0 + g * g
+    dth_drho = (g - r0 * dg) / den
+    rho = r0 - (np.arctan2(r0, g) - theta) / dth_drho  # the Newton step ocam.world2cam ends with
+    powers = np.stack([np.ones_like(r0)] + [r0 ** k for k in range(2, order + 1)], axis=-1)
+    dth_da = (-r0 / den)[:, None] * powers  # d atan2(rho, g) / d g  times  d g / d a_k
+    return rho, 1.0 / dth_drho, -dth_da / dth_drho[:, None]
+
+
+def project(x, P, extent, order, n_views, rho_bracket, jacobian=False):
+    """Predicted pixels (V, N, 2) of the board corners P (N, 3) in every view, and
+    with ``jacobian`` their derivative (V, N, 2, len(x)) with respect to x.
+
+    extent : (2,) the corner grid's size, metres. rho_bracket : the sensor radius,
+    px, that bounds the root of theta(rho) = theta (beyond the image's farthest corner).
+    """
+    xi, poses, warp = unpack(np.asarray(x, np.float64), order, n_views)
+    params = full_params(xi, order)
+    B = warp_basis(P, extent)
+    Pw = warped_board(P, warp, extent)
+    R, dR = rodrigues(poses[:, :3])
+    p = np.einsum("vij,nj->vni", R, Pw) + poses[:, None, 3:]  # (V, N, 3)
+    pf = p.reshape(-1, 3)
+    n = np.hypot(pf[:, 0], pf[:, 1])
+    theta = np.arctan2(n, pf[:, 2])
+    safe = np.where(n > 0, n, 1.0)
+    az = np.where((n > 0)[:, None], pf[:, :2] / safe[:, None], 0.0)
+    rho, drho_dth, drho_da = _rho_and_partials(params, order, theta, rho_bracket)
+    A, ctr = derived.affine(params, order)
+    s = az * rho[:, None]
+    q = (s @ A.T + ctr).reshape(n_views, -1, 2)
+    if not jacobian:
+        return q
+    return q, _jacobian(x, order, n_views, P, B, R, dR, pf, n, az, s, rho, drho_dth, drho_da, A)
+
+
+def _jacobian(x, order, n_views, P, B, R, dR, pf, n, az, s, rho, drho_dth, drho_da, A):
+    """d q / d x (V, N, 2, len(x)) from the pieces :func:`project` computed (M = V N rows)."""
+    V, N, ni = n_views, P.shape[0], n_intrinsics(order)
+    r2 = np.maximum(np.sum(pf * pf, axis=-1), 1e-300)
+    dth_dp = np.column_stack([pf[:, 2] * az[:, 0], pf[:, 2] * az[:, 1], -n]) / r2[:, None]  # (M, 3)
+    inv_n = 1.0 / np.where(n > 0, n, 1.0)
+    daz = (np.eye(2)[None] - az[:, :, None] * az[:, None, :]) * inv_n[:, None, None]  # (M, 2, 2)
+    ds_dp = az[:, :, None] * (drho_dth[:, None] * dth_dp)[:, None, :]  # (M, 2, 3)
+    ds_dp[:, :, :2] += rho[:, None, None] * daz
+    dq_dp = np.einsum("ij,mjk->mik", A, ds_dp).reshape(V, N, 2, 3)
+    J = np.zeros((V, N, 2, len(x)))
+    # intrinsics: the polynomial through rho, then the centre and the affine (d = e)
+    J[..., :order] = (np.einsum("ij,mj->mi", A, az)[:, :, None] * drho_da[:, None, :]).reshape(V, N, 2, order)
+    J[..., 0, order] = 1.0
+    J[..., 1, order + 1] = 1.0
+    sv = s.reshape(V, N, 2)
+    J[..., 1, order + 2] = sv[..., 1]  # d qy / d c
+    J[..., 0, order + 3] = sv[..., 1]  # d qx / d e
+    J[..., 1, order + 3] = sv[..., 0]  # d qy / d d, d = e
+    # each view's pose: d p / d rvec_k = (d R / d rvec_k) P_w, d p / d t = I
+    Pw = pf.reshape(V, N, 3) - x[ni:ni + 6 * V].reshape(V, 6)[:, None, 3:]
+    Pb = np.einsum("vij,vnj->vni", np.swapaxes(R, 1, 2), Pw)  # back in the board frame
+    dp_dr = np.einsum("vkij,vnj->vnik", dR, Pb)  # (V, N, 3, 3)
+    pose = np.concatenate([np.einsum("vnij,vnjk->vnik", dq_dp, dp_dr), dq_dp], axis=-1)  # (V, N, 2, 6)
+    cols = ni + 6 * np.arange(V)[:, None] + np.arange(6)  # (V, 6)
+    J[np.arange(V)[:, None, None, None], np.arange(N)[None, :, None, None], np.arange(2)[None, None, :, None],
+      cols[:, None, None, :]] = pose
+    # the warp moves each board point along z: d p / d warp = R[:, :, 2] B
+    J[..., ni + 6 * V:] = np.einsum("vnij,vj,nk->vnik", dq_dp, R[:, :, 2], B)
+    return J
+
+
+def residuals(x, P, q, sqrt_w, order, n_views, extent, rho_bracket, jacobian=False):
+    """(V N 2,) (model - observed) * sqrt_w, px, and with ``jacobian`` its
+    derivative (V N 2, len(x)). q (V, N, 2) finite (placeholders where sqrt_w = 0)."""
+    out = project(x, P, extent, order, n_views, rho_bracket, jacobian)
+    pred, J = out if jacobian else (out, None)
+    r = ((pred - q) * sqrt_w[..., None]).ravel()
+    if not jacobian:
+        return r
+    return r, (J * sqrt_w[..., None, None]).reshape(r.size, -1)
