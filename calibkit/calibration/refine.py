@@ -21,7 +21,9 @@ the same iterates, so the same solutions, without jax's tracing and compiling.
 import numpy as np
 from scipy.linalg import cho_factor, cho_solve
 
-from .residuals import N_WARP, pack, project, residuals, unpack, warped_board  # noqa: F401 (the API)
+from ..lens.gauge import n_intrinsics
+
+from .residuals import N_WARP, join, pack, project, residuals, split, unpack, warped_board  # noqa: F401 (the API)
 
 XTOL = 1e-10
 GTOL = 1e-9
@@ -35,47 +37,77 @@ def _prepare(q, weights):
     return qz, np.sqrt(np.where(np.isfinite(q[..., 0]), weights, 0.0))
 
 
-def _step(JtJ, g, mu):
-    """The LM step v solving (J^T J + mu I) v = g (Cholesky; LU if not positive definite)."""
-    M = JtJ + mu * np.eye(len(g))
-    try:
-        return cho_solve(cho_factor(M), g)
-    except np.linalg.LinAlgError:
-        return np.linalg.solve(M, g)
+class Normal:
+    """The normal equations J^T J, J^T r of the refinement in their block form: the
+    global unknowns (intrinsics and warp, G = N + 6) couple with everything, each
+    view's pose (6) with itself only. U (G, G), W (V, G, 6), Vb (V, 6, 6), gg (G,),
+    gp (V, 6). Every product is a small one: one (V N 2, 100) J^T J would be one
+    BLAS call that OpenBLAS spreads over threads, many times slower on a busy machine."""
+
+    def __init__(self, r, Jg, Jp):
+        V, K, G = Jg.shape
+        flat = Jg.reshape(V * K, G)
+        rv = r.reshape(V, K)
+        self.U, self.gg = flat.T @ flat, flat.T @ r
+        self.W = np.swapaxes(Jg, 1, 2) @ Jp
+        self.Vb = np.swapaxes(Jp, 1, 2) @ Jp
+        self.gp = np.einsum("vki,vk->vi", Jp, rv)
+
+    def max_diagonal(self):
+        return max(float(np.max(np.diag(self.U))), float(np.max(np.diagonal(self.Vb, axis1=1, axis2=2))))
+
+    def grad_inf(self):
+        return max(float(np.max(np.abs(self.gg))), float(np.max(np.abs(self.gp))))
+
+    def solve(self, mu):
+        """(g (G,), p (V, 6)) solving (J^T J + mu I) v = J^T r, the poses eliminated
+        by their Schur complement (exact, as bundle adjusters do)."""
+        Vi = np.linalg.inv(self.Vb + mu * np.eye(6))
+        WVi = self.W @ Vi  # (V, G, 6)
+        S = self.U + mu * np.eye(len(self.gg)) - np.einsum("vij,vkj->ik", WVi, self.W)
+        rhs = self.gg - np.einsum("vij,vj->i", WVi, self.gp)
+        try:
+            dg = cho_solve(cho_factor(S), rhs)
+        except np.linalg.LinAlgError:
+            dg = np.linalg.solve(S, rhs)
+        dp = np.einsum("vij,vj->vi", Vi, self.gp - np.einsum("vji,j->vi", self.W, dg))
+        return dg, dp
 
 
 def levenberg_marquardt(fun, z0, maxiter):
-    """Minimise |r(z)|^2 / 2 from z0; fun(z) -> (r (m,), J (m, n)). Returns (z, iterations).
+    """Minimise |r(z)|^2 / 2 from z0 = (g (G,), p (V, 6)); fun(g, p) -> (r (m,), Jg, Jp)
+    as residuals.residuals gives them, fun(g, p, False) -> r. Returns ((g, p), iterations).
 
     Madsen-Nielsen damping (mu scaled by max(1/3, 1 - (2 rho - 1)^3) on a good
     step, by a doubling factor on a bad one); stops when |J^T r|_inf <= GTOL or
     |step| <= XTOL (|z| - XTOL), as jaxopt's "madsen-nielsen" criterion.
     """
-    z = np.asarray(z0, np.float64).copy()
-    r, J = fun(z)
-    g = J.T @ r
-    JtJ = J.T @ J
-    mu, nu = DAMPING * float(np.max(np.diag(JtJ))), 2.0
+    g, p = (np.array(a, np.float64) for a in z0)
+    r, *J = fun(g, p)
+    ne = Normal(r, *J)
+    mu, nu = DAMPING * ne.max_diagonal(), 2.0
     loss = 0.5 * float(r @ r)
     it = 0
     while it < maxiter:
-        delta = -_step(JtJ, g, mu)
-        z_new = z + delta
-        r_new = fun(z_new, jacobian=False)
+        vg, vp = ne.solve(mu)
+        dg, dp = -vg, -vp
+        r_new = fun(g + dg, p + dp, False)
         loss_new = 0.5 * float(r_new @ r_new)
-        gain = (loss - loss_new) / (0.5 * float(delta @ (mu * delta - g)))
+        pred = float(dg @ (mu * dg - ne.gg) + np.sum(dp * (mu * dp - ne.gp)))
+        gain = (loss - loss_new) / (0.5 * pred)
         if gain > 0.0:
-            z = z_new
-            r, J = fun(z)
-            g, JtJ, loss = J.T @ r, J.T @ J, 0.5 * float(r @ r)
+            g, p = g + dg, p + dp
+            r, *J = fun(g, p)
+            ne, loss = Normal(r, *J), 0.5 * float(r @ r)
             mu *= max(1.0 / 3.0, 1.0 - (2.0 * gain - 1.0) ** 3)
             nu = 2.0
         else:
             mu, nu = min(mu * nu, FACTOR_MAX), min(2.0 * nu, FACTOR_MAX)
         it += 1
-        if np.max(np.abs(g)) <= GTOL or np.linalg.norm(delta) <= XTOL * (np.linalg.norm(z) - XTOL):
+        step = np.sqrt(dg @ dg + np.sum(dp * dp))
+        if ne.grad_inf() <= GTOL or step <= XTOL * (np.sqrt(g @ g + np.sum(p * p)) - XTOL):
             break
-    return z, it
+    return (g, p), it
 
 
 def solve(x0, P, q, weights, order, free, extent, rho_bracket, maxiter=100):
@@ -86,20 +118,24 @@ def solve(x0, P, q, weights, order, free, extent, rho_bracket, maxiter=100):
     on coefficients whose sizes differ by 1e12 (a0 vs a4); fixed unknowns get a
     zero scale.
     """
-    n_views = q.shape[0]
+    V = q.shape[0]
     qz, sqrt_w = _prepare(q, weights)
     x0 = np.asarray(x0, np.float64)
-    args = (P, qz, sqrt_w, order, n_views, extent, rho_bracket)
-    _, J = residuals(x0, *args, jacobian=True)
-    col = np.linalg.norm(J, axis=0)
+    args = (P, qz, sqrt_w, order, V, extent, rho_bracket)
+    _, Jg, Jp = residuals(x0, *args, jacobian=True)
+    col = np.sqrt(join(np.sum(Jg * Jg, axis=(0, 1)), np.sum(Jp * Jp, axis=1), order))
     D = np.where(free & (col > 0), 1.0 / np.where(col > 0, col, 1.0), 0.0)
+    Dg, Dp = split(D, order, V)
 
-    def fun(z, jacobian=True):
-        out = residuals(x0 + D * z, *args, jacobian=jacobian)
-        return (out[0], out[1] * D) if jacobian else out
+    def fun(zg, zp, jacobian=True):
+        x = x0 + D * join(zg, zp, order)
+        if not jacobian:
+            return residuals(x, *args)
+        r, Jg, Jp = residuals(x, *args, jacobian=True)
+        return r, Jg * Dg, Jp * Dp[:, None, :]
 
-    z, it = levenberg_marquardt(fun, np.zeros_like(x0), maxiter)
-    return x0 + D * z, it
+    (zg, zp), it = levenberg_marquardt(fun, split(np.zeros_like(x0), order, V), maxiter)
+    return x0 + D * join(zg, zp, order), it
 
 
 def covariance(x, P, q, weights, order, free, extent, rho_bracket):
@@ -109,14 +145,28 @@ def covariance(x, P, q, weights, order, free, extent, rho_bracket):
     It measures the sampling error of the parameters under the model; it says
     nothing about model error.
     """
+    V = q.shape[0]
     qz, sqrt_w = _prepare(q, weights)
-    r, J = residuals(np.asarray(x, np.float64), P, qz, sqrt_w, order, q.shape[0], extent, rho_bracket,
-                     jacobian=True)
-    J = J[:, free]
+    r, Jg, Jp = residuals(np.asarray(x, np.float64), P, qz, sqrt_w, order, V, extent, rho_bracket, jacobian=True)
+    Fg, Fp = split(np.asarray(free, float), order, V)
     m = int(np.count_nonzero(sqrt_w)) * 2
-    sigma2 = float(r @ r) / max(m - J.shape[1], 1)
-    col = np.linalg.norm(J, axis=0)
+    sigma2 = float(r @ r) / max(m - int(np.count_nonzero(free)), 1)
+    col = np.sqrt(join(np.sum(Jg * Jg, axis=(0, 1)) * Fg, np.sum(Jp * Jp, axis=1) * Fp, order))
     col[col == 0] = 1.0
-    Js = J / col
-    cov = np.linalg.pinv(Js.T @ Js) / np.outer(col, col) * sigma2
-    return cov, sigma2
+    Cg, Cp = split(col, order, V)
+    ne = Normal(r, Jg * (Fg / Cg), Jp * (Fp / Cp)[:, None, :])
+    # the inverse of the block matrix [[U, W], [W^T, blockdiag(Vb)]] through the Schur complement
+    Vi = np.linalg.pinv(ne.Vb)
+    T = Vi @ np.swapaxes(ne.W, 1, 2)  # (V, 6, G)
+    Sp = np.linalg.pinv(ne.U - np.einsum("vij,vjk->ik", ne.W, T))
+    gi = np.r_[np.arange(n_intrinsics(order)), n_intrinsics(order) + 6 * V + np.arange(N_WARP)]
+    pi = n_intrinsics(order) + np.arange(6 * V)
+    cov = np.zeros((col.size, col.size))
+    cov[np.ix_(gi, gi)] = Sp
+    cross = -np.einsum("gh,vih->gvi", Sp, T).reshape(len(gi), 6 * V)
+    cov[np.ix_(gi, pi)], cov[np.ix_(pi, gi)] = cross, cross.T
+    pp = np.einsum("vig,gh,wjh->viwj", T, Sp, T)
+    pp[np.arange(V), :, np.arange(V), :] += Vi
+    cov[np.ix_(pi, pi)] = pp.reshape(6 * V, 6 * V)
+    cov = cov / np.outer(col, col) * sigma2
+    return cov[np.ix_(free, free)], sigma2

@@ -14,8 +14,8 @@ sensor point s = rho p_xy / |p_xy| and q = A s + (cx, cy), A = [[1, e], [e, c]].
 The Jacobian is exact: d rho comes from the implicit function theorem at the root,
 d rho = (d theta - (d theta / d a) da) / (d theta / d rho). It is block-sparse
 (a view's corners depend on the intrinsics, the warp and that view's 6 pose
-numbers) and built dense: for a calibration's sizes (1e3 rows, 1e2 columns) dense
-products are faster than sparse ones. tests/test_residuals.py checks it against
+numbers) and is returned as those blocks, which the LM's normal equations use
+directly (calibration.refine); :func:`dense_jacobian` assembles the matrix. tests/test_residuals.py checks it against
 jax.jacfwd of the jax reference (calibration.refine_jax).
 """
 
@@ -81,7 +81,7 @@ def _rho_and_partials(params, order, theta, rho_bracket):
 
 def project(x, P, extent, order, n_views, rho_bracket, jacobian=False):
     """Predicted pixels (V, N, 2) of the board corners P (N, 3) in every view, and
-    with ``jacobian`` their derivative (V, N, 2, len(x)) with respect to x.
+    with ``jacobian`` their derivative with respect to x in two blocks (_jacobian).
 
     extent : (2,) the corner grid's size, metres. rho_bracket : the sensor radius,
     px, that bounds the root of theta(rho) = theta (beyond the image's farthest corner).
@@ -107,7 +107,9 @@ def project(x, P, extent, order, n_views, rho_bracket, jacobian=False):
 
 
 def _jacobian(x, order, n_views, P, B, R, dR, pf, n, az, s, rho, drho_dth, drho_da, A):
-    """d q / d x (V, N, 2, len(x)) from the pieces :func:`project` computed (M = V N rows)."""
+    """The two blocks of d q / d x from the pieces :func:`project` computed (M = V N
+    corners): over the global unknowns (intrinsics, then warp) (V, N, 2, N + 6) and
+    over each view's own pose (rvec, tvec) (V, N, 2, 6)."""
     V, N, ni = n_views, P.shape[0], n_intrinsics(order)
     r2 = np.maximum(np.sum(pf * pf, axis=-1), 1e-300)
     dth_dp = np.column_stack([pf[:, 2] * az[:, 0], pf[:, 2] * az[:, 1], -n]) / r2[:, None]  # (M, 3)
@@ -116,34 +118,58 @@ def _jacobian(x, order, n_views, P, B, R, dR, pf, n, az, s, rho, drho_dth, drho_
     ds_dp = az[:, :, None] * (drho_dth[:, None] * dth_dp)[:, None, :]  # (M, 2, 3)
     ds_dp[:, :, :2] += rho[:, None, None] * daz
     dq_dp = np.einsum("ij,mjk->mik", A, ds_dp).reshape(V, N, 2, 3)
-    J = np.zeros((V, N, 2, len(x)))
+    Jg = np.zeros((V, N, 2, ni + N_WARP))
     # intrinsics: the polynomial through rho, then the centre and the affine (d = e)
-    J[..., :order] = (np.einsum("ij,mj->mi", A, az)[:, :, None] * drho_da[:, None, :]).reshape(V, N, 2, order)
-    J[..., 0, order] = 1.0
-    J[..., 1, order + 1] = 1.0
+    Jg[..., :order] = (np.einsum("ij,mj->mi", A, az)[:, :, None] * drho_da[:, None, :]).reshape(V, N, 2, order)
+    Jg[..., 0, order] = 1.0
+    Jg[..., 1, order + 1] = 1.0
     sv = s.reshape(V, N, 2)
-    J[..., 1, order + 2] = sv[..., 1]  # d qy / d c
-    J[..., 0, order + 3] = sv[..., 1]  # d qx / d e
-    J[..., 1, order + 3] = sv[..., 0]  # d qy / d d, d = e
+    Jg[..., 1, order + 2] = sv[..., 1]  # d qy / d c
+    Jg[..., 0, order + 3] = sv[..., 1]  # d qx / d e
+    Jg[..., 1, order + 3] = sv[..., 0]  # d qy / d d, d = e
+    # the warp moves each board point along z: d p / d warp = R[:, :, 2] B
+    Jg[..., ni:] = np.einsum("vnij,vj,nk->vnik", dq_dp, R[:, :, 2], B)
     # each view's pose: d p / d rvec_k = (d R / d rvec_k) P_w, d p / d t = I
     Pw = pf.reshape(V, N, 3) - x[ni:ni + 6 * V].reshape(V, 6)[:, None, 3:]
     Pb = np.einsum("vij,vnj->vni", np.swapaxes(R, 1, 2), Pw)  # back in the board frame
     dp_dr = np.einsum("vkij,vnj->vnik", dR, Pb)  # (V, N, 3, 3)
-    pose = np.concatenate([np.einsum("vnij,vnjk->vnik", dq_dp, dp_dr), dq_dp], axis=-1)  # (V, N, 2, 6)
-    cols = ni + 6 * np.arange(V)[:, None] + np.arange(6)  # (V, 6)
-    J[np.arange(V)[:, None, None, None], np.arange(N)[None, :, None, None], np.arange(2)[None, None, :, None],
-      cols[:, None, None, :]] = pose
-    # the warp moves each board point along z: d p / d warp = R[:, :, 2] B
-    J[..., ni + 6 * V:] = np.einsum("vnij,vj,nk->vnik", dq_dp, R[:, :, 2], B)
-    return J
+    Jp = np.concatenate([np.einsum("vnij,vnjk->vnik", dq_dp, dp_dr), dq_dp], axis=-1)
+    return Jg, Jp
+
+
+def split(x, order, n_views):
+    """x -> the global unknowns (intrinsics, then warp) (N + 6,) and the poses (V, 6)."""
+    ni = n_intrinsics(order)
+    return np.concatenate([x[:ni], x[ni + 6 * n_views:]]), x[ni:ni + 6 * n_views].reshape(n_views, 6)
+
+
+def join(g, poses, order):
+    """The inverse of :func:`split`."""
+    ni = n_intrinsics(order)
+    return np.concatenate([g[:ni], np.ravel(poses), g[ni:]])
+
+
+def dense_jacobian(Jg, Jp, order):
+    """The blocks (V, K, N + 6), (V, K, 6) as one dense (V K, len(x)) matrix in x's layout."""
+    V, K, G = Jg.shape
+    ni = n_intrinsics(order)
+    J = np.zeros((V, K, G + 6 * V))
+    J[..., :ni] = Jg[..., :ni]
+    J[..., ni + 6 * V:] = Jg[..., ni:]
+    for v in range(V):
+        J[v, :, ni + 6 * v:ni + 6 * v + 6] = Jp[v]
+    return J.reshape(V * K, -1)
 
 
 def residuals(x, P, q, sqrt_w, order, n_views, extent, rho_bracket, jacobian=False):
-    """(V N 2,) (model - observed) * sqrt_w, px, and with ``jacobian`` its
-    derivative (V N 2, len(x)). q (V, N, 2) finite (placeholders where sqrt_w = 0)."""
+    """(V N 2,) (model - observed) * sqrt_w, px, for q (V, N, 2) finite (placeholders
+    where sqrt_w = 0); with ``jacobian`` also the Jacobian's blocks, rows per view:
+    global (V, 2 N, N + 6) (intrinsics, then warp) and pose (V, 2 N, 6)."""
     out = project(x, P, extent, order, n_views, rho_bracket, jacobian)
     pred, J = out if jacobian else (out, None)
     r = ((pred - q) * sqrt_w[..., None]).ravel()
     if not jacobian:
         return r
-    return r, (J * sqrt_w[..., None, None]).reshape(r.size, -1)
+    w = np.repeat(sqrt_w, 2, axis=1)[..., None]  # (V, 2 N, 1)
+    Jg, Jp = (b.reshape(n_views, -1, b.shape[-1]) * w for b in J)
+    return r, Jg, Jp
