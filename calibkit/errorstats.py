@@ -5,7 +5,10 @@ are points that could not be compared and count in no figure.
 """
 
 import numpy as np
-from scipy.stats import median_abs_deviation
+
+# the median absolute deviation of a standard normal, Phi^-1(3/4): scipy.stats'
+# median_abs_deviation(scale="normal") divides by it (importing scipy.stats costs 0.5-4 s)
+MAD_NORMAL = 0.6744897501960817
 
 
 def error_stats(err, inlier=None) -> dict:
@@ -28,11 +31,11 @@ def error_stats(err, inlier=None) -> dict:
 
 def robust_sigma(r, center=None) -> float:
     """Gaussian-equivalent standard deviation of ``r`` from its median absolute
-    deviation (scipy), about the median, or about ``center`` where the residuals'
+    deviation (as scipy.stats.median_abs_deviation(scale="normal")), about the median, or about ``center`` where the residuals'
     expectation is known (0 for reprojection residuals). NaN when empty."""
     r = np.asarray(r, dtype=np.float64).ravel()
     r = r[np.isfinite(r)]
     if r.size == 0:
         return float("nan")
-    c = np.median if center is None else (lambda x, axis: center)
-    return float(median_abs_deviation(r, center=c, scale="normal"))
+    c = np.median(r) if center is None else center
+    return float(np.median(np.abs(r - c)) / MAD_NORMAL)

@@ -117,3 +117,18 @@ def test_lm_and_covariance_match_jaxopt():
         assert abs(s2n / s2j - 1) < 1e-8
         assert np.max(np.abs(cn - cj) / np.outer(sd, sd)) < 1e-6
         assert not np.any(xn[~free] != x0[~free])  # fixed unknowns stay put
+
+
+def test_nelder_mead_is_scipys():
+    from scipy.optimize import minimize
+
+    from calibkit.calibration.center import nelder_mead
+
+    def f(c):
+        return (1 - c[0]) ** 2 + 100 * (c[1] - c[0] ** 2) ** 2 + (np.inf if c[0] > 3 else 0.0)
+
+    simplex = np.array([[-1.2, 1.0], [-0.7, 1.0], [-1.2, 1.4]])
+    for xatol, fatol, maxiter in [(0.5, 1e-9, 200), (1e-8, 1e-12, 200), (1e-8, 1e-12, 17)]:
+        ref = minimize(f, simplex[0], method="Nelder-Mead",
+                       options={"initial_simplex": simplex, "xatol": xatol, "fatol": fatol, "maxiter": maxiter})
+        assert np.array_equal(nelder_mead(f, simplex, xatol, fatol, maxiter), ref.x)

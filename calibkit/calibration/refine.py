@@ -19,7 +19,6 @@ the same iterates, so the same solutions, without jax's tracing and compiling.
 """
 
 import numpy as np
-from scipy.linalg import cho_factor, cho_solve
 
 from ..lens.gauge import n_intrinsics
 
@@ -66,10 +65,7 @@ class Normal:
         WVi = self.W @ Vi  # (V, G, 6)
         S = self.U + mu * np.eye(len(self.gg)) - np.einsum("vij,vkj->ik", WVi, self.W)
         rhs = self.gg - np.einsum("vij,vj->i", WVi, self.gp)
-        try:
-            dg = cho_solve(cho_factor(S), rhs)
-        except np.linalg.LinAlgError:
-            dg = np.linalg.solve(S, rhs)
+        dg = np.linalg.solve(S, rhs)  # (N + 6) square: LU, no thread pool
         dp = np.einsum("vij,vj->vi", Vi, self.gp - np.einsum("vji,j->vi", self.W, dg))
         return dg, dp
 
