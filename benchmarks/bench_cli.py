@@ -8,7 +8,8 @@ OpenCV's fisheye calibration on the same corners (ratio = calibkit / peer).
 2. the solve alone in this process (first call, then best of 3);
 3. mrcal-calibrate-cameras (LENSMODEL_OPENCV8, its own seed, outlier rejection
    and board warp, as a user runs it) on the same corners written as corners.vnl,
-   in a new process; cv2.fisheye.calibrate in this process;
+   in a new process; cv2.fisheye.calibrate in this process, as calibkit's
+   cross-check runs it (corners >= 88 degrees off-axis withheld: KB cannot take them);
 4. a session of another shape (ocam-ladybug: 9 views of an 8x5 board) right
    after, first run vs warm run, with the same jax cache.
 
@@ -98,26 +99,15 @@ def mrcal_anchor(tmp, q, names, board, size, focal):
     return wall, cpu, p.returncode, rms.strip()
 
 
-def opencv_anchor(q, board, size):
-    import cv2
-    from calibkit.boards import board_points
-    P = board_points(board).astype(np.float64)
-    full = [v for v in q if np.all(np.isfinite(v))]
-    obj = [P.reshape(-1, 1, 3) for _ in full]
-    img = [v.reshape(-1, 1, 2).astype(np.float64) for v in full]
-    f0 = 0.3 * size[0]
-    K0 = np.array([[f0, 0, (size[0] - 1) / 2], [0, f0, (size[1] - 1) / 2], [0, 0, 1.0]])
-    flags = (cv2.fisheye.CALIB_RECOMPUTE_EXTRINSIC | cv2.fisheye.CALIB_FIX_SKEW
-             | cv2.fisheye.CALIB_USE_INTRINSIC_GUESS)
-    crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-12)
-    t = time.perf_counter()
-    try:
-        rms = cv2.fisheye.calibrate(obj, img, tuple(size), K0, np.zeros((4, 1)), flags=flags,
-                                    criteria=crit)[0]
-        why = f"RMS {rms:.3f} px per coordinate"
-    except cv2.error as e:
-        why = f"failed: {str(e).splitlines()[-1][:80]}"
-    return time.perf_counter() - t, len(full), why
+def opencv_anchor(cal, board):
+    """cv2.fisheye.calibrate as calibkit's cross-check runs it (crosscheck.opencv_fisheye:
+    corners >= 88 deg off-axis withheld, seeded from calibkit): (seconds, views, RMS text).
+    The best of 2: the first also pays jax's import for calibkit's cam2world of the corners."""
+    from calibkit.crosscheck.opencv_fisheye import fit_opencv_fisheye
+    fits = [fit_opencv_fisheye(cal, board) for _ in range(2)]
+    fit = fits[-1]
+    why = f"RMS {fit.rms_px:.3f} px" if fit.ok else f"failed: {fit.reason}"
+    return min(f.seconds for f in fits), len(fit.images_used), why
 
 
 def run_pair(session, env, tmp, label):
@@ -166,8 +156,9 @@ def main():
         mr_wall, mr_cpu, mr_rc, mr_rms = mrcal_anchor(tmp, q, names, s.board, size, float(cal.model.params[0]))
         print(f"mrcal-calibrate-cameras LENSMODEL_OPENCV8, new process: wall {mr_wall:.2f} s, user+sys"
               f" {mr_cpu:.2f} s (rc {mr_rc}; {mr_rms or 'no RMS line'})")
-        cv_t, cv_n, cv_why = opencv_anchor(q, s.board, size)
-        print(f"cv2.fisheye.calibrate in process: {cv_t:.3f} s on {cv_n} full views ({cv_why})")
+        cv_t, cv_n, cv_why = opencv_anchor(cal, s.board)
+        print(f"cv2.fisheye.calibrate (KB4, as the cross-check runs it) in process: {cv_t:.3f} s on {cv_n} views"
+              f" ({cv_why})")
         if main_rows:
             (cw, cc, _), (ww, wc, _) = main_rows
             print(f"ratio calibkit/mrcal-calibrate-cameras wall: cold {cw / mr_wall:.2f}, warm {ww / mr_wall:.2f};"

@@ -69,8 +69,8 @@ def _rho_and_partials(params, order, theta, rho_bracket):
     """rho (M,) of each theta (M,), with d rho / d theta (M,) and d rho / d (a0, a2..aN) (M, N)."""
     r0 = derived.exact_rho(params, order, theta, rho_bracket)
     coef = np.concatenate([[params[0], 0.0], params[1:order]])
-    g = np.polynomial.polynomial.polyval(r0, coef)
-    dg = np.polynomial.polynomial.polyval(r0, np.polynomial.polynomial.polyder(coef))
+    g = derived.horner(coef, r0)
+    dg = derived.horner(np.polynomial.polynomial.polyder(coef), r0)
     den = r0 * r0 + g * g
     dth_drho = (g - r0 * dg) / den
     rho = r0 - (np.arctan2(r0, g) - theta) / dth_drho  # the Newton step ocam.world2cam ends with

@@ -13,10 +13,19 @@ MAX_INVERSE_DEGREE = 48
 AFFINE_SINGULAR = 1e-6      # |c - d e| below this: the affine has no usable inverse
 
 
+def horner(coef, x):
+    """sum_k coef[k] x^k, ascending coefficients: np.polynomial.polynomial.polyval's
+    arithmetic exactly, without its per-call overhead (the exact root calls it 40
+    times per projection)."""
+    acc = coef[-1] + x * 0.0
+    for c in coef[-2::-1]:
+        acc = c + acc * x
+    return acc
+
+
 def g_of_rho(params, order, rho):
     """g(rho) = a0 + a2 rho^2 + ... + aN rho^N."""
-    coef = np.concatenate([[params[0], 0.0], params[1:order]])
-    return np.polynomial.polynomial.polyval(rho, coef)
+    return horner(np.concatenate([[params[0], 0.0], params[1:order]]), rho)
 
 
 def theta_of_rho(params, order, rho):
@@ -27,8 +36,8 @@ def theta_of_rho(params, order, rho):
 
 def _dtheta_drho(params, order, rho):
     coef = np.concatenate([[params[0], 0.0], params[1:order]])
-    g = np.polynomial.polynomial.polyval(rho, coef)
-    dg = np.polynomial.polynomial.polyval(rho, np.polynomial.polynomial.polyder(coef))
+    g = horner(coef, rho)
+    dg = horner(np.polynomial.polynomial.polyder(coef), rho)
     return (g - rho * dg) / (rho * rho + g * g)
 
 
