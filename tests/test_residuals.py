@@ -132,3 +132,27 @@ def test_nelder_mead_is_scipys():
         ref = minimize(f, simplex[0], method="Nelder-Mead",
                        options={"initial_simplex": simplex, "xatol": xatol, "fatol": fatol, "maxiter": maxiter})
         assert np.array_equal(nelder_mead(f, simplex, xatol, fatol, maxiter), ref.x)
+
+
+def test_a_calibration_imports_neither_jax_nor_scipy(tmp_path):
+    """jax's tracing and compiling (seconds on a first run of every new shape) and
+    scipy's import are no part of `calibkit calibrate`."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    from calibkit.synth import default_true_model, noisy_corners
+    truth = default_true_model()
+    q, _ = noisy_corners(truth, BOARD, 8, 0.1, 2)
+    np.save(tmp_path / "q.npy", q)
+    code = ("import sys, numpy as np\n"
+            "from calibkit.boards import Board\n"
+            "from calibkit.calibration import solve\n"
+            f"q = np.load({str(tmp_path / 'q.npy')!r})\n"
+            f"cal = solve(q, [f'v{{i}}' for i in range(len(q))], Board(9, 6, 0.04), {tuple(truth.image_size)})\n"
+            "assert cal.stats()['rms_px'] < 0.2\n"
+            "print(sorted(m for m in ('jax', 'jaxopt', 'scipy') if m in sys.modules))\n")
+    root = Path(__file__).resolve().parents[1]
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
+                         env={**__import__("os").environ, "PYTHONPATH": str(root)})
+    assert out.stdout.strip() == "[]"
