@@ -1,104 +1,137 @@
 """Nonlinear refinement of every intrinsic and every board pose together, by
-Levenberg-Marquardt (jaxopt) on reprojection residuals with jax's exact Jacobians.
+Levenberg-Marquardt on reprojection residuals with their analytic Jacobian (numpy).
 
-Unknowns x = [a0, a2..aN, cx, cy, c, e | rvec_1, tvec_1, ... | warp_x, warp_y].
-The affine's d is tied to e (symmetric stretch, calibkit.lens.gauge): a free d
-would trade one degree of freedom with a common roll of all boards about the
-optical axis and make the normal equations singular.
+Unknowns x = [a0, a2..aN, cx, cy, c, e | rvec_1, tvec_1, ... | warp_x, warp_y]
+(calibration.residuals). The affine's d is tied to e (symmetric stretch,
+calibkit.lens.gauge): a free d would trade one degree of freedom with a common
+roll of all boards about the optical axis and make the normal equations singular.
 
 The board may bow out of its plane as mrcal models it: z = warp_x (1 - xn^2) +
 warp_y (1 - yn^2), metres, xn and yn running -1..1 across the corner grid.
 
 Residuals are pixel differences (model - observed), (V, N, 2), scaled by
 sqrt(weight) per corner: weight 0 drops a corner, IRLS weights make the loss robust.
-"""
 
-from functools import partial
+The LM is Madsen and Nielsen's (Introduction to Optimization and Data Fitting,
+algorithm 6.18) step for step as jaxopt's LevenbergMarquardt runs it, which
+calibkit used until the problem moved to numpy (calibration.refine_jax keeps it):
+the same iterates, so the same solutions, without jax's tracing and compiling.
+"""
 
 import numpy as np
 
-from .._jax import jax, jnp
-from ..lens import ocam
-from ..lens.gauge import full_params, n_intrinsics
-from ..poses import transform
+from ..lens.gauge import n_intrinsics
 
-N_WARP = 2
+from .residuals import N_WARP, join, pack, project, residuals, split, unpack, warped_board  # noqa: F401 (the API)
 
-
-def warped_board(P, warp, extent):
-    """(N, 3) board points bowed by warp (2,), metres; extent (2,) = grid size, metres."""
-    xn = 2.0 * P[:, 0] / extent[0] - 1.0
-    yn = 2.0 * P[:, 1] / extent[1] - 1.0
-    z = warp[0] * (1.0 - xn * xn) + warp[1] * (1.0 - yn * yn)
-    return P.at[:, 2].set(z)
-
-
-def unpack(x, order, n_views):
-    ni = n_intrinsics(order)
-    return x[:ni], x[ni:ni + 6 * n_views].reshape(n_views, 6), x[ni + 6 * n_views:]
-
-
-def pack(xi, rvecs, tvecs, warp):
-    return np.concatenate([xi, np.column_stack([rvecs, tvecs]).ravel(), warp])
-
-
-def project_views(x, P, extent, order, n_views, rho_bracket):
-    """Predicted pixels (V, N, 2) of the board corners in every view."""
-    xi, poses, warp = unpack(x, order, n_views)
-    params = full_params(xi, order)
-    Pw = warped_board(P, warp, extent)
-    pc = jax.vmap(lambda pose: transform(pose[:3], pose[3:], Pw))(poses)
-    q, _ = ocam.world2cam(params, order, pc.reshape(-1, 3), rho_bracket, jnp.pi)
-    return q.reshape(n_views, -1, 2)
-
-
-project_views_jit = jax.jit(project_views, static_argnums=(3, 4))
-
-
-def residuals(x, P, q, sqrt_w, order, n_views, extent, rho_bracket):
-    pred = project_views(x, P, extent, order, n_views, rho_bracket)
-    return ((pred - q) * sqrt_w[..., None]).ravel()
-
-
-def _scaled_residuals(z, x0, D, P, q, sqrt_w, extent, rho_bracket, order, n_views):
-    return residuals(x0 + D * z, P, q, sqrt_w, order, n_views, extent, rho_bracket)
-
-
-@partial(jax.jit, static_argnums=(7, 8, 9))
-def _lm(x0, D, P, q, sqrt_w, extent, rho_bracket, order, n_views, maxiter):
-    from jaxopt import LevenbergMarquardt
-    fun = partial(_scaled_residuals, order=order, n_views=n_views)
-    lm = LevenbergMarquardt(fun, maxiter=maxiter, solver="cholesky", materialize_jac=True,
-                            stop_criterion="madsen-nielsen", xtol=1e-10, gtol=1e-9)
-    sol = lm.run(jnp.zeros_like(x0), x0, D, P, q, sqrt_w, extent, rho_bracket)
-    return x0 + D * sol.params, sol.state.iter_num
-
-
-_jacobian_jit = jax.jit(jax.jacfwd(residuals), static_argnums=(4, 5))
+XTOL = 1e-10
+GTOL = 1e-9
+DAMPING = 1e-6       # initial mu, relative to the largest diagonal entry of J^T J
+FACTOR_MAX = 2.0 ** 32
 
 
 def _prepare(q, weights):
     """Unobserved corners (NaN) get weight 0 and a finite placeholder."""
     qz = np.where(np.isfinite(q), q, 0.0)
-    return jnp.asarray(qz), jnp.asarray(np.sqrt(np.where(np.isfinite(q[..., 0]), weights, 0.0)))
+    return qz, np.sqrt(np.where(np.isfinite(q[..., 0]), weights, 0.0))
+
+
+class Normal:
+    """The normal equations J^T J, J^T r of the refinement in their block form: the
+    global unknowns (intrinsics and warp, G = N + 6) couple with everything, each
+    view's pose (6) with itself only. U (G, G), W (V, G, 6), Vb (V, 6, 6), gg (G,),
+    gp (V, 6). Every product is a small one: one (V N 2, 100) J^T J would be one
+    BLAS call that OpenBLAS spreads over threads, many times slower on a busy machine."""
+
+    def __init__(self, r, Jg, Jp):
+        V, K, G = Jg.shape
+        flat = Jg.reshape(V * K, G)
+        rv = r.reshape(V, K)
+        self.U, self.gg = flat.T @ flat, flat.T @ r
+        self.W = np.swapaxes(Jg, 1, 2) @ Jp
+        self.Vb = np.swapaxes(Jp, 1, 2) @ Jp
+        self.gp = np.einsum("vki,vk->vi", Jp, rv)
+
+    def max_diagonal(self):
+        return max(float(np.max(np.diag(self.U))), float(np.max(np.diagonal(self.Vb, axis1=1, axis2=2))))
+
+    def grad_inf(self):
+        return max(float(np.max(np.abs(self.gg))), float(np.max(np.abs(self.gp))))
+
+    def solve(self, mu):
+        """(g (G,), p (V, 6)) solving (J^T J + mu I) v = J^T r, the poses eliminated
+        by their Schur complement (exact, as bundle adjusters do)."""
+        Vi = np.linalg.inv(self.Vb + mu * np.eye(6))
+        WVi = self.W @ Vi  # (V, G, 6)
+        S = self.U + mu * np.eye(len(self.gg)) - np.einsum("vij,vkj->ik", WVi, self.W)
+        rhs = self.gg - np.einsum("vij,vj->i", WVi, self.gp)
+        dg = np.linalg.solve(S, rhs)  # (N + 6) square: LU, no thread pool
+        dp = np.einsum("vij,vj->vi", Vi, self.gp - np.einsum("vji,j->vi", self.W, dg))
+        return dg, dp
+
+
+def levenberg_marquardt(fun, z0, maxiter):
+    """Minimise |r(z)|^2 / 2 from z0 = (g (G,), p (V, 6)); fun(g, p) -> (r (m,), Jg, Jp)
+    as residuals.residuals gives them, fun(g, p, False) -> r. Returns ((g, p), iterations).
+
+    Madsen-Nielsen damping (mu scaled by max(1/3, 1 - (2 rho - 1)^3) on a good
+    step, by a doubling factor on a bad one); stops when |J^T r|_inf <= GTOL or
+    |step| <= XTOL (|z| - XTOL), as jaxopt's "madsen-nielsen" criterion.
+    """
+    g, p = (np.array(a, np.float64) for a in z0)
+    r, *J = fun(g, p)
+    ne = Normal(r, *J)
+    mu, nu = DAMPING * ne.max_diagonal(), 2.0
+    loss = 0.5 * float(r @ r)
+    it = 0
+    while it < maxiter:
+        vg, vp = ne.solve(mu)
+        dg, dp = -vg, -vp
+        r_new = fun(g + dg, p + dp, False)
+        loss_new = 0.5 * float(r_new @ r_new)
+        pred = float(dg @ (mu * dg - ne.gg) + np.sum(dp * (mu * dp - ne.gp)))
+        gain = (loss - loss_new) / (0.5 * pred)
+        if gain > 0.0:
+            g, p = g + dg, p + dp
+            r, *J = fun(g, p)
+            ne, loss = Normal(r, *J), 0.5 * float(r @ r)
+            mu *= max(1.0 / 3.0, 1.0 - (2.0 * gain - 1.0) ** 3)
+            nu = 2.0
+        else:
+            mu, nu = min(mu * nu, FACTOR_MAX), min(2.0 * nu, FACTOR_MAX)
+        it += 1
+        step = np.sqrt(dg @ dg + np.sum(dp * dp))
+        if ne.grad_inf() <= GTOL or step <= XTOL * (np.sqrt(g @ g + np.sum(p * p)) - XTOL):
+            break
+    return (g, p), it
 
 
 def solve(x0, P, q, weights, order, free, extent, rho_bracket, maxiter=100):
     """LM from x0 over the unknowns where free (bool, like x0) is set; returns (x, iterations).
 
-    Columns are scaled to unit norm at x0 so that jaxopt's damping (mu I) acts
-    evenly on coefficients whose sizes differ by 1e12 (a0 vs a4). Fixed unknowns
-    get a zero scale, so one compiled solver serves every choice of free set.
+    P (N, 3) board points, m; q (V, N, 2) px, NaN = unobserved; weights (V, N).
+    Columns are scaled to unit norm at x0 so that the damping (mu I) acts evenly
+    on coefficients whose sizes differ by 1e12 (a0 vs a4); fixed unknowns get a
+    zero scale.
     """
-    n_views = q.shape[0]
+    V = q.shape[0]
     qz, sqrt_w = _prepare(q, weights)
-    x0 = jnp.asarray(x0)
-    J = np.asarray(_jacobian_jit(x0, jnp.asarray(P), qz, sqrt_w, order, n_views, jnp.asarray(extent), rho_bracket))
-    col = np.linalg.norm(J, axis=0)
+    x0 = np.asarray(x0, np.float64)
+    args = (P, qz, sqrt_w, order, V, extent, rho_bracket)
+    _, Jg, Jp = residuals(x0, *args, jacobian=True)
+    col = np.sqrt(join(np.sum(Jg * Jg, axis=(0, 1)), np.sum(Jp * Jp, axis=1), order))
     D = np.where(free & (col > 0), 1.0 / np.where(col > 0, col, 1.0), 0.0)
-    x, it = _lm(x0, jnp.asarray(D), jnp.asarray(P), qz, sqrt_w, jnp.asarray(extent), rho_bracket,
-                order, n_views, maxiter)
-    return np.asarray(x), int(it)
+    Dg, Dp = split(D, order, V)
+
+    def fun(zg, zp, jacobian=True):
+        x = x0 + D * join(zg, zp, order)
+        if not jacobian:
+            return residuals(x, *args)
+        r, Jg, Jp = residuals(x, *args, jacobian=True)
+        return r, Jg * Dg, Jp * Dp[:, None, :]
+
+    (zg, zp), it = levenberg_marquardt(fun, split(np.zeros_like(x0), order, V), maxiter)
+    return x0 + D * join(zg, zp, order), it
 
 
 def covariance(x, P, q, weights, order, free, extent, rho_bracket):
@@ -108,15 +141,28 @@ def covariance(x, P, q, weights, order, free, extent, rho_bracket):
     It measures the sampling error of the parameters under the model; it says
     nothing about model error.
     """
-    n_views = q.shape[0]
+    V = q.shape[0]
     qz, sqrt_w = _prepare(q, weights)
-    args = (jnp.asarray(P), qz, sqrt_w, order, n_views, jnp.asarray(extent), rho_bracket)
-    J = np.asarray(_jacobian_jit(jnp.asarray(x), *args))[:, free]
-    r = np.asarray(jax.jit(residuals, static_argnums=(4, 5))(jnp.asarray(x), *args))
-    m = int(np.count_nonzero(np.asarray(sqrt_w))) * 2
-    sigma2 = float(r @ r) / max(m - J.shape[1], 1)
-    col = np.linalg.norm(J, axis=0)
+    r, Jg, Jp = residuals(np.asarray(x, np.float64), P, qz, sqrt_w, order, V, extent, rho_bracket, jacobian=True)
+    Fg, Fp = split(np.asarray(free, float), order, V)
+    m = int(np.count_nonzero(sqrt_w)) * 2
+    sigma2 = float(r @ r) / max(m - int(np.count_nonzero(free)), 1)
+    col = np.sqrt(join(np.sum(Jg * Jg, axis=(0, 1)) * Fg, np.sum(Jp * Jp, axis=1) * Fp, order))
     col[col == 0] = 1.0
-    Js = J / col
-    cov = np.linalg.pinv(Js.T @ Js) / np.outer(col, col) * sigma2
-    return cov, sigma2
+    Cg, Cp = split(col, order, V)
+    ne = Normal(r, Jg * (Fg / Cg), Jp * (Fp / Cp)[:, None, :])
+    # the inverse of the block matrix [[U, W], [W^T, blockdiag(Vb)]] through the Schur complement
+    Vi = np.linalg.pinv(ne.Vb)
+    T = Vi @ np.swapaxes(ne.W, 1, 2)  # (V, 6, G)
+    Sp = np.linalg.pinv(ne.U - np.einsum("vij,vjk->ik", ne.W, T))
+    gi = np.r_[np.arange(n_intrinsics(order)), n_intrinsics(order) + 6 * V + np.arange(N_WARP)]
+    pi = n_intrinsics(order) + np.arange(6 * V)
+    cov = np.zeros((col.size, col.size))
+    cov[np.ix_(gi, gi)] = Sp
+    cross = -np.einsum("gh,vih->gvi", Sp, T).reshape(len(gi), 6 * V)
+    cov[np.ix_(gi, pi)], cov[np.ix_(pi, gi)] = cross, cross.T
+    pp = np.einsum("vig,gh,wjh->viwj", T, Sp, T)
+    pp[np.arange(V), :, np.arange(V), :] += Vi
+    cov[np.ix_(pi, pi)] = pp.reshape(6 * V, 6 * V)
+    cov = cov / np.outer(col, col) * sigma2
+    return cov[np.ix_(free, free)], sigma2

@@ -155,6 +155,6 @@ def redetect_missed(cal: Calibration, results, session, log=None) -> dict:
 def observed_theta_max(cal: Calibration) -> float:
     """Largest off-axis angle (rad) among the observed corners: the model is
     extrapolated beyond it."""
-    obs = cal.observed[cal.inlier]
-    rays = cal.model.cam2world(obs)
-    return float(np.nanmax(np.arccos(np.clip(rays[:, 2], -1, 1))))
+    from ..lens.derived import theta_of_pixels
+    m = cal.model
+    return float(np.nanmax(theta_of_pixels(m.params, m.order, cal.observed[cal.inlier], m.rho_max)))
