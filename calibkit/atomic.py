@@ -54,6 +54,26 @@ def check_dir_target(out, overwrite: bool):
         raise CalibkitError(f"{out}: folder exists and is not empty (pass overwrite=True to replace it)")
 
 
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def remove_stale_partials(out):
+    """Delete the temporary siblings ``.NAME.PID.*.partial`` that building_dir left for
+    `out` in a process that no longer runs (killed before it could clean up)."""
+    out = Path(out)
+    for p in out.parent.glob(f".{out.name}.*.partial"):
+        pid = p.name[len(out.name) + 2:].split(".", 1)[0]
+        if pid.isdigit() and not _alive(int(pid)) and p.is_dir():
+            shutil.rmtree(p, ignore_errors=True)
+
+
 @contextlib.contextmanager
 def building_dir(out, overwrite=False):
     """Yield a temporary sibling folder to fill; when the block completes it
@@ -62,7 +82,8 @@ def building_dir(out, overwrite=False):
     out = Path(out)
     check_dir_target(out, overwrite)
     out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".partial", dir=out.parent))
+    remove_stale_partials(out)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.{os.getpid()}.", suffix=".partial", dir=out.parent))
     try:
         yield tmp
         os.chmod(tmp, 0o755)  # mkdtemp makes it 0700

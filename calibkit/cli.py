@@ -24,9 +24,19 @@ stderr and exit status 2. `calibkit COMMAND --help` for the options.
 import argparse
 import importlib
 import os
+import signal
+import threading
 import sys
 
 from .commands import FAMILIES
+
+
+class _Terminated(BaseException):
+    """Raised by the SIGTERM handler; BaseException so that no `except Exception` swallows it."""
+
+
+def _terminated(signum, frame):
+    raise _Terminated()
 
 
 def _parser():
@@ -43,6 +53,9 @@ def main(argv=None):
     from .commands.common import eprint, set_argv
     set_argv(argv)
     from .errors import CalibkitError
+    # SIGTERM unwinds like Ctrl-C, so that every half-written output is removed on the way out
+    main_thread = threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGTERM, _terminated) if main_thread else None
     try:
         return a.run(a)
     except CalibkitError as e:
@@ -51,11 +64,17 @@ def main(argv=None):
     except KeyboardInterrupt:
         eprint("calibkit: interrupted")
         return 130
+    except _Terminated:
+        eprint("calibkit: terminated")
+        return 143
     except Exception as e:  # a bug, not bad input: still one line unless asked
         if os.environ.get("CALIBKIT_DEBUG"):
             raise
         eprint(f"calibkit: internal error: {e.__class__.__name__}: {e} (CALIBKIT_DEBUG=1 shows the traceback)")
         return 3
+    finally:
+        if main_thread:
+            signal.signal(signal.SIGTERM, previous)
 
 
 if __name__ == "__main__":

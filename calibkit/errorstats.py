@@ -31,8 +31,8 @@ def error_stats(err, inlier=None) -> dict:
 
 def robust_sigma(r, center=None) -> float:
     """Gaussian-equivalent standard deviation of ``r`` from its median absolute
-    deviation (as scipy.stats.median_abs_deviation(scale="normal")), about the median, or about ``center`` where the residuals'
-    expectation is known (0 for reprojection residuals). NaN when empty."""
+    deviation (as scipy.stats.median_abs_deviation(scale="normal")), about the median,
+    or about ``center`` where the residuals' expectation is known (0 for reprojection residuals). NaN when empty."""
     r = np.asarray(r, dtype=np.float64).ravel()
     r = r[np.isfinite(r)]
     if r.size == 0:

@@ -352,3 +352,76 @@ def test_ceiling_on_a_large_image_is_decimated(tmp_path):
         if a.pixel is not None and b.pixel is not None:
             assert np.linalg.norm((np.asarray(b.pixel) + 0.5) * 12.5 - 0.5 - a.pixel) < 12.5
     assert res.debug["region"].shape == (6000, 8000)
+
+
+# ---- calibrate's outputs, duplicate images, synth's ranges, SIGTERM -----------------------------
+
+SYNTH = ROOT / "sessions" / "synth-fisheye"
+
+
+def _small_session(tmp_path, n=4, duplicate=True):
+    s = tmp_path / "sess"
+    (s / "images").mkdir(parents=True)
+    shutil.copy(SYNTH / "session.toml", s / "session.toml")
+    imgs = sorted((SYNTH / "images").iterdir())[:n]
+    for p in imgs:
+        shutil.copy(p, s / "images" / p.name)
+    if duplicate:
+        shutil.copy(imgs[0], s / "images" / ("copy_of_" + imgs[0].name))
+    return s, imgs[0].name
+
+
+@pytest.mark.parametrize("which", ["-o folder", "-o missing folder", "--ocamcalib folder", "--ocamcalib = -o"])
+def test_calibrate_outputs_checked_before_the_calibration(tmp_path, out, capsys, which):
+    s, _ = _small_session(tmp_path, duplicate=False)
+    model = out / "m.json"
+    args = {"-o folder": ["-o", out / "adir"],
+            "-o missing folder": ["-o", out / "nowhere" / "m.json"],
+            "--ocamcalib folder": ["-o", model, "--ocamcalib", out / "adir"],
+            "--ocamcalib = -o": ["-o", model, "--ocamcalib", model]}[which]
+    assert_refused(capsys, ["calibrate", s, *args], which.split()[0], folder=out)
+    assert not model.exists()  # the JSON model is not written alone
+
+
+def test_the_same_image_twice_is_used_once_with_a_warning(tmp_path, capsys):
+    s, first = _small_session(tmp_path)
+    code, outp, err = cli(capsys, "calibrate", s, "-o", tmp_path / "m.json", "--json")
+    assert code == 0, err
+    doc = json.loads(outp)
+    assert doc["images_total"] == 5 and doc["images_used"] == 4
+    dup = [r for r in doc["images_rejected"] if r["reason"].startswith("duplicate")]
+    assert len(dup) == 1 and first in dup[0]["image"] + dup[0]["reason"] and "copy_of_" in dup[0]["image"] + dup[0]["reason"]
+    assert any("identical content" in w for w in doc["warnings"])
+
+
+@pytest.mark.parametrize("flag, value", [("--noise", "-1"), ("--blur", "-1"), ("--noise", "nan"), ("--views", "0")])
+def test_synth_session_refuses_implausible_numbers(tmp_path, capsys, flag, value):
+    assert_refused(capsys, ["synth", "session", tmp_path / "s", flag, value], flag, folder=tmp_path)
+
+
+def test_synth_room_refuses_zero_images(tmp_path, capsys):
+    assert_refused(capsys, ["synth", "room", tmp_path / "r", "--n", "0"], "--n", folder=tmp_path)
+
+
+def test_sigterm_during_synth_leaves_no_partial_folder_and_stale_ones_are_removed(tmp_path):
+    import signal
+    import subprocess
+    import sys
+    import time
+    outdir = tmp_path / "s"
+    p = subprocess.Popen([sys.executable, "-m", "calibkit.cli", "synth", "session", str(outdir), "--views", "40"],
+                         stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 120
+    while time.time() < deadline and not list(tmp_path.glob(".s.*.partial")):
+        time.sleep(0.1)  # rendering has begun once its temporary folder exists
+    assert list(tmp_path.glob(".s.*.partial")), "the renderer never started"
+    p.send_signal(signal.SIGTERM)
+    _, err = p.communicate(timeout=120)
+    assert p.returncode == 143 and "terminated" in err
+    assert not list(tmp_path.iterdir()), "a partial folder was left behind"
+    # a folder left by a process that was killed outright (SIGKILL cannot be caught): the next run removes it
+    stale = tmp_path / ".s.999999999.abcd.partial"
+    stale.mkdir()
+    from calibkit.atomic import remove_stale_partials
+    remove_stale_partials(outdir)
+    assert not stale.exists()

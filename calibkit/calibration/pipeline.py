@@ -54,12 +54,13 @@ class Calibration:
     def warnings(self) -> list:
         """What a user should know before trusting the figures, in words.
 
-        More than OUTLIER_WARN_FRACTION of the corners rejected by the gate usually
+        An image that repeats another (identical content) was used once. More than OUTLIER_WARN_FRACTION of the corners rejected by the gate usually
         means the model cannot follow the lens there (model error), not bad corners:
         the inlier RMS then hides it."""
         st = self.stats()
         total = st["corners_used"] + st["outliers"]
-        out = []
+        out = [f"{r['image']} is {r['reason'][len('duplicate: '):]}" for r in self.rejected
+               if r["reason"].startswith("duplicate: ")]
         if total and st["outliers"] > OUTLIER_WARN_FRACTION * total:
             order = self.model.order
             hint = (f"; try a higher order (--order {order + 1}, or --order auto)" if order < max(names.ORDERS)

@@ -1,6 +1,6 @@
 """calibkit detect SESSION, calibrate SESSION: corners, then the OCam model and its error table."""
 
-from .common import board_args, command_line, eprint, print_json
+from .common import board_args, check_output, command_line, eprint, print_json
 
 
 def _session_args(sp):
@@ -101,18 +101,26 @@ def _table(cal):
 
 
 def run_calibrate(a):
+    import json
     from pathlib import Path
+    from .. import atomic
     from ..calibration.session import calibrate
-    from ..lens.files import save_model, save_ocamcalib
+    from ..lens.files import model_to_dict, to_ocamcalib_text
     board, square = board_args(a)
+    out = Path(a.output or f"{Path(a.session).resolve().name}.model.json")
+    # both outputs are checked before the calibration runs, and both texts are made before
+    # either is written: a bad --ocamcalib never leaves the JSON model written alone
+    check_output(out, inputs=[Path(a.session) / "session.toml"])
+    check_output(a.ocamcalib, inputs=[out], flag="--ocamcalib")
     log = (lambda s: None) if a.json else (lambda s: eprint(f"calibkit: {s}"))
     cal = calibrate(a.session, board=board, square_m=square, order=a.order, warp=not a.no_warp,
                     robust=not a.no_robust, progress=not a.json, use_cache=not a.no_cache, log=log,
                     command=command_line())
-    out = Path(a.output or f"{Path(a.session).resolve().name}.model.json")
-    save_model(cal.model, out)
+    texts = [(out, json.dumps(model_to_dict(cal.model), indent=2) + "\n")]  # as lens.files.save_model
     if a.ocamcalib:
-        save_ocamcalib(cal.model, a.ocamcalib)
+        texts.append((Path(a.ocamcalib), to_ocamcalib_text(cal.model)))
+    for path, text in texts:
+        atomic.write_text(path, text)
     st = cal.stats()
     m = cal.model
     summary = {

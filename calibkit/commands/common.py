@@ -138,6 +138,10 @@ RANGES = {
     "laser --tilt": (-45.0, 45.0, "deg", False, False),
     "export --fov": (0.0, 360.0, "deg", True, False),
     "slam experiment --runs": (1, 1000, "", False, False),
+    "synth --noise": (0.0, 50.0, "grey levels", False, False),
+    "synth --blur": (0.0, 10.0, "px", False, False),
+    "synth --views": (3, 500, "", False, False),
+    "synth --n": (1, 10000, "", False, False),
 }
 HARD_HIGH = {"export --fov", "laser --tilt"}  # limits of geometry, never lifted
 

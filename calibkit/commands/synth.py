@@ -1,6 +1,6 @@
 """calibkit synth session|room|sequence OUT: rendered data with ground truth."""
 
-from .common import command_line
+from .common import check_flag, command_line
 
 
 def register(sub):
@@ -47,6 +47,9 @@ def _model(path):
 def run_session(a):
     from ..boards import Board, parse_board_size
     from ..synth import default_true_model, render_session
+    check_flag("synth", "--noise", a.noise)
+    check_flag("synth", "--blur", a.blur)
+    check_flag("synth", "--views", a.views)
     cols, rows = parse_board_size(a.board)
     model = _model(a.model) if a.model else default_true_model()
     out = render_session(a.out, model, board=Board(cols, rows, a.square), views=a.views, seed=a.seed,
@@ -58,6 +61,7 @@ def run_session(a):
 def run_room(a):
     """Render a room set (default model: the 170-degree upward fisheye)."""
     from ..synth.room import render_room_set
+    check_flag("synth", "--n", a.n)
     path = render_room_set(a.out, _model(a.model), n=a.n, seed=a.seed, overwrite=a.overwrite,
                            command=command_line())
     print(f"wrote {path} ({a.n} images)")

@@ -45,7 +45,7 @@ MAX_GRID_FRACTION = 0.35
 @dataclass(frozen=True)
 class ImageCorners:
     image: str            # file name relative to the session's images folder
-    status: str           # "found" | "not_found" | "unreadable"
+    status: str           # "found" | "not_found" | "unreadable" | "duplicate"
     corners: np.ndarray | None   # (N, 2) float64 px, board order, NaN rows dropped, or None
     image_size: tuple | None     # (width, height) or None when unreadable
     detector: str | None  # "classic" | "sb" | "rectified" | None: the method that found it

@@ -76,5 +76,19 @@ def detect_session(session: Session, *, workers=None, progress=True, use_cache=T
                          key=lambda e: e["image"])
         if entries != old:
             _save_cache(path, session, {**_cache_header(board), "images": entries})
-    return [r for r, _, _ in results]
+    return _without_duplicates([(r, sha) for r, sha, _ in results])
+
+
+def _without_duplicates(results) -> list[ImageCorners]:
+    """The same image twice (identical bytes) is one view, not two: every copy after the
+    first becomes status "duplicate", naming the file it repeats."""
+    first, out = {}, []
+    for r, sha in results:
+        if sha is not None and sha in first and r.status != "unreadable":
+            r = ImageCorners(r.image, "duplicate", None, r.image_size, None,
+                             f"the same image as {first[sha]} (identical content): used once")
+        elif sha is not None:
+            first.setdefault(sha, r.image)
+        out.append(r)
+    return out
 
