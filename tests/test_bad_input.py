@@ -425,3 +425,10 @@ def test_sigterm_during_synth_leaves_no_partial_folder_and_stale_ones_are_remove
     from calibkit.atomic import remove_stale_partials
     remove_stale_partials(outdir)
     assert not stale.exists()
+
+
+@pytest.mark.parametrize("args", [["slam", "experiment", "--runs", "1"],
+                                  ["slam", "run", ROOT / "sessions" / "missing-sequence"]])
+def test_slam_report_into_a_foreign_folder_is_refused_before_the_run(out, capsys, args):
+    (out / "adir" / "notes.txt").write_text("mine\n")
+    assert_refused(capsys, [*args, "--report", out / "adir"], "not empty", folder=out / "adir")

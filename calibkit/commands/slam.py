@@ -34,6 +34,9 @@ def run_experiment(a):
     from ..slam.experiment import experiment_doc, false_in_map, format_table, run_experiment as run
     check_flag("slam experiment", "--runs", a.runs)
     check_output(a.report, kind="dir", flag="--report")
+    if a.report is not None:
+        from ..slam.figures import check_report_target
+        check_report_target(a.report)
     t0 = time.perf_counter()
     cases, settings = run(a.runs, tuple(a.filter or ("ekf", "ukf")), tuple(a.landmarks or (1, 3, 4)), a.seed,
                           progress=True)
@@ -63,6 +66,9 @@ def run_sequence(a):
     from ..slam.sequence import read_sequence
     from .common import print_json
     check_output(a.report, inputs=(a.sequence,), kind="dir", flag="--report")
+    if a.report:
+        from ..slam.run import check_run_report_target
+        check_run_report_target(a.report)
     seq = read_sequence(a.sequence)
     model_path = model_path_for(seq, a.model)
     model = load_model(model_path)

@@ -112,14 +112,20 @@ def consistency_figure(case) -> bytes:
     return _png(fig)
 
 
+def check_report_target(out_dir) -> Path:
+    """out_dir as a Path if a report may be written there: absent, empty, or holding a
+    previous experiment report (replaced whole); CalibkitError for anything else. The
+    command calls it before the experiment runs."""
+    out = Path(out_dir)
+    atomic.check_dir_target(out, overwrite=(out / RESULT_JSON).exists())
+    return out
+
+
 def write_report(out_dir, cases, settings, doc):
     """Write the PNGs, slam-experiment.json and index.html into out_dir (replaced whole when it
     holds a previous report of this kind; refused when it is another non-empty folder)."""
-    out = Path(out_dir)
-    overwrite = (out / RESULT_JSON).exists()
-    if out.exists() and not out.is_dir():
-        raise CalibkitError(f"{out}: exists and is not a folder")
-    with atomic.building_dir(out, overwrite=overwrite) as d:
+    out = check_report_target(out_dir)
+    with atomic.building_dir(out, overwrite=(out / RESULT_JSON).exists()) as d:
         rows, figs = [], []
         M = settings["runs"]
         for c in cases:

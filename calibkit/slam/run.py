@@ -232,15 +232,23 @@ def error_figure(run, seq) -> bytes:
     return _png(fig)
 
 
+def check_run_report_target(out_dir):
+    """out_dir as a Path if a run report may be written there: absent, empty, or holding a
+    previous run report (replaced whole); CalibkitError for anything else."""
+    from pathlib import Path
+    from .. import atomic
+    out = Path(out_dir)
+    atomic.check_dir_target(out, overwrite=(out / "slam-run.json").exists())
+    return out
+
+
 def write_run_report(out_dir, run, seq, doc, title="SLAM on an image sequence"):
     """out_dir/index.html with the figures and tables of one run, slam-run.json beside it;
     built beside the target and renamed (replaces a previous run report only)."""
     from .. import atomic
     from ..report.page import CSS, escape as _e, img as _img, num as _num, table as _table
     from pathlib import Path
-    out = Path(out_dir)
-    if out.exists() and not out.is_dir():
-        raise CalibkitError(f"{out}: exists and is not a folder")
+    out = check_run_report_target(out_dir)
     with atomic.building_dir(out, overwrite=(out / "slam-run.json").exists()) as d:
         atomic.write_json(d / "slam-run.json", doc)
         atomic.write_bytes(d / "trajectory.png", trajectory_figure(run, seq))
