@@ -96,6 +96,3 @@ def test_experiment_report_pages(tmp_path, capsys):
     assert main([*ARGS, "--report", str(tmp_path / "other")]) == 2
     assert "calibkit: error:" in capsys.readouterr().err
     assert (tmp_path / "other" / "keep.txt").read_text() == "x"
-
-
-@pytest.mark.slow
