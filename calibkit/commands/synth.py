@@ -22,6 +22,9 @@ def register(sub):
     sr.add_argument("--model", help="camera model (default: calibkit's 170-degree upward fisheye)")
     sr.add_argument("--n", type=int, default=12, help="number of images")
     sr.add_argument("--seed", type=int, default=0)
+    sr.add_argument("--appearance", metavar="CLASS", default=None,
+                    help="camera appearance class each image draws from: white-core, red, dim, jpeg, motion-blur, "
+                         "awb (default: today's development)")
     sr.add_argument("--overwrite", action="store_true")
     sr.set_defaults(run=run_room)
     sq = ss.add_parser("sequence", help="a SLAM sequence: the 2017 thesis's circle in its 4 m x 10 m room, "
@@ -59,7 +62,7 @@ def run_room(a):
     """Render a room set (default model: the 170-degree upward fisheye)."""
     from ..synth.room import render_room_set
     path = render_room_set(a.out, _model(a.model), n=a.n, seed=a.seed, overwrite=a.overwrite,
-                           command=command_line())
+                           command=command_line(), appearance=a.appearance)
     print(f"wrote {path} ({a.n} images)")
     return 0
 

@@ -68,6 +68,7 @@ from ..lens.model import CameraModel
 from ..lens.presets import UPWARD_FOV_DEG, UPWARD_PARAMS, UPWARD_SIZE, is_upward_default, upward_fisheye_model
 from .scene import (WALLS, Box, CameraPose, Frame, Lamp, Laser, Room, Window, beam_furniture_hit, inside_box,
                     occluded, random_scene, wall_point)
+from .appearance import Appearance, develop_appearance, draw_appearance
 from .sensor import OUTSIDE_LENS, develop, pixel_mean, ray_columns, sensor_noise
 from .shading import GLINT_BGR, GLINT_SIGMA_PX, LASER_CORE, LASER_HALO, LASER_SIGMA_PX, RIM_M, blob, shade
 
@@ -214,7 +215,8 @@ def room_truth(model, room, pose, laser=None, glints=()) -> dict:
 # ---- rendering ----------------------------------------------------------------------------
 
 def render_room(model: CameraModel, room: Room, pose: CameraPose, *, laser=None, exposure=1.0, noise_sigma=2.0,
-                vignetting=0.3, glints=(), rng, supersample=2, blur_px=0.6, bloom=1.0):
+                vignetting=0.3, glints=(), rng, supersample=2, blur_px=0.6, bloom=1.0,
+                appearance: Appearance | None = None):
     """Render what the upward camera at ``pose`` sees in ``room``: (image, truth).
 
     image : (H, W, 3) uint8, BGR (as cv2.imwrite expects). truth : a JSON-ready dict:
@@ -237,6 +239,13 @@ def render_room(model: CameraModel, room: Room, pose: CameraPose, *, laser=None,
     where visible. exposure multiplies the radiance; noise_sigma : Gaussian noise, grey
     levels; vignetting : gain 1 - vignetting (theta/theta_max)^2; bloom scales the glow
     of saturated areas; blur_px : optical blur sigma; rng : np.random.Generator.
+    appearance : None (today's development, calibkit.synth.sensor.develop) or an
+    :class:`calibkit.synth.appearance.Appearance`: the camera pipeline (sensor response
+    and saturation, white balance, colour correction, gamma, JPEG, motion blur) and the
+    beam's power and colour; then the truth also holds ``appearance`` (its class and
+    drawn parameters) and the laser's ``contrast_red_excess`` (what the dot raises
+    R - max(G, B) by), and ``discernible`` counts it too (a red dot may lower G and B
+    more than it raises R).
     """
     s = int(supersample)
     if s < 1:
@@ -254,26 +263,41 @@ def render_room(model: CameraModel, room: Room, pose: CameraPose, *, laser=None,
     img = pixel_mean(rad, h, w, s)
 
     truth = room_truth(model, room, pose, laser, glints)
-    dotless = _draw_spots(img, room, laser, truth)
+    dotless = _draw_spots(img, room, laser, truth, appearance)
     noise = sensor_noise(rng, noise_sigma, img.shape)
-    dev = dict(exposure=exposure, vignetting=vignetting, bloom=bloom, blur_px=blur_px, full_scale=255.0, noise=noise)
-    out = develop(img, theta, model.theta_max, **dev)
+    if appearance is None:
+        dev = dict(exposure=exposure, vignetting=vignetting, bloom=bloom, blur_px=blur_px, full_scale=255.0,
+                   noise=noise)
+        develop_ = develop
+    else:
+        dev = dict(app=appearance, exposure=exposure, vignetting=vignetting, bloom=bloom, blur_px=blur_px,
+                   noise=noise)
+        develop_ = develop_appearance
+    out = develop_(img, theta, model.theta_max, **dev)
     lz = truth["laser"]
     lz["contrast_bgr"] = None
+    red_excess = None
     if dotless is not None:
         # what the dot changes in the final 8-bit image (same noise): 0 where a lamp's
         # glow saturates every channel round it; the truth's "visible" stays geometric
         x0, y0 = np.rint(lz["dot_px"]).astype(int)
         r = int(math.ceil(2 * LASER_SIGMA_PX[1]))
         win = np.s_[max(y0 - r, 0):y0 + r + 1, max(x0 - r, 0):x0 + r + 1]
-        diff = out[win].astype(np.int16) - develop(dotless, theta, model.theta_max, **dev)[win].astype(np.int16)
-        lz["contrast_bgr"] = [int(v) for v in diff.reshape(-1, 3).max(axis=0)]
+        a, b = out[win].astype(np.int16), develop_(dotless, theta, model.theta_max, **dev)[win].astype(np.int16)
+        lz["contrast_bgr"] = [int(v) for v in (a - b).reshape(-1, 3).max(axis=0)]
+        red_excess = int(((a[..., 2] - a[..., :2].max(-1)) - (b[..., 2] - b[..., :2].max(-1))).max())
     # discernible: visible, and the dot raises some channel by 5 noise sigmas (and 5 grey
-    # levels) or more: what the pixels allow any detector to see
-    lz["discernible"] = bool(lz["visible"] and lz["contrast_bgr"] is not None
-                             and max(lz["contrast_bgr"]) >= max(5.0 * noise_sigma, 5.0))
+    # levels) or more: what the pixels allow any detector to see (with an appearance, also
+    # when it raises the red excess R - max(G, B) by as much)
+    raised = None if lz["contrast_bgr"] is None else max(lz["contrast_bgr"])
+    if appearance is not None:
+        lz["contrast_red_excess"] = red_excess
+        raised = None if raised is None else max(raised, red_excess)
+    lz["discernible"] = bool(lz["visible"] and raised is not None and raised >= max(5.0 * noise_sigma, 5.0))
     truth["render"] = jsonable({"exposure": exposure, "noise_sigma": noise_sigma, "vignetting": vignetting,
                                 "supersample": s, "blur_px": blur_px, "bloom": bloom})
+    if appearance is not None:
+        truth["appearance"] = jsonable(appearance.to_dict())
     return out, truth
 
 
@@ -288,23 +312,30 @@ def _check_camera(room, pose):
             raise CalibkitError(f"camera at ({p0[0]:g}, {p0[1]:g}, {p0[2]:g}) m is inside furniture {b}")
 
 
-def _draw_spots(img, room, laser, truth):
+def _draw_spots(img, room, laser, truth, appearance=None):
     """Draw the laser dot (on the ceiling or on furniture) and the visible glints into the
     radiance img (H, W, 3), in place. Returns a copy of img without the ceiling dot (with
     the glints) when a ceiling dot was drawn, else None: the dot's contrast needs it."""
     lz = truth["laser"]
     dotless = None
+    core, halo, power = LASER_CORE, LASER_HALO, laser.power
+    if appearance is not None:
+        power *= appearance.laser_power
+        if appearance.laser_core_bgr is not None:
+            core = np.asarray(appearance.laser_core_bgr, np.float32)
+        if appearance.laser_halo_bgr is not None:
+            halo = np.asarray(appearance.laser_halo_bgr, np.float32)
     if laser.on and lz["on_ceiling"] and lz["in_image"] and not lz["occluded"]:
         dotless = img.copy()
         q = lz["dot_px"]
-        k = laser.power * float(np.mean(room.ceiling_bgr))
-        blob(img, q, LASER_SIGMA_PX[0], k * LASER_CORE)
-        blob(img, q, LASER_SIGMA_PX[1], k * LASER_HALO)
+        k = power * float(np.mean(room.ceiling_bgr))
+        blob(img, q, LASER_SIGMA_PX[0], k * core)
+        blob(img, q, LASER_SIGMA_PX[1], k * halo)
     hit = lz["hit"]
     if hit["surface"] == "furniture" and hit["visible"]:  # the dot on a table top, say
-        k = laser.power * float(np.mean(room.furniture[hit["box"]].bgr))
-        blob(img, hit["dot_px"], LASER_SIGMA_PX[0], k * LASER_CORE)
-        blob(img, hit["dot_px"], LASER_SIGMA_PX[1], k * LASER_HALO)
+        k = power * float(np.mean(room.furniture[hit["box"]].bgr))
+        blob(img, hit["dot_px"], LASER_SIGMA_PX[0], k * core)
+        blob(img, hit["dot_px"], LASER_SIGMA_PX[1], k * halo)
     for g in truth["glints"]:
         if g["visible"]:
             for im in (img, dotless) if dotless is not None else (img,):
@@ -323,7 +354,7 @@ def _room_set_recipe(out_dir, model, n, seed, lo, hi):
 
 
 def render_room_set(out_dir, model=None, *, n=12, seed=0, heights=(2.2, 3.2), progress=True,
-                    overwrite=False, command=None) -> Path:
+                    overwrite=False, command=None, appearance=None) -> Path:
     """Render n random rooms (:func:`random_scene`) into out_dir; returns its path.
 
     Writes out_dir/images/room_NNN.png (BGR colour), out_dir/truth.json
@@ -336,6 +367,9 @@ def render_room_set(out_dir, model=None, *, n=12, seed=0, heights=(2.2, 3.2), pr
     laser off; exposure 0.75-1.3, noise 1-2.5 grey levels, vignetting 0.2-0.45.
     command : the provenance written as truth.json's ``command`` (the command line that
     made it); None writes the Python call (or command) that makes the set again.
+    appearance : None (today's development) or the name of an appearance class
+    (calibkit.synth.appearance.CLASSES): each image draws its own camera appearance
+    from it (recorded in its truth's ``appearance``).
     Built in a temporary sibling folder renamed into place at the end (an interrupted
     run leaves no out_dir); a non-empty out_dir is refused unless overwrite=True.
     Deterministic per seed (same machine and library versions).
@@ -347,6 +381,8 @@ def render_room_set(out_dir, model=None, *, n=12, seed=0, heights=(2.2, 3.2), pr
     lo, hi = (float(v) for v in heights)
     if not 0 < lo <= hi:
         raise CalibkitError(f"heights = {heights}: need 0 < low <= high (m above the camera)")
+    if appearance is not None:
+        draw_appearance(appearance, np.random.default_rng(0))  # an unknown class fails before any work
     atomic.check_dir_target(out, overwrite)
     seqs = np.random.SeedSequence(seed).spawn(n)
     digits = max(3, len(str(n - 1)))
@@ -358,9 +394,11 @@ def render_room_set(out_dir, model=None, *, n=12, seed=0, heights=(2.2, 3.2), pr
             effects = {"glints": k % 3 == 1, "bright_window": k % 4 == 2, "laser_on": k % 6 != 5}
             room, pose, glints = random_scene(rng, heights=(lo, hi), bright_window=effects["bright_window"],
                                               glints=effects["glints"])
+            app = None if appearance is None else draw_appearance(appearance, rng)
             img, truth = render_room(model, room, pose, laser=Laser(on=effects["laser_on"]),
                                      exposure=float(rng.uniform(0.75, 1.3)), noise_sigma=float(rng.uniform(1.0, 2.5)),
-                                     vignetting=float(rng.uniform(0.2, 0.45)), glints=glints, rng=rng)
+                                     vignetting=float(rng.uniform(0.2, 0.45)), glints=glints, rng=rng,
+                                     appearance=app)
             name = f"room_{k:0{digits}d}.png"
             ok, buf = cv2.imencode(".png", img)
             if not ok:
