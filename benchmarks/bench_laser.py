@@ -21,7 +21,12 @@ dot, how far the height is from the truth, and how honest the predicted sigma is
 Per-image time is find_dot's own (the image in memory; the first call, which loads
 jax's compiled programs, is reported apart).
 
-Run: .venv/bin/python benchmarks/bench_laser.py [N] [--seed S]
+Each part runs per appearance class (calibkit.synth.appearance: white-core, red, dim,
+jpeg, motion-blur, awb; 'default' is today's development without an appearance), and
+the table prints found / discernible / wrong, the height error and the impostors per
+class.
+
+Run: .venv/bin/python benchmarks/bench_laser.py [--n ROOMS_PER_CLASS] [--seed S] [--classes a,b]
 """
 
 import argparse
@@ -48,10 +53,15 @@ def red_saturated(img, dot_px):
     return float((img[:, :, 2][ring] >= 250).mean())
 
 
-def render(model, rng, room, pose, laser, glints):
+def render(model, rng, room, pose, laser, glints, cls=None):
+    """One render; cls : an appearance class (calibkit.synth.appearance.CLASSES), drawn
+    from rng after the scene, or None (today's development)."""
+    from calibkit.synth.appearance import draw_appearance
     from calibkit.synth.room import render_room
+    app = None if cls is None else draw_appearance(cls, rng)
     return render_room(model, room, pose, laser=laser, glints=glints, exposure=float(rng.uniform(0.75, 1.3)),
-                       noise_sigma=float(rng.uniform(1.0, 2.5)), vignetting=float(rng.uniform(0.2, 0.45)), rng=rng)
+                       noise_sigma=float(rng.uniform(1.0, 2.5)), vignetting=float(rng.uniform(0.2, 0.45)), rng=rng,
+                       appearance=app)
 
 
 def judge(r, tr):
@@ -65,7 +75,7 @@ def judge(r, tr):
     return ("correct", err) if err <= 1.0 else ("wrong", err)
 
 
-def rooms(model, n, seed):
+def rooms(model, n, seed, cls=None):
     from calibkit.ceiling.laser import LaserRig, find_dot
     from calibkit.synth.room import Laser, random_scene
     rig = LaserRig(0.22)
@@ -75,7 +85,7 @@ def rooms(model, n, seed):
         rng = np.random.default_rng(sq)
         glints, window, on = k % 3 != 2, k % 2 == 0, k % 8 != 7
         room, pose, g = random_scene(rng, heights=(2.2, 3.2), bright_window=window, glints=glints)
-        img, tr = render(model, rng, room, pose, Laser(on=on), g)
+        img, tr = render(model, rng, room, pose, Laser(on=on), g, cls)
         t = time.perf_counter()
         r = find_dot(img, model, rig)
         dt = time.perf_counter() - t
@@ -92,7 +102,7 @@ def rooms(model, n, seed):
     return rows, times, first
 
 
-def impostors(model, n, seed):
+def impostors(model, n, seed, cls=None):
     from calibkit.ceiling.laser import LaserRig, find_dot
     from calibkit.synth.room import Lamp, Laser, random_scene
     out = {"off": [], "near": [], "glow_off": [], "glow_on": []}
@@ -105,12 +115,12 @@ def impostors(model, n, seed):
         fwd = R @ np.array([1.0, 0.0, 0.0])
         if k < n:  # laser off, a red glint where the dot would be
             g = (*g, (*(dot_w + rng.uniform(-0.01, 0.01) * fwd), float(rng.uniform(0.5, 3.0))))
-            img, tr = render(model, rng, room, pose, Laser(on=False), g)
+            img, tr = render(model, rng, room, pose, Laser(on=False), g, cls)
             out["off"].append(judge(find_dot(img, model, LaserRig(0.22)), tr)[0])
         elif k < 2 * n:  # laser on, a glint 8-25 cm from the dot along the curve
             a = float(rng.uniform(0.08, 0.25)) * (1 if rng.random() < 0.5 else -1)
             g = (*g, (*(dot_w + a * fwd), float(rng.uniform(0.5, 3.0))))
-            img, tr = render(model, rng, room, pose, Laser(on=True), g)
+            img, tr = render(model, rng, room, pose, Laser(on=True), g, cls)
             out["near"].append(judge(find_dot(img, model, LaserRig(0.22)), tr)[0])
         else:  # a bright lamp 0.4-0.5 m from the dot (its glow saturates the red there) and a
             # glint on the curve: where the dot would be with the laser off, 5-20 cm off with it on
@@ -122,7 +132,7 @@ def impostors(model, n, seed):
             on = k >= 3 * n
             a = float(rng.uniform(0.05, 0.2)) * (1 if rng.random() < 0.5 else -1) if on else 0.0
             g = (*g, (*(dot_w + a * fwd), float(rng.uniform(0.5, 3.0))))
-            img, tr = render(model, rng, room, pose, Laser(on=on), g)
+            img, tr = render(model, rng, room, pose, Laser(on=on), g, cls)
             out["glow_on" if on else "glow_off"].append(judge(find_dot(img, model, LaserRig(0.22)), tr)[0])
     return out
 
@@ -147,73 +157,83 @@ def tilt(model, seed):
     return r27, rig, res, errs
 
 
-def main():
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("n", nargs="?", type=int, default=40)
-    ap.add_argument("--seed", type=int, default=2027)
-    a = ap.parse_args()
-    from calibkit.synth.room import upward_fisheye_model
-    model = upward_fisheye_model()
-
-    t0 = time.perf_counter()
-    rows, times, first = rooms(model, a.n, a.seed)
-    vis = [r for r in rows if r["visible"]]
-    seeable = [r for r in vis if r["discernible"]]
+def class_summary(cls, rows, times, imp):
+    """One table line of an appearance class, and the lines of its misses and wrong dots."""
+    seeable = [r for r in rows if r["discernible"]]
     correct = [r for r in rows if r["verdict"] == "correct"]
     wrong = [r for r in rows if r["verdict"] == "wrong"]
-    print(f"laser height: {a.n} rendered rooms (seed {a.seed}), ceiling 2.2-3.2 m above the camera, 1-4 lamps each, "
-          f"glints in {sum(r['glints'] for r in rows)}, bright window in {sum(r['window'] for r in rows)}, "
-          f"laser on in {sum(r['on'] for r in rows)}")
-    print(f"  geometrically visible dots {len(vis)}, of which discernible {len(seeable)} (the dot changes the "
-          f"8-bit image by >= 5 noise sigmas; not: in a lamp's glow that saturates every channel round it); "
-          f"laser on but not visible {sum(r['on'] and not r['visible'] for r in rows)} "
-          f"(on a lamp {sum(r['on'] and r['on_lamp'] for r in rows)})")
-    print(f"  found {sum(r['verdict'] == 'correct' for r in seeable)}/{len(seeable)} discernible dots "
-          f"({sum(bool(r['verdict'] == 'correct' and r['r'].candidates[0].features.get('white_core')) for r in seeable)}"
-          f" of them as a white core in a red-saturated glow); WRONG dots {len(wrong)}")
-    for r in rows:
-        if r["visible"] and r["verdict"] != "correct":
-            print(f"    missed room {r['k']:2d}{'' if r['discernible'] else ' (not discernible)'} (the dot's contrast "
-                  f"BGR {r['contrast']}, red saturated on {100 * r['red_sat']:.0f}% of the ring round the true dot): "
-                  f"{r['r'].reason[:200]}")
-        if r["verdict"] == "wrong":
-            print(f"    WRONG room {r['k']:2d}: {r['r'].dot_px} visible={r['visible']} px err={r['px_err']}")
+    n_found = sum(r["verdict"] == "correct" for r in seeable)
     if correct:
-        e = np.array([r["r"].height_m - r["H"] for r in correct])
-        s = np.array([r["r"].sigma_m for r in correct])
-        z = e / s
-        pe = np.array([r["px_err"] for r in correct])
-        conf = np.array([r["r"].confidence for r in correct])
-        print(f"  height error: mean {100 * e.mean():+.2f} cm, mean |e| {100 * np.abs(e).mean():.2f} cm, "
-              f"RMS {100 * np.sqrt((e ** 2).mean()):.2f} cm, worst {100 * np.abs(e).max():.2f} cm")
-        print(f"  dot pixel error: RMS {np.sqrt((pe ** 2).mean()):.3f} px, worst {pe.max():.3f} px")
-        print(f"  predicted sigma: median {100 * np.median(s):.2f} cm (range {100 * s.min():.2f}..{100 * s.max():.2f});"
-              f" error/sigma RMS {np.sqrt((z ** 2).mean()):.2f}, worst {np.abs(z).max():.2f} "
-              f"(model term: none, the synthetic model has no stdev)")
-        print(f"  confidence of the found dots: median {np.median(conf):.2f}, min {conf.min():.2f}")
-    refused_off = [r for r in rows if not r["visible"]]
-    print(f"  no visible dot: {len(refused_off)} images, all refused: {all(r['verdict'] == 'refused' for r in refused_off)}")
-    print(f"  per image: median {1e3 * statistics.median(times):.1f} ms, max {1e3 * max(times):.1f} ms "
-          f"(first call {1e3 * first:.0f} ms: loads jax's compiled programs)")
-    n_imp = max(4, a.n // 4)
-    imp = impostors(model, n_imp, a.seed + 1)
-    print(f"impostors ({n_imp} each): laser off, red glint where the dot would be: refused "
-          f"{imp['off'].count('refused')}/{len(imp['off'])}, wrong {imp['off'].count('wrong')}; "
-          f"laser on, glint 8-25 cm along the curve: found {imp['near'].count('correct')}, refused "
-          f"{imp['near'].count('refused')}, wrong {imp['near'].count('wrong')}")
-    print(f"  in a bright lamp's glow (lamp 0.4-0.5 m from the dot): laser off, glint where the dot would be: refused "
-          f"{imp['glow_off'].count('refused')}/{n_imp}, wrong {imp['glow_off'].count('wrong')}; laser on, glint 5-20 cm "
-          f"along the curve: found {imp['glow_on'].count('correct')}, refused {imp['glow_on'].count('refused')}, "
-          f"wrong {imp['glow_on'].count('wrong')}")
-    r27, rig, res, errs = tilt(model, a.seed + 2)
-    print(f"tilt 0.5 deg: an untilted rig reads {r27.height_m:.3f} m at 2.700 m (bias {100 * (r27.height_m - 2.7):+.1f} cm; "
-          f"linearised (H^2/b) tilt = {100 * 2.7 ** 2 / 0.22 * math.radians(0.5):.1f} cm)")
-    print(f"  calibrated from 2.2/2.7/3.2 m: tilt {rig.tilt_deg:.4f} +- {rig.tilt_sigma_deg:.4f} deg, side tilt "
-          f"{rig.side_tilt_deg:+.4f} +- {rig.side_tilt_sigma_deg:.4f} deg; then at "
-          + ", ".join(f"{H:.1f} m {100 * e:+.2f} cm (sigma {100 * s:.2f})" if e is not None else f"{H:.1f} m refused"
-                      for H, e, s in errs))
+        e = 100 * np.array([r["r"].height_m - r["H"] for r in correct])
+        z = np.array([(r["r"].height_m - r["H"]) / r["r"].sigma_m for r in correct])
+        herr = f"{e.mean():+6.2f} {np.sqrt((e ** 2).mean()):5.2f} {np.abs(e).max():5.2f}  {np.sqrt((z ** 2).mean()):4.2f}"
+    else:
+        herr = f"{'-':>6} {'-':>5} {'-':>5}  {'-':>4}"
+    imp_s = " ".join(f"{v.count('refused') + v.count('correct')}/{len(v)}" for v in imp.values())
+    imp_w = sum(v.count("wrong") for v in imp.values())
+    ms = 1e3 * statistics.median(times) if times else float("nan")
+    line = (f"{cls:12s} {len(rows):4d} {sum(r['visible'] for r in rows):4d} {len(seeable):5d} {n_found:5d} "
+            f"{len(wrong):5d}  {herr}  {imp_s:>19s} {imp_w:5d} {ms:6.0f}")
+    notes = []
+    for r in rows:
+        if r["discernible"] and r["verdict"] != "correct":
+            notes.append(f"    {cls}: missed room {r['k']} (contrast BGR {r['contrast']}): {r['r'].reason[:150]}")
+        if r["verdict"] == "wrong":
+            notes.append(f"    {cls}: WRONG room {r['k']}: {r['r'].dot_px} visible={r['visible']} px err={r['px_err']}")
+    for kind, v in imp.items():
+        if v.count("wrong"):
+            notes.append(f"    {cls}: WRONG impostor(s) '{kind}': {v.count('wrong')}")
+    return line, notes, len(wrong) + imp_w
+
+
+def main():
+    from calibkit.synth.appearance import CLASSES
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("n_legacy", nargs="?", type=int, default=None, help=argparse.SUPPRESS)
+    ap.add_argument("--n", type=int, default=15, help="rooms per appearance class (default 15)")
+    ap.add_argument("--seed", type=int, default=2027)
+    ap.add_argument("--classes", default=",".join(["default", *CLASSES]),
+                    help="comma-separated appearance classes; 'default' is today's development (no appearance)")
+    ap.add_argument("--no-tilt", action="store_true", help="skip the tilt calibration part")
+    a = ap.parse_args()
+    n = a.n_legacy if a.n_legacy is not None else a.n
+    from calibkit.synth.room import upward_fisheye_model
+    model = upward_fisheye_model()
+    t0 = time.perf_counter()
+    n_imp = max(4, n // 4)
+    print(f"laser height per appearance class: {n} rendered rooms per class (seed {a.seed}), ceiling 2.2-3.2 m, "
+          f"1-4 lamps, glints in 2 of 3, a bright window in every other, laser off in every 8th; impostors "
+          f"{n_imp} of each kind per class")
+    print("  found: of the discernible dots (visible, and the dot raises some channel, or the red excess "
+          "R - max(G, B), by >= 5 noise sigmas); wrong: a dot reported where there is none or > 1 px off")
+    print("  impostors refused-or-correct / n: off = laser off, glint where the dot would be; near = glint 8-25 cm "
+          "along the curve; glow_off / glow_on = the same beside a bright lamp")
+    print(f"{'class':12s} {'n':>4s} {'vis':>4s} {'disc':>5s} {'found':>5s} {'wrong':>5s}  {'H err cm: mean RMS worst':>24s}"
+          f"  {'e/s':>4s}  {'imp off near gOff gOn':>19s} {'wrong':>5s} {'ms/im':>6s}")
+    notes, n_wrong, first = [], 0, None
+    for cls in a.classes.split(","):
+        c = None if cls == "default" else cls
+        rows, times, f1 = rooms(model, n, a.seed, c)
+        first = f1 if first is None else first
+        imp = impostors(model, n_imp, a.seed + 1, c)
+        line, nt, w = class_summary(cls, rows, times, imp)
+        print(line, flush=True)
+        notes += nt
+        n_wrong += w
+    print("  (H err over the correctly found dots; e/s: RMS of error / predicted sigma; ms/im: median find_dot time, "
+          f"the first call ({1e3 * first:.0f} ms, loads jax's compiled programs) apart)")
+    for line in notes:
+        print(line)
+    if not a.no_tilt:
+        r27, rig, res, errs = tilt(model, a.seed + 2)
+        print(f"tilt 0.5 deg: an untilted rig reads {r27.height_m:.3f} m at 2.700 m (bias "
+              f"{100 * (r27.height_m - 2.7):+.1f} cm; linearised (H^2/b) tilt = "
+              f"{100 * 2.7 ** 2 / 0.22 * math.radians(0.5):.1f} cm)")
+        print(f"  calibrated from 2.2/2.7/3.2 m: tilt {rig.tilt_deg:.4f} +- {rig.tilt_sigma_deg:.4f} deg, side tilt "
+              f"{rig.side_tilt_deg:+.4f} +- {rig.side_tilt_sigma_deg:.4f} deg; then at "
+              + ", ".join(f"{H:.1f} m {100 * e:+.2f} cm (sigma {100 * s:.2f})" if e is not None else f"{H:.1f} m refused"
+                          for H, e, s in errs))
     print(f"total {time.perf_counter() - t0:.0f} s")
-    n_wrong = len(wrong) + sum(v.count("wrong") for v in imp.values())
     return 1 if n_wrong else 0
 
 

@@ -44,7 +44,7 @@ def refine_centre(ctx):
 
 
 def centroid(win, ring, c0, sig_w, excl=None):
-    """Sub-pixel centre of the blob in a window (h, w, 3) float: R + G + B above a plane
+    """Sub-pixel centre of the blob in a window (h, w, C) float: the sum of its channels above a plane
     fitted to the background ring (a quadric was tried: it extrapolates worse beside a
     lamp's glow), weighted by a Gaussian window (sigma sig_w) re-centred until it
     settles. Returns (centre (2,), weights) or None when nothing is above the plane."""
@@ -81,7 +81,7 @@ def symmetric_centre(win, ring, c0, radius, iters=2, excl=None):
     yy, xx = np.mgrid[0:h, 0:w]
     A = np.column_stack([np.ones(int(ring.sum())), xx[ring], yy[ring]]).astype(float)
     chans = []
-    for k in range(3):
+    for k in range(win.shape[2]):
         ch = win[:, :, k].astype(np.float64)
         coef, *_ = np.linalg.lstsq(A, ch[ring], rcond=None)
         chans.append((ch - (coef[0] + coef[1] * xx + coef[2] * yy), (ch < SAT) if excl is None else (ch < SAT) & ~excl))

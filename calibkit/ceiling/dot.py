@@ -53,6 +53,15 @@ MIN_RED_AXIS_RATIO = 0.5  # the red region is round too (a lamp's red rim is a l
 MIN_HALO = 8.0  # mean red dominance above the background in the ring just outside the core
 MAX_ASYMMETRY = 0.09  # point asymmetry of the background-subtracted blob about its centroid (clean dots < 0.06)
 MAX_RING_SATURATED = 0.5  # fraction of saturated pixels in the background ring (a lamp beside it)
+# a dim dot (a weak beam, a far or dark ceiling): its core unsaturated, as small as a red
+# glint's (7-9 px at half maximum, red region radius 3-3.7 px on rendered rooms), told
+# from a glint only by the laser's glow: the red halo round it is 3.8-6 % of its red
+# dominance on the rendered dim dots, 1.3-2.8 % round glints of the same brightness
+DIM_MIN_AREA_PX = 6
+DIM_MAX_SAT_PX = 3  # saturated red pixels in its core at most (a glint on a bright ceiling saturates more)
+DIM_MIN_RED_RADIUS = 2.8
+DIM_MIN_HALO = 3.0
+DIM_HALO_RATIO = 0.035  # halo / red dominance at least this
 
 
 @dataclass
@@ -180,13 +189,16 @@ def _asymmetry(wgt, c, xx, yy, excl, red_radius):
     return round(float(np.sum(np.abs(wgt - rot)[inside]) / max(np.sum((wgt + rot)[inside]), 1e-9)), 4)
 
 
-def measure(roi, tI, e, x0, y0, others=()):
+def measure(roi, tI, e, x0, y0, others=(), kind="white"):
     """Measure the blob at region pixel (x0, y0): a dict of features, the sub-pixel centre
     (x, y, context for its noise; region coordinates) or None, and a reject reason ('' if
-    none). tI : white top-hat of the mean of the three channels; e : red dominance
-    R - max(G, B); others : the other bright peaks (x, y) of the region: those at least
-    OTHER_MIN_PX away are masked out of the window (a disk of OTHER_MASK_PX and its
-    point reflection, so the centre stays unbiased)."""
+    none). tI : white top-hat of the mean of the three channels (kind 'white'), or of the
+    red dominance (kind 'red': a red dot whose G and B fall below the ceiling); e : red
+    dominance R - max(G, B); others : the other bright peaks (x, y) of the region: those
+    at least OTHER_MIN_PX away are masked out of the window (a disk of OTHER_MASK_PX and
+    its point reflection, so the centre stays unbiased). The centre of a white blob is
+    that of R + G + B; of a red one, that of the red dominance (shifted to 0..255 as
+    (e + 255) / 2: one channel, never saturated)."""
     Hh, Ww = tI.shape
     xa, xb = max(x0 - WIN_PX, 0), min(x0 + WIN_PX + 1, Ww)
     ya, yb = max(y0 - WIN_PX, 0), min(y0 + WIN_PX + 1, Hh)
@@ -198,7 +210,7 @@ def measure(roi, tI, e, x0, y0, others=()):
     peak = float(t[cy, cx])
     excl, overlap = _others_mask(t.shape, others, x0, y0, xa, ya, xx, yy)
     t = np.where(excl, 0.0, t)
-    f = {"peak": peak, "area_px": 0, "axis_ratio": 0.0, "red": 0.0, "halo": 0.0, "red_area_px": 0,
+    f = {"kind": kind, "peak": peak, "area_px": 0, "axis_ratio": 0.0, "red": 0.0, "halo": 0.0, "red_area_px": 0,
          "red_radius": 0.0, "red_axis_ratio": 0.0, "red_edge": False, "ring_saturated": 0.0, "asymmetry": None}
     # the half-maximum core
     lab = label(t > 0.5 * peak, connectivity=2)
@@ -221,6 +233,7 @@ def measure(roi, tI, e, x0, y0, others=()):
     de = ee - bg_e
     near = rr <= r_eq + 3
     f["red"] = float(np.max(de[near])) if near.any() else 0.0
+    f["core_sat_px"] = int((win[:, :, 2][m] >= SAT).sum())
     _red_region(f, de, excl, m, rr, r_eq, xx, yy)
     halo = (rr >= r_eq + 1) & (rr <= r_eq + 4) & ~excl
     f["halo"] = float(np.mean(de[halo])) if halo.any() else 0.0
@@ -233,6 +246,8 @@ def measure(roi, tI, e, x0, y0, others=()):
         return f, None, "no unsaturated background around it"
     # the centre and the blob's symmetry about it
     sig_w = r_eq + 2.0
+    if kind == "red":
+        win = (0.5 * (ee + 255.0)).astype(np.float32)[:, :, None]
     got = centroid(win, ringu, (mcx, mcy), sig_w, excl)
     if got is None:
         return f, None, "no signal above the background"
@@ -243,15 +258,24 @@ def measure(roi, tI, e, x0, y0, others=()):
     return f, (c[0] + xa, c[1] + ya, ctx), ""
 
 
+def is_dim(f):
+    """A dim dot's features: a core all but unsaturated, small, with the laser's faint glow
+    round it (DIM_*): the size, red-region and halo gates are relaxed for it."""
+    return bool(f.get("core_sat_px", 99) <= DIM_MAX_SAT_PX and f["area_px"] >= DIM_MIN_AREA_PX
+                and f["red_radius"] >= DIM_MIN_RED_RADIUS and f["halo"] >= DIM_MIN_HALO
+                and f["halo"] >= DIM_HALO_RATIO * f["red"])
+
+
 def gates(f, dist, band):
     """Why the blob with features f, dist px off the curve, is not the dot ('' if credible)."""
+    dim = is_dim(f)
     if dist > band:
         return f"{dist:.1f} px off the laser's curve (band {band:.1f} px)"
     if f["peak"] < MIN_PEAK:
         return f"too faint (peak {f['peak']:.0f} < {MIN_PEAK:.0f})"
     if f["area_px"] > MAX_AREA_PX:
         return f"too large ({f['area_px']} px > {MAX_AREA_PX})"
-    if f["area_px"] < MIN_AREA_PX:
+    if f["area_px"] < MIN_AREA_PX and not dim:
         return f"too small ({f['area_px']} px < {MIN_AREA_PX})"
     if f["axis_ratio"] < MIN_AXIS_RATIO:
         return f"elongated (axis ratio {f['axis_ratio']:.2f} < {MIN_AXIS_RATIO})"
@@ -259,14 +283,14 @@ def gates(f, dist, band):
         return f"beside a saturated area ({100 * f['ring_saturated']:.0f}% of its ring)"
     if f["red"] < MIN_RED:
         return f"not red (red dominance {f['red']:.0f} < {MIN_RED:.0f})"
-    if f["red_radius"] < MIN_RED_RADIUS:
+    if f["red_radius"] < MIN_RED_RADIUS and not dim:
         return (f"its red glow is too small (radius {f['red_radius']:.1f} < {MIN_RED_RADIUS:.1f} px): "
                 "a glint, not the laser")
     if f["red_edge"]:
         return "its red region runs out of the window: a red line or area (a lamp's rim?), not a dot"
     if f["red_axis_ratio"] < MIN_RED_AXIS_RATIO:
         return f"its red region is elongated (axis ratio {f['red_axis_ratio']:.2f} < {MIN_RED_AXIS_RATIO})"
-    if f["halo"] < MIN_HALO:
+    if f["halo"] < MIN_HALO and not dim:
         return f"no red glow around it (halo {f['halo']:.0f} < {MIN_HALO:.0f}): a glint, not the laser"
     if f["asymmetry"] is not None and f["asymmetry"] > MAX_ASYMMETRY:
         return (f"lopsided (asymmetry {f['asymmetry']:.2f} > {MAX_ASYMMETRY}): something overlaps the dot or the "

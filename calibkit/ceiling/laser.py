@@ -47,6 +47,7 @@ BAND_PX = 4.0  # half-width of the search band about the curve, px (plus 3 sigma
 OUTER_BAND_PX = 15.0  # blobs up to here are measured and reported (as off the curve), never chosen
 ROI_MARGIN_PX = 26  # region of interest: the curve's bounding box plus this
 AMBIGUOUS_RATIO = 0.5  # a second credible blob scoring above this fraction of the best: refuse
+RED_ONLY_PX = 3.0  # a red-excess peak this close to a white top-hat peak is that blob, measured as white
 
 
 def _band(model, rig, heights, qc):
@@ -82,12 +83,13 @@ def _beam_height(model, rig, q):
     return None
 
 
-def _candidate(roi, tI, e, peak_xy, dk, others, qc, off, band, outer, model, rig, heights):
+def _candidate(roi, tI, e, peak_xy, dk, others, qc, off, band, outer, model, rig, heights, kind="white"):
     """One peak of the region measured as a Candidate (with its centre context, or None),
-    or None when its centre lies beyond the outer band."""
+    or None when its centre lies beyond the outer band. kind : 'white' (a peak of the
+    white top-hat tI) or 'red' (a peak of the red-excess top-hat, passed as tI)."""
     px_, py = peak_xy
     xa, ya = off
-    feats, cen, why = measure(roi, tI, e, int(px_), int(py), others)
+    feats, cen, why = measure(roi, tI, e, int(px_), int(py), others, kind=kind)
     if cen is None:
         q = np.array([px_ + xa, py + ya], float)
         dist = float(dk)
@@ -111,25 +113,41 @@ def _candidate(roi, tI, e, peak_xy, dk, others, qc, off, band, outer, model, rig
     return Candidate([float(q[0]), float(q[1])], round(dist, 3), hq, round(sc, 2), not why, why, feats), cen
 
 
+def _peaks(t, thr):
+    """Local maxima (row, col) of the top-hat t (lightly smoothed) above thr."""
+    return peak_local_max(cv2.GaussianBlur(t, (0, 0), 1.0), min_distance=3, threshold_abs=thr,
+                          exclude_border=False)
+
+
 def _candidates(roi, qc, off, band, sigma_n, model, rig, heights):
-    """Every bright blob near the curve, measured: [(Candidate, centre context or None)],
-    credible first, by score; one per blob (peaks of one blob converge to one centroid)."""
+    """Every bright or red blob near the curve, measured: [(Candidate, centre context or
+    None)], credible first, by score; one per blob (peaks of one blob converge to one
+    centroid). Peaks of the white top-hat of the mean of B, G, R, and peaks of the
+    red-excess top-hat (R - max(G, B)) that no white peak lies within RED_ONLY_PX of: a
+    red dot whose G and B fall below the ceiling lowers the mean."""
     B, G, R = (roi[:, :, k].astype(np.float32) for k in range(3))
     outer = max(OUTER_BAND_PX, band + 5.0)
     tI = white_tophat((B + G + R) / 3.0, disk(TOPHAT_RADIUS_PX))
     e = R - np.maximum(G, B)
-    sm = cv2.GaussianBlur(tI, (0, 0), 1.0)
     thr = max(MIN_PEAK * 0.75, 5.0 * sigma_n)
-    peaks = peak_local_max(sm, min_distance=3, threshold_abs=thr, exclude_border=False)
+    peaks = _peaks(tI, thr)
+    tE = white_tophat(e, disk(TOPHAT_RADIUS_PX))
+    rpk = _peaks(tE, max(MIN_PEAK * 0.75, 5.0 * math.sqrt(2) * sigma_n))
+    if len(rpk) and len(peaks):
+        dmin = np.min(np.hypot(*(rpk[:, None, :] - peaks[None, :, :]).transpose(2, 0, 1)), axis=1)
+        rpk = rpk[dmin > RED_ONLY_PX]
     qroi = qc - np.array(off)
+    white_others = [(int(x), int(y)) for y, x in peaks]
+    all_others = white_others + [(int(x), int(y)) for y, x in rpk]
     cands = []
-    if len(peaks):
-        dpk, _ = curve_distance(qroi, peaks[:, ::-1].astype(float))
-        others = [(int(x), int(y)) for y, x in peaks]
-        for (py, px_), dk in zip(peaks, dpk):
+    for kind, pk, tmap, others in (("white", peaks, tI, white_others), ("red", rpk, tE, all_others)):
+        if not len(pk):
+            continue
+        dpk, _ = curve_distance(qroi, pk[:, ::-1].astype(float))
+        for (py, px_), dk in zip(pk, dpk):
             if dk > outer + 3:
                 continue
-            got = _candidate(roi, tI, e, (px_, py), dk, others, qc, off, band, outer, model, rig, heights)
+            got = _candidate(roi, tmap, e, (px_, py), dk, others, qc, off, band, outer, model, rig, heights, kind)
             if got is not None:
                 cands.append(got)
     cands.sort(key=lambda c: (not c[0].credible, -c[0].score))
