@@ -1,0 +1,118 @@
+"""Laser dots of every appearance a camera produces (calibkit.synth.appearance): the
+opt-in camera pipeline leaves today's renders byte-identical, a red dot's G and B fall
+below the ceiling, and per appearance class the dot is found where it is discernible
+(the truth's ``discernible``: the dot raises some channel, or the red excess
+R - max(G, B), by 5 noise sigmas), its height within 4 predicted sigmas, and no wrong
+dot, with the laser off and a red glint where the dot would be."""
+
+import hashlib
+
+import numpy as np
+import pytest
+
+from calibkit.ceiling.laser import find_dot
+from calibkit.synth.appearance import CLASSES, draw_appearance, jpeg_roundtrip, motion_kernel
+from calibkit.synth.room import CameraPose, Laser, Room, random_scene, render_room, upward_fisheye_model
+
+# sha256 of two renders made with the code at the start of branch issue11-laser (b44076b)
+DEFAULT_HASHES = ("07639872261e324bd00b39954d56462b62e6225cf78fe0ffa22cfc1a7588e1fd",
+                  "ef8d8b58b6e4148cae4526c8e57aba38cc665d1a2cecd265a5f4641d890d637c")
+
+
+@pytest.fixture(scope="module")
+def model():
+    return upward_fisheye_model()
+
+
+def test_default_render_is_byte_identical(model):
+    img, _ = render_room(model, Room(5.0, 6.0, 3.0, lamps=((1.0, 1.2),)), CameraPose(2.5, 3.0, 0.3, 0.4),
+                         laser=Laser(), glints=((2.0, 2.5, 3.0, 2.0),), rng=np.random.default_rng(11))
+    assert hashlib.sha256(img.tobytes()).hexdigest() == DEFAULT_HASHES[0]
+    rng = np.random.default_rng(5)
+    room, pose, g = random_scene(rng, heights=(2.2, 3.2), bright_window=True, glints=True)
+    img, tr = render_room(model, room, pose, laser=Laser(), glints=g, rng=rng)
+    assert hashlib.sha256(img.tobytes()).hexdigest() == DEFAULT_HASHES[1]
+    assert "appearance" not in tr and "contrast_red_excess" not in tr["laser"]
+
+
+def test_appearance_draws_are_seeded_and_recorded(model):
+    for name in CLASSES:
+        a, b = draw_appearance(name, np.random.default_rng(3)), draw_appearance(name, np.random.default_rng(3))
+        assert a == b and a.name == name
+    room, pose = Room(5.0, 6.0, 3.0, lamps=((1.0, 1.2),)), CameraPose(2.5, 3.0, 0.3, 0.4)
+    outs = [render_room(model, room, pose, rng=np.random.default_rng(1),
+                        appearance=draw_appearance("jpeg", np.random.default_rng(2))) for _ in range(2)]
+    assert np.array_equal(outs[0][0], outs[1][0])
+    doc = outs[0][1]["appearance"]
+    assert doc["class"] == "jpeg" and 70 <= doc["drawn"]["jpeg_quality"] <= 95 and doc["drawn"]["chroma"] == "4:2:0"
+
+
+def test_motion_kernel_and_jpeg():
+    k = motion_kernel(3.0, 0.0)
+    assert k.sum() == pytest.approx(1.0) and k[:, k.shape[1] // 2].sum() < 0.5  # spread along x
+    img = np.full((32, 32, 3), 200, np.uint8)
+    img[14:18, 14:18] = (40, 40, 250)
+    out = jpeg_roundtrip(img, 80)
+    assert out.shape == img.shape and np.abs(out.astype(int) - img).max() > 0
+
+
+def test_red_dot_lowers_green_and_blue_and_is_found(model):
+    """The red class: the dot's G and B fall below the ceiling round it (the mean goes
+    down); found from the red excess, within 0.5 px and 4 sigma."""
+    rng = np.random.default_rng(4)
+    app = draw_appearance("red", rng)
+    img, tr = render_room(model, Room(5.0, 6.0, 3.0, lamps=((1.0, 1.2),)), CameraPose(2.5, 3.0, 0.3, 0.4),
+                          rng=rng, appearance=app)
+    lz = tr["laser"]
+    x, y = np.rint(lz["dot_px"]).astype(int)
+    dot, ceil = img[y, x].astype(int), img[y, x + 14].astype(int)
+    assert dot[2] >= 245 and dot[0] < ceil[0] - 30 and dot[1] < ceil[1] - 30, (dot, ceil)
+    assert lz["contrast_bgr"][0] <= 1 and lz["contrast_bgr"][1] <= 1 and lz["contrast_red_excess"] > 50
+    r = find_dot(img, model)
+    assert r.ok, r.reason
+    assert np.hypot(*(np.array(r.dot_px) - lz["dot_px"])) < 0.5
+    assert abs(r.height_m - tr["ceiling_height_m"]) < 4 * r.sigma_m
+    assert r.candidates[0].features["kind"] == "red"
+
+
+# a dim dot as small as a red glint is told from one only by the laser's faint glow, and
+# refused where that glow is lost (lopsided, noisy): the found fraction asked of it
+MIN_FOUND = {"dim": 0.5}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("cls", list(CLASSES))
+def test_class_found_where_discernible_never_wrong(model, cls):
+    n_disc = n_found = 0
+    for k, sq in enumerate(np.random.SeedSequence(4242).spawn(5)):
+        rng = np.random.default_rng(sq)
+        room, pose, g = random_scene(rng, heights=(2.2, 3.2), bright_window=False, glints=k % 2 == 0)
+        img, tr = render_room(model, room, pose, laser=Laser(), glints=g, rng=rng,
+                              appearance=draw_appearance(cls, rng), exposure=float(rng.uniform(0.8, 1.2)),
+                              noise_sigma=float(rng.uniform(1.0, 2.0)))
+        lz = tr["laser"]
+        r = find_dot(img, model)
+        if r.ok:  # found something: it must be the true, visible dot, its height within 4 sigma
+            assert lz["visible"] and np.hypot(*(np.array(r.dot_px) - lz["dot_px"])) < 1.0, (k, r.dot_px)
+            assert abs(r.height_m - tr["ceiling_height_m"]) < 4 * r.sigma_m, (k, r.height_m, r.sigma_m)
+        if lz["discernible"]:
+            n_disc += 1
+            n_found += r.ok
+    assert n_disc >= 3
+    assert n_found >= MIN_FOUND.get(cls, 1.0) * n_disc, (n_found, n_disc)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("cls", list(CLASSES))
+def test_class_impostor_glint_where_the_dot_would_be(model, cls):
+    """Laser off, a red glint where the dot would be: refused in every appearance."""
+    for sq in np.random.SeedSequence(777).spawn(3):
+        rng = np.random.default_rng(sq)
+        room, pose, g = random_scene(rng, heights=(2.2, 3.2), glints=True)
+        H = room.height_m - pose.z_m
+        dot_w = pose.R_world_cam @ np.array([0.22, 0.0, H]) + pose.t_world_cam
+        g = (*g, (*dot_w, float(rng.uniform(0.5, 3.0))))
+        img, tr = render_room(model, room, pose, laser=Laser(on=False), glints=g, rng=rng,
+                              appearance=draw_appearance(cls, rng))
+        r = find_dot(img, model)
+        assert not r.ok and r.dot_px is None and r.height_m is None, (cls, r.dot_px)
