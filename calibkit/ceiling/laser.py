@@ -11,7 +11,9 @@ and the height is the triangulation of the dot's ray against the beam line with 
 
 Detection (:func:`find_dot`, a region of interest around the curve only): the white
 top-hat of the mean of B, G, R (scikit-image, a disk larger than the dot) finds small
-bright blobs; each local maximum near the curve is measured and gated
+bright blobs, and the white top-hat of the red excess R - max(G, B) red ones (a camera
+whose colour correction subtracts red from G and B shows the dot red, its mean below the
+ceiling's; its centre is then that of the red excess); each local maximum near the curve is measured and gated
 (calibkit.ceiling.dot) and its centre refined (calibkit.ceiling.centre). The best
 credible blob is the dot, and if a second credible blob scores above AMBIGUOUS_RATIO
 of it the result is refused as ambiguous (a wrong dot is worse than none). Where a
