@@ -15,7 +15,7 @@ from calibkit.ceiling.laser import find_dot, result_doc
 from calibkit.ceiling.rig import LaserRig, load_rig
 from calibkit.ceiling.rigfit import calibrate_rig, read_shots
 from calibkit.ceiling.triangulate import height_sigma, triangulate
-from calibkit.ceiling.whitecore import WHITE_CONFIDENCE
+from calibkit.ceiling.whitecore import WHITE_REFUSAL
 from calibkit.cli import main
 from calibkit.errors import CalibkitError
 from calibkit.lens.model import make_model
@@ -339,16 +339,15 @@ def _glow_scene(model, brightness, on, glint=False):
     return img, tr, H
 
 
-def test_dot_in_a_red_saturated_glow_is_a_white_core(model):
+def test_dot_in_a_red_saturated_glow_is_refused_as_a_white_core(model):
+    """In a glow that saturates the red a laser's clipped core and a red glint look alike:
+    the core on the curve is reported (not credible) and refused, never a height."""
     img, tr, H = _glow_scene(model, 6.0, on=True)
     lz = tr["laser"]
     assert lz["visible"] and lz["discernible"] and min(lz["contrast_bgr"]) > 20
     r = find_dot(img, model, LaserRig(0.22))
-    assert r.ok and r.candidates[0].features.get("white_core")
-    # located by position and shape only: low confidence, and the clipped core's centre
-    # error (WHITE_FLOOR_PX) in the sigma; the truth within 3 of them
-    assert r.confidence <= WHITE_CONFIDENCE
-    assert r.sigma_m > 0.03 and abs(r.height_m - H) < 3 * r.sigma_m
+    assert not r.ok and r.height_m is None and WHITE_REFUSAL in r.reason
+    assert r.candidates[0].features.get("white_core") and not r.candidates[0].credible
     # the same glow with the laser off and a red glint where the dot would be: refused
     img, tr, _ = _glow_scene(model, 6.0, on=False, glint=True)
     assert not find_dot(img, model, LaserRig(0.22)).ok

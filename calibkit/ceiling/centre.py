@@ -11,7 +11,8 @@ Its uncertainty (:func:`centre_sigma_px`, px per axis): the centre's pixel noise
 measurement repeated on the window with NOISE_DRAWS draws of the measured noise level
 added to its unsaturated samples; seeded, :func:`centroid_noise`) plus a floor and a
 part growing with the measured asymmetry (CENTROID_FLOOR_PX, ASYM_GAIN; set on
-rendered rooms, see :func:`centre_sigma_px`).
+rendered rooms, see :func:`centre_sigma_px`), and JPEG's quantisation error where the
+image shows JPEG's 8 x 8 block grid (:func:`jpeg_blockiness`).
 
 Windows are (h, w, 3) float BGR crops; coordinates are window pixels (x = column,
 y = row, 0-based). A measuring context ``ctx`` (made by calibkit.ceiling.dot) holds
@@ -31,6 +32,8 @@ SYMFIT = True  # refine the centroid to the symmetric centre of the unsaturated 
 NOISE_DRAWS = 12  # noise draws for the centroid's noise sigma
 CENTROID_FLOOR_PX = 0.02  # systematic floor of the centre's error, px (see centre_sigma_px)
 ASYM_GAIN = 0.3  # px of systematic error of the centre per unit of asymmetry (see centre_sigma_px)
+JPEG_BLOCKINESS = 0.3  # jpeg_blockiness above this: the image went through JPEG
+JPEG_FLOOR_PX = 0.05  # the centre's error from JPEG at quality 70-95, px per axis (RMS 0.04-0.06 on rendered rooms)
 
 
 def refine_centre(ctx):
@@ -39,7 +42,8 @@ def refine_centre(ctx):
     if SYMFIT and not ctx["symmetric"]:
         cs = symmetric_centre(ctx["win"], ctx["ring"], ctx["c"], ctx["radius"], excl=ctx["excl"])
         if cs is not None:
-            ctx["c"], ctx["symmetric"] = cs, True
+            ctx["c"], ctx["symmetric"] = cs[0], True
+            ctx["fit_sigma"] = cs[1]
     return ctx["c"][0] + ctx["offset"][0], ctx["c"][1] + ctx["offset"][1]
 
 
@@ -76,7 +80,11 @@ def symmetric_centre(win, ring, c0, radius, iters=2, excl=None):
     a plain centroid towards the dark side (0.1-0.15 px on bright ceilings). Per channel,
     with a plane fitted to the background ring subtracted, the centre c minimises the sum
     over the disk of (J(x) - J(2c - x))^2 over the pixel pairs where neither sample is
-    saturated (the pairs chosen at the current centre, twice). Returns c (2,) or None."""
+    saturated (the pairs chosen at the current centre, twice). Returns (c (2,), its
+    1-sigma per axis from the fit's residual, px) or None: everything that breaks the
+    blob's point symmetry (noise, JPEG's block error, the colour subsampling, a red
+    excess's noise) is in that residual; each pair enters twice (x and its reflection),
+    hence the factor sqrt 2 on the least-squares covariance."""
     h, w = win.shape[:2]
     yy, xx = np.mgrid[0:h, 0:w]
     A = np.column_stack([np.ones(int(ring.sum())), xx[ring], yy[ring]]).astype(float)
@@ -110,7 +118,13 @@ def symmetric_centre(win, ring, c0, radius, iters=2, excl=None):
         if not sol.success or np.hypot(*(sol.x - c0)) > 1.5:
             return None
         c = sol.x
-    return c
+    m = sol.fun.size
+    try:
+        cov = np.linalg.inv(sol.jac.T @ sol.jac) * (2.0 * float(sol.fun @ sol.fun) / max(m - 2, 1))
+        fit_sigma = float(math.sqrt(max(np.trace(cov), 0.0) / 2))
+    except np.linalg.LinAlgError:
+        fit_sigma = float("inf")
+    return c, fit_sigma
 
 
 def centroid_noise(ctx, sigma_n, n=NOISE_DRAWS, seed=0):
@@ -126,7 +140,8 @@ def centroid_noise(ctx, sigma_n, n=NOISE_DRAWS, seed=0):
     for _ in range(n):
         noisy = np.where(live, np.clip(np.rint(win + rng.normal(0.0, sigma_n, win.shape)), 0, 255), win)
         if ctx["symmetric"]:
-            c = symmetric_centre(noisy, ctx["ring"], ctx["c"], ctx["radius"], iters=1, excl=ctx["excl"])
+            got = symmetric_centre(noisy, ctx["ring"], ctx["c"], ctx["radius"], iters=1, excl=ctx["excl"])
+            c = None if got is None else got[0]
         else:
             got = centroid(noisy, ctx["ring"], ctx["c"], ctx["sig_w"], ctx["excl"])
             c = None if got is None else got[0]
@@ -138,10 +153,28 @@ def centroid_noise(ctx, sigma_n, n=NOISE_DRAWS, seed=0):
     return float(np.sqrt(np.mean(np.sum((cs - ctx["c"]) ** 2, axis=1)) / 2))
 
 
-def centre_sigma_px(noise_px, asymmetry):
+def jpeg_blockiness(roi, off):
+    """How much stronger the grey steps across JPEG's 8 x 8 block borders are than inside
+    the blocks, over the region roi (h, w, 3) whose top-left is image pixel off: about 0
+    (+-0.12) for a raw or PNG image, 0.6-2.7 for JPEG at quality 70-95 (rendered rooms)."""
+    g = roi.astype(np.float32).mean(axis=2)
+    dx, dy = np.abs(np.diff(g, axis=1)), np.abs(np.diff(g, axis=0))
+    bx = (np.arange(dx.shape[1]) + off[0]) % 8 == 7
+    by = (np.arange(dy.shape[0]) + off[1]) % 8 == 7
+    if not bx.any() or not by.any() or bx.all() or by.all():
+        return 0.0
+    inner = dx[:, ~bx].mean() + dy[~by].mean()
+    return float((dx[:, bx].mean() + dy[by].mean()) / max(inner, 1e-6) - 1.0)
+
+
+def centre_sigma_px(noise_px, asymmetry, jpeg=False):
     """The centre's 1-sigma pixel uncertainty (per axis): its noise (:func:`centroid_noise`),
     a floor CENTROID_FLOOR_PX and a systematic part ASYM_GAIN x the blob's measured
     asymmetry, in quadrature. The two constants were set on rendered rooms (other seeds
     than benchmarks/bench_laser.py's, with glints beside the dot and lamps near it) so
-    that error / sigma has an RMS of about 0.7 there and stays below 2."""
-    return float(math.sqrt(noise_px ** 2 + CENTROID_FLOOR_PX ** 2 + (ASYM_GAIN * (asymmetry or 0.0)) ** 2))
+    that error / sigma has an RMS of about 0.7 there and stays below 2. jpeg : the image
+    went through JPEG (:func:`jpeg_blockiness` above JPEG_BLOCKINESS): its quantisation
+    error, smooth within a block and so missed by the noise draws and the symmetric fit's
+    residual, adds JPEG_FLOOR_PX."""
+    jp = JPEG_FLOOR_PX if jpeg else 0.0
+    return float(math.sqrt(noise_px ** 2 + CENTROID_FLOOR_PX ** 2 + (ASYM_GAIN * (asymmetry or 0.0)) ** 2 + jp ** 2))

@@ -61,7 +61,9 @@ DIM_MIN_AREA_PX = 6
 DIM_MAX_SAT_PX = 3  # saturated red pixels in its core at most (a glint on a bright ceiling saturates more)
 DIM_MIN_RED_RADIUS = 2.8
 DIM_MIN_HALO = 3.0
-DIM_HALO_RATIO = 0.035  # halo / red dominance at least this
+DIM_HALO_RATIO = 0.035  # halo / red dominance at least this ...
+DIM_HALO_RATIO_MAX = 0.08  # ... and at most this: an unsaturated dot's glow is a fixed fraction of its core
+# (the beam's profile); a larger "halo" is someone else's red (a lamp's red rim, a tinted glow) round a glint
 
 
 @dataclass
@@ -263,7 +265,7 @@ def is_dim(f):
     round it (DIM_*): the size, red-region and halo gates are relaxed for it."""
     return bool(f.get("core_sat_px", 99) <= DIM_MAX_SAT_PX and f["area_px"] >= DIM_MIN_AREA_PX
                 and f["red_radius"] >= DIM_MIN_RED_RADIUS and f["halo"] >= DIM_MIN_HALO
-                and f["halo"] >= DIM_HALO_RATIO * f["red"])
+                and DIM_HALO_RATIO * f["red"] <= f["halo"] <= DIM_HALO_RATIO_MAX * f["red"])
 
 
 def gates(f, dist, band):

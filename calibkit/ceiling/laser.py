@@ -17,8 +17,8 @@ ceiling's; its centre is then that of the red excess); each local maximum near t
 (calibkit.ceiling.dot) and its centre refined (calibkit.ceiling.centre). The best
 credible blob is the dot, and if a second credible blob scores above AMBIGUOUS_RATIO
 of it the result is refused as ambiguous (a wrong dot is worse than none). Where a
-lamp's glow saturates the red channel, a colourless core may stand in for it
-(calibkit.ceiling.whitecore). The calibration of the rig from shots at known heights
+lamp's glow saturates the red channel, a colourless core on the curve is reported
+and refused (calibkit.ceiling.whitecore: it cannot be told from a red glint there). The calibration of the rig from shots at known heights
 is in calibkit.ceiling.rigfit.
 """
 
@@ -34,13 +34,13 @@ from skimage.morphology import disk, white_tophat
 from ..errors import CalibkitError
 from ..images import read_image
 from ..lens.files import load_model
-from .centre import SAT, centre_sigma_px, centroid_noise, refine_centre
+from .centre import JPEG_BLOCKINESS, SAT, centre_sigma_px, centroid_noise, jpeg_blockiness, refine_centre
 from .curve import HEIGHTS_M, curve_distance, laser_curve, model_band_sigma, px_per_rad
 from .dot import (MIN_PEAK, TOPHAT_RADIUS_PX, Candidate, DotResult, as_bgr8, confidence, gates, measure,
                   noise_sigma, score)
 from .rig import LaserRig, load_rig
 from .triangulate import height_sigma, triangulate
-from .whitecore import white_core
+from .whitecore import WHITE_REFUSAL, white_core
 
 __all__ = ["find_dot", "DotResult", "Candidate", "LaserRig", "triangulate", "height_sigma", "laser_curve",
            "HEIGHTS_M", "result_doc", "height_from_files"]
@@ -209,9 +209,12 @@ def find_dot(image_bgr, model, rig: LaserRig | None = None, *, band_px=None, hei
         qroi = qc - np.array(off)
         why = _red_saturated_note(roi, qroi)
         got = white_core(roi, qroi, qc, band, sigma_n, off, model, rig, heights)
-        if isinstance(got, DotResult):
-            return replace(got, seconds=time.perf_counter() - t0)
-        why += f"; no colourless dot either: {got}"
+        if isinstance(got, DotResult):  # seen, and refused: see calibkit.ceiling.whitecore
+            c = got.candidates[0]
+            why += (f"; a colourless core at ({c.px[0]:.1f}, {c.px[1]:.1f}) on the curve is refused: {WHITE_REFUSAL}")
+            shown = [replace(c, credible=False, reject=WHITE_REFUSAL), *shown][:8]
+        else:
+            why += f"; no colourless dot either: {got}"
         if not cands:
             return fail("no bright blob near the laser's curve (laser off, blocked, or outside the image)" + why)
         best = cands[0][0]
@@ -223,8 +226,13 @@ def find_dot(image_bgr, model, rig: LaserRig | None = None, *, band_px=None, hei
         c2 = good[1][0]
         return fail(f"ambiguous: two dot-like blobs on the laser's curve, at ({c1.px[0]:.1f}, {c1.px[1]:.1f}) "
                     f"and ({c2.px[0]:.1f}, {c2.px[1]:.1f})", shown)
-    sigma_px = centre_sigma_px(centroid_noise(cen1[2], sigma_n), c1.features["asymmetry"])
+    noise_px = centroid_noise(cen1[2], sigma_n)
+    fit_px = cen1[2].get("fit_sigma")
+    blocky = jpeg_blockiness(roi, off)
+    sigma_px = centre_sigma_px(noise_px, c1.features["asymmetry"], jpeg=blocky > JPEG_BLOCKINESS)
     sigma_m, parts = height_sigma(model, rig, c1.px, sigma_px)
+    parts = {**parts, "noise_px": round(noise_px, 4), "fit_px": None if fit_px is None else round(fit_px, 4),
+             "jpeg_blockiness": round(blocky, 3)}
     hh, miss, _, _ = triangulate(model.cam2world(np.array([c1.px])), rig.origin, rig.direction)
     return DotResult(True, "", [round(v, 4) for v in c1.px], float(hh[0]), float(sigma_m),
                      confidence(c1, ratio, band), sigma_px, parts, float(miss[0]), shown, time.perf_counter() - t0)

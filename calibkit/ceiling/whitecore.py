@@ -1,11 +1,14 @@
 """The laser dot inside a lamp's glow that saturates the red channel round it.
 
 There no blob can look red: then (and only where the red is saturated round it)
-:func:`white_core` accepts the one compact, round bump of mean(G, B) on the curve,
-placed on the curve at its centroid's position along it, with a low confidence
-(WHITE_CONFIDENCE) and WHITE_FLOOR_PX of centre error in its sigma. A dot in a glow
-steep enough to make it lopsided, or too faint, is refused: its centre would be off
-by pixels (tens of centimetres).
+:func:`white_core` measures the one compact, round bump of mean(G, B) on the curve,
+placed on the curve at its centroid's position along it. calibkit.ceiling.laser
+reports it and refuses it (WHITE_REFUSAL): with R clipped, a red glint's G / R (0.23)
+is the laser core's (0.25), their sizes differ by a quarter under the optics' blur,
+and on rendered rooms (benchmarks/bench_laser.py, seed 2027, every appearance class)
+7 of the 11 bumps it would have accepted were glints where the dot would be (white
+balance tinting the glow) or the dot 1.05 px off (the clipped core on the glow's
+slope): a dot in a red-saturated glow is not located by a single photo.
 
 Pixels (x = column, y = row), 0-based; ``roi`` is the region about the laser's
 curve, ``off`` its top-left pixel in the image.
@@ -28,6 +31,8 @@ WHITE_MIN_PEAK = 6.0   # white core in a red-saturated glow: top-hat of mean(G, 
 WHITE_AREA_PX = (6, 100)  # its half-maximum region (a laser core clipped at white; a glint's is smaller)
 WHITE_FLOOR_PX = 0.6  # centre error of a core clipped at white on a sloping glow, px (0.1-0.75 px seen)
 WHITE_CONFIDENCE = 0.3  # at most: identified by position, size and shape, not by colour
+WHITE_REFUSAL = ("in a red-saturated glow a laser's clipped core and a red glint look alike (R clipped, the same "
+                 "G / R) and the core's centre is off by about a pixel on the glow's slope: not a dot to trust")
 
 
 def _white_bump(roi, qroi, band, sigma_n):
