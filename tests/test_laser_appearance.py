@@ -78,9 +78,10 @@ def test_red_dot_lowers_green_and_blue_and_is_found(model):
 # 'discernible' (5 noise sigmas of contrast) is not 'told from a red glint': a dim dot as
 # small as a glint is told from one only by the laser's faint glow, and refused where that
 # glow is lost (lopsided, noisy, or another red nearby); a red-class dot whose red glow is
-# below a glint's largest (MIN_RED_RADIUS) is refused too. Refusals, never wrong: the
-# fractions asked are what the gates find on these rooms (seed 4242), not a target met.
-MIN_FOUND = {"dim": 0.25, "red": 0.5}
+# below a glint's largest (MIN_RED_RADIUS) is refused too, and a JPEG dot whose 4:2:0
+# chroma smears its red region out of the window (as a lamp's red rim's). Refusals, never
+# wrong: the fractions asked are what the gates find on these rooms (seed 4242).
+MIN_FOUND = {"dim": 0.25, "red": 0.5, "jpeg": 0.75}
 
 
 @pytest.mark.slow
