@@ -11,12 +11,14 @@ and the height is the triangulation of the dot's ray against the beam line with 
 
 Detection (:func:`find_dot`, a region of interest around the curve only): the white
 top-hat of the mean of B, G, R (scikit-image, a disk larger than the dot) finds small
-bright blobs; each local maximum near the curve is measured and gated
+bright blobs, and the white top-hat of the red excess R - max(G, B) red ones (a camera
+whose colour correction subtracts red from G and B shows the dot red, its mean below the
+ceiling's; its centre is then that of the red excess); each local maximum near the curve is measured and gated
 (calibkit.ceiling.dot) and its centre refined (calibkit.ceiling.centre). The best
 credible blob is the dot, and if a second credible blob scores above AMBIGUOUS_RATIO
 of it the result is refused as ambiguous (a wrong dot is worse than none). Where a
-lamp's glow saturates the red channel, a colourless core may stand in for it
-(calibkit.ceiling.whitecore). The calibration of the rig from shots at known heights
+lamp's glow saturates the red channel, a colourless core on the curve is reported
+and refused (calibkit.ceiling.whitecore: it cannot be told from a red glint there). The calibration of the rig from shots at known heights
 is in calibkit.ceiling.rigfit.
 """
 
@@ -32,13 +34,13 @@ from skimage.morphology import disk, white_tophat
 from ..errors import CalibkitError
 from ..images import read_image
 from ..lens.files import load_model
-from .centre import SAT, centre_sigma_px, centroid_noise, refine_centre
+from .centre import JPEG_BLOCKINESS, SAT, centre_sigma_px, centroid_noise, jpeg_blockiness, refine_centre
 from .curve import HEIGHTS_M, curve_distance, laser_curve, model_band_sigma, px_per_rad
 from .dot import (MIN_PEAK, TOPHAT_RADIUS_PX, Candidate, DotResult, as_bgr8, confidence, gates, measure,
                   noise_sigma, score)
 from .rig import LaserRig, load_rig
 from .triangulate import height_sigma, triangulate
-from .whitecore import white_core
+from .whitecore import WHITE_REFUSAL, white_core
 
 __all__ = ["find_dot", "DotResult", "Candidate", "LaserRig", "triangulate", "height_sigma", "laser_curve",
            "HEIGHTS_M", "result_doc", "height_from_files"]
@@ -47,6 +49,7 @@ BAND_PX = 4.0  # half-width of the search band about the curve, px (plus 3 sigma
 OUTER_BAND_PX = 15.0  # blobs up to here are measured and reported (as off the curve), never chosen
 ROI_MARGIN_PX = 26  # region of interest: the curve's bounding box plus this
 AMBIGUOUS_RATIO = 0.5  # a second credible blob scoring above this fraction of the best: refuse
+RED_ONLY_PX = 3.0  # a red-excess peak this close to a white top-hat peak is that blob, measured as white
 
 
 def _band(model, rig, heights, qc):
@@ -82,12 +85,13 @@ def _beam_height(model, rig, q):
     return None
 
 
-def _candidate(roi, tI, e, peak_xy, dk, others, qc, off, band, outer, model, rig, heights):
+def _candidate(roi, tI, e, peak_xy, dk, others, qc, off, band, outer, model, rig, heights, kind="white"):
     """One peak of the region measured as a Candidate (with its centre context, or None),
-    or None when its centre lies beyond the outer band."""
+    or None when its centre lies beyond the outer band. kind : 'white' (a peak of the
+    white top-hat tI) or 'red' (a peak of the red-excess top-hat, passed as tI)."""
     px_, py = peak_xy
     xa, ya = off
-    feats, cen, why = measure(roi, tI, e, int(px_), int(py), others)
+    feats, cen, why = measure(roi, tI, e, int(px_), int(py), others, kind=kind)
     if cen is None:
         q = np.array([px_ + xa, py + ya], float)
         dist = float(dk)
@@ -111,25 +115,41 @@ def _candidate(roi, tI, e, peak_xy, dk, others, qc, off, band, outer, model, rig
     return Candidate([float(q[0]), float(q[1])], round(dist, 3), hq, round(sc, 2), not why, why, feats), cen
 
 
+def _peaks(t, thr):
+    """Local maxima (row, col) of the top-hat t (lightly smoothed) above thr."""
+    return peak_local_max(cv2.GaussianBlur(t, (0, 0), 1.0), min_distance=3, threshold_abs=thr,
+                          exclude_border=False)
+
+
 def _candidates(roi, qc, off, band, sigma_n, model, rig, heights):
-    """Every bright blob near the curve, measured: [(Candidate, centre context or None)],
-    credible first, by score; one per blob (peaks of one blob converge to one centroid)."""
+    """Every bright or red blob near the curve, measured: [(Candidate, centre context or
+    None)], credible first, by score; one per blob (peaks of one blob converge to one
+    centroid). Peaks of the white top-hat of the mean of B, G, R, and peaks of the
+    red-excess top-hat (R - max(G, B)) that no white peak lies within RED_ONLY_PX of: a
+    red dot whose G and B fall below the ceiling lowers the mean."""
     B, G, R = (roi[:, :, k].astype(np.float32) for k in range(3))
     outer = max(OUTER_BAND_PX, band + 5.0)
     tI = white_tophat((B + G + R) / 3.0, disk(TOPHAT_RADIUS_PX))
     e = R - np.maximum(G, B)
-    sm = cv2.GaussianBlur(tI, (0, 0), 1.0)
     thr = max(MIN_PEAK * 0.75, 5.0 * sigma_n)
-    peaks = peak_local_max(sm, min_distance=3, threshold_abs=thr, exclude_border=False)
+    peaks = _peaks(tI, thr)
+    tE = white_tophat(e, disk(TOPHAT_RADIUS_PX))
+    rpk = _peaks(tE, max(MIN_PEAK * 0.75, 5.0 * math.sqrt(2) * sigma_n))
+    if len(rpk) and len(peaks):
+        dmin = np.min(np.hypot(*(rpk[:, None, :] - peaks[None, :, :]).transpose(2, 0, 1)), axis=1)
+        rpk = rpk[dmin > RED_ONLY_PX]
     qroi = qc - np.array(off)
+    white_others = [(int(x), int(y)) for y, x in peaks]
+    all_others = white_others + [(int(x), int(y)) for y, x in rpk]
     cands = []
-    if len(peaks):
-        dpk, _ = curve_distance(qroi, peaks[:, ::-1].astype(float))
-        others = [(int(x), int(y)) for y, x in peaks]
-        for (py, px_), dk in zip(peaks, dpk):
+    for kind, pk, tmap, others in (("white", peaks, tI, white_others), ("red", rpk, tE, all_others)):
+        if not len(pk):
+            continue
+        dpk, _ = curve_distance(qroi, pk[:, ::-1].astype(float))
+        for (py, px_), dk in zip(pk, dpk):
             if dk > outer + 3:
                 continue
-            got = _candidate(roi, tI, e, (px_, py), dk, others, qc, off, band, outer, model, rig, heights)
+            got = _candidate(roi, tmap, e, (px_, py), dk, others, qc, off, band, outer, model, rig, heights, kind)
             if got is not None:
                 cands.append(got)
     cands.sort(key=lambda c: (not c[0].credible, -c[0].score))
@@ -189,9 +209,12 @@ def find_dot(image_bgr, model, rig: LaserRig | None = None, *, band_px=None, hei
         qroi = qc - np.array(off)
         why = _red_saturated_note(roi, qroi)
         got = white_core(roi, qroi, qc, band, sigma_n, off, model, rig, heights)
-        if isinstance(got, DotResult):
-            return replace(got, seconds=time.perf_counter() - t0)
-        why += f"; no colourless dot either: {got}"
+        if isinstance(got, DotResult):  # seen, and refused: see calibkit.ceiling.whitecore
+            c = got.candidates[0]
+            why += (f"; a colourless core at ({c.px[0]:.1f}, {c.px[1]:.1f}) on the curve is refused: {WHITE_REFUSAL}")
+            shown = [replace(c, credible=False, reject=WHITE_REFUSAL), *shown][:8]
+        else:
+            why += f"; no colourless dot either: {got}"
         if not cands:
             return fail("no bright blob near the laser's curve (laser off, blocked, or outside the image)" + why)
         best = cands[0][0]
@@ -203,8 +226,13 @@ def find_dot(image_bgr, model, rig: LaserRig | None = None, *, band_px=None, hei
         c2 = good[1][0]
         return fail(f"ambiguous: two dot-like blobs on the laser's curve, at ({c1.px[0]:.1f}, {c1.px[1]:.1f}) "
                     f"and ({c2.px[0]:.1f}, {c2.px[1]:.1f})", shown)
-    sigma_px = centre_sigma_px(centroid_noise(cen1[2], sigma_n), c1.features["asymmetry"])
+    noise_px = centroid_noise(cen1[2], sigma_n)
+    fit_px = cen1[2].get("fit_sigma")
+    blocky = jpeg_blockiness(roi, off)
+    sigma_px = centre_sigma_px(noise_px, c1.features["asymmetry"], jpeg=blocky > JPEG_BLOCKINESS)
     sigma_m, parts = height_sigma(model, rig, c1.px, sigma_px)
+    parts = {**parts, "noise_px": round(noise_px, 4), "fit_px": None if fit_px is None else round(fit_px, 4),
+             "jpeg_blockiness": round(blocky, 3)}
     hh, miss, _, _ = triangulate(model.cam2world(np.array([c1.px])), rig.origin, rig.direction)
     return DotResult(True, "", [round(v, 4) for v in c1.px], float(hh[0]), float(sigma_m),
                      confidence(c1, ratio, band), sigma_px, parts, float(miss[0]), shown, time.perf_counter() - t0)
