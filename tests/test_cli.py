@@ -73,7 +73,16 @@ def test_too_few_views_and_corrupt_files(tmp_path):
 
 
 def test_degenerate_views(tmp_path):
-    s = make_session(tmp_path, [bundled_images()[3]] * 4)
+    # four photos of one pose: the same view with a different grey level in one corner
+    # pixel each, so that they are not identical files (those are used once, see test_bad_input)
+    import cv2
+    img = cv2.imread(str(bundled_images()[3]), cv2.IMREAD_UNCHANGED)
+    copies = []
+    for k in range(4):
+        v = img.copy()
+        v[0, 0] = (int(v[0, 0].flat[0]) + k) % 256
+        copies.append(cv2.imencode(".png", v)[1].tobytes())
+    s = make_session(tmp_path, copies)
     assert_one_line_error(run("calibrate", s, "-o", tmp_path / "m.json"), "degenerate")
 
 
