@@ -138,15 +138,7 @@ def solve(corners, images, board: Board, image_size, order=4, warp=True, robust=
     P = board_points(board)
     extent = np.array([(board.cols - 1) * board.square_m, (board.rows - 1) * board.square_m])
     say("centre search and linear initialisation")
-    found = find_center(P, q, image_size, order)
-    if found is None:
-        raise CalibkitError("the linear initialisation found no forward-looking solution: "
-                            "check the board size and that the images show one board each")
-    center, (poly, R, tvecs), _ = found
-    rvecs = np.array([rvec_of(r) for r in R])
-    _check_diversity(rvecs, tvecs, images)
-    rho_bracket = 1.05 * image_rho(np.concatenate([poly, center, [1.0, 0.0, 0.0]]), order, image_size)
-    x = refine.pack(np.concatenate([poly, center, [1.0, 0.0]]), rvecs, tvecs, np.zeros(refine.N_WARP))
+    x, rho_bracket = _linear_start(P, q, image_size, order, images)
     ni = gauge.n_intrinsics(order)
     iters = 0
 
@@ -186,9 +178,7 @@ def solve(corners, images, board: Board, image_size, order=4, warp=True, robust=
         x = lm(x, inlier.astype(float), free, q)
     res = _residuals(x, P, q, order, extent, rho_bracket)
     e = np.linalg.norm(res, axis=-1)
-    outliers = [{"image": images[i], "corner": int(j), "error_px": float(e[i, j]),
-                 "reason": f"error {e[i, j]:.2f} px > {OUTLIER_SIGMAS:.1f} sigma and > {OUTLIER_FLOOR_PX} px"}
-                for i, j in zip(*np.nonzero(observed & ~inlier))]
+    outliers = _outlier_list(e, observed & ~inlier, images)
     say(f"{iters} LM iterations; RMS {np.sqrt(np.nanmean(e[inlier] ** 2)):.3f} px over {int(inlier.sum())} corners"
         "; uncertainty")
     cov, sigma2 = refine.covariance(x, P, q, inlier.astype(float), order, free, extent, rho_bracket)
@@ -204,6 +194,27 @@ def solve(corners, images, board: Board, image_size, order=4, warp=True, robust=
                        warp_m=w if warp else None, observed=q, predicted=q + res,
                        inlier=inlier, outliers=outliers, rejected=rejected, sigma_px=math.sqrt(sigma2),
                        iterations=iters, seconds=time.perf_counter() - t0, cov_intrinsics=cov[:ni, :ni])
+
+
+def _linear_start(P, q, image_size, order, images):
+    """The LM's start x (intrinsics with d = e, every view's pose, no bow) from the centre
+    search and Scaramuzza's linear fit, and the radius bracketing the exact root, px."""
+    found = find_center(P, q, image_size, order)
+    if found is None:
+        raise CalibkitError("the linear initialisation found no forward-looking solution: "
+                            "check the board size and that the images show one board each")
+    center, (poly, R, tvecs), _ = found
+    rvecs = np.array([rvec_of(r) for r in R])
+    _check_diversity(rvecs, tvecs, images)
+    rho_bracket = 1.05 * image_rho(np.concatenate([poly, center, [1.0, 0.0, 0.0]]), order, image_size)
+    return refine.pack(np.concatenate([poly, center, [1.0, 0.0]]), rvecs, tvecs, np.zeros(refine.N_WARP)), rho_bracket
+
+
+def _outlier_list(e, rejected, images):
+    """[{image, corner, error_px, reason}] of the corners the gate rejected ((V, N) mask)."""
+    return [{"image": images[i], "corner": int(j), "error_px": float(e[i, j]),
+             "reason": f"error {e[i, j]:.2f} px > {OUTLIER_SIGMAS:.1f} sigma and > {OUTLIER_FLOOR_PX} px"}
+            for i, j in zip(*np.nonzero(rejected))]
 
 
 def _bad_images(inlier, observed, gate, sigma):
