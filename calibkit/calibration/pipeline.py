@@ -54,9 +54,10 @@ class Calibration:
     def warnings(self) -> list:
         """What a user should know before trusting the figures, in words.
 
-        An image that repeats another (identical content) was used once. More than OUTLIER_WARN_FRACTION of the corners rejected by the gate usually
-        means the model cannot follow the lens there (model error), not bad corners:
-        the inlier RMS then hides it."""
+        An image that repeats another (identical content) was used once. More than
+        OUTLIER_WARN_FRACTION of the corners rejected by the gate usually means the model
+        cannot follow the lens there (model error), not bad corners: the inlier RMS then
+        hides it."""
         st = self.stats()
         total = st["corners_used"] + st["outliers"]
         out = [f"{r['image']} is {r['reason'][len('duplicate: '):]}" for r in self.rejected
