@@ -140,3 +140,34 @@ def valid_region(params, order, image_size):
     if rho_max <= 0.05 * rho_img:
         raise ValueError("theta(rho) is not increasing away from the centre: not a valid lens")
     return rho_max, float(theta_of_rho(params, order, rho_max))
+
+
+# ---- projections in numpy: for code that projects a few thousand points once (exports'
+# region grids, checks) and must not pay jax's start-up; the same arithmetic as lens.ocam
+
+def cam2world(params, order, q, rho_max=np.inf):
+    """(N, 2) pixels -> ((N, 3) unit rays, (N,) valid), NaN rays beyond rho_max: lens.ocam.cam2world."""
+    A, ctr = affine(params, order)
+    s = np.linalg.solve(A, (np.asarray(q, np.float64) - ctr).T).T
+    rho = np.linalg.norm(s, axis=-1)
+    v = np.concatenate([s, g_of_rho(params, order, rho)[:, None]], axis=-1)
+    v = v / np.linalg.norm(v, axis=-1, keepdims=True)
+    valid = rho <= rho_max * (1 + 1e-12)
+    return np.where(valid[:, None], v, np.nan), valid
+
+
+def world2cam(params, order, p, rho_max, theta_max, inverse=None):
+    """(N, 3) points -> ((N, 2) pixels, (N,) valid): the exact root (inverse None) or the
+    Chebyshev fast path (inverse given), NaN beyond theta_max or at the origin: lens.ocam's."""
+    p = np.asarray(p, np.float64)
+    norm = np.linalg.norm(p[:, :2], axis=-1)
+    theta = np.arctan2(norm, p[:, 2])
+    az = np.where((norm > 0)[:, None], p[:, :2] / np.where(norm > 0, norm, 1.0)[:, None], 0.0)
+    valid = (theta <= theta_max * (1 + 1e-12)) & (np.linalg.norm(p, axis=-1) > 0)
+    if inverse is None:
+        rho = exact_rho(params, order, np.where(valid, theta, 0.0), rho_max)
+    else:
+        rho = np.polynomial.chebyshev.chebval(2.0 * theta / theta_max - 1.0, inverse)
+    A, ctr = affine(params, order)
+    q = (az * rho[:, None]) @ A.T + ctr
+    return np.where(valid[:, None], q, np.nan), valid
