@@ -398,10 +398,11 @@ def check_format(image, ext, out_path) -> None:
 
 
 def undistort_file(image_path, model_path, to, fov_deg, size, out_path, interpolation="linear",
-                   cache_dir=None) -> OutputGeometry:
+                   cache_dir=None, *, model=None) -> OutputGeometry:
     """Read IMAGE and the model file, reproject into `to` and write OUT atomically; the
     geometry used. fov_deg None: DEFAULT_FOV_DEG[to]; size None: the model's image size (or
-    'WxH' / (w, h)). Bad input raises CalibkitError before anything is written."""
+    'WxH' / (w, h)). Bad input raises CalibkitError before anything is written. model: already
+    read (a batch reads it once; the remap table is then built or loaded once, cached_remap_table)."""
     from .lens.files import load_model
     if interpolation not in INTERPOLATIONS:
         raise CalibkitError(f"interpolation {interpolation!r} unknown: use one of {', '.join(INTERPOLATIONS)}")
@@ -412,7 +413,7 @@ def undistort_file(image_path, model_path, to, fov_deg, size, out_path, interpol
                             "(use .png, .jpg, .tif, .bmp)")
     if image_path.exists() and out_path.exists() and os.path.samefile(image_path, out_path):
         raise CalibkitError(f"{out_path}: is the input image; write the output elsewhere")
-    model = load_model(model_path)
+    model = load_model(model_path) if model is None else model
     geom = geometry(to, fov_deg, size, model)
     image = read_image(image_path)
     check_format(image, ext, out_path)

@@ -253,7 +253,7 @@ def _write_debug_image(path, image, model, res, drawn=True):
 
 
 def ceiling_from_files(image_path, model_path, height_m=None, baseline_m=None, sigma_height_m=0.0,
-                       debug_image=None) -> tuple:
+                       debug_image=None, *, model=None) -> tuple:
     """The ceiling of the image file with the model file: (CeilingResult, its JSON document:
     the result's fields plus image, model, height_source ('given' or 'laser'), seconds and
     baseline_m for the laser; height_m and sigma_height_m None when the laser found no dot).
@@ -264,10 +264,10 @@ def ceiling_from_files(image_path, model_path, height_m=None, baseline_m=None, s
     :func:`draw_debug`'s picture there, atomically. Nothing found (no ceiling, no walls,
     one wall, no laser dot) is a result without corners and the reason. Bad input (no
     such image or model, an image of another size than the model's, no or both heights,
-    a non-positive height) raises CalibkitError.
+    a non-positive height) raises CalibkitError. model: already read (a batch reads it once).
     """
     _check_request(height_m, baseline_m, debug_image)
-    model = load_model(model_path)
+    model = load_model(model_path) if model is None else model
     image = read_image(image_path)
     t0 = time.perf_counter()
     source = "given"

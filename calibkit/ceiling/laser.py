@@ -235,14 +235,15 @@ def result_doc(r: DotResult, image_path, model_path, rig, model) -> dict:
 
 
 def height_from_files(image_path, model_path, baseline_m=0.22, tilt_deg=0.0, rig_path=None,
-                      band_px=None) -> tuple:
+                      band_px=None, *, model=None, rig=None) -> tuple:
     """The laser height of the image file with the model file: (DotResult, its
     :func:`result_doc`). rig_path (a file from `calibkit laser calibrate`) replaces
     baseline_m and tilt_deg. No credible dot is a result (ok False, the reason); bad
     input (unreadable image or model, grey image, an image size other than the
-    model's) raises CalibkitError."""
-    model = load_model(model_path)
-    rig = load_rig(rig_path) if rig_path else LaserRig(baseline_m, tilt_deg)
+    model's) raises CalibkitError. model, rig: already read (a batch reads them once)."""
+    model = load_model(model_path) if model is None else model
+    if rig is None:
+        rig = load_rig(rig_path) if rig_path else LaserRig(baseline_m, tilt_deg)
     image = read_image(image_path)
     try:
         r = find_dot(image, model, rig, band_px=band_px)

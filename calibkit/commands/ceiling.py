@@ -2,16 +2,60 @@
 
 
 def register(sub):
-    ce = sub.add_parser("ceiling", help="ceiling corners (ceilmarks) from an upward-looking fisheye image")
-    ce.add_argument("image")
+    from .batch import EXIT_RULE, add_batch_args
+    ce = sub.add_parser("ceiling", help="ceiling corners (ceilmarks) from an upward-looking fisheye image",
+                        description="calibkit ceiling IMAGE... --model M (--height H | --baseline B): the ceiling's "
+                        "corners; IMAGE may be several paths, globs or folders (one row or JSON line per image; "
+                        f"{EXIT_RULE}).")
+    ce.add_argument("images", nargs="+", metavar="IMAGE")
     ce.add_argument("--model", required=True)
     hb = ce.add_mutually_exclusive_group(required=True)
     hb.add_argument("--height", type=float, metavar="METRES", help="ceiling height above the camera")
     hb.add_argument("--baseline", type=float, metavar="METRES", help="measure the height with the laser dot")
     ce.add_argument("--sigma-height", type=float, default=0.0, metavar="METRES", help="1-sigma of --height")
-    ce.add_argument("--debug-image", metavar="OUT.png")
-    ce.add_argument("--json", action="store_true")
+    ce.add_argument("--debug-image", metavar="OUT.png", help="one image only: also draw what was found")
+    ce.add_argument("--json", action="store_true", help="one JSON object (several images: one JSON line each)")
+    add_batch_args(ce, "process")
     ce.set_defaults(run=run)
+
+
+def _setup(model_path, height_m, baseline_m, sigma_height_m):
+    from ..lens.files import load_model
+    return {"model": load_model(model_path), "model_path": model_path, "height_m": height_m,
+            "baseline_m": baseline_m, "sigma_height_m": sigma_height_m}
+
+
+def _work(st, path):
+    from ..ceiling.corners import ceiling_from_files
+    res, doc = ceiling_from_files(path, st["model_path"], height_m=st["height_m"], baseline_m=st["baseline_m"],
+                                  sigma_height_m=st["sigma_height_m"], model=st["model"])
+    return ("ok" if res.corners else "none"), doc
+
+
+def _header(w):
+    return f"{'image':{w}s}  corners  walls  height m  room (w x l) m       ms"
+
+
+def _row(status, d, seconds, w):
+    walls = sum(1 for ln in d["lines"] if ln.get("wall"))
+    if status != "ok" and not walls:
+        return f"{d['image']:{w}s}  nothing found: {d['reason']}"
+    room = f"{d['room']['width_m']:.3f} x {d['room']['length_m']:.3f}" if d["room"] else "-"
+    h = "-" if d["height_m"] is None else f"{d['height_m']:.3f}"
+    note = f"  {d['reason']}" if d["reason"] else ""
+    return f"{d['image']:{w}s}  {len(d['corners']):7d}  {walls:5d}  {h:>8s}  {room:>15s}  {1000 * seconds:7.0f}{note}"
+
+
+def run_batch_ceiling(a) -> int:
+    """`calibkit ceiling IMAGE... --model M ...`: one table row (or JSON line, run's object) per
+    image in input order; see calibkit.commands.batch."""
+    from ..errors import CalibkitError
+    from .batch import expand_images, run_batch
+    if a.debug_image is not None:
+        raise CalibkitError("--debug-image takes one image: run it on the image to look at")
+    paths = expand_images(a.images)
+    return run_batch(paths, _work, _setup, (a.model, a.height, a.baseline, a.sigma_height), row=_row,
+                     header=_header, as_json=a.json, workers=a.workers, pool=a.pool, quiet=a.quiet, desc="ceiling")
 
 
 def run(a):
@@ -26,8 +70,12 @@ def run(a):
     from pathlib import Path
     from ..ceiling.corners import ceiling_from_files
     from .common import check_flag, check_output, print_json
+    from .batch import is_batch
     for flag, v in (("--height", a.height), ("--sigma-height", a.sigma_height), ("--baseline", a.baseline)):
         check_flag("ceiling", flag, v)
+    if is_batch(a.images):
+        return run_batch_ceiling(a)
+    a.image = a.images[0]
     check_output(a.debug_image, inputs=(a.image, a.model), flag="--debug-image")
     res, doc = ceiling_from_files(a.image, a.model, height_m=a.height, baseline_m=a.baseline,
                                   sigma_height_m=a.sigma_height, debug_image=a.debug_image)

@@ -2,11 +2,13 @@
 
 
 def register(sub):
+    from .batch import EXIT_RULE, add_batch_args
     la = sub.add_parser("laser", help="ceiling height from the laser dot (or: laser calibrate SHOTS ...)",
-                        description="calibkit laser IMAGE --model M [--baseline 0.22]: ceiling height from the "
-                        "laser dot.  calibkit laser calibrate (SHOTS.csv | IMAGE=HEIGHT ...) --model M "
+                        description="calibkit laser IMAGE... --model M [--baseline 0.22]: ceiling height from the "
+                        "laser dot; IMAGE may be several paths, globs or folders (one row or JSON line per image; "
+                        f"{EXIT_RULE}).  calibkit laser calibrate (SHOTS.csv | IMAGE=HEIGHT ...) --model M "
                         "--baseline 0.22 -o RIG.json: fit the laser's direction from shots at known heights.")
-    la.add_argument("args", nargs="+", metavar="IMAGE | calibrate SHOTS")
+    la.add_argument("args", nargs="+", metavar="IMAGE... | calibrate SHOTS")
     la.add_argument("--model", required=True)
     la.add_argument("--baseline", type=float, default=0.22, metavar="METRES")
     la.add_argument("--tilt", type=float, default=0.0, metavar="DEG", help="the laser's known tilt")
@@ -14,7 +16,8 @@ def register(sub):
     la.add_argument("--band", type=float, metavar="PX", help="search this far either side of the laser's curve")
     la.add_argument("--fit", default="direction", choices=["direction", "tilt", "line"], help="(calibrate)")
     la.add_argument("-o", "--output", metavar="RIG.json", help="(calibrate) where to write the rig")
-    la.add_argument("--json", action="store_true")
+    la.add_argument("--json", action="store_true", help="one JSON object (several images: one JSON line each)")
+    add_batch_args(la, "process")
     la.set_defaults(run=run)
 
 
@@ -30,8 +33,9 @@ def run(a):
         inputs = [a.model, a.rig] + ([shots] if isinstance(shots, str) else [s.split("=")[0] for s in shots])
         check_output(a.output, inputs=inputs)
         return run_calibrate(shots, a.model, a.baseline, a.output, fit=a.fit, as_json=a.json)
-    if len(a.args) != 1:
-        raise CalibkitError("laser takes one IMAGE (or: laser calibrate SHOTS ...)")
+    from .batch import is_batch
+    if is_batch(a.args):
+        return run_batch_heights(a)
     return run_height(a.args[0], a.model, a.baseline, a.tilt, as_json=a.json, rig_path=a.rig, band_px=a.band)
 
 
@@ -61,6 +65,40 @@ def run_height(image_path, model_path, baseline_m=0.22, tilt_deg=0.0, as_json=Fa
     print(f"  sigma: pixel {100 * p['pixel_m']:.1f} cm, {model_part}, rig {100 * p['rig_m']:.1f} cm; "
           f"the ray misses the beam by {1000 * r.miss_m:.1f} mm; {1000 * r.seconds:.0f} ms")
     return 0
+
+
+def _setup(model_path, rig_path, baseline_m, tilt_deg, band_px):
+    from ..ceiling.rig import LaserRig, load_rig
+    from ..lens.files import load_model
+    rig = load_rig(rig_path) if rig_path else LaserRig(baseline_m, tilt_deg)
+    return {"model": load_model(model_path), "rig": rig, "model_path": model_path, "band_px": band_px}
+
+
+def _work(st, path):
+    from ..ceiling.laser import height_from_files
+    r, doc = height_from_files(path, st["model_path"], band_px=st["band_px"], model=st["model"], rig=st["rig"])
+    return ("ok" if r.ok else "none"), doc
+
+
+def _header(w):
+    return f"{'image':{w}s}  height m  +- m (1 sigma)  dot (x, y) px      confidence      ms"
+
+
+def _row(status, d, seconds, w):
+    if status != "ok":
+        return f"{d['image']:{w}s}  no laser dot: {d['reason']}"
+    x, y = d["dot_px"]
+    return (f"{d['image']:{w}s}  {d['height_m']:8.3f}  {d['sigma_m']:14.3f}  ({x:7.2f}, {y:7.2f})  "
+            f"{d['confidence']:10.2f}  {1000 * seconds:6.0f}")
+
+
+def run_batch_heights(a) -> int:
+    """`calibkit laser IMAGE... --model M`: every image's height, one table row (or JSON line,
+    run_height's object) per image in input order; see calibkit.commands.batch."""
+    from .batch import expand_images, run_batch
+    paths = expand_images(a.args)
+    return run_batch(paths, _work, _setup, (a.model, a.rig, a.baseline, a.tilt, a.band), row=_row,
+                     header=_header, as_json=a.json, workers=a.workers, pool=a.pool, quiet=a.quiet, desc="laser")
 
 
 def run_calibrate(shots, model_path, baseline_m, out_path, fit="direction", as_json=False) -> int:

@@ -1,0 +1,208 @@
+"""The batch form of `laser`, `ceiling` and `undistort`: many images (paths, globs, folders),
+set-up paid once, a pool of workers, one JSON line or table row per image in input order.
+
+One argument that is a file (not a folder, not a glob) is the single-image form, whose output
+is unchanged. Anything else is a batch, even when it expands to one image.
+
+Exit status of a batch: 2 when any image was bad input (unreadable, another size than the
+model's, ...), else 1 when any image gave nothing (no dot, no corners), else 0; 3 for an
+internal error. Bad input that concerns the whole batch (the model, a glob that matches
+nothing, an output that cannot be written) stops it before any work, exit 2.
+
+A worker's set-up (the model read, a remap table loaded, jax's functions compiled on the first
+image) is paid once per worker, not per image. Workers are threads (`--pool thread`: OpenCV
+and numpy release the GIL, jax's start-up and compiled code are shared) or processes
+(`--pool process`, started with `spawn`: safe whatever the parent has imported; each pays
+calibkit's and jax's start-up once). Results do not depend on the pool or on the number of
+workers: each image is processed alone, seeded as in the single-image form.
+"""
+
+import os
+import sys
+import time
+
+GLOB_CHARS = "*?["
+POOLS = ("thread", "process")
+EXIT_RULE = ("several images: exit 0 when every image gave a result, 1 when some found nothing, "
+             "2 when some were bad input (each reported in its row; the batch goes on), 3 on an internal error")
+
+
+def add_batch_args(p, default_pool):
+    """--workers, --pool, --quiet on a batch command's parser."""
+    p.add_argument("--workers", type=int, default=2, metavar="N",
+                   help="images processed at once, several images only (default 2)")
+    p.add_argument("--pool", choices=POOLS, default=default_pool,
+                   help=f"workers as threads or processes (default {default_pool}, the faster for this command)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar (there is none when stderr is not a tty)")
+
+
+def is_batch(args) -> bool:
+    """False for today's single-image form: exactly one argument, neither a folder nor a glob."""
+    if len(args) != 1:
+        return True
+    a = args[0]
+    return os.path.isdir(a) or (not os.path.exists(a) and any(c in a for c in GLOB_CHARS))
+
+
+def expand_images(args) -> list:
+    """The image paths named by `args`, in order: a folder gives its image files (by suffix,
+    sorted by name), a glob (expanded here for shells that do not) its matching files, sorted;
+    a path is kept as given (a missing one becomes its row's error). A path named twice is
+    processed once. CalibkitError for a folder without images or a glob matching nothing."""
+    import glob
+    from ..boards import IMAGE_SUFFIXES
+    from ..errors import CalibkitError
+    out = []
+    for a in args:
+        if os.path.isdir(a):
+            found = sorted(n for n in os.listdir(a)
+                           if n.lower().endswith(IMAGE_SUFFIXES) and os.path.isfile(os.path.join(a, n)))
+            if not found:
+                raise CalibkitError(f"{a}: a folder without image files ({', '.join(IMAGE_SUFFIXES)})")
+            out += [os.path.join(a, n) for n in found]
+        elif not os.path.exists(a) and any(c in a for c in GLOB_CHARS):
+            found = sorted(p for p in glob.glob(a, recursive=True) if os.path.isfile(p))
+            if not found:
+                raise CalibkitError(f"{a}: no file matches")
+            out += found
+        else:
+            out.append(a)
+    seen, unique = set(), []
+    for p in out:
+        key = os.path.realpath(p)
+        if key not in seen:
+            seen.add(key)
+            unique.append(p)
+    return unique
+
+
+# ---- running ---------------------------------------------------------------------------------
+
+_STATE = None  # a process worker's set-up, made once by _init
+
+
+def _init(setup, args):
+    global _STATE
+    _STATE = setup(*args)
+
+
+def _one(work, state, path):
+    """(status, doc, seconds) of one image: status 'ok', 'none' (nothing found), 'bad' (bad
+    input: doc {image, error}) or 'internal'; never raises, so that one image cannot stop the batch."""
+    from ..errors import CalibkitError
+    t0 = time.perf_counter()
+    try:
+        status, doc = work(state, path)
+    except CalibkitError as e:
+        msg = str(e)
+        status, doc = "bad", {"image": str(path), "error": msg if str(path) in msg else f"{path}: {msg}"}
+    except Exception as e:  # a bug: reported in its row, the batch goes on
+        status, doc = "internal", {"image": str(path), "error": f"internal error: {e.__class__.__name__}: {e}"}
+    return status, doc, time.perf_counter() - t0
+
+
+def _task(work, path):
+    return _one(work, _STATE, path)
+
+
+def _results(paths, work, setup, setup_args, workers, pool):
+    """Yield _one's result for each path, in input order. The set-up is made here first (so
+    that a bad model stops the batch before any image, and a remap table is built once and
+    cached), shared by threads, and made again by each process worker (loading what the first
+    one built)."""
+    import concurrent.futures as cf
+    workers = max(1, min(int(workers), len(paths)))
+    state = setup(*setup_args)  # here first: bad set-up (the model, the rig) stops the batch before any image
+    if workers == 1:
+        for p in paths:
+            yield _one(work, state, p)
+        return
+    if pool == "thread":
+        # the first image alone: it warms what the threads then share (jax's compiled functions)
+        yield _one(work, state, paths[0])
+        ex = cf.ThreadPoolExecutor(workers)
+        futures = [ex.submit(_one, work, state, p) for p in paths[1:]]
+    else:
+        import multiprocessing
+        ex = cf.ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"),
+                                    initializer=_init, initargs=(setup, setup_args))
+        futures = [ex.submit(_task, work, p) for p in paths]
+    try:
+        for f in futures:
+            yield f.result()
+    finally:
+        ex.shutdown(wait=True, cancel_futures=True)
+
+
+def run_batch(paths, work, setup, setup_args, *, row, header, as_json, workers, pool, quiet, desc) -> int:
+    """Process every path with work(state, path) -> (status 'ok' | 'none', JSON doc), where
+    state = setup(*setup_args) is made once per worker; print one JSON line (as_json) or one
+    table row (row(status, doc, seconds, width) -> text, under `header(width)`) per image in
+    input order, then a summary line (table only). Returns the exit status (EXIT_RULE)."""
+    from tqdm import tqdm
+
+    from .common import print_json
+    from ..errors import CalibkitError
+    if workers < 1:
+        raise CalibkitError(f"--workers {workers}: must be >= 1")
+    width = max(len(str(p)) for p in paths)
+    bar = tqdm(total=len(paths), desc=desc, unit="image", file=sys.stderr, leave=False,
+               disable=quiet or not sys.stderr.isatty())
+    say = (lambda line: bar.write(line, file=sys.stdout)) if not bar.disable else print
+    if not as_json:
+        say(header(width))
+    counts = {"ok": 0, "none": 0, "bad": 0, "internal": 0}
+    t0 = time.perf_counter()
+    try:
+        for status, doc, seconds in _results(paths, work, setup, setup_args, workers, pool):
+            counts[status] += 1
+            if as_json:
+                print_json(doc)
+            else:
+                say(row(status, doc, seconds, width) if status in ("ok", "none")
+                    else f"{str(doc['image']):{width}s}  error: {doc['error']}")
+            bar.update(1)
+    finally:
+        bar.close()
+    wall = time.perf_counter() - t0
+    if not as_json:
+        n = len(paths)
+        used = max(1, min(workers, n))
+        print(f"{n} image(s): {counts['ok']} ok, {counts['none']} found nothing, "
+              f"{counts['bad'] + counts['internal']} bad; {wall:.2f} s wall, {1000 * wall / n:.0f} ms per image "
+              f"({used} {pool if used > 1 else 'in-process'} worker{'s' if used > 1 else ''})", flush=True)
+    if counts["internal"]:
+        return 3
+    return 2 if counts["bad"] else 1 if counts["none"] else 0
+
+
+def name_outputs(images, out, inputs, flag="-o") -> list:
+    """The output path of each image for `-o OUT`: OUT with '{stem}' or '{name}' is a pattern
+    (`out/{stem}.png`: the input's file name without, or with, its suffix); otherwise OUT is a
+    folder (created, with its parents) that receives each input's file name. Every output is
+    checked before any work (check_output): none may be an input or another image's output."""
+    from pathlib import Path
+    from ..errors import CalibkitError
+    from .common import check_output
+    if "{" in out:
+        try:
+            outs = [out.format(stem=Path(p).stem, name=Path(p).name) for p in images]
+        except (KeyError, IndexError, ValueError) as e:
+            raise CalibkitError(f"{flag} {out}: a pattern may hold {{stem}} and {{name}} only ({e})") from None
+        if len(set(outs)) < len(outs) and len(images) > 1 and "{stem}" not in out and "{name}" not in out:
+            raise CalibkitError(f"{flag} {out}: the pattern names every output the same: use {{stem}} or {{name}}")
+    else:
+        check_output(out, kind="dir", flag=flag)
+        outs = [os.path.join(out, Path(p).name) for p in images]
+    first = {}
+    for img, o in zip(images, outs):
+        key = os.path.abspath(o)
+        if key in first:
+            raise CalibkitError(f"{flag} {out}: {first[key]} and {img} would both be written to {o}")
+        first[key] = img
+    for d in sorted({os.path.dirname(os.path.abspath(o)) for o in outs}):
+        check_output(d, kind="dir", flag=flag)
+    for o in outs:
+        os.makedirs(os.path.dirname(os.path.abspath(o)), exist_ok=True)
+        check_output(o, inputs=[*images, *inputs], flag=flag)
+    return outs
