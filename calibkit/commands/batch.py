@@ -176,11 +176,12 @@ def run_batch(paths, work, setup, setup_args, *, row, header, as_json, workers, 
     return 2 if counts["bad"] else 1 if counts["none"] else 0
 
 
-def name_outputs(images, out, inputs, flag="-o") -> list:
+def name_outputs(images, out, inputs, flag="-o", check=None) -> list:
     """The output path of each image for `-o OUT`: OUT with '{stem}' or '{name}' is a pattern
     (`out/{stem}.png`: the input's file name without, or with, its suffix); otherwise OUT is a
     folder (created, with its parents) that receives each input's file name. Every output is
-    checked before any work (check_output): none may be an input or another image's output."""
+    checked before any work (check_output, then check(outputs) when given, before any folder is
+    made): none may be an input or another image's output."""
     from pathlib import Path
     from ..errors import CalibkitError
     from .common import check_output
@@ -189,9 +190,11 @@ def name_outputs(images, out, inputs, flag="-o") -> list:
             outs = [out.format(stem=Path(p).stem, name=Path(p).name) for p in images]
         except (KeyError, IndexError, ValueError) as e:
             raise CalibkitError(f"{flag} {out}: a pattern may hold {{stem}} and {{name}} only ({e})") from None
-        if len(set(outs)) < len(outs) and len(images) > 1 and "{stem}" not in out and "{name}" not in out:
-            raise CalibkitError(f"{flag} {out}: the pattern names every output the same: use {{stem}} or {{name}}")
     else:
+        from ..boards import IMAGE_SUFFIXES
+        if Path(out).suffix.lower() in IMAGE_SUFFIXES and not os.path.isdir(out):
+            raise CalibkitError(f"{flag} {out}: several images need a folder or a pattern such as "
+                                f"{Path(out).parent / ('{stem}' + Path(out).suffix)}")
         check_output(out, kind="dir", flag=flag)
         outs = [os.path.join(out, Path(p).name) for p in images]
     first = {}
@@ -202,7 +205,13 @@ def name_outputs(images, out, inputs, flag="-o") -> list:
         first[key] = img
     for d in sorted({os.path.dirname(os.path.abspath(o)) for o in outs}):
         check_output(d, kind="dir", flag=flag)
+    if check is not None:
+        check(outs)
+    srcs = [*images, *inputs]
+    for o in outs:  # what can be told before the folders exist: an input, an existing folder
+        if os.path.isdir(os.path.dirname(os.path.abspath(o))):
+            check_output(o, inputs=srcs, flag=flag)
     for o in outs:
         os.makedirs(os.path.dirname(os.path.abspath(o)), exist_ok=True)
-        check_output(o, inputs=[*images, *inputs], flag=flag)
+        check_output(o, inputs=srcs, flag=flag)
     return outs

@@ -78,13 +78,15 @@ def run_batch_undistort(a) -> int:
     from pathlib import Path
     from ..errors import CalibkitError
     from .batch import expand_images, name_outputs, run_batch
+    def writable(outs):
+        import cv2
+        for ext in sorted({Path(o).suffix.lower() for o in outs}):
+            if not ext or not cv2.haveImageWriter(f"x{ext}"):
+                raise CalibkitError(f"-o {a.output}: cannot write images of type {ext or '(no extension)'!r} "
+                                    "(use .png, .jpg, .tif, .bmp)")
+
     paths = expand_images(a.images)
-    outs = name_outputs(paths, a.output, inputs=[a.model])
-    import cv2
-    for o in sorted({Path(o).suffix.lower() for o in outs}):
-        if not o or not cv2.haveImageWriter(f"x{o}"):
-            raise CalibkitError(f"-o {a.output}: cannot write images of type {o or '(no extension)'!r} "
-                                "(use .png, .jpg, .tif, .bmp)")
+    outs = name_outputs(paths, a.output, inputs=[a.model], check=writable)
     return run_batch(paths, _work, _setup, (a.model, a.to, a.fov, a.size, dict(zip(paths, outs))), row=_row,
                      header=_header, as_json=a.json, workers=a.workers, pool=a.pool, quiet=a.quiet,
                      desc="undistort")

@@ -1,0 +1,138 @@
+"""The batch forms of laser, ceiling and undistort (calibkit.commands.batch): many images as
+paths, globs or folders; JSON Lines or a table in input order; a bad image reported in its row;
+exit 0 / 1 / 2 by the worst image; outputs checked before any work; one image unchanged."""
+
+import json
+import shutil
+from pathlib import Path
+
+import pytest
+
+from calibkit.cli import main
+
+ROOMS = Path(__file__).resolve().parents[1] / "sessions" / "rooms"
+MODEL = str(ROOMS / "model.json")
+IMAGES = sorted(str(p) for p in (ROOMS / "images").glob("*.png"))
+NO_DOT = str(ROOMS / "images" / "room_005.png")  # the bundled room whose laser dot is not found
+
+
+def cli(capsys, *args):
+    code = main([str(a) for a in args])
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def lines(out):
+    return [json.loads(ln) for ln in out.splitlines() if ln.strip()]
+
+
+def strip_seconds(doc):
+    return {k: v for k, v in doc.items() if k != "seconds"}
+
+
+@pytest.fixture
+def folder(tmp_path):
+    d = tmp_path / "photos"
+    d.mkdir()
+    for p in IMAGES[:3]:
+        shutil.copy(p, d)
+    (d / "notes.txt").write_text("not an image")
+    return d
+
+
+def test_laser_json_lines_in_input_order_with_the_single_image_fields(capsys):
+    order = [IMAGES[2], IMAGES[0], IMAGES[1]]
+    code, out, _ = cli(capsys, "laser", *order, "--model", MODEL, "--json", "--workers", 1)
+    docs = lines(out)
+    assert code == 0 and [d["image"] for d in docs] == order
+    code1, out1, _ = cli(capsys, "laser", IMAGES[0], "--model", MODEL, "--json")
+    assert code1 == 0 and strip_seconds(json.loads(out1)) == strip_seconds(docs[1])
+
+
+def test_folder_and_glob_expand_to_the_sorted_images(folder, capsys):
+    names = [str(folder / Path(p).name) for p in IMAGES[:3]]
+    _, out, _ = cli(capsys, "laser", folder, "--model", MODEL, "--json", "--workers", 1)
+    assert [d["image"] for d in lines(out)] == names  # notes.txt is not an image of the folder
+    _, out, _ = cli(capsys, "laser", folder / "room_00[0-2].png", "--model", MODEL, "--json", "--workers", 1)
+    assert [d["image"] for d in lines(out)] == names
+    code, _, err = cli(capsys, "laser", folder / "*.jpg", "--model", MODEL)
+    assert code == 2 and "no file matches" in err
+    empty = folder / "empty"
+    empty.mkdir()
+    code, _, err = cli(capsys, "laser", empty, "--model", MODEL)
+    assert code == 2 and "without image files" in err
+
+
+def test_a_bad_image_is_its_row_and_the_batch_goes_on(folder, capsys):
+    junk = folder / "junk.png"
+    junk.write_bytes(b"not a png")
+    args = [IMAGES[0], junk, folder / "missing.png", IMAGES[1]]
+    code, out, _ = cli(capsys, "laser", *args, "--model", MODEL, "--json", "--workers", 1)
+    docs = lines(out)
+    assert code == 2 and [d["image"] for d in docs] == [str(a) for a in args]
+    assert docs[0]["ok"] and docs[3]["ok"]
+    assert set(docs[1]) == {"image", "error"} and str(junk) in docs[1]["error"]
+    assert "no such image" in docs[2]["error"]
+    code, out, _ = cli(capsys, "laser", *args, "--model", MODEL, "--workers", 1)
+    rows = out.splitlines()
+    assert code == 2 and len(rows) == 1 + 4 + 1 and "error:" in rows[2] and "error:" in rows[3]
+    assert rows[-1].startswith("4 image(s): 2 ok, 0 found nothing, 2 bad")
+
+
+def test_exit_1_when_some_image_finds_nothing(capsys):
+    code, out, _ = cli(capsys, "laser", IMAGES[0], NO_DOT, "--model", MODEL, "--workers", 1)
+    assert code == 1 and "no laser dot" in out.splitlines()[2]
+    code, _, err = cli(capsys, "laser", IMAGES[0], IMAGES[1], "--model", ROOMS / "nope.json")
+    assert code == 2 and "nope.json" in err  # a bad model stops the batch before any image
+
+
+def test_one_image_keeps_the_single_image_output(capsys):
+    code, out, _ = cli(capsys, "laser", IMAGES[0], "--model", MODEL)
+    assert code == 0 and out.startswith(f"{IMAGES[0]}: ceiling ") and len(out.splitlines()) == 2
+    code, out, _ = cli(capsys, "laser", NO_DOT, "--model", MODEL, "--json")
+    assert code == 1 and json.loads(out)["ok"] is False  # one object, not a line of a batch
+
+
+def test_threads_give_the_results_of_one_worker(capsys):
+    args = ["ceiling", *IMAGES[:3], "--model", MODEL, "--height", 2.8, "--json"]
+    _, out1, _ = cli(capsys, *args, "--workers", 1)
+    code, out2, _ = cli(capsys, *args, "--workers", 2, "--pool", "thread")
+    assert code == 0
+    assert [strip_seconds(d) for d in lines(out1)] == [strip_seconds(d) for d in lines(out2)]
+    code, _, err = cli(capsys, *args, "--debug-image", "x.png")
+    assert code == 2 and "one image" in err
+
+
+@pytest.mark.slow
+def test_processes_give_the_results_of_one_worker(capsys):
+    args = ["laser", *IMAGES[:4], "--model", MODEL, "--json"]
+    _, out1, _ = cli(capsys, *args, "--workers", 1)
+    code, out2, _ = cli(capsys, *args, "--workers", 2, "--pool", "process")
+    assert code == 0
+    assert [strip_seconds(d) for d in lines(out1)] == [strip_seconds(d) for d in lines(out2)]
+
+
+def test_undistort_to_a_folder_and_a_pattern(folder, tmp_path, capsys):
+    out = tmp_path / "out" / "persp"
+    code, text, _ = cli(capsys, "undistort", folder, "--model", MODEL, "-o", out, "--workers", 2)
+    assert code == 0 and sorted(p.name for p in out.iterdir()) == sorted(Path(p).name for p in IMAGES[:3])
+    assert text.splitlines()[-1].startswith("3 image(s): 3 ok")
+    code, text, _ = cli(capsys, "undistort", *IMAGES[:2], "--model", MODEL, "-o", tmp_path / "{stem}_p.jpg",
+                        "--json", "--workers", 1)
+    docs = lines(text)
+    assert code == 0 and [d["output"] for d in docs] == [str(tmp_path / f"{Path(p).stem}_p.jpg") for p in IMAGES[:2]]
+    assert all((tmp_path / f"{Path(p).stem}_p.jpg").is_file() for p in IMAGES[:2])
+
+
+@pytest.mark.parametrize("case", ["input-folder", "same-name", "one-file", "bad-suffix", "bad-key"])
+def test_undistort_outputs_are_checked_before_any_work(folder, tmp_path, case, capsys):
+    other = tmp_path / "other"
+    other.mkdir()
+    shutil.copy(IMAGES[0], other)  # the same file name as folder/room_000.png
+    out = {"input-folder": folder, "same-name": tmp_path / "o", "one-file": tmp_path / "same.png",
+           "bad-suffix": tmp_path / "o" / "{stem}.xyz", "bad-key": tmp_path / "{size}.png"}[case]
+    images = [folder, other / "room_000.png"] if case == "same-name" else [folder]
+    before = sorted(str(p) for p in tmp_path.rglob("*"))
+    code, _, err = cli(capsys, "undistort", *images, "--model", MODEL, "-o", out, "--workers", 1)
+    assert code == 2 and err.startswith("calibkit: error: -o")
+    assert sorted(str(p) for p in tmp_path.rglob("*")) == before  # nothing written, no folder made
