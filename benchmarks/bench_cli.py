@@ -13,10 +13,21 @@ OpenCV's fisheye calibration on the same corners (ratio = calibkit / peer).
 4. a session of another shape (ocam-ladybug: 9 views of an 8x5 board) right
    after, first run vs warm run, with the same jax cache.
 
+5. the consumers, each in a new process, cold (a fresh CALIBKIT_JAX_CACHE and a fresh
+   XDG_CACHE_HOME: no compiled code, no remap table) and warm: `info`, `export --to
+   calibkit`, and `undistort`, `laser`, `ceiling` on one image and on a batch of N (per
+   image: the batch's wall / N, and the marginal cost (batch - one image) / (N - 1)), with
+   threads and with processes; on the bundled 640x480 rooms and on 1280x720 rooms rendered
+   here once (the issue's goals are stated at 1280x720). Anchors: the 2017 thesis's MATLAB
+   per image (ceiling 2.2 s, undistort 1.25 s), cv2.remap alone (and cv2's read + PNG
+   write of the image), and the goals: ceiling <= 50 ms and laser <= 15 ms per 1280x720
+   image in a batch, undistort <= 5 ms plus read and write, info <= 0.5 s.
+   `--consumers` runs this part only.
+
 Figures only; the benchmark asserts nothing. Timings on a shared machine are
 noisy: compare the rows of one run.
 
-Run: .venv/bin/python benchmarks/bench_cli.py
+Run: .venv/bin/python benchmarks/bench_cli.py [--consumers] [--n 16]
 """
 
 import json
@@ -125,6 +136,18 @@ def run_pair(session, env, tmp, label):
 
 
 def main():
+    import argparse
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--consumers", action="store_true", help="the consumer commands only (part 5)")
+    ap.add_argument("--n", type=int, default=16, help="images in a batch")
+    a = ap.parse_args()
+    if not a.consumers:
+        calibrate_part()
+    from bench_cli_consumers import consumers
+    consumers(a.n)
+
+
+def calibrate_part():
     import calibkit
     from calibkit.calibration.session import usable_views
     print(f"machine: {os.cpu_count()} cores, load average {os.getloadavg()[0]:.1f}; wall and CPU seconds")

@@ -1,0 +1,147 @@
+"""Part 5 of bench_cli.py: info, export, undistort, laser and ceiling in a new process, cold and
+warm, one image and a batch, beside the anchors and goals (see bench_cli.py's docstring)."""
+
+import os
+import shutil
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+ROOMS = ROOT / "sessions" / "rooms"
+THESIS = {"ceiling": 2.2, "undistort": 1.25}  # the 2017 thesis's MATLAB, s per image
+GOAL = {"ceiling": "<= 50 ms/img (1280x720, batch)", "laser": "<= 15 ms/img (1280x720, batch)",
+        "undistort": "<= 5 ms + read/write", "info": "<= 0.5 s", "export": "<= 0.5 s"}
+
+
+def ck(*args):
+    py = (f"import sys; sys.path.insert(0, {str(ROOT)!r}); sys.argv[0] = 'calibkit'; "
+          "from calibkit.cli import main; sys.exit(main())")
+    return [sys.executable, "-c", py, *map(str, args)]
+
+
+def fresh_env(tmp, tag):
+    """A fresh jax cache and XDG cache: nothing compiled, no remap table."""
+    d = Path(tempfile.mkdtemp(prefix=f"{tag}_", dir=tmp))
+    return {**os.environ, "CALIBKIT_JAX_CACHE": str(d / "jax"), "XDG_CACHE_HOME": str(d / "xdg")}
+
+
+def rooms_1280(tmp, n):
+    """n rooms rendered at 1280x720 through the bundled lens scaled by 1.5 (960x720) and
+    re-centred in a 1280-wide image: the 170-degree circle fits the height, as on a 16:9 sensor."""
+    import numpy as np
+    from calibkit.lens import load_model, make_model, scale_model
+    from calibkit.synth.room import render_room_set
+    m = scale_model(load_model(ROOMS / "model.json"), 1.5, image_size=(1280, 720))
+    p = np.array(m.params, float)
+    p[m.order] += 160.0
+    m = make_model(m.lensmodel, p, (1280, 720))
+    t = time.perf_counter()
+    out = render_room_set(tmp / "rooms1280", m, n=n, seed=1, progress=False)
+    print(f"rendered {n} rooms at 1280x720 in {time.perf_counter() - t:.1f} s")
+    return out
+
+
+def batch_folder(src, tmp, n, tag):
+    """n images in a folder: the room set's, copied round-robin under new names."""
+    imgs = sorted((src / "images").glob("*.png"))
+    d = tmp / f"batch_{tag}"
+    d.mkdir()
+    for k in range(n):
+        shutil.copy(imgs[k % len(imgs)], d / f"img_{k:03d}.png")
+    return d
+
+
+def remap_anchor(room):
+    """(cv2.remap s, cv2 read + PNG write s) best of 10, in process, for the room set's size."""
+    import cv2
+    from calibkit.lens import load_model
+    from calibkit.undistort import cached_remap_table, geometry
+    m = load_model(room / "model.json")
+    mx, my = cached_remap_table(m, geometry("perspective", None, None, m))
+    img_path = sorted((room / "images").glob("*.png"))[0]
+    img = cv2.imread(str(img_path))
+    best_r, best_io = 1e9, 1e9
+    for _ in range(10):
+        t = time.perf_counter()
+        out = cv2.remap(img, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
+        best_r = min(best_r, time.perf_counter() - t)
+        t = time.perf_counter()
+        cv2.imread(str(img_path))
+        cv2.imencode(".png", out)
+        best_io = min(best_io, time.perf_counter() - t)
+    return best_r, best_io
+
+
+def row(label, cold, warm, per=None, anchor="", ratio=None, goal=""):
+    def f(x):
+        return "" if x is None else f"{x[0]:6.2f} ({x[1]:5.2f})"
+    r = "" if ratio is None else f"{ratio:6.2f}"
+    p = "" if per is None else per
+    print(f"{label:38s} {f(cold):>15s} {f(warm):>15s} {p:>30s}  {anchor:>22s} {r:>6s}  {goal}")
+
+
+def run(cmd, env, cwd):
+    from bench_cli import timed
+    wall, cpu, p = timed(cmd, env, cwd)
+    if p.returncode not in (0, 1):
+        print(f"  FAILED rc={p.returncode}: {' '.join(map(str, cmd[3:]))}: {p.stderr.strip()[-300:]}")
+    return wall, cpu
+
+
+def image_commands(room, tmp, n, label):
+    """undistort, laser, ceiling on one image and a batch of n, both pools."""
+    model = room / "model.json"
+    img = sorted((room / "images").glob("*.png"))[0]
+    folder = batch_folder(room, tmp, n, label)
+    r_s, io_s = remap_anchor(room)
+    cmds = {"undistort": ["--to", "perspective"], "laser": ["--baseline", 0.22],
+            "ceiling": ["--height", 2.7]}
+    for name, extra in cmds.items():
+        out1 = ["-o", tmp / f"u1_{label}.png"] if name == "undistort" else []
+        env = fresh_env(tmp, f"{name}{label}")
+        one = [name, img, "--model", model, *extra, *out1]
+        cold = run(ck(*one), env, tmp)
+        warm = run(ck(*one), env, tmp)
+        per = {}
+        for pool in ("thread", "process"):
+            outb = ["-o", tmp / f"ub_{label}_{pool}"] if name == "undistort" else []
+            w, c = run(ck(name, folder, "--model", model, *extra, *outb, "--pool", pool, "--quiet"), env, tmp)
+            per[pool] = (w / n, c / n, (w - warm[0]) / (n - 1))
+        best = min(per, key=lambda k: per[k][0])
+        txt = " ".join(f"{k[0]} {1000 * v[0]:4.0f}/{1000 * v[2]:4.0f}" for k, v in per.items())
+        if name == "undistort":
+            anchor, ratio = f"remap {1000 * r_s:.1f} + io {1000 * io_s:.0f} ms", per[best][2] / (r_s + io_s)
+        elif name in THESIS:
+            anchor, ratio = f"thesis {THESIS[name]:.2f} s", per[best][2] / THESIS[name]
+        else:
+            anchor, ratio = "", None
+        row(f"{name} {label} (batch of {n}: {best} best)", cold, warm, txt + " ms", anchor, ratio, GOAL[name])
+        if name in THESIS:
+            print(f"{'':38s} {'':>15s} {'':>15s} {'thesis ratio of a warm 1-image run:':>30s} "
+                  f"{warm[0] / THESIS[name]:6.2f}")
+
+
+def consumers(n=16):
+    print(f"\nconsumers, each in a new process; wall s (user+sys s); cold = fresh jax and XDG caches; "
+          f"per image in a batch of {n}: t(hread)/p(rocess) wall/N / marginal (batch - 1 image)/(N-1), ms; "
+          f"ratio = best marginal / anchor; load average {os.getloadavg()[0]:.1f}")
+    tmp = Path(tempfile.mkdtemp(prefix="bench_cli_consumers_"))
+    try:
+        print(f"{'command':38s} {'cold':>15s} {'warm':>15s} {'per image t wall/marg p wall/marg':>30s}  "
+              f"{'anchor':>22s} {'ratio':>6s}  goal")
+        model = ROOMS / "model.json"
+        env = fresh_env(tmp, "info")
+        row("info MODEL.json", run(ck("info", model), env, tmp), run(ck("info", model), env, tmp), goal=GOAL["info"])
+        txt = tmp / "calib_results.txt"
+        run(ck("export", model, "--to", "ocamcalib", "-o", txt), env, tmp)
+        row("info calib_results.txt", run(ck("info", txt), env, tmp), run(ck("info", txt), env, tmp),
+            goal=GOAL["info"])
+        exp = ck("export", model, "--to", "calibkit", "-o", tmp / "e.json")
+        row("export --to calibkit", run(exp, fresh_env(tmp, "exp"), tmp), run(exp, env, tmp), goal=GOAL["export"])
+        image_commands(ROOMS, tmp, n, "640x480")
+        image_commands(rooms_1280(tmp, 8), tmp, n, "1280x720")
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
