@@ -49,7 +49,7 @@ from ..images import read_image
 from ..lens.files import load_model
 from ..lens.model import scale_model
 from .draw import draw_debug
-from .edges import as_grey, detect_edges, edge_data, edge_points, geometry
+from .edges import as_grey, detect_edges, edge_data, edge_points, geometry, smoothed_gradient
 from .greatcircle import MIN_INLIERS, ransac_circles
 from .laser import find_dot
 from .region import ceiling_region
@@ -185,12 +185,13 @@ def find_ceiling(image_bgr, model, height_m, sigma_height_m=0.0, *, debug=False,
     geo = geometry(model)
     dbg = {} if debug else None
     canny_edges = detect_edges(grey, geo)
-    region, sat, reason = ceiling_region(grey, geo, canny_edges)
+    grad = smoothed_gradient(grey)
+    region, sat, reason = ceiling_region(grey, geo, canny_edges, grad)
     if dbg is not None:
         dbg.update(region=region, saturated=sat)
     if region is None:
         return _empty(t0, h_m, sig_h, reason, debug=dbg)
-    q, qi = edge_points(grey, canny_edges, region, sat)
+    q, qi = edge_points(grey, canny_edges, region, sat, grad)
     if dbg is not None:
         dbg["edges_px"] = q
     if len(q) < MIN_INLIERS:

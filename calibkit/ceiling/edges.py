@@ -12,14 +12,14 @@ ceiling); P = r_xy / r_z are points of the ceiling at unit height.
 """
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
 from scipy.special import ndtr
-from skimage.feature import canny
 
 from ..errors import CalibkitError
+from .canny import canny, mask_parts
 
 MIN_RAY_Z = 0.05           # rays closer than ~3 deg to the horizon are not used
 SATURATED = 250            # grey level at and above which a pixel is saturated (lamps, windows)
@@ -39,6 +39,7 @@ class Geometry:
     valid: np.ndarray     # (h, w) bool: ray finite and r_z > MIN_RAY_Z
     stretch: np.ndarray   # (h, w) float32: the largest singular value of J_P (unit height per px)
     zenith_px: np.ndarray  # (2,)
+    derived: dict = field(default_factory=dict, repr=False)  # what later steps derive from the maps, once
 
 
 _geometry_cache = {}
@@ -93,10 +94,14 @@ def as_grey(image, model):
 
 
 def detect_edges(grey, geo):
-    """Canny's edges (quantile thresholds) inside the lens's valid field, (h, w) bool."""
-    inner_valid = cv2.erode(geo.valid.astype(np.uint8), np.ones((7, 7), np.uint8)) > 0
-    return canny(grey, sigma=CANNY_SIGMA, low_threshold=CANNY_QUANTILES[0], high_threshold=CANNY_QUANTILES[1],
-                 use_quantiles=True, mask=inner_valid)
+    """Canny's edges (quantile thresholds) inside the lens's valid field, (h, w) bool:
+    skimage.feature.canny's (calibkit.ceiling.canny), the mask's part once per model."""
+    got = geo.derived.get("canny")
+    if got is None:
+        inner_valid = cv2.erode(geo.valid.astype(np.uint8), np.ones((7, 7), np.uint8)) > 0
+        got = geo.derived["canny"] = (inner_valid, mask_parts(inner_valid, CANNY_SIGMA))
+    inner_valid, parts = got
+    return canny(grey, CANNY_SIGMA, CANNY_QUANTILES[0], CANNY_QUANTILES[1], inner_valid, parts)
 
 
 PROFILE_OFFSETS = np.arange(-3.0, 3.01, 0.5)   # samples across an edge, px
@@ -149,9 +154,17 @@ def _step_offsets(grey, xs, ys, ux, uy):
     return STEP_GRID[g] + np.clip(np.nan_to_num(frac), -1.0, 1.0) * step
 
 
-def edge_points(grey, edges, region, sat):
+def smoothed_gradient(grey):
+    """(gx, gy) (h, w) float32: the 3x3 Sobel of the image smoothed at Canny's scale (8x
+    the grey-level gradient per px)."""
+    sm = cv2.GaussianBlur(grey, (0, 0), CANNY_SIGMA)
+    return cv2.Sobel(sm, cv2.CV_32F, 1, 0, ksize=3), cv2.Sobel(sm, cv2.CV_32F, 0, 1, ksize=3)
+
+
+def edge_points(grey, edges, region, sat, grad=None):
     """Sub-pixel edge points near the region's boundary and away from saturation (bloom
-    shifts the edges beside a window or a lamp): (q (N, 2), integer pixels (N, 2))."""
+    shifts the edges beside a window or a lamp): (q (N, 2), integer pixels (N, 2)).
+    grad: :func:`smoothed_gradient` of grey, if made already."""
     k = 2 * BOUNDARY_BAND_PX + 1
     ker = np.ones((k, k), np.uint8)
     r8 = region.astype(np.uint8)
@@ -164,9 +177,8 @@ def edge_points(grey, edges, region, sat):
     if len(xs) == 0:
         return np.zeros((0, 2)), np.zeros((0, 2), int)
     # the direction from Canny's scale; the position from a model of the profile across the edge
-    smc = cv2.GaussianBlur(grey, (0, 0), CANNY_SIGMA)
-    ux = cv2.Sobel(smc, cv2.CV_32F, 1, 0, ksize=3)[ys, xs]
-    uy = cv2.Sobel(smc, cv2.CV_32F, 0, 1, ksize=3)[ys, xs]
+    gx, gy = smoothed_gradient(grey) if grad is None else grad
+    ux, uy = gx[ys, xs], gy[ys, xs]
     nrm = np.maximum(np.hypot(ux, uy), 1e-9)
     ux, uy = ux / nrm, uy / nrm
     off = _step_offsets(grey, xs, ys, ux, uy)

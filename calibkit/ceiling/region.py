@@ -11,19 +11,36 @@ import cv2
 import numpy as np
 from skimage.filters import threshold_otsu
 
-from .edges import CANNY_SIGMA, SATURATED
+from .edges import SATURATED, smoothed_gradient
 
 REGION_LEVEL = 0.15         # the region's threshold, from the darker Otsu class's mean towards the brighter's
 BARRIER_FRACTION = 0.06    # a barrier edge's gradient (grey/px) at least this times the ceiling-rest contrast
 MIN_CONTRAST = 12.0        # grey levels between the ceiling and the rest, else "no ceiling region"
 
 
-def ceiling_region(grey, geo, edges):
+def _zenith_discs(geo, shape):
+    """Per model: the pixels (flat indices) within 0.3 min(w, h) of the zenith pixel in order
+    of distance, and for each disc radius 4, 8, ... px the number of them in that disc."""
+    got = geo.derived.get("zenith_discs")
+    if got is None:
+        h, w = shape
+        zx, zy = geo.zenith_px
+        yy, xx = np.ogrid[0:h, 0:w]
+        r2 = ((xx - zx) ** 2 + (yy - zy) ** 2).ravel()
+        rads = np.arange(4.0, 0.3 * min(w, h), 4.0)
+        near = np.flatnonzero(r2 <= rads[-1] ** 2) if len(rads) else np.zeros(0, np.intp)
+        order = near[np.argsort(r2[near], kind="stable")]
+        sizes = np.searchsorted(r2[order], rads * rads, side="right")
+        got = geo.derived["zenith_discs"] = (order, sizes)
+    return got
+
+
+def ceiling_region(grey, geo, edges, grad=None):
     """(region, saturated, reason): the ceiling region around the zenith with the lamps it
     encloses. The flood from the zenith runs over unsaturated pixels brighter than a low
     threshold (between Otsu's two classes, nearer the darker: the ceiling's shading and
     vignetting make its far parts dim) and stops at Canny's edges (so a wall lit as brightly
-    as the ceiling stays out)."""
+    as the ceiling stays out). grad: edges.smoothed_gradient(grey), if made already."""
     v = geo.valid
     sat = grey >= SATURATED
     vals = grey[v & ~sat]
@@ -37,24 +54,22 @@ def ceiling_region(grey, geo, edges):
     t_low = lo_mean + REGION_LEVEL * (hi_mean - lo_mean)
     # barriers: Canny's edges that are steps of some size (its quantile thresholds also keep the
     # faint iso-contours of a lamp's glow, which would cut the dim ceiling off)
-    sm = cv2.GaussianBlur(grey, (0, 0), CANNY_SIGMA)
-    mag = np.hypot(cv2.Sobel(sm, cv2.CV_32F, 1, 0, ksize=3), cv2.Sobel(sm, cv2.CV_32F, 0, 1, ksize=3)) / 8.0
+    gx, gy = smoothed_gradient(grey) if grad is None else grad
+    mag = np.hypot(gx, gy) / 8.0
     strong = edges & (mag >= BARRIER_FRACTION * (hi_mean - lo_mean))
     barrier = cv2.dilate(strong.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
     allowed = (grey > t_low) & v & ~sat & ~barrier
     n, lab = cv2.connectedComponents(allowed.astype(np.uint8), connectivity=4)
     h, w = grey.shape
-    zx, zy = geo.zenith_px
     # the component nearest the zenith (the zenith ray meets the ceiling, maybe on a lamp):
     # the one with the most pixels in the smallest disc around it that holds enough of any
-    yy, xx = np.ogrid[0:h, 0:w]
-    r2 = (xx - zx) ** 2 + (yy - zy) ** 2
+    order, sizes = _zenith_discs(geo, (h, w))
+    lab_near = lab.ravel()[order]
     counts = None
-    for rad in np.arange(4.0, 0.3 * min(w, h), 4.0):
-        disc = r2 <= rad * rad
-        counts = np.bincount(lab[disc].ravel(), minlength=n)
+    for size in sizes:
+        counts = np.bincount(lab_near[:size], minlength=n)
         counts[0] = 0
-        if counts.max() >= min(60, 0.2 * disc.sum()):
+        if counts.max() >= min(60, 0.2 * size):
             break
     if n < 2 or counts.max() < 20:
         return None, sat, "no bright region around the zenith: the ceiling is not seen"

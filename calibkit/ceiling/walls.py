@@ -51,6 +51,49 @@ class WallCandidate:
     k: int = -1            # wall direction 0..3 on the grid
 
 
+TILE_PX = 16  # side_profile looks only at the tiles of this size that the circle's band can reach
+
+
+def _tiles(geo):
+    """Per model: the valid pixels (flat indices) grouped by TILE_PX tiles, where each tile's
+    group starts, and each tile's box of unit-height points P (lo (T, 2), hi (T, 2)) and
+    largest stretch (T,), float64."""
+    got = geo.derived.get("tiles")
+    if got is None:
+        h, w = geo.valid.shape
+        flat = np.flatnonzero(geo.valid)
+        ys, xs = np.divmod(flat, w)
+        tile = (ys // TILE_PX) * (-(-w // TILE_PX)) + xs // TILE_PX
+        order = np.argsort(tile, kind="stable")
+        flat, tile = flat[order], tile[order]
+        ids, start = np.unique(tile, return_index=True)
+        P = geo.P.reshape(-1, 2)[flat].astype(np.float64)
+        lo = np.minimum.reduceat(P, start, axis=0)
+        hi = np.maximum.reduceat(P, start, axis=0)
+        smax = np.maximum.reduceat(geo.stretch.ravel()[flat].astype(np.float64), start)
+        got = geo.derived["tiles"] = (flat, np.append(start, len(flat)), lo, hi, smax)
+    return got
+
+
+def _near_pixels(geo, a, s, reach):
+    """The valid pixels (ys, xs) with |P . a - s| <= reach stretch (float32, as over the whole
+    image), found among the tiles whose box of P can hold one."""
+    flat, start, lo, hi, smax = _tiles(geo)
+    dlo = np.minimum(lo * a, hi * a).sum(axis=1) - s
+    dhi = np.maximum(lo * a, hi * a).sum(axis=1) - s
+    pad = reach * smax * (1 + 1e-3) + 1e-4
+    sel = np.flatnonzero((dlo <= pad) & (dhi >= -pad))
+    n = start[sel + 1] - start[sel]
+    pix = flat[np.repeat(start[sel] - np.cumsum(n) + n, n) + np.arange(n.sum())]
+    P = geo.P.reshape(-1, 2)[pix]
+    d = P[:, 0] * np.float32(a[0]) + P[:, 1] * np.float32(a[1]) - np.float32(s)
+    with np.errstate(invalid="ignore"):
+        near = np.abs(d) <= np.float32(reach) * geo.stretch.ravel()[pix]
+    pix = pix[near]
+    ys, xs = np.divmod(pix, geo.valid.shape[1])
+    return ys, xs, d[near]
+
+
 def side_profile(c, geo, region, sat):
     """Binned side statistics of a candidate along its circle: pixel counts of the inner and
     outer bands (BAND_PX from the circle), of the ceiling region and of saturation in them,
@@ -58,14 +101,11 @@ def side_profile(c, geo, region, sat):
     a, s = c.a, c.s
     lo, hi = BAND_PX
     P = geo.P
-    d = P[..., 0] * np.float32(a[0]) + P[..., 1] * np.float32(a[1]) - np.float32(s)
-    reach = np.float32(max(hi, INNER_BAND_PX[1], VIOLATION_BAND_PX[1]))
-    with np.errstate(invalid="ignore"):
-        near = np.abs(d) <= reach * geo.stretch  # only here can a pixel be within reach px of the circle
-    ys, xs = np.nonzero(near & geo.valid)
+    # only within reach * stretch of the line can a pixel be within reach px of the circle
+    ys, xs, d = _near_pixels(geo, a, s, max(hi, INNER_BAND_PX[1], VIOLATION_BAND_PX[1]))
     J = geo.J_P[ys, xs].astype(np.float64)
     ga = np.hypot(J[:, 0, 0] * a[0] + J[:, 1, 0] * a[1], J[:, 0, 1] * a[0] + J[:, 1, 1] * a[1])
-    dpx = d[ys, xs] / np.maximum(ga, 1e-12)
+    dpx = d / np.maximum(ga, 1e-12)
     inner = (dpx <= -INNER_BAND_PX[0]) & (dpx >= -INNER_BAND_PX[1])
     outer = (dpx >= lo) & (dpx <= hi)
     close = (dpx >= VIOLATION_BAND_PX[0]) & (dpx <= VIOLATION_BAND_PX[1])

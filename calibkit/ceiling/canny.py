@@ -1,0 +1,139 @@
+"""scikit-image's Canny (``skimage.feature.canny`` with a mask and quantile thresholds),
+the same edges faster: what depends on the mask only (its smoothed bleed-over and its
+erosion) is computed once per mask, the filters run in OpenCV with scipy.ndimage's
+kernels, borders and double-precision accumulation (float32 between passes, as
+scipy stores them), the quantiles are selected rather than sorted, and the hysteresis
+labels with cv2.connectedComponents. Masks are (h, w) bool over the image's pixels.
+
+Not bit-identical in every case: OpenCV and scipy sum a filter's taps in another order
+(double precision), so a smoothed value can differ in its last float32 bit where the
+double result lies on a float32 rounding boundary; tests/test_ceiling.py compares the
+edges with scikit-image's on rendered rooms.
+"""
+
+import cv2
+import numpy as np
+from scipy import ndimage as ndi
+
+
+TRUNCATE = 4.0  # skimage's gaussian: scipy.ndimage.gaussian_filter's default truncation
+
+
+def _gauss_kernel(sigma):
+    """scipy.ndimage.gaussian_filter's 1D kernel (its radius and normalisation)."""
+    radius = int(TRUNCATE * float(sigma) + 0.5)
+    x = np.arange(-radius, radius + 1)
+    phi = np.exp(-0.5 / (sigma * sigma) * x ** 2)
+    return phi / phi.sum()
+
+
+def _pass(img32, kernel, axis, border):
+    """One scipy.ndimage.correlate1d pass: double accumulation, float32 output."""
+    one = np.ones(1)
+    kx, ky = (kernel, one) if axis == 1 else (one, kernel)
+    return cv2.sepFilter2D(img32.astype(np.float64), cv2.CV_64F, kx, ky, borderType=border).astype(np.float32)
+
+
+def _gaussian(img32, sigma):
+    """skimage.filters.gaussian(mode='constant', cval=0) of a float32 image: axis 0, then 1."""
+    k = _gauss_kernel(sigma)
+    return _pass(_pass(img32, k, 0, cv2.BORDER_CONSTANT), k, 1, cv2.BORDER_CONSTANT)
+
+
+_DIFF, _SMOOTH = np.array([-1.0, 0.0, 1.0]), np.array([1.0, 2.0, 1.0])
+
+
+def _sobel(img32, axis):
+    """scipy.ndimage.sobel(img, axis) (mode 'reflect': OpenCV's BORDER_REFLECT)."""
+    d = _pass(img32, _DIFF, axis, cv2.BORDER_REFLECT)
+    return _pass(d, _SMOOTH, 1 - axis, cv2.BORDER_REFLECT)
+
+
+def mask_parts(mask, sigma):
+    """What canny needs of the mask alone: (its smoothed bleed-over (h, w) float32, the
+    eroded mask (h, w) bool); compute once per mask and pass to :func:`canny`."""
+    bleed = _gaussian(mask.astype(np.float32), sigma) + np.finfo(np.float32).eps
+    eroded = ndi.binary_erosion(mask, ndi.generate_binary_structure(2, 2), border_value=0)
+    return bleed, eroded
+
+
+def percentiles(x, q):
+    """np.percentile(x, q) (method 'linear') of a float array without NaNs, for
+    q (2,) in percent, ascending: the order statistics are selected from the values
+    above a bound taken from a subsample (np.percentile on x when that bound is not
+    below them)."""
+    flat = x.ravel()
+    n = flat.size
+    qs = np.true_divide(np.asarray(q, np.float64), 100)
+    virtual = (n - 1) * qs
+    below = np.floor(virtual).astype(np.intp)
+    gamma = virtual - below
+    nxt = np.minimum(below + 1, n - 1)
+    sample = flat[::max(1, n // 20000)]
+    lo = np.percentile(sample, max(0.0, 100 * qs[0] - 3.0)) if len(sample) > 100 else -np.inf
+    top = flat[flat >= lo]
+    c = n - top.size
+    if c > below[0] or not np.isfinite(lo):
+        return np.percentile(x, q)
+    kth = np.unique(np.concatenate([below, nxt]) - c)
+    top = np.partition(top, kth)
+    a, b = top[below - c], top[nxt - c]
+    # numpy's _lerp, as np.percentile computes it
+    diff = b - a
+    out = np.add(a, diff * gamma)
+    np.subtract(b, diff * (1 - gamma), out=out, where=gamma >= 0.5, casting="unsafe", dtype=type(out.dtype))
+    return out
+
+
+def _nonmax(isobel, jsobel, magnitude, eroded, low):
+    """scikit-image's _nonmaximum_suppression_bilinear (float32, its C arithmetic: the
+    weight and one product in float32, the sum in double), evaluated only where the
+    magnitude reaches the low threshold inside the eroded mask: (h, w) float32, the
+    magnitude of the local maxima, 0 elsewhere."""
+    low = np.float32(low) if low != 0 else np.float32(1e-14)
+    width = magnitude.shape[1]
+    flat = magnitude.ravel()
+    idx = np.flatnonzero(eroded & (magnitude >= low))
+    gi, gj = isobel.ravel()[idx], jsobel.ravel()[idx]
+    ai, aj = np.abs(gi), np.abs(gj)
+    cond1 = (gi <= 0) == (gj <= 0)
+    # the cases: cond1 & |gi| > |gj|: neigh1_1 one row down; cond1 otherwise and not cond1 &
+    # |gi| < |gj|: one column right; else one row up. neigh1_2: down-right (cond1), up-right;
+    # neigh2_* are the opposite pixels
+    row = np.where(cond1, ai > aj, ~(ai < aj))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        w = np.where(row, aj / ai, ai / aj)
+    o11 = np.where(row, np.where(cond1, width, -width), 1)
+    o12 = np.where(cond1, width + 1, 1 - width)
+    m = flat[idx].astype(np.float64)
+    w64 = 1.0 - w.astype(np.float64)
+    with np.errstate(invalid="ignore"):
+        keep = ((flat[idx + o12] * w).astype(np.float64) + flat[idx + o11] * w64 <= m)
+        keep &= ((flat[idx - o12] * w).astype(np.float64) + flat[idx - o11] * w64 <= m)
+    out = np.zeros(magnitude.shape, np.float32)
+    k = idx[keep]
+    out.ravel()[k] = flat[k]
+    return out
+
+
+def canny(image, sigma, low_quantile, high_quantile, mask, parts=None):
+    """skimage.feature.canny(image, sigma, low_quantile, high_quantile, mask=mask,
+    use_quantiles=True) of a float32 image: (h, w) bool. parts: mask_parts(mask, sigma)."""
+    image = np.asarray(image, np.float32)
+    bleed, eroded = mask_parts(mask, sigma) if parts is None else parts
+    smoothed = _gaussian(np.where(mask, image, np.float32(0)), sigma)
+    smoothed /= bleed
+    jsobel, isobel = _sobel(smoothed, 1), _sobel(smoothed, 0)
+    magnitude = isobel * isobel
+    magnitude += jsobel * jsobel
+    np.sqrt(magnitude, out=magnitude)
+    low, high = percentiles(magnitude, [100.0 * low_quantile, 100.0 * high_quantile])
+    low_masked = _nonmax(isobel, jsobel, magnitude, eroded, low)
+    low_mask = low_masked > 0
+    count, labels = cv2.connectedComponents(low_mask.view(np.uint8), connectivity=8)
+    if count <= 1:
+        return low_mask
+    good = np.zeros(count, bool)
+    good[labels[low_mask & (low_masked >= high)]] = True
+    good[0] = False
+    return good[labels]
