@@ -11,14 +11,15 @@ windows up to the ceiling on two walls, small and large rooms, exposures 0.5-1.6
 Prints, per set: corners found of those in view, wrong corners (farther from every true
 corner than 4 of their own sigmas, and farther than 5 cm), the corner error (cm, mean and
 worst) and its ratio to the reported sigma, the room's width and length error (cm) where
-all four walls are seen, and the time per image against the 2017 thesis's MATLAB's 2.2 s. Then the error
+all four walls are seen, and the time per image against the 2017 thesis's MATLAB's 2.2 s (at 640x480 and
+in a batch at 1280x720, wall and CPU). Then the error
 budget on the default set: the line fit alone (the true height and lens), the height
 measured by the laser (calibkit.ceiling.laser; its part of a corner's error is
 |xy| / H * dH), and the lens model from a calibration (calibkit.solve on noisy corner
 observations of the same lens). Last, the robustness cases of `calibkit ceiling` with their
 exit codes.
 
-    .venv/bin/python benchmarks/bench_ceiling.py [--n 40] [--stress 24] [--seed 0]
+    .venv/bin/python benchmarks/bench_ceiling.py [--n 40] [--stress 24] [--seed 0] [--n720 12]
 """
 
 import argparse
@@ -101,7 +102,7 @@ def render(model, make, seed, n):
 
 def evaluate(model, scenes, heights=None, sigmas=None):
     """Per-set statistics of find_ceiling against the truth."""
-    rows = dict(found=0, visible=0, observed=0, corners=0, wrong=0, gross=0, err=[], z=[], dims=[], t=[],
+    rows = dict(found=0, visible=0, observed=0, corners=0, wrong=0, gross=0, err=[], z=[], dims=[], t=[], cpu=[],
                 xy_over_h=[], per_corner=[])
     for i, (img, truth) in enumerate(scenes):
         H = truth["ceiling_height_m"] if heights is None else heights[i]
@@ -109,9 +110,10 @@ def evaluate(model, scenes, heights=None, sigmas=None):
             rows["per_corner"].append(None)
             continue
         sH = 0.0 if sigmas is None else sigmas[i]
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         res = find_ceiling(img, model, H, sH)
         rows["t"].append(time.perf_counter() - t0)
+        rows["cpu"].append(time.process_time() - c0)
         T = np.array([c["xyz_m"] for c in truth["corners"]])
         vis = [c["visible"] for c in truth["corners"]]
         rows["visible"] += sum(vis)
@@ -156,6 +158,29 @@ def report(name, r):
               f"(the thesis: {THESIS_SECONDS:g} s; {THESIS_SECONDS / np.median(t):.0f}x faster)")
 
 
+def batch_timing(n, seed, size=(1280, 720)):
+    """find_ceiling's time per image over a batch of n default rooms rendered at `size` through
+    the same 170-degree (diagonal) fisheye fitted to that size: in-process, warm (the first
+    call, which builds the per-model maps and compiles, is left out). (wall s (n,), CPU s (n,))."""
+    from calibkit.lens.presets import upward_fisheye_model as fisheye
+    model = fisheye(size)
+    scenes = render(model, default_scene, seed, n)
+    find_ceiling(scenes[0][0], model, 2.5)
+    wall, cpu = [], []
+    for img, truth in scenes:
+        t0, c0 = time.perf_counter(), time.process_time()
+        find_ceiling(img, model, truth["ceiling_height_m"])
+        wall.append(time.perf_counter() - t0)
+        cpu.append(time.process_time() - c0)
+    return np.array(wall), np.array(cpu)
+
+
+def report_timing(name, wall, cpu):
+    print(f"  {name}: {len(wall)} images, per image median {1000 * np.median(wall):.0f} ms, worst "
+          f"{1000 * wall.max():.0f} ms wall; CPU median {1000 * np.median(cpu):.0f} ms, worst {1000 * cpu.max():.0f} "
+          f"(the thesis: {THESIS_SECONDS:g} s; {THESIS_SECONDS / np.median(wall):.0f}x faster)")
+
+
 def calibrated_models(truth_model, n, noise_px=0.2, views=15):
     """Models calibrated from noisy corner observations of the true lens (9x6, 40 mm)."""
     board = Board(9, 6, 0.04)
@@ -194,6 +219,7 @@ def main(argv=None):
     ap.add_argument("--n", type=int, default=40, help="default rooms")
     ap.add_argument("--stress", type=int, default=25, help="harder rooms")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--n720", type=int, default=12, help="rooms rendered at 1280x720 for the batch timing")
     ap.add_argument("--calibrations", type=int, default=2, help="calibrated models for the model's share")
     a = ap.parse_args(argv)
     model = upward_fisheye_model()
@@ -209,6 +235,10 @@ def main(argv=None):
     if a.stress:
         report("harder rooms", evaluate(model, hard))
 
+    if a.n720:
+        print("time per image in a batch (in-process, warm; CPU = time.process_time, all threads):")
+        report_timing("640x480, the default rooms", np.array(r0["t"]), np.array(r0["cpu"]))
+        report_timing("1280x720, default rooms", *batch_timing(a.n720, a.seed))
     print("error budget on the default rooms (corner error, cm):")
     e0 = np.array(r0["err"])
     print(f"  line fit (true height, true lens):       mean {cm(e0.mean()):.2f}, worst {cm(e0.max()):.2f}")

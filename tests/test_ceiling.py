@@ -408,3 +408,16 @@ def test_the_lens_centre_sigma_enters_the_covariance(model):
         added = (H / a0) ** 2 * ((1 + s1 ** 2) ** 2 + (1 + s2 ** 2) ** 2)
         assert cc.sigma_m ** 2 - ce.sigma_m ** 2 == pytest.approx(added, rel=1e-6)
     assert calibrated.room["sigma_width_m"] > exact.room["sigma_width_m"]
+
+
+def test_the_numpy_cam2world_agrees_with_the_models_jax_projection(model):
+    from calibkit.lens.derived import cam2world as cam2world_np
+    rng = np.random.default_rng(3)
+    w, h = model.image_size
+    q = np.concatenate([rng.uniform([-0.5, -0.5], [w - 0.5, h - 0.5], (500, 2)), [[-0.5, -0.5], model.center]])
+    want = model.cam2world(q)
+    got = cam2world_np(np.asarray(model.params), model.order, q, model.rho_max)
+    assert np.array_equal(np.isnan(want), np.isnan(got))
+    ok = ~np.isnan(want[:, 0])
+    ang = np.arctan2(np.linalg.norm(np.cross(want[ok], got[ok]), axis=1), np.sum(want[ok] * got[ok], axis=1))  # rad
+    assert ang.max() < 1e-12 and np.abs(np.linalg.norm(got[ok], axis=1) - 1).max() < 1e-12

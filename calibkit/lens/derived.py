@@ -56,6 +56,20 @@ def theta_of_pixels(params, order, q, rho_max=np.inf):
     return np.where(rho <= rho_max * (1 + 1e-12), theta_of_rho(params, order, rho), np.nan)
 
 
+def cam2world(params, order, q, rho_max=np.inf):
+    """(N, 3) unit rays of pixels q (N, 2), NaN rows beyond rho_max: lens.ocam.cam2world's
+    closed form in numpy (no jax dispatch; for many small calls), equal to rounding."""
+    cx, cy, c, d, e = params[order:order + 5]
+    u = np.asarray(q, np.float64) - (cx, cy)
+    det = c - d * e  # A = [[1, e], [d, c]] inverted in closed form (LAPACK's solve threads on many rows)
+    s = np.stack([(c * u[:, 0] - e * u[:, 1]) / det, (u[:, 1] - d * u[:, 0]) / det], axis=1)
+    rho = np.linalg.norm(s, axis=-1)
+    v = np.concatenate([s, g_of_rho(params, order, rho)[:, None]], axis=-1)
+    v /= np.linalg.norm(v, axis=-1, keepdims=True)
+    v[~(rho <= rho_max * (1 + 1e-12))] = np.nan
+    return v
+
+
 def image_rho(params, order, image_size) -> float:
     """Largest sensor radius (px) inside the image: the farthest image corner."""
     w, h = image_size
