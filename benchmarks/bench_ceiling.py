@@ -302,8 +302,9 @@ def main(argv=None):
               f"{np.sqrt(np.mean(np.square(rm['z']))):.2f} (sigma includes the centre's), {rm['wrong']} of "
               f"{rm['corners']} beyond {K:g} sigma; room dims mean {cm(np.mean(np.abs(rm['dims']))):.2f}")
     em, dm = np.array(em), np.array(dm)
-    print(f"  lens from a calibration, all ({time.perf_counter() - t1:.0f} s): corners mean {cm(em.mean()):.2f}, "
-          f"worst {cm(em.max()):.2f}; room dims mean {cm(dm.mean()):.2f} cm, worst {cm(dm.max()):.2f}")
+    if len(em):
+        print(f"  lens from a calibration, all ({time.perf_counter() - t1:.0f} s): corners mean {cm(em.mean()):.2f}, "
+              f"worst {cm(em.max()):.2f}; room dims mean {cm(dm.mean()):.2f} cm, worst {cm(dm.max()):.2f}")
     print("  (a calibration's error moves the rays of a region together: a centre off by 1 px tilts the\n"
           "   optical axis by ~0.2 deg, which moves a corner 3 m away by ~1-2 cm; the corners' sigmas include\n"
           "   the centre's sigma from model.stdev, not the polynomial's)")
