@@ -25,10 +25,16 @@ import argparse
 import importlib
 import os
 import signal
-import threading
 import sys
+import threading
 
-from .commands import FAMILIES
+# One BLAS thread per call, set before numpy loads: calibkit's products are small (a
+# Jacobian block, an edge fit), where OpenBLAS's threads cost more than they give
+# (measured: the ceiling stage's CPU time per 1280x720 image 189 -> 117 ms), and the
+# batch commands already use the cores with their own workers. Set it to override.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+from .commands import FAMILIES  # noqa: E402
 
 
 class _Terminated(BaseException):
