@@ -416,7 +416,7 @@ def test_the_numpy_cam2world_agrees_with_the_models_jax_projection(model):
     w, h = model.image_size
     q = np.concatenate([rng.uniform([-0.5, -0.5], [w - 0.5, h - 0.5], (500, 2)), [[-0.5, -0.5], model.center]])
     want = model.cam2world(q)
-    got = cam2world_np(np.asarray(model.params), model.order, q, model.rho_max)
+    got, _ = cam2world_np(np.asarray(model.params), model.order, q, model.rho_max)
     assert np.array_equal(np.isnan(want), np.isnan(got))
     ok = ~np.isnan(want[:, 0])
     ang = np.arctan2(np.linalg.norm(np.cross(want[ok], got[ok]), axis=1), np.sum(want[ok] * got[ok], axis=1))  # rad

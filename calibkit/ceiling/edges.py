@@ -192,7 +192,7 @@ def edge_data(model, geo, q, qi):
     """The edge points as rays for the great-circle fits: (data (M, 9) rows (r, dr/dx,
     dr/dy), unit-height ceiling points Pq (M, 2), their Jacobians JPq (M, 2, 2) d P / d
     (x, y), q (M, 2), qi (M, 2)), keeping the points whose rays are above MIN_RAY_Z."""
-    rays = cam2world_np(np.asarray(model.params, np.float64), model.order, q, model.rho_max)
+    rays, _ = cam2world_np(np.asarray(model.params, np.float64), model.order, q, model.rho_max)
     good = np.all(np.isfinite(rays), axis=1) & (rays[:, 2] > MIN_RAY_Z)
     q, qi, rays = q[good], qi[good], rays[good]
     Jr = geo.J_ray[qi[:, 1], qi[:, 0]].reshape(-1, 6).astype(np.float64)  # dr/dx, dr/dy

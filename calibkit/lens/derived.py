@@ -56,20 +56,6 @@ def theta_of_pixels(params, order, q, rho_max=np.inf):
     return np.where(rho <= rho_max * (1 + 1e-12), theta_of_rho(params, order, rho), np.nan)
 
 
-def cam2world(params, order, q, rho_max=np.inf):
-    """(N, 3) unit rays of pixels q (N, 2), NaN rows beyond rho_max: lens.ocam.cam2world's
-    closed form in numpy (no jax dispatch; for many small calls), equal to rounding."""
-    cx, cy, c, d, e = params[order:order + 5]
-    u = np.asarray(q, np.float64) - (cx, cy)
-    det = c - d * e  # A = [[1, e], [d, c]] inverted in closed form (LAPACK's solve threads on many rows)
-    s = np.stack([(c * u[:, 0] - e * u[:, 1]) / det, (u[:, 1] - d * u[:, 0]) / det], axis=1)
-    rho = np.linalg.norm(s, axis=-1)
-    v = np.concatenate([s, g_of_rho(params, order, rho)[:, None]], axis=-1)
-    v /= np.linalg.norm(v, axis=-1, keepdims=True)
-    v[~(rho <= rho_max * (1 + 1e-12))] = np.nan
-    return v
-
-
 def image_rho(params, order, image_size) -> float:
     """Largest sensor radius (px) inside the image: the farthest image corner."""
     w, h = image_size
@@ -160,14 +146,18 @@ def valid_region(params, order, image_size):
 # region grids, checks) and must not pay jax's start-up; the same arithmetic as lens.ocam
 
 def cam2world(params, order, q, rho_max=np.inf):
-    """(N, 2) pixels -> ((N, 3) unit rays, (N,) valid), NaN rays beyond rho_max: lens.ocam.cam2world."""
-    A, ctr = affine(params, order)
-    s = np.linalg.solve(A, (np.asarray(q, np.float64) - ctr).T).T
+    """(N, 2) pixels -> ((N, 3) unit rays, (N,) valid), NaN rays beyond rho_max: lens.ocam.cam2world
+    in closed form (the affine inverted by hand: LAPACK's solve spawns threads on many rows)."""
+    cx, cy, c, d, e = params[order:order + 5]
+    u = np.asarray(q, np.float64) - (cx, cy)
+    det = c - d * e
+    s = np.stack([(c * u[:, 0] - e * u[:, 1]) / det, (u[:, 1] - d * u[:, 0]) / det], axis=1)
     rho = np.linalg.norm(s, axis=-1)
     v = np.concatenate([s, g_of_rho(params, order, rho)[:, None]], axis=-1)
-    v = v / np.linalg.norm(v, axis=-1, keepdims=True)
+    v /= np.linalg.norm(v, axis=-1, keepdims=True)
     valid = rho <= rho_max * (1 + 1e-12)
-    return np.where(valid[:, None], v, np.nan), valid
+    v[~valid] = np.nan
+    return v, valid
 
 
 def world2cam(params, order, p, rho_max, theta_max, inverse=None):
