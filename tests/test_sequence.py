@@ -466,3 +466,15 @@ def test_ceiling_height_is_the_largest_consistent_cluster():
     assert ceiling_height([], []) is None
     with pytest.raises(CalibkitError):
         ceiling_height([3.0, float("nan")], [0.01, 0.01])
+
+
+def test_a_sequence_with_a_camera_appearance_draws_it_per_photo(tmp_path):
+    # the appearance is drawn per photo after the default draws: the default sequence is unchanged
+    from calibkit.synth.sequence import render_sequence
+    out = render_sequence(tmp_path / "red", steps=12, photo_every=6, table=False, progress=False, appearance="red")
+    doc = json.loads((out / "truth.json").read_text())
+    assert [p["appearance"]["class"] for p in doc["photos"]] == ["red", "red"]
+    assert doc["photos"][0]["appearance"] != doc["photos"][1]["appearance"]  # drawn, not fixed
+    with pytest.raises(CalibkitError, match="appearance class"):
+        render_sequence(tmp_path / "x", steps=12, photo_every=6, table=False, progress=False, appearance="sepia")
+    assert not (tmp_path / "x").exists()

@@ -35,6 +35,9 @@ def register(sub):
     sq.add_argument("--steps", type=int, default=150)
     sq.add_argument("--photo-every", type=int, default=10)
     sq.add_argument("--no-table", action="store_true", help="no table on the path")
+    sq.add_argument("--table-photo", type=int, metavar="K", help="put the table over photo K (0 = the first)")
+    sq.add_argument("--appearance", metavar="CLASS", default=None,
+                    help="camera appearance class each photo draws from (as synth room --appearance)")
     sq.add_argument("--overwrite", action="store_true")
     sq.set_defaults(run=run_sequence)
 
@@ -76,7 +79,8 @@ def run_sequence(a):
     import json
     from ..synth.sequence import render_sequence
     path = render_sequence(a.out, _model(a.model), seed=a.seed, steps=a.steps, photo_every=a.photo_every,
-                           overwrite=a.overwrite, table=not a.no_table, command=command_line())
+                           overwrite=a.overwrite, table=not a.no_table, table_photo=a.table_photo,
+                           command=command_line(), appearance=a.appearance)
     doc = json.loads((path / "truth.json").read_text())
     tab = doc["table"]
     rm = doc["room"]

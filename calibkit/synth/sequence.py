@@ -55,6 +55,7 @@ from ..lens.presets import upward_fisheye_model
 from ..slam import scenario as thesis
 from ..slam.motion import tricycle
 from ..slam.sequence import CameraConfig, RobotConfig, sequence_files
+from .appearance import draw_appearance
 from .room import FRAMES_DOC, render_room
 from .scene import Box, CameraPose, Frame, Lamp, Laser, Room, Window
 
@@ -174,7 +175,7 @@ def _with_table(room, poses, photo_steps, table_photo, yaw_offset_rad, baseline_
 
 
 def _render_photos(tmp, model, room, poses, photo_steps, s_photos, laser, camera_z_m, yaw_offset_rad, table_info,
-                   steps, progress, desc):
+                   steps, progress, desc, appearance=None):
     """Render and write the photos into tmp/images; returns (the N image names, None where no
     photo, and the per-photo truth records)."""
     digits = max(4, len(str(steps - 1)))
@@ -187,6 +188,8 @@ def _render_photos(tmp, model, room, poses, photo_steps, s_photos, laser, camera
         pose = CameraPose(float(x), float(y), camera_z_m, float(h + yaw_offset_rad))
         render = {"exposure": float(rng.uniform(0.85, 1.2)), "noise_sigma": float(rng.uniform(1.0, 2.0)),
                   "vignetting": float(rng.uniform(0.2, 0.4))}
+        if appearance is not None:  # drawn after the default draws: without it the photos are as before
+            render["appearance"] = draw_appearance(appearance, rng)
         img, truth = render_room(model, room, pose, laser=laser, rng=rng, **render)
         name = f"images/{k:0{digits}d}.png"
         ok, buf = cv2.imencode(".png", img)
@@ -221,7 +224,7 @@ def render_sequence(out_dir, model=None, *, seed=0, steps=thesis.STEPS, photo_ev
                     wheelbase_m=thesis.WHEELBASE_M, steer_deg=thesis.STEER_DEG, v_mps=thesis.V_MPS,
                     ts_s=thesis.TS_S, sigma_v_mps=0.01, sigma_steer_rad=math.radians(1.5),
                     actuation_sigma=(0.005, math.radians(0.5)), baseline_m=thesis.LASER_BASELINE_M,
-                    yaw_offset_rad=0.0, table=True, table_photo=None, command=None) -> Path:
+                    yaw_offset_rad=0.0, table=True, table_photo=None, command=None, appearance=None) -> Path:
     """Render a SLAM sequence folder (module docstring; format: calibkit.slam.sequence)
     into out_dir and return its path. model=None: upward_fisheye_model().
 
@@ -232,7 +235,8 @@ def render_sequence(out_dir, model=None, *, seed=0, steps=thesis.STEPS, photo_ev
     (v, steer) noise of the true controls against the commanded; yaw_offset_rad : camera
     x from the robot's forward; table : place the table over one photo (table_photo:
     its index, None: chosen). command : the provenance written as truth.json's
-    ``command`` (None: the Python call). Deterministic per seed. A non-empty out_dir is
+    ``command`` (None: the Python call). appearance : None (today's development) or an
+    appearance class (calibkit.synth.appearance.CLASSES) each photo draws its camera from. Deterministic per seed. A non-empty out_dir is
     refused unless overwrite=True.
     """
     out = Path(out_dir)
@@ -254,10 +258,13 @@ def render_sequence(out_dir, model=None, *, seed=0, steps=thesis.STEPS, photo_ev
         command = (f"calibkit.synth.sequence.render_sequence({str(out_dir)!r}, seed={seed}, steps={steps}, "
                    f"photo_every={photo_every})")
 
+    if appearance is not None:
+        draw_appearance(appearance, np.random.default_rng(0))  # an unknown class fails before any work
     with atomic.building_dir(out, overwrite) as tmp:
         (tmp / "images").mkdir()
         images, records = _render_photos(tmp, model, room, poses, photo_steps, s_photos, Laser(baseline_m=baseline_m),
-                                         camera_z_m, yaw_offset_rad, table_info, steps, progress, f"render {out.name}")
+                                         camera_z_m, yaw_offset_rad, table_info, steps, progress, f"render {out.name}",
+                                         appearance)
         robot = RobotConfig("tricycle", float(wheelbase_m), float(ts_s), float(sigma_v_mps), float(sigma_steer_rad))
         camera = CameraConfig(float(baseline_m), float(yaw_offset_rad))
         t_s = np.arange(steps) * ts_s
