@@ -166,9 +166,10 @@ def class_summary(cls, rows, times, imp):
     if correct:
         e = 100 * np.array([r["r"].height_m - r["H"] for r in correct])
         z = np.array([(r["r"].height_m - r["H"]) / r["r"].sigma_m for r in correct])
-        herr = f"{e.mean():+6.2f} {np.sqrt((e ** 2).mean()):5.2f} {np.abs(e).max():5.2f}  {np.sqrt((z ** 2).mean()):4.2f}"
+        herr = (f"{e.mean():+6.2f} {np.sqrt((e ** 2).mean()):5.2f} {np.abs(e).max():5.2f}  "
+                f"{np.sqrt((z ** 2).mean()):4.2f} {np.abs(z).max():5.2f}")
     else:
-        herr = f"{'-':>6} {'-':>5} {'-':>5}  {'-':>4}"
+        herr = f"{'-':>6} {'-':>5} {'-':>5}  {'-':>4} {'-':>5}"
     imp_s = " ".join(f"{v.count('refused') + v.count('correct')}/{len(v)}" for v in imp.values())
     imp_w = sum(v.count("wrong") for v in imp.values())
     ms = 1e3 * statistics.median(times) if times else float("nan")
@@ -209,7 +210,7 @@ def main():
     print("  impostors refused-or-correct / n: off = laser off, glint where the dot would be; near = glint 8-25 cm "
           "along the curve; glow_off / glow_on = the same beside a bright lamp")
     print(f"{'class':12s} {'n':>4s} {'vis':>4s} {'disc':>5s} {'found':>5s} {'wrong':>5s}  {'H err cm: mean RMS worst':>24s}"
-          f"  {'e/s':>4s}  {'imp off near gOff gOn':>19s} {'wrong':>5s} {'ms/im':>6s}")
+          f"  {'e/s':>4s} {'|e/s|':>5s}  {'imp off near gOff gOn':>19s} {'wrong':>5s} {'ms/im':>6s}")
     notes, n_wrong, first = [], 0, None
     for cls in a.classes.split(","):
         c = None if cls == "default" else cls
@@ -220,7 +221,7 @@ def main():
         print(line, flush=True)
         notes += nt
         n_wrong += w
-    print("  (H err over the correctly found dots; e/s: RMS of error / predicted sigma; ms/im: median find_dot time, "
+    print("  (H err over the correctly found dots; e/s: RMS of error / predicted sigma, |e/s|: its largest; ms/im: median find_dot time, "
           f"the first call ({1e3 * first:.0f} ms, loads jax's compiled programs) apart)")
     for line in notes:
         print(line)

@@ -41,29 +41,34 @@ OTHER_MASK_PX = 5.5  # its window by a disk of this radius (and its point reflec
 # credibility gates of a candidate (grey levels of an 8-bit image, px). Set on rendered
 # rooms (laser dots, red glints, red lamp rims, lamps, windows; benchmarks/bench_laser.py
 # measures them on other seeds): a laser dot's half-maximum core is 25-52 px, round, its
-# red glow (radius of the red region) 6.4-8.3 px; a glint's glow 2.2-5 px.
+# red glow (radius of the red region) 5.6-8.3 px (5.6-6.0 px: a weak beam through a strong
+# colour correction, the red class); a glint's 1.5-4.8 px (seeds 2027 and 5151, every
+# appearance class, glints where the dot would be, beside it and in a lamp's glow).
 MIN_PEAK = 10.0  # white top-hat of the mean of B, G, R at the blob, above its surroundings
 MAX_AREA_PX = 160  # half-maximum region of that top-hat: a dot is small
 MIN_AREA_PX = 12
 MIN_AXIS_RATIO = 0.55  # minor / major axis of that region: a dot is round
 MIN_RED = 15.0  # red dominance R - max(G, B) above the background, at its strongest in or just round the blob
 RED_LEVEL = 10.0  # red dominance above the background that counts as red (for the red region)
-MIN_RED_RADIUS = 6.0  # px: equivalent radius of the red region (the core filled in): a laser's glow
+MIN_RED_RADIUS = 5.3  # px: equivalent radius of the red region (the core filled in): a laser's glow (half-way)
 MIN_RED_AXIS_RATIO = 0.5  # the red region is round too (a lamp's red rim is a line)
 MIN_HALO = 8.0  # mean red dominance above the background in the ring just outside the core
 MAX_ASYMMETRY = 0.09  # point asymmetry of the background-subtracted blob about its centroid (clean dots < 0.06)
 MAX_RING_SATURATED = 0.5  # fraction of saturated pixels in the background ring (a lamp beside it)
 # a dim dot (a weak beam, a far or dark ceiling): its core unsaturated, as small as a red
-# glint's (7-9 px at half maximum, red region radius 3-3.7 px on rendered rooms), told
-# from a glint only by the laser's glow: the red halo round it is 3.8-6 % of its red
-# dominance on the rendered dim dots, 1.3-2.8 % round glints of the same brightness
+# glint's (7-9 px at half maximum, red region radius 1.9-3.5 px), told from a glint by the
+# two things a point's image lacks (glow_profile, the red dominance's radial profile; on
+# rendered rooms of seeds 2027 and 5151, every appearance class, glints beside and where
+# the dot would be): the beam's footprint is wider than the optics' blur of a point
+# (fitted core sigma 1.15-1.45 px on the dim dots, 0.90-1.05 px on unsaturated glints) and
+# it carries the beam's glow (glow / core amplitude 0.015-0.12 on the dim dots, the glow
+# seen at >= 2.5 standard errors on 33 of 35; clean glints' <= 0.018)
+DIM_MAX_SAT_PX = 3  # saturated red pixels in its core at most (a saturated core clips the profile)
 DIM_MIN_AREA_PX = 6
-DIM_MAX_SAT_PX = 3  # saturated red pixels in its core at most (a glint on a bright ceiling saturates more)
-DIM_MIN_RED_RADIUS = 2.8
-DIM_MIN_HALO = 3.0
-DIM_HALO_RATIO = 0.035  # halo / red dominance at least this ...
-DIM_HALO_RATIO_MAX = 0.08  # ... and at most this: an unsaturated dot's glow is a fixed fraction of its core
-# (the beam's profile); a larger "halo" is someone else's red (a lamp's red rim, a tinted glow) round a glint
+DIM_CORE_SIGMA_PX = (1.12, 1.6)  # its core's fitted sigma: wider than a point's image, not a smear
+DIM_GLOW_FRAC = (0.03, 0.2)  # glow / core amplitude: the beam's (more is someone else's red round a glint)
+DIM_GLOW_SNR = 2.5  # the glow's amplitude over its standard error: seen, not noise
+DIM_MAX_ASYMMETRY = 0.13  # a dim dot's point asymmetry is mostly noise (0.06-0.12 on rendered dim dots)
 
 
 @dataclass
@@ -191,6 +196,41 @@ def _asymmetry(wgt, c, xx, yy, excl, red_radius):
     return round(float(np.sum(np.abs(wgt - rot)[inside]) / max(np.sum((wgt + rot)[inside]), 1e-9)), 4)
 
 
+GLOW_SIGMA_PX = 3.0  # the beam's glow: a Gaussian of this sigma round its core (the optics' blur small beside it)
+PROFILE_R_PX = 8.0  # the radial profile is fitted out to here
+
+
+def glow_profile(de, c, excl, sat):
+    """The red dominance de (background-subtracted, window) about the centre c, fitted by
+    a core Gaussian (its sigma the best of a grid) plus the beam's glow (a Gaussian of
+    GLOW_SIGMA_PX) plus a constant, over unmasked, unsaturated pixels within PROFILE_R_PX:
+    {'core_sigma', 'glow_frac' (glow amplitude / core amplitude), 'glow_snr' (the glow
+    amplitude over its standard error, from the fit's residuals)}. A glint is one small
+    Gaussian (glow_frac ~ 0); a laser dot carries its glow."""
+    yy, xx = np.mgrid[0:de.shape[0], 0:de.shape[1]]
+    r2 = (xx - c[0]) ** 2 + (yy - c[1]) ** 2
+    use = (r2 <= PROFILE_R_PX ** 2) & ~excl & ~sat
+    y = de[use].astype(float)
+    out = {"core_sigma": 0.0, "glow_frac": 0.0, "glow_snr": 0.0}
+    if y.size < 30:
+        return out
+    g = np.exp(-r2[use] / (2 * GLOW_SIGMA_PX ** 2))
+    best = None
+    for sc in np.arange(0.7, 2.201, 0.025):
+        A = np.column_stack([np.exp(-r2[use] / (2 * sc ** 2)), g, np.ones_like(g)])
+        coef, res, *_ = np.linalg.lstsq(A, y, rcond=None)
+        rss = float(res[0]) if len(res) else float(np.sum((A @ coef - y) ** 2))
+        if best is None or rss < best[0]:
+            best = (rss, sc, coef, A)
+    rss, sc, coef, A = best
+    s2 = rss / max(y.size - 3, 1)
+    cov = s2 * np.linalg.pinv(A.T @ A)
+    out["core_sigma"] = round(float(sc), 2)
+    out["glow_frac"] = round(float(coef[1] / coef[0]), 4) if coef[0] > 0 else 0.0
+    out["glow_snr"] = round(float(coef[1] / math.sqrt(max(cov[1, 1], 1e-12))), 2)
+    return out
+
+
 def measure(roi, tI, e, x0, y0, others=(), kind="white"):
     """Measure the blob at region pixel (x0, y0): a dict of features, the sub-pixel centre
     (x, y, context for its noise; region coordinates) or None, and a reject reason ('' if
@@ -230,6 +270,7 @@ def measure(roi, tI, e, x0, y0, others=(), kind="white"):
     rr = np.hypot(xx - mcx, yy - mcy)
     ring = (rr >= WIN_PX - 4) & (rr <= WIN_PX) & ~excl
     sat = np.max(win, axis=2) >= SAT
+    win_sat = win[:, :, 2] >= SAT
     f["ring_saturated"] = float(sat[ring].mean()) if ring.any() else 1.0
     bg_e = float(np.median(ee[ring])) if ring.any() else 0.0
     de = ee - bg_e
@@ -255,17 +296,20 @@ def measure(roi, tI, e, x0, y0, others=(), kind="white"):
         return f, None, "no signal above the background"
     c, wgt = got
     f["asymmetry"] = _asymmetry(wgt, c, xx, yy, excl, f["red_radius"])
+    f.update(glow_profile(de, c, excl, win_sat))
     ctx = {"win": win, "ring": ringu, "c": c, "sig_w": sig_w, "radius": min(WIN_PX - 2, f["red_radius"] + 2),
            "symmetric": False, "excl": excl, "offset": (xa, ya)}
     return f, (c[0] + xa, c[1] + ya, ctx), ""
 
 
 def is_dim(f):
-    """A dim dot's features: a core all but unsaturated, small, with the laser's faint glow
-    round it (DIM_*): the size, red-region and halo gates are relaxed for it."""
+    """A dim dot's features: a core all but unsaturated, wider than a point's image, with the
+    beam's glow round it (DIM_*, glow_profile): the size, red-region, halo and asymmetry
+    gates are relaxed for it."""
     return bool(f.get("core_sat_px", 99) <= DIM_MAX_SAT_PX and f["area_px"] >= DIM_MIN_AREA_PX
-                and f["red_radius"] >= DIM_MIN_RED_RADIUS and f["halo"] >= DIM_MIN_HALO
-                and DIM_HALO_RATIO * f["red"] <= f["halo"] <= DIM_HALO_RATIO_MAX * f["red"])
+                and DIM_CORE_SIGMA_PX[0] <= f.get("core_sigma", 0.0) <= DIM_CORE_SIGMA_PX[1]
+                and DIM_GLOW_FRAC[0] <= f.get("glow_frac", 0.0) <= DIM_GLOW_FRAC[1]
+                and f.get("glow_snr", 0.0) >= DIM_GLOW_SNR)
 
 
 def gates(f, dist, band):
@@ -294,8 +338,9 @@ def gates(f, dist, band):
         return f"its red region is elongated (axis ratio {f['red_axis_ratio']:.2f} < {MIN_RED_AXIS_RATIO})"
     if f["halo"] < MIN_HALO and not dim:
         return f"no red glow around it (halo {f['halo']:.0f} < {MIN_HALO:.0f}): a glint, not the laser"
-    if f["asymmetry"] is not None and f["asymmetry"] > MAX_ASYMMETRY:
-        return (f"lopsided (asymmetry {f['asymmetry']:.2f} > {MAX_ASYMMETRY}): something overlaps the dot or the "
+    max_asym = DIM_MAX_ASYMMETRY if dim else MAX_ASYMMETRY
+    if f["asymmetry"] is not None and f["asymmetry"] > max_asym:
+        return (f"lopsided (asymmetry {f['asymmetry']:.2f} > {max_asym}): something overlaps the dot or the "
                 "background is not flat (a lamp beside it); its centre would be biased")
     return ""
 
