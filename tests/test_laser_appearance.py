@@ -6,6 +6,7 @@ R - max(G, B), by 5 noise sigmas), its height within 4 predicted sigmas, and no 
 dot, with the laser off and a red glint where the dot would be."""
 
 import hashlib
+import math
 
 import numpy as np
 import pytest
@@ -76,12 +77,18 @@ def test_red_dot_lowers_green_and_blue_and_is_found(model):
 
 
 # 'discernible' (5 noise sigmas of contrast) is not 'told from a red glint': a dim dot as
-# small as a glint is told from one only by the laser's faint glow, and refused where that
-# glow is lost (lopsided, noisy, or another red nearby); a red-class dot whose red glow is
-# below a glint's largest (MIN_RED_RADIUS) is refused too, and a JPEG dot whose 4:2:0
-# chroma smears its red region out of the window (as a lamp's red rim's). Refusals, never
-# wrong: the fractions asked are what the gates find on these rooms (seed 4242).
-MIN_FOUND = {"dim": 0.25, "red": 0.5, "jpeg": 0.75}
+# small as a glint is told from one by its profile (calibkit.ceiling.dot.glow_profile: a
+# core wider than a point's image and the beam's glow), refused where that glow is not
+# seen above the noise (glow / core 0.015-0.018 on 2 of 35 rendered dim dots, as a clean
+# glint's) or another red lies within its glow; a JPEG dot whose 4:2:0 chroma smears its
+# red region out of the window is refused as a lamp's red rim is.
+# REGRESSION FLOOR, not a tolerance: found / discernible on the seed never used to set the
+# gates (benchmarks/bench_laser.py --n 15 --seed 5151, this commit): white-core 12/13,
+# red 10/14, dim 12/14, jpeg 14/14, motion-blur 14/14, awb 13/13. On these 5 rooms a class
+# may miss that rate's share of its discernible dots (rounded up) plus one room: a change
+# that finds fewer is a regression.
+UNTUNED_FOUND = {"white-core": 12 / 13, "red": 10 / 14, "dim": 12 / 14, "jpeg": 14 / 14, "motion-blur": 14 / 14,
+                 "awb": 13 / 13}
 
 
 @pytest.mark.slow
@@ -103,7 +110,8 @@ def test_class_found_where_discernible_never_wrong(model, cls):
             n_disc += 1
             n_found += r.ok
     assert n_disc >= 3
-    assert n_found >= MIN_FOUND.get(cls, 1.0) * n_disc, (n_found, n_disc)
+    allowed = math.ceil(round(n_disc * (1.0 - UNTUNED_FOUND[cls]), 6)) + 1
+    assert n_disc - n_found <= allowed, (n_found, n_disc, allowed)
 
 
 @pytest.mark.slow

@@ -42,15 +42,16 @@ OTHER_MASK_PX = 5.5  # its window by a disk of this radius (and its point reflec
 # rooms (laser dots, red glints, red lamp rims, lamps, windows; benchmarks/bench_laser.py
 # measures them on other seeds): a laser dot's half-maximum core is 25-52 px, round, its
 # red glow (radius of the red region) 5.6-8.3 px (5.6-6.0 px: a weak beam through a strong
-# colour correction, the red class); a glint's 1.5-4.8 px (seeds 2027 and 5151, every
-# appearance class, glints where the dot would be, beside it and in a lamp's glow).
+# colour correction, the red class); a single glint's 1.5-4.8 px, but two glints 2 px apart
+# merge into one blob of 5.5 px (seed 777's impostors): the limit stays above that, and
+# red-class dots of 5.6-6.0 px are refused.
 MIN_PEAK = 10.0  # white top-hat of the mean of B, G, R at the blob, above its surroundings
 MAX_AREA_PX = 160  # half-maximum region of that top-hat: a dot is small
 MIN_AREA_PX = 12
 MIN_AXIS_RATIO = 0.55  # minor / major axis of that region: a dot is round
 MIN_RED = 15.0  # red dominance R - max(G, B) above the background, at its strongest in or just round the blob
 RED_LEVEL = 10.0  # red dominance above the background that counts as red (for the red region)
-MIN_RED_RADIUS = 5.3  # px: equivalent radius of the red region (the core filled in): a laser's glow (half-way)
+MIN_RED_RADIUS = 6.0  # px: equivalent radius of the red region (the core filled in): a laser's glow
 MIN_RED_AXIS_RATIO = 0.5  # the red region is round too (a lamp's red rim is a line)
 MIN_HALO = 8.0  # mean red dominance above the background in the ring just outside the core
 MAX_ASYMMETRY = 0.09  # point asymmetry of the background-subtracted blob about its centroid (clean dots < 0.06)
