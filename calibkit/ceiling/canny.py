@@ -77,8 +77,12 @@ def percentiles(x, q):
         return np.percentile(x, q)
     kth = np.unique(np.concatenate([below, nxt]) - c)
     top = np.partition(top, kth)
-    a, b = top[below - c], top[nxt - c]
-    # numpy's _lerp, as np.percentile computes it
+    return lerp(top[below - c], top[nxt - c], gamma)
+
+
+def lerp(a, b, gamma):
+    """numpy's _lerp of the order statistics a, b (arrays of the data's dtype) by gamma
+    (float64), as np.percentile computes it."""
     diff = b - a
     out = np.add(a, diff * gamma)
     np.subtract(b, diff * (1 - gamma), out=out, where=gamma >= 0.5, casting="unsafe", dtype=type(out.dtype))

@@ -127,6 +127,14 @@ def ransac_circles(data, rng):
     return found
 
 
+def _chunk_medians(x, k):
+    """The medians of np.array_split(x, k)'s parts (the first len(x) % k one longer), by part length."""
+    size, extra = divmod(len(x), k)
+    cut = extra * (size + 1)
+    parts = [x[:cut].reshape(extra, size + 1), x[cut:].reshape(k - extra, size)]
+    return np.concatenate([np.median(q, axis=1) for q in parts if len(q)])
+
+
 def outer_part(n, idx, data, Pq):
     """Drop the inner part of an edge that runs along two parallel structures a pixel or two
     apart: a shelf or cabinet whose top edge, seen from below, lies just inside the
@@ -141,7 +149,7 @@ def outer_part(n, idx, data, Pq):
         res = circle_residuals_px(n, data[idx])
         order = np.argsort(psi_along(a, s, Pq[idx]))
         chunks = np.array_split(order, len(idx) // CHUNK)
-        med = np.array([np.median(res[c]) for c in chunks])
+        med = _chunk_medians(res[order], len(chunks))
         jumps = np.abs(np.diff(med))
         jumps[:1] = jumps[-1:] = 0.0  # a side needs two runs at least
         g = int(np.argmax(jumps))

@@ -11,6 +11,7 @@ import cv2
 import numpy as np
 from skimage.filters import threshold_otsu
 
+from .canny import lerp
 from .edges import SATURATED, smoothed_gradient
 
 REGION_LEVEL = 0.15         # the region's threshold, from the darker Otsu class's mean towards the brighter's
@@ -35,6 +36,42 @@ def _zenith_discs(geo, shape):
     return got
 
 
+def level_counts(g8, mask):
+    """(256,) int64: how many pixels of the uint8 image g8 under the (h, w) bool mask have each level."""
+    return cv2.calcHist([g8], [0], mask.view(np.uint8), [256], [0, 256]).ravel().astype(np.int64)
+
+
+def _order_stats(counts, k):
+    """The k-th smallest (0-based, int array) of the values counted by level, as float32."""
+    return np.searchsorted(np.cumsum(counts), np.asarray(k) + 1).astype(np.float32)
+
+
+def hist_percentiles(counts, q):
+    """np.percentile (method 'linear') of the float32 levels counted by `counts`, q in percent."""
+    n = int(counts.sum())
+    virtual = (n - 1) * np.true_divide(np.asarray(q, np.float64), 100)
+    below = np.floor(virtual).astype(np.intp)
+    nxt = np.minimum(below + 1, n - 1)
+    return lerp(_order_stats(counts, below), _order_stats(counts, nxt), virtual - below)
+
+
+def hist_median(counts):
+    """np.median of the float32 levels counted by `counts` (n >= 1)."""
+    n = int(counts.sum())
+    a, b = _order_stats(counts, [(n - 1) // 2, n // 2])
+    return float((a + b) / np.float32(2))
+
+
+def hist_otsu(counts):
+    """skimage.filters.threshold_otsu of the float32 levels counted by `counts` (its 256 bins
+    over their range, from the levels weighted by their counts)."""
+    lv = np.flatnonzero(counts)
+    if len(lv) == 1:
+        return float(lv[0])
+    h, e = np.histogram(lv.astype(np.float32), bins=256, weights=counts[lv])
+    return float(threshold_otsu(hist=(h.astype(np.int64), (e[:-1] + e[1:]) / 2.0)))
+
+
 def ceiling_region(grey, geo, edges, grad=None):
     """(region, saturated, reason): the ceiling region around the zenith with the lamps it
     encloses. The flood from the zenith runs over unsaturated pixels brighter than a low
@@ -42,22 +79,30 @@ def ceiling_region(grey, geo, edges, grad=None):
     vignetting make its far parts dim) and stops at Canny's edges (so a wall lit as brightly
     as the ceiling stays out). grad: edges.smoothed_gradient(grey), if made already."""
     v = geo.valid
+    g8 = grey.astype(np.uint8)  # grey levels are whole numbers: statistics by level counts
     sat = grey >= SATURATED
-    vals = grey[v & ~sat]
-    if vals.size < 0.02 * max(v.sum(), 1):
+    unsat = v & ~sat
+    counts = level_counts(g8, unsat)
+    n_valid = geo.derived.get("n_valid")
+    if n_valid is None:
+        n_valid = geo.derived["n_valid"] = int(v.sum())
+    if counts.sum() < 0.02 * max(n_valid, 1):
         return None, sat, "the image is saturated: no ceiling region"
-    p2, p98 = np.percentile(vals, [2, 98])
+    p2, p98 = hist_percentiles(counts, [2, 98])
     if p98 - p2 < MIN_CONTRAST:
         return None, sat, f"the image is flat (grey levels {p2:.0f}..{p98:.0f}): no ceiling region"
-    T = float(threshold_otsu(vals))
+    T = hist_otsu(counts)
+    vals = grey[unsat]
     lo_mean, hi_mean = float(vals[vals <= T].mean()), float(vals[vals > T].mean())
     t_low = lo_mean + REGION_LEVEL * (hi_mean - lo_mean)
     # barriers: Canny's edges that are steps of some size (its quantile thresholds also keep the
     # faint iso-contours of a lamp's glow, which would cut the dim ceiling off)
     gx, gy = smoothed_gradient(grey) if grad is None else grad
-    mag = np.hypot(gx, gy) / 8.0
-    strong = edges & (mag >= BARRIER_FRACTION * (hi_mean - lo_mean))
-    barrier = cv2.dilate(strong.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
+    e = np.flatnonzero(edges)
+    mag = np.hypot(gx.ravel()[e], gy.ravel()[e]) / 8.0
+    strong = np.zeros(grey.size, np.uint8)
+    strong[e[mag >= BARRIER_FRACTION * (hi_mean - lo_mean)]] = 1
+    barrier = cv2.dilate(strong.reshape(grey.shape), np.ones((3, 3), np.uint8)) > 0
     allowed = (grey > t_low) & v & ~sat & ~barrier
     n, lab = cv2.connectedComponents(allowed.astype(np.uint8), connectivity=4)
     h, w = grey.shape
@@ -79,9 +124,10 @@ def ceiling_region(grey, geo, edges, grad=None):
     inv = np.pad((~ceil).astype(np.uint8), 1, constant_values=1)
     cv2.floodFill(inv, None, (0, 0), 2)
     region = (inv[1:-1, 1:-1] != 2)
-    rest = v & ~region & ~sat
-    if rest.sum() < 0.01 * v.sum():
+    rest = unsat & ~region
+    n_rest = level_counts(g8, rest)
+    if n_rest.sum() < 0.01 * n_valid:
         return region, sat, ""  # the ceiling fills the view: no walls to find (said later)
-    if np.median(grey[ceil & ~sat]) - np.median(grey[rest]) < MIN_CONTRAST:
+    if hist_median(level_counts(g8, ceil & ~sat)) - hist_median(n_rest) < MIN_CONTRAST:
         return None, sat, "the bright region around the zenith does not stand out: no ceiling region"
     return region, sat, ""
