@@ -62,7 +62,10 @@ class GreatCircleModel:
 
 
 def circle_residuals_px(n, data):
-    v = data[:, :9].reshape(-1, 3, 3) @ n  # (n . r, n . dr/dx, n . dr/dy)
+    """Signed pixel distances of the rows' rays from the great circle n . r = 0."""
+    K = np.zeros((9, 3))
+    K[0:3, 0] = K[3:6, 1] = K[6:9, 2] = n
+    v = data[:, :9] @ K  # (n . r, n . dr/dx, n . dr/dy): one product, not N small ones
     return v[:, 0] / np.maximum(np.sqrt(v[:, 1] ** 2 + v[:, 2] ** 2), 1e-12)
 
 
