@@ -27,11 +27,14 @@ def _gauss_kernel(sigma):
     return phi / phi.sum()
 
 
-def _pass(img32, kernel, axis, border):
-    """One scipy.ndimage.correlate1d pass: double accumulation, float32 output."""
+def _pass(img32, kernel, axis, border, depth=cv2.CV_64F):
+    """One scipy.ndimage.correlate1d pass of a float32 image: double accumulation (OpenCV reads
+    the float32 pixels into doubles), float32 output. depth CV_32F: in float32, exact for a
+    kernel (-1, 0, 1) (one subtraction, rounded once as the double result is)."""
     one = np.ones(1)
     kx, ky = (kernel, one) if axis == 1 else (one, kernel)
-    return cv2.sepFilter2D(img32.astype(np.float64), cv2.CV_64F, kx, ky, borderType=border).astype(np.float32)
+    out = cv2.sepFilter2D(img32, depth, kx, ky, borderType=border)
+    return out if depth == cv2.CV_32F else out.astype(np.float32)
 
 
 def _gaussian(img32, sigma):
@@ -45,7 +48,7 @@ _DIFF, _SMOOTH = np.array([-1.0, 0.0, 1.0]), np.array([1.0, 2.0, 1.0])
 
 def _sobel(img32, axis):
     """scipy.ndimage.sobel(img, axis) (mode 'reflect': OpenCV's BORDER_REFLECT)."""
-    d = _pass(img32, _DIFF, axis, cv2.BORDER_REFLECT)
+    d = _pass(img32, _DIFF, axis, cv2.BORDER_REFLECT, cv2.CV_32F)
     return _pass(d, _SMOOTH, 1 - axis, cv2.BORDER_REFLECT)
 
 
@@ -104,16 +107,20 @@ def _nonmax(isobel, jsobel, magnitude, eroded, low):
     # the cases: cond1 & |gi| > |gj|: neigh1_1 one row down; cond1 otherwise and not cond1 &
     # |gi| < |gj|: one column right; else one row up. neigh1_2: down-right (cond1), up-right;
     # neigh2_* are the opposite pixels
-    row = np.where(cond1, ai > aj, ~(ai < aj))
+    row = ai > aj
+    row |= ~cond1 & (ai == aj)
     with np.errstate(invalid="ignore", divide="ignore"):
-        w = np.where(row, aj / ai, ai / aj)
-    o11 = np.where(row, np.where(cond1, width, -width), 1)
+        w = np.minimum(ai, aj) / np.maximum(ai, aj)  # aj / ai where row (ai >= aj there), else ai / aj
+    case = (cond1.view(np.uint8) << 1) | row.view(np.uint8)
+    o11 = np.array([1, -width, 1, width])[case]
     o12 = np.where(cond1, width + 1, 1 - width)
     m = flat[idx].astype(np.float64)
     w64 = 1.0 - w.astype(np.float64)
     with np.errstate(invalid="ignore"):
         keep = ((flat[idx + o12] * w).astype(np.float64) + flat[idx + o11] * w64 <= m)
-        keep &= ((flat[idx - o12] * w).astype(np.float64) + flat[idx - o11] * w64 <= m)
+        s = np.flatnonzero(keep)  # the other side only where the first passed
+        idx, o11, o12, w, w64, m = idx[s], o11[s], o12[s], w[s], w64[s], m[s]
+        keep = ((flat[idx - o12] * w).astype(np.float64) + flat[idx - o11] * w64 <= m)
     out = np.zeros(magnitude.shape, np.float32)
     k = idx[keep]
     out.ravel()[k] = flat[k]
