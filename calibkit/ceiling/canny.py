@@ -95,8 +95,8 @@ def lerp(a, b, gamma):
 def _nonmax(isobel, jsobel, magnitude, eroded, low):
     """scikit-image's _nonmaximum_suppression_bilinear (float32, its C arithmetic: the
     weight and one product in float32, the sum in double), evaluated only where the
-    magnitude reaches the low threshold inside the eroded mask: (h, w) float32, the
-    magnitude of the local maxima, 0 elsewhere."""
+    magnitude reaches the low threshold inside the eroded mask: the local maxima (flat
+    indices, ascending) and their magnitudes (float32, > 0)."""
     low = np.float32(low) if low != 0 else np.float32(1e-14)
     width = magnitude.shape[1]
     flat = magnitude.ravel()
@@ -121,15 +121,14 @@ def _nonmax(isobel, jsobel, magnitude, eroded, low):
         s = np.flatnonzero(keep)  # the other side only where the first passed
         idx, o11, o12, w, w64, m = idx[s], o11[s], o12[s], w[s], w64[s], m[s]
         keep = ((flat[idx - o12] * w).astype(np.float64) + flat[idx - o11] * w64 <= m)
-    out = np.zeros(magnitude.shape, np.float32)
     k = idx[keep]
-    out.ravel()[k] = flat[k]
-    return out
+    return k, flat[k]
 
 
-def canny(image, sigma, low_quantile, high_quantile, mask, parts=None):
+def canny(image, sigma, low_quantile, high_quantile, mask, parts=None, with_index=False):
     """skimage.feature.canny(image, sigma, low_quantile, high_quantile, mask=mask,
-    use_quantiles=True) of a float32 image: (h, w) bool. parts: mask_parts(mask, sigma)."""
+    use_quantiles=True) of a float32 image: (h, w) bool. parts: mask_parts(mask, sigma).
+    with_index: (edges, their flat indices ascending, as np.flatnonzero(edges))."""
     image = np.asarray(image, np.float32)
     bleed, eroded = mask_parts(mask, sigma) if parts is None else parts
     smoothed = _gaussian(np.where(mask, image, np.float32(0)), sigma)
@@ -139,12 +138,15 @@ def canny(image, sigma, low_quantile, high_quantile, mask, parts=None):
     magnitude += jsobel * jsobel
     np.sqrt(magnitude, out=magnitude)
     low, high = percentiles(magnitude, [100.0 * low_quantile, 100.0 * high_quantile])
-    low_masked = _nonmax(isobel, jsobel, magnitude, eroded, low)
-    low_mask = low_masked > 0
-    count, labels = cv2.connectedComponents(low_mask.view(np.uint8), connectivity=8)
-    if count <= 1:
-        return low_mask
+    k, mk = _nonmax(isobel, jsobel, magnitude, eroded, low)
+    low_mask = np.zeros(magnitude.shape, np.uint8)
+    low_mask.ravel()[k] = 1
+    count, labels = cv2.connectedComponents(low_mask, connectivity=8)
+    lab = labels.ravel()[k]
     good = np.zeros(count, bool)
-    good[labels[low_mask & (low_masked >= high)]] = True
+    good[lab[mk >= high]] = True
     good[0] = False
-    return good[labels]
+    sel = k[good[lab]]
+    edges = np.zeros(magnitude.shape, bool)
+    edges.ravel()[sel] = True
+    return (edges, sel) if with_index else edges

@@ -95,14 +95,15 @@ def as_grey(image, model):
 
 
 def detect_edges(grey, geo):
-    """Canny's edges (quantile thresholds) inside the lens's valid field, (h, w) bool:
-    skimage.feature.canny's (calibkit.ceiling.canny), the mask's part once per model."""
+    """Canny's edges (quantile thresholds) inside the lens's valid field: ((h, w) bool, their
+    flat indices ascending): skimage.feature.canny's (calibkit.ceiling.canny), the mask's
+    part once per model."""
     got = geo.derived.get("canny")
     if got is None:
         inner_valid = cv2.erode(geo.valid.astype(np.uint8), np.ones((7, 7), np.uint8)) > 0
         got = geo.derived["canny"] = (inner_valid, mask_parts(inner_valid, CANNY_SIGMA))
     inner_valid, parts = got
-    return canny(grey, CANNY_SIGMA, CANNY_QUANTILES[0], CANNY_QUANTILES[1], inner_valid, parts)
+    return canny(grey, CANNY_SIGMA, CANNY_QUANTILES[0], CANNY_QUANTILES[1], inner_valid, parts, with_index=True)
 
 
 PROFILE_OFFSETS = np.arange(-3.0, 3.01, 0.5)   # samples across an edge, px
@@ -165,16 +166,18 @@ def smoothed_gradient(grey):
 def edge_points(grey, edges, region, sat, grad=None):
     """Sub-pixel edge points near the region's boundary and away from saturation (bloom
     shifts the edges beside a window or a lamp): (q (N, 2), integer pixels (N, 2)).
-    grad: :func:`smoothed_gradient` of grey, if made already."""
+    edges: :func:`detect_edges`'s (edges, flat indices). grad: :func:`smoothed_gradient`
+    of grey, if made already."""
+    _, e = edges
     k = 2 * BOUNDARY_BAND_PX + 1
     ker = np.ones((k, k), np.uint8)
-    r8 = region.astype(np.uint8)
-    band = (cv2.dilate(r8, ker) > 0) & ~(cv2.erode(r8, ker) > 0)
-    e = edges & band
+    r8 = region.view(np.uint8)
+    e = e[(cv2.dilate(r8, ker).ravel()[e] > 0) & (cv2.erode(r8, ker).ravel()[e] == 0)]  # the band
     if sat.any():
         m = 2 * SATURATION_MARGIN_PX + 1
-        e &= ~(cv2.dilate(sat.astype(np.uint8), cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (m, m))) > 0)
-    ys, xs = np.nonzero(e)
+        near_sat = cv2.dilate(sat.view(np.uint8), cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (m, m)))
+        e = e[near_sat.ravel()[e] == 0]
+    ys, xs = np.divmod(e, grey.shape[1])
     if len(xs) == 0:
         return np.zeros((0, 2)), np.zeros((0, 2), int)
     # the direction from Canny's scale; the position from a model of the profile across the edge

@@ -77,7 +77,8 @@ def ceiling_region(grey, geo, edges, grad=None):
     encloses. The flood from the zenith runs over unsaturated pixels brighter than a low
     threshold (between Otsu's two classes, nearer the darker: the ceiling's shading and
     vignetting make its far parts dim) and stops at Canny's edges (so a wall lit as brightly
-    as the ceiling stays out). grad: edges.smoothed_gradient(grey), if made already."""
+    as the ceiling stays out). grey: as_grey's (whole grey levels); edges: detect_edges's
+    (edges, flat indices); grad: edges.smoothed_gradient(grey), if made already."""
     v = geo.valid
     g8 = grey.astype(np.uint8)  # grey levels are whole numbers: statistics by level counts
     sat = grey >= SATURATED
@@ -98,7 +99,7 @@ def ceiling_region(grey, geo, edges, grad=None):
     # barriers: Canny's edges that are steps of some size (its quantile thresholds also keep the
     # faint iso-contours of a lamp's glow, which would cut the dim ceiling off)
     gx, gy = smoothed_gradient(grey) if grad is None else grad
-    e = np.flatnonzero(edges)
+    _, e = edges
     mag = np.hypot(gx.ravel()[e], gy.ravel()[e]) / 8.0
     strong = np.zeros(grey.size, np.uint8)
     strong[e[mag >= BARRIER_FRACTION * (hi_mean - lo_mean)]] = 1
