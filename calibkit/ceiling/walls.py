@@ -109,6 +109,8 @@ def side_profile(c, geo, region, sat):
     inner = (dpx <= -INNER_BAND_PX[0]) & (dpx >= -INNER_BAND_PX[1])
     outer = (dpx >= lo) & (dpx <= hi)
     close = (dpx >= VIOLATION_BAND_PX[0]) & (dpx <= VIOLATION_BAND_PX[1])
+    some = np.flatnonzero(inner | outer | close)  # the pixels of some band: only they are counted
+    ys, xs, inner, outer, close = ys[some], xs[some], inner[some], outer[some], close[some]
     nb = int(round(180.0 / BIN_DEG))
     edges_ = np.linspace(-math.pi / 2, math.pi / 2, nb + 1)
     ps = psi_along(a, s, P[ys, xs].astype(np.float64))
@@ -125,10 +127,8 @@ def side_profile(c, geo, region, sat):
             "sup": np.histogram(c.psi, bins=edges_)[0].astype(float)}
 
 
-def check_candidate(c):
-    """The candidate's own side tests along its supported bins; sets c.reason."""
-    p = c.prof
-    supp = p["sup"] > 0
+def shape_reason(c):
+    """Why the candidate is no wall by its circle and support alone ('' if none of these)."""
     if c.s < MIN_S:
         return "vertical line (circle through the zenith)"
     arc = math.degrees(np.ptp(c.psi)) if len(c.psi) else 0.0
@@ -137,6 +137,17 @@ def check_candidate(c):
     if c.rms_px > MAX_WALL_RMS_PX:
         return (f"its points scatter {c.rms_px:.2f} px RMS about the circle (> {MAX_WALL_RMS_PX}): two edges "
                 "mixed (a cabinet's top beside the wall's?), not one straight edge")
+    return ""
+
+
+def check_candidate(c):
+    """The candidate's own tests: :func:`shape_reason`'s, then the side tests along its
+    supported bins (c.prof); returns the reason ('' if it passes)."""
+    why = shape_reason(c)
+    if why:
+        return why
+    p = c.prof
+    supp = p["sup"] > 0
     n_in, n_out = p["in"][supp].sum(), p["out"][supp].sum()
     if n_in < 20 or n_out < 20:
         return "too little of it inside the image"
@@ -227,7 +238,8 @@ def wrap_angle(a):
 
 def candidates(found, data, Pq, geo, region, sat):
     """The RANSAC circles as WallCandidates (the outer structure of a doubled edge, its
-    long runs of support), each with its side profile and its own checks' reason."""
+    long runs of support), each with its own checks' reason and, if its shape passes, its
+    side profile (else prof is None)."""
     cands = []
     for n, idx in found:
         n, a, s = circle_to_line(n)
@@ -240,8 +252,10 @@ def candidates(found, data, Pq, geo, region, sat):
         idx, psi = idx[keep], psi[keep]
         res = circle_residuals_px(n, data[idx]) if len(idx) else np.zeros(0)
         c = WallCandidate(n, a, s, idx, float(np.sqrt(np.mean(res ** 2))) if len(res) else float("nan"), psi)
-        c.prof = side_profile(c, geo, region, sat)
-        c.reason = check_candidate(c)
+        c.reason = shape_reason(c)
+        if not c.reason:  # the side profile only for a candidate that its shape does not rule out
+            c.prof = side_profile(c, geo, region, sat)
+            c.reason = check_candidate(c)
         cands.append(c)
     return cands
 
