@@ -150,9 +150,10 @@ def joint_fit(walls, data, Pq, phi0):
     sets = _wall_point_sets(walls, ks, Pq)
     x0 = np.array([phi0] + [walls[k].s for k in ks])
     scale = np.ones(len(ks))
+    rows = [data[st] for st in sets]  # each wall's points, gathered once for all the evaluations
 
     def resid(x):
-        return np.concatenate([circle_residuals_px(wall_normal(x[0], k, x[1 + j]), data[sets[j]]) / scale[j]
+        return np.concatenate([circle_residuals_px(wall_normal(x[0], k, x[1 + j]), rows[j]) / scale[j]
                                for j, k in enumerate(ks)])
 
     sol = least_squares(resid, x0, loss="huber", f_scale=0.5)
