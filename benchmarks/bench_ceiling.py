@@ -158,13 +158,17 @@ def report(name, r):
               f"(the thesis: {THESIS_SECONDS:g} s; {THESIS_SECONDS / np.median(t):.0f}x faster)")
 
 
-def batch_timing(n, seed, size=(1280, 720)):
-    """find_ceiling's time per image over a batch of n default rooms rendered at `size` through
-    the same 170-degree (diagonal) fisheye fitted to that size: in-process, warm (the first
-    call, which builds the per-model maps and compiles, is left out). (wall s (n,), CPU s (n,))."""
+def rooms_at(n, seed, size=(1280, 720)):
+    """(model, scenes): n default rooms rendered at `size` through the same 170-degree
+    (diagonal) fisheye fitted to that size."""
     from calibkit.lens.presets import upward_fisheye_model as fisheye
     model = fisheye(size)
-    scenes = render(model, default_scene, seed, n)
+    return model, render(model, default_scene, seed, n)
+
+
+def batch_timing(model, scenes):
+    """find_ceiling's time per image over a batch of rooms (rooms_at): in-process, warm (the
+    first call, which builds the per-model maps and compiles, is left out). (wall s (n,), CPU s (n,))."""
     find_ceiling(scenes[0][0], model, 2.5)
     wall, cpu = [], []
     for img, truth in scenes:
@@ -173,6 +177,18 @@ def batch_timing(n, seed, size=(1280, 720)):
         wall.append(time.perf_counter() - t0)
         cpu.append(time.process_time() - c0)
     return np.array(wall), np.array(cpu)
+
+
+def threaded_timing(model, scenes, workers=2):
+    """The same rooms through find_ceiling on `workers` threads, as `calibkit ceiling A B ...`'s
+    default pool runs them (warm): (wall s per image over the batch, CPU s per image)."""
+    import concurrent.futures as cf
+    n = len(scenes)
+    find_ceiling(scenes[0][0], model, 2.5)
+    t0, c0 = time.perf_counter(), time.process_time()
+    with cf.ThreadPoolExecutor(workers) as ex:
+        list(ex.map(lambda sc: find_ceiling(sc[0], model, sc[1]["ceiling_height_m"]), scenes))
+    return (time.perf_counter() - t0) / n, (time.process_time() - c0) / n
 
 
 def report_timing(name, wall, cpu):
@@ -238,7 +254,11 @@ def main(argv=None):
     if a.n720:
         print("time per image in a batch (in-process, warm; CPU = time.process_time, all threads):")
         report_timing("640x480, the default rooms", np.array(r0["t"]), np.array(r0["cpu"]))
-        report_timing("1280x720, default rooms", *batch_timing(a.n720, a.seed))
+        m720, rooms720 = rooms_at(a.n720, a.seed)
+        report_timing("1280x720, default rooms", *batch_timing(m720, rooms720))
+        w2, c2 = threaded_timing(m720, rooms720)
+        print(f"  1280x720 on 2 threads (the batch command's pool): {1000 * w2:.0f} ms wall per image "
+              f"over the batch, CPU {1000 * c2:.0f} ms per image (the goal: <= 50 ms wall on 2 cores)")
     print("error budget on the default rooms (corner error, cm):")
     e0 = np.array(r0["err"])
     print(f"  line fit (true height, true lens):       mean {cm(e0.mean()):.2f}, worst {cm(e0.max()):.2f}")
