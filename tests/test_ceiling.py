@@ -421,3 +421,36 @@ def test_the_numpy_cam2world_agrees_with_the_models_jax_projection(model):
     ok = ~np.isnan(want[:, 0])
     ang = np.arctan2(np.linalg.norm(np.cross(want[ok], got[ok]), axis=1), np.sum(want[ok] * got[ok], axis=1))  # rad
     assert ang.max() < 1e-12 and np.abs(np.linalg.norm(got[ok], axis=1) - 1).max() < 1e-12
+
+
+def test_level_count_statistics_match_numpy_and_skimage():
+    """The region's grey statistics from level counts equal np.percentile, np.median and
+    skimage's threshold_otsu on the float32 grey values themselves."""
+    from skimage.filters import threshold_otsu
+    from calibkit.ceiling.region import hist_median, hist_otsu, hist_percentiles
+    rng = np.random.default_rng(3)
+    for t in range(300):
+        lo = int(rng.integers(0, 200))
+        x = rng.integers(lo, int(rng.integers(lo, 256)) + 1, int(rng.integers(1, 4000))).astype(np.float32)
+        if t % 3 == 0:
+            x = np.concatenate([x, np.full(int(rng.integers(0, 2000)), float(rng.integers(0, 256)), np.float32)])
+        c = np.bincount(x.astype(np.uint8), minlength=256).astype(np.int64)
+        p, q = np.percentile(x, [2, 98]), hist_percentiles(c, [2, 98])
+        assert np.array_equal(p, q) and p.dtype == q.dtype
+        assert float(np.median(x)) == hist_median(c)
+        assert float(threshold_otsu(x)) == hist_otsu(c)
+
+
+def test_canny_is_skimages(batch, model):
+    """calibkit.ceiling.canny's edges (and their flat indices) are skimage.feature.canny's."""
+    from skimage.feature import canny as sk_canny
+    from calibkit.ceiling.edges import CANNY_QUANTILES, CANNY_SIGMA, as_grey, detect_edges
+    geo = geometry(model)
+    for _, img, _, _ in batch[:4]:
+        grey = as_grey(img, model)
+        edges, flat = detect_edges(grey, geo)
+        mask = geo.derived["canny"][0]
+        ref = sk_canny(grey, sigma=CANNY_SIGMA, low_threshold=CANNY_QUANTILES[0], high_threshold=CANNY_QUANTILES[1],
+                       use_quantiles=True, mask=mask)
+        assert np.array_equal(edges, ref)
+        assert np.array_equal(flat, np.flatnonzero(ref))
