@@ -27,11 +27,14 @@ def _gauss_kernel(sigma):
     return phi / phi.sum()
 
 
-def _pass(img32, kernel, axis, border):
-    """One scipy.ndimage.correlate1d pass: double accumulation, float32 output."""
+def _pass(img32, kernel, axis, border, depth=cv2.CV_64F):
+    """One scipy.ndimage.correlate1d pass of a float32 image: double accumulation (OpenCV reads
+    the float32 pixels into doubles), float32 output. depth CV_32F: in float32, exact for a
+    kernel (-1, 0, 1) (one subtraction, rounded once as the double result is)."""
     one = np.ones(1)
     kx, ky = (kernel, one) if axis == 1 else (one, kernel)
-    return cv2.sepFilter2D(img32.astype(np.float64), cv2.CV_64F, kx, ky, borderType=border).astype(np.float32)
+    out = cv2.sepFilter2D(img32, depth, kx, ky, borderType=border)
+    return out if depth == cv2.CV_32F else out.astype(np.float32)
 
 
 def _gaussian(img32, sigma):
@@ -45,7 +48,7 @@ _DIFF, _SMOOTH = np.array([-1.0, 0.0, 1.0]), np.array([1.0, 2.0, 1.0])
 
 def _sobel(img32, axis):
     """scipy.ndimage.sobel(img, axis) (mode 'reflect': OpenCV's BORDER_REFLECT)."""
-    d = _pass(img32, _DIFF, axis, cv2.BORDER_REFLECT)
+    d = _pass(img32, _DIFF, axis, cv2.BORDER_REFLECT, cv2.CV_32F)
     return _pass(d, _SMOOTH, 1 - axis, cv2.BORDER_REFLECT)
 
 
@@ -77,8 +80,12 @@ def percentiles(x, q):
         return np.percentile(x, q)
     kth = np.unique(np.concatenate([below, nxt]) - c)
     top = np.partition(top, kth)
-    a, b = top[below - c], top[nxt - c]
-    # numpy's _lerp, as np.percentile computes it
+    return lerp(top[below - c], top[nxt - c], gamma)
+
+
+def lerp(a, b, gamma):
+    """numpy's _lerp of the order statistics a, b (arrays of the data's dtype) by gamma
+    (float64), as np.percentile computes it."""
     diff = b - a
     out = np.add(a, diff * gamma)
     np.subtract(b, diff * (1 - gamma), out=out, where=gamma >= 0.5, casting="unsafe", dtype=type(out.dtype))
@@ -88,8 +95,8 @@ def percentiles(x, q):
 def _nonmax(isobel, jsobel, magnitude, eroded, low):
     """scikit-image's _nonmaximum_suppression_bilinear (float32, its C arithmetic: the
     weight and one product in float32, the sum in double), evaluated only where the
-    magnitude reaches the low threshold inside the eroded mask: (h, w) float32, the
-    magnitude of the local maxima, 0 elsewhere."""
+    magnitude reaches the low threshold inside the eroded mask: the local maxima (flat
+    indices, ascending) and their magnitudes (float32, > 0)."""
     low = np.float32(low) if low != 0 else np.float32(1e-14)
     width = magnitude.shape[1]
     flat = magnitude.ravel()
@@ -100,25 +107,28 @@ def _nonmax(isobel, jsobel, magnitude, eroded, low):
     # the cases: cond1 & |gi| > |gj|: neigh1_1 one row down; cond1 otherwise and not cond1 &
     # |gi| < |gj|: one column right; else one row up. neigh1_2: down-right (cond1), up-right;
     # neigh2_* are the opposite pixels
-    row = np.where(cond1, ai > aj, ~(ai < aj))
+    row = ai > aj
+    row |= ~cond1 & (ai == aj)
     with np.errstate(invalid="ignore", divide="ignore"):
-        w = np.where(row, aj / ai, ai / aj)
-    o11 = np.where(row, np.where(cond1, width, -width), 1)
+        w = np.minimum(ai, aj) / np.maximum(ai, aj)  # aj / ai where row (ai >= aj there), else ai / aj
+    case = (cond1.view(np.uint8) << 1) | row.view(np.uint8)
+    o11 = np.array([1, -width, 1, width])[case]
     o12 = np.where(cond1, width + 1, 1 - width)
     m = flat[idx].astype(np.float64)
     w64 = 1.0 - w.astype(np.float64)
     with np.errstate(invalid="ignore"):
         keep = ((flat[idx + o12] * w).astype(np.float64) + flat[idx + o11] * w64 <= m)
-        keep &= ((flat[idx - o12] * w).astype(np.float64) + flat[idx - o11] * w64 <= m)
-    out = np.zeros(magnitude.shape, np.float32)
+        s = np.flatnonzero(keep)  # the other side only where the first passed
+        idx, o11, o12, w, w64, m = idx[s], o11[s], o12[s], w[s], w64[s], m[s]
+        keep = ((flat[idx - o12] * w).astype(np.float64) + flat[idx - o11] * w64 <= m)
     k = idx[keep]
-    out.ravel()[k] = flat[k]
-    return out
+    return k, flat[k]
 
 
-def canny(image, sigma, low_quantile, high_quantile, mask, parts=None):
+def canny(image, sigma, low_quantile, high_quantile, mask, parts=None, with_index=False):
     """skimage.feature.canny(image, sigma, low_quantile, high_quantile, mask=mask,
-    use_quantiles=True) of a float32 image: (h, w) bool. parts: mask_parts(mask, sigma)."""
+    use_quantiles=True) of a float32 image: (h, w) bool. parts: mask_parts(mask, sigma).
+    with_index: (edges, their flat indices ascending, as np.flatnonzero(edges))."""
     image = np.asarray(image, np.float32)
     bleed, eroded = mask_parts(mask, sigma) if parts is None else parts
     smoothed = _gaussian(np.where(mask, image, np.float32(0)), sigma)
@@ -128,12 +138,15 @@ def canny(image, sigma, low_quantile, high_quantile, mask, parts=None):
     magnitude += jsobel * jsobel
     np.sqrt(magnitude, out=magnitude)
     low, high = percentiles(magnitude, [100.0 * low_quantile, 100.0 * high_quantile])
-    low_masked = _nonmax(isobel, jsobel, magnitude, eroded, low)
-    low_mask = low_masked > 0
-    count, labels = cv2.connectedComponents(low_mask.view(np.uint8), connectivity=8)
-    if count <= 1:
-        return low_mask
+    k, mk = _nonmax(isobel, jsobel, magnitude, eroded, low)
+    low_mask = np.zeros(magnitude.shape, np.uint8)
+    low_mask.ravel()[k] = 1
+    count, labels = cv2.connectedComponents(low_mask, connectivity=8)
+    lab = labels.ravel()[k]
     good = np.zeros(count, bool)
-    good[labels[low_mask & (low_masked >= high)]] = True
+    good[lab[mk >= high]] = True
     good[0] = False
-    return good[labels]
+    sel = k[good[lab]]
+    edges = np.zeros(magnitude.shape, bool)
+    edges.ravel()[sel] = True
+    return (edges, sel) if with_index else edges
