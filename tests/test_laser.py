@@ -359,3 +359,31 @@ def test_a_dot_drowned_in_glow_is_not_discernible(model):
     assert lz["visible"] and not lz["discernible"] and max(lz["contrast_bgr"]) < 5
     r = find_dot(img, model, LaserRig(0.22))
     assert not r.ok and "saturated" in r.reason
+
+
+def test_large_image_is_searched_decimated():
+    """A 4x upscaled 1280 x 960 render (5120 x 3840) with the model scaled to match gives the
+    original's dot and height (within its sigma): the search runs decimated, the pixels and
+    the height come back in the full image with the full model; numpy's peak allocation
+    during find_dot stays far under 2 GB."""
+    import tracemalloc
+
+    from calibkit.lens.model import scale_model
+    m1 = scale_model(upward_fisheye_model(), 2.0)
+    img, tr = plain_room(m1, 2.5)
+    rig = LaserRig(0.22)
+    r1 = find_dot(img, m1, rig)
+    check_found(r1, tr)
+    big = cv2.resize(img, None, fx=4, fy=4, interpolation=cv2.INTER_LINEAR)
+    mb = scale_model(m1, 4.0, (big.shape[1], big.shape[0]))
+    tracemalloc.start()
+    rb = find_dot(big, mb, rig)
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    assert rb.ok, rb.reason
+    assert rb.sigma_parts["decimated_by"] == 4
+    assert np.allclose((np.array(rb.dot_px) + 0.5) / 4 - 0.5, r1.dot_px, atol=0.1)
+    assert abs(rb.height_m - r1.height_m) < r1.sigma_m
+    assert abs(rb.height_m - tr["ceiling_height_m"]) < 4 * rb.sigma_m
+    assert rb.sigma_px == pytest.approx(4 * r1.sigma_px, rel=0.5)
+    assert peak < 2e9 - 2 * big.nbytes

@@ -34,6 +34,7 @@ from skimage.morphology import disk, white_tophat
 from ..errors import CalibkitError
 from ..images import read_image
 from ..lens.files import load_model
+from ..lens.model import decimate, decimation_factor, full_px
 from .centre import JPEG_BLOCKINESS, SAT, centre_sigma_px, centroid_noise, jpeg_blockiness, refine_centre
 from .curve import HEIGHTS_M, curve_distance, laser_curve, model_band_sigma, px_per_rad
 from .dot import (MIN_PEAK, TOPHAT_RADIUS_PX, Candidate, DotResult, as_bgr8, confidence, gates, measure,
@@ -50,6 +51,7 @@ OUTER_BAND_PX = 15.0  # blobs up to here are measured and reported (as off the c
 ROI_MARGIN_PX = 26  # region of interest: the curve's bounding box plus this
 AMBIGUOUS_RATIO = 0.5  # a second credible blob scoring above this fraction of the best: refuse
 RED_ONLY_PX = 3.0  # a red-excess peak this close to a white top-hat peak is that blob, measured as white
+MAX_SIDE_PX = 1600  # a larger image is searched decimated by an integer factor to at most this a side
 
 
 def _band(model, rig, heights, qc):
@@ -173,6 +175,31 @@ def _red_saturated_note(roi, qroi):
     return ""
 
 
+def _decimated(img, model, rig, k, band_px, heights, t0) -> DotResult:
+    """find_dot on the image decimated by k (INTER_AREA) with the model scaled to match (the
+    dot's size in pixels scales with the resolution; the windows and gates are in pixels):
+    the centre, its sigma and the candidates mapped back to the full image, and the height
+    and its sigma from the full model."""
+    small, sm = decimate(img, model, k)
+    r = find_dot(small, sm, rig, band_px=None if band_px is None else band_px / k, heights=heights)
+    cands = [replace(c, px=[float(v) for v in full_px(c.px, k)], dist_px=round(c.dist_px * k, 3))
+             for c in r.candidates]
+    note = f"searched decimated {k}x ({small.shape[1]}x{small.shape[0]} px)"
+    if not r.ok:
+        return replace(r, reason=f"{r.reason}; {note}", candidates=cands, seconds=time.perf_counter() - t0)
+    q = full_px(r.dot_px, k)
+    sigma_px = r.sigma_px * k
+    sigma_m, parts = height_sigma(model, rig, q, sigma_px)
+    px_keys = ("noise_px", "fit_px")
+    parts = {**r.sigma_parts, **parts, **{key: (None if r.sigma_parts.get(key) is None
+                                               else round(r.sigma_parts[key] * k, 4)) for key in px_keys},
+             "decimated_by": k}
+    hh, miss, _, _ = triangulate(model.cam2world(q[None]), rig.origin, rig.direction)
+    return replace(r, dot_px=[round(float(v), 4) for v in q], height_m=float(hh[0]), sigma_m=float(sigma_m),
+                   sigma_px=sigma_px, sigma_parts=parts, miss_m=float(miss[0]), candidates=cands,
+                   seconds=time.perf_counter() - t0)
+
+
 def find_dot(image_bgr, model, rig: LaserRig | None = None, *, band_px=None, heights=HEIGHTS_M) -> DotResult:
     """Find the laser dot near its curve in a BGR image and triangulate the height.
 
@@ -182,10 +209,16 @@ def find_dot(image_bgr, model, rig: LaserRig | None = None, *, band_px=None, hei
     calibrated direction, in pixels). heights : the range searched, m above the camera
     (a level camera: the ceiling is the plane z = H of the camera frame).
     Returns a :class:`DotResult`; ok False with the reason when no credible dot is found.
+    An image larger than MAX_SIDE_PX a side is searched decimated by an integer factor (the
+    model scaled to match, :func:`calibkit.lens.model.decimate`); pixels are given in the
+    full image and the height is triangulated with the full model.
     """
     t0 = time.perf_counter()
     rig = LaserRig() if rig is None else rig
     img = as_bgr8(image_bgr, model)
+    k = decimation_factor(model.image_size, MAX_SIDE_PX)
+    if k > 1:
+        return _decimated(img, model, rig, k, band_px, heights, t0)
 
     def fail(reason, cands=()):
         return DotResult(False, reason, candidates=list(cands), seconds=time.perf_counter() - t0)

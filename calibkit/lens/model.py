@@ -9,6 +9,7 @@ y = row), 0-based, integer = pixel centre; rays and points (N, 3) in the camera
 frame x right, y down, z forward.
 """
 
+import math
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -170,3 +171,23 @@ def scale_model(model: CameraModel, s: float, image_size=None) -> CameraModel:
     size = (max(1, round(w * s)), max(1, round(h * s))) if image_size is None else tuple(image_size)
     stdev = None if model.stdev is None else np.asarray(model.stdev) * factor
     return make_model(model.lensmodel, p, size, stdev, {**model.provenance, "scaled_by": s})
+
+
+def decimation_factor(image_size, max_side) -> int:
+    """The integer factor k that brings an image of image_size (w, h) to at most max_side
+    px a side (1: none)."""
+    return max(1, math.ceil(max(image_size) / float(max_side)))
+
+
+def decimate(image, model: CameraModel, k: int):
+    """(image decimated by the integer k with cv2.INTER_AREA, the model scaled to match):
+    pixel x of the image is x' = (x + 0.5) / k - 0.5 of the decimated one
+    (:func:`full_px` maps back)."""
+    import cv2
+    small = cv2.resize(image, None, fx=1.0 / k, fy=1.0 / k, interpolation=cv2.INTER_AREA)
+    return small, scale_model(model, 1.0 / k, (small.shape[1], small.shape[0]))
+
+
+def full_px(q, k):
+    """Pixels q (..., 2) of an image decimated by k, in the full image: x = (x' + 0.5) k - 0.5."""
+    return (np.asarray(q, dtype=np.float64) + 0.5) * k - 0.5
