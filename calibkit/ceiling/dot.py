@@ -55,6 +55,13 @@ MIN_RED_RADIUS = 6.0  # px: equivalent radius of the red region (the core filled
 MIN_RED_AXIS_RATIO = 0.5  # the red region is round too (a lamp's red rim is a line)
 MIN_HALO = 8.0  # mean red dominance above the background in the ring just outside the core
 MAX_ASYMMETRY = 0.09  # point asymmetry of the background-subtracted blob about its centroid (clean dots < 0.06)
+MIN_RED_RISE = 8.0  # the red channel's rise in the core over the halo just outside it (a clipped R stays flat)
+# two red glints ~2 px apart merge into one elongated core (axis ratio 0.63-0.68) with a red region of a
+# glint pair's size (radius 6.1-6.5 px, seed 777's impostors); a laser dot's core elongated as much (motion
+# blur) has its glow smeared too (red radius >= 7.6 px), a round one (>= 0.86) may have a small glow (the
+# red class, 6.0-6.8 px):
+MERGED_AXIS_RATIO = 0.76
+MERGED_RED_RADIUS = 7.1
 MAX_RING_SATURATED = 0.5  # fraction of saturated pixels in the background ring (a lamp beside it)
 # a dim dot (a weak beam, a far or dark ceiling): its core unsaturated, as small as a red
 # glint's (7-9 px at half maximum, red region radius 1.9-3.5 px), told from a glint by the
@@ -186,6 +193,17 @@ def _red_region(f, de, excl, m, rr, r_eq, xx, yy):
     f["red_edge"] = bool(red[0, :].any() or red[-1, :].any() or red[:, 0].any() or red[:, -1].any())
 
 
+def _red_rise(R, core, halo):
+    """How far the red channel R rises in the core over the halo just outside it (grey
+    levels; SAT if it saturates there): a channel clipped below 255 (white balance applied
+    after the clip) stays flat across the dot."""
+    if not core.any() or not halo.any():
+        return 0.0
+    if R[core].max() >= SAT:
+        return float(SAT)
+    return float(np.mean(R[core]) - np.mean(R[halo]))
+
+
 def _asymmetry(wgt, c, xx, yy, excl, red_radius):
     """Point asymmetry of the background-subtracted blob wgt about its centre c: a clean
     dot is symmetric; a glint or an edge overlapping it, or a background the plane does
@@ -254,7 +272,8 @@ def measure(roi, tI, e, x0, y0, others=(), kind="white"):
     excl, overlap = _others_mask(t.shape, others, x0, y0, xa, ya, xx, yy)
     t = np.where(excl, 0.0, t)
     f = {"kind": kind, "peak": peak, "area_px": 0, "axis_ratio": 0.0, "red": 0.0, "halo": 0.0, "red_area_px": 0,
-         "red_radius": 0.0, "red_axis_ratio": 0.0, "red_edge": False, "ring_saturated": 0.0, "asymmetry": None}
+         "red_radius": 0.0, "red_axis_ratio": 0.0, "red_edge": False, "ring_saturated": 0.0, "asymmetry": None,
+         "red_rise": 0.0}
     # the half-maximum core
     lab = label(t > 0.5 * peak, connectivity=2)
     m = lab == lab[cy, cx]
@@ -281,6 +300,7 @@ def measure(roi, tI, e, x0, y0, others=(), kind="white"):
     _red_region(f, de, excl, m, rr, r_eq, xx, yy)
     halo = (rr >= r_eq + 1) & (rr <= r_eq + 4) & ~excl
     f["halo"] = float(np.mean(de[halo])) if halo.any() else 0.0
+    f["red_rise"] = _red_rise(win[:, :, 2], m, halo)
     if edge:
         return f, None, "extended bright structure (a lamp, window or edge), not a dot"
     if overlap is not None:
@@ -333,6 +353,12 @@ def gates(f, dist, band):
     if f["red_radius"] < MIN_RED_RADIUS and not dim:
         return (f"its red glow is too small (radius {f['red_radius']:.1f} < {MIN_RED_RADIUS:.1f} px): "
                 "a glint, not the laser")
+    if f["red_rise"] < MIN_RED_RISE:
+        return (f"its red channel does not rise over the ceiling's (by {f['red_rise']:.0f} < {MIN_RED_RISE:.0f}): "
+                "clipped below 255 (white balance after clipping), its colour and centre cannot be seen")
+    if f["area_px"] >= MIN_AREA_PX and f["axis_ratio"] < MERGED_AXIS_RATIO and f["red_radius"] < MERGED_RED_RADIUS:
+        return (f"an elongated core (axis ratio {f['axis_ratio']:.2f}) with a glint-sized red glow (radius "
+                f"{f['red_radius']:.1f} px): two glints merged, not the laser")
     if f["red_edge"]:
         return "its red region runs out of the window: a red line or area (a lamp's rim?), not a dot"
     if f["red_axis_ratio"] < MIN_RED_AXIS_RATIO:
