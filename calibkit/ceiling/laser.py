@@ -33,6 +33,7 @@ from skimage.morphology import disk, white_tophat
 
 from ..errors import CalibkitError
 from ..images import read_image
+from ..lens import derived
 from ..lens.files import load_model
 from ..lens.model import decimate, decimation_factor, full_px
 from .centre import JPEG_BLOCKINESS, SAT, centre_sigma_px, centroid_noise, jpeg_blockiness, refine_centre
@@ -76,10 +77,16 @@ def _region(img, qc):
     return img[ya:yb, xa:xb], (xa, ya)
 
 
+def _rays(model, q):
+    """Unit rays (N, 3) of pixels q (N, 2) (NaN beyond the valid region): numpy, no jax call on a few points."""
+    return derived.cam2world(np.asarray(model.params), model.order, np.asarray(q, float).reshape(-1, 2),
+                             model.rho_max)[0]
+
+
 def _beam_height(model, rig, q):
     """The height (m) the ray of pixel q (2,) gives against the beam, or None when it does
     not meet the beam in front of the camera and the laser."""
-    ray = model.cam2world(q[None])
+    ray = _rays(model, q[None])
     if np.all(np.isfinite(ray)):
         hh, _, tt, ss = triangulate(ray, rig.origin, rig.direction)
         if np.isfinite(hh[0]) and tt[0] > 0 and ss[0] > 0:
@@ -194,7 +201,7 @@ def _decimated(img, model, rig, k, band_px, heights, t0) -> DotResult:
     parts = {**r.sigma_parts, **parts, **{key: (None if r.sigma_parts.get(key) is None
                                                else round(r.sigma_parts[key] * k, 4)) for key in px_keys},
              "decimated_by": k}
-    hh, miss, _, _ = triangulate(model.cam2world(q[None]), rig.origin, rig.direction)
+    hh, miss, _, _ = triangulate(_rays(model, q[None]), rig.origin, rig.direction)
     return replace(r, dot_px=[round(float(v), 4) for v in q], height_m=float(hh[0]), sigma_m=float(sigma_m),
                    sigma_px=sigma_px, sigma_parts=parts, miss_m=float(miss[0]), candidates=cands,
                    seconds=time.perf_counter() - t0)
@@ -266,7 +273,7 @@ def find_dot(image_bgr, model, rig: LaserRig | None = None, *, band_px=None, hei
     sigma_m, parts = height_sigma(model, rig, c1.px, sigma_px)
     parts = {**parts, "noise_px": round(noise_px, 4), "fit_px": None if fit_px is None else round(fit_px, 4),
              "jpeg_blockiness": round(blocky, 3)}
-    hh, miss, _, _ = triangulate(model.cam2world(np.array([c1.px])), rig.origin, rig.direction)
+    hh, miss, _, _ = triangulate(_rays(model, np.array([c1.px])), rig.origin, rig.direction)
     return DotResult(True, "", [round(v, 4) for v in c1.px], float(hh[0]), float(sigma_m),
                      confidence(c1, ratio, band), sigma_px, parts, float(miss[0]), shown, time.perf_counter() - t0)
 
