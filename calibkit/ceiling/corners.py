@@ -47,7 +47,7 @@ from .. import atomic
 from ..errors import CalibkitError
 from ..images import read_image
 from ..lens.files import load_model
-from ..lens.model import scale_model
+from ..lens.model import decimate, decimation_factor, full_px
 from .draw import draw_debug
 from .edges import as_grey, detect_edges, edge_data, edge_points, geometry, smoothed_gradient
 from .greatcircle import MIN_INLIERS, ransac_circles
@@ -111,19 +111,17 @@ TARGET_SIDE_PX = 1024     # ... to at most this many px a side (the edge and reg
 
 def decimation(image_size) -> int:
     """The integer factor find_ceiling decimates an image of `image_size` by (1: none)."""
-    side = max(image_size)
-    return 1 if side <= DECIMATE_ABOVE_PX else math.ceil(side / TARGET_SIDE_PX)
+    return 1 if max(image_size) <= DECIMATE_ABOVE_PX else decimation_factor(image_size, TARGET_SIDE_PX)
 
 
 def _decimated(image, model, k, height_m, sigma_height_m, debug, rng) -> CeilingResult:
-    """find_ceiling on the image decimated by k (INTER_AREA) with the model scaled to match;
-    pixels (corners, debug points, masks) mapped back to the full image."""
-    small = cv2.resize(image, None, fx=1.0 / k, fy=1.0 / k, interpolation=cv2.INTER_AREA)
-    sm = scale_model(model, 1.0 / k, (small.shape[1], small.shape[0]))
+    """find_ceiling on the image decimated by k (INTER_AREA) with the model scaled to match
+    (lens.model.decimate); pixels (corners, debug points, masks) mapped back to the full image."""
+    small, sm = decimate(image, model, k)
     res = find_ceiling(small, sm, height_m, sigma_height_m, debug=debug, rng=rng)
 
     def up(q):
-        return None if q is None else (np.asarray(q, dtype=np.float64) + 0.5) * k - 0.5
+        return None if q is None else full_px(q, k)
 
     from dataclasses import replace
     corners = [replace(c, pixel=None if c.pixel is None else tuple(float(v) for v in up(c.pixel)))
