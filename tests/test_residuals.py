@@ -1,5 +1,5 @@
 """The numpy residuals and their analytic Jacobian (calibration.residuals) against the
-jax reference (calibration.refine_jax: jax's world2cam, jax.jacfwd), and the numpy
+jax reference (tests/refine_jax.py: jax's world2cam, jax.jacfwd), and the numpy
 LM and covariance (calibration.refine) against the jaxopt ones they replace.
 
 Lenses of every order 2..6 seeing 240 degrees, boards out to 110 degrees off
@@ -10,7 +10,9 @@ import numpy as np
 import pytest
 
 from calibkit.boards import Board, board_points
-from calibkit.calibration import refine, refine_jax
+from calibkit.calibration import refine
+
+from . import refine_jax
 from calibkit.calibration import residuals as res
 from calibkit.lens import derived, gauge
 from calibkit.poses import rvec_of

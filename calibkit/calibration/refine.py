@@ -14,7 +14,7 @@ sqrt(weight) per corner: weight 0 drops a corner, IRLS weights make the loss rob
 
 The LM is Madsen and Nielsen's (Introduction to Optimization and Data Fitting,
 algorithm 6.18) step for step as jaxopt's LevenbergMarquardt runs it, which
-calibkit used until the problem moved to numpy (calibration.refine_jax keeps it):
+calibkit used until the problem moved to numpy (tests/refine_jax.py keeps it, as the reference the tests compare with):
 the same iterates, so the same solutions, without jax's tracing and compiling.
 """
 

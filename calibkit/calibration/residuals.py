@@ -16,7 +16,7 @@ d rho = (d theta - (d theta / d a) da) / (d theta / d rho). It is block-sparse
 (a view's corners depend on the intrinsics, the warp and that view's 6 pose
 numbers) and is returned as those blocks, which the LM's normal equations use
 directly (calibration.refine); :func:`dense_jacobian` assembles the matrix. tests/test_residuals.py checks it against
-jax.jacfwd of the jax reference (calibration.refine_jax).
+jax.jacfwd of the jax reference (tests/refine_jax.py).
 """
 
 import numpy as np

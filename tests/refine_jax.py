@@ -19,10 +19,10 @@ from functools import partial
 
 import numpy as np
 
-from .._jax import jax, jnp
-from ..lens import ocam
-from ..lens.gauge import full_params, n_intrinsics
-from ..poses import transform
+from calibkit._jax import jax, jnp
+from calibkit.lens import ocam
+from calibkit.lens.gauge import full_params, n_intrinsics
+from calibkit.poses import transform
 
 N_WARP = 2
 
