@@ -387,3 +387,15 @@ def test_large_image_is_searched_decimated():
     assert abs(rb.height_m - tr["ceiling_height_m"]) < 4 * rb.sigma_m
     assert rb.sigma_px == pytest.approx(4 * r1.sigma_px, rel=0.5)
     assert peak < 2e9 - 2 * big.nbytes
+
+
+def test_tophat_equals_skimage():
+    """dot.tophat (OpenCV) is skimage's white_tophat with the disk, borders reflected."""
+    from skimage.morphology import disk, white_tophat
+
+    from calibkit.ceiling.dot import TOPHAT_RADIUS_PX, tophat
+    rng = np.random.default_rng(3)
+    for shape in [(53, 183), (9, 11), (40, 40)]:
+        img = np.rint(rng.normal(120, 40, shape) * 3).astype(np.float32) / 3
+        img[5:8, 4:7] += 200
+        assert np.array_equal(tophat(img), white_tophat(img, disk(TOPHAT_RADIUS_PX)))

@@ -27,6 +27,7 @@ import cv2
 import numpy as np
 from scipy import ndimage
 from skimage.measure import label
+from skimage.morphology import disk
 
 from ..errors import CalibkitError
 from ..errorstats import robust_sigma
@@ -37,6 +38,7 @@ WIN_PX = 15  # half-size of a candidate's measuring window
 OVERLAP_MIN_PX = 3  # another bright peak this far or more from a candidate, but ...
 OTHER_MIN_PX = 10  # ... closer than this, overlaps its glow (refused); farther ones are masked out of
 OTHER_MASK_PX = 5.5  # its window by a disk of this radius (and its point reflection)
+_TOPHAT_KERNEL = disk(TOPHAT_RADIUS_PX).astype(np.uint8)
 
 # credibility gates of a candidate (grey levels of an 8-bit image, px). Set on rendered
 # rooms (laser dots, red glints, red lamp rims, lamps, windows; benchmarks/bench_laser.py
@@ -114,6 +116,16 @@ class DotResult:
         d = asdict(self)
         d["candidates"] = [asdict(c) if not isinstance(c, dict) else c for c in self.candidates]
         return d
+
+
+def tophat(img):
+    """The white top-hat of img (h, w) float32 with a disk of TOPHAT_RADIUS_PX: img minus its
+    grey opening, the borders reflected; OpenCV's erode and dilate, equal to
+    skimage.morphology.white_tophat(img, disk(TOPHAT_RADIUS_PX)) (its default mode 'reflect'
+    is OpenCV's BORDER_REFLECT) and some 20x faster."""
+    img = np.ascontiguousarray(img, np.float32)
+    ero = cv2.erode(img, _TOPHAT_KERNEL, borderType=cv2.BORDER_REFLECT)
+    return img - cv2.dilate(ero, _TOPHAT_KERNEL, borderType=cv2.BORDER_REFLECT)
 
 
 def as_bgr8(image, model):

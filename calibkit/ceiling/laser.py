@@ -29,7 +29,6 @@ from dataclasses import replace
 import cv2
 import numpy as np
 from skimage.feature import peak_local_max
-from skimage.morphology import disk, white_tophat
 
 from ..errors import CalibkitError
 from ..images import read_image
@@ -38,8 +37,8 @@ from ..lens.files import load_model
 from ..lens.model import decimate, decimation_factor, full_px
 from .centre import JPEG_BLOCKINESS, SAT, centre_sigma_px, centroid_noise, jpeg_blockiness, refine_centre
 from .curve import HEIGHTS_M, curve_distance, laser_curve, model_band_sigma, px_per_rad
-from .dot import (MIN_PEAK, TOPHAT_RADIUS_PX, Candidate, DotResult, as_bgr8, confidence, gates, measure,
-                  noise_sigma, score)
+from .dot import (MIN_PEAK, Candidate, DotResult, as_bgr8, confidence, gates, measure,
+                  noise_sigma, score, tophat)
 from .rig import LaserRig, load_rig
 from .triangulate import height_sigma, triangulate
 from .whitecore import WHITE_REFUSAL, white_core
@@ -138,11 +137,11 @@ def _candidates(roi, qc, off, band, sigma_n, model, rig, heights):
     red dot whose G and B fall below the ceiling lowers the mean."""
     B, G, R = (roi[:, :, k].astype(np.float32) for k in range(3))
     outer = max(OUTER_BAND_PX, band + 5.0)
-    tI = white_tophat((B + G + R) / 3.0, disk(TOPHAT_RADIUS_PX))
+    tI = tophat((B + G + R) / 3.0)
     e = R - np.maximum(G, B)
     thr = max(MIN_PEAK * 0.75, 5.0 * sigma_n)
     peaks = _peaks(tI, thr)
-    tE = white_tophat(e, disk(TOPHAT_RADIUS_PX))
+    tE = tophat(e)
     rpk = _peaks(tE, max(MIN_PEAK * 0.75, 5.0 * math.sqrt(2) * sigma_n))
     if len(rpk) and len(peaks):
         dmin = np.min(np.hypot(*(rpk[:, None, :] - peaks[None, :, :]).transpose(2, 0, 1)), axis=1)

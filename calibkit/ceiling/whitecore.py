@@ -20,11 +20,10 @@ import cv2
 import numpy as np
 from skimage.feature import peak_local_max
 from skimage.measure import label
-from skimage.morphology import disk, white_tophat
 
 from .centre import SAT, centre_sigma_px, centroid, centroid_noise
 from .curve import curve_distance
-from .dot import MIN_AXIS_RATIO, TOPHAT_RADIUS_PX, WIN_PX, Candidate, DotResult
+from .dot import MIN_AXIS_RATIO, WIN_PX, Candidate, DotResult, tophat
 from .triangulate import height_sigma, triangulate
 
 WHITE_MIN_PEAK = 6.0   # white core in a red-saturated glow: top-hat of mean(G, B) above its surroundings
@@ -39,7 +38,7 @@ def _white_bump(roi, qroi, band, sigma_n):
     """The top-hat of mean(G, B) over the region and the one bump of it within band + 3 px
     of the curve (qroi, region pixels), as (t, (y0, x0)); or (None, reason)."""
     J = roi[:, :, :2].astype(np.float32).mean(axis=2)
-    t = cv2.GaussianBlur(white_tophat(J, disk(TOPHAT_RADIUS_PX)), (0, 0), 1.0)
+    t = cv2.GaussianBlur(tophat(J), (0, 0), 1.0)
     thr = max(WHITE_MIN_PEAK, 5.0 * sigma_n / math.sqrt(2))
     peaks = peak_local_max(t, min_distance=3, threshold_abs=thr, exclude_border=False)
     if not len(peaks):
