@@ -85,26 +85,10 @@ def symmetric_centre(win, ring, c0, radius, iters=2, excl=None):
     blob's point symmetry (noise, JPEG's block error, the colour subsampling, a red
     excess's noise) is in that residual; each pair enters twice (x and its reflection),
     hence the factor sqrt 2 on the least-squares covariance."""
-    h, w = win.shape[:2]
-    yy, xx = np.mgrid[0:h, 0:w]
-    A = np.column_stack([np.ones(int(ring.sum())), xx[ring], yy[ring]]).astype(float)
-    chans = []
-    for k in range(win.shape[2]):
-        ch = win[:, :, k].astype(np.float64)
-        coef, *_ = np.linalg.lstsq(A, ch[ring], rcond=None)
-        chans.append((ch - (coef[0] + coef[1] * xx + coef[2] * yy), (ch < SAT) if excl is None else (ch < SAT) & ~excl))
+    chans = _flanks(win, ring, excl)
     c = np.array(c0, float)
     for _ in range(iters):
-        sel = np.hypot(xx - c[0], yy - c[1]) <= radius
-        pairs = []
-        for J, live in chans:
-            ok = sel & live
-            rx, ry = 2 * c[0] - xx, 2 * c[1] - yy
-            inside = (rx >= 0) & (rx <= w - 1) & (ry >= 0) & (ry <= h - 1)
-            lv = map_coordinates(live.astype(float), [np.clip(ry, 0, h - 1), np.clip(rx, 0, w - 1)], order=1)
-            ok &= inside & (lv > 0.999)  # all four neighbours of the reflected sample unsaturated
-            if ok.sum() >= 8:
-                pairs.append((J, xx[ok].astype(float), yy[ok].astype(float), J[ok]))
+        pairs = _pairs(chans, c, radius)
         if not pairs:
             return None
 
@@ -127,6 +111,75 @@ def symmetric_centre(win, ring, c0, radius, iters=2, excl=None):
     return c, fit_sigma
 
 
+def _flanks(win, ring, excl):
+    """Per channel of the window: (its background-subtracted samples J (plane fitted to the
+    ring), the unsaturated and not excluded samples)."""
+    h, w = win.shape[:2]
+    yy, xx = np.mgrid[0:h, 0:w]
+    A = np.column_stack([np.ones(int(ring.sum())), xx[ring], yy[ring]]).astype(float)
+    chans = []
+    for k in range(win.shape[2]):
+        ch = win[:, :, k].astype(np.float64)
+        coef, *_ = np.linalg.lstsq(A, ch[ring], rcond=None)
+        chans.append((ch - (coef[0] + coef[1] * xx + coef[2] * yy), (ch < SAT) if excl is None else (ch < SAT) & ~excl))
+    return chans
+
+
+def _pairs(chans, c, radius):
+    """The symmetric fit's pixel pairs at the centre c, per channel with 8 or more:
+    [(J, x (n,), y (n,), J there)]: the samples within radius of c, unsaturated, whose
+    point reflection about c lies inside the window on four unsaturated neighbours."""
+    h, w = chans[0][0].shape
+    yy, xx = np.mgrid[0:h, 0:w]
+    sel = np.hypot(xx - c[0], yy - c[1]) <= radius
+    rx, ry = 2 * c[0] - xx, 2 * c[1] - yy
+    inside = (rx >= 0) & (rx <= w - 1) & (ry >= 0) & (ry <= h - 1)
+    crd = [np.clip(ry, 0, h - 1), np.clip(rx, 0, w - 1)]
+    pairs = []
+    for J, live in chans:
+        lv = map_coordinates(live.astype(float), crd, order=1)
+        ok = sel & live & inside & (lv > 0.999)  # all four neighbours of the reflected sample unsaturated
+        if ok.sum() >= 8:
+            pairs.append((J, xx[ok].astype(float), yy[ok].astype(float), J[ok]))
+    return pairs
+
+
+def _bilinear(J, x, y):
+    """J (h, w) at the points (x, y), bilinear (clamped to the window, as map_coordinates'
+    mode 'nearest' inside it), and its slopes d/dx, d/dy there."""
+    h, w = J.shape
+    x, y = np.clip(x, 0, w - 1), np.clip(y, 0, h - 1)
+    x0 = np.minimum(np.floor(x), w - 2).astype(int)
+    y0 = np.minimum(np.floor(y), h - 2).astype(int)
+    fx, fy = x - x0, y - y0
+    j00, j01, j10, j11 = J[y0, x0], J[y0, x0 + 1], J[y0 + 1, x0], J[y0 + 1, x0 + 1]
+    top, bot = j00 + fx * (j01 - j00), j10 + fx * (j11 - j10)
+    return top + fy * (bot - top), (1 - fy) * (j01 - j00) + fy * (j11 - j10), bot - top
+
+
+def _gauss_newton(pairs, c, c0, steps=20):
+    """The symmetric centre from c with the fixed pairs (:func:`_pairs`) by Gauss-Newton on
+    the residuals J(x) - J(2c - x) with their analytic bilinear slopes (what
+    :func:`symmetric_centre`'s least_squares solves, without its overhead); None when it
+    does not settle or lands more than 1.5 px from c0."""
+    c = np.array(c, float)
+    for _ in range(steps):
+        rs, As = [], []
+        for J, px, py, Jv in pairs:
+            v, gx, gy = _bilinear(J, 2 * c[0] - px, 2 * c[1] - py)
+            rs.append(Jv - v)
+            As.append(np.column_stack([-2.0 * gx, -2.0 * gy]))
+        r, A = np.concatenate(rs), np.concatenate(As)
+        try:
+            step = -np.linalg.solve(A.T @ A, A.T @ r)
+        except np.linalg.LinAlgError:
+            return None
+        c += step
+        if np.hypot(*step) < 1e-6:
+            return None if np.hypot(*(c - c0)) > 1.5 else c
+    return None
+
+
 def centroid_noise(ctx, sigma_n, n=NOISE_DRAWS, seed=0):
     """1-sigma (per axis, px) of the centre from the image noise: the measurement
     (background planes, the symmetric centre from the found one, one pass) repeated on the
@@ -140,8 +193,8 @@ def centroid_noise(ctx, sigma_n, n=NOISE_DRAWS, seed=0):
     for _ in range(n):
         noisy = np.where(live, np.clip(np.rint(win + rng.normal(0.0, sigma_n, win.shape)), 0, 255), win)
         if ctx["symmetric"]:
-            got = symmetric_centre(noisy, ctx["ring"], ctx["c"], ctx["radius"], iters=1, excl=ctx["excl"])
-            c = None if got is None else got[0]
+            pairs = _pairs(_flanks(noisy, ctx["ring"], ctx["excl"]), ctx["c"], ctx["radius"])
+            c = _gauss_newton(pairs, ctx["c"], ctx["c"]) if pairs else None
         else:
             got = centroid(noisy, ctx["ring"], ctx["c"], ctx["sig_w"], ctx["excl"])
             c = None if got is None else got[0]
