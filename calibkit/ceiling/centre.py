@@ -144,40 +144,64 @@ def _pairs(chans, c, radius):
     return pairs
 
 
-def _bilinear(J, x, y):
-    """J (h, w) at the points (x, y), bilinear (clamped to the window, as map_coordinates'
-    mode 'nearest' inside it), and its slopes d/dx, d/dy there."""
-    h, w = J.shape
+def _bilinear(Jf, h, w, base, x, y):
+    """Bilinear samples of stacked (h, w) windows, flattened into Jf: at the points (x, y)
+    of the windows starting at the flat offsets base (clamped to the window, as
+    map_coordinates' mode 'nearest' inside it), and the slopes d/dx, d/dy there."""
     x, y = np.clip(x, 0, w - 1), np.clip(y, 0, h - 1)
     x0 = np.minimum(np.floor(x), w - 2).astype(int)
     y0 = np.minimum(np.floor(y), h - 2).astype(int)
     fx, fy = x - x0, y - y0
-    j00, j01, j10, j11 = J[y0, x0], J[y0, x0 + 1], J[y0 + 1, x0], J[y0 + 1, x0 + 1]
+    i = base + y0 * w + x0
+    j00, j01, j10, j11 = Jf[i], Jf[i + 1], Jf[i + w], Jf[i + w + 1]
     top, bot = j00 + fx * (j01 - j00), j10 + fx * (j11 - j10)
     return top + fy * (bot - top), (1 - fy) * (j01 - j00) + fy * (j11 - j10), bot - top
 
 
-def _gauss_newton(pairs, c, c0, steps=20):
-    """The symmetric centre from c with the fixed pairs (:func:`_pairs`) by Gauss-Newton on
-    the residuals J(x) - J(2c - x) with their analytic bilinear slopes (what
-    :func:`symmetric_centre`'s least_squares solves, without its overhead); None when it
-    does not settle or lands more than 1.5 px from c0."""
-    c = np.array(c, float)
+def _symmetric_draws(ctx, noisy, steps=20):
+    """The symmetric centre (one pass from ctx's, as :func:`symmetric_centre` with iters=1)
+    of each noisy window (n, h, w, 3) at once: background planes, the pairs at the centre
+    (:func:`_pairs`' rules, per window and channel), then Gauss-Newton on the residuals
+    J(x) - J(2c - x) with their analytic bilinear slopes (what symmetric_centre's
+    least_squares solves, without its overhead). Returns (n, 2), NaN rows for windows with
+    no pairs, no settling within steps, or more than 1.5 px from the centre."""
+    n, h, w, nc = noisy.shape
+    ring, excl, c0 = ctx["ring"], ctx["excl"], np.asarray(ctx["c"], float)
+    yy, xx = np.mgrid[0:h, 0:w].astype(float)
+    A = np.column_stack([np.ones(int(ring.sum())), xx[ring], yy[ring]])
+    chs = noisy.transpose(0, 3, 1, 2)  # (n, 3, h, w)
+    coef, *_ = np.linalg.lstsq(A, chs[:, :, ring].reshape(n * nc, -1).T, rcond=None)
+    coef = coef.T.reshape(n, nc, 3, 1, 1)
+    Jf = (chs - (coef[:, :, 0] + coef[:, :, 1] * xx + coef[:, :, 2] * yy)).ravel()
+    live = (chs < SAT) if excl is None else (chs < SAT) & ~excl
+    rx, ry = 2 * c0[0] - xx, 2 * c0[1] - yy
+    base = (np.arange(n * nc) * (h * w)).reshape(n, nc, 1, 1)
+    lv = _bilinear(live.ravel().astype(float), h, w, base, rx, ry)[0]
+    inside = (rx >= 0) & (rx <= w - 1) & (ry >= 0) & (ry <= h - 1)
+    ok = (np.hypot(xx - c0[0], yy - c0[1]) <= ctx["radius"]) & inside & live & (lv > 0.999)
+    ok &= ok.sum(axis=(2, 3), keepdims=True) >= 8  # a channel with fewer than 8 pairs is left out
+    d, k, py, px = np.nonzero(ok)
+    px, py, pb = px.astype(float), py.astype(float), (d * nc + k) * (h * w)
+    Jv = Jf[pb + (py * w + px).astype(int)]
+    c = np.repeat(c0[None], n, axis=0)
+    active = np.bincount(d, minlength=n) > 0
+    done = np.zeros(n, bool)
     for _ in range(steps):
-        rs, As = [], []
-        for J, px, py, Jv in pairs:
-            v, gx, gy = _bilinear(J, 2 * c[0] - px, 2 * c[1] - py)
-            rs.append(Jv - v)
-            As.append(np.column_stack([-2.0 * gx, -2.0 * gy]))
-        r, A = np.concatenate(rs), np.concatenate(As)
-        try:
-            step = -np.linalg.solve(A.T @ A, A.T @ r)
-        except np.linalg.LinAlgError:
-            return None
-        c += step
-        if np.hypot(*step) < 1e-6:
-            return None if np.hypot(*(c - c0)) > 1.5 else c
-    return None
+        v, gx, gy = _bilinear(Jf, h, w, pb, 2 * c[d, 0] - px, 2 * c[d, 1] - py)
+        r, ax, ay = Jv - v, -2.0 * gx, -2.0 * gy
+        sxx, sxy, syy = (np.bincount(d, q, minlength=n) for q in (ax * ax, ax * ay, ay * ay))
+        gxr, gyr = np.bincount(d, ax * r, minlength=n), np.bincount(d, ay * r, minlength=n)
+        det = sxx * syy - sxy ** 2
+        active &= (det > 0) | done
+        go = active & ~done
+        if not go.any():
+            break
+        N = np.stack([np.stack([sxx, sxy], -1), np.stack([sxy, syy], -1)], -2)[go]
+        step = -np.linalg.solve(N, np.stack([gxr, gyr], -1)[go][:, :, None])[:, :, 0]
+        c[go] += step
+        done[np.flatnonzero(go)[np.hypot(step[:, 0], step[:, 1]) < 1e-6]] = True
+    good = active & done & (np.hypot(*(c - c0).T) <= 1.5)
+    return np.where(good[:, None], c, np.nan)
 
 
 def centroid_noise(ctx, sigma_n, n=NOISE_DRAWS, seed=0):
@@ -189,17 +213,17 @@ def centroid_noise(ctx, sigma_n, n=NOISE_DRAWS, seed=0):
     rng = np.random.default_rng(seed)
     win = ctx["win"]
     live = win < SAT
-    cs = []
-    for _ in range(n):
-        noisy = np.where(live, np.clip(np.rint(win + rng.normal(0.0, sigma_n, win.shape)), 0, 255), win)
-        if ctx["symmetric"]:
-            pairs = _pairs(_flanks(noisy, ctx["ring"], ctx["excl"]), ctx["c"], ctx["radius"])
-            c = _gauss_newton(pairs, ctx["c"], ctx["c"]) if pairs else None
-        else:
+    if ctx["symmetric"]:  # the draws made one after another, as before: the same noise
+        noisy = np.stack([np.where(live, np.clip(np.rint(win + rng.normal(0.0, sigma_n, win.shape)), 0, 255), win)
+                          for _ in range(n)])
+        cs = [c for c in _symmetric_draws(ctx, noisy) if np.all(np.isfinite(c))]
+    else:
+        cs = []
+        for _ in range(n):
+            noisy = np.where(live, np.clip(np.rint(win + rng.normal(0.0, sigma_n, win.shape)), 0, 255), win)
             got = centroid(noisy, ctx["ring"], ctx["c"], ctx["sig_w"], ctx["excl"])
-            c = None if got is None else got[0]
-        if c is not None:
-            cs.append(c)
+            if got is not None:
+                cs.append(got[0])
     if len(cs) < n // 2:
         return float("inf")
     cs = np.array(cs)
