@@ -213,9 +213,8 @@ def centroid_noise(ctx, sigma_n, n=NOISE_DRAWS, seed=0):
     rng = np.random.default_rng(seed)
     win = ctx["win"]
     live = win < SAT
-    if ctx["symmetric"]:  # the draws made one after another, as before: the same noise
-        noisy = np.stack([np.where(live, np.clip(np.rint(win + rng.normal(0.0, sigma_n, win.shape)), 0, 255), win)
-                          for _ in range(n)])
+    if ctx["symmetric"]:  # the n draws in one call: the same stream as n calls one after another
+        noisy = np.where(live, np.clip(np.rint(win + rng.normal(0.0, sigma_n, (n, *win.shape))), 0, 255), win)
         cs = [c for c in _symmetric_draws(ctx, noisy) if np.all(np.isfinite(c))]
     else:
         cs = []

@@ -246,14 +246,18 @@ def glow_profile(de, c, excl, sat):
     if y.size < 30:
         return out
     g = np.exp(-r2[use] / (2 * GLOW_SIGMA_PX ** 2))
-    best = None
-    for sc in np.arange(0.7, 2.201, 0.025):
-        A = np.column_stack([np.exp(-r2[use] / (2 * sc ** 2)), g, np.ones_like(g)])
-        coef, res, *_ = np.linalg.lstsq(A, y, rcond=None)
-        rss = float(res[0]) if len(res) else float(np.sum((A @ coef - y) ** 2))
-        if best is None or rss < best[0]:
-            best = (rss, sc, coef, A)
-    rss, sc, coef, A = best
+    scs = np.arange(0.7, 2.201, 0.025)
+    # the grid's fits at once by their normal equations (the residual sums to pick the
+    # best core sigma), the best one then solved as a least-squares fit
+    cores = np.exp(-r2[use][None, :] / (2 * scs[:, None] ** 2))  # (S, n)
+    As = np.stack([cores, np.broadcast_to(g, cores.shape), np.ones_like(cores)], axis=2)  # (S, n, 3)
+    AtA, Aty = np.einsum("snk,snl->skl", As, As), np.einsum("snk,n->sk", As, y)
+    coefs = np.einsum("skl,sl->sk", np.linalg.pinv(AtA), Aty)
+    rss_grid = np.sum((np.einsum("snk,sk->sn", As, coefs) - y) ** 2, axis=1)
+    sc = scs[int(np.argmin(rss_grid))]
+    A = np.column_stack([np.exp(-r2[use] / (2 * sc ** 2)), g, np.ones_like(g)])
+    coef, res, *_ = np.linalg.lstsq(A, y, rcond=None)
+    rss = float(res[0]) if len(res) else float(np.sum((A @ coef - y) ** 2))
     s2 = rss / max(y.size - 3, 1)
     cov = s2 * np.linalg.pinv(A.T @ A)
     out["core_sigma"] = round(float(sc), 2)
