@@ -24,6 +24,8 @@ yet), the masked-out pixels ``excl`` and the window's ``offset`` in the region.
 import math
 
 import numpy as np
+from scipy.ndimage import map_coordinates
+from scipy.optimize import least_squares
 
 SAT = 250  # grey level counted as saturated
 SYMFIT = True  # refine the centroid to the symmetric centre of the unsaturated flanks
@@ -82,28 +84,72 @@ def symmetric_centre(win, ring, c0, radius, iters=2, excl=None):
     1-sigma per axis from the fit's residual, px) or None: everything that breaks the
     blob's point symmetry (noise, JPEG's block error, the colour subsampling, a red
     excess's noise) is in that residual; each pair enters twice (x and its reflection),
-    hence the factor sqrt 2 on the least-squares covariance. Solved by Gauss-Newton with
-    the residuals' analytic bilinear slopes (:func:`_stacked_fit`)."""
-    c0 = np.asarray(c0, float)
-    c = c0
-    wins = np.asarray(win, np.float64)[None]
+    hence the factor sqrt 2 on the least-squares covariance."""
+    h, w = win.shape[:2]
+    chans = _flanks(win, ring, excl)
+    c = np.array(c0, float)
     for _ in range(iters):
-        cs, N, rss, m = _stacked_fit(wins, ring, excl, c, radius, c0)
-        if not np.all(np.isfinite(cs[0])):
+        pairs = _pairs(chans, c, radius)
+        if not pairs:
             return None
-        c = cs[0]
+
+        Jf = np.concatenate([J.ravel() for J, *_ in pairs])  # the channels' samples, one flat array
+        base = np.concatenate([np.full(len(px), i * h * w) for i, (_, px, _, _) in enumerate(pairs)])
+        px, py, Jv = (np.concatenate([q[j] for q in pairs]) for j in (1, 2, 3))
+
+        def res(p):
+            return Jv - _bilinear(Jf, h, w, base, 2 * p[0] - px, 2 * p[1] - py, slopes=False)
+
+        sol = least_squares(res, c, diff_step=1e-3)
+        if not sol.success or np.hypot(*(sol.x - c0)) > 1.5:
+            return None
+        c = sol.x
+    m = sol.fun.size
     try:
-        cov = np.linalg.inv(N[0]) * (2.0 * float(rss[0]) / max(int(m[0]) - 2, 1))
+        cov = np.linalg.inv(sol.jac.T @ sol.jac) * (2.0 * float(sol.fun @ sol.fun) / max(m - 2, 1))
         fit_sigma = float(math.sqrt(max(np.trace(cov), 0.0) / 2))
     except np.linalg.LinAlgError:
         fit_sigma = float("inf")
     return c, fit_sigma
 
 
-def _bilinear(Jf, h, w, base, x, y):
+def _flanks(win, ring, excl):
+    """Per channel of the window: (its background-subtracted samples J (plane fitted to the
+    ring), the unsaturated and not excluded samples)."""
+    h, w = win.shape[:2]
+    yy, xx = np.mgrid[0:h, 0:w]
+    A = np.column_stack([np.ones(int(ring.sum())), xx[ring], yy[ring]]).astype(float)
+    chans = []
+    for k in range(win.shape[2]):
+        ch = win[:, :, k].astype(np.float64)
+        coef, *_ = np.linalg.lstsq(A, ch[ring], rcond=None)
+        chans.append((ch - (coef[0] + coef[1] * xx + coef[2] * yy), (ch < SAT) if excl is None else (ch < SAT) & ~excl))
+    return chans
+
+
+def _pairs(chans, c, radius):
+    """The symmetric fit's pixel pairs at the centre c, per channel with 8 or more:
+    [(J, x (n,), y (n,), J there)]: the samples within radius of c, unsaturated, whose
+    point reflection about c lies inside the window on four unsaturated neighbours."""
+    h, w = chans[0][0].shape
+    yy, xx = np.mgrid[0:h, 0:w]
+    sel = np.hypot(xx - c[0], yy - c[1]) <= radius
+    rx, ry = 2 * c[0] - xx, 2 * c[1] - yy
+    inside = (rx >= 0) & (rx <= w - 1) & (ry >= 0) & (ry <= h - 1)
+    crd = [np.clip(ry, 0, h - 1), np.clip(rx, 0, w - 1)]
+    pairs = []
+    for J, live in chans:
+        lv = map_coordinates(live.astype(float), crd, order=1)
+        ok = sel & live & inside & (lv > 0.999)  # all four neighbours of the reflected sample unsaturated
+        if ok.sum() >= 8:
+            pairs.append((J, xx[ok].astype(float), yy[ok].astype(float), J[ok]))
+    return pairs
+
+
+def _bilinear(Jf, h, w, base, x, y, slopes=True):
     """Bilinear samples of stacked (h, w) windows, flattened into Jf: at the points (x, y)
     of the windows starting at the flat offsets base (clamped to the window, as
-    map_coordinates' mode 'nearest' inside it), and the slopes d/dx, d/dy there."""
+    map_coordinates' mode 'nearest' inside it), and (slopes) the slopes d/dx, d/dy there."""
     x, y = np.clip(x, 0, w - 1), np.clip(y, 0, h - 1)
     x0 = np.minimum(np.floor(x), w - 2).astype(int)
     y0 = np.minimum(np.floor(y), h - 2).astype(int)
@@ -111,24 +157,23 @@ def _bilinear(Jf, h, w, base, x, y):
     i = base + y0 * w + x0
     j00, j01, j10, j11 = Jf[i], Jf[i + 1], Jf[i + w], Jf[i + w + 1]
     top, bot = j00 + fx * (j01 - j00), j10 + fx * (j11 - j10)
+    if not slopes:
+        return top + fy * (bot - top)
     return top + fy * (bot - top), (1 - fy) * (j01 - j00) + fy * (j11 - j10), bot - top
 
 
-def _stacked_fit(wins, ring, excl, c, radius, c_ref, steps=20, tol=1e-6):
-    """The symmetric centre of each window of wins (n, h, w, C) at once, one pass from c:
-    background planes fitted to the ring, the pixel pairs at c (per window and channel:
-    within radius of c, unsaturated, not in excl, reflected inside the window onto four
-    unsaturated neighbours; a channel with fewer than 8 left out), then Gauss-Newton on
-    the residuals J(x) - J(2c - x) with their analytic bilinear slopes until a step is
-    below tol px. Returns (centres
-    (n, 2), NaN for windows with no pairs, no settling within steps or more than 1.5 px
-    from c_ref; the normal matrices (n, 2, 2), residual sums of squares (n,) and residual
-    counts (n,) of the last step)."""
-    n, h, w, nc = wins.shape
-    c0 = np.asarray(c, float)
+def _symmetric_draws(ctx, noisy, steps=20):
+    """The symmetric centre (one pass from ctx's, as :func:`symmetric_centre` with iters=1)
+    of each noisy window (n, h, w, 3) at once: background planes, the pairs at the centre
+    (:func:`_pairs`' rules, per window and channel), then Gauss-Newton on the residuals
+    J(x) - J(2c - x) with their analytic bilinear slopes (what symmetric_centre's
+    least_squares solves, without its overhead). Returns (n, 2), NaN rows for windows with
+    no pairs, no settling within steps, or more than 1.5 px from the centre."""
+    n, h, w, nc = noisy.shape
+    ring, excl, c0 = ctx["ring"], ctx["excl"], np.asarray(ctx["c"], float)
     yy, xx = np.mgrid[0:h, 0:w].astype(float)
     A = np.column_stack([np.ones(int(ring.sum())), xx[ring], yy[ring]])
-    chs = wins.transpose(0, 3, 1, 2)  # (n, C, h, w)
+    chs = noisy.transpose(0, 3, 1, 2)  # (n, 3, h, w)
     coef, *_ = np.linalg.lstsq(A, chs[:, :, ring].reshape(n * nc, -1).T, rcond=None)
     coef = coef.T.reshape(n, nc, 3, 1, 1)
     Jf = (chs - (coef[:, :, 0] + coef[:, :, 1] * xx + coef[:, :, 2] * yy)).ravel()
@@ -137,7 +182,7 @@ def _stacked_fit(wins, ring, excl, c, radius, c_ref, steps=20, tol=1e-6):
     base = (np.arange(n * nc) * (h * w)).reshape(n, nc, 1, 1)
     lv = _bilinear(live.ravel().astype(float), h, w, base, rx, ry)[0]
     inside = (rx >= 0) & (rx <= w - 1) & (ry >= 0) & (ry <= h - 1)
-    ok = (np.hypot(xx - c0[0], yy - c0[1]) <= radius) & inside & live & (lv > 0.999)
+    ok = (np.hypot(xx - c0[0], yy - c0[1]) <= ctx["radius"]) & inside & live & (lv > 0.999)
     ok &= ok.sum(axis=(2, 3), keepdims=True) >= 8  # a channel with fewer than 8 pairs is left out
     d, k, py, px = np.nonzero(ok)
     px, py, pb = px.astype(float), py.astype(float), (d * nc + k) * (h * w)
@@ -152,16 +197,15 @@ def _stacked_fit(wins, ring, excl, c, radius, c_ref, steps=20, tol=1e-6):
         gxr, gyr = np.bincount(d, ax * r, minlength=n), np.bincount(d, ay * r, minlength=n)
         det = sxx * syy - sxy ** 2
         active &= (det > 0) | done
-        rss, cnt = np.bincount(d, r * r, minlength=n), np.bincount(d, minlength=n)
-        N = np.stack([np.stack([sxx, sxy], -1), np.stack([sxy, syy], -1)], -2)
         go = active & ~done
         if not go.any():
             break
-        step = -np.linalg.solve(N[go], np.stack([gxr, gyr], -1)[go][:, :, None])[:, :, 0]
+        N = np.stack([np.stack([sxx, sxy], -1), np.stack([sxy, syy], -1)], -2)[go]
+        step = -np.linalg.solve(N, np.stack([gxr, gyr], -1)[go][:, :, None])[:, :, 0]
         c[go] += step
-        done[np.flatnonzero(go)[np.hypot(step[:, 0], step[:, 1]) < tol]] = True
-    good = active & done & (np.hypot(*(c - np.asarray(c_ref, float)).T) <= 1.5)
-    return np.where(good[:, None], c, np.nan), N, rss, cnt
+        done[np.flatnonzero(go)[np.hypot(step[:, 0], step[:, 1]) < 1e-5]] = True
+    good = active & done & (np.hypot(*(c - c0).T) <= 1.5)
+    return np.where(good[:, None], c, np.nan)
 
 
 def centroid_noise(ctx, sigma_n, n=NOISE_DRAWS, seed=0):
@@ -175,8 +219,7 @@ def centroid_noise(ctx, sigma_n, n=NOISE_DRAWS, seed=0):
     live = win < SAT
     if ctx["symmetric"]:  # the n draws in one call: the same stream as n calls one after another
         noisy = np.where(live, np.clip(np.rint(win + rng.normal(0.0, sigma_n, (n, *win.shape))), 0, 255), win)
-        got = _stacked_fit(noisy, ctx["ring"], ctx["excl"], ctx["c"], ctx["radius"], ctx["c"], tol=1e-5)[0]
-        cs = [c for c in got if np.all(np.isfinite(c))]
+        cs = [c for c in _symmetric_draws(ctx, noisy) if np.all(np.isfinite(c))]
     else:
         cs = []
         for _ in range(n):

@@ -30,7 +30,7 @@ from skimage.measure import label
 from skimage.morphology import disk
 
 from ..errors import CalibkitError
-from ..errorstats import robust_sigma
+from ..errorstats import MAD_NORMAL, robust_sigma
 from .centre import SAT, centroid
 
 TOPHAT_RADIUS_PX = 7  # white top-hat disk: larger than a laser dot with its glow
@@ -158,7 +158,19 @@ def noise_sigma(ch, sat_mask):
     v = dx[ok]
     if v.size < 50:
         return 2.0
+    if v.min() >= -255 and v.max() <= 255 and np.array_equal(v, np.rint(v)):  # an 8-bit image's steps
+        med = _median_of_ints(v.astype(np.int64) + 255) - 255.0
+        mad = _median_of_ints(np.rint(2.0 * np.abs(v - med)).astype(np.int64)) / 2.0
+        return max(mad / MAD_NORMAL / math.sqrt(2), 0.5)  # = robust_sigma(v), by counting
     return max(robust_sigma(v) / math.sqrt(2), 0.5)
+
+
+def _median_of_ints(k):
+    """np.median of the non-negative integers k, from their counts (no sort)."""
+    cum = np.cumsum(np.bincount(k))
+    n = int(cum[-1])
+    at = np.searchsorted(cum, [(n - 1) // 2, n // 2], side="right")
+    return float(at[0]) if n % 2 else (float(at[0]) + float(at[1])) / 2.0
 
 
 def _others_mask(shape, others, x0, y0, xa, ya, xx, yy):

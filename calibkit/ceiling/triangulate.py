@@ -105,8 +105,9 @@ def height_sigma(model, rig: LaserRig, px, sigma_px):
     _, grad = _height_fns(order)
     ang = np.radians([rig.tilt_deg, rig.side_tilt_deg])
     nred = gauge.n_intrinsics(order)
-    gq, gxi, gang = (np.asarray(g) for g in grad(jnp.asarray(px, float), jnp.zeros(nred), jnp.asarray(model.params),
-                                                  jnp.asarray(ang), jnp.asarray(rig.origin), model.rho_max))
+    # numpy arguments straight to the compiled gradient (no jnp.asarray round trips)
+    gq, gxi, gang = (np.asarray(g) for g in grad(np.asarray(px, np.float64), np.zeros(nred), np.asarray(model.params,
+                                                  np.float64), ang, np.asarray(rig.origin, np.float64), model.rho_max))
     pixel = float(np.linalg.norm(gq) * sigma_px)
     model_m = gauge.diagonal_sigma(gxi, model.stdev, order)
     rig_m = float(np.sqrt((gang[0] * math.radians(rig.tilt_sigma_deg)) ** 2
