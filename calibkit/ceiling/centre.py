@@ -86,33 +86,19 @@ def symmetric_centre(win, ring, c0, radius, iters=2, excl=None):
     excess's noise) is in that residual; each pair enters twice (x and its reflection),
     hence the factor sqrt 2 on the least-squares covariance."""
     h, w = win.shape[:2]
-    yy, xx = np.mgrid[0:h, 0:w]
-    A = np.column_stack([np.ones(int(ring.sum())), xx[ring], yy[ring]]).astype(float)
-    chans = []
-    for k in range(win.shape[2]):
-        ch = win[:, :, k].astype(np.float64)
-        coef, *_ = np.linalg.lstsq(A, ch[ring], rcond=None)
-        chans.append((ch - (coef[0] + coef[1] * xx + coef[2] * yy), (ch < SAT) if excl is None else (ch < SAT) & ~excl))
+    chans = _flanks(win, ring, excl)
     c = np.array(c0, float)
     for _ in range(iters):
-        sel = np.hypot(xx - c[0], yy - c[1]) <= radius
-        pairs = []
-        for J, live in chans:
-            ok = sel & live
-            rx, ry = 2 * c[0] - xx, 2 * c[1] - yy
-            inside = (rx >= 0) & (rx <= w - 1) & (ry >= 0) & (ry <= h - 1)
-            lv = map_coordinates(live.astype(float), [np.clip(ry, 0, h - 1), np.clip(rx, 0, w - 1)], order=1)
-            ok &= inside & (lv > 0.999)  # all four neighbours of the reflected sample unsaturated
-            if ok.sum() >= 8:
-                pairs.append((J, xx[ok].astype(float), yy[ok].astype(float), J[ok]))
+        pairs = _pairs(chans, c, radius)
         if not pairs:
             return None
 
+        Jf = np.concatenate([J.ravel() for J, *_ in pairs])  # the channels' samples, one flat array
+        base = np.concatenate([np.full(len(px), i * h * w) for i, (_, px, _, _) in enumerate(pairs)])
+        px, py, Jv = (np.concatenate([q[j] for q in pairs]) for j in (1, 2, 3))
+
         def res(p):
-            out = []
-            for J, px, py, Jv in pairs:
-                out.append(Jv - map_coordinates(J, [2 * p[1] - py, 2 * p[0] - px], order=1, mode="nearest"))
-            return np.concatenate(out)
+            return Jv - _bilinear(Jf, h, w, base, 2 * p[0] - px, 2 * p[1] - py, slopes=False)
 
         sol = least_squares(res, c, diff_step=1e-3)
         if not sol.success or np.hypot(*(sol.x - c0)) > 1.5:
@@ -127,6 +113,101 @@ def symmetric_centre(win, ring, c0, radius, iters=2, excl=None):
     return c, fit_sigma
 
 
+def _flanks(win, ring, excl):
+    """Per channel of the window: (its background-subtracted samples J (plane fitted to the
+    ring), the unsaturated and not excluded samples)."""
+    h, w = win.shape[:2]
+    yy, xx = np.mgrid[0:h, 0:w]
+    A = np.column_stack([np.ones(int(ring.sum())), xx[ring], yy[ring]]).astype(float)
+    chans = []
+    for k in range(win.shape[2]):
+        ch = win[:, :, k].astype(np.float64)
+        coef, *_ = np.linalg.lstsq(A, ch[ring], rcond=None)
+        chans.append((ch - (coef[0] + coef[1] * xx + coef[2] * yy), (ch < SAT) if excl is None else (ch < SAT) & ~excl))
+    return chans
+
+
+def _pairs(chans, c, radius):
+    """The symmetric fit's pixel pairs at the centre c, per channel with 8 or more:
+    [(J, x (n,), y (n,), J there)]: the samples within radius of c, unsaturated, whose
+    point reflection about c lies inside the window on four unsaturated neighbours."""
+    h, w = chans[0][0].shape
+    yy, xx = np.mgrid[0:h, 0:w]
+    sel = np.hypot(xx - c[0], yy - c[1]) <= radius
+    rx, ry = 2 * c[0] - xx, 2 * c[1] - yy
+    inside = (rx >= 0) & (rx <= w - 1) & (ry >= 0) & (ry <= h - 1)
+    crd = [np.clip(ry, 0, h - 1), np.clip(rx, 0, w - 1)]
+    pairs = []
+    for J, live in chans:
+        lv = map_coordinates(live.astype(float), crd, order=1)
+        ok = sel & live & inside & (lv > 0.999)  # all four neighbours of the reflected sample unsaturated
+        if ok.sum() >= 8:
+            pairs.append((J, xx[ok].astype(float), yy[ok].astype(float), J[ok]))
+    return pairs
+
+
+def _bilinear(Jf, h, w, base, x, y, slopes=True):
+    """Bilinear samples of stacked (h, w) windows, flattened into Jf: at the points (x, y)
+    of the windows starting at the flat offsets base (clamped to the window, as
+    map_coordinates' mode 'nearest' inside it), and (slopes) the slopes d/dx, d/dy there."""
+    x, y = np.clip(x, 0, w - 1), np.clip(y, 0, h - 1)
+    x0 = np.minimum(np.floor(x), w - 2).astype(int)
+    y0 = np.minimum(np.floor(y), h - 2).astype(int)
+    fx, fy = x - x0, y - y0
+    i = base + y0 * w + x0
+    j00, j01, j10, j11 = Jf[i], Jf[i + 1], Jf[i + w], Jf[i + w + 1]
+    top, bot = j00 + fx * (j01 - j00), j10 + fx * (j11 - j10)
+    if not slopes:
+        return top + fy * (bot - top)
+    return top + fy * (bot - top), (1 - fy) * (j01 - j00) + fy * (j11 - j10), bot - top
+
+
+def _symmetric_draws(ctx, noisy, steps=20):
+    """The symmetric centre (one pass from ctx's, as :func:`symmetric_centre` with iters=1)
+    of each noisy window (n, h, w, 3) at once: background planes, the pairs at the centre
+    (:func:`_pairs`' rules, per window and channel), then Gauss-Newton on the residuals
+    J(x) - J(2c - x) with their analytic bilinear slopes (what symmetric_centre's
+    least_squares solves, without its overhead). Returns (n, 2), NaN rows for windows with
+    no pairs, no settling within steps, or more than 1.5 px from the centre."""
+    n, h, w, nc = noisy.shape
+    ring, excl, c0 = ctx["ring"], ctx["excl"], np.asarray(ctx["c"], float)
+    yy, xx = np.mgrid[0:h, 0:w].astype(float)
+    A = np.column_stack([np.ones(int(ring.sum())), xx[ring], yy[ring]])
+    chs = noisy.transpose(0, 3, 1, 2)  # (n, 3, h, w)
+    coef, *_ = np.linalg.lstsq(A, chs[:, :, ring].reshape(n * nc, -1).T, rcond=None)
+    coef = coef.T.reshape(n, nc, 3, 1, 1)
+    Jf = (chs - (coef[:, :, 0] + coef[:, :, 1] * xx + coef[:, :, 2] * yy)).ravel()
+    live = (chs < SAT) if excl is None else (chs < SAT) & ~excl
+    rx, ry = 2 * c0[0] - xx, 2 * c0[1] - yy
+    base = (np.arange(n * nc) * (h * w)).reshape(n, nc, 1, 1)
+    lv = _bilinear(live.ravel().astype(float), h, w, base, rx, ry)[0]
+    inside = (rx >= 0) & (rx <= w - 1) & (ry >= 0) & (ry <= h - 1)
+    ok = (np.hypot(xx - c0[0], yy - c0[1]) <= ctx["radius"]) & inside & live & (lv > 0.999)
+    ok &= ok.sum(axis=(2, 3), keepdims=True) >= 8  # a channel with fewer than 8 pairs is left out
+    d, k, py, px = np.nonzero(ok)
+    px, py, pb = px.astype(float), py.astype(float), (d * nc + k) * (h * w)
+    Jv = Jf[pb + (py * w + px).astype(int)]
+    c = np.repeat(c0[None], n, axis=0)
+    active = np.bincount(d, minlength=n) > 0
+    done = np.zeros(n, bool)
+    for _ in range(steps):
+        v, gx, gy = _bilinear(Jf, h, w, pb, 2 * c[d, 0] - px, 2 * c[d, 1] - py)
+        r, ax, ay = Jv - v, -2.0 * gx, -2.0 * gy
+        sxx, sxy, syy = (np.bincount(d, q, minlength=n) for q in (ax * ax, ax * ay, ay * ay))
+        gxr, gyr = np.bincount(d, ax * r, minlength=n), np.bincount(d, ay * r, minlength=n)
+        det = sxx * syy - sxy ** 2
+        active &= (det > 0) | done
+        go = active & ~done
+        if not go.any():
+            break
+        N = np.stack([np.stack([sxx, sxy], -1), np.stack([sxy, syy], -1)], -2)[go]
+        step = -np.linalg.solve(N, np.stack([gxr, gyr], -1)[go][:, :, None])[:, :, 0]
+        c[go] += step
+        done[np.flatnonzero(go)[np.hypot(step[:, 0], step[:, 1]) < 1e-5]] = True
+    good = active & done & (np.hypot(*(c - c0).T) <= 1.5)
+    return np.where(good[:, None], c, np.nan)
+
+
 def centroid_noise(ctx, sigma_n, n=NOISE_DRAWS, seed=0):
     """1-sigma (per axis, px) of the centre from the image noise: the measurement
     (background planes, the symmetric centre from the found one, one pass) repeated on the
@@ -136,17 +217,16 @@ def centroid_noise(ctx, sigma_n, n=NOISE_DRAWS, seed=0):
     rng = np.random.default_rng(seed)
     win = ctx["win"]
     live = win < SAT
-    cs = []
-    for _ in range(n):
-        noisy = np.where(live, np.clip(np.rint(win + rng.normal(0.0, sigma_n, win.shape)), 0, 255), win)
-        if ctx["symmetric"]:
-            got = symmetric_centre(noisy, ctx["ring"], ctx["c"], ctx["radius"], iters=1, excl=ctx["excl"])
-            c = None if got is None else got[0]
-        else:
+    if ctx["symmetric"]:  # the n draws in one call: the same stream as n calls one after another
+        noisy = np.where(live, np.clip(np.rint(win + rng.normal(0.0, sigma_n, (n, *win.shape))), 0, 255), win)
+        cs = [c for c in _symmetric_draws(ctx, noisy) if np.all(np.isfinite(c))]
+    else:
+        cs = []
+        for _ in range(n):
+            noisy = np.where(live, np.clip(np.rint(win + rng.normal(0.0, sigma_n, win.shape)), 0, 255), win)
             got = centroid(noisy, ctx["ring"], ctx["c"], ctx["sig_w"], ctx["excl"])
-            c = None if got is None else got[0]
-        if c is not None:
-            cs.append(c)
+            if got is not None:
+                cs.append(got[0])
     if len(cs) < n // 2:
         return float("inf")
     cs = np.array(cs)

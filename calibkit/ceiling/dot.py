@@ -27,9 +27,10 @@ import cv2
 import numpy as np
 from scipy import ndimage
 from skimage.measure import label
+from skimage.morphology import disk
 
 from ..errors import CalibkitError
-from ..errorstats import robust_sigma
+from ..errorstats import MAD_NORMAL, robust_sigma
 from .centre import SAT, centroid
 
 TOPHAT_RADIUS_PX = 7  # white top-hat disk: larger than a laser dot with its glow
@@ -37,6 +38,7 @@ WIN_PX = 15  # half-size of a candidate's measuring window
 OVERLAP_MIN_PX = 3  # another bright peak this far or more from a candidate, but ...
 OTHER_MIN_PX = 10  # ... closer than this, overlaps its glow (refused); farther ones are masked out of
 OTHER_MASK_PX = 5.5  # its window by a disk of this radius (and its point reflection)
+_TOPHAT_KERNEL = disk(TOPHAT_RADIUS_PX).astype(np.uint8)
 
 # credibility gates of a candidate (grey levels of an 8-bit image, px). Set on rendered
 # rooms (laser dots, red glints, red lamp rims, lamps, windows; benchmarks/bench_laser.py
@@ -116,6 +118,16 @@ class DotResult:
         return d
 
 
+def tophat(img):
+    """The white top-hat of img (h, w) float32 with a disk of TOPHAT_RADIUS_PX: img minus its
+    grey opening, the borders reflected; OpenCV's erode and dilate, equal to
+    skimage.morphology.white_tophat(img, disk(TOPHAT_RADIUS_PX)) (its default mode 'reflect'
+    is OpenCV's BORDER_REFLECT) and some 20x faster."""
+    img = np.ascontiguousarray(img, np.float32)
+    ero = cv2.erode(img, _TOPHAT_KERNEL, borderType=cv2.BORDER_REFLECT)
+    return img - cv2.dilate(ero, _TOPHAT_KERNEL, borderType=cv2.BORDER_REFLECT)
+
+
 def as_bgr8(image, model):
     """Check an image against the model and return it as (H, W, 3) uint8 BGR."""
     if not isinstance(image, np.ndarray):
@@ -146,7 +158,19 @@ def noise_sigma(ch, sat_mask):
     v = dx[ok]
     if v.size < 50:
         return 2.0
+    if v.min() >= -255 and v.max() <= 255 and np.array_equal(v, np.rint(v)):  # an 8-bit image's steps
+        med = _median_of_ints(v.astype(np.int64) + 255) - 255.0
+        mad = _median_of_ints(np.rint(2.0 * np.abs(v - med)).astype(np.int64)) / 2.0
+        return max(mad / MAD_NORMAL / math.sqrt(2), 0.5)  # = robust_sigma(v), by counting
     return max(robust_sigma(v) / math.sqrt(2), 0.5)
+
+
+def _median_of_ints(k):
+    """np.median of the non-negative integers k, from their counts (no sort)."""
+    cum = np.cumsum(np.bincount(k))
+    n = int(cum[-1])
+    at = np.searchsorted(cum, [(n - 1) // 2, n // 2], side="right")
+    return float(at[0]) if n % 2 else (float(at[0]) + float(at[1])) / 2.0
 
 
 def _others_mask(shape, others, x0, y0, xa, ya, xx, yy):
@@ -234,14 +258,18 @@ def glow_profile(de, c, excl, sat):
     if y.size < 30:
         return out
     g = np.exp(-r2[use] / (2 * GLOW_SIGMA_PX ** 2))
-    best = None
-    for sc in np.arange(0.7, 2.201, 0.025):
-        A = np.column_stack([np.exp(-r2[use] / (2 * sc ** 2)), g, np.ones_like(g)])
-        coef, res, *_ = np.linalg.lstsq(A, y, rcond=None)
-        rss = float(res[0]) if len(res) else float(np.sum((A @ coef - y) ** 2))
-        if best is None or rss < best[0]:
-            best = (rss, sc, coef, A)
-    rss, sc, coef, A = best
+    scs = np.arange(0.7, 2.201, 0.025)
+    # the grid's fits at once by their normal equations (the residual sums to pick the
+    # best core sigma), the best one then solved as a least-squares fit
+    cores = np.exp(-r2[use][None, :] / (2 * scs[:, None] ** 2))  # (S, n)
+    As = np.stack([cores, np.broadcast_to(g, cores.shape), np.ones_like(cores)], axis=2)  # (S, n, 3)
+    AtA, Aty = np.einsum("snk,snl->skl", As, As), np.einsum("snk,n->sk", As, y)
+    coefs = np.einsum("skl,sl->sk", np.linalg.pinv(AtA), Aty)
+    rss_grid = np.sum((np.einsum("snk,sk->sn", As, coefs) - y) ** 2, axis=1)
+    sc = scs[int(np.argmin(rss_grid))]
+    A = np.column_stack([np.exp(-r2[use] / (2 * sc ** 2)), g, np.ones_like(g)])
+    coef, res, *_ = np.linalg.lstsq(A, y, rcond=None)
+    rss = float(res[0]) if len(res) else float(np.sum((A @ coef - y) ** 2))
     s2 = rss / max(y.size - 3, 1)
     cov = s2 * np.linalg.pinv(A.T @ A)
     out["core_sigma"] = round(float(sc), 2)
