@@ -248,8 +248,8 @@ def find_dot(image_bgr, model, rig: LaserRig | None = None, *, band_px=None, hei
         qroi = qc - np.array(off)
         why = _red_saturated_note(roi, qroi)
         got = white_core(roi, qroi, qc, band, sigma_n, off, model, rig, heights)
-        if isinstance(got, DotResult):  # seen, and refused: see calibkit.ceiling.whitecore
-            c = got.candidates[0]
+        if isinstance(got, Candidate):  # seen, and refused: see calibkit.ceiling.whitecore
+            c = got
             why += (f"; a colourless core at ({c.px[0]:.1f}, {c.px[1]:.1f}) on the curve is refused: {WHITE_REFUSAL}")
             shown = [replace(c, credible=False, reject=WHITE_REFUSAL), *shown][:8]
         else:

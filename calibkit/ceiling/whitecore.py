@@ -21,15 +21,13 @@ import numpy as np
 from skimage.feature import peak_local_max
 from skimage.measure import label
 
-from .centre import SAT, centre_sigma_px, centroid, centroid_noise
+from .centre import SAT, centroid
 from .curve import curve_distance
-from .dot import MIN_AXIS_RATIO, WIN_PX, Candidate, DotResult, tophat
-from .triangulate import height_sigma, triangulate
+from .dot import MIN_AXIS_RATIO, WIN_PX, Candidate, tophat
+from .triangulate import triangulate
 
 WHITE_MIN_PEAK = 6.0   # white core in a red-saturated glow: top-hat of mean(G, B) above its surroundings
 WHITE_AREA_PX = (6, 100)  # its half-maximum region (a laser core clipped at white; a glint's is smaller)
-WHITE_FLOOR_PX = 0.6  # centre error of a core clipped at white on a sloping glow, px (0.1-0.75 px seen)
-WHITE_CONFIDENCE = 0.3  # at most: identified by position, size and shape, not by colour
 WHITE_REFUSAL = ("in a red-saturated glow a laser's clipped core and a red glint look alike (R clipped, the same "
                  "G / R) and the core's centre is off by about a pixel on the glow's slope: not a dot to trust")
 
@@ -94,8 +92,8 @@ def white_core(roi, qroi, qc, band, sigma_n, off, model, rig, heights):
     there the dot cannot look red, only as a small white core on the glow's green and
     blue. Credible only if it is the one compact, round bump of mean(G, B) within the
     band, its ring's G and B unsaturated, and its ray meets the beam within ``heights``.
-    qroi, qc : the curve in region and image pixels. Returns a DotResult (ok) or the
-    reason (str) there is none."""
+    qroi, qc : the curve in region and image pixels. Returns the bump as a Candidate
+    (which find_dot refuses: WHITE_REFUSAL) or the reason (str) there is none."""
     t, bump = _white_bump(roi, qroi, band, sigma_n)
     if t is None:
         return bump
@@ -116,10 +114,5 @@ def white_core(roi, qroi, qc, band, sigma_n, off, model, rig, heights):
     hh, miss, tt, ss = triangulate(model.cam2world(q[None]), rig.origin, rig.direction)
     if not (np.isfinite(hh[0]) and tt[0] > 0 and ss[0] > 0 and heights[0] <= hh[0] <= heights[1]):
         return "the white bump's ray does not meet the beam within the height range"
-    sigma_px = math.hypot(centre_sigma_px(centroid_noise(ctx, sigma_n), None), WHITE_FLOOR_PX)
-    sigma_m, parts = height_sigma(model, rig, q, sigma_px)
     feats = {"peak": round(peak, 2), "area_px": area, "white_core": True}
-    cand = Candidate([float(q[0]), float(q[1])], round(dist, 3), float(hh[0]), 0.0, True, "", feats)
-    conf = round(WHITE_CONFIDENCE * (1.0 - 0.5 * (dist / band) ** 2), 3)
-    return DotResult(True, "", [round(float(v), 4) for v in q], float(hh[0]), float(sigma_m), conf, sigma_px,
-                     parts, float(miss[0]), [cand], 0.0)
+    return Candidate([float(q[0]), float(q[1])], round(dist, 3), float(hh[0]), 0.0, True, "", feats)
