@@ -25,7 +25,7 @@ def circle_pixels(model, n, n_samples=721):
     psi = np.linspace(-math.pi / 2, math.pi / 2, n_samples)
     r = np.cos(psi)[:, None] * f + np.sin(psi)[:, None] * u
     r[r[:, 2] < MIN_RAY_Z] = np.nan
-    return model.world2cam(np.nan_to_num(r, nan=0.0) + np.where(np.isnan(r), np.nan, 0.0))
+    return model.world2cam(r)  # NaN rays (below MIN_RAY_Z) project to NaN
 
 
 def draw_debug(image, model, result) -> np.ndarray:
