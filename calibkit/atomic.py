@@ -39,6 +39,28 @@ def write_json(path, obj, indent=2) -> Path:
     return write_text(path, json.dumps(obj, indent=indent) + "\n")
 
 
+def writable_dir(d) -> bool:
+    """True when files can be created in folder `d`, and it is meant to take them.
+
+    os.access first, then the mode's write bits: root passes os.access on an r-x
+    folder (the shared sessions are r-x on purpose). As root also a real temporary
+    file, since a read-only mount still refuses one."""
+    d = Path(d)
+    try:
+        mode = d.stat().st_mode
+    except OSError:
+        return False
+    if not (d.is_dir() and os.access(d, os.W_OK | os.X_OK) and mode & 0o222):
+        return False
+    if hasattr(os, "geteuid") and os.geteuid() == 0:
+        try:
+            with tempfile.TemporaryFile(dir=d):
+                pass
+        except OSError:
+            return False
+    return True
+
+
 def is_empty_dir(p) -> bool:
     p = Path(p)
     return p.is_dir() and not any(p.iterdir())

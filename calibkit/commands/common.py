@@ -46,19 +46,9 @@ def _same_file(a, b) -> bool:
 
 
 def _writable_dir(d) -> bool:
-    """True when files can be created in folder `d`. os.access first; as root (which
-    permission bits do not stop) also a real temporary file, since a read-only mount still would."""
-    import os
-    import tempfile
-    if not os.access(d, os.W_OK | os.X_OK):
-        return False
-    if hasattr(os, "geteuid") and os.geteuid() == 0:
-        try:
-            with tempfile.TemporaryFile(dir=d):
-                pass
-        except OSError:
-            return False
-    return True
+    """atomic.writable_dir (a name of this module's, so that a test can stand in for it)."""
+    from ..atomic import writable_dir
+    return writable_dir(d)
 
 
 def check_output(path, *, inputs=(), kind="file", flag="-o"):

@@ -13,19 +13,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from ..atomic import write_json
+from ..atomic import writable_dir as _writable_dir, write_json
 from ..boards import Board, Session
 from .corners import DETECTOR_VERSION, ImageCorners
-
-def _writable_dir(d: Path) -> bool:
-    """Writable and meant to be: root passes os.access on a r-x folder, so the
-    mode's write bits are checked too (the shared sessions are r-x)."""
-    try:
-        mode = d.stat().st_mode
-    except OSError:
-        return False
-    return d.is_dir() and os.access(d, os.W_OK) and bool(mode & 0o222)
-
 
 def _user_cache_file(session: Session) -> Path:
     xdg = os.environ.get("XDG_CACHE_HOME", "")
