@@ -101,11 +101,10 @@ def _table(cal):
 
 
 def run_calibrate(a):
-    import json
     from pathlib import Path
     from .. import atomic
     from ..calibration.session import calibrate
-    from ..lens.files import model_to_dict, to_ocamcalib_text
+    from ..lens.files import model_text, to_ocamcalib_text
     board, square = board_args(a)
     out = Path(a.output or f"{Path(a.session).resolve().name}.model.json")
     # both outputs are checked before the calibration runs, and both texts are made before
@@ -116,7 +115,7 @@ def run_calibrate(a):
     cal = calibrate(a.session, board=board, square_m=square, order=a.order, warp=not a.no_warp,
                     robust=not a.no_robust, progress=not a.json, use_cache=not a.no_cache, log=log,
                     command=command_line())
-    texts = [(out, json.dumps(model_to_dict(cal.model), indent=2) + "\n")]  # as lens.files.save_model
+    texts = [(out, model_text(cal.model))]
     if a.ocamcalib:
         texts.append((Path(a.ocamcalib), to_ocamcalib_text(cal.model)))
     for path, text in texts:

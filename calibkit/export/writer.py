@@ -7,7 +7,7 @@ import json
 from .. import atomic
 from ..errors import CalibkitError
 from ..lens import derived
-from ..lens.files import model_from_dict, model_to_dict
+from ..lens.files import model_from_dict, model_text
 from .fit import TOL_PX, ExportFit, check_coefficients, check_fit_region, check_region, errors, rad2fov, refusal, rms_max
 from .mrcal_model import DEFAULT_CANDIDATES, fit_mrcal_model, mrcal_note
 from .ocamcalib import ocamcalib_export
@@ -35,7 +35,7 @@ def export_text(model, target, fov_deg=None, tol_px=TOL_PX, candidates=DEFAULT_C
     region = Region(model)
     check_region(model, region, fov_deg)
     if target == "calibkit":
-        text = json.dumps(model_to_dict(model), indent=2) + "\n"
+        text = model_text(model)
         return text, _calibkit_fit(model, text, region, tol_px)
     if target == "ocamcalib":
         text, fit = ocamcalib_export(model, region, tol_px)

@@ -171,9 +171,14 @@ def model_from_dict(doc: dict, where="model") -> CameraModel:
     return CameraModel(lensmodel, params, size, rho_max, theta_max, coef, err, stdev, dict(provenance))
 
 
+def model_text(m: CameraModel) -> str:
+    """The calibkit JSON file of a model, as save_model writes it."""
+    return json.dumps(model_to_dict(m), indent=2) + "\n"
+
+
 def save_model(m: CameraModel, path) -> Path:
     """Write calibkit JSON atomically."""
-    return atomic.write_json(path, model_to_dict(m))
+    return atomic.write_text(path, model_text(m))
 
 
 # ---- OCamCalib calib_results.txt -------------------------------------------------
