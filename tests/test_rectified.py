@@ -152,3 +152,30 @@ def test_real_sessions_use_no_fewer_images(name):
     cal = calibrate(real_session(name), use_cache=False)
     assert len(cal.images) >= max(BEFORE[name], CLASSIC[name])
     assert cal.stats()["rms_px"] < 0.5
+
+
+@pytest.mark.slow
+def test_the_rectified_pass_is_cached(rendered, monkeypatch, tmp_path):
+    # the same images and the same first model: the second calibration reads the search back
+    import shutil
+    from calibkit.calibration.session import calibrate
+    out, truth = rendered
+    sess = tmp_path / "s"
+    shutil.copytree(out, sess, ignore=shutil.ignore_patterns(".calibkit"))
+    real = detect.corners._detect_gray
+
+    def blind(gray, board):
+        if gray.shape == (778, 1032) and np.array_equal(gray, blind.missed):
+            return "not_found", None, None, "classic: no 9x6 board; sb: no 9x6 board", ()
+        return real(gray, board)
+    blind.missed = cv2.imread(str(sess / "images" / "view_02.png"), cv2.IMREAD_GRAYSCALE)
+    monkeypatch.setattr(detect.corners, "_detect_gray", blind)
+    first = calibrate(sess)
+    assert first.detections["view_02.png"]["method"] == "rectified"
+
+    def searched_again(*a, **k):
+        raise AssertionError("the rectified search ran again")
+    monkeypatch.setattr(detect.rectified, "detect_rectified", searched_again)
+    second = calibrate(sess)
+    assert second.detections["view_02.png"] == first.detections["view_02.png"]
+    assert np.array_equal(second.model.params, first.model.params)

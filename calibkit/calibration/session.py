@@ -72,7 +72,7 @@ def calibrate(session, *, board=None, square_m=None, order=4, warp=True, robust=
     cal = run(q, names, first_order)
     second = False
     if rectified:
-        again = redetect_missed(cal, results, s, log=log)
+        again = redetect_missed(cal, results, s, log=log, use_cache=use_cache)
         results = [again.get(r.image, r) for r in results]
         q, names, rejected, size = usable_views(results, s.board)
         second = any(r.status == "found" for r in again.values())
@@ -126,9 +126,14 @@ def _facing(cal: Calibration) -> int:
     return int(np.sign(side.sum()))
 
 
-def redetect_missed(cal: Calibration, results, session, log=None) -> dict:
+def redetect_missed(cal: Calibration, results, session, log=None, use_cache=True) -> dict:
     """{image: ImageCorners} for the images with no board found, searched again in rectified
-    views through cal.model over the off-axis angles the first pass covers (+- RECTIFIED_MARGIN)."""
+    views through cal.model over the off-axis angles the first pass covers (+- RECTIFIED_MARGIN).
+
+    Cached (detect.cache.load_rectified) per image bytes, first model and search range: the
+    first model is the same whenever the first pass's corners are."""
+    import hashlib
+    from ..detect.cache import _from_entry, _to_entry, load_rectified, save_rectified
     from ..detect.decode import _decode
     from ..detect.rectified import detect_rectified, rectified_views
     from ..detect.session import _image_name
@@ -141,14 +146,24 @@ def redetect_missed(cal: Calibration, results, session, log=None) -> dict:
     hi = min(float(cal.model.theta_max), float(np.nanmax(theta)) + RECTIFIED_MARGIN)
     (log or (lambda m: None))(f"rectified search in {len(missed)} image(s) without a board, "
                               f"{np.degrees(lo):.0f}..{np.degrees(hi):.0f} deg off-axis")
-    views = rectified_views(cal.model, (lo, hi))
+    views = None  # built on the first cache miss: the views' maps cost seconds
     facing = _facing(cal)
     paths = {_image_name(session, p): p for p in session.images}
-    out = {}
+    cache = load_rectified(session, session.board) if use_cache else {}
+    setting = np.concatenate([cal.model.params, [lo, hi, facing]]).tobytes()
+    out, changed = {}, False
     for r in missed:
-        gray, _ = _decode(Path(paths[r.image]).read_bytes())
-        got = detect_rectified(gray, session.board, cal.model, r.image, facing=facing, cameras=views)
+        data = Path(paths[r.image]).read_bytes()
+        key = hashlib.sha256(data + setting).hexdigest()
+        got = _from_entry(r.image, cache[key], session.board.n_corners) if key in cache else None
+        if got is None:
+            gray, _ = _decode(data)
+            views = rectified_views(cal.model, (lo, hi)) if views is None else views
+            got = detect_rectified(gray, session.board, cal.model, r.image, facing=facing, cameras=views)
+            cache[key], changed = _to_entry(got, key), True
         out[r.image] = got if got.status == "found" else replace(r, reason=f"{r.reason}; rectified: {got.reason}")
+    if use_cache and changed:
+        save_rectified(session, session.board, cache)
     return out
 
 

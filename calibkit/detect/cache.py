@@ -84,3 +84,27 @@ def _save_cache(path: Path, session: Session, doc: dict) -> None:
         except OSError:
             continue
 
+
+
+def rectified_cache_path(session: Session) -> Path:
+    """The cache of the rectified second pass, beside the corner cache."""
+    p = cache_path(session)
+    return p.with_name(p.stem + "-rectified.json")
+
+
+def load_rectified(session: Session, board: Board) -> dict:
+    """{key: entry} of earlier rectified searches ({} when missing or for another detector);
+    a key covers the image's bytes, the first model and the search's settings."""
+    path = rectified_cache_path(session)
+    try:
+        doc = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return {}
+    if not isinstance(doc, dict) or any(doc.get(k) != v for k, v in _cache_header(board).items()):
+        return {}
+    found = doc.get("searches")
+    return found if isinstance(found, dict) else {}
+
+
+def save_rectified(session: Session, board: Board, searches: dict) -> None:
+    _save_cache(rectified_cache_path(session), session, {**_cache_header(board), "searches": searches})
