@@ -1,8 +1,19 @@
-"""Checkerboard geometry and the session folder (`images/` + `session.toml`).
+"""Calibration targets and the session folder (`images/` + `session.toml`).
 
-Board frame: origin at the first inner corner, x along a row of inner corners
-(OpenCV's pattern "columns"), y along a column, z = x cross y, metres.
-Corner k sits at (k % cols, k // cols) * square_m: row-major, as OpenCV returns them.
+Three kinds of target, all seen by calibkit as a grid of corners, `cols` x `rows`,
+numbered row-major (corner k at grid position (k % cols, k // cols)):
+
+- "checkerboard": cols x rows inner corners, squares of square_m.
+- "charuco": OpenCV's ChArUco board of (cols + 1) x (rows + 1) squares of square_m with
+  ArUco markers of marker_m from `dictionary` in the white squares; corner k is OpenCV's
+  ChArUco corner id k. Corners identify themselves: a partial view still counts.
+- "aprilgrid": Kalibr's AprilGrid of tags_x x tags_y AprilTags (`dictionary` "36h11")
+  of side square_m (Kalibr's tagSize), gaps of spacing_ratio x square_m (tagSpacing).
+  Its corners are the tags' corners: a grid of cols = 2 tags_x by rows = 2 tags_y
+  points, spaced square_m and spacing_ratio x square_m alternately.
+
+Board frame: origin at corner 0, x along a row of corners, y along a column,
+z = x cross y, metres; `board_points` gives every corner's position.
 """
 
 import tomllib
@@ -14,13 +25,18 @@ import numpy as np
 from .errors import CalibkitError
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".pgm", ".ppm")
+KINDS = ("checkerboard", "charuco", "aprilgrid")
 
 
 @dataclass(frozen=True)
 class Board:
-    cols: int  # inner corners along a row (OpenCV patternSize[0])
-    rows: int  # inner corners along a column (OpenCV patternSize[1])
-    square_m: float
+    cols: int  # corners along a row (checkerboard: inner corners, OpenCV patternSize[0])
+    rows: int  # corners along a column (OpenCV patternSize[1])
+    square_m: float  # checkerboard / ChArUco square, or AprilGrid tag side, metres
+    kind: str = "checkerboard"
+    marker_m: float | None = None  # ChArUco marker side, metres
+    dictionary: str | None = None  # ChArUco: e.g. "5x5_100"; AprilGrid: "36h11"
+    spacing_ratio: float | None = None  # AprilGrid: gap between tags / tag side
 
     @property
     def pattern_size(self):
@@ -31,24 +47,55 @@ class Board:
         return self.cols * self.rows
 
     @property
+    def self_identifying(self) -> bool:
+        """True when every corner carries its own id (markers): partial views count."""
+        return self.kind != "checkerboard"
+
+    @property
+    def squares(self):
+        """ChArUco / checkerboard squares (cols + 1, rows + 1)."""
+        return (self.cols + 1, self.rows + 1)
+
+    @property
+    def tags(self):
+        """AprilGrid tags (tags_x, tags_y)."""
+        return (self.cols // 2, self.rows // 2)
+
+    @property
     def symmetric(self) -> bool:
         """True when a 180-degree turn maps the printed board onto itself.
 
         Square (a, b) is dark when a + b is even; the turn maps it to
         (cols - a, rows - b), the same colour exactly when cols + rows is even.
         Then no detector can tell the two orders apart; either is a valid correspondence.
+        Boards with markers are never symmetric.
         """
-        return (self.cols + self.rows) % 2 == 0
+        return self.kind == "checkerboard" and (self.cols + self.rows) % 2 == 0
 
     def spec(self) -> str:
+        if self.kind == "charuco":
+            return (f"charuco:{self.cols + 1}x{self.rows + 1}@{self.square_m:g}m"
+                    f"/{self.marker_m:g}m/{self.dictionary}")
+        if self.kind == "aprilgrid":
+            return (f"aprilgrid:{self.cols // 2}x{self.rows // 2}@{self.square_m:g}m"
+                    f"/{self.spacing_ratio:g}/{self.dictionary}")
         return f"{self.cols}x{self.rows}@{self.square_m:g}m"
+
+
+def grid_coordinates(board: Board, n: int, axis: int = 0) -> np.ndarray:
+    """(n,) positions, metres, of the corner columns (or rows) along one board axis."""
+    k = np.arange(n)
+    if board.kind == "aprilgrid":
+        return (k // 2) * board.square_m * (1.0 + board.spacing_ratio) + (k % 2) * board.square_m
+    return k * board.square_m
 
 
 def board_points(board: Board) -> np.ndarray:
     """(N, 3) corner positions in the board frame, metres, row-major."""
-    i, j = np.meshgrid(np.arange(board.cols), np.arange(board.rows))
-    xy = np.stack([i.ravel(), j.ravel()], axis=1) * board.square_m
-    return np.concatenate([xy, np.zeros((board.n_corners, 1))], axis=1)
+    x = grid_coordinates(board, board.cols)
+    y = grid_coordinates(board, board.rows)
+    X, Y = np.meshgrid(x, y)
+    return np.stack([X.ravel(), Y.ravel(), np.zeros(board.n_corners)], axis=1)
 
 
 def parse_board_size(text: str):
@@ -60,6 +107,92 @@ def parse_board_size(text: str):
     if cols < 2 or rows < 2:
         raise CalibkitError(f"board size {text!r}: need at least 2x2 inner corners")
     return cols, rows
+
+
+# ArUco dictionaries by calibkit's name (OpenCV's cv2.aruco.DICT_<NAME upper>); AprilGrid
+# uses the AprilTag families (OpenCV's DICT_APRILTAG_<name>).
+ARUCO_DICTIONARIES = tuple(f"{b}x{b}_{n}" for b in (4, 5, 6, 7) for n in (50, 100, 250, 1000)) + ("aruco_original",)
+APRILTAG_FAMILIES = ("36h11", "36h10", "25h9", "16h5")
+
+
+def _length(b, key, where):
+    v = b.get(key)
+    if v is None:
+        raise CalibkitError(f"{where}: [board] needs {key} (metres)")
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not (0 < v < 10):
+        raise CalibkitError(f"{where}: {key} = {v!r} is not a length in (0, 10) metres")
+    return float(v)
+
+
+def _pair(b, key, where, least):
+    v = b.get(key)
+    if not (isinstance(v, list) and len(v) == 2 and all(isinstance(x, int) and not isinstance(x, bool) and x >= least
+                                                        for x in v)):
+        raise CalibkitError(f"{where}: [board] {key} must be [columns, rows], integers >= {least}, got {v!r}")
+    return int(v[0]), int(v[1])
+
+
+def make_board(kind, size, square_m, marker_m=None, dictionary=None, spacing_ratio=None, where="board") -> Board:
+    """A validated Board. `size`: checkerboard inner corners, ChArUco squares, AprilGrid tags (columns, rows)."""
+    if kind not in KINDS:
+        raise CalibkitError(f"{where}: board kind {kind!r} is not one of {', '.join(KINDS)}")
+    cols, rows = int(size[0]), int(size[1])
+    if kind == "checkerboard":
+        return Board(cols, rows, float(square_m))
+    if kind == "charuco":
+        dictionary = dictionary or "5x5_100"
+        if dictionary not in ARUCO_DICTIONARIES:
+            raise CalibkitError(f"{where}: ChArUco dictionary {dictionary!r} is not one of "
+                                f"{', '.join(ARUCO_DICTIONARIES)}")
+        if marker_m is None or not (0 < marker_m < square_m):
+            raise CalibkitError(f"{where}: ChArUco marker size {marker_m!r} m must be below the square's "
+                                f"{square_m:g} m")
+        if cols < 3 or rows < 3:
+            raise CalibkitError(f"{where}: a ChArUco board needs at least 3x3 squares, got {cols}x{rows}")
+        capacity = 1024 if dictionary == "aruco_original" else int(dictionary.split("_")[-1])
+        if (cols * rows) // 2 > capacity:
+            raise CalibkitError(f"{where}: {cols}x{rows} squares hold {(cols * rows) // 2} markers, more than "
+                                f"dictionary {dictionary} has")
+        return Board(cols - 1, rows - 1, float(square_m), "charuco", float(marker_m), dictionary)
+    dictionary = dictionary or "36h11"
+    if dictionary not in APRILTAG_FAMILIES:
+        raise CalibkitError(f"{where}: AprilGrid family {dictionary!r} is not one of {', '.join(APRILTAG_FAMILIES)}")
+    spacing_ratio = 0.3 if spacing_ratio is None else float(spacing_ratio)
+    if not 0 < spacing_ratio < 2:
+        raise CalibkitError(f"{where}: AprilGrid spacing_ratio {spacing_ratio!r} must be in (0, 2)")
+    if cols < 2 or rows < 2:
+        raise CalibkitError(f"{where}: an AprilGrid needs at least 2x2 tags, got {cols}x{rows}")
+    return Board(2 * cols, 2 * rows, float(square_m), "aprilgrid", None, dictionary, spacing_ratio)
+
+
+def board_from_toml(b: dict, where: str, board_size=None, square_m=None) -> Board:
+    """The [board] table of session.toml as a Board; `board_size` ((cols, rows), in the kind's
+    own units) and `square_m` override the file.
+
+    checkerboard: inner_corners = [cols, rows], square_m.
+    charuco: squares = [cols, rows], square_m, marker_m, dictionary (default "5x5_100").
+    aprilgrid: tags = [cols, rows], tag_m, spacing_ratio (default 0.3), dictionary (default "36h11").
+    """
+    kind = b.get("kind", "checkerboard")
+    if kind not in KINDS:
+        raise CalibkitError(f"{where}: board kind {kind!r} is not one of {', '.join(KINDS)}")
+    key, least, skey = {"checkerboard": ("inner_corners", 2, "square_m"), "charuco": ("squares", 3, "square_m"),
+                        "aprilgrid": ("tags", 2, "tag_m")}[kind]
+    if board_size is None:
+        if b.get(key) is None:
+            raise CalibkitError(f"{where}: no board size: give --board COLSxROWS or [board] {key} in session.toml")
+        board_size = _pair(b, key, where, least)
+    if square_m is None:
+        if b.get(skey) is None:
+            raise CalibkitError(f"{where}: no square size: give --square METRES or [board] {skey} in session.toml")
+        square_m = _length(b, skey, where)
+    if isinstance(square_m, bool) or not isinstance(square_m, (int, float)) or not (0 < square_m < 10):
+        raise CalibkitError(f"square size {square_m!r} m is not a length in (0, 10) metres")
+    marker_m = _length(b, "marker_m", where) if kind == "charuco" else None
+    ratio = b.get("spacing_ratio")
+    if ratio is not None and (isinstance(ratio, bool) or not isinstance(ratio, (int, float))):
+        raise CalibkitError(f"{where}: spacing_ratio {ratio!r} is not a number")
+    return make_board(kind, board_size, square_m, marker_m, b.get("dictionary"), ratio, where)
 
 
 @dataclass(frozen=True)
@@ -88,27 +221,12 @@ def read_session(path, board_size=None, square_m=None) -> Session:
             meta = tomllib.loads(toml_path.read_text())
         except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
             raise CalibkitError(f"{toml_path}: not valid TOML ({e})") from None
-    b = meta.get("board", {})
-    if b.get("kind", "checkerboard") != "checkerboard":
-        raise CalibkitError(f"{toml_path}: board kind {b.get('kind')!r} unsupported (only 'checkerboard')")
-    if board_size is None:
-        ic = b.get("inner_corners")
-        if ic is None:
-            raise CalibkitError(f"{path}: no board size: give --board COLSxROWS or [board] inner_corners in session.toml")
-        if not (isinstance(ic, list) and len(ic) == 2 and all(isinstance(v, int) and v >= 2 for v in ic)):
-            raise CalibkitError(f"{toml_path}: inner_corners must be [cols, rows], integers >= 2, got {ic!r}")
-        board_size = tuple(ic)
-    if square_m is None:
-        square_m = b.get("square_m")
-        if square_m is None:
-            raise CalibkitError(f"{path}: no square size: give --square METRES or [board] square_m in session.toml")
-    if isinstance(square_m, bool) or not isinstance(square_m, (int, float)) or not (0 < square_m < 10):
-        raise CalibkitError(f"square size {square_m!r} m is not a length in (0, 10) metres")
+    board = board_from_toml(meta.get("board", {}), str(toml_path) if toml_path.exists() else str(path),
+                            board_size, square_m)
     img_dir = path / "images" if (path / "images").is_dir() else path
     images = sorted((p for p in img_dir.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES),
                     key=_natural_key)
     if not images:
         raise CalibkitError(f"{img_dir}: no images ({', '.join(IMAGE_SUFFIXES)})")
     name = meta.get("camera", {}).get("name", path.resolve().name)
-    return Session(path, Board(int(board_size[0]), int(board_size[1]), float(square_m)),
-                   tuple(images), name, meta)
+    return Session(path, board, tuple(images), name, meta)
