@@ -19,7 +19,7 @@ ROOT = Path(__file__).resolve().parents[1] / "calibkit"
 LAYERS = [
     {"errors", "_jax", "atomic", "jsonable", "errorstats", "poses"},   # infrastructure, no calibkit domain
     {"lens"},                                                          # the lens model: math and files
-    {"boards", "targets", "images", "detect"},                         # sessions, targets and corners
+    {"boards", "targets", "images", "detect", "frames"},               # sessions, targets, corners, video frames
     {"calibration"},
     {"crosscheck", "export", "undistort", "report", "patterns"},       # consumers of a calibration
     {"ceiling"},                                                       # laser height, ceiling corners
