@@ -1,5 +1,6 @@
 """calibkit detect SESSION, calibrate SESSION: corners, then the OCam model and its error table."""
 
+from . import frames
 from .common import board_args, check_output, command_line, eprint, print_json
 
 
@@ -48,6 +49,7 @@ def register(sub):
     c.add_argument("-o", "--output", metavar="MODEL.json",
                    help="model file to write (default: ./<session name>.model.json)")
     c.add_argument("--ocamcalib", metavar="FILE", help="also write OCamCalib's calib_results.txt")
+    frames.add_args(c)
     c.set_defaults(run=run_calibrate)
 
 
@@ -106,6 +108,13 @@ def run_calibrate(a):
     from ..calibration.session import calibrate
     from ..lens.files import model_text, to_ocamcalib_text
     board, square = board_args(a)
+    video = None
+    if frames.wanted(a):  # a video (or a folder with --every): calibrate the frames chosen from it
+        src = Path(a.session).resolve()
+        a.output = a.output or f"{src.stem if src.is_file() else src.name}.model.json"
+        check_output(a.output, inputs=[src])
+        folder, video = frames.prepare(a, command_line(), progress=not a.json)
+        a.session, board, square = str(folder), None, None
     out = Path(a.output or f"{Path(a.session).resolve().name}.model.json")
     # both outputs are checked before the calibration runs, and both texts are made before
     # either is written: a bad --ocamcalib never leaves the JSON model written alone
@@ -115,6 +124,8 @@ def run_calibrate(a):
     cal = calibrate(a.session, board=board, square_m=square, order=a.order, warp=not a.no_warp,
                     robust=not a.no_robust, progress=not a.json, use_cache=not a.no_cache, log=log,
                     command=command_line())
+    if video is not None:
+        cal.model = cal.model.with_provenance(frames={k: video[k] for k in ("source", "every", "counts")})
     texts = [(out, model_text(cal.model))]
     if a.ocamcalib:
         texts.append((Path(a.ocamcalib), to_ocamcalib_text(cal.model)))
@@ -138,9 +149,14 @@ def run_calibrate(a):
         "per_image": cal.per_image(), "model_path": str(out.resolve()), "seconds": cal.seconds,
         "warnings": cal.warnings(), "order_selection": cal.order_selection,
     }
+    if video is not None:
+        summary["frames"] = video
     if a.json:
         print_json(summary)
         return 0
+    if video is not None:
+        print("\n".join(frames.summary_lines(video)))
+        print()
     if cal.order_selection:
         print("order chosen by error on held-out views (each fold's poses refitted, intrinsics fixed):")
         print(_order_table(cal.order_selection))
