@@ -64,7 +64,7 @@ class CapturePlan:
     p95_px: float
     cells: np.ndarray         # (rows, cols) corners observed per image cell, -1 where the lens sees nothing
     bands: list               # per off-axis band: {from_deg, to_deg, corners, worst_px}
-    tilts_deg: np.ndarray     # (V,) observed boards' tilt from their viewing ray
+    tilts: np.ndarray         # (V,) rad, each observed board's tilt from its viewing ray
     next: list = field(default_factory=list)  # [Placement], greedy: each after the ones before
     candidates: int = 0       # how many placements were scored
 
@@ -74,8 +74,9 @@ class CapturePlan:
                 "p95_px": self.p95_px, "cells_grid": list(CELL_GRID),
                 "cells_covered": int((self.cells > 0).sum()), "cells_in_lens": int((self.cells >= 0).sum()),
                 "cells": self.cells.tolist(), "bands": self.bands,
-                "tilts_deg": {"min": float(np.min(self.tilts_deg)), "median": float(np.median(self.tilts_deg)),
-                              "max": float(np.max(self.tilts_deg))},
+                "tilts_deg": {"min": float(np.degrees(np.min(self.tilts))),
+                              "median": float(np.degrees(np.median(self.tilts))),
+                              "max": float(np.degrees(np.max(self.tilts)))},
                 "candidates": self.candidates,
                 "next": [{"centre_px": [float(v) for v in p.centre_px], "distance_m": p.distance_m,
                           "tilt_deg": float(np.degrees(p.tilt_rad)), "tilt_axis": p.tilt_axis,
@@ -222,7 +223,7 @@ def _coverage(cal, model, gx, gy, ok, sigma):
     for lo in np.arange(0.0, top, THETA_BAND):
         hi = lo + THETA_BAND
         inb = (th_g >= lo) & (th_g < hi) & np.isfinite(sigma.ravel())
-        bands.append({"from_deg": float(np.degrees(lo)), "to_deg": float(np.degrees(hi)),
+        bands.append({"from_deg": round(float(np.degrees(lo)), 6), "to_deg": round(float(np.degrees(hi)), 6),
                       "corners": int(np.sum((th_q >= lo) & (th_q < hi))),
                       "worst_px": float(np.max(sigma.ravel()[inb])) if inb.any() else None})
     return cells, bands

@@ -8,5 +8,5 @@ the parser (and ``--help``) never loads jax, OpenCV or matplotlib.
 """
 
 # the order of `calibkit --help`
-FAMILIES = ("calibrate", "crosscheck", "report", "export", "undistort", "pattern", "laser", "ceiling",
+FAMILIES = ("calibrate", "crosscheck", "report", "capture_plan", "export", "undistort", "pattern", "laser", "ceiling",
             "info", "synth", "slam", "demo")

@@ -17,6 +17,7 @@ import numpy as np
 from ..crosscheck import covered_region
 from ..errors import CalibkitError
 from . import figures
+from . import frames as report_frames
 from .folder import INDEX, MODEL_FILE, check_target, make_tmp, swap_into_place, write_manifest
 from .page import document, escape, img, num, table
 from .uncertainty import uncertainty_map
@@ -163,8 +164,10 @@ def _render(d: Path, *, cal, model, board, crosscheck, command, title, notes):
 
     meta = (f'Made by calibkit <b id="calibkit-version">{escape(version)}</b> on {escape(now)} with '
             f'<code id="command">{escape(command)}</code>')
-    page = document(name, meta, [(sid, heading, body[sid]) for sid, heading in sections],
-                    generator=f"calibkit {version}")
+    parts = [(sid, heading, body[sid]) for sid, heading in sections]
+    if cal is not None:  # the frames chosen from a video, the capture plan (report.frames)
+        parts = report_frames.insert_after(parts, "uncertainty", report_frames.sections(cal, board, fig))
+    page = document(name, meta, parts, generator=f"calibkit {version}")
     (d / INDEX).write_text(page, encoding="utf-8")
     return written
 
