@@ -22,6 +22,21 @@ estimate, minus the pixel; board poses pin the camera frame, so no rotation is f
 Printed: the mean over repeats per step, and the ratio advice / random.
 
     .venv/bin/python benchmarks/coverage_advice.py [--repeats 6] [--steps 8]
+
+Measured (`--repeats 10 --steps 10`, 375 s on 2 busy cores), mean worst 1-sigma, px:
+
+    views  advice  random  random-cand  advice/random
+        4   4.952   4.952        4.952   1.00
+        5   2.989   4.376        4.506   0.68
+        6   1.963   3.958        4.143   0.50
+        8   1.238   3.058        3.185   0.40
+       10   0.939   2.574        2.719   0.36
+       14   0.632   2.135        2.192   0.30
+
+The advice's worst is below random's in 10/10 repeats after 10 added views; the worst
+actual error against the truth follows (14 views: 0.75 px advice, 2.37 random, 2.15
+random candidate). Random reaches the advice's 6-view worst (1.96 px) only after more
+than 14 views.
 """
 
 import argparse
