@@ -3,7 +3,9 @@
   calibkit detect SESSION                 find the checkerboard corners (cached)
   calibkit calibrate SESSION [-o MODEL]   calibrate the OCam model, print the error table
   calibkit crosscheck SESSION             fit OpenCV's and mrcal's models to the same corners, compare
+  calibkit calibrate VIDEO.mp4 [--every 0.25s]   calibrate from the sharp, novel frames of a video
   calibkit report SESSION|MODEL --out D   an HTML report with plots
+  calibkit capture-plan SESSION|MODEL     the least constrained image regions, where to put the board next
   calibkit export MODEL --to T -o FILE    to calibkit, ocamcalib, mrcal or opencv-fisheye
   calibkit undistort IMAGE --model M      reproject a fisheye image (perspective, cylindrical, ...)
   calibkit pattern --board 9x7 --square 30mm -o F.pdf   a printable checkerboard

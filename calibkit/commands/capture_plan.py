@@ -86,7 +86,7 @@ def run(a):
     plan = capture_plan(cal, board, n_next=a.next)
     if a.figure:
         from ..report.frames import plan_figure
-        plan_figure(plan, cal, a.figure)
+        plan_figure(plan, cal, a.figure, board)
     if a.json:
         print_json({"target": str(a.target), **plan.to_dict(), "figure": a.figure})
         return 0

@@ -53,11 +53,9 @@ def _outline(corners, board):
 
 def plan_figure(plan, cal, path, board=None):
     """The uncertainty map now (log colours), the observed corners, the cells with no corner
-    (hatched), the worst pixel, and the next placements' boards where they would be seen."""
+    (hatched), the worst pixel, and the next placements' boards (outlined when `board` is given)."""
     from matplotlib.colors import LogNorm
     from matplotlib.patches import Rectangle
-    from ..report import parse_board_spec
-    board = board or parse_board_spec((cal.model.provenance or {}).get("board"))
     w, h = cal.model.image_size
     fig = figures._figure(10.0, 7.5)
     ax = fig.add_subplot()
