@@ -11,6 +11,13 @@ truth's ray projected by the estimate minus the pixel (the board poses pin the c
 frame: no rotation fitted), median and worst; and the distortion centre's offset.
 
     .venv/bin/python benchmarks/video_frames.py [--seconds 12] [--fps 8] [--every 0.25s] [--suffix .mp4]
+
+Measured (defaults, seed 1; 70 s): 48 frames sampled, 15 smeared; boards found in 6
+smeared and 32 sharp; rejected as blurred 6/6 smeared, 0/32 sharp (edges 6.40-9.90 px
+against 2.48-2.65 px); 30 chosen, 2 duplicates. Against the truth, median / worst px over
+the covered region: chosen 0.347 / 0.461, every frame with a board (37) 0.461 / 0.633,
+every sharp frame (32) 0.336 / 0.470. With --suffix .avi (MJPG): the same rejections;
+chosen 0.255 / 0.331, every frame with a board 0.254 / 0.285, every sharp 0.249 / 0.290.
 """
 
 import argparse

@@ -140,7 +140,13 @@ def sections(cal, board, fig) -> list:
         out.append(("frames", "Frames chosen from the video", frames_section(doc, f)))
     if cal.cov_intrinsics is not None and board is not None:
         from ..calibration.plan import capture_plan
-        plan = capture_plan(cal, board)
+        from ..errors import CalibkitError
+        try:
+            plan = capture_plan(cal, board)
+        except CalibkitError as e:  # a report without the plan, saying why, is better than none
+            out.append(("capture-plan", "Capture plan: where to put the board next",
+                        f"<p>No capture plan: {escape(e)}.</p>"))
+            return out
         f = fig(lambda p, c, path: plan_figure(p, c, path, board), "capture_plan.png", plan, cal)
         out.append(("capture-plan", "Capture plan: where to put the board next", plan_section(plan, f)))
     return out
