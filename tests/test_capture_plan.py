@@ -116,6 +116,7 @@ def session(tmp_path_factory):
                           seed=2, progress=False)
 
 
+@pytest.mark.slow
 def test_cli_capture_plan(session, tmp_path):
     r = cli("capture-plan", session, "--json", "--next", "2", "--figure", tmp_path / "plan.png")
     assert r.returncode == 0, r.stderr

@@ -136,6 +136,7 @@ def test_blurred_frames_rejected_and_result_against_truth(video, chosen):
     assert np.linalg.norm(np.asarray(cal.model.center) - tm.center) < 1.0
 
 
+@pytest.mark.slow
 def test_cli_calibrate_video_and_report(video, tmp_path):
     r = cli("calibrate", video[0], "--board", "9x6", "--square", "0.04", "--every", "1f", "--json", cwd=tmp_path)
     assert r.returncode == 0, r.stderr
