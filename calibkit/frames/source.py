@@ -53,14 +53,15 @@ def is_video(path) -> bool:
 
 def frame_source(path, every: Every):
     """(frames: iterator of Frame, expected count or None, fps or None) for a video file or a
-    folder of image files. A folder has no timestamps: only a frame step ("5f") applies to it.
+    folder of image files (a session folder's images/ when it has one). A folder has no timestamps: only a frame step ("5f") applies to it.
     Raises CalibkitError for a path that is neither, a video that cannot be opened or is empty."""
     p = Path(path)
     if p.is_dir():
-        files = sorted((f for f in p.iterdir() if f.is_file() and f.suffix.lower() in IMAGE_SUFFIXES),
+        folder = p / "images" if (p / "images").is_dir() else p  # a session folder's images, or the frames
+        files = sorted((f for f in folder.iterdir() if f.is_file() and f.suffix.lower() in IMAGE_SUFFIXES),
                        key=_natural_key)
         if not files:
-            raise CalibkitError(f"{p}: no image files ({', '.join(IMAGE_SUFFIXES)})")
+            raise CalibkitError(f"{folder}: no image files ({', '.join(IMAGE_SUFFIXES)})")
         if every.unit == "s":
             raise CalibkitError(f"--every {every.text()}: a folder of frames has no timestamps; "
                                 "give a frame step such as 1f or 5f")
@@ -93,7 +94,7 @@ def _folder_frames(files, step):
         img = cv2.imdecode(data, cv2.IMREAD_GRAYSCALE) if data.size else None
         if img is None:
             raise CalibkitError(f"{f}: not an image OpenCV can read")
-        yield Frame(f.name, k * step, None, img)
+        yield Frame(f.stem, k * step, None, img)
 
 
 def _video_frames(cap, step, fps, path):
