@@ -113,6 +113,7 @@ def parse_board_size(text: str):
 # uses the AprilTag families (OpenCV's DICT_APRILTAG_<name>).
 ARUCO_DICTIONARIES = tuple(f"{b}x{b}_{n}" for b in (4, 5, 6, 7) for n in (50, 100, 250, 1000)) + ("aruco_original",)
 APRILTAG_FAMILIES = ("36h11", "36h10", "25h9", "16h5")
+APRILTAG_CAPACITY = {"36h11": 587, "36h10": 2320, "25h9": 35, "16h5": 30}  # OpenCV's DICT_APRILTAG_*
 
 
 def _length(b, key, where):
@@ -162,6 +163,9 @@ def make_board(kind, size, square_m, marker_m=None, dictionary=None, spacing_rat
         raise CalibkitError(f"{where}: AprilGrid spacing_ratio {spacing_ratio!r} must be in (0, 2)")
     if cols < 2 or rows < 2:
         raise CalibkitError(f"{where}: an AprilGrid needs at least 2x2 tags, got {cols}x{rows}")
+    capacity = APRILTAG_CAPACITY[dictionary]
+    if cols * rows > capacity:
+        raise CalibkitError(f"{where}: {cols}x{rows} tags are more than the {capacity} of AprilTag family {dictionary}")
     return Board(2 * cols, 2 * rows, float(square_m), "aprilgrid", None, dictionary, spacing_ratio)
 
 

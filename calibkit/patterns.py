@@ -1,45 +1,48 @@
-"""Printable checkerboards at exact 1:1 scale: PDF and SVG, with a scale bar and the
-board's spec on the margin, and the matching session.toml snippet.
+"""Printable calibration targets at exact 1:1 scale: PDF and SVG of a checkerboard, a
+ChArUco board or a Kalibr AprilGrid, with a scale bar and the board's spec on the margin,
+and the matching session.toml snippet.
 
-A board of cols x rows *inner* corners (as everywhere in calibkit) has
-(cols + 1) x (rows + 1) squares. Square (a, b) (a along a row, b down a column,
-from the top-left of the page) is black when a + b is even: the top-left square
-is black, and so is the square whose corners are inner corners 0, 1, cols,
-cols + 1, the convention calibkit's detector and renderer use. The board frame
-(origin at the first inner corner, x along a row, y down a column) is then the
-page's x right, y down, one square in from the top-left square's corner.
+The black rectangles come from `calibkit.targets.target_layout` (the one description of
+a target that the renderer and the detector tests also use), merged where a run of black
+marker cells makes one larger rectangle. For a checkerboard of cols x rows inner corners
+the top-left square is black (square (a, b) is black when a + b is even), the convention
+calibkit's detector and renderer use; corner 0 is then the top-left inner corner of the
+page. A ChArUco board is OpenCV's CharucoBoard; an AprilGrid is Kalibr's, tag 0 at the
+bottom left.
 
-Layout, in millimetres on the page (y down, as SVG): the squares, a white
-margin of one square all round them (nothing is printed there: the detector
-needs a quiet zone), then a legend band of LEGEND_MM (the spec text and a
-100 mm scale bar with ticks every 10 mm), and PRINTER_MARGIN_MM beyond the
-legend (printers do not print to the edge). The legend goes below the board, or
-along its right side, reading upwards, whichever fits; the page is portrait
-unless only landscape fits. A board that fits neither way is refused, naming the
-largest square that would fit.
+Layout, in millimetres on the page (y down, as SVG): the target, a white quiet zone all
+round it (nothing is printed there; `quiet_zone_m`), then a legend band of LEGEND_MM (the
+spec text and a 100 mm scale bar with ticks every 10 mm) and PRINTER_MARGIN_MM beyond the
+legend (printers do not print to the edge). The legend goes below the board, or along its
+right side, reading upwards, whichever fits; the page is portrait unless only landscape
+fits. Without a paper, the smallest ISO A paper (A5..A0) that holds all this is chosen
+(`choose_paper`). A board that fits no way round is refused, naming the largest square
+that would fit.
 """
 
 import io
 import math
 import re
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from decimal import Decimal, InvalidOperation
 from pathlib import Path
 
 from . import atomic
-from .boards import Board, parse_board_size
+from .boards import APRILTAG_FAMILIES, ARUCO_DICTIONARIES, KINDS, Board, make_board, parse_board_size
 from .errors import CalibkitError
 
 # paper sizes, metres, portrait (width, height): ISO 216 and ANSI
 PAPER = {"A5": (0.148, 0.210), "A4": (0.210, 0.297), "A3": (0.297, 0.420), "A2": (0.420, 0.594),
          "A1": (0.594, 0.841), "A0": (0.841, 1.189), "Letter": (0.2159, 0.2794), "Legal": (0.2159, 0.3556),
          "Tabloid": (0.2794, 0.4318)}
+ISO_A = ("A5", "A4", "A3", "A2", "A1", "A0")  # the papers choose_paper tries, smallest first
 PRINTER_MARGIN_MM = 5.0  # nothing is printed closer than this to the paper's edge
 LEGEND_MM = 17.0  # the band that holds the spec text and the scale bar
 SCALE_BAR_MM = 100.0
 SCALE_TICK_MM = 10.0
 PT_PER_MM = 72.0 / 25.4
 MIN_SQUARE_M = 0.002
+_EPS_MM = 1e-9  # geometric comparisons on the page, mm: float round-off, not a tolerance on paper
 
 _UNITS = {"mm": Decimal("0.001"), "cm": Decimal("0.01"), "m": Decimal(1), "in": Decimal("0.0254"), "": Decimal(1)}
 
@@ -87,38 +90,144 @@ def paper_name(paper) -> str:
     return f"{w * 1000:g}x{h * 1000:g}mm"
 
 
+# ---- the board from the command's words ----------------------------------------------------
+
+def _dictionary_name(kind: str, text):
+    """'5x5_100', 'DICT_5X5_100' -> '5x5_100'; '36h11', 'tag36h11', 'DICT_APRILTAG_36h11' -> '36h11'."""
+    if text is None:
+        return None
+    t = str(text).strip().lower()
+    t = t[5:] if t.startswith("dict_") else t
+    if kind == "aprilgrid":
+        t = t[9:] if t.startswith("apriltag_") else t
+        t = t[3:] if t.startswith("tag") else t
+        return {f.lower(): f for f in APRILTAG_FAMILIES}.get(t, str(text))
+    return t if t in ARUCO_DICTIONARIES else str(text)
+
+
+def parse_board_spec(text) -> tuple:
+    """'9x6' (checkerboard inner corners), 'charuco:11x8' (squares), 'aprilgrid:6x6' (tags)
+    -> (kind, (cols, rows)) in the kind's own units (make_board's `size`)."""
+    t = str(text).strip()
+    kind, sep, size = t.partition(":")
+    if not sep:
+        return "checkerboard", parse_board_size(t)
+    kind = kind.strip().lower()
+    if kind not in KINDS:
+        raise CalibkitError(f"board {t!r}: kind {kind!r} is not one of {', '.join(KINDS)}")
+    if kind == "checkerboard":
+        return kind, parse_board_size(size)
+    unit = "squares" if kind == "charuco" else "tags"
+    try:
+        cols, rows = (int(v) for v in size.lower().split("x"))
+    except ValueError:
+        raise CalibkitError(f"board {t!r}: the size is not COLSxROWS {unit}, e.g. {kind}:"
+                            f"{'11x8' if kind == 'charuco' else '6x6'}") from None
+    return kind, (cols, rows)
+
+
+def board_from_args(board_text, square=None, marker=None, dictionary=None, spacing=None, tag=None) -> Board:
+    """The Board `calibkit pattern` describes: `board_text` as parse_board_spec reads it, lengths
+    as parse_length reads them (`tag` is the AprilGrid's name for `square`), `spacing` the
+    AprilGrid's gap / tag side. Options that do not belong to the kind are refused, not ignored."""
+    kind, size = parse_board_spec(board_text)
+    if square is not None and tag is not None:
+        raise CalibkitError("give --square or --tag, not both")
+    side = square if square is not None else tag
+    if tag is not None and kind != "aprilgrid":
+        raise CalibkitError(f"--tag is the AprilGrid's tag side; a {kind} board takes --square")
+    for flag, value, kinds in (("--marker", marker, ("charuco",)), ("--dict", dictionary, ("charuco", "aprilgrid")),
+                               ("--spacing", spacing, ("aprilgrid",))):
+        if value is not None and kind not in kinds:
+            raise CalibkitError(f"{flag} applies to {' and '.join(kinds)} boards, not to a {kind}")
+    if side is None:
+        raise CalibkitError(f"a {kind} board needs --{'tag' if kind == 'aprilgrid' else 'square'} LENGTH, e.g. "
+                            f"{'88mm' if kind == 'aprilgrid' else '30mm'}")
+    side_m = parse_length(side)
+    marker_m = None
+    if kind == "charuco":
+        if marker is None:
+            raise CalibkitError(f"a ChArUco board needs --marker LENGTH, below the square's {side_m * 1000:g} mm "
+                                f"(e.g. {0.75 * side_m * 1000:.3g}mm)")
+        marker_m = parse_length(marker)
+    ratio = None
+    if spacing is not None:
+        try:
+            ratio = float(spacing)
+        except ValueError:
+            raise CalibkitError(f"--spacing {spacing!r} is not a ratio (gap between tags / tag side, "
+                                f"e.g. 0.3)") from None
+        if not math.isfinite(ratio):
+            raise CalibkitError(f"--spacing {spacing!r} is not a finite number")
+    return make_board(kind, size, side_m, marker_m, _dictionary_name(kind, dictionary), ratio, where="pattern")
+
+
 # ---- layout -----------------------------------------------------------------------
 
 @dataclass
 class Layout:
-    """Everything on the page, millimetres, y down. squares: black (x, y, w, h).
-    bar: the scale bar's segments (x, y, w, h, black?) in legend coordinates (u along
-    the bar, v across), ticks (u, v0, v1), texts (u, v, size_mm, text, anchor);
-    legend_origin and legend_side: where the legend frame sits on the page
-    ('bottom': page = origin + (u, v); 'side': page = origin + (v, -u))."""
+    """Everything on the page, millimetres, y down. squares: the black rectangles
+    (x, y, w, h) of the target (a checkerboard's squares, ChArUco's squares and marker
+    cells, AprilGrid's tag cells and corner squares, merged). bar: the scale bar's
+    segments (x, y, w, h, black?) in legend coordinates (u along the bar, v across),
+    ticks (u, v0, v1), texts (u, v, size_mm, text, anchor); legend_origin and
+    legend_side: where the legend frame sits on the page ('bottom': page = origin +
+    (u, v); 'side': page = origin + (v, -u)). A board-frame point p (boards.board_points,
+    metres) is on the page at board_origin_mm + 1000 * target.to_page(p)."""
 
     page_mm: tuple
     orientation: str
     square_mm: float
-    board_origin_mm: tuple  # top-left corner of the top-left square
+    board_origin_mm: tuple  # top-left corner of the printed target (a checkerboard's top-left square)
     squares: list = field(default_factory=list)
     legend_side: str = "bottom"
     legend_origin_mm: tuple = (0.0, 0.0)
     bar: list = field(default_factory=list)
     ticks: list = field(default_factory=list)
     texts: list = field(default_factory=list)
+    paper: str = ""
+    quiet_mm: float = 0.0  # the white margin kept round the target
+    target: object = None  # the calibkit.targets.TargetLayout drawn
 
 
-def _fits(board: Board, page_mm, side: str) -> bool:
-    W, H = page_mm
-    s = board.square_m * 1000
-    bw, bh = (board.cols + 3) * s, (board.rows + 3) * s  # squares + one square of white all round
-    pm = PRINTER_MARGIN_MM
-    inked_w, inked_h = (board.cols + 1) * s + 2 * pm, (board.rows + 1) * s + 2 * pm
-    legend = _legend_length(board) + 2 * pm
-    if side == "bottom":
-        return bw <= W and bh + LEGEND_MM + pm <= H and inked_w <= W and inked_h + LEGEND_MM <= H and legend <= W
-    return bw + LEGEND_MM + pm <= W and bh <= H and inked_w + LEGEND_MM <= W and inked_h <= H and legend <= H
+def quiet_zone_m(board: Board) -> float:
+    """The white margin round the printed target, metres.
+
+    checkerboard: one square (OpenCV's findChessboardCorners wants a square-thick white
+    border to close the outer squares' quads). ChArUco: half a square (its corners are
+    inner ones and each marker sits in its own white square; the margin keeps the outer
+    black squares off the sheet's edge and its background). AprilGrid: the gap between
+    tags, so that Kalibr's outer corner squares, part of the target, have white beyond
+    them as they have between tags. tests/test_patterns.py detects each target with only
+    this margin on a black background.
+    """
+    if board.kind == "checkerboard":
+        return board.square_m
+    if board.kind == "charuco":
+        return board.square_m / 2
+    return board.spacing_ratio * board.square_m
+
+
+def _place(tw, th, q, length, page, side):
+    """Top-left of the target and the legend's origin on `page` (W, H) mm for a target of
+    tw x th mm with quiet zone q and a legend `length` long, or None when something would
+    leave the paper, enter the printer margin, or the legend would enter the quiet zone."""
+    W, H = page
+    L, pm = LEGEND_MM, PRINTER_MARGIN_MM
+    if side == "bottom":  # centre the target in what the legend leaves
+        x0, y0 = (W - tw) / 2, (H - L - pm - th) / 2
+        lo = ((W - length) / 2, y0 + th + q)
+        band = (lo[0], lo[1], lo[0] + length, lo[1] + L)
+    else:
+        x0, y0 = (W - L - pm - tw) / 2, (H - th) / 2
+        lo = (x0 + tw + q, H / 2 + length / 2)
+        band = (lo[0], lo[1] - length, lo[0] + L, lo[1])
+    e = _EPS_MM
+    quiet_on_paper = x0 - q >= -e and y0 - q >= -e and x0 + tw + q <= W + e and y0 + th + q <= H + e
+    inked = (x0, y0, x0 + tw, y0 + th)
+    printable = all(b[0] >= pm - e and b[1] >= pm - e and b[2] <= W - pm + e and b[3] <= H - pm + e
+                    for b in (inked, band))
+    return ((x0, y0), lo) if quiet_on_paper and printable else None
 
 
 def _candidates(paper):
@@ -131,27 +240,147 @@ def _candidates(paper):
     return out
 
 
+def _unit_size(board: Board) -> tuple:
+    """(width, height, quiet zone) of the target per metre of square: every length of a
+    target is proportional to its square (marker / square and spacing ratio fixed)."""
+    from .targets import target_layout
+    w, h = target_layout(board).size_m
+    return w / board.square_m, h / board.square_m, quiet_zone_m(board) / board.square_m
+
+
+def _fits_at(unit, square_m, length, paper) -> bool:
+    uw, uh, uq = unit
+    s = square_m * 1000
+    return any(_place(uw * s, uh * s, uq * s, length, page, side) for _, page, side in _candidates(paper))
+
+
+def _with_square(board: Board, square_m: float) -> Board:
+    """The same board with squares (tags) of square_m, markers scaled with them."""
+    marker = None if board.marker_m is None else board.marker_m * square_m / board.square_m
+    return replace(board, square_m=square_m, marker_m=marker)
+
+
 def largest_square_m(board: Board, paper) -> float:
-    """The largest square edge (metres, rounded down to 0.1 mm) with which the board fits the paper."""
-    best = 0.0
-    for _, page, side in _candidates(paper):
-        W, H = page
-        pm, L = PRINTER_MARGIN_MM, LEGEND_MM
-        c, r = board.cols, board.rows
-        legend = _legend_length(board) + 2 * pm
-        if side == "bottom":
-            if legend > W:
-                continue
-            s = min(W / (c + 3), (H - L - pm) / (r + 3), (W - 2 * pm) / (c + 1), (H - L - 2 * pm) / (r + 1))
-        else:
-            if legend > H:
-                continue
-            s = min((W - L - pm) / (c + 3), H / (r + 3), (W - L - 2 * pm) / (c + 1), (H - 2 * pm) / (r + 1))
-        best = max(best, s)
-    return round(math.floor(best * 10 + 1e-9) / 10 / 1000, 7)
+    """The largest square edge (metres, rounded down to 0.1 mm; ChArUco markers scaled with
+    it) with which the board fits the paper; 0 when none does."""
+    unit, length = _unit_size(board), _legend_length(board)
+    lo, hi = 0.0, 10.0  # every constraint is linear in the square: bisect on "fits"
+    if not _fits_at(unit, 1e-9, length, paper):
+        return 0.0
+    for _ in range(80):
+        mid = (lo + hi) / 2
+        lo, hi = (mid, hi) if _fits_at(unit, mid, length, paper) else (lo, mid)
+    return round(math.floor(lo * 1e4 + 1e-6) / 1e4, 7)
+
+
+def _describe(board: Board) -> str:
+    if board.kind == "charuco":
+        nx, ny = board.squares
+        return (f"a ChArUco board of {nx}x{ny} squares of {board.square_m * 1000:g} mm "
+                f"(markers {board.marker_m * 1000:g} mm)")
+    if board.kind == "aprilgrid":
+        tx, ty = board.tags
+        return f"an AprilGrid of {tx}x{ty} tags of {board.square_m * 1000:g} mm (spacing {board.spacing_ratio:g})"
+    return f"a {board.cols}x{board.rows} board of {board.square_m * 1000:g} mm squares"
+
+
+def _largest_hint(board: Board, paper) -> str:
+    big = largest_square_m(board, paper)
+    if big < MIN_SQUARE_M:
+        return "no square size fits"
+    what = "tag" if board.kind == "aprilgrid" else "square"
+    hint = f"the largest {what} that fits is {big * 1000:.1f} mm"
+    if board.kind == "charuco":
+        hint += f" (markers {board.marker_m / board.square_m * big * 1000:.1f} mm)"
+    return hint
+
+
+def choose_paper(board: Board) -> str:
+    """The smallest ISO A paper (ISO_A: A5..A0), portrait or landscape, that holds the target,
+    its quiet zone, the legend and the printer margin; beyond A0, CalibkitError naming the
+    largest square that would fit on A0."""
+    unit, length = _unit_size(board), _legend_length(board)
+    for name in ISO_A:
+        if _fits_at(unit, board.square_m, length, name):
+            return name
+    raise CalibkitError(f"{_describe(board)} with its white margin and the legend does not fit A0 "
+                        f"(841x1189 mm), the largest ISO paper: {_largest_hint(board, 'A0')}")
+
+
+def merge_rects(rects):
+    """(K, 4) [x0, y0, x1, y1] rectangles that do not overlap -> (K', 4), K' <= K, the same union:
+    runs along a row joined first, then equal runs in consecutive rows. Only rectangles
+    sharing an edge exactly (the same float) are joined; touching at a corner is not joining.
+    The result keeps the input's order (of each merged rectangle's first part)."""
+    import numpy as np
+    r = np.asarray(rects, float).reshape(-1, 4)
+    if len(r) == 0:
+        return r
+    r = np.concatenate([r, np.arange(len(r))[:, None]], axis=1)  # column 4: the input's order
+
+    def join(r, a0, a1, b0, b1):
+        # group by the span across (b0, b1), then join runs along (a0, a1)
+        r = r[np.lexsort((r[:, a0], r[:, b1], r[:, b0]))]
+        out = [r[0].copy()]
+        for x in r[1:]:
+            last = out[-1]
+            if x[b0] == last[b0] and x[b1] == last[b1] and x[a0] == last[a1]:
+                last[a1] = x[a1]
+                last[4] = min(last[4], x[4])
+            else:
+                out.append(x.copy())
+        return np.array(out)
+
+    r = join(r, 0, 2, 1, 3)  # along x within a row
+    r = join(r, 1, 3, 0, 2)  # then along y within a column of equal runs
+    return r[np.argsort(r[:, 4], kind="stable"), :4]
+
+
+def layout(board: Board, paper=None) -> Layout:
+    """Place the board and its legend on the paper (see the module docstring), or refuse.
+    `paper` None: the smallest ISO A paper that holds it (choose_paper)."""
+    from .targets import target_layout
+    if board.square_m < MIN_SQUARE_M:
+        raise CalibkitError(f"square {board.square_m * 1000:g} mm is too small to print and detect "
+                            f"(at least {MIN_SQUARE_M * 1000:g} mm)")
+    paper = choose_paper(board) if paper is None else paper
+    target = target_layout(board)
+    tw, th = (v * 1000 for v in target.size_m)
+    q = quiet_zone_m(board) * 1000
+    length = _legend_length(board)
+    for orientation, page, side in _candidates(paper):
+        placed = _place(tw, th, q, length, page, side)
+        if placed:
+            break
+    else:
+        W, H = (v * 1000 for v in paper_size(paper))
+        raise CalibkitError(
+            f"{_describe(board)} with a {q:g} mm white margin and the legend does not fit {paper_name(paper)} "
+            f"({W:g}x{H:g} mm) either way round: {_largest_hint(board, paper)}, or use larger paper")
+    (x0, y0), legend_origin = placed
+    lay = Layout(page, orientation, board.square_m * 1000, (x0, y0), legend_side=side,
+                 legend_origin_mm=legend_origin, paper=paper_name(paper), quiet_mm=q, target=target)
+    for rx0, ry0, rx1, ry1 in merge_rects(target.rects) * 1000:
+        lay.squares.append((x0 + rx0, y0 + ry0, rx1 - rx0, ry1 - ry0))
+    _legend(lay, board)
+    return lay
+
+
+def _mm(v_m: float) -> str:
+    """A length in mm for the legend: one decimal, more only when the value needs them."""
+    v = v_m * 1000
+    return f"{v:.1f}" if abs(v - round(v, 1)) < 1e-9 else f"{v:g}"
 
 
 def spec_text(board: Board) -> str:
+    if board.kind == "charuco":
+        nx, ny = board.squares
+        return (f"ChArUco {nx}x{ny} squares ({board.cols}x{board.rows} inner corners), {_mm(board.square_m)} mm "
+                f"squares, {_mm(board.marker_m)} mm markers, DICT_{board.dictionary.upper()}")
+    if board.kind == "aprilgrid":
+        tx, ty = board.tags
+        return (f"AprilGrid {tx}x{ty} tags {board.dictionary}, {_mm(board.square_m)} mm tags, spacing "
+                f"{board.spacing_ratio:g} ({_mm(board.spacing_ratio * board.square_m)} mm), tag 0 bottom left")
     return (f"{board.cols}x{board.rows} inner corners ({board.cols + 1}x{board.rows + 1} squares), "
             f"{board.square_m * 1000:.1f} mm squares")
 
@@ -159,43 +388,24 @@ def spec_text(board: Board) -> str:
 PRINT_TEXT = "Print at 100% / actual size, not fit to page; check the scale bar."
 
 
+def _board_keys(board: Board) -> list:
+    """(key, TOML value) of the [board] table board_from_toml reads back as this board."""
+    if board.kind == "charuco":
+        return [("kind", '"charuco"'), ("squares", f"[{board.squares[0]}, {board.squares[1]}]"),
+                ("square_m", repr(board.square_m)), ("marker_m", repr(board.marker_m)),
+                ("dictionary", f'"{board.dictionary}"')]
+    if board.kind == "aprilgrid":
+        return [("kind", '"aprilgrid"'), ("tags", f"[{board.tags[0]}, {board.tags[1]}]"),
+                ("tag_m", repr(board.square_m)), ("spacing_ratio", repr(board.spacing_ratio)),
+                ("dictionary", f'"{board.dictionary}"')]
+    return [("kind", '"checkerboard"'), ("inner_corners", f"[{board.cols}, {board.rows}]"),
+            ("square_m", repr(board.square_m))]
+
+
 def _config_text(board: Board) -> str:
-    return f"session.toml: [board] inner_corners = [{board.cols}, {board.rows}], square_m = {board.square_m!r}"
-
-
-def layout(board: Board, paper) -> Layout:
-    """Place the board and its legend on the paper (see the module docstring), or refuse."""
-    if board.square_m < MIN_SQUARE_M:
-        raise CalibkitError(f"square {board.square_m * 1000:g} mm is too small to print and detect "
-                            f"(at least {MIN_SQUARE_M * 1000:g} mm)")
-    for orientation, page, side in _candidates(paper):
-        if _fits(board, page, side):
-            break
-    else:
-        big = largest_square_m(board, paper)
-        hint = (f"the largest square that fits is {big * 1000:.1f} mm" if big >= MIN_SQUARE_M
-                else "no square size fits")
-        W, H = (v * 1000 for v in paper_size(paper))
-        raise CalibkitError(
-            f"a {board.cols}x{board.rows} board of {board.square_m * 1000:g} mm squares with a one-square white "
-            f"margin and the legend does not fit {paper_name(paper)} ({W:g}x{H:g} mm) either way round: {hint}, "
-            f"or use larger paper")
-    W, H = page
-    s = board.square_m * 1000
-    bw, bh = (board.cols + 1) * s, (board.rows + 1) * s
-    if side == "bottom":  # centre the board in what the legend leaves
-        x0, y0 = (W - bw) / 2, (H - LEGEND_MM - PRINTER_MARGIN_MM - bh) / 2
-        legend_origin = ((W - _legend_length(board)) / 2, y0 + bh + s)
-    else:
-        x0, y0 = (W - LEGEND_MM - PRINTER_MARGIN_MM - bw) / 2, (H - bh) / 2
-        legend_origin = (x0 + bw + s, H / 2 + _legend_length(board) / 2)
-    lay = Layout((W, H), orientation, s, (x0, y0), legend_side=side, legend_origin_mm=legend_origin)
-    for b in range(board.rows + 1):
-        for a in range(board.cols + 1):
-            if (a + b) % 2 == 0:
-                lay.squares.append((x0 + a * s, y0 + b * s, s, s))
-    _legend(lay, board)
-    return lay
+    if board.kind == "checkerboard":
+        return f"session.toml: [board] inner_corners = [{board.cols}, {board.rows}], square_m = {board.square_m!r}"
+    return "session.toml: [board] " + ", ".join(f"{k} = {v}" for k, v in _board_keys(board))
 
 
 _SPEC_MM = 3.0  # text heights (font size), mm
@@ -235,10 +445,11 @@ def _esc(t: str) -> str:
     return t.replace("&", "&amp;").replace("<", "&lt;").replace(">", "&gt;").replace('"', "&quot;")
 
 
-def pattern_svg(board: Board, paper) -> str:
+def pattern_svg(board: Board, paper=None, lay: Layout | None = None) -> str:
     """The SVG document of the pattern: width/height in mm and a viewBox in mm, so one
-    user unit is one millimetre; the squares are <rect>s."""
-    lay = layout(board, paper)
+    user unit is one millimetre; the black rectangles are <rect>s. `lay`: layout(board, paper)
+    when already made."""
+    lay = layout(board, paper) if lay is None else lay
     W, H = lay.page_mm
     ox, oy = lay.legend_origin_mm
     tf = f"translate({_n(ox)} {_n(oy)})" + (" rotate(-90)" if lay.legend_side == "side" else "")
@@ -249,7 +460,9 @@ def pattern_svg(board: Board, paper) -> str:
         f"<title>{_esc(spec_text(board))}</title>",
         f'<rect id="paper" x="0" y="0" width="{_n(W)}" height="{_n(H)}" fill="#ffffff"/>',
         f'<g id="board" fill="#000000" shape-rendering="crispEdges" data-inner-corners="{board.cols}x{board.rows}" '
-        f'data-square-mm="{_n(lay.square_mm)}">',
+        f'data-square-mm="{_n(lay.square_mm)}"'
+        + ("" if board.kind == "checkerboard" else f' data-kind="{board.kind}" data-spec="{_esc(board.spec())}"')
+        + ">",
     ]
     out += [f'<rect x="{_n(x)}" y="{_n(y)}" width="{_n(w)}" height="{_n(h)}"/>' for x, y, w, h in lay.squares]
     out.append("</g>")
@@ -269,15 +482,17 @@ def pattern_svg(board: Board, paper) -> str:
 
 # ---- PDF (matplotlib) --------------------------------------------------------------------
 
-def pattern_pdf(board: Board, paper) -> bytes:
+def pattern_pdf(board: Board, paper=None, lay: Layout | None = None) -> bytes:
     """The PDF of the pattern: the page is the paper (figure size in inches = mm / 25.4),
-    the axes span the page with data units of millimetres (y down), so 1 mm is 72/25.4 pt."""
+    the axes span the page with data units of millimetres (y down), so 1 mm is 72/25.4 pt;
+    each black rectangle is a filled path without outline. `lay`: layout(board, paper)
+    when already made."""
     import matplotlib
     from matplotlib.figure import Figure
     from matplotlib.patches import Rectangle
     from matplotlib.transforms import Affine2D
 
-    lay = layout(board, paper)
+    lay = layout(board, paper) if lay is None else lay
     W, H = lay.page_mm
     with matplotlib.rc_context({"pdf.fonttype": 42, "font.family": "DejaVu Sans"}):
         fig = Figure(figsize=(W / 25.4, H / 25.4))
@@ -312,14 +527,22 @@ def pattern_pdf(board: Board, paper) -> bytes:
 # ---- files ----------------------------------------------------------------------------------
 
 def session_toml_snippet(board: Board, pdf_name: str = "", paper="A4") -> str:
-    return (f"# session.toml for the board in {pdf_name or 'this pattern'} ({paper_name(paper)}).\n"
+    """The [board] table of session.toml for `board` (board_from_toml reads it back as `board`),
+    with how to check the print."""
+    noun = "tag" if board.kind == "aprilgrid" else "square"
+    notes = {"inner_corners": "columns x rows of inner corners", "squares": "columns x rows of squares",
+             "tags": "columns x rows of tags", "square_m": "edge of one square, metres",
+             "tag_m": "edge of one tag (its black border included), metres",
+             "marker_m": "edge of one marker, metres", "spacing_ratio": "gap between tags / tag edge",
+             "dictionary": "ArUco dictionary" if board.kind == "charuco" else "AprilTag family"}
+    head = (f"# session.toml for the board in {pdf_name or 'this pattern'} ({paper_name(paper)}).\n"
             f"# Print at 100 % (actual size), then measure: the scale bar must be {SCALE_BAR_MM:g} mm and a\n"
-            f"# square {board.square_m * 1000:g} mm; if the squares came out otherwise, put the measured edge "
-            f"in square_m.\n"
-            "[board]\n"
-            'kind = "checkerboard"\n'
-            f"inner_corners = [{board.cols}, {board.rows}]   # columns x rows of inner corners\n"
-            f"square_m = {board.square_m!r}   # edge of one square, metres\n")
+            f"# {noun} {board.square_m * 1000:g} mm; if the {noun}s came out otherwise, put the measured edge "
+            f"in {'tag_m' if board.kind == 'aprilgrid' else 'square_m'}"
+            + (",\n# and marker_m in proportion" if board.kind == "charuco" else "") + ".\n")
+    keys = _board_keys(board)
+    return head + "[board]\n" + "".join(f"{k} = {v}" + (f"   # {notes[k]}" if k in notes else "") + "\n"
+                                        for k, v in keys)
 
 
 def _stem(out_path) -> Path:
@@ -334,27 +557,30 @@ def _stem(out_path) -> Path:
     return p
 
 
-def write_pattern(board: Board, paper, out_path) -> list:
+def write_pattern(board: Board, paper, out_path, lay: Layout | None = None) -> list:
     """Write NAME.pdf, NAME.svg and NAME.session.toml (atomically) for `out_path` NAME[.pdf].
-    Refuses (CalibkitError, nothing written) a board that does not fit the paper."""
+    `paper` None: the smallest ISO A paper that holds the board. Refuses (CalibkitError,
+    nothing written) a board that does not fit the paper."""
     stem = _stem(out_path)
-    svg = pattern_svg(board, paper)  # raises before anything is written
-    pdf = pattern_pdf(board, paper)
+    lay = layout(board, paper) if lay is None else lay  # raises before anything is written
+    svg = pattern_svg(board, lay=lay)
+    pdf = pattern_pdf(board, lay=lay)
     pdf_path = stem.with_name(stem.name + ".pdf")
     paths = [atomic.write_bytes(pdf_path, pdf),
              atomic.write_text(stem.with_name(stem.name + ".svg"), svg),
              atomic.write_text(stem.with_name(stem.name + ".session.toml"),
-                               session_toml_snippet(board, pdf_path.name, paper))]
+                               session_toml_snippet(board, pdf_path.name, lay.paper))]
     return paths
 
 
-def make_pattern(board_text, square_text, paper, out_path) -> dict:
-    """Parse the board (COLSxROWS), square (LENGTH) and paper, and write the pattern's three
-    files (`write_pattern`): {"board": Board, "paper": name, "layout": Layout, "paths": [...]}.
-    Bad input or a board that does not fit raises CalibkitError, nothing written."""
-    cols, rows = parse_board_size(board_text)
-    board = Board(cols, rows, parse_length(square_text))
-    paper = paper_name(paper or "A4")
-    lay = layout(board, paper)
-    paths = write_pattern(board, paper, out_path)
-    return {"board": board, "paper": paper, "layout": lay, "paths": paths}
+def make_pattern(board_text, square_text, paper, out_path, *, marker=None, dictionary=None, spacing=None,
+                 tag=None) -> dict:
+    """Parse the board ('9x6', 'charuco:11x8', 'aprilgrid:6x6'; board_from_args), lengths and
+    paper (None: the smallest ISO A paper that holds it), and write the pattern's three files
+    (`write_pattern`): {"board": Board, "paper": name, "chosen": paper was None, "layout": Layout,
+    "paths": [...]}. Bad input or a board that does not fit raises CalibkitError, nothing written."""
+    board = board_from_args(board_text, square_text, marker, dictionary, spacing, tag)
+    chosen = paper is None
+    lay = layout(board, None if chosen else paper_name(paper))
+    paths = write_pattern(board, lay.paper, out_path, lay)
+    return {"board": board, "paper": lay.paper, "chosen": chosen, "layout": lay, "paths": paths}

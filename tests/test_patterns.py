@@ -205,7 +205,7 @@ def test_too_large_is_refused_and_nothing_written(tmp_path, capsys):
     msg = str(e.value)
     assert "\n" not in msg and "does not fit A4" in msg
     # the command: exit 2, that one line on stderr, nothing on stdout
-    assert main(["pattern", "--board", "9x6", "--square", "40mm", "-o", str(out)]) == 2
+    assert main(["pattern", "--board", "9x6", "--square", "40mm", "--paper", "A4", "-o", str(out)]) == 2
     got = capsys.readouterr()
     assert got.out == "" and got.err == f"calibkit: error: {msg}\n"
     big = P.largest_square_m(Board(9, 6, 0.04), "A4")
