@@ -165,7 +165,8 @@ def make_board(kind, size, square_m, marker_m=None, dictionary=None, spacing_rat
         raise CalibkitError(f"{where}: an AprilGrid needs at least 2x2 tags, got {cols}x{rows}")
     capacity = APRILTAG_CAPACITY[dictionary]
     if cols * rows > capacity:
-        raise CalibkitError(f"{where}: {cols}x{rows} tags are more than the {capacity} of AprilTag family {dictionary}")
+        raise CalibkitError(f"{where}: {cols}x{rows} = {cols * rows} tags, more than the {capacity} of AprilTag family "
+                            f"{dictionary}")
     return Board(2 * cols, 2 * rows, float(square_m), "aprilgrid", None, dictionary, spacing_ratio)
 
 

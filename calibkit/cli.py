@@ -6,7 +6,7 @@
   calibkit report SESSION|MODEL --out D   an HTML report with plots
   calibkit export MODEL --to T -o FILE    to calibkit, ocamcalib, mrcal or opencv-fisheye
   calibkit undistort IMAGE --model M      reproject a fisheye image (perspective, cylindrical, ...)
-  calibkit pattern --board 9x7 --square 30mm -o F.pdf   a printable checkerboard
+  calibkit pattern --board 9x7 --square 30mm -o F.pdf   a printable checkerboard, ChArUco or AprilGrid
   calibkit laser IMAGE --model M          ceiling height from the laser dot
   calibkit ceiling IMAGE --model M --height H   ceiling corners, room size, camera in the room
   calibkit info MODEL                     print a model file (calibkit JSON or calib_results.txt)

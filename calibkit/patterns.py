@@ -194,12 +194,13 @@ def quiet_zone_m(board: Board) -> float:
     """The white margin round the printed target, metres.
 
     checkerboard: one square (OpenCV's findChessboardCorners wants a square-thick white
-    border to close the outer squares' quads). ChArUco: half a square (its corners are
+    border to close the outer squares' quads; tests/test_patterns.py shows it found on a
+    black table with this margin, and not without). ChArUco: half a square (its corners are
     inner ones and each marker sits in its own white square; the margin keeps the outer
-    black squares off the sheet's edge and its background). AprilGrid: the gap between
+    black squares off the sheet's edge and what lies behind it). AprilGrid: the gap between
     tags, so that Kalibr's outer corner squares, part of the target, have white beyond
-    them as they have between tags. tests/test_patterns.py detects each target with only
-    this margin on a black background.
+    them as they have between tags. OpenCV finds ChArUco and AprilGrid on a clean raster
+    even without a margin: theirs guard real prints and backgrounds.
     """
     if board.kind == "checkerboard":
         return board.square_m
@@ -214,12 +215,13 @@ def _place(tw, th, q, length, page, side):
     leave the paper, enter the printer margin, or the legend would enter the quiet zone."""
     W, H = page
     L, pm = LEGEND_MM, PRINTER_MARGIN_MM
-    if side == "bottom":  # centre the target in what the legend leaves
-        x0, y0 = (W - tw) / 2, (H - L - pm - th) / 2
+    a = max(q, pm)  # the target's distance from the paper's edge: quiet zone and printer margin
+    if side == "bottom":  # edge, target, quiet zone, legend, printer margin; the slack shared above and below
+        x0, y0 = (W - tw) / 2, a + (H - (a + th + q + L + pm)) / 2
         lo = ((W - length) / 2, y0 + th + q)
         band = (lo[0], lo[1], lo[0] + length, lo[1] + L)
     else:
-        x0, y0 = (W - L - pm - tw) / 2, (H - th) / 2
+        x0, y0 = a + (W - (a + tw + q + L + pm)) / 2, (H - th) / 2
         lo = (x0 + tw + q, H / 2 + length / 2)
         band = (lo[0], lo[1] - length, lo[0] + L, lo[1])
     e = _EPS_MM
