@@ -311,13 +311,21 @@ def _board_rects(source, board, tmp_path):
     `board` on its chosen paper."""
     lay = P.layout(board)
     paths = P.write_pattern(board, None, tmp_path / "t.pdf")
+    W, H = lay.page_mm
     if source == "svg":
-        return lay, _svg_squares(paths[1].read_text())[1]
+        root, rects = _svg_squares(paths[1].read_text())
+        # one user unit is one millimetre: the page in mm and a viewBox of the same numbers
+        assert (root.get("width"), root.get("height")) == (f"{W:g}mm", f"{H:g}mm")
+        assert [float(v) for v in root.get("viewBox").split()] == [0, 0, W, H]
+        return lay, rects
+    data = paths[0].read_bytes()
+    box = [float(v) for v in re.search(rb"/MediaBox\s*\[\s*([^\]]*)\]", data).group(1).split()]
+    np.testing.assert_allclose(box, [0, 0, W * PT_PER_MM, H * PT_PER_MM], atol=1e-6)
     # the PDF also fills the page (white) and the scale bar's segments: keep what lies in the target
     x0, y0 = lay.board_origin_mm
     tw, th = (v * 1000 for v in lay.target.size_m)
     e = 1e-3  # mm; the PDF's coordinates are points to 6 decimals
-    return lay, [r for r in _pdf_rects_mm(paths[0].read_bytes(), lay.page_mm)
+    return lay, [r for r in _pdf_rects_mm(data, lay.page_mm)
                  if x0 - e <= r[0] and r[0] + r[2] <= x0 + tw + e and y0 - e <= r[1] and r[1] + r[3] <= y0 + th + e]
 
 
