@@ -94,6 +94,8 @@ def calibrate(session, *, board=None, square_m=None, order=4, warp=True, robust=
         images_rejected=cal.rejected, sigma_px=cal.sigma_px,
         board_warp_m=None if cal.warp_m is None else [float(v) for v in cal.warp_m],
         observed_fov_deg=math.degrees(2 * theta_obs))
+    from .trusted import calibration_region
+    cal.model = cal.model.with_trusted(calibration_region(cal, s.board.cols))
     if selection is not None:
         cal.model = cal.model.with_provenance(order_selection=selection)
     cal.order_selection = selection

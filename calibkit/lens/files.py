@@ -21,7 +21,7 @@ import numpy as np
 
 from .. import atomic
 from ..errors import CalibkitError
-from . import derived, names
+from . import derived, names, trusted
 from .model import CameraModel, make_model
 
 FORMAT = "calibkit-camera-model"
@@ -66,7 +66,80 @@ def model_to_dict(m: CameraModel) -> dict:
                     "coefficients": [float(v) for v in m.inverse],
                     "max_error_px": m.fast_error_px},
         "provenance": m.provenance,
+        **({} if m.trusted is None else {"trusted_region": trusted_to_dict(m.trusted)}),
     }
+
+
+TRUSTED_AZIMUTH = ("phi = atan2(y, x) of the ray in the camera frame, in [0, 360) deg; sector k of n holds "
+                   "phi in [k, k + 1) * 360 / n deg; a ray of sector k is trusted when theta_min_rad[k] <= theta "
+                   "<= theta_max_rad[k] (null: none) and its pixel is inside the image")
+POLYGON_SLACK_PX = 1e-6  # a stored polygon must be the one its angles draw, to float rounding
+
+
+def _nullable(a):
+    return [None if not np.isfinite(v) else float(v) for v in a]
+
+
+def trusted_to_dict(r) -> dict:
+    """The file's ``trusted_region`` object of a lens.trusted.TrustedRegion."""
+    return {"method": r.method, "threshold_px": r.threshold_px, "margin_rad": r.margin_rad,
+            "fov_deg": r.fov_deg, "cone_deg": r.cone_deg, "azimuth": TRUSTED_AZIMUTH,
+            "theta_min_rad": _nullable(r.theta_lo), "theta_max_rad": _nullable(r.theta_hi),
+            "polygon_px": [[float(x), float(y)] for x, y in r.polygon],
+            "inner_polygon_px": None if r.inner_polygon is None else [[float(x), float(y)] for x, y in r.inner_polygon]}
+
+
+def _angles(v, key, where):
+    if not isinstance(v, list) or len(v) < 4 or not all(x is None or _number(x) for x in v):
+        raise CalibkitError(f"{where}: field 'trusted_region.{key}' must be a list of at least 4 numbers or nulls")
+    a = np.array([np.nan if x is None else x for x in v], dtype=np.float64)
+    if np.any(np.isinf(a)):
+        raise CalibkitError(f"{where}: field 'trusted_region.{key}' contains infinity")
+    return a
+
+
+def trusted_from_dict(doc, m: CameraModel, where):
+    """Validate a file's ``trusted_region`` against its model m and build the region.
+
+    The limits must lie in 0 <= theta_min <= theta_max <= the model's theta_max, null
+    together; fov_deg, cone_deg and the polygons must be what the angles give."""
+    if not isinstance(doc, dict):
+        raise CalibkitError(f"{where}: field 'trusted_region' must be an object")
+    lo = _angles(_require(doc, "theta_min_rad", where, "trusted_region."), "theta_min_rad", where)
+    hi = _angles(_require(doc, "theta_max_rad", where, "trusted_region."), "theta_max_rad", where)
+    if lo.shape != hi.shape or np.any(np.isnan(lo) != np.isnan(hi)):
+        raise CalibkitError(f"{where}: fields 'trusted_region.theta_min_rad' and 'theta_max_rad' must have the same "
+                            "length and their nulls in the same sectors")
+    ok = np.isfinite(hi)
+    if np.any(lo[ok] < 0) or np.any(lo[ok] > hi[ok]) or np.any(hi[ok] > m.theta_max * (1 + 1e-9)):
+        k = int(np.nonzero(ok & ((np.nan_to_num(lo) < 0) | (lo > hi) | (hi > m.theta_max * (1 + 1e-9))))[0][0])
+        raise CalibkitError(f"{where}: field 'trusted_region' sector {k} spans {lo[k]:.6g}..{hi[k]:.6g} rad: a trusted "
+                            f"range needs 0 <= theta_min <= theta_max <= the model's theta_max ({m.theta_max:.6g} rad)")
+    thr = _finite(_require(doc, "threshold_px", where, "trusted_region."), "trusted_region.threshold_px", where)
+    margin = _finite(_require(doc, "margin_rad", where, "trusted_region."), "trusted_region.margin_rad", where)
+    if thr <= 0 or margin < 0:
+        raise CalibkitError(f"{where}: field 'trusted_region' needs threshold_px > 0 and margin_rad >= 0 "
+                            f"(got {thr:g}, {margin:g})")
+    method = doc.get("method", "")
+    r = trusted.make_region(m, lo, hi, thr, margin, method if isinstance(method, str) else str(method))
+    for key in ("fov_deg", "cone_deg"):
+        if key in doc:
+            got = _finite(doc[key], f"trusted_region.{key}", where)
+            if not math.isclose(got, getattr(r, key), rel_tol=DERIVED_RTOL, abs_tol=1e-9):
+                raise CalibkitError(f"{where}: field 'trusted_region.{key}' is {got:.9g} but its sectors give "
+                                    f"{getattr(r, key):.9g}")
+    for key, want in (("polygon_px", r.polygon), ("inner_polygon_px", r.inner_polygon)):
+        got = doc.get(key)
+        if got is None and want is None:
+            continue
+        try:
+            arr = np.array(got, dtype=np.float64)
+        except (TypeError, ValueError):
+            arr = None
+        if arr is None or want is None or arr.shape != want.shape or not np.all(np.abs(arr - want) <= POLYGON_SLACK_PX):
+            raise CalibkitError(f"{where}: field 'trusted_region.{key}' is not the polygon its sectors draw through "
+                                "this model (edited, or from another model?)")
+    return r
 
 
 def _require(doc, key, where, prefix=""):
@@ -168,7 +241,10 @@ def model_from_dict(doc: dict, where="model") -> CameraModel:
         raise CalibkitError(f"{where}: field 'inverse.max_error_px' says {err:.3g} px but the stored inverse is "
                             f"{actual:.3g} px off the params' exact projection: the inverse does not belong to "
                             "these params (remove 'inverse' and 'field_of_view' and re-export, or recalibrate)")
-    return CameraModel(lensmodel, params, size, rho_max, theta_max, coef, err, stdev, dict(provenance))
+    m = CameraModel(lensmodel, params, size, rho_max, theta_max, coef, err, stdev, dict(provenance))
+    if doc.get("trusted_region") is not None:  # files before it have none: the region is unknown, not invented
+        m = m.with_trusted(trusted_from_dict(doc["trusted_region"], m, where))
+    return m
 
 
 def model_text(m: CameraModel) -> str:
@@ -217,7 +293,21 @@ def to_ocamcalib_text(m: CameraModel) -> str:
             f"{inv_h}\n\n{len(invpol)} {f(invpol)} \n\n"
             f"{ctr_h}\n\n{cy:.17g} {cx:.17g}\n\n"
             f"{aff_h}\n\n{c:.17g} {d:.17g} {e:.17g}\n\n"
-            f"{size_h}\n\n{h} {w}\n\n")
+            f"{size_h}\n\n{h} {w}\n\n" + _ocam_trusted_comment(m))
+
+
+def _ocam_trusted_comment(m: CameraModel) -> str:
+    """Comment lines after the last field (OCamCalib's readers stop at the image size; calibkit's
+    skips '#' lines) stating the region the model is trusted over; the file has no field for it,
+    so calibkit does not read it back (an imported file's trusted region is unknown)."""
+    if m.trusted is None:
+        return ""
+    r = m.trusted
+    return (f"#calibkit trusted region (not read back by any tool): field of view {r.fov_deg:.1f} deg "
+            f"(cone trusted in every direction {r.cone_deg:.1f} deg); beyond it the polynomial is extrapolated "
+            f"out to {m.fov_deg:.1f} deg\n"
+            f"#theta_max_deg per azimuth sector of {360 / r.n_sectors:g} deg from the camera x axis (toward y): "
+            + " ".join("-" if not np.isfinite(t) else f"{math.degrees(t):.1f}" for t in r.theta_hi) + "\n")
 
 
 def from_ocamcalib_text(text: str, where="calib_results.txt") -> CameraModel:

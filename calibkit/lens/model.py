@@ -28,6 +28,8 @@ class CameraModel:
     coefficients of rho(theta) on [0, theta_max].  fast_error_px : measured worst
     pixel error of the fast path against the exact one over the field of view.
     stdev : (n,) parameter standard deviations or None.  provenance : dict.
+    trusted : the lens.trusted.TrustedRegion where observations support the model, or
+    None when unknown (a model file that predates it, an imported OCamCalib file).
     """
 
     lensmodel: str
@@ -39,6 +41,7 @@ class CameraModel:
     fast_error_px: float
     stdev: np.ndarray | None = None
     provenance: dict = field(default_factory=dict)
+    trusted: object = None
 
     @property
     def order(self) -> int:
@@ -57,8 +60,24 @@ class CameraModel:
         """Distortion centre (cx, cy), px."""
         return np.asarray(self.params[self.order:self.order + 2])
 
-    def cam2world(self, px, with_mask=False):
-        """(N, 2) pixels -> (N, 3) unit rays; NaN rows beyond the valid region."""
+    @property
+    def trusted_fov_deg(self) -> float | None:
+        """Twice the largest trusted off-axis angle, deg (lens.trusted); None when unknown."""
+        return None if self.trusted is None else self.trusted.fov_deg
+
+    def _trusted_mask(self, v, q):
+        from ..errors import CalibkitError
+        from . import trusted
+        if self.trusted is None:
+            raise CalibkitError("this model has no trusted region (a model file made before calibkit stored one, "
+                                "or an imported file): recalibrate to know where it is supported by observations")
+        return trusted.trusted_pixels(self.trusted, v, q, self.image_size)
+
+    def cam2world(self, px, with_mask=False, with_trusted=False):
+        """(N, 2) pixels -> (N, 3) unit rays; NaN rows beyond the valid region.
+
+        with_mask adds the (N,) valid mask; with_trusted adds, last, the (N,) mask of
+        pixels in the trusted region (lens.trusted; CalibkitError when the model has none)."""
         from .._jax import jnp
         from . import ocam
         q = _as_points(px, 2)
@@ -66,12 +85,18 @@ class CameraModel:
         v, ok = ocam.cam2world_jit(jnp.asarray(self.params), self.order, jnp.asarray(padded(q, self.center)),
                                    self.rho_max)
         v, ok = np.asarray(v)[:n], np.asarray(ok)[:n]
-        return (v, ok) if with_mask else v
+        out = (v, ok) if with_mask else (v,)
+        if with_trusted:
+            out += (ok & self._trusted_mask(v, q),)
+        return out if len(out) > 1 else v
 
-    def world2cam(self, points, exact=False, with_mask=False):
+    def world2cam(self, points, exact=False, with_mask=False, with_trusted=False):
         """(N, 3) points in the camera frame -> (N, 2) pixels; NaN rows outside the field of view.
 
         exact=False uses the fitted inverse (error <= fast_error_px); exact=True root-finds.
+        with_mask adds the (N,) valid mask (inside the field of view); with_trusted adds, last,
+        the (N,) mask of points in the trusted region and the image (lens.trusted;
+        CalibkitError when the model has none).
         """
         from .._jax import jnp
         from . import ocam
@@ -84,10 +109,17 @@ class CameraModel:
         else:
             q, ok = ocam.world2cam_fast_jit(prm, self.order, p, jnp.asarray(self.inverse), self.theta_max)
         q, ok = np.asarray(q)[:n], np.asarray(ok)[:n]
-        return (q, ok) if with_mask else q
+        out = (q, ok) if with_mask else (q,)
+        if with_trusted:
+            out += (ok & self._trusted_mask(np.asarray(points, np.float64).reshape(-1, 3), q),)
+        return out if len(out) > 1 else q
 
     def with_provenance(self, **kw):
         return replace(self, provenance={**self.provenance, **kw})
+
+    def with_trusted(self, region):
+        """The same model carrying the trusted region `region` (lens.trusted.TrustedRegion or None)."""
+        return replace(self, trusted=region)
 
 
 MIN_BUCKET = 64
@@ -170,7 +202,11 @@ def scale_model(model: CameraModel, s: float, image_size=None) -> CameraModel:
     w, h = model.image_size
     size = (max(1, round(w * s)), max(1, round(h * s))) if image_size is None else tuple(image_size)
     stdev = None if model.stdev is None else np.asarray(model.stdev) * factor
-    return make_model(model.lensmodel, p, size, stdev, {**model.provenance, "scaled_by": s})
+    out = make_model(model.lensmodel, p, size, stdev, {**model.provenance, "scaled_by": s})
+    if model.trusted is not None:
+        from .trusted import rescaled
+        out = out.with_trusted(rescaled(model.trusted, s))
+    return out
 
 
 def decimation_factor(image_size, max_side) -> int:
