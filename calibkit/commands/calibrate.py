@@ -122,7 +122,9 @@ def run_calibrate(a):
         atomic.write_text(path, text)
     st = cal.stats()
     m = cal.model
+    from .info import fov_fields, fov_line
     summary = {
+        **fov_fields(m),
         "rms_px": st["rms_px"], "rms_all_px": st["rms_all_px"], "mean_px": st["mean_px"],
         "median_px": st["median_px"], "max_px": st["max_px"],
         "rms_definition": "root mean square of the per-corner Euclidean error (mrcal's per-coordinate RMS "
@@ -160,8 +162,8 @@ def run_calibrate(a):
           + "".join(f"\n  rejected {r['image']}: {r['reason']}" for r in cal.rejected))
     sd = dict(zip(m.params_info, m.stdev))
     print(f"centre  ({m.center[0]:.2f} +- {sd['cx']:.2f}, {m.center[1]:.2f} +- {sd['cy']:.2f}) px;"
-          f" order {m.order}; field of view {m.fov_deg:.1f} deg to the image corners,"
-          f" {summary['observed_fov_deg']:.1f} deg covered by corners")
+          f" order {m.order}")
+    print(fov_line(m).strip() + f"; corners reached {summary['observed_fov_deg']:.1f} deg")
     if summary["board_warp_m"] is not None:
         print(f"board   bow {1000 * summary['board_warp_m'][0]:.2f} mm x, {1000 * summary['board_warp_m'][1]:.2f} mm y")
     print(f"model   {out}  ({cal.seconds:.1f} s)")

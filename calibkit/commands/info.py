@@ -10,15 +10,38 @@ def register(sub):
     i.set_defaults(run=run)
 
 
+def fov_fields(m) -> dict:
+    """The headline field-of-view figures of a model for --json, trusted first (None: unknown)."""
+    r = m.trusted
+    return {"trusted_fov_deg": None if r is None else r.fov_deg,
+            "trusted_cone_deg": None if r is None else r.cone_deg,
+            "trusted_blind_theta_deg": None if r is None else r.blind_theta_deg,
+            "extrapolated_fov_deg": m.fov_deg,
+            "observed_fov_deg": m.provenance.get("observed_fov_deg")}
+
+
+def fov_line(m) -> str:
+    """The field of view as info and calibrate print it: trusted first, the extrapolated limit beside."""
+    r = m.trusted
+    extra = f"extrapolated to {m.fov_deg:.1f} deg (the polynomial's limit inside the image)"
+    if r is None:
+        return ("  field of view: trusted unknown (the file has no trusted region: made before calibkit stored one, "
+                f"or imported); {extra}")
+    cone = (f"trusted in every direction within {r.cone_deg:.1f} deg" if r.cone_deg > 0
+            else f"trusted from {r.blind_theta_deg:.1f} deg off axis outward (blind centre)" if r.blind_theta_deg > 0
+            else "no cone trusted in every direction (a direction without corners)")
+    return f"  field of view: trusted {r.fov_deg:.1f} deg ({cone}); {extra}"
+
+
 def run(a):
     from ..lens.files import load_model, model_to_dict
     m = load_model(a.model)
     if a.json:
-        print_json(model_to_dict(m))
+        print_json({**fov_fields(m), **model_to_dict(m)})
         return 0
     sd = m.stdev if m.stdev is not None else [float("nan")] * len(m.params)
-    print(f"{m.lensmodel}  image {m.image_size[0]}x{m.image_size[1]}  field of view {m.fov_deg:.1f} deg"
-          f"  fast-path error {m.fast_error_px:.2g} px")
+    print(f"{m.lensmodel}  image {m.image_size[0]}x{m.image_size[1]}  fast-path error {m.fast_error_px:.2g} px")
+    print(fov_line(m))
     for name, v, s in zip(m.params_info, m.params, sd):
         print(f"  {name:3s} {v: .9g}" + ("" if s != s else f"  +- {s:.3g}"))
     cx, cy = (float(v) for v in m.center)

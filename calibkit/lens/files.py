@@ -85,6 +85,7 @@ def trusted_to_dict(r) -> dict:
     return {"method": r.method, "threshold_px": r.threshold_px, "margin_rad": r.margin_rad,
             "fov_deg": r.fov_deg, "cone_deg": r.cone_deg, "azimuth": TRUSTED_AZIMUTH,
             "theta_min_rad": _nullable(r.theta_lo), "theta_max_rad": _nullable(r.theta_hi),
+            "polygon_points_per_sector": r.per_sector,
             "polygon_px": [[float(x), float(y)] for x, y in r.polygon],
             "inner_polygon_px": None if r.inner_polygon is None else [[float(x), float(y)] for x, y in r.inner_polygon]}
 
@@ -121,7 +122,10 @@ def trusted_from_dict(doc, m: CameraModel, where):
         raise CalibkitError(f"{where}: field 'trusted_region' needs threshold_px > 0 and margin_rad >= 0 "
                             f"(got {thr:g}, {margin:g})")
     method = doc.get("method", "")
-    r = trusted.make_region(m, lo, hi, thr, margin, method if isinstance(method, str) else str(method))
+    per = doc.get("polygon_points_per_sector", trusted.POLYGON_POINTS_PER_SECTOR)
+    if not (_number(per) and per == int(per) and 1 <= per <= 1000):
+        raise CalibkitError(f"{where}: field 'trusted_region.polygon_points_per_sector' must be an integer 1..1000")
+    r = trusted.make_region(m, lo, hi, thr, margin, method if isinstance(method, str) else str(method), int(per))
     for key in ("fov_deg", "cone_deg"):
         if key in doc:
             got = _finite(doc[key], f"trusted_region.{key}", where)

@@ -31,7 +31,7 @@ import numpy as np
 
 from . import derived
 
-POLYGON_POINTS_PER_SECTOR = 8
+POLYGON_POINTS_PER_SECTOR = 4
 
 
 @dataclass(frozen=True, eq=False)
@@ -40,7 +40,8 @@ class TrustedRegion:
     threshold_px : the projection uncertainty (1 sigma, px) the region stays below.
     margin_rad : how far beyond the observed corners' angles the region reaches.
     method : one line saying how it was made. polygon : (K, 2) closed outer boundary, px;
-    inner_polygon : (K', 2) closed inner boundary or None."""
+    inner_polygon : (K', 2) closed inner boundary or None. per_sector : the polygons' points
+    per sector's arc, less one (boundary_polygon)."""
 
     theta_lo: np.ndarray
     theta_hi: np.ndarray
@@ -49,6 +50,7 @@ class TrustedRegion:
     method: str
     polygon: np.ndarray
     inner_polygon: np.ndarray | None = None
+    per_sector: int = POLYGON_POINTS_PER_SECTOR
 
     @property
     def n_sectors(self) -> int:
@@ -135,15 +137,17 @@ def boundary_polygon(model, theta_per_sector, per_sector=POLYGON_POINTS_PER_SECT
     return np.concatenate([q, q[:1]])
 
 
-def make_region(model, theta_lo, theta_hi, threshold_px, margin_rad, method) -> TrustedRegion:
-    """The TrustedRegion of per-sector limits (rad), with its polygons drawn through model."""
+def make_region(model, theta_lo, theta_hi, threshold_px, margin_rad, method,
+                per_sector=POLYGON_POINTS_PER_SECTOR) -> TrustedRegion:
+    """The TrustedRegion of per-sector limits (rad), with its polygons drawn through model
+    (per_sector + 1 points along each sector's arc)."""
     lo = np.asarray(theta_lo, np.float64).copy()
     hi = np.asarray(theta_hi, np.float64).copy()
     inner = None
     if np.any(np.nan_to_num(lo) > 0):
-        inner = boundary_polygon(model, lo)
+        inner = boundary_polygon(model, lo, per_sector)
     return TrustedRegion(lo, hi, float(threshold_px), float(margin_rad), str(method),
-                         boundary_polygon(model, hi), inner)
+                         boundary_polygon(model, hi, per_sector), inner, int(per_sector))
 
 
 def clipped(region: TrustedRegion, model, theta_max) -> TrustedRegion:
@@ -153,7 +157,7 @@ def clipped(region: TrustedRegion, model, theta_max) -> TrustedRegion:
     lo = region.theta_lo.copy()
     empty = ~(lo <= hi)
     hi[empty], lo[empty] = np.nan, np.nan
-    return make_region(model, lo, hi, region.threshold_px, region.margin_rad, region.method)
+    return make_region(model, lo, hi, region.threshold_px, region.margin_rad, region.method, region.per_sector)
 
 
 def rescaled(region: TrustedRegion, s: float) -> TrustedRegion:
@@ -161,7 +165,7 @@ def rescaled(region: TrustedRegion, s: float) -> TrustedRegion:
     angles stay, pixels map x' = (x + 0.5) s - 0.5."""
     f = lambda p: None if p is None else (np.asarray(p) + 0.5) * s - 0.5  # noqa: E731
     return TrustedRegion(region.theta_lo, region.theta_hi, region.threshold_px * s, region.margin_rad,
-                         region.method, f(region.polygon), f(region.inner_polygon))
+                         region.method, f(region.polygon), f(region.inner_polygon), region.per_sector)
 
 
 def summary(region: TrustedRegion | None) -> dict:

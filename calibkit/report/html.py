@@ -67,7 +67,29 @@ def _fov_facts(model):
         return math.degrees(math.acos(np.clip(v[2], -1, 1))) if np.all(np.isfinite(v)) else float("nan")
     hor = off_axis((-0.5, cy)) + off_axis((w - 0.5, cy))
     ver = off_axis((cx, -0.5)) + off_axis((cx, h - 0.5))
-    return {"horizontal_deg": hor, "vertical_deg": ver, "valid_deg": model.fov_deg}
+    r = model.trusted
+    return {"horizontal_deg": hor, "vertical_deg": ver, "valid_deg": model.fov_deg,
+            "trusted_deg": None if r is None else r.fov_deg, "trusted_cone_deg": None if r is None else r.cone_deg,
+            "trusted_blind_deg": None if r is None else r.blind_theta_deg}
+
+
+def _trusted_text(fov):
+    """The trusted field of view in words (lens.trusted's figures), or that it is unknown."""
+    if fov["trusted_deg"] is None:
+        return "trusted field of view unknown (the model file has no trusted region)"
+    cone = (f"{fov['trusted_cone_deg']:.1f}° trusted in every direction" if fov["trusted_cone_deg"] > 0
+            else f"blind centre: trusted from {fov['trusted_blind_deg']:.1f}° off axis" if fov["trusted_blind_deg"] > 0
+            else "no cone trusted in every direction")
+    return f"trusted {fov['trusted_deg']:.1f}° ({cone})"
+
+
+TRUSTED_DEFINITION = (
+    "The <b>trusted</b> field of view is twice the largest off-axis angle of the trusted region: the directions, "
+    "per 10° of azimuth, within the calibration's corners (out to the largest angle a corner reached, plus half the "
+    "spacing between corners) where the projection uncertainty is at most the region's threshold (1σ, 1 px by "
+    "default); the cone is the largest one about the axis trusted in every direction. The <b>extrapolated</b> limit "
+    "is where the polynomial stays a valid lens inside the image: beyond the trusted region it is not supported "
+    "by observations.")
 
 
 # ---- the page -------------------------------------------------------------------------
@@ -222,7 +244,7 @@ def _fov_section(model, fov, theta_obs, fig):
     return (
         f"<p>The image frame with off-axis angles every 30° and the edge of the valid region: "
         f"{fov['horizontal_deg']:.1f}° horizontally and {fov['vertical_deg']:.1f}° vertically through the "
-        f"centre, {model.fov_deg:.1f}° to the farthest image corner"
+        f"centre, {model.fov_deg:.1f}° to the farthest image corner (extrapolated; {_trusted_text(fov)})"
         + (f"; the calibration's corners covered {2 * math.degrees(theta_obs):.1f}° (dash-dotted)"
            if theta_obs is not None else "") + ".</p>" + img(f, "field of view"))
 
@@ -231,8 +253,9 @@ def _summary_section(cal, model, fov, theta_obs, sigma_facts, notes):
     rows = [("lens model", f"{model.lensmodel} (order {model.order})"),
             ("image", f"{model.image_size[0]} × {model.image_size[1]} px"),
             ("distortion centre", f"({model.center[0]:.2f}, {model.center[1]:.2f}) px"),
-            ("field of view", f"{fov['horizontal_deg']:.1f}° horizontal, {fov['vertical_deg']:.1f}° vertical, "
-                              f"{model.fov_deg:.1f}° to the image corners")]
+            ("field of view", f"{_trusted_text(fov)}; extrapolated {model.fov_deg:.1f}° to the image corners "
+                              f"({fov['horizontal_deg']:.1f}° horizontal, {fov['vertical_deg']:.1f}° vertical "
+                              "through the centre)")]
     if cal is not None:
         st = cal.stats()
         prov = cal.model.provenance or {}
@@ -384,13 +407,15 @@ def _parameters_section(model, fov, theta_obs, cal):
            table(["parameter", "value", "1σ", "relative"], rows, num_cols=(1, 2, 3), table_id="params-table")]
     if model.stdev is None:
         out.append('<p class="note">This model file carries no standard deviations.</p>')
-    facts = [("field of view, valid region", f"{model.fov_deg:.2f}° (θ max {math.degrees(model.theta_max):.2f}°, "
-                                             f"ρ max {model.rho_max:.1f} px)"),
+    facts = [("field of view, trusted", _trusted_text(fov)),
+             ("field of view, valid region (extrapolated)", f"{model.fov_deg:.2f}° (θ max "
+                                                            f"{math.degrees(model.theta_max):.2f}°, "
+                                                            f"ρ max {model.rho_max:.1f} px)"),
              ("horizontal / vertical through the centre", f"{fov['horizontal_deg']:.2f}° / {fov['vertical_deg']:.2f}°"),
              ("fast inverse's worst error", f"{model.fast_error_px:.2g} px (against the exact root)")]
     if theta_obs is not None:
         facts.append(("covered by the calibration's corners", f"{2 * math.degrees(theta_obs):.2f}°"))
-    return "\n".join(out) + table(["", ""], facts)
+    return "\n".join(out) + table(["", ""], facts) + f"<p>{TRUSTED_DEFINITION}</p>"
 
 
 def _limits_section(cal, model, theta_obs, cc, sf):
@@ -403,6 +428,14 @@ def _limits_section(cal, model, theta_obs, cc, sf):
             "follow the data, even if the data leave parts of the image empty; beyond the largest observed angle "
             + (f"(θ = {math.degrees(theta_obs):.1f}°) " if theta_obs is not None else "")
             + "the model is an extrapolation. A fit with more parameters lowers it without being more accurate.</li>")
+        r = model.trusted
+        items.append("<li><b>The trusted region is where the corners support the model</b>"
+                     + (f" ({r.fov_deg:.1f}° of the {model.fov_deg:.1f}° the polynomial reaches inside the image): "
+                        "its uncertainty test is the sampling error below, so it does not catch model error inside the "
+                        "covered angles; outside it, figures computed with the model (undistorted views, rays, heights) "
+                        "rest on extrapolation.</li>" if r is not None else
+                        ": this model file has none (made before calibkit stored it, or imported), so it is unknown, "
+                        "and every angle beyond the calibration's corners is extrapolated.</li>"))
         items.append(
             "<li><b>The uncertainty map is sampling error under the model</b>"
             + (f" (median {sf['median_covered']:.3f} px where the boards were)" if sf else "")
