@@ -158,3 +158,14 @@ def refusal(target, fit) -> CalibkitError:
              else f"no region of {MIN_FOV_DEG:g} deg or more holds to {fit.tol_px:g} px")
     return CalibkitError(f"{target} export refused, nothing written: {fit.lensmodel} over {fit.fov_deg:.1f} deg "
                          f"has a worst error of {fit.max_px:.3g} px (rms {fit.rms_px:.3g}) > {fit.tol_px:g} px; {where}")
+
+
+def trusted_statement(model) -> str:
+    """What an export says about the region it holds."""
+    r = model.trusted
+    if r is None:
+        return ("trusted region unknown (the source model file has none): the whole fit region is given, and "
+                "beyond the calibration's corners it is extrapolated")
+    return (f"calibkit's trusted region (where the calibration's corners support the model): field of view "
+            f"{r.fov_deg:.1f} deg, {r.cone_deg:.1f} deg trusted in every direction, of the {model.fov_deg:.1f} deg "
+            "the polynomial is extrapolated to")

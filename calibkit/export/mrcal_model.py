@@ -16,7 +16,7 @@ import numpy as np
 from ..errors import CalibkitError
 from ..lens.files import calibkit_version, now_iso
 from ..lens.model import _exact_rho
-from .fit import MIN_FOV_DEG, TOL_PX, ExportFit, errors, holds_to, rad2fov, rms_max, source_name
+from .fit import MIN_FOV_DEG, TOL_PX, ExportFit, errors, holds_to, rad2fov, rms_max, source_name, trusted_statement
 from .sampling import Region, in_image, pixels, theta
 
 SPLINED = "LENSMODEL_SPLINED_STEREOGRAPHIC"
@@ -236,6 +236,20 @@ def _u_grid_samples(region, kx, ky, step, theta_lim):
     return q[ok], v[ok]
 
 
+def _trusted_contour(model, theta_lim):
+    """Closed polygon (pixels) of the model's trusted region (lens.trusted) cut to theta <=
+    theta_lim, for mrcal's valid_intrinsics_region; None when the model has none. A blind
+    centre becomes a keyhole: the outer edge, a cut to the inner edge, the inner edge the other
+    way round and back (one contour, as mrcal stores; even-odd tests see the hole)."""
+    if model.trusted is None:
+        return None
+    from ..lens.trusted import clipped
+    r = clipped(model.trusted, model, theta_lim)
+    if r.inner_polygon is None:
+        return r.polygon
+    return np.concatenate([r.polygon, r.inner_polygon[::-1], r.polygon[:1]])
+
+
 def _region_contour(model, theta_lim, n=120):
     """Closed polygon (pixels) of the region: the image rectangle cut by the theta_lim ellipse
     (rho = rho(theta_lim) through the affine), star-shaped about the centre."""
@@ -286,8 +300,9 @@ def fit_mrcal_model(model, candidates=DEFAULT_CANDIDATES, fov_deg=None, tol_px=T
         holds = rad2fov(holds_to(theta(v), e, tol_px))
         fit.holds_fov_deg = holds if holds >= MIN_FOV_DEG else None
         fit.note += f"; this fit already holds to {tol_px:g} px over {holds:.1f} deg"
+    contour = _trusted_contour(model, theta_lim)
     cm = _read_mrcal_text(_mrcal_text(lm, x, model, mrcal_note(model, fit),
-                                      _region_contour(model, theta_lim)))
+                                      _region_contour(model, theta_lim) if contour is None else contour))
     return cm, fit
 
 
@@ -296,8 +311,10 @@ def mrcal_note(model, fit) -> str:
     return (f"exported by calibkit {calibkit_version()} on {now_iso()} from {source_name(model)} "
             f"({model.lensmodel}, {model.fov_deg:.2f} deg field of view)\n"
             f"fit of calibkit's projection over theta <= {fit.fov_deg / 2:.3f} deg inside the image "
-            f"(field of view {fit.fov_deg:.2f} deg; valid_intrinsics_region is that region):\n"
+            f"(field of view {fit.fov_deg:.2f} deg):\n"
             f"  rms {fit.rms_px:.4f} px, max {fit.max_px:.4f} px over {fit.samples} pixels"
             f" (tolerance {fit.tol_px:g} px)\n"
+            + ("valid_intrinsics_region: the fit region; " if model.trusted is None else
+               "valid_intrinsics_region: the part of the fit region in ") + trusted_statement(model) + "\n"
             "conventions: pixels 0-based, integer = pixel centre; camera x right, y down, z forward")
 

@@ -12,7 +12,7 @@ import numpy as np
 
 from ..errors import CalibkitError
 from ..lens.files import CONVENTIONS, calibkit_version, now_iso
-from .fit import (MIN_FOV_DEG, SEARCH_GUARD, TOL_PX, ExportFit, errors, join, largest_passing, rad2fov,
+from .fit import (MIN_FOV_DEG, trusted_statement, SEARCH_GUARD, TOL_PX, ExportFit, errors, join, largest_passing, rad2fov,
                   rms_max, source_name)
 from .sampling import Region, theta
 
@@ -183,6 +183,13 @@ def opencv_fisheye_text(model, K, D, fit) -> str:
     fs.write("source_model", source_name(model))
     fs.write("source_lensmodel", model.lensmodel)
     fs.write("source_fov_deg", float(model.fov_deg))
+    # the region the calibration's corners support (lens.trusted); a string "unknown" when the
+    # source has none: extra nodes, which cv2.FileStorage readers of K and D never see
+    fs.writeComment(trusted_statement(model) + "; trusted_fov_deg and trusted_cone_deg below are its part within "
+                    "this file's region")
+    t = model.trusted
+    fs.write("trusted_fov_deg", "unknown" if t is None else float(min(t.fov_deg, fit.fov_deg)))
+    fs.write("trusted_cone_deg", "unknown" if t is None else float(min(t.cone_deg, fit.fov_deg)))
     fs.write("calibkit_version", calibkit_version())
     fs.write("date", now_iso())
     fs.write("conventions", CONVENTIONS)
