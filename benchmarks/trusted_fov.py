@@ -1,0 +1,161 @@
+"""The trusted field of view (calibkit.lens.trusted, calibration.trusted): what it is on real
+sessions, and on synthetic ones with a known lens, whether the model is accurate inside it
+and not outside (what justifies the 1 px threshold and the coverage rule).
+
+1. Real sessions (../shared/sessions/*; skipped when absent): each is calibrated as
+   `calibkit calibrate` does (the corner cache makes later runs fast) and the table gives the
+   field of view the corners reached, the trusted one (twice the largest trusted off-axis
+   angle), the cone trusted in every direction, the blind centre (catadioptric lenses), and the
+   extrapolated limit (the polynomial's valid region to the image corners: what `calibkit info`
+   printed as "field of view" before). Beside it the time to compute the region (numpy,
+   analytic Jacobian) against the report's uncertainty map (jax, `report.uncertainty`, a
+   64 x 48 grid) on the same calibration: the peer.
+2. Ground truth. (a) the bundled rendered session sessions/synth-fisheye (14 views through
+   default_true_model, detected from the images); (b) corners only, the same lens, 10 views
+   whose corners all lie within 65 deg of the axis, N(0, 0.3 px) noise, seed 7 (an
+   under-covered calibration: the rim is extrapolated). For every pixel of a 4 px grid in the
+   image: the truth's ray through it, projected by the calibrated model (exact world2cam);
+   the error is the distance to the pixel, px ("fixed rays": the quantity the projection
+   uncertainty predicts, benchmarks/uncertainty_mc.py). Pooled inside the trusted region and
+   outside it by how far beyond the region's edge (in off-axis angle, the sector's limit):
+   RMS and worst error, RMS predicted 1 sigma, and their ratio.
+
+    PYTHONPATH=. .venv/bin/python benchmarks/trusted_fov.py [--sessions DIR] [--no-real]
+"""
+
+import argparse
+import math
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+BANDS_DEG = [(0.0, 5.0), (5.0, 10.0), (10.0, 20.0), (20.0, 180.0)]
+
+
+def real_sessions(folder):
+    from calibkit.calibration.session import calibrate
+    from calibkit.calibration.trusted import calibration_region
+    from calibkit.boards import read_session
+    from calibkit.report.uncertainty import uncertainty_map
+    rows = []
+    for d in sorted(p for p in Path(folder).iterdir() if (p / "session.toml").is_file()):
+        cal = calibrate(d, progress=False)
+        m, r = cal.model, cal.model.trusted
+        cols = read_session(d).board.cols
+        t0 = time.perf_counter()
+        calibration_region(cal, cols)
+        t_np = time.perf_counter() - t0
+        uncertainty_map(cal)  # compile once: the peer's steady state is what a report pays per call
+        t0 = time.perf_counter()
+        uncertainty_map(cal)
+        t_jax = time.perf_counter() - t0
+        rows.append((d.name, len(cal.images), cal.stats()["rms_px"], m.provenance["observed_fov_deg"], r.fov_deg,
+                     r.cone_deg, r.blind_theta_deg, m.fov_deg, math.degrees(r.margin_rad), t_np, t_jax))
+    print("real sessions: fields of view, deg (trusted = 2 x largest trusted off-axis angle; cone = trusted in "
+          "every direction; blind = smallest trusted angle; extrapolated = the polynomial's limit in the image)")
+    print(f"{'session':15s} {'views':>5s} {'rms px':>7s} {'corners':>8s} {'trusted':>8s} {'cone':>6s} "
+          f"{'blind':>6s} {'extrap.':>8s} {'margin':>7s} {'region s':>9s} {'jax map s':>9s} {'ratio':>6s}")
+    for n, v, rms, obs, tr, cone, blind, ex, mg, tn, tj in rows:
+        print(f"{n:15s} {v:5d} {rms:7.3f} {obs:8.1f} {tr:8.1f} {cone:6.1f} {blind:6.1f} {ex:8.1f} {mg:7.2f} "
+              f"{tn:9.3f} {tj:9.3f} {tj / tn:6.1f}")
+    print()
+
+
+def accuracy(label, cal, truth, cols):
+    """The error-vs-truth table of one calibration (fixed rays), inside and outside its region."""
+    from calibkit.calibration.trusted import calibration_region, projection_sigma
+    from calibkit.lens import derived, trusted
+    m = cal.model
+    r = m.trusted if m.trusted is not None else calibration_region(cal, cols)
+    w, h = m.image_size
+    xs, ys = np.arange(0, w, 4.0), np.arange(0, h, 4.0)
+    q = np.stack(np.meshgrid(xs, ys), -1).reshape(-1, 2)
+    v, ok = derived.cam2world(truth.params, truth.order, q, truth.rho_max)
+    q, v = q[ok], v[ok]
+    p, ok = derived.world2cam(m.params, m.order, v, m.rho_max, m.theta_max)
+    q, v, p = q[ok], v[ok], p[ok]
+    err = np.linalg.norm(p - q, axis=1)
+    sig = projection_sigma(m, cal.cov_intrinsics, v)
+    inside = trusted.trusted_pixels(r, v, p, m.image_size)
+    th, phi = trusted.ray_angles(v)
+    hi = r.theta_hi[trusted.sector_of(phi, r.n_sectors)]
+    beyond = np.degrees(th - np.nan_to_num(hi, nan=0.0))
+    print(f"{label}: trusted {r.fov_deg:.1f} deg (cone {r.cone_deg:.1f}), corners reached "
+          f"{m.provenance.get('observed_fov_deg', float('nan')):.1f}, extrapolated {m.fov_deg:.1f}; "
+          f"sigma {cal.sigma_px:.3f} px, rms {cal.stats()['rms_px']:.3f} px")
+    print(f"  {'region':28s} {'pixels':>7s} {'rms err':>8s} {'max err':>8s} {'rms 1sig':>8s} {'err/sig':>7s} "
+          f"{'max 1sig':>8s}")
+
+    def row(name, sel):
+        if not sel.any():
+            print(f"  {name:28s} {0:7d}")
+            return
+        e, s = err[sel], sig[sel]
+        rms_e, rms_s = np.sqrt(np.mean(e ** 2)), np.sqrt(np.mean(s ** 2))
+        print(f"  {name:28s} {int(sel.sum()):7d} {rms_e:8.3f} {e.max():8.3f} {rms_s:8.3f} {rms_e / rms_s:7.2f} "
+              f"{s.max():8.3f}")
+    row("inside the trusted region", inside)
+    for a, b in BANDS_DEG:
+        row(f"outside, {a:g}-{b:g} deg beyond" if b < 180 else f"outside, > {a:g} deg beyond",
+            ~inside & (beyond > a) & (beyond <= b))
+    row("outside, not beyond (blind/img)", ~inside & (beyond <= 0))
+    print()
+
+
+def synthetic_rendered():
+    from calibkit.boards import read_session
+    from calibkit.calibration.session import calibrate
+    from calibkit.lens.files import load_model
+    d = ROOT / "sessions" / "synth-fisheye"
+    cal = calibrate(d, progress=False)
+    accuracy("synthetic, rendered (sessions/synth-fisheye, 14 views, detected)", cal,
+             load_model(d / "truth_model.json"), read_session(d).board.cols)
+
+
+def synthetic_undercovered(max_theta_deg=65.0, views=10, noise_px=0.3, seed=7):
+    from calibkit.boards import Board, board_points
+    from calibkit.calibration.pipeline import solve
+    from calibkit.lens import derived
+    from calibkit.poses import matrix_of
+    from calibkit.synth import default_true_model
+    from calibkit.synth.session import random_poses
+    truth = default_true_model()
+    board = Board(9, 6, 0.04)
+    rng = np.random.default_rng(seed)
+    P = board_points(board)
+    kept = []
+    for rv, t in random_poses(truth, board, 120, rng, distance=(0.25, 0.8)):
+        pc = P @ matrix_of(rv).T + t
+        th = np.arctan2(np.hypot(pc[:, 0], pc[:, 1]), pc[:, 2])
+        if th.max() <= math.radians(max_theta_deg):
+            kept.append(derived.world2cam(truth.params, truth.order, pc, truth.rho_max, truth.theta_max)[0])
+        if len(kept) == views:
+            break
+    q = np.stack(kept) + rng.normal(0.0, noise_px, (len(kept), P.shape[0], 2))
+    cal = solve(q, [f"v{i}" for i in range(len(kept))], board, truth.image_size, order=4)
+    from calibkit.calibration.session import observed_theta_max
+    cal.model = cal.model.with_provenance(observed_fov_deg=math.degrees(2 * observed_theta_max(cal)))
+    accuracy(f"synthetic, corners only, {len(kept)} views within {max_theta_deg:g} deg, {noise_px:g} px noise, "
+             f"seed {seed}", cal, truth, board.cols)
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--sessions", default=str(ROOT.parent / "shared" / "sessions"))
+    ap.add_argument("--no-real", action="store_true")
+    a = ap.parse_args(argv)
+    if not a.no_real:
+        if Path(a.sessions).is_dir():
+            real_sessions(a.sessions)
+        else:
+            print(f"real sessions skipped: {a.sessions} is absent\n")
+    synthetic_rendered()
+    synthetic_undercovered()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
