@@ -37,8 +37,8 @@ BANDS_DEG = [(0.0, 5.0), (5.0, 10.0), (10.0, 20.0), (20.0, 180.0)]
 
 def real_sessions(folder):
     from calibkit.calibration.session import calibrate
-    from calibkit.calibration.trusted import calibration_region
     from calibkit.boards import read_session
+    from calibkit.calibration.trusted import calibration_region, coverage_limits
     from calibkit.report.uncertainty import uncertainty_map
     rows = []
     for d in sorted(p for p in Path(folder).iterdir() if (p / "session.toml").is_file()):
@@ -52,21 +52,28 @@ def real_sessions(folder):
         t0 = time.perf_counter()
         uncertainty_map(cal)
         t_jax = time.perf_counter() - t0
+        _, cov_hi = coverage_limits(m, cal.observed, cal.inlier & np.isfinite(cal.observed[..., 0]), r.margin_rad,
+                                    r.n_sectors)
+        by_sigma = int(np.sum(np.isfinite(cov_hi) & ~(r.theta_hi >= cov_hi - 1e-12)))
         rows.append((d.name, len(cal.images), cal.stats()["rms_px"], m.provenance["observed_fov_deg"], r.fov_deg,
-                     r.cone_deg, r.blind_theta_deg, m.fov_deg, math.degrees(r.margin_rad), t_np, t_jax))
+                     r.cone_deg, r.blind_theta_deg, m.fov_deg, math.degrees(r.margin_rad), by_sigma, t_np, t_jax))
     print("real sessions: fields of view, deg (trusted = 2 x largest trusted off-axis angle; cone = trusted in "
           "every direction; blind = smallest trusted angle; extrapolated = the polynomial's limit in the image)")
     print(f"{'session':15s} {'views':>5s} {'rms px':>7s} {'corners':>8s} {'trusted':>8s} {'cone':>6s} "
-          f"{'blind':>6s} {'extrap.':>8s} {'margin':>7s} {'region s':>9s} {'jax map s':>9s} {'ratio':>6s}")
-    for n, v, rms, obs, tr, cone, blind, ex, mg, tn, tj in rows:
-        print(f"{n:15s} {v:5d} {rms:7.3f} {obs:8.1f} {tr:8.1f} {cone:6.1f} {blind:6.1f} {ex:8.1f} {mg:7.2f} "
+          f"{'blind':>6s} {'extrap.':>8s} {'margin':>7s} {'by sig':>6s} {'region s':>9s} {'jax map s':>9s} {'ratio':>6s}")
+    for n, v, rms, obs, tr, cone, blind, ex, mg, bs, tn, tj in rows:
+        print(f"{n:15s} {v:5d} {rms:7.3f} {obs:8.1f} {tr:8.1f} {cone:6.1f} {blind:6.1f} {ex:8.1f} {mg:7.2f} {bs:6d} "
               f"{tn:9.3f} {tj:9.3f} {tj / tn:6.1f}")
+    print("(margin: how far past the corners the region reaches, deg; by sig: sectors of 36 the uncertainty "
+          "threshold cut short of the corners' coverage; region s: calibration.trusted in numpy; jax map s: the "
+          "report's 64 x 48 uncertainty map, compiled, the peer; ratio = jax / region)")
     print()
 
 
 def accuracy(label, cal, truth, cols):
-    """The error-vs-truth table of one calibration (fixed rays), inside and outside its region."""
-    from calibkit.calibration.trusted import calibration_region, projection_sigma
+    """The error-vs-truth table of one calibration, inside and outside its region."""
+    from scipy.spatial.transform import Rotation
+    from calibkit.calibration.trusted import calibration_region, projection_sigma, rotation_compensated_sigma
     from calibkit.lens import derived, trusted
     m = cal.model
     r = m.trusted if m.trusted is not None else calibration_region(cal, cols)
@@ -75,33 +82,48 @@ def accuracy(label, cal, truth, cols):
     q = np.stack(np.meshgrid(xs, ys), -1).reshape(-1, 2)
     v, ok = derived.cam2world(truth.params, truth.order, q, truth.rho_max)
     q, v = q[ok], v[ok]
-    p, ok = derived.world2cam(m.params, m.order, v, m.rho_max, m.theta_max)
-    q, v, p = q[ok], v[ok], p[ok]
-    err = np.linalg.norm(p - q, axis=1)
-    sig = projection_sigma(m, cal.cov_intrinsics, v)
+    # the rotation a pose estimated with the model absorbs: truth's rays onto the model's at the corners
+    qc = cal.observed[cal.inlier]
+    vm, okm = derived.cam2world(m.params, m.order, qc, m.rho_max)
+    vt, okt = derived.cam2world(truth.params, truth.order, qc, truth.rho_max)
+    R, _ = Rotation.align_vectors(vm[okm & okt], vt[okm & okt])
+    covered = vm[okm]
+    out = {}
+    for name, rays in (("aligned", R.apply(v)), ("fixed", v)):
+        p, ok = derived.world2cam(m.params, m.order, rays, m.rho_max, m.theta_max)
+        out[name] = (ok, np.where(ok, np.linalg.norm(np.nan_to_num(p) - q, axis=1), np.nan), p)
+    ok = out["aligned"][0] & out["fixed"][0]
+    q, v = q[ok], v[ok]
+    ea, ef, p = out["aligned"][1][ok], out["fixed"][1][ok], out["fixed"][2][ok]
+    sa = rotation_compensated_sigma(m, cal.cov_intrinsics, R.apply(v), covered)
+    sf = projection_sigma(m, cal.cov_intrinsics, v)
     inside = trusted.trusted_pixels(r, v, p, m.image_size)
     th, phi = trusted.ray_angles(v)
     hi = r.theta_hi[trusted.sector_of(phi, r.n_sectors)]
+    lo = r.theta_lo[trusted.sector_of(phi, r.n_sectors)]
     beyond = np.degrees(th - np.nan_to_num(hi, nan=0.0))
     print(f"{label}: trusted {r.fov_deg:.1f} deg (cone {r.cone_deg:.1f}), corners reached "
           f"{m.provenance.get('observed_fov_deg', float('nan')):.1f}, extrapolated {m.fov_deg:.1f}; "
-          f"sigma {cal.sigma_px:.3f} px, rms {cal.stats()['rms_px']:.3f} px")
-    print(f"  {'region':28s} {'pixels':>7s} {'rms err':>8s} {'max err':>8s} {'rms 1sig':>8s} {'err/sig':>7s} "
-          f"{'max 1sig':>8s}")
+          f"noise sigma {cal.sigma_px:.3f} px, rms {cal.stats()['rms_px']:.3f} px")
+    print(f"  {'':30s} {'':>7s} {'after the best rotation':^44s} {'rays fixed':^17s}")
+    print(f"  {'region':30s} {'pixels':>7s} {'rms err':>8s} {'p95 err':>8s} {'max err':>8s} {'rms 1sig':>8s} {'err/sig':>8s}"
+          f" {'rms err':>8s} {'rms 1sig':>8s}")
 
     def row(name, sel):
         if not sel.any():
-            print(f"  {name:28s} {0:7d}")
+            print(f"  {name:30s} {0:7d}")
             return
-        e, s = err[sel], sig[sel]
-        rms_e, rms_s = np.sqrt(np.mean(e ** 2)), np.sqrt(np.mean(s ** 2))
-        print(f"  {name:28s} {int(sel.sum()):7d} {rms_e:8.3f} {e.max():8.3f} {rms_s:8.3f} {rms_e / rms_s:7.2f} "
-              f"{s.max():8.3f}")
+        rms = lambda x: float(np.sqrt(np.mean(x[sel] ** 2)))  # noqa: E731
+        print(f"  {name:30s} {int(sel.sum()):7d} {rms(ea):8.3f} {np.percentile(ea[sel], 95):8.3f} "
+              f"{ea[sel].max():8.3f} {rms(sa):8.3f} "
+              f"{rms(ea) / rms(sa):8.2f} {rms(ef):8.3f} {rms(sf):8.3f}")
     row("inside the trusted region", inside)
     for a, b in BANDS_DEG:
         row(f"outside, {a:g}-{b:g} deg beyond" if b < 180 else f"outside, > {a:g} deg beyond",
             ~inside & (beyond > a) & (beyond <= b))
-    row("outside, not beyond (blind/img)", ~inside & (beyond <= 0))
+    with np.errstate(invalid="ignore"):
+        row("outside, nearer the axis", ~inside & (th < lo))
+    row("outside, other (image edge)", ~inside & (beyond <= 0) & ~(th < np.nan_to_num(lo, nan=-1)))
     print()
 
 
@@ -115,14 +137,30 @@ def synthetic_rendered():
              load_model(d / "truth_model.json"), read_session(d).board.cols)
 
 
-def synthetic_undercovered(max_theta_deg=65.0, views=10, noise_px=0.3, seed=7):
+def equisolid_ocam6(f=350.0):
+    """A truth that is no ocam4: the equisolid fisheye rho = 2 f sin(theta / 2) (f px) fitted by
+    ocam6 out to the farthest corner of default_true_model's image (its centre and affine)."""
+    from calibkit.lens.model import make_model
+    from calibkit.synth import default_true_model
+    base = default_true_model()
+    rho = np.linspace(1.0, 660.0, 2000)
+    theta = 2 * np.arcsin(np.clip(rho / (2 * f), 0, 1))
+    g = rho / np.tan(theta)
+    X = np.stack([np.ones_like(rho)] + [rho ** k for k in range(2, 7)], 1)
+    scale = np.array([1.0] + [660.0 ** -k for k in range(2, 7)])
+    a = np.linalg.lstsq(X * scale, g, rcond=None)[0] * scale
+    return make_model("ocam6", np.concatenate([a, base.params[4:]]), base.image_size)
+
+
+def synthetic_undercovered(truth, label, max_theta_deg=65.0, views=10, noise_px=0.3, seed=7):
+    """Corners of `views` views whose corners all lie within max_theta_deg of the axis, noise
+    N(0, noise_px^2), calibrated ocam4 (pipeline.solve), against `truth`."""
     from calibkit.boards import Board, board_points
     from calibkit.calibration.pipeline import solve
+    from calibkit.calibration.session import observed_theta_max
     from calibkit.lens import derived
     from calibkit.poses import matrix_of
-    from calibkit.synth import default_true_model
     from calibkit.synth.session import random_poses
-    truth = default_true_model()
     board = Board(9, 6, 0.04)
     rng = np.random.default_rng(seed)
     P = board_points(board)
@@ -136,10 +174,9 @@ def synthetic_undercovered(max_theta_deg=65.0, views=10, noise_px=0.3, seed=7):
             break
     q = np.stack(kept) + rng.normal(0.0, noise_px, (len(kept), P.shape[0], 2))
     cal = solve(q, [f"v{i}" for i in range(len(kept))], board, truth.image_size, order=4)
-    from calibkit.calibration.session import observed_theta_max
     cal.model = cal.model.with_provenance(observed_fov_deg=math.degrees(2 * observed_theta_max(cal)))
-    accuracy(f"synthetic, corners only, {len(kept)} views within {max_theta_deg:g} deg, {noise_px:g} px noise, "
-             f"seed {seed}", cal, truth, board.cols)
+    accuracy(f"synthetic, {label}, ocam4 fitted to corners only, {len(kept)} views within {max_theta_deg:g} deg, "
+             f"{noise_px:g} px noise, seed {seed}", cal, truth, board.cols)
 
 
 def main(argv=None):
@@ -152,8 +189,10 @@ def main(argv=None):
             real_sessions(a.sessions)
         else:
             print(f"real sessions skipped: {a.sessions} is absent\n")
+    from calibkit.synth import default_true_model
     synthetic_rendered()
-    synthetic_undercovered()
+    synthetic_undercovered(default_true_model(), "truth default_true_model (an ocam4)")
+    synthetic_undercovered(equisolid_ocam6(), "truth equisolid f = 350 px as ocam6 (no ocam4)")
     return 0
 
 

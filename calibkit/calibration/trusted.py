@@ -10,18 +10,22 @@ In each azimuth sector (lens.trusted's phi sectors) a direction is trusted when
    surrounded by corners). The margin is the data's own scale: half the median angle
    between neighbouring corners of the board, over every view (a direction within it is
    nearer the outermost observed corner than an unobserved next row of corners would be).
-2. its projection uncertainty (calibration.uncertainty's quantity: the Euclidean 1-sigma,
-   px, of world2cam of the ray fixed in the camera frame under cov_intrinsics) is below
-   threshold_px, and it projects inside the image;
+2. its projection uncertainty is at most threshold_px (1 px by default) and it projects
+   inside the image. The uncertainty is the Euclidean 1-sigma, px, of world2cam under
+   cov_intrinsics after the small rotation of the camera frame that best aligns the model
+   over the corners (rotation_compensated_sigma): a rotation that the poses estimated with
+   the model absorb, as mrcal's projection_uncertainty removes it; the report's map
+   (calibration.uncertainty) keeps the rays fixed and is 1.5-2.5x larger;
 
 and it belongs to the run of such directions, outward from the smallest trusted theta,
 that holds at three azimuths of the sector (its two edges and its middle).
 
 This is mrcal's valid-intrinsics idea (mrcal-calibrate-cameras: projection uncertainty
 below a threshold, with observations in the region) in angles rather than image bins, so
-that the region's figures are off-axis angles. The uncertainty here includes the part a
-common rotation of the camera frame would absorb (benchmarks/uncertainty_mc.py: 1.5-2.5x
-larger than after that rotation), so it errs on the safe side.
+that the region's figures are off-axis angles. The uncertainty is sampling error only: the
+coverage rule is what stops the region where the polynomial is extrapolated, where a lens
+the polynomial does not follow goes wrong with no sign in the uncertainty
+(benchmarks/trusted_fov.py measures both).
 
 It runs in numpy (the analytic Jacobian of calibration.residuals): a calibration does not
 import jax.
@@ -37,22 +41,23 @@ from . import residuals
 
 DEFAULT_THRESHOLD_PX = 1.0
 DEFAULT_SECTORS = 36
-THETA_STEP = math.radians(0.25)  # the walk outward along a sector; well below any margin
+THETA_STEP = math.radians(1.0)  # the walk outward along a sector; the crossing is interpolated
 
 
-def projection_sigma(model, cov_intrinsics, rays):
-    """(N,) 1-sigma Euclidean pixel uncertainty sqrt(trace(J C J^T)) of the exact world2cam
-    of rays (N, 3) (camera frame, fixed), J its derivative in the intrinsics (a0, a2..aN, cx,
-    cy, c, e; d = e): calibration.uncertainty.projection_sigma in numpy, without jax."""
+def projection_jacobians(model, rays):
+    """(J (N, 2, n), K (N, 2, 3)) of the exact world2cam at rays (N, 3) (camera frame): J the
+    derivative of the pixel in the intrinsics (a0, a2..aN, cx, cy, c, e; d = e), K in a small
+    rotation w of the ray (v -> v + w x v), px per rad. The same root and partials as the
+    refinement's Jacobian (calibration.residuals), in numpy."""
     from ..lens import derived
     order = model.order
     ni = n_intrinsics(order)
     v = np.asarray(rays, np.float64)
     n = np.hypot(v[:, 0], v[:, 1])
     theta = np.arctan2(n, v[:, 2])
-    az = np.where((n > 0)[:, None], v[:, :2] / np.where(n > 0, n, 1.0)[:, None], 0.0)
-    # the same root and partials as the refinement's Jacobian (calibration.residuals)
-    rho, _, drho_da = residuals._rho_and_partials(model.params, order, theta, model.rho_max)
+    safe = np.where(n > 0, n, 1.0)
+    az = np.where((n > 0)[:, None], v[:, :2] / safe[:, None], 0.0)
+    rho, drho_dth, drho_da = residuals._rho_and_partials(model.params, order, theta, model.rho_max)
     A, _ = derived.affine(model.params, order)
     s = az * rho[:, None]
     J = np.zeros((len(v), 2, ni))
@@ -62,8 +67,50 @@ def projection_sigma(model, cov_intrinsics, rays):
     J[:, 1, order + 2] = s[:, 1]  # c
     J[:, 0, order + 3] = s[:, 1]  # e (qx = sx + e sy)
     J[:, 1, order + 3] = s[:, 0]  # d = e (qy = d sx + c sy)
-    C = np.einsum("nij,jk,nlk->nil", J, np.asarray(cov_intrinsics, np.float64), J)
-    return np.sqrt(np.maximum(np.trace(C, axis1=1, axis2=2), 0.0))
+    r2 = np.maximum(np.sum(v * v, axis=1), 1e-300)
+    dth_dp = np.column_stack([v[:, 2] * az[:, 0], v[:, 2] * az[:, 1], -n]) / r2[:, None]
+    daz = (np.eye(2)[None] - az[:, :, None] * az[:, None, :]) / safe[:, None, None]
+    ds_dp = az[:, :, None] * (drho_dth[:, None] * dth_dp)[:, None, :]
+    ds_dp[:, :, :2] += rho[:, None, None] * daz
+    dq_dp = np.einsum("ij,mjk->mik", A, ds_dp)
+    cross = np.zeros((len(v), 3, 3))  # d (w x v) / d w = -[v]x
+    cross[:, 0, 1], cross[:, 0, 2], cross[:, 1, 2] = v[:, 2], -v[:, 1], v[:, 0]
+    cross[:, 1, 0], cross[:, 2, 0], cross[:, 2, 1] = -v[:, 2], v[:, 1], -v[:, 0]
+    return J, np.einsum("mij,mjk->mik", dq_dp, cross)
+
+
+def projection_sigma(model, cov_intrinsics, rays):
+    """(N,) 1-sigma Euclidean pixel uncertainty sqrt(trace(J C J^T)) of the exact world2cam
+    of rays (N, 3) held fixed in the camera frame: calibration.uncertainty.projection_sigma in
+    numpy, without jax."""
+    J, _ = projection_jacobians(model, rays)
+    return _sigma(J, cov_intrinsics)
+
+
+def _sigma(J, cov):
+    """(N,) sqrt(trace(J C J^T)) of J (N, 2, n): the squared norm of J L, C = L L^T. L comes
+    from the eigen-decomposition of the correlation matrix (C scaled by its standard
+    deviations: the parameters' scales span 1e-11..1e2, which C's own would lose)."""
+    C = np.asarray(cov, np.float64)
+    d = np.sqrt(np.maximum(np.diag(C), 0.0))
+    ds = np.where(d > 0, d, 1.0)
+    w, U = np.linalg.eigh(C / ds[:, None] / ds[None, :])
+    L = (d[:, None] * U) * np.sqrt(np.maximum(w, 0.0))
+    return np.sqrt(np.sum((J @ L) ** 2, axis=(1, 2)))
+
+
+def rotation_compensated_sigma(model, cov_intrinsics, rays, covered_rays):
+    """(N,) 1-sigma Euclidean pixel uncertainty of world2cam at rays (N, 3) after the small
+    rotation of the camera frame that best aligns the model over covered_rays (M, 3) (the
+    calibration's corners): the part of the sampling error a pose estimated with this model
+    (the boards' in the fit, a user's extrinsics) absorbs is removed, as in mrcal's
+    projection_uncertainty. J_res = J - K (Kc^T Kc)^-1 Kc^T Jc (benchmarks/uncertainty_mc.py:
+    it predicts the rotation-aligned error of a known lens, observed/predicted 0.88-1.01)."""
+    J, K = projection_jacobians(model, rays)
+    Jc, Kc = projection_jacobians(model, covered_rays)
+    Jc, Kc = Jc.reshape(-1, Jc.shape[-1]), Kc.reshape(-1, 3)
+    M = np.linalg.solve(Kc.T @ Kc, Kc.T @ Jc)  # (3, n): the rotation each intrinsic change brings
+    return _sigma(J - K @ M, cov_intrinsics)
 
 
 def corner_spacing(model, observed, inlier, cols):
@@ -102,10 +149,13 @@ def coverage_limits(model, observed, inlier, margin, n_sectors):
     return lo, np.where(lo <= hi, hi, np.nan)
 
 
-def uncertainty_limits(model, cov_intrinsics, lo, hi, threshold_px, step=THETA_STEP):
+def uncertainty_limits(model, cov_intrinsics, lo, hi, threshold_px, covered_rays=None, step=THETA_STEP):
     """(theta_lo, theta_hi) (n,) rad: within each sector's [lo, hi], the run of angles,
-    from the first whose rays (at the sector's edges and middle) project inside the image
-    with uncertainty <= threshold_px, outward while they do. NaN where none does."""
+    from the first whose rays (at the sector's edges and middle) have an uncertainty <=
+    threshold_px, outward while they do; its ends are where the uncertainty, interpolated
+    linearly between the steps, crosses the threshold. NaN where no angle passes.
+    covered_rays (M, 3): the uncertainty is rotation_compensated_sigma over them; None:
+    projection_sigma (rays fixed in the camera frame). The image bound is the masks'."""
     n = len(hi)
     out_lo, out_hi = np.full(n, np.nan), np.full(n, np.nan)
     grids, rays, owner = [], [], []
@@ -119,31 +169,39 @@ def uncertainty_limits(model, cov_intrinsics, lo, hi, threshold_px, step=THETA_S
     if not rays:
         return out_lo, out_hi
     v = np.concatenate(rays)
-    from ..lens import derived
-    q, valid = derived.world2cam(model.params, model.order, v, model.rho_max, model.theta_max)
-    good = valid & trusted.in_image(q, model.image_size)
-    sigma = np.full(len(v), np.inf)
-    if good.any():
-        sigma[good] = projection_sigma(model, cov_intrinsics, v[good])
-    good &= sigma <= threshold_px
+    sigma = (projection_sigma(model, cov_intrinsics, v) if covered_rays is None else
+             rotation_compensated_sigma(model, cov_intrinsics, v, covered_rays))
+    sigma = np.where(np.isfinite(sigma), sigma, np.inf)
     at = 0
     for k, t in zip(owner, grids):
-        g = good[at:at + 3 * len(t)].reshape(len(t), 3).all(axis=1)
+        sk = sigma[at:at + 3 * len(t)].reshape(len(t), 3).max(axis=1)
         at += 3 * len(t)
+        g = sk <= threshold_px
         if not g.any():
             continue
         i0 = int(np.argmax(g))
         bad = np.nonzero(~g[i0:])[0]
-        i1 = i0 + (int(bad[0]) - 1 if bad.size else len(t) - 1 - i0)
-        out_lo[k], out_hi[k] = t[i0], t[i1]
+        i1 = i0 + int(bad[0]) - 1 if bad.size else len(t) - 1
+        out_lo[k] = t[i0] if i0 == 0 else _crossing(t[i0], sk[i0], t[i0 - 1], sk[i0 - 1], threshold_px)
+        out_hi[k] = t[i1] if i1 == len(t) - 1 else _crossing(t[i1], sk[i1], t[i1 + 1], sk[i1 + 1], threshold_px)
     return out_lo, out_hi
 
 
+def _crossing(t_in, s_in, t_out, s_out, threshold):
+    """The angle between t_in (uncertainty s_in <= threshold) and t_out (s_out > threshold)
+    where the uncertainty, linear between them, meets the threshold."""
+    if not np.isfinite(s_out):
+        return float(t_in)
+    return float(t_in + (threshold - s_in) / (s_out - s_in) * (t_out - t_in))
+
+
 def trusted_region(model, cov_intrinsics, observed, inlier, cols, threshold_px=DEFAULT_THRESHOLD_PX,
-                   n_sectors=DEFAULT_SECTORS):
+                   n_sectors=DEFAULT_SECTORS, compensate_rotation=True):
     """The lens.trusted.TrustedRegion of a calibration: model (CameraModel), cov_intrinsics
     (n, n) or None, observed (V, N, 2) px and inlier (V, N) its corners, cols the board's inner
-    corners per row. Without a covariance only the coverage limits it (the method says so)."""
+    corners per row. Without a covariance only the coverage limits it (the method says so).
+    compensate_rotation : the uncertainty after the camera rotation the corners fix
+    (rotation_compensated_sigma; default) or with rays fixed in the camera frame."""
     observed = np.asarray(observed, np.float64)
     inlier = np.asarray(inlier, bool) & np.isfinite(observed[..., 0])
     margin = 0.5 * corner_spacing(model, observed, inlier, cols)
@@ -154,12 +212,21 @@ def trusted_region(model, cov_intrinsics, observed, inlier, cols, threshold_px=D
         method = coverage + "; no covariance: projection uncertainty not tested"
         hi = np.where(np.isfinite(hi), hi, np.nan)
     else:
-        lo, hi = uncertainty_limits(model, cov_intrinsics, lo, hi, threshold_px)
-        method = (f"projection uncertainty (Euclidean 1 sigma, rays fixed in the camera frame) <= {threshold_px:g} px, "
+        covered = None
+        if compensate_rotation:
+            from ..lens import derived
+            covered, ok = derived.cam2world(model.params, model.order, observed[inlier], model.rho_max)
+            covered = covered[ok]
+        lo, hi = uncertainty_limits(model, cov_intrinsics, lo, hi, threshold_px, covered)
+        kind = ("after the camera rotation the corners fix" if compensate_rotation
+                else "rays fixed in the camera frame")
+        method = (f"projection uncertainty (Euclidean 1 sigma, {kind}) <= {threshold_px:g} px, "
                   f"inside the image, and {coverage}")
     return trusted.make_region(model, lo, hi, threshold_px, margin, method)
 
 
-def calibration_region(cal, cols, threshold_px=DEFAULT_THRESHOLD_PX, n_sectors=DEFAULT_SECTORS):
+def calibration_region(cal, cols, threshold_px=DEFAULT_THRESHOLD_PX, n_sectors=DEFAULT_SECTORS,
+                       compensate_rotation=True):
     """trusted_region of a calibration.pipeline.Calibration."""
-    return trusted_region(cal.model, cal.cov_intrinsics, cal.observed, cal.inlier, cols, threshold_px, n_sectors)
+    return trusted_region(cal.model, cal.cov_intrinsics, cal.observed, cal.inlier, cols, threshold_px, n_sectors,
+                          compensate_rotation)
