@@ -10,8 +10,8 @@ In each azimuth sector (lens.trusted's phi sectors) a direction is trusted when
    surrounded by corners). The margin is the data's own scale: half the median angle
    between neighbouring corners of the board, over every view (a direction within it is
    nearer the outermost observed corner than an unobserved next row of corners would be).
-2. its projection uncertainty is at most threshold_px (1 px by default) and it projects
-   inside the image. The uncertainty is the Euclidean 1-sigma, px, of world2cam under
+2. its projection uncertainty is at most threshold_px (1 px by default; that it projects
+   inside the image is the masks' test, lens.trusted.trusted_pixels). The uncertainty is the Euclidean 1-sigma, px, of world2cam under
    cov_intrinsics after the small rotation of the camera frame that best aligns the model
    over the corners (rotation_compensated_sigma): a rotation that the poses estimated with
    the model absorb, as mrcal's projection_uncertainty removes it; the report's map
@@ -208,9 +208,10 @@ def trusted_region(model, cov_intrinsics, observed, inlier, cols, threshold_px=D
     lo, hi = coverage_limits(model, observed, inlier, margin, n_sectors)
     coverage = (f"within the inlier corners' off-axis angles per {360 / n_sectors:g} deg azimuth sector "
                 f"+- {math.degrees(margin):.2f} deg (half the median angle between neighbouring corners)")
+    if cov_intrinsics is not None and not np.all(np.isfinite(cov_intrinsics)):
+        cov_intrinsics = None  # a singular fit: no uncertainty to test, and none is invented
     if cov_intrinsics is None:
         method = coverage + "; no covariance: projection uncertainty not tested"
-        hi = np.where(np.isfinite(hi), hi, np.nan)
     else:
         covered = None
         if compensate_rotation:
