@@ -24,6 +24,8 @@ from calibkit.poses import matrix_of
 from calibkit.synth import default_true_model
 from calibkit.synth.session import random_poses
 
+from .conftest import real_session
+
 ROOT = Path(__file__).resolve().parents[1]
 BOARD = Board(9, 6, 0.04)
 MAX_THETA_DEG = 65.0  # the corners reach this far off axis; the truth's image reaches 134 deg
@@ -362,3 +364,30 @@ def test_info_leads_with_the_trusted_field_of_view(known, tmp_path):
     assert out.returncode == 0 and "trusted unknown" in out.stdout
     js = json.loads(_run("info", old, "--json").stdout)
     assert js["trusted_fov_deg"] is None and js["trusted_cone_deg"] is None
+
+
+def test_blind_centre_mask():
+    m = default_true_model()
+    m = m.with_trusted(_region(m, lo=math.radians(10)))
+    th = np.radians([5.0, 15.0])
+    v = np.stack([np.sin(th), np.zeros(2), np.cos(th)], 1)
+    np.testing.assert_array_equal(m.world2cam(v, with_trusted=True)[1], [False, True])
+
+
+@pytest.mark.real
+@pytest.mark.parametrize("name, blind", [("ocam-fisheye1", False), ("ocam-miniomni", True)])
+def test_calibrate_json_and_the_file_carry_the_region(name, blind, tmp_path):
+
+    s = real_session(name)
+    out = _run("calibrate", s, "-o", tmp_path / "m.json", "--json")
+    assert out.returncode == 0, out.stderr
+    js = json.loads(out.stdout)
+    m = load_model(tmp_path / "m.json")
+    assert js["trusted_fov_deg"] == pytest.approx(m.trusted.fov_deg)
+    assert js["extrapolated_fov_deg"] == pytest.approx(m.fov_deg) == pytest.approx(js["fov_deg"])
+    # the corners' reach plus at most two margins (one each side of the axis), far below the extrapolation
+    margin = math.degrees(m.trusted.margin_rad)
+    assert js["observed_fov_deg"] - 1e-6 <= js["trusted_fov_deg"] <= js["observed_fov_deg"] + 2 * margin + 1e-6
+    assert js["trusted_fov_deg"] < js["extrapolated_fov_deg"] - 50
+    # a catadioptric lens's blind centre is not trusted; a fisheye's axis is
+    assert (js["trusted_blind_theta_deg"] > 10) == blind and (js["trusted_cone_deg"] > 0) == (not blind)
