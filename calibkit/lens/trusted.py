@@ -24,7 +24,6 @@ Figures (degrees only here, at the edge, for files and printing):
   trusted (a blind centre).
 """
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -166,14 +165,3 @@ def rescaled(region: TrustedRegion, s: float) -> TrustedRegion:
     f = lambda p: None if p is None else (np.asarray(p) + 0.5) * s - 0.5  # noqa: E731
     return TrustedRegion(region.theta_lo, region.theta_hi, region.threshold_px * s, region.margin_rad,
                          region.method, f(region.polygon), f(region.inner_polygon), region.per_sector)
-
-
-def summary(region: TrustedRegion | None) -> dict:
-    """The figures of a region for JSON: fov_deg, cone_deg, blind_theta_deg, threshold_px,
-    margin_deg, sectors; every figure None when the region is unknown (None)."""
-    if region is None:
-        return {"fov_deg": None, "cone_deg": None, "blind_theta_deg": None, "threshold_px": None,
-                "margin_deg": None, "sectors": None}
-    return {"fov_deg": region.fov_deg, "cone_deg": region.cone_deg, "blind_theta_deg": region.blind_theta_deg,
-            "threshold_px": region.threshold_px, "margin_deg": math.degrees(region.margin_rad),
-            "sectors": region.n_sectors}
