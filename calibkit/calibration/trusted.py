@@ -1,0 +1,233 @@
+"""The trusted region of a calibration (lens.trusted): the directions where the model is
+supported by the corners it was fitted to.
+
+In each azimuth sector (lens.trusted's phi sectors) a direction is trusted when
+
+1. it is within the corners' coverage: its off-axis angle theta is at most the largest
+   theta of an inlier corner in that sector plus a margin, and at least the smallest
+   theta of any inlier corner minus the margin (a catadioptric lens's blind centre;
+   when that lower limit is within one margin of the axis the axis is covered: it is
+   surrounded by corners). The margin is the data's own scale: half the median angle
+   between neighbouring corners of the board, over every view (a direction within it is
+   nearer the outermost observed corner than an unobserved next row of corners would be).
+2. its projection uncertainty is at most threshold_px (1 px by default; that it projects
+   inside the image is the masks' test, lens.trusted.trusted_pixels). The uncertainty is the Euclidean 1-sigma, px, of world2cam under
+   cov_intrinsics after the small rotation of the camera frame that best aligns the model
+   over the corners (rotation_compensated_sigma): a rotation that the poses estimated with
+   the model absorb, as mrcal's projection_uncertainty removes it; the report's map
+   (calibration.uncertainty) keeps the rays fixed and is 1.5-2.5x larger;
+
+and it belongs to the run of such directions, outward from the smallest trusted theta,
+that holds at three azimuths of the sector (its two edges and its middle).
+
+This is mrcal's valid-intrinsics idea (mrcal-calibrate-cameras: projection uncertainty
+below a threshold, with observations in the region) in angles rather than image bins, so
+that the region's figures are off-axis angles. The uncertainty is sampling error only: the
+coverage rule is what stops the region where the polynomial is extrapolated, where a lens
+the polynomial does not follow goes wrong with no sign in the uncertainty
+(benchmarks/trusted_fov.py measures both).
+
+It runs in numpy (the analytic Jacobian of calibration.residuals): a calibration does not
+import jax.
+"""
+
+import math
+
+import numpy as np
+
+from ..lens import trusted
+from ..lens.gauge import n_intrinsics
+from . import residuals
+
+DEFAULT_THRESHOLD_PX = 1.0
+DEFAULT_SECTORS = 36
+THETA_STEP = math.radians(1.0)  # the walk outward along a sector; the crossing is interpolated
+
+
+def projection_jacobians(model, rays):
+    """(J (N, 2, n), K (N, 2, 3)) of the exact world2cam at rays (N, 3) (camera frame): J the
+    derivative of the pixel in the intrinsics (a0, a2..aN, cx, cy, c, e; d = e), K in a small
+    rotation w of the ray (v -> v + w x v), px per rad. The same root and partials as the
+    refinement's Jacobian (calibration.residuals), in numpy."""
+    from ..lens import derived
+    order = model.order
+    ni = n_intrinsics(order)
+    v = np.asarray(rays, np.float64)
+    n = np.hypot(v[:, 0], v[:, 1])
+    theta = np.arctan2(n, v[:, 2])
+    safe = np.where(n > 0, n, 1.0)
+    az = np.where((n > 0)[:, None], v[:, :2] / safe[:, None], 0.0)
+    rho, drho_dth, drho_da = residuals._rho_and_partials(model.params, order, theta, model.rho_max)
+    A, _ = derived.affine(model.params, order)
+    s = az * rho[:, None]
+    J = np.zeros((len(v), 2, ni))
+    J[:, :, :order] = (az @ A.T)[:, :, None] * drho_da[:, None, :]
+    J[:, 0, order] = 1.0          # cx
+    J[:, 1, order + 1] = 1.0      # cy
+    J[:, 1, order + 2] = s[:, 1]  # c
+    J[:, 0, order + 3] = s[:, 1]  # e (qx = sx + e sy)
+    J[:, 1, order + 3] = s[:, 0]  # d = e (qy = d sx + c sy)
+    r2 = np.maximum(np.sum(v * v, axis=1), 1e-300)
+    dth_dp = np.column_stack([v[:, 2] * az[:, 0], v[:, 2] * az[:, 1], -n]) / r2[:, None]
+    daz = (np.eye(2)[None] - az[:, :, None] * az[:, None, :]) / safe[:, None, None]
+    ds_dp = az[:, :, None] * (drho_dth[:, None] * dth_dp)[:, None, :]
+    ds_dp[:, :, :2] += rho[:, None, None] * daz
+    dq_dp = np.einsum("ij,mjk->mik", A, ds_dp)
+    cross = np.zeros((len(v), 3, 3))  # d (w x v) / d w = -[v]x
+    cross[:, 0, 1], cross[:, 0, 2], cross[:, 1, 2] = v[:, 2], -v[:, 1], v[:, 0]
+    cross[:, 1, 0], cross[:, 2, 0], cross[:, 2, 1] = -v[:, 2], v[:, 1], -v[:, 0]
+    return J, np.einsum("mij,mjk->mik", dq_dp, cross)
+
+
+def projection_sigma(model, cov_intrinsics, rays):
+    """(N,) 1-sigma Euclidean pixel uncertainty sqrt(trace(J C J^T)) of the exact world2cam
+    of rays (N, 3) held fixed in the camera frame: calibration.uncertainty.projection_sigma in
+    numpy, without jax."""
+    J, _ = projection_jacobians(model, rays)
+    return _sigma(J, cov_intrinsics)
+
+
+def _sigma(J, cov):
+    """(N,) sqrt(trace(J C J^T)) of J (N, 2, n): the squared norm of J L, C = L L^T. L comes
+    from the eigen-decomposition of the correlation matrix (C scaled by its standard
+    deviations: the parameters' scales span 1e-11..1e2, which C's own would lose)."""
+    C = np.asarray(cov, np.float64)
+    d = np.sqrt(np.maximum(np.diag(C), 0.0))
+    ds = np.where(d > 0, d, 1.0)
+    w, U = np.linalg.eigh(C / ds[:, None] / ds[None, :])
+    L = (d[:, None] * U) * np.sqrt(np.maximum(w, 0.0))
+    return np.sqrt(np.sum((J @ L) ** 2, axis=(1, 2)))
+
+
+def rotation_compensated_sigma(model, cov_intrinsics, rays, covered_rays):
+    """(N,) 1-sigma Euclidean pixel uncertainty of world2cam at rays (N, 3) after the small
+    rotation of the camera frame that best aligns the model over covered_rays (M, 3) (the
+    calibration's corners): the part of the sampling error a pose estimated with this model
+    (the boards' in the fit, a user's extrinsics) absorbs is removed, as in mrcal's
+    projection_uncertainty. J_res = J - K (Kc^T Kc)^-1 Kc^T Jc (benchmarks/uncertainty_mc.py:
+    it predicts the rotation-aligned error of a known lens, observed/predicted 0.88-1.01)."""
+    J, K = projection_jacobians(model, rays)
+    Jc, Kc = projection_jacobians(model, covered_rays)
+    Jc, Kc = Jc.reshape(-1, Jc.shape[-1]), Kc.reshape(-1, 3)
+    M = np.linalg.solve(Kc.T @ Kc, Kc.T @ Jc)  # (3, n): the rotation each intrinsic change brings
+    return _sigma(J - K @ M, cov_intrinsics)
+
+
+def corner_spacing(model, observed, inlier, cols):
+    """Median angle, rad, between the rays of neighbouring inlier corners (along rows and
+    columns of a board of `cols` inner corners per row) over every view: observed (V, N, 2) px."""
+    V, N, _ = observed.shape
+    q = np.where(inlier[..., None], observed, np.nan).reshape(-1, 2)
+    from ..lens import derived
+    v = derived.cam2world(model.params, model.order, np.nan_to_num(q, nan=0.0), model.rho_max)[0]
+    v[~np.isfinite(q).all(axis=1)] = np.nan
+    v = v.reshape(V, N, 3)
+    k = np.arange(N)
+    pairs = [(k[(k % cols) < cols - 1], 1), (k[k + cols < N], cols)]
+    angles = []
+    for a, step in pairs:
+        dot = np.sum(v[:, a] * v[:, a + step], axis=-1)
+        angles.append(np.arccos(np.clip(dot[np.isfinite(dot)], -1.0, 1.0)))
+    angles = np.concatenate(angles)
+    return float(np.median(angles)) if angles.size else 0.0
+
+
+def coverage_limits(model, observed, inlier, margin, n_sectors):
+    """(theta_lo (n,), theta_hi (n,)) rad: the corners' coverage per azimuth sector widened
+    by margin (rad), clipped to [0, model.theta_max]; NaN for a sector with no corner."""
+    from ..lens import derived
+    q = observed[inlier]
+    v, ok = derived.cam2world(model.params, model.order, q, model.rho_max)
+    theta, phi = trusted.ray_angles(v[ok])
+    k = trusted.sector_of(phi, n_sectors)
+    hi = np.full(n_sectors, np.nan)
+    np.fmax.at(hi, k, theta)
+    lo_all = float(theta.min()) - margin if theta.size else 0.0
+    lo_all = 0.0 if lo_all <= margin else lo_all  # the axis is surrounded by corners
+    hi = np.minimum(hi + margin, model.theta_max)
+    lo = np.where(np.isfinite(hi), min(lo_all, model.theta_max), np.nan)
+    return lo, np.where(lo <= hi, hi, np.nan)
+
+
+def uncertainty_limits(model, cov_intrinsics, lo, hi, threshold_px, covered_rays=None, step=THETA_STEP):
+    """(theta_lo, theta_hi) (n,) rad: within each sector's [lo, hi], the run of angles,
+    from the first whose rays (at the sector's edges and middle) have an uncertainty <=
+    threshold_px, outward while they do; its ends are where the uncertainty, interpolated
+    linearly between the steps, crosses the threshold. NaN where no angle passes.
+    covered_rays (M, 3): the uncertainty is rotation_compensated_sigma over them; None:
+    projection_sigma (rays fixed in the camera frame). The image bound is the masks'."""
+    n = len(hi)
+    out_lo, out_hi = np.full(n, np.nan), np.full(n, np.nan)
+    grids, rays, owner = [], [], []
+    for k in np.nonzero(np.isfinite(hi))[0]:
+        t = np.append(np.arange(lo[k], hi[k], step), hi[k])
+        phi = (k + np.array([1e-6, 0.5, 1 - 1e-6])) * (2 * np.pi / n)
+        T, P = np.meshgrid(t, phi, indexing="ij")  # (len(t), 3)
+        rays.append(np.stack([np.sin(T) * np.cos(P), np.sin(T) * np.sin(P), np.cos(T)], -1).reshape(-1, 3))
+        grids.append(t)
+        owner.append(k)
+    if not rays:
+        return out_lo, out_hi
+    v = np.concatenate(rays)
+    sigma = (projection_sigma(model, cov_intrinsics, v) if covered_rays is None else
+             rotation_compensated_sigma(model, cov_intrinsics, v, covered_rays))
+    sigma = np.where(np.isfinite(sigma), sigma, np.inf)
+    at = 0
+    for k, t in zip(owner, grids):
+        sk = sigma[at:at + 3 * len(t)].reshape(len(t), 3).max(axis=1)
+        at += 3 * len(t)
+        g = sk <= threshold_px
+        if not g.any():
+            continue
+        i0 = int(np.argmax(g))
+        bad = np.nonzero(~g[i0:])[0]
+        i1 = i0 + int(bad[0]) - 1 if bad.size else len(t) - 1
+        out_lo[k] = t[i0] if i0 == 0 else _crossing(t[i0], sk[i0], t[i0 - 1], sk[i0 - 1], threshold_px)
+        out_hi[k] = t[i1] if i1 == len(t) - 1 else _crossing(t[i1], sk[i1], t[i1 + 1], sk[i1 + 1], threshold_px)
+    return out_lo, out_hi
+
+
+def _crossing(t_in, s_in, t_out, s_out, threshold):
+    """The angle between t_in (uncertainty s_in <= threshold) and t_out (s_out > threshold)
+    where the uncertainty, linear between them, meets the threshold."""
+    if not np.isfinite(s_out):
+        return float(t_in)
+    return float(t_in + (threshold - s_in) / (s_out - s_in) * (t_out - t_in))
+
+
+def trusted_region(model, cov_intrinsics, observed, inlier, cols, threshold_px=DEFAULT_THRESHOLD_PX,
+                   n_sectors=DEFAULT_SECTORS, compensate_rotation=True):
+    """The lens.trusted.TrustedRegion of a calibration: model (CameraModel), cov_intrinsics
+    (n, n) or None, observed (V, N, 2) px and inlier (V, N) its corners, cols the board's inner
+    corners per row. Without a covariance only the coverage limits it (the method says so).
+    compensate_rotation : the uncertainty after the camera rotation the corners fix
+    (rotation_compensated_sigma; default) or with rays fixed in the camera frame."""
+    observed = np.asarray(observed, np.float64)
+    inlier = np.asarray(inlier, bool) & np.isfinite(observed[..., 0])
+    margin = 0.5 * corner_spacing(model, observed, inlier, cols)
+    lo, hi = coverage_limits(model, observed, inlier, margin, n_sectors)
+    coverage = (f"within the inlier corners' off-axis angles per {360 / n_sectors:g} deg azimuth sector "
+                f"+- {math.degrees(margin):.2f} deg (half the median angle between neighbouring corners)")
+    if cov_intrinsics is not None and not np.all(np.isfinite(cov_intrinsics)):
+        cov_intrinsics = None  # a singular fit: no uncertainty to test, and none is invented
+    if cov_intrinsics is None:
+        method = coverage + "; no covariance: projection uncertainty not tested"
+    else:
+        covered = None
+        if compensate_rotation:
+            from ..lens import derived
+            covered, ok = derived.cam2world(model.params, model.order, observed[inlier], model.rho_max)
+            covered = covered[ok]
+        lo, hi = uncertainty_limits(model, cov_intrinsics, lo, hi, threshold_px, covered)
+        kind = ("after the camera rotation the corners fix" if compensate_rotation
+                else "rays fixed in the camera frame")
+        method = (f"projection uncertainty (Euclidean 1 sigma, {kind}) <= {threshold_px:g} px, "
+                  f"inside the image, and {coverage}")
+    return trusted.make_region(model, lo, hi, threshold_px, margin, method)
+
+
+def calibration_region(cal, cols, threshold_px=DEFAULT_THRESHOLD_PX, n_sectors=DEFAULT_SECTORS,
+                       compensate_rotation=True):
+    """trusted_region of a calibration.pipeline.Calibration."""
+    return trusted_region(cal.model, cal.cov_intrinsics, cal.observed, cal.inlier, cols, threshold_px, n_sectors,
+                          compensate_rotation)
