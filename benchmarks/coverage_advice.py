@@ -101,7 +101,7 @@ def true_worst_error(truth, cal):
     return float(np.nanmax(np.linalg.norm(q - px[ok], axis=1)))
 
 
-def run(truth, seed, steps, policy):
+def run(truth, seed, steps, policy, rotation="fixed"):
     q0, _ = noisy_corners(truth, BOARD, START, NOISE_PX, seed)
     rng = np.random.default_rng([seed, {"advice": 1, "random": 2, "random candidate": 3}[policy]])
     qs = list(q0)
@@ -110,10 +110,10 @@ def run(truth, seed, steps, policy):
         return solve(np.stack(qs), [f"v{i}" for i in range(len(qs))], BOARD, truth.image_size, warp=False,
                      robust=False)
     cal = fit()
-    worst, err = [worst_sigma(cal)], [true_worst_error(truth, cal)]
+    worst, err = [worst_sigma(cal, rotation=rotation)], [true_worst_error(truth, cal)]
     for _ in range(steps):
         if policy == "advice":
-            p = capture_plan(cal, BOARD, n_next=1).next[0]
+            p = capture_plan(cal, BOARD, n_next=1, rotation=rotation).next[0]
             pose = (p.rvec, p.tvec)
         elif policy == "random":
             pose = random_pose(truth, rng)
@@ -121,7 +121,7 @@ def run(truth, seed, steps, policy):
             pose = random_candidate(cal, rng)
         qs.append(corners_of(truth, pose, rng))
         cal = fit()
-        worst.append(worst_sigma(cal))
+        worst.append(worst_sigma(cal, rotation=rotation))
         err.append(true_worst_error(truth, cal))
     return np.array(worst), np.array(err)
 
@@ -130,6 +130,9 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=6)
     ap.add_argument("--steps", type=int, default=8)
+    ap.add_argument("--rotation", default="fixed", choices=("fixed", "compensated"),
+                    help="the uncertainty the advice minimises and the table shows: rays fixed in the camera "
+                         "frame (the report's map) or after the rotation the corners fix (the trusted region's)")
     a = ap.parse_args()
     truth = upward_fisheye_model()
     policies = ("advice", "random", "random candidate")
@@ -137,13 +140,13 @@ def main():
     t0 = time.perf_counter()
     for s in range(a.repeats):
         for p in policies:
-            res[p].append(run(truth, s, a.steps, p))
+            res[p].append(run(truth, s, a.steps, p, a.rotation))
         print(f"repeat {s + 1}/{a.repeats} done ({time.perf_counter() - t0:.0f} s)", file=sys.stderr, flush=True)
     mean = {p: np.mean([r[0] for r in res[p]], axis=0) for p in policies}
     errs = {p: np.mean([r[1] for r in res[p]], axis=0) for p in policies}
     print(f"truth: upward_fisheye_model() 640x480 170 deg; board {BOARD.spec()}; noise {NOISE_PX} px; "
           f"{START} start views; mean over {a.repeats} repeats (seeds 0..{a.repeats - 1})")
-    print("worst 1-sigma projection uncertainty, px (the re-solved calibration's own covariance)")
+    print(f"worst 1-sigma projection uncertainty, px (the re-solved calibration's own covariance; rotation {a.rotation})")
     print("views  advice  random  random-cand  advice/random  advice/random-cand")
     for k in range(a.steps + 1):
         print(f"{START + k:5d}  {mean['advice'][k]:6.3f}  {mean['random'][k]:6.3f}  {mean['random candidate'][k]:11.3f}"

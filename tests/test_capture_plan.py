@@ -138,3 +138,33 @@ def test_cli_capture_plan_bad_input(tmp_path):
     assert r.returncode == 2 and "names no session" in r.stderr and "Traceback" not in r.stderr
     r = cli("capture-plan", tmp_path / "m.json", "--next", "-1")
     assert r.returncode == 2 and "--next" in r.stderr
+
+
+def test_plan_map_is_the_reports_map(start):
+    # the plan's numpy Jacobians (calibration.trusted) against jax's jacfwd behind the report's map
+    # (calibration.uncertainty.projection_sigma): both exact derivatives in float64, so 1e-9 relative
+    from calibkit.calibration.uncertainty import projection_sigma
+    _, _, cal = start
+    plan = capture_plan(cal, BOARD, n_next=0)
+    X, Y = np.meshgrid(plan.grid_x, plan.grid_y)
+    ok = np.isfinite(plan.sigma_px.ravel())
+    rays = cal.model.cam2world(np.column_stack([X.ravel(), Y.ravel()])[ok])
+    ref = projection_sigma(cal.model, np.asarray(cal.cov_intrinsics), rays)
+    np.testing.assert_allclose(plan.sigma_px.ravel()[ok], ref, rtol=1e-9)
+
+
+def test_rotation_compensated_plan(start):
+    # after the rotation the corners fix, the uncertainty near the axis (surrounded by corners) is
+    # smaller than with rays fixed; the greedy placements still never raise the worst
+    from calibkit.errors import CalibkitError
+    _, _, cal = start
+    fixed = capture_plan(cal, BOARD, n_next=0)
+    comp = capture_plan(cal, BOARD, n_next=3, rotation="compensated")
+    X, Y = np.meshgrid(fixed.grid_x, fixed.grid_y)
+    near = np.hypot(X - cal.model.center[0], Y - cal.model.center[1]) < 40
+    assert np.nanmax(comp.sigma_px[near]) < np.nanmax(fixed.sigma_px[near])
+    worst = [comp.worst_px] + [p.worst_px for p in comp.next]
+    assert all(b <= a * (1 + 1e-9) for a, b in zip(worst, worst[1:])), worst
+    assert comp.to_dict()["rotation"] == "compensated"
+    with pytest.raises(CalibkitError, match="rotation"):
+        capture_plan(cal, BOARD, rotation="sideways")

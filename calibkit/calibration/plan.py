@@ -24,10 +24,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .._jax import jax, jnp
 from ..boards import Board, board_points
 from ..errors import CalibkitError
-from ..lens import gauge, ocam
+from ..lens import gauge
 from ..lens.model import image_rho
 from .residuals import N_WARP, pack, project
 
@@ -67,10 +66,11 @@ class CapturePlan:
     tilts: np.ndarray         # (V,) rad, each observed board's tilt from its viewing ray
     next: list = field(default_factory=list)  # [Placement], greedy: each after the ones before
     candidates: int = 0       # how many placements were scored
+    rotation: str = "fixed"   # the uncertainty: rays fixed, or after the corners' rotation (map_jacobian)
 
     def to_dict(self) -> dict:
         """JSON-ready: degrees at the edge (*_deg)."""
-        return {"worst_px": self.worst_px, "worst_at_px": [float(v) for v in self.worst_at_px],
+        return {"rotation": self.rotation, "worst_px": self.worst_px, "worst_at_px": [float(v) for v in self.worst_at_px],
                 "p95_px": self.p95_px, "cells_grid": list(CELL_GRID),
                 "cells_covered": int((self.cells > 0).sum()), "cells_in_lens": int((self.cells >= 0).sum()),
                 "cells": self.cells.tolist(), "bands": self.bands,
@@ -94,23 +94,41 @@ def information(cov):
     return np.linalg.pinv(C / np.outer(d, d)) / np.outer(d, d)
 
 
-def map_jacobian(model, grid=PLAN_GRID):
+ROTATIONS = ("fixed", "compensated")
+
+
+def map_jacobian(model, grid=PLAN_GRID, covered_px=None):
     """(grid_x (W',), grid_y (H',), ok (H' W',) bool, J (K, 2, n)): d world2cam / d intrinsics
-    at the rays of the grid's pixels inside the lens (K = ok.sum()), rays held fixed."""
+    at the rays of the grid's pixels inside the lens (K = ok.sum()); numpy,
+    calibration.trusted.projection_jacobians.
+
+    covered_px None: rays held fixed in the camera frame (the report's map). Else (M, 2) the
+    corners' pixels: J less the part a small rotation of the camera frame, fitted over
+    those corners' rays, absorbs (J - K (Kc^T Kc)^-1 Kc^T Jc, as the trusted region's
+    rotation_compensated_sigma), the uncertainty a pose estimated with the model sees."""
+    from .trusted import projection_jacobians
     w, h = model.image_size
     gx = (np.arange(grid[0]) + 0.5) * (w / grid[0]) - 0.5
     gy = (np.arange(grid[1]) + 0.5) * (h / grid[1]) - 0.5
     X, Y = np.meshgrid(gx, gy)
     rays = model.cam2world(np.column_stack([X.ravel(), Y.ravel()]))
     ok = np.all(np.isfinite(rays), axis=1)
-    order = model.order
-    xi = jnp.asarray(gauge.reduced_params(model.params, order))
-    v = jnp.asarray(rays[ok])
+    J, K = projection_jacobians(model, rays[ok])
+    if covered_px is not None:
+        Jc, Kc = projection_jacobians(model, model.cam2world(np.asarray(covered_px, float)))
+        Jc, Kc = Jc.reshape(-1, Jc.shape[-1]), Kc.reshape(-1, 3)
+        J = J - K @ np.linalg.solve(Kc.T @ Kc, Kc.T @ Jc)
+    return gx, gy, ok, J
 
-    def proj(xi):
-        q, _ = ocam.world2cam(gauge.full_params(xi, order), order, v, model.rho_max, model.theta_max)
-        return q
-    return gx, gy, ok, np.asarray(jax.jacfwd(proj)(xi))
+
+def _covered(cal, rotation):
+    """The corners a rotation is fitted over, or None for rays held fixed."""
+    if rotation not in ROTATIONS:
+        raise CalibkitError(f"rotation {rotation!r}: one of {', '.join(ROTATIONS)}")
+    if rotation == "fixed":
+        return None
+    q = cal.observed[cal.inlier]
+    return q[np.all(np.isfinite(cal.model.cam2world(q)), axis=1)]
 
 
 def sigma_of(J, C):
@@ -245,15 +263,17 @@ def _score(sig):
     return np.max(sig, axis=-1), np.percentile(sig, 95, axis=-1)
 
 
-def capture_plan(cal, board: Board, *, n_next=3, grid=PLAN_GRID) -> CapturePlan:
+def capture_plan(cal, board: Board, *, n_next=3, grid=PLAN_GRID, rotation="fixed") -> CapturePlan:
     """The plan for a Calibration (with cov_intrinsics) of `board`: the uncertainty map and its
     worst pixel, the coverage (cells, off-axis bands, tilts) and n_next placements chosen
     greedily, each the candidate whose view minimises the predicted worst uncertainty
-    (95th percentile breaking ties) given the ones chosen before it."""
+    (95th percentile breaking ties) given the ones chosen before it. rotation: "fixed" (rays
+    fixed in the camera frame, the report's map) or "compensated" (after the small rotation
+    the current corners fix, map_jacobian; the new views' corners do not enter that fit)."""
     if cal.cov_intrinsics is None:
         raise CalibkitError("the calibration has no covariance: nothing to plan with")
     model = cal.model
-    gx, gy, ok, J = map_jacobian(model, grid)
+    gx, gy, ok, J = map_jacobian(model, grid, _covered(cal, rotation))
     C = np.asarray(cal.cov_intrinsics, float)
     now = sigma_of(J, C)
     sigma = np.full(ok.size, np.nan)
@@ -268,7 +288,7 @@ def capture_plan(cal, board: Board, *, n_next=3, grid=PLAN_GRID) -> CapturePlan:
     dI, corners, good = view_information(model, board, rv, tv, cal.sigma_px)
     idx = np.flatnonzero(good)
     plan = CapturePlan(gx, gy, sigma, float(now.max()), at, float(np.percentile(now, 95)), cells, bands,
-                       _tilts(cal, board), candidates=int(idx.size))
+                       _tilts(cal, board), candidates=int(idx.size), rotation=rotation)
     info = information(C)
     for _ in range(n_next if idx.size else 0):
         Cs = np.linalg.inv(info[None] + dI[idx])
@@ -284,11 +304,11 @@ def capture_plan(cal, board: Board, *, n_next=3, grid=PLAN_GRID) -> CapturePlan:
     return plan
 
 
-def predicted_sigma(cal, board: Board, rvecs, tvecs, grid=PLAN_GRID):
+def predicted_sigma(cal, board: Board, rvecs, tvecs, grid=PLAN_GRID, rotation="fixed"):
     """(H', W') the uncertainty map predicted with the views at (rvecs, tvecs) (K, 3) added
     to the calibration (NaN outside the lens); the views are added whether or not they fit."""
     model = cal.model
-    gx, gy, ok, J = map_jacobian(model, grid)
+    gx, gy, ok, J = map_jacobian(model, grid, _covered(cal, rotation))
     dI, _, _ = view_information(model, board, rvecs, tvecs, cal.sigma_px)
     C = np.linalg.inv(information(cal.cov_intrinsics) + dI.sum(0))
     out = np.full(ok.size, np.nan)
@@ -296,7 +316,7 @@ def predicted_sigma(cal, board: Board, rvecs, tvecs, grid=PLAN_GRID):
     return out.reshape(len(gy), len(gx))
 
 
-def worst_sigma(cal, grid=PLAN_GRID) -> float:
+def worst_sigma(cal, grid=PLAN_GRID, rotation="fixed") -> float:
     """The worst 1-sigma projection uncertainty, px, over the grid's pixels inside the lens."""
-    _, _, _, J = map_jacobian(cal.model, grid)
+    _, _, _, J = map_jacobian(cal.model, grid, _covered(cal, rotation))
     return float(np.max(sigma_of(J, np.asarray(cal.cov_intrinsics, float))))

@@ -17,6 +17,9 @@ def register(sub):
     p = sub.add_parser("capture-plan", help="the uncertainty map, the coverage and where to put the board next")
     p.add_argument("target", help="session folder or model file (whose provenance names its session)")
     p.add_argument("--next", type=int, default=3, metavar="N", help="how many placements to suggest (default 3)")
+    p.add_argument("--rotation", choices=("fixed", "compensated"), default="fixed",
+                   help="the uncertainty to shrink: rays fixed in the camera frame (default, the report's map) or "
+                        "after the small rotation the corners fix (the trusted region's)")
     p.add_argument("--figure", metavar="PNG", help="also draw the plan (map, coverage, placements) into PNG")
     p.add_argument("--json", action="store_true", help="one JSON object on stdout")
     p.set_defaults(run=run)
@@ -48,7 +51,7 @@ def _calibration(target, log, progress, command):
 
 def _lines(plan) -> list:
     d = plan.to_dict()
-    out = [f"worst   {d['worst_px']:.3f} px (1-sigma projection uncertainty) at pixel "
+    out = [f"worst   {d['worst_px']:.3f} px (1-sigma projection uncertainty, rotation {d['rotation']}) at pixel "
            f"({d['worst_at_px'][0]:.0f}, {d['worst_at_px'][1]:.0f}); 95th percentile {d['p95_px']:.3f} px "
            f"over the pixels the lens sees",
            f"cells   {d['cells_covered']} of the {d['cells_in_lens']} image cells the lens sees hold corners "
@@ -83,7 +86,7 @@ def run(a):
     cal, board = _calibration(a.target, log, not a.json, command_line())
     from ..calibration.plan import capture_plan
     log("scoring candidate placements")
-    plan = capture_plan(cal, board, n_next=a.next)
+    plan = capture_plan(cal, board, n_next=a.next, rotation=a.rotation)
     if a.figure:
         from ..report.frames import plan_figure
         plan_figure(plan, cal, a.figure, board)
