@@ -40,7 +40,10 @@ def prepare(a, command, progress):
     meta = {}
     if toml is not None and toml.is_file():
         import tomllib
-        meta = tomllib.loads(toml.read_text()).get("board", {})
+        try:
+            meta = tomllib.loads(toml.read_text()).get("board", {})
+        except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
+            raise CalibkitError(f"{toml}: not valid TOML ({e})") from None
     board = board_from_toml(meta, str(src), size, square)
     folder, _ = frames_session(src, board, out, every=every, max_frames=a.max_frames or MAX_FRAMES,
                                progress=progress, command=command)

@@ -20,6 +20,7 @@ from scipy.interpolate import CubicSpline
 from scipy.spatial.transform import Rotation, RotationSpline
 from tqdm import tqdm
 
+from .. import atomic
 from ..boards import Board, board_points
 from ..errors import CalibkitError
 from ..lens.files import CONVENTIONS, model_to_dict, save_model
@@ -135,7 +136,6 @@ def render_video(out, model, *, board=Board(9, 6, 0.04), seconds=12.0, fps=8.0, 
                "keyframes": int(keyframes), "blur_fraction": float(blur_fraction), "blur_px": float(blur_px),
                "blur": f"mean of {BLUR_SUBFRAMES} renders over an exposure moving the board centre blur_px px",
                "noise_sigma": float(noise_sigma), "lens_blur_px": float(lens_blur_px), "frames": frames}
-        from .. import atomic
         atomic.write_text(truth, json.dumps(doc, indent=1) + "\n")
         save_model(model, truth_model)
         os.replace(tmp, out)
