@@ -23,7 +23,8 @@ Printed: the mean over repeats per step, and the ratio advice / random.
 
     .venv/bin/python benchmarks/coverage_advice.py [--repeats 6] [--steps 8]
 
-Measured (`--repeats 10 --steps 10`, 375 s on 2 busy cores), mean worst 1-sigma, px:
+Measured (`--repeats 10 --steps 10`, 253 s on 2 busy cores; the same figures as the first,
+jax, version of the plan), mean worst 1-sigma, px:
 
     views  advice  random  random-cand  advice/random
         4   4.952   4.952        4.952   1.00
@@ -37,6 +38,10 @@ The advice's worst is below random's in 10/10 repeats after 10 added views; the 
 actual error against the truth follows (14 views: 0.75 px advice, 2.37 random, 2.15
 random candidate). Random reaches the advice's 6-view worst (1.96 px) only after more
 than 14 views.
+
+With `--rotation compensated` (the advice minimising, and the table showing, the
+uncertainty after the rotation the corners fix; 245 s): advice/random 0.64 at 5 views,
+0.46 at 6, 0.32 at 10, 0.26 at 14 (0.474 against 1.857 px); 10/10 repeats below random.
 """
 
 import argparse
