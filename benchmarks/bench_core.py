@@ -2,7 +2,12 @@
 
 1. calibrate time on ../shared/sessions/ocam-fisheye1 with cached corners, cold
    (first solve in the process: jax loads or compiles its programs) and warm,
-   against mrcal's LENSMODEL_OPENCV8 fit on the same corners;
+   against mrcal's LENSMODEL_OPENCV8 fit on the same corners; then the solve's stages
+   beside the code they replaced (CPU seconds, best of 5): the centre search (grid +
+   vectorised pattern search) against the grid + Nelder-Mead search on the same cost,
+   one centre at a time; lens.derived.exact_rho (bracketed Newton) against the bisection
+   (derived._bisect_rho) on a solve's 720 corners and on make_model's 20001-point grid;
+   and make_model;
 2. world2cam (fast and exact) and cam2world throughput on 1M points against
    OpenCV's cv2.fisheye.projectPoints / undistortPoints on the same points.
 
@@ -54,6 +59,60 @@ def bench_calibrate():
     print(f"mrcal LENSMODEL_OPENCV8 (seeded from calibkit's a0): best {mr_best:.2f} s of 3 seeds;"
           f" RMS {min(r['rms_px'] for r in mr):.3f} px (Euclidean, same definition)")
     print(f"ratio calibkit warm / mrcal = {warm_best / mr_best:.2f}; calibkit cold / mrcal = {cold / mr_best:.2f}")
+    bench_stages(q, s.board, size, cal)
+
+
+def cpu_best(f, n=5):
+    times = []
+    for _ in range(n):
+        t = time.process_time()
+        f()
+        times.append(time.process_time() - t)
+    return min(times)
+
+
+def nelder_mead_center(P, q, image_size, order, span=0.2, grid=5):
+    """The centre search calibkit used before the pattern search: the same grid, then
+    Nelder-Mead (xatol 0.5 px) one centre at a time, on the same cost."""
+    from calibkit.calibration.center import _costs, nelder_mead
+    w, h = image_size
+    c0 = np.array([(w - 1) / 2, (h - 1) / 2])
+    half = span * np.array([w, h])
+    gx, gy = np.meshgrid(np.linspace(c0[0] - half[0], c0[0] + half[0], grid),
+                         np.linspace(c0[1] - half[1], c0[1] + half[1], grid), indexing="ij")
+    centers = np.column_stack([gx.ravel(), gy.ravel()])
+    cost = _costs(P, q, centers, order)[0]
+    best = centers[int(np.argmin(cost))]
+    step = 2 * half / (grid - 1)
+    simplex = np.array([best, best + [step[0], 0], best + [0, step[1]]])
+    x = nelder_mead(lambda c: _costs(P, q, c[None], order)[0][0], simplex, xatol=0.5, fatol=1e-9, maxiter=200)
+    return x, _costs(P, q, x[None], order)[0][0]
+
+
+def bench_stages(q, board, size, cal):
+    from calibkit.boards import board_points
+    from calibkit.calibration.center import find_center
+    from calibkit.lens import derived
+    from calibkit.lens.model import make_model
+    P = board_points(board)
+    m = cal.model
+    t_ps = cpu_best(lambda: find_center(P, q, size, m.order))
+    t_nm = cpu_best(lambda: nelder_mead_center(P, q, size, m.order))
+    (x_ps, _, c_ps), (x_nm, c_nm) = find_center(P, q, size, m.order), nelder_mead_center(P, q, size, m.order)
+    print(f"centre search: pattern search {t_ps * 1000:.0f} ms CPU, Nelder-Mead {t_nm * 1000:.0f} ms CPU, ratio "
+          f"{t_ps / t_nm:.2f}; centres ({x_ps[0]:.2f}, {x_ps[1]:.2f}) vs ({x_nm[0]:.2f}, {x_nm[1]:.2f}) px,"
+          f" cost {c_ps * 1e3:.4f} vs {c_nm * 1e3:.4f} mrad")
+    th = np.linspace(0.0, m.theta_max, 20001)
+    th_c = np.random.default_rng(0).uniform(0.0, m.theta_max, q.shape[0] * q.shape[1])
+    for label, t in (("a solve's corners", th_c), ("make_model's grid", th)):
+        t_new = cpu_best(lambda: derived.exact_rho(m.params, m.order, t, m.rho_max))
+        t_old = cpu_best(lambda: derived._bisect_rho(m.params, m.order, t, m.rho_max))
+        diff = np.max(np.abs(derived.exact_rho(m.params, m.order, t, m.rho_max)
+                             - derived._bisect_rho(m.params, m.order, t, m.rho_max)))
+        print(f"exact_rho on {label} ({t.size}): Newton {t_new * 1000:.2f} ms CPU, bisection {t_old * 1000:.2f} ms,"
+              f" ratio {t_new / t_old:.2f}; largest difference {diff:.1e} px")
+    t_mm = cpu_best(lambda: make_model(m.lensmodel, m.params, m.image_size))
+    print(f"make_model (valid region, fast inverse and its error): {t_mm * 1000:.1f} ms CPU")
 
 
 def bench_projection(n=1_000_000):

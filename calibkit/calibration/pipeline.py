@@ -14,7 +14,7 @@ from ..lens import gauge, names
 from ..lens.model import CameraModel, image_rho, make_model
 from ..poses import rvec_of
 from . import refine
-from .center import find_center
+from .center import find_center, gross_views
 
 # 2-dof chi-square at 99.99 %: a corner whose error exceeds sqrt(18.42) sigma is
 # an outlier with probability 1e-4 under Gaussian noise
@@ -139,7 +139,7 @@ def solve(corners, images, board: Board, image_size, order=4, warp=True, robust=
     P = board_points(board)
     extent = np.array([(board.cols - 1) * board.square_m, (board.rows - 1) * board.square_m])
     say("centre search and linear initialisation")
-    x, rho_bracket = _linear_start(P, q, image_size, order, images)
+    x, rho_bracket, gross = _linear_start(P, q, image_size, order, images)
     ni = gauge.n_intrinsics(order)
     iters = 0
 
@@ -151,11 +151,15 @@ def solve(corners, images, board: Board, image_size, order=4, warp=True, robust=
 
     say("Levenberg-Marquardt refinement")
     observed = np.isfinite(q[..., 0])
+    # robust: a view the linear start found grossly wrong (a wrong detection: center.gross_views)
+    # is left out until the Huber stage, so that it cannot bend the model the others give;
+    # that stage and the outlier gate then judge it like any other view
+    first = observed & ~gross[:, None] if robust else observed
     # rigid board first: the bow is a small correction, estimated from a converged start
-    x = lm(x, observed.astype(float), _free(x.size, False), q)
+    x = lm(x, first.astype(float), _free(x.size, False), q)
     free = _free(x.size, warp)
     if warp:
-        x = lm(x, observed.astype(float), free, q)
+        x = lm(x, first.astype(float), free, q)
     inlier = observed
     if robust:
         for _ in range(3):
@@ -199,16 +203,19 @@ def solve(corners, images, board: Board, image_size, order=4, warp=True, robust=
 
 def _linear_start(P, q, image_size, order, images):
     """The LM's start x (intrinsics with d = e, every view's pose, no bow) from the centre
-    search and Scaramuzza's linear fit, and the radius bracketing the exact root, px."""
+    search and Scaramuzza's linear fit, the radius bracketing the exact root, px, and
+    the views (V,) that fit grossly worse than the others (center.gross_views)."""
     found = find_center(P, q, image_size, order)
     if found is None:
         raise CalibkitError("the linear initialisation found no forward-looking solution: "
                             "check the board size and that the images show one board each")
     center, (poly, R, tvecs), _ = found
+    gross = gross_views(P, q, center, (poly, R, tvecs), order)
     rvecs = np.array([rvec_of(r) for r in R])
     _check_diversity(rvecs, tvecs, images)
     rho_bracket = 1.05 * image_rho(np.concatenate([poly, center, [1.0, 0.0, 0.0]]), order, image_size)
-    return refine.pack(np.concatenate([poly, center, [1.0, 0.0]]), rvecs, tvecs, np.zeros(refine.N_WARP)), rho_bracket
+    x = refine.pack(np.concatenate([poly, center, [1.0, 0.0]]), rvecs, tvecs, np.zeros(refine.N_WARP))
+    return x, rho_bracket, gross
 
 
 def _outlier_list(e, rejected, images):

@@ -28,6 +28,12 @@ XTOL = 1e-10
 GTOL = 1e-9
 DAMPING = 1e-6       # initial mu, relative to the largest diagonal entry of J^T J
 FACTOR_MAX = 2.0 ** 32
+# stop when the Gauss-Newton model predicts less than this fraction of the loss still to
+# gain (the Newton decrement): with m residuals of noise sigma, loss ~ m sigma^2 / 2, the
+# parameters are then within sqrt(RTOL m) standard deviations of the minimum in the
+# worst direction (4e-6 for 1440 residuals), while the iterations jaxopt's criteria
+# would still take only trade rounding noise (rejected steps at the loss's last digits)
+RTOL = 1e-14
 
 
 def _prepare(q, weights):
@@ -55,6 +61,12 @@ class Normal:
     def max_diagonal(self):
         return max(float(np.max(np.diag(self.U))), float(np.max(np.diagonal(self.Vb, axis1=1, axis2=2))))
 
+    def decrement(self):
+        """g^T (J^T J)^-1 g / 2: the loss the Gauss-Newton step would still remove (a
+        damping of 1e-12 of the diagonal keeps fixed unknowns' zero columns solvable)."""
+        vg, vp = self.solve(1e-12 * self.max_diagonal())
+        return 0.5 * float(vg @ self.gg + np.sum(vp * self.gp))
+
     def grad_inf(self):
         return max(float(np.max(np.abs(self.gg))), float(np.max(np.abs(self.gp))))
 
@@ -76,7 +88,8 @@ def levenberg_marquardt(fun, z0, maxiter):
 
     Madsen-Nielsen damping (mu scaled by max(1/3, 1 - (2 rho - 1)^3) on a good
     step, by a doubling factor on a bad one); stops when |J^T r|_inf <= GTOL or
-    |step| <= XTOL (|z| - XTOL), as jaxopt's "madsen-nielsen" criterion.
+    |step| <= XTOL (|z| - XTOL), as jaxopt's "madsen-nielsen" criterion, or, before
+    that, when the Newton decrement g^T (J^T J)^-1 g / 2 falls below RTOL times the loss.
     """
     g, p = (np.array(a, np.float64) for a in z0)
     r, *J = fun(g, p)
@@ -84,7 +97,7 @@ def levenberg_marquardt(fun, z0, maxiter):
     mu, nu = DAMPING * ne.max_diagonal(), 2.0
     loss = 0.5 * float(r @ r)
     it = 0
-    while it < maxiter:
+    while it < maxiter and ne.decrement() > RTOL * loss:
         vg, vp = ne.solve(mu)
         dg, dp = -vg, -vp
         r_new = fun(g + dg, p + dp, False)
@@ -123,11 +136,18 @@ def solve(x0, P, q, weights, order, free, extent, rho_bracket, maxiter=100):
     D = np.where(free & (col > 0), 1.0 / np.where(col > 0, col, 1.0), 0.0)
     Dg, Dp = split(D, order, V)
 
+    last = {}  # the last point evaluated: an accepted trial point's Jacobian reuses its residuals' work
+
     def fun(zg, zp, jacobian=True):
         x = x0 + D * join(zg, zp, order)
+        if "x" in last and np.array_equal(last["x"], x):
+            r, blocks = last["r"], last["blocks"]
+        else:
+            r, blocks = residuals(x, *args, jacobian="lazy")
+            last.update(x=x, r=r, blocks=blocks)
         if not jacobian:
-            return residuals(x, *args)
-        r, Jg, Jp = residuals(x, *args, jacobian=True)
+            return r
+        Jg, Jp = blocks()
         return r, Jg * Dg, Jp * Dp[:, None, :]
 
     (zg, zp), it = levenberg_marquardt(fun, split(np.zeros_like(x0), order, V), maxiter)

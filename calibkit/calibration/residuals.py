@@ -91,7 +91,7 @@ def project(x, P, extent, order, n_views, rho_bracket, jacobian=False):
     B = warp_basis(P, extent)
     Pw = warped_board(P, warp, extent)
     R, dR = rodrigues(poses[:, :3])
-    p = np.einsum("vij,nj->vni", R, Pw) + poses[:, None, 3:]  # (V, N, 3)
+    p = Pw @ np.swapaxes(R, 1, 2) + poses[:, None, 3:]  # (V, N, 3): R Pw + t (matmul: einsum is 30x slower here)
     pf = p.reshape(-1, 3)
     n = np.hypot(pf[:, 0], pf[:, 1])
     theta = np.arctan2(n, pf[:, 2])
@@ -103,7 +103,8 @@ def project(x, P, extent, order, n_views, rho_bracket, jacobian=False):
     q = (s @ A.T + ctr).reshape(n_views, -1, 2)
     if not jacobian:
         return q
-    return q, _jacobian(x, order, n_views, P, B, R, dR, pf, n, az, s, rho, drho_dth, drho_da, A)
+    jac = lambda: _jacobian(x, order, n_views, P, B, R, dR, pf, n, az, s, rho, drho_dth, drho_da, A)  # noqa: E731
+    return q, (jac if jacobian == "lazy" else jac())
 
 
 def _jacobian(x, order, n_views, P, B, R, dR, pf, n, az, s, rho, drho_dth, drho_da, A):
@@ -117,10 +118,10 @@ def _jacobian(x, order, n_views, P, B, R, dR, pf, n, az, s, rho, drho_dth, drho_
     daz = (np.eye(2)[None] - az[:, :, None] * az[:, None, :]) * inv_n[:, None, None]  # (M, 2, 2)
     ds_dp = az[:, :, None] * (drho_dth[:, None] * dth_dp)[:, None, :]  # (M, 2, 3)
     ds_dp[:, :, :2] += rho[:, None, None] * daz
-    dq_dp = np.einsum("ij,mjk->mik", A, ds_dp).reshape(V, N, 2, 3)
+    dq_dp = (A @ ds_dp).reshape(V, N, 2, 3)
     Jg = np.zeros((V, N, 2, ni + N_WARP))
     # intrinsics: the polynomial through rho, then the centre and the affine (d = e)
-    Jg[..., :order] = (np.einsum("ij,mj->mi", A, az)[:, :, None] * drho_da[:, None, :]).reshape(V, N, 2, order)
+    Jg[..., :order] = ((az @ A.T)[:, :, None] * drho_da[:, None, :]).reshape(V, N, 2, order)
     Jg[..., 0, order] = 1.0
     Jg[..., 1, order + 1] = 1.0
     sv = s.reshape(V, N, 2)
@@ -128,12 +129,13 @@ def _jacobian(x, order, n_views, P, B, R, dR, pf, n, az, s, rho, drho_dth, drho_
     Jg[..., 0, order + 3] = sv[..., 1]  # d qx / d e
     Jg[..., 1, order + 3] = sv[..., 0]  # d qy / d d, d = e
     # the warp moves each board point along z: d p / d warp = R[:, :, 2] B
-    Jg[..., ni:] = np.einsum("vnij,vj,nk->vnik", dq_dp, R[:, :, 2], B)
+    Jg[..., ni:] = (dq_dp @ R[:, None, :, 2, None]) * B[None, :, None, :]
     # each view's pose: d p / d rvec_k = (d R / d rvec_k) P_w, d p / d t = I
     Pw = pf.reshape(V, N, 3) - x[ni:ni + 6 * V].reshape(V, 6)[:, None, 3:]
-    Pb = np.einsum("vij,vnj->vni", np.swapaxes(R, 1, 2), Pw)  # back in the board frame
-    dp_dr = np.einsum("vkij,vnj->vnik", dR, Pb)  # (V, N, 3, 3)
-    Jp = np.concatenate([np.einsum("vnij,vnjk->vnik", dq_dp, dp_dr), dq_dp], axis=-1)
+    Pb = Pw @ R  # R^T Pw: back in the board frame
+    # (V, N, 3, 3) [.., i, k] = sum_j dR[k, i, j] Pb[j], as one matmul over the 9 (k, i)
+    dp_dr = np.swapaxes((Pb @ np.swapaxes(dR.reshape(V, 9, 3), 1, 2)).reshape(V, N, 3, 3), 2, 3)
+    Jp = np.concatenate([dq_dp @ dp_dr, dq_dp], axis=-1)
     return Jg, Jp
 
 
@@ -164,12 +166,16 @@ def dense_jacobian(Jg, Jp, order):
 def residuals(x, P, q, sqrt_w, order, n_views, extent, rho_bracket, jacobian=False):
     """(V N 2,) (model - observed) * sqrt_w, px, for q (V, N, 2) finite (placeholders
     where sqrt_w = 0); with ``jacobian`` also the Jacobian's blocks, rows per view:
-    global (V, 2 N, N + 6) (intrinsics, then warp) and pose (V, 2 N, 6)."""
+    global (V, 2 N, N + 6) (intrinsics, then warp) and pose (V, 2 N, 6). With
+    jacobian="lazy", (r, f): f() gives those blocks from what r's evaluation computed
+    (an LM evaluates each trial point's residuals, and the Jacobian only where it moves)."""
     out = project(x, P, extent, order, n_views, rho_bracket, jacobian)
     pred, J = out if jacobian else (out, None)
     r = ((pred - q) * sqrt_w[..., None]).ravel()
     if not jacobian:
         return r
-    w = np.repeat(sqrt_w, 2, axis=1)[..., None]  # (V, 2 N, 1)
-    Jg, Jp = (b.reshape(n_views, -1, b.shape[-1]) * w for b in J)
-    return r, Jg, Jp
+
+    def blocks():
+        w = np.repeat(sqrt_w, 2, axis=1)[..., None]  # (V, 2 N, 1)
+        return tuple(b.reshape(n_views, -1, b.shape[-1]) * w for b in (J() if jacobian == "lazy" else J))
+    return (r, blocks) if jacobian == "lazy" else (r, *blocks())

@@ -73,10 +73,48 @@ def monotonic_limit(params, order, rho_hi, n=4096) -> float:
     return float(rho_hi if bad.size == 0 else rho[bad[0]])
 
 
+EXACT_TABLE = 64   # cells of the table that brackets each root for exact_rho's Newton
+
+
 def exact_rho(params, order, theta, rho_max, iters_bisect=34, iters_newton=3):
-    """rho in [0, rho_max] with theta_of_rho(rho) = theta, by bisection then Newton
-    (the same root lens.ocam's jax world2cam finds)."""
+    """rho in [0, rho_max] with theta_of_rho(rho) = theta (the same root lens.ocam's jax
+    world2cam finds, to machine precision); NaN for NaN, 0 at or below theta = 0,
+    rho_max at or beyond theta(rho_max).
+
+    theta(rho) is tabulated on EXACT_TABLE equal cells of [0, rho_max]; where the table
+    increases, each theta's cell brackets its root (theta is continuous) and a Newton
+    iteration safeguarded by that bracket (a step leaving it bisects instead) converges
+    in a few steps. A table that does not increase (a lens folding back inside rho_max)
+    falls back to bisection over the whole range, then Newton (iters_bisect, iters_newton)."""
     theta = np.asarray(theta, dtype=np.float64)
+    coef = np.concatenate([[params[0], 0.0], params[1:order]])
+    dcoef = np.polynomial.polynomial.polyder(coef)
+    rk = np.linspace(0.0, rho_max, EXACT_TABLE + 1)
+    tk = np.arctan2(rk, horner(coef, rk))
+    if not np.all(np.diff(tk) > 0):
+        return _bisect_rho(params, order, theta, rho_max, iters_bisect, iters_newton)
+    k = np.clip(np.searchsorted(tk, theta), 1, EXACT_TABLE)  # tk[k - 1] < theta <= tk[k] inside the range
+    lo, hi = rk[k - 1], rk[k]
+    t0, t1 = tk[k - 1], tk[k]
+    r = np.clip(lo + (theta - t0) * ((hi - lo) / (t1 - t0)), lo, hi)  # the chord: Newton's start
+    tol = 4.0 * np.finfo(np.float64).eps * rho_max
+    for _ in range(60):  # 60 bisections alone would reach tol: a bound, never reached
+        g = horner(coef, r)
+        f = np.arctan2(r, g) - theta
+        d = (g - r * horner(dcoef, r)) / (r * r + g * g)
+        below = f < 0
+        lo, hi = np.where(below, r, lo), np.where(below, hi, r)
+        nr = r - f / d
+        nr = np.where((nr >= lo) & (nr <= hi), nr, 0.5 * (lo + hi))
+        step = np.abs(nr - r)
+        r = nr
+        if not np.any(step > tol):  # NaN steps (NaN theta) do not hold the loop
+            break
+    return np.where(np.isnan(theta), np.nan, r)
+
+
+def _bisect_rho(params, order, theta, rho_max, iters_bisect=34, iters_newton=3):
+    """exact_rho by bisection over [0, rho_max], then Newton: any continuous theta(rho)."""
     lo, hi = np.zeros_like(theta), np.full_like(theta, rho_max)
     for _ in range(iters_bisect):
         mid = 0.5 * (lo + hi)
@@ -96,24 +134,35 @@ def affine_gain(params, order) -> float:
     return float(np.max(np.linalg.norm(A @ np.stack([np.cos(az), np.sin(az)]), axis=0)))
 
 
+ERROR_GRID = 20001  # thetas on [0, theta_max] over which a fast inverse's worst error is measured
+
+
 def inverse_error_px(params, order, rho_max, theta_max, coefficients) -> float:
     """Worst pixel error of a Chebyshev inverse (coefficients of rho on [0, theta_max],
     variable 2 theta / theta_max - 1) against the exact root, over a dense theta grid."""
-    th = np.linspace(0.0, theta_max, 20001)
+    th = np.linspace(0.0, theta_max, ERROR_GRID)
+    return _inverse_error(coefficients, th, exact_rho(params, order, th, rho_max), theta_max,
+                          affine_gain(params, order))
+
+
+def _inverse_error(coefficients, th, exact, theta_max, gain) -> float:
     fast = np.polynomial.chebyshev.chebval(2.0 * th / theta_max - 1.0, coefficients)
-    return float(np.max(np.abs(fast - exact_rho(params, order, th, rho_max))) * affine_gain(params, order))
+    return float(np.max(np.abs(fast - exact)) * gain)
 
 
 def fit_inverse(params, order, rho_max, theta_max, target_px=FAST_PATH_TARGET_PX):
     """Chebyshev interpolant of rho(theta) on [0, theta_max] and its measured worst error, px.
 
     The degree grows until the worst pixel error over a dense grid of theta
-    (times the affine's gain) is below ``target_px``."""
+    (times the affine's gain) is below ``target_px``; the grid's exact roots are
+    found once for every degree tried."""
     cheb = np.polynomial.chebyshev.Chebyshev
+    th = np.linspace(0.0, theta_max, ERROR_GRID)
+    exact, gain = exact_rho(params, order, th, rho_max), affine_gain(params, order)
     best = None
     for deg in range(6, MAX_INVERSE_DEGREE + 1, 2):
         fit = cheb.interpolate(lambda t: exact_rho(params, order, t, rho_max), deg, domain=[0.0, theta_max])
-        err = inverse_error_px(params, order, rho_max, theta_max, fit.coef)
+        err = _inverse_error(fit.coef, th, exact, theta_max, gain)
         if best is None or err < best[1]:
             best = (fit.coef.copy(), err)
         if err < target_px:
