@@ -151,6 +151,11 @@ def calibrate_part():
     import calibkit
     from calibkit.calibration.session import usable_views
     print(f"machine: {os.cpu_count()} cores, load average {os.getloadavg()[0]:.1f}; wall and CPU seconds")
+    if os.environ.get("PYTHONDONTWRITEBYTECODE") and not (ROOT / "calibkit" / "__pycache__").is_dir():
+        # an installed package has its bytecode; a checkout under this variable compiles
+        # every calibkit module in every new process (about 50 ms of CPU for calibrate)
+        print("note: PYTHONDONTWRITEBYTECODE is set and calibkit/ has no __pycache__: each calibkit process compiles"
+              " its modules; `python -m compileall -q calibkit` once gives an installed package's start-up")
     tmp = Path(tempfile.mkdtemp(prefix="bench_cli_"))
     try:
         xdg = tmp / "xdg"

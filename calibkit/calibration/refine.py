@@ -131,12 +131,14 @@ def solve(x0, P, q, weights, order, free, extent, rho_bracket, maxiter=100):
     qz, sqrt_w = _prepare(q, weights)
     x0 = np.asarray(x0, np.float64)
     args = (P, qz, sqrt_w, order, V, extent, rho_bracket)
-    _, Jg, Jp = residuals(x0, *args, jacobian=True)
+    r0, blocks0 = residuals(x0, *args, jacobian="lazy")
+    Jg, Jp = blocks0()
     col = np.sqrt(join(np.sum(Jg * Jg, axis=(0, 1)), np.sum(Jp * Jp, axis=1), order))
     D = np.where(free & (col > 0), 1.0 / np.where(col > 0, col, 1.0), 0.0)
     Dg, Dp = split(D, order, V)
-
-    last = {}  # the last point evaluated: an accepted trial point's Jacobian reuses its residuals' work
+    # the last point evaluated: an accepted trial point's Jacobian reuses its residuals'
+    # work, and the LM's start (z = 0: x = x0 exactly) the column scaling's
+    last = {"x": x0, "r": r0, "blocks": blocks0}
 
     def fun(zg, zp, jacobian=True):
         x = x0 + D * join(zg, zp, order)

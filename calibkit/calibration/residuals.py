@@ -175,7 +175,11 @@ def residuals(x, P, q, sqrt_w, order, n_views, extent, rho_bracket, jacobian=Fal
     if not jacobian:
         return r
 
-    def blocks():
-        w = np.repeat(sqrt_w, 2, axis=1)[..., None]  # (V, 2 N, 1)
-        return tuple(b.reshape(n_views, -1, b.shape[-1]) * w for b in (J() if jacobian == "lazy" else J))
+    done = []
+
+    def blocks():  # computed once, on the first call
+        if not done:
+            w = np.repeat(sqrt_w, 2, axis=1)[..., None]  # (V, 2 N, 1)
+            done.append(tuple(b.reshape(n_views, -1, b.shape[-1]) * w for b in (J() if jacobian == "lazy" else J)))
+        return done[0]
     return (r, blocks) if jacobian == "lazy" else (r, *blocks())

@@ -1,17 +1,29 @@
 """Corners in every image of a session, in parallel threads, through the corner cache."""
 
+import contextlib
 import hashlib
 import os
 import sys
+import types
 from concurrent.futures import ThreadPoolExecutor, as_completed
 from pathlib import Path
-
-from tqdm import tqdm
 
 from ..boards import Board, Session
 from .cache import _cache_header, _from_entry, _load_cache, _save_cache, _to_entry, cache_path
 from .corners import ImageCorners, _result
 from .decode import _decode
+
+
+def _bar(progress, total, name):
+    """tqdm's bar on stderr, or (progress False) a stand-in: importing tqdm costs a new
+    process 30 ms of CPU alone (its version lookup through importlib.metadata), 13 ms
+    of `calibkit calibrate --json` on cached corners (which imports importlib.metadata
+    anyway, for calibkit's own version)."""
+    if not progress:
+        return contextlib.nullcontext(types.SimpleNamespace(update=lambda n=1: None))
+    from tqdm import tqdm
+    return tqdm(total=total, desc=f"corners {name}", unit="img", file=sys.stderr)
+
 
 def _image_name(session: Session, p: Path) -> str:
     folder = Path(session.path) / "images"
@@ -63,9 +75,7 @@ def detect_session(session: Session, *, workers=None, progress=True, use_cache=T
     cached = {e["sha256"]: e for e in old}
     results = [None] * len(images)
     n = max(1, min(workers or os.cpu_count() or 1, len(images) or 1))
-    with ThreadPoolExecutor(max_workers=n) as pool, \
-            tqdm(total=len(images), desc=f"corners {session.name}", unit="img",
-                 file=sys.stderr, disable=not progress) as bar:
+    with ThreadPoolExecutor(max_workers=n) as pool, _bar(progress, len(images), session.name) as bar:
         futures = {pool.submit(_detect_file, p, _image_name(session, p), board, cached): i
                    for i, p in enumerate(images)}
         for fut in as_completed(futures):
