@@ -105,3 +105,21 @@ def test_clean_views_are_not_gross(truth):
         x, sol, _ = center.find_center(P, q, truth.image_size, 4)
         assert not np.any(center.gross_views(P, q, x, sol, 4))
 
+
+
+@pytest.mark.parametrize("seed", [1, 5, 9])
+def test_a_permuted_view_does_not_spoil_the_calibration(truth, seed):
+    """Corners of one view on the wrong board points: only that view is rejected and the
+    fit is the one without it (RMS within 1 % of the clean fit's: they share 13 views and
+    their noise). Before the gross view was kept out of the start, seeds 1 and 5 ended at
+    3.75 and 29 px RMS (the permuted view decided the centre and bent the first passes)."""
+    from calibkit.calibration import solve
+    q = noisy_corners(truth, BOARD, 14, 0.3, seed)[0].copy()
+    bad = seed % 14
+    q[bad] = q[bad][np.random.default_rng(seed).permutation(q.shape[1])]
+    names = [f"v{i}" for i in range(14)]
+    cal = solve(q, names, BOARD, truth.image_size, order=4, warp=False)
+    clean = solve(np.delete(q, bad, axis=0), names[:bad] + names[bad + 1:], BOARD, truth.image_size, order=4,
+                  warp=False)
+    assert [r["image"] for r in cal.rejected] == [f"v{bad}"]
+    assert abs(cal.stats()["rms_px"] / clean.stats()["rms_px"] - 1) < 0.01
