@@ -15,7 +15,8 @@ sqrt(weight) per corner: weight 0 drops a corner, IRLS weights make the loss rob
 The LM is Madsen and Nielsen's (Introduction to Optimization and Data Fitting,
 algorithm 6.18) step for step as jaxopt's LevenbergMarquardt runs it, which
 calibkit used until the problem moved to numpy (tests/refine_jax.py keeps it, as the reference the tests compare with):
-the same iterates, so the same solutions, without jax's tracing and compiling.
+the same iterates, so the same solutions, without jax's tracing and compiling; it stops
+sooner once the iterates only trade rounding (RTOL).
 """
 
 import numpy as np
@@ -142,7 +143,7 @@ def solve(x0, P, q, weights, order, free, extent, rho_bracket, maxiter=100):
 
     def fun(zg, zp, jacobian=True):
         x = x0 + D * join(zg, zp, order)
-        if "x" in last and np.array_equal(last["x"], x):
+        if np.array_equal(last["x"], x):
             r, blocks = last["r"], last["blocks"]
         else:
             r, blocks = residuals(x, *args, jacobian="lazy")

@@ -81,7 +81,8 @@ def _rho_and_partials(params, order, theta, rho_bracket):
 
 def project(x, P, extent, order, n_views, rho_bracket, jacobian=False):
     """Predicted pixels (V, N, 2) of the board corners P (N, 3) in every view, and
-    with ``jacobian`` their derivative with respect to x in two blocks (_jacobian).
+    with ``jacobian`` their derivative with respect to x in two blocks (_jacobian);
+    jacobian="lazy" gives instead a function computing those blocks when called.
 
     extent : (2,) the corner grid's size, metres. rho_bracket : the sensor radius,
     px, that bounds the root of theta(rho) = theta (beyond the image's farthest corner).
