@@ -190,7 +190,7 @@ def board_from_toml(b: dict, where: str, board_size=None, square_m=None) -> Boar
     if square_m is None:
         if b.get(skey) is None:
             raise CalibkitError(f"{where}: no square size: give --square METRES or [board] {skey} in session.toml")
-        square_m = _length(b, skey, where)
+        square_m = b.get(skey)
     if isinstance(square_m, bool) or not isinstance(square_m, (int, float)) or not (0 < square_m < 10):
         raise CalibkitError(f"square size {square_m!r} m is not a length in (0, 10) metres")
     marker_m = _length(b, "marker_m", where) if kind == "charuco" else None
