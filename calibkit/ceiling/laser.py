@@ -170,11 +170,17 @@ def _candidates(roi, qc, off, band, sigma_n, model, rig, heights):
 
 def _red_saturated_note(roi, qroi):
     """'' or why a dot's colour cannot be seen: the red channel saturated round the curve."""
-    yy, xx = np.mgrid[0:roi.shape[0], 0:roi.shape[1]]
-    near = np.zeros(roi.shape[:2], bool)
-    for q in qroi[::4]:
-        near |= (xx - q[0]) ** 2 + (yy - q[1]) ** 2 <= 36.0
-    red_sat = float((roi[:, :, 2][near] >= SAT).mean())
+    # the pixels within 6 px of every 4th point of the curve, looked for in the points' box only
+    pts = qroi[::4]
+    h, w = roi.shape[:2]
+    x0, x1 = max(int(math.floor(pts[:, 0].min() - 6)), 0), min(int(math.ceil(pts[:, 0].max() + 6)) + 1, w)
+    y0, y1 = max(int(math.floor(pts[:, 1].min() - 6)), 0), min(int(math.ceil(pts[:, 1].max() + 6)) + 1, h)
+    yy, xx = np.mgrid[y0:y1, x0:x1]
+    near = np.zeros(yy.shape, bool)
+    for part in np.array_split(pts, max(1, len(pts) // 16)):  # a few points at a time: bounded memory
+        near |= np.any((xx[None] - part[:, 0, None, None]) ** 2 + (yy[None] - part[:, 1, None, None]) ** 2 <= 36.0,
+                       axis=0)
+    red_sat = float((roi[y0:y1, x0:x1, 2][near] >= SAT).mean())
     if red_sat > 0.5:
         return (f"; the red channel is saturated over {100 * red_sat:.0f}% of the curve's surroundings "
                 "(over-exposed or a lamp's glow): a dot's colour cannot be seen there")
