@@ -76,8 +76,10 @@ def _tiles(geo):
 
 
 def _near_pixels(geo, a, s, reach):
-    """The valid pixels (ys, xs) with |P . a - s| <= reach stretch (float32, as over the whole
-    image), found among the tiles whose box of P can hold one."""
+    """The valid pixels with |P . a - s| <= reach stretch (float32, as over the whole image),
+    found among the tiles whose box of P can hold one: (flat indices (N,), their P (N, 2)
+    float32, d = P . a - s (N,) float32). Rows are gathered with np.take (the same values
+    as fancy indexing, several times faster for rows)."""
     flat, start, lo, hi, smax = _tiles(geo)
     dlo = np.minimum(lo * a, hi * a).sum(axis=1) - s
     dhi = np.maximum(lo * a, hi * a).sum(axis=1) - s
@@ -85,13 +87,11 @@ def _near_pixels(geo, a, s, reach):
     sel = np.flatnonzero((dlo <= pad) & (dhi >= -pad))
     n = start[sel + 1] - start[sel]
     pix = flat[np.repeat(start[sel] - np.cumsum(n) + n, n) + np.arange(n.sum())]
-    P = geo.P.reshape(-1, 2)[pix]
+    P = np.take(geo.P.reshape(-1, 2), pix, axis=0)
     d = P[:, 0] * np.float32(a[0]) + P[:, 1] * np.float32(a[1]) - np.float32(s)
     with np.errstate(invalid="ignore"):
         near = np.abs(d) <= np.float32(reach) * geo.stretch.ravel()[pix]
-    pix = pix[near]
-    ys, xs = np.divmod(pix, geo.valid.shape[1])
-    return ys, xs, d[near]
+    return pix[near], P[near], d[near]
 
 
 def side_profile(c, geo, region, sat):
@@ -100,23 +100,22 @@ def side_profile(c, geo, region, sat):
     and of its edge points, per BIN_DEG of the circle."""
     a, s = c.a, c.s
     lo, hi = BAND_PX
-    P = geo.P
     # only within reach * stretch of the line can a pixel be within reach px of the circle
-    ys, xs, d = _near_pixels(geo, a, s, max(hi, INNER_BAND_PX[1], VIOLATION_BAND_PX[1]))
-    J = geo.J_P[ys, xs].astype(np.float64)
+    pix, P, d = _near_pixels(geo, a, s, max(hi, INNER_BAND_PX[1], VIOLATION_BAND_PX[1]))
+    J = np.take(geo.J_P.reshape(-1, 2, 2), pix, axis=0).astype(np.float64)
     ga = np.hypot(J[:, 0, 0] * a[0] + J[:, 1, 0] * a[1], J[:, 0, 1] * a[0] + J[:, 1, 1] * a[1])
     dpx = d / np.maximum(ga, 1e-12)
     inner = (dpx <= -INNER_BAND_PX[0]) & (dpx >= -INNER_BAND_PX[1])
     outer = (dpx >= lo) & (dpx <= hi)
     close = (dpx >= VIOLATION_BAND_PX[0]) & (dpx <= VIOLATION_BAND_PX[1])
     some = np.flatnonzero(inner | outer | close)  # the pixels of some band: only they are counted
-    ys, xs, inner, outer, close = ys[some], xs[some], inner[some], outer[some], close[some]
+    pix, P, inner, outer, close = pix[some], np.take(P, some, axis=0), inner[some], outer[some], close[some]
     nb = int(round(180.0 / BIN_DEG))
     edges_ = np.linspace(-math.pi / 2, math.pi / 2, nb + 1)
-    ps = psi_along(a, s, P[ys, xs].astype(np.float64))
+    ps = psi_along(a, s, P.astype(np.float64))
     b = np.clip(np.searchsorted(edges_, ps) - 1, 0, nb - 1)
-    inR = region[ys, xs]
-    isat = sat[ys, xs]
+    inR = region.ravel()[pix]
+    isat = sat.ravel()[pix]
 
     def hist(mask):
         return np.bincount(b[mask], minlength=nb).astype(float)
