@@ -454,3 +454,47 @@ def test_canny_is_skimages(batch, model):
                        use_quantiles=True, mask=mask)
         assert np.array_equal(edges, ref)
         assert np.array_equal(flat, np.flatnonzero(ref))
+
+
+def test_ransac_great_circle_is_skimages(batch, model):
+    """calibkit.ceiling.greatcircle.ransac_great_circle is skimage.measure.ransac with
+    GreatCircleModel trial for trial: the same inliers and normal, and the generator left in
+    the same state (the next circle's samples depend on it), over the sequential search of
+    rendered rooms' edges (several circles each, seeds 0-2) and on edges with 90% outliers
+    (its trial count then reaches max_trials)."""
+    from skimage.measure import ransac
+    from calibkit.ceiling.edges import as_grey, detect_edges, edge_data, edge_points, smoothed_gradient
+    from calibkit.ceiling.greatcircle import RANSAC_THRESHOLD_PX, RANSAC_TRIALS, ransac_great_circle
+    from calibkit.ceiling.region import ceiling_region
+    geo = geometry(model)
+    sets = []
+    for _, img, _, _ in batch[:3]:
+        grey = as_grey(img, model)
+        edges = detect_edges(grey, geo)
+        grad = smoothed_gradient(grey)
+        region, sat, _ = ceiling_region(grey, geo, edges, grad)
+        q, qi = edge_points(grey, edges, region, sat, grad)
+        sets.append(edge_data(model, geo, q, qi)[0])
+    rng = np.random.default_rng(5)
+    noise = sets[0][rng.choice(len(sets[0]), 300, replace=False)].copy()
+    noise[:, :3] = rng.normal(size=(300, 3))
+    noise[:, :3] /= np.linalg.norm(noise[:, :3], axis=1, keepdims=True)
+    sets.append(np.concatenate([noise, sets[0][:30]]))
+    calls = 0
+    for data in sets:
+        for seed in range(3):
+            r_sk, r_ck = np.random.default_rng(seed), np.random.default_rng(seed)
+            remaining = np.arange(len(data))
+            for _ in range(4):
+                if len(remaining) < MIN_INLIERS:
+                    break
+                m_sk, in_sk = ransac(data[remaining], GreatCircleModel, min_samples=2,
+                                     residual_threshold=RANSAC_THRESHOLD_PX, max_trials=RANSAC_TRIALS,
+                                     stop_probability=0.999, rng=r_sk)
+                m_ck, in_ck = ransac_great_circle(data[remaining], r_ck, RANSAC_THRESHOLD_PX, RANSAC_TRIALS, 0.999)
+                calls += 1
+                assert np.array_equal(in_sk, in_ck)
+                assert np.array_equal(m_sk.normal, m_ck.normal)
+                assert r_sk.bit_generator.state == r_ck.bit_generator.state
+                remaining = remaining[~in_sk]
+    assert calls >= 12

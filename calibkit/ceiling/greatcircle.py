@@ -9,7 +9,8 @@ circle *is* a line on the ceiling, in units of the height (s = c / H,
 :func:`circle_to_line`).
 
 The circles are found by sequential RANSAC (skimage.measure.ransac with
-:class:`GreatCircleModel`; residual = the pixel distance, n . r / |J^T n| with
+:class:`GreatCircleModel`, trial for trial: :func:`ransac_great_circle` evaluates a block
+of trials in one matrix product; residual = the pixel distance, n . r / |J^T n| with
 J = dr/dq), refined on all inliers; an edge that runs along two parallel structures
 (a shelf's top just inside the ceiling's edge) keeps the outer one (:func:`outer_part`).
 
@@ -21,7 +22,6 @@ r_xy / r_z.
 import math
 
 import numpy as np
-from skimage.measure import ransac
 
 RANSAC_THRESHOLD_PX = 1.0  # inlier distance from a great circle
 RANSAC_TRIALS = 400
@@ -102,6 +102,89 @@ def psi_along(a, s, P):
     return np.arctan((P @ ap) / math.sqrt(1.0 + s * s))
 
 
+_EPSILON = np.spacing(1)  # skimage.measure.fit's clip of the trial count's logarithms
+
+
+def _dynamic_max_trials(n_inliers, n_samples, min_samples, probability):
+    """skimage.measure.fit._dynamic_max_trials: trials for an outlier-free sample with probability."""
+    if probability == 0:
+        return 0
+    if n_inliers == 0:
+        return np.inf
+    nom = np.clip(1 - probability, a_min=_EPSILON, a_max=1 - _EPSILON)
+    denom = np.clip(1 - (n_inliers / n_samples) ** min_samples, a_min=_EPSILON, a_max=1 - _EPSILON)
+    return np.ceil(np.log(nom) / np.log(denom))
+
+
+def _pair_normals(r, pairs):
+    """GreatCircleModel.from_estimate of each pair of rays (B, 2) (indices into r (N, 3)): (the
+    unit normals (B, 3), ok (B,): False where the two rays are (nearly) the same)."""
+    a, b = r[pairs[:, 0]], r[pairs[:, 1]]
+    n = np.stack([a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1], a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2],
+                  a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]], axis=1)
+    nn = np.sqrt(np.einsum("ij,ij->i", n, n))
+    ok = nn >= 1e-4
+    return n / np.where(ok, nn, 1.0)[:, None], ok
+
+
+def ransac_great_circle(data, rng, residual_threshold, max_trials, stop_probability, block=16):
+    """skimage.measure.ransac(data, GreatCircleModel, min_samples=2, residual_threshold,
+    max_trials, stop_probability, rng=rng), trial for trial: the same samples drawn from rng
+    (rng left as skimage leaves it), the same best-model rule (more inliers, or as many with a
+    smaller sum of squared residuals), the same dynamic trial count, the same final fit on the
+    inliers; but the pixel residuals of `block` trials (doubling up to 128) come from one matrix
+    product instead of a Python call each (sums in another order: equal to rounding). Returns
+    (GreatCircleModel, inliers (N,) bool) or (None, None) when no trial found an inlier."""
+    data = np.asarray(data, float)
+    N = len(data)
+    if N < 2:
+        raise ValueError(f"`min_samples` must be in range (0, {N}]")
+    r, D = data[:, :3], data[:, 3:9]
+    best_num, best_sum, best_inl = 0, np.inf, None
+    spl = rng.choice(N, 2, replace=False)
+    trials, limit, stop = 0, max_trials, False
+    while trials < limit and not stop:
+        B = int(min(block, np.ceil(limit) - trials))
+        state = rng.bit_generator.state
+        pairs = np.empty((B + 1, 2), np.intp)
+        pairs[0] = spl
+        for i in range(B):  # trial i uses pairs[i], then draws the next sample, as skimage does
+            pairs[i + 1] = rng.choice(N, 2, replace=False)
+        n, ok = _pair_normals(r, pairs[:B])
+        K = n[ok].T  # (3, B_ok)
+        v0 = r @ K
+        v1 = D[:, 0:3] @ K
+        v2 = D[:, 3:6] @ K
+        res = np.abs(v0 / np.maximum(np.sqrt(v1 ** 2 + v2 ** 2), 1e-12))  # (N, B_ok)
+        inl = res < residual_threshold
+        counts = np.count_nonzero(inl, axis=0)
+        sums = np.einsum("ij,ij->j", res, res)
+        col = np.cumsum(ok) - 1
+        used = B
+        for i in range(B):
+            trials += 1
+            if ok[i]:
+                j = col[i]
+                if counts[j] > best_num or (counts[j] == best_num and sums[j] < best_sum):
+                    best_num, best_sum, best_inl = int(counts[j]), float(sums[j]), inl[:, j].copy()
+                    limit = min(limit, _dynamic_max_trials(best_num, N, 2, stop_probability))
+                    if best_sum <= 0:  # skimage's stop_residuals_sum = 0
+                        stop = True
+            if stop or trials >= limit:
+                used = i + 1
+                break
+        if used < B:  # the rng as skimage leaves it: only the samples of the trials made drawn
+            rng.bit_generator.state = state
+            for _ in range(used):
+                spl = rng.choice(N, 2, replace=False)
+        else:
+            spl = pairs[B]
+        block = min(2 * block, 128)
+    if best_inl is None or not best_inl.any():
+        return None, None
+    return GreatCircleModel.from_estimate(data[best_inl]), best_inl
+
+
 def ransac_circles(data, rng):
     """Sequential RANSAC: up to 12 great circles with MIN_INLIERS or more, each refined on
     all points; [(normal (3,), inlier indices into data)]."""
@@ -110,9 +193,7 @@ def ransac_circles(data, rng):
     for _ in range(12):
         if len(remaining) < MIN_INLIERS:
             break
-        model, inl = ransac(data[remaining], GreatCircleModel, min_samples=2,
-                            residual_threshold=RANSAC_THRESHOLD_PX, max_trials=RANSAC_TRIALS,
-                            stop_probability=0.999, rng=rng)
+        model, inl = ransac_great_circle(data[remaining], rng, RANSAC_THRESHOLD_PX, RANSAC_TRIALS, 0.999)
         if model is None or inl is None or not model or inl.sum() < MIN_INLIERS:
             break
         n = model.normal
