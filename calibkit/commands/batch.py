@@ -81,8 +81,19 @@ def expand_images(args) -> list:
 _STATE = None  # a process worker's set-up, made once by _init
 
 
+def _one_cv2_thread():
+    """OpenCV on one thread in each worker of a batch: the workers already occupy the cores, and
+    OpenCV's own thread pool on top of them only spins (measured, 2 thread workers on 1280x720
+    rooms: laser CPU per image 39 -> 35 ms, wall 25 -> 21 ms). Returns the previous count."""
+    import cv2
+    before = cv2.getNumThreads()
+    cv2.setNumThreads(1)
+    return before
+
+
 def _init(setup, args):
     global _STATE
+    _one_cv2_thread()
     _STATE = setup(*args)
 
 
@@ -118,15 +129,25 @@ def _results(paths, work, setup, setup_args, workers, pool):
             yield _one(work, state, p)
         return
     if pool == "thread":
-        # the first image alone: it warms what the threads then share (jax's compiled functions)
-        yield _one(work, state, paths[0])
-        ex = cf.ThreadPoolExecutor(workers)
-        futures = [ex.submit(_one, work, state, p) for p in paths[1:]]
-    else:
-        import multiprocessing
-        ex = cf.ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"),
-                                    initializer=_init, initargs=(setup, setup_args))
-        futures = [ex.submit(_task, work, p) for p in paths]
+        import cv2
+        cv2_threads = _one_cv2_thread()
+        try:
+            # the first image alone: it warms what the threads then share (jax's compiled functions)
+            yield _one(work, state, paths[0])
+            ex = cf.ThreadPoolExecutor(workers)
+            futures = [ex.submit(_one, work, state, p) for p in paths[1:]]
+            try:
+                for f in futures:
+                    yield f.result()
+            finally:
+                ex.shutdown(wait=True, cancel_futures=True)
+        finally:
+            cv2.setNumThreads(cv2_threads)
+        return
+    import multiprocessing
+    ex = cf.ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"),
+                                initializer=_init, initargs=(setup, setup_args))
+    futures = [ex.submit(_task, work, p) for p in paths]
     try:
         for f in futures:
             yield f.result()
