@@ -498,3 +498,23 @@ def test_ransac_great_circle_is_skimages(batch, model):
                 assert r_sk.bit_generator.state == r_ck.bit_generator.state
                 remaining = remaining[~in_sk]
     assert calls >= 12
+
+
+def test_nonneg_percentiles_are_numpys():
+    """calibkit.ceiling.canny.nonneg_percentiles (order statistics by counting the float bits) is
+    np.percentile, bit for bit and dtype, on non-negative float32 arrays: zeros, ties, sizes from
+    1, values over 6 decades; other arrays take the general path."""
+    from calibkit.ceiling.canny import nonneg_percentiles
+    rng = np.random.default_rng(11)
+    for t in range(200):
+        n = int(rng.integers(1, 30000))
+        x = np.abs(rng.normal(size=n) * 10 ** rng.uniform(-3, 3)).astype(np.float32)
+        if t % 3 == 0:
+            x[rng.random(n) < 0.3] = 0
+        if t % 5 == 0:
+            x = np.round(x, 1).astype(np.float32)
+        q = np.sort(rng.uniform(0, 100, 2))
+        a, b = np.percentile(x, q), nonneg_percentiles(x, q)
+        assert np.array_equal(a, b) and a.dtype == b.dtype
+    y = rng.normal(size=1000).astype(np.float32)  # negative values: the general path
+    assert np.array_equal(nonneg_percentiles(y, [10, 90]), np.percentile(y, [10, 90]))

@@ -2,14 +2,16 @@
 the same edges faster: what depends on the mask only (its smoothed bleed-over and its
 erosion) is computed once per mask, the filters run in OpenCV with scipy.ndimage's
 kernels, borders and double-precision accumulation (float32 between passes, as
-scipy stores them), the quantiles are selected rather than sorted, and the hysteresis
-labels with cv2.connectedComponents. Masks are (h, w) bool over the image's pixels.
+scipy stores them), the quantiles are counted (a histogram of the magnitudes' bits)
+rather than sorted, and the hysteresis labels with cv2.connectedComponents. Masks are (h, w) bool over the image's pixels.
 
 Not bit-identical in every case: OpenCV and scipy sum a filter's taps in another order
 (double precision), so a smoothed value can differ in its last float32 bit where the
 double result lies on a float32 rounding boundary; tests/test_ceiling.py compares the
 edges with scikit-image's on rendered rooms.
 """
+
+import sys
 
 import cv2
 import numpy as np
@@ -83,6 +85,37 @@ def percentiles(x, q):
     return lerp(top[below - c], top[nxt - c], gamma)
 
 
+def nonneg_percentiles(x, q):
+    """percentiles(x, q) of a float32 array of values >= +0 (a gradient magnitude): the order
+    statistics found by counting, not sorting. Such floats order as their bit patterns read as
+    integers, so a histogram of their upper 16 bits (cv2.calcHist, its float32 counts exact
+    below 2^24 values) gives the bin of each order statistic and its rank there, and only that
+    bin's values are partitioned. Any other array (another dtype or byte order, a negative
+    sign bit, 2^24 values or more) goes to :func:`percentiles`."""
+    flat = np.ascontiguousarray(x).ravel()
+    n = flat.size
+    if flat.dtype != np.float32 or not 0 < n < 1 << 24 or sys.byteorder != "little":
+        return percentiles(x, q)
+    top = np.ascontiguousarray(flat.view(np.uint16)[1::2])  # sign, exponent, 7 bits of mantissa
+    counts = cv2.calcHist([top.reshape(1, -1)], [0], None, [1 << 16], [0, 1 << 16]).ravel()
+    if counts[1 << 15:].any():  # a negative value
+        return percentiles(x, q)
+    virtual = (n - 1) * np.true_divide(np.asarray(q, np.float64), 100)
+    below = np.floor(virtual).astype(np.intp)
+    gamma = virtual - below
+    nxt = np.minimum(below + 1, n - 1)
+    cum = np.cumsum(counts.astype(np.int64))
+    ks = np.unique(np.concatenate([below, nxt]))
+    bins = np.searchsorted(cum, ks, side="right")  # the bin holding the k-th smallest (0-based)
+    stat = {}
+    for bn in np.unique(bins):
+        first = int(cum[bn - 1]) if bn > 0 else 0
+        sel = ks[bins == bn] - first
+        stat.update(zip(ks[bins == bn].tolist(), np.partition(flat[top == bn], sel)[sel]))
+    return lerp(np.array([stat[k] for k in below.tolist()], np.float32),
+                np.array([stat[k] for k in nxt.tolist()], np.float32), gamma)
+
+
 def lerp(a, b, gamma):
     """numpy's _lerp of the order statistics a, b (arrays of the data's dtype) by gamma
     (float64), as np.percentile computes it."""
@@ -137,7 +170,7 @@ def canny(image, sigma, low_quantile, high_quantile, mask, parts=None, with_inde
     magnitude = isobel * isobel
     magnitude += jsobel * jsobel
     np.sqrt(magnitude, out=magnitude)
-    low, high = percentiles(magnitude, [100.0 * low_quantile, 100.0 * high_quantile])
+    low, high = nonneg_percentiles(magnitude, [100.0 * low_quantile, 100.0 * high_quantile])
     k, mk = _nonmax(isobel, jsobel, magnitude, eroded, low)
     low_mask = np.zeros(magnitude.shape, np.uint8)
     low_mask.ravel()[k] = 1
