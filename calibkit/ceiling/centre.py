@@ -231,13 +231,15 @@ def _symmetric_draws(ctx, noisy, steps=20):
     Jf = (chs - (coef[:, :, 0] + coef[:, :, 1] * xx + coef[:, :, 2] * yy)).ravel()
     live = (chs < SAT) if excl is None else (chs < SAT) & ~excl
     rx, ry = 2 * c0[0] - xx, 2 * c0[1] - yy
-    base = (np.arange(n * nc) * (h * w)).reshape(n, nc, 1, 1)
-    lv = _bilinear(live.ravel().astype(float), h, w, base, rx, ry)[0]
     inside = (rx >= 0) & (rx <= w - 1) & (ry >= 0) & (ry <= h - 1)
-    ok = (np.hypot(xx - c0[0], yy - c0[1]) <= ctx["radius"]) & inside & live & (lv > 0.999)
-    ok &= ok.sum(axis=(2, 3), keepdims=True) >= 8  # a channel with fewer than 8 pairs is left out
-    d, k, py, px = np.nonzero(ok)
-    px, py, pb = px.astype(float), py.astype(float), (d * nc + k) * (h * w)
+    # the pixels of the disk whose reflection lies in the window: only there can a pair be
+    sy, sx = np.nonzero((np.hypot(xx - c0[0], yy - c0[1]) <= ctx["radius"]) & inside)
+    base = (np.arange(n * nc) * (h * w)).reshape(n, nc, 1)
+    lv = _bilinear(live.ravel().astype(float), h, w, base, rx[sy, sx], ry[sy, sx])[0]  # (n, nc, S)
+    ok = live[:, :, sy, sx] & (lv > 0.999)
+    ok &= ok.sum(axis=2, keepdims=True) >= 8  # a channel with fewer than 8 pairs is left out
+    d, k, j = np.nonzero(ok)
+    px, py, pb = sx[j].astype(float), sy[j].astype(float), (d * nc + k) * (h * w)
     Jv = Jf[pb + (py * w + px).astype(int)]
     c, settled = _gauss_newton(Jf, h, w, pb, d, px, py, Jv, np.repeat(c0[None], n, axis=0), steps)
     good = settled & (np.hypot(*(c - c0).T) <= 1.5)
