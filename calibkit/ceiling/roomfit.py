@@ -117,17 +117,11 @@ def _wall_point_sets(walls, ks, Pq):
     return sets
 
 
-def _fit_covariance(resid, x, r, pos, scale):
+def _fit_covariance(jac, x, r, pos, scale):
     """The fit's covariance: EDGE_CORRELATION (J^T W J)^-1 of the whitened, Huber-weighted
-    residuals r = resid(x) plus each wall's systematic shift pushed through the fit."""
-    # Jacobian of the whitened residuals by central differences (x has at most 5 entries)
-    J = np.empty((len(r), len(x)))
-    for i in range(len(x)):
-        hstep = 1e-6
-        xp, xm = x.copy(), x.copy()
-        xp[i] += hstep
-        xm[i] -= hstep
-        J[:, i] = (resid(xp) - resid(xm)) / (2 * hstep)
+    residuals r at x (J = jac(x), their exact Jacobian) plus each wall's systematic shift
+    pushed through the fit."""
+    J = jac(x)
     wgt = np.where(np.abs(r) <= 2.0, 1.0, 2.0 / np.maximum(np.abs(r), 1e-12))  # Huber weights
     JW = J * wgt[:, None]
     Ainv = np.linalg.pinv(JW.T @ J)
@@ -138,6 +132,20 @@ def _fit_covariance(resid, x, r, pos, scale):
         gj = Ainv @ (JW.T @ b)
         cov += max(SYSTEMATIC_FLOOR_PX, SYSTEMATIC_FRACTION * scale[j]) ** 2 * np.outer(gj, gj)
     return cov
+
+
+def _wall_jacobian(phi, k, s, rows):
+    """d/d(phi, s) of the pixel residuals of the rows (N, 9) about wall k's great circle
+    (:func:`wall_normal`, circle_residuals_px): (N, 2). The residual n . r / |(n . dr/dx,
+    n . dr/dy)| does not change with n's length, so the unnormalised normal m = (cos, sin, -s)
+    is differentiated: dm/dphi = (-sin, cos, 0), dm/ds = (0, 0, -1)."""
+    ang = phi + k * math.pi / 2
+    c, sn = math.cos(ang), math.sin(ang)
+    M = np.array([[c, -sn, 0.0], [sn, c, 0.0], [-s, 0.0, -1.0]])  # columns m, dm/dphi, dm/ds
+    v = rows[:, 0:3] @ M, rows[:, 3:6] @ M, rows[:, 6:9] @ M  # (n . r, n . dr/dx, n . dr/dy) and their derivatives
+    den = np.maximum(np.hypot(v[1][:, 0], v[2][:, 0]), 1e-12)
+    dden = (v[1][:, 0, None] * v[1][:, 1:] + v[2][:, 0, None] * v[2][:, 1:]) / den[:, None]
+    return (v[0][:, 1:] * den[:, None] - v[0][:, 0, None] * dden) / (den ** 2)[:, None]
 
 
 def joint_fit(walls, data, Pq, phi0):
@@ -152,20 +160,29 @@ def joint_fit(walls, data, Pq, phi0):
     scale = np.ones(len(ks))
     rows = [data[st] for st in sets]  # each wall's points, gathered once for all the evaluations
 
+    pos = np.cumsum([0] + [len(st) for st in sets])
+
     def resid(x):
         return np.concatenate([circle_residuals_px(wall_normal(x[0], k, x[1 + j]), rows[j]) / scale[j]
                                for j, k in enumerate(ks)])
 
-    sol = least_squares(resid, x0, loss="huber", f_scale=0.5)
+    def jac(x):  # exact: each wall's residuals depend on phi and its own s
+        J = np.zeros((int(pos[-1]), len(x)))
+        for j, k in enumerate(ks):
+            g = _wall_jacobian(x[0], k, x[1 + j], rows[j]) / scale[j]
+            J[pos[j]:pos[j + 1], 0] = g[:, 0]
+            J[pos[j]:pos[j + 1], 1 + j] = g[:, 1]
+        return J
+
+    sol = least_squares(resid, x0, jac=jac, loss="huber", f_scale=0.5)
     r = resid(sol.x)
-    pos = np.cumsum([0] + [len(st) for st in sets])
     for j in range(len(ks)):
         rj = r[pos[j]:pos[j + 1]]
         scale[j] = max(robust_sigma(rj), 0.03) if len(rj) else 1.0
-    sol = least_squares(resid, sol.x, loss="huber", f_scale=2.0)
+    sol = least_squares(resid, sol.x, jac=jac, loss="huber", f_scale=2.0)
     x = sol.x
     r = resid(x)
-    cov = _fit_covariance(resid, x, r, pos, scale)
+    cov = _fit_covariance(jac, x, r, pos, scale)
     rms = [float(np.sqrt(np.mean((r[pos[j]:pos[j + 1]] * scale[j]) ** 2))) if len(sets[j]) else float("nan")
            for j in range(len(ks))]
     return ks, x, cov, scale.copy(), sets, rms
