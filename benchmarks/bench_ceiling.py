@@ -24,10 +24,13 @@ exit codes.
 
 import argparse
 import math
+import os
 import sys
 import tempfile
 import time
 from pathlib import Path
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # as calibkit's CLI runs (calibkit/cli.py), before numpy loads
 
 import cv2
 import numpy as np
@@ -185,10 +188,14 @@ def threaded_timing(model, scenes, workers=2):
     import concurrent.futures as cf
     n = len(scenes)
     find_ceiling(scenes[0][0], model, 2.5)
+    threads = cv2.getNumThreads()
+    cv2.setNumThreads(1)  # as the batch command's workers (calibkit.commands.batch)
     t0, c0 = time.perf_counter(), time.process_time()
     with cf.ThreadPoolExecutor(workers) as ex:
         list(ex.map(lambda sc: find_ceiling(sc[0], model, sc[1]["ceiling_height_m"]), scenes))
-    return (time.perf_counter() - t0) / n, (time.process_time() - c0) / n
+    out = (time.perf_counter() - t0) / n, (time.process_time() - c0) / n
+    cv2.setNumThreads(threads)
+    return out
 
 
 def report_timing(name, wall, cpu):
@@ -258,7 +265,10 @@ def main(argv=None):
         report_timing("1280x720, default rooms", *batch_timing(m720, rooms720))
         w2, c2 = threaded_timing(m720, rooms720)
         print(f"  1280x720 on 2 threads (the batch command's pool): {1000 * w2:.0f} ms wall per image "
-              f"over the batch, CPU {1000 * c2:.0f} ms per image (the goal: <= 50 ms wall on 2 cores)")
+              f"over the batch, CPU {1000 * c2:.0f} ms per image (the goal: <= 50 ms wall on 2 cores); "
+              f"load average {os.getloadavg()[0]:.1f}")
+        print("corners at 1280x720 (the goal's size; the same rooms, true height):")
+        report("1280x720 default rooms", evaluate(m720, rooms720))
     print("error budget on the default rooms (corner error, cm):")
     e0 = np.array(r0["err"])
     print(f"  line fit (true height, true lens):       mean {cm(e0.mean()):.2f}, worst {cm(e0.max()):.2f}")

@@ -109,16 +109,17 @@ def image_commands(room, tmp, n, label):
         for pool in ("thread", "process"):
             outb = ["-o", tmp / f"ub_{label}_{pool}"] if name == "undistort" else []
             w, c = run(ck(name, folder, "--model", model, *extra, *outb, "--pool", pool, "--quiet"), env, tmp)
-            per[pool] = (w / n, c / n, (w - warm[0]) / (n - 1))
+            per[pool] = (w / n, c / n, (w - warm[0]) / (n - 1), (c - warm[1]) / (n - 1))
         best = min(per, key=lambda k: per[k][0])
-        txt = " ".join(f"{k[0]} {1000 * v[0]:4.0f}/{1000 * v[2]:4.0f}" for k, v in per.items())
+        txt = " ".join(f"{k[0]} {1000 * v[0]:4.0f}/{1000 * v[2]:4.0f} (cpu {1000 * v[3]:4.0f})" for k, v in per.items())
         if name == "undistort":
             anchor, ratio = f"remap {1000 * r_s:.1f} + io {1000 * io_s:.0f} ms", per[best][2] / (r_s + io_s)
         elif name in THESIS:
             anchor, ratio = f"thesis {THESIS[name]:.2f} s", per[best][2] / THESIS[name]
         else:
             anchor, ratio = "", None
-        row(f"{name} {label} (batch of {n}: {best} best)", cold, warm, txt + " ms", anchor, ratio, GOAL[name])
+        row(f"{name} {label} (batch of {n}: {best} best)", cold, warm, txt + " ms", anchor, ratio,
+            f"{GOAL[name]}; load {os.getloadavg()[0]:.1f}")
         if name in THESIS:
             print(f"{'':38s} {'':>15s} {'':>15s} {'thesis ratio of a warm 1-image run:':>30s} "
                   f"{warm[0] / THESIS[name]:6.2f}")
@@ -126,7 +127,8 @@ def image_commands(room, tmp, n, label):
 
 def consumers(n=16):
     print(f"\nconsumers, each in a new process; wall s (user+sys s); cold = fresh jax and XDG caches; "
-          f"per image in a batch of {n}: t(hread)/p(rocess) wall/N / marginal (batch - 1 image)/(N-1), ms; "
+          f"per image in a batch of {n}: t(hread)/p(rocess) wall/N / marginal (batch - 1 image)/(N-1), and the "
+          f"marginal CPU (user + sys: the steady figure on a shared machine), ms; "
           f"ratio = best marginal / anchor; load average {os.getloadavg()[0]:.1f}")
     tmp = Path(tempfile.mkdtemp(prefix="bench_cli_consumers_"))
     try:

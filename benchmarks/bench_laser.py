@@ -18,26 +18,32 @@ dot, how far the height is from the truth, and how honest the predicted sigma is
 3. Tilt: a laser tilted 0.5 degree: the height an untilted rig gives at 2.7 m, and
    after `calibrate_rig` from shots at 2.2, 2.7 and 3.2 m, at 5 other heights.
 
-Per-image time is find_dot's own (the image in memory; the first call, which loads
-jax's compiled programs, is reported apart).
+Per-image time is find_dot's own CPU time (time.process_time; the image in memory; the
+first call, which loads jax's compiled programs, is reported apart).
+
+4. 1280x720 (the issue-13 goal's size): default rooms and impostors through the same lens
+   fitted to 1280x720 (calibkit.lens.presets.upward_fisheye_model), the same table row.
 
 Each part runs per appearance class (calibkit.synth.appearance: white-core, red, dim,
 jpeg, motion-blur, awb; 'default' is today's development without an appearance), and
 the table prints found / discernible / wrong, the height error and the impostors per
 class.
 
-Run: .venv/bin/python benchmarks/bench_laser.py [--n ROOMS_PER_CLASS] [--seed S] [--classes a,b]
+Run: .venv/bin/python benchmarks/bench_laser.py [--n ROOMS_PER_CLASS] [--seed S] [--classes a,b] [--n720 N]
 """
 
 import argparse
 import math
+import os
 import statistics
 import sys
 import time
 from dataclasses import replace
 from pathlib import Path
 
-import numpy as np
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # as calibkit's CLI runs (calibkit/cli.py), before numpy loads
+
+import numpy as np  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
@@ -86,9 +92,9 @@ def rooms(model, n, seed, cls=None):
         glints, window, on = k % 3 != 2, k % 2 == 0, k % 8 != 7
         room, pose, g = random_scene(rng, heights=(2.2, 3.2), bright_window=window, glints=glints)
         img, tr = render(model, rng, room, pose, Laser(on=on), g, cls)
-        t = time.perf_counter()
+        t = time.process_time()  # CPU: the steady figure on a shared machine
         r = find_dot(img, model, rig)
-        dt = time.perf_counter() - t
+        dt = time.process_time() - t
         if first is None:
             first = dt
         else:
@@ -196,6 +202,7 @@ def main():
     ap.add_argument("--classes", default=",".join(["default", *CLASSES]),
                     help="comma-separated appearance classes; 'default' is today's development (no appearance)")
     ap.add_argument("--no-tilt", action="store_true", help="skip the tilt calibration part")
+    ap.add_argument("--n720", type=int, default=15, help="default rooms at 1280x720 (0: none)")
     a = ap.parse_args()
     n = a.n_legacy if a.n_legacy is not None else a.n
     from calibkit.synth.room import upward_fisheye_model
@@ -221,8 +228,17 @@ def main():
         print(line, flush=True)
         notes += nt
         n_wrong += w
-    print("  (H err over the correctly found dots; e/s: RMS of error / predicted sigma, |e/s|: its largest; ms/im: median find_dot time, "
-          f"the first call ({1e3 * first:.0f} ms, loads jax's compiled programs) apart)")
+    if a.n720:
+        from calibkit.lens.presets import upward_fisheye_model as fisheye
+        m720 = fisheye((1280, 720))
+        rows, times, _ = rooms(m720, a.n720, a.seed)
+        line, nt, w = class_summary("1280x720", rows, times, impostors(m720, max(2, a.n720 // 4), a.seed + 1))
+        print(line, flush=True)
+        notes += nt
+        n_wrong += w
+    print("  (H err over the correctly found dots; e/s: RMS of error / predicted sigma, |e/s|: its largest; ms/im: median "
+          f"find_dot CPU time, the first call ({1e3 * first:.0f} ms, loads jax's compiled programs) apart; "
+          f"load average {os.getloadavg()[0]:.1f})")
     for line in notes:
         print(line)
     if not a.no_tilt:
