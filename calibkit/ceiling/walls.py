@@ -56,8 +56,9 @@ TILE_PX = 16  # side_profile looks only at the tiles of this size that the circl
 
 def _tiles(geo):
     """Per model: the valid pixels (flat indices) grouped by TILE_PX tiles, where each tile's
-    group starts, and each tile's box of unit-height points P (lo (T, 2), hi (T, 2)) and
-    largest stretch (T,), float64."""
+    group starts, each tile's box of unit-height points P (lo (T, 2), hi (T, 2)) and largest
+    stretch (T,), float64, and the pixels' P_x, P_y and stretch (float32, contiguous) in that
+    order (a run of neighbouring tiles is then one slice)."""
     got = geo.derived.get("tiles")
     if got is None:
         h, w = geo.valid.shape
@@ -67,31 +68,41 @@ def _tiles(geo):
         order = np.argsort(tile, kind="stable")
         flat, tile = flat[order], tile[order]
         ids, start = np.unique(tile, return_index=True)
-        P = geo.P.reshape(-1, 2)[flat].astype(np.float64)
+        P32 = np.take(geo.P.reshape(-1, 2), flat, axis=0)
+        P = P32.astype(np.float64)
         lo = np.minimum.reduceat(P, start, axis=0)
         hi = np.maximum.reduceat(P, start, axis=0)
-        smax = np.maximum.reduceat(geo.stretch.ravel()[flat].astype(np.float64), start)
-        got = geo.derived["tiles"] = (flat, np.append(start, len(flat)), lo, hi, smax)
+        st = geo.stretch.ravel()[flat]
+        smax = np.maximum.reduceat(st.astype(np.float64), start)
+        got = geo.derived["tiles"] = (flat, np.append(start, len(flat)), lo, hi, smax,
+                                      np.ascontiguousarray(P32[:, 0]), np.ascontiguousarray(P32[:, 1]), st)
     return got
 
 
 def _near_pixels(geo, a, s, reach):
     """The valid pixels with |P . a - s| <= reach stretch (float32, as over the whole image),
-    found among the tiles whose box of P can hold one: (flat indices (N,), their P (N, 2)
-    float32, d = P . a - s (N,) float32). Rows are gathered with np.take (the same values
-    as fancy indexing, several times faster for rows)."""
-    flat, start, lo, hi, smax = _tiles(geo)
+    found among the tiles whose box of P can hold one: (flat indices (N,), their P_x, P_y (N,)
+    float32, d = P . a - s (N,) float32), in the tiles' order. The selected tiles' pixels are
+    copied as slices of the per-model arrays, one per run of consecutive tiles."""
+    flat, start, lo, hi, smax, Px, Py, St = _tiles(geo)
     dlo = np.minimum(lo * a, hi * a).sum(axis=1) - s
     dhi = np.maximum(lo * a, hi * a).sum(axis=1) - s
     pad = reach * smax * (1 + 1e-3) + 1e-4
     sel = np.flatnonzero((dlo <= pad) & (dhi >= -pad))
-    n = start[sel + 1] - start[sel]
-    pix = flat[np.repeat(start[sel] - np.cumsum(n) + n, n) + np.arange(n.sum())]
-    P = np.take(geo.P.reshape(-1, 2), pix, axis=0)
-    d = P[:, 0] * np.float32(a[0]) + P[:, 1] * np.float32(a[1]) - np.float32(s)
+    if not len(sel):
+        return np.zeros(0, np.intp), np.zeros(0, np.float32), np.zeros(0, np.float32), np.zeros(0, np.float32)
+    cut = np.flatnonzero(np.diff(sel) != 1)
+    runs = zip(start[sel[np.r_[0, cut + 1]]].tolist(), start[sel[np.r_[cut, len(sel) - 1]] + 1].tolist())
+    spans = [slice(i, j) for i, j in runs]
+
+    def gather(v):
+        return np.concatenate([v[q] for q in spans])
+
+    x, y = gather(Px), gather(Py)
+    d = x * np.float32(a[0]) + y * np.float32(a[1]) - np.float32(s)
     with np.errstate(invalid="ignore"):
-        near = np.abs(d) <= np.float32(reach) * geo.stretch.ravel()[pix]
-    return pix[near], P[near], d[near]
+        k = np.flatnonzero(np.abs(d) <= np.float32(reach) * gather(St))
+    return gather(flat)[k], x[k], y[k], d[k]
 
 
 def side_profile(c, geo, region, sat):
@@ -101,7 +112,7 @@ def side_profile(c, geo, region, sat):
     a, s = c.a, c.s
     lo, hi = BAND_PX
     # only within reach * stretch of the line can a pixel be within reach px of the circle
-    pix, P, d = _near_pixels(geo, a, s, max(hi, INNER_BAND_PX[1], VIOLATION_BAND_PX[1]))
+    pix, Px, Py, d = _near_pixels(geo, a, s, max(hi, INNER_BAND_PX[1], VIOLATION_BAND_PX[1]))
     J = np.take(geo.J_P.reshape(-1, 2, 2), pix, axis=0).astype(np.float64)
     ga = np.hypot(J[:, 0, 0] * a[0] + J[:, 1, 0] * a[1], J[:, 0, 1] * a[0] + J[:, 1, 1] * a[1])
     dpx = d / np.maximum(ga, 1e-12)
@@ -109,10 +120,10 @@ def side_profile(c, geo, region, sat):
     outer = (dpx >= lo) & (dpx <= hi)
     close = (dpx >= VIOLATION_BAND_PX[0]) & (dpx <= VIOLATION_BAND_PX[1])
     some = np.flatnonzero(inner | outer | close)  # the pixels of some band: only they are counted
-    pix, P, inner, outer, close = pix[some], np.take(P, some, axis=0), inner[some], outer[some], close[some]
+    pix, inner, outer, close = pix[some], inner[some], outer[some], close[some]
     nb = int(round(180.0 / BIN_DEG))
     edges_ = np.linspace(-math.pi / 2, math.pi / 2, nb + 1)
-    ps = psi_along(a, s, P.astype(np.float64))
+    ps = psi_along(a, s, np.stack([Px[some], Py[some]], axis=1).astype(np.float64))
     b = np.clip(np.searchsorted(edges_, ps) - 1, 0, nb - 1)
     inR = region.ravel()[pix]
     isat = sat.ravel()[pix]
