@@ -125,16 +125,26 @@ def lerp(a, b, gamma):
     return out
 
 
+NONMAX_CHUNK = 1 << 14  # candidates per pass of _nonmax: its temporaries stay in the cache
+
+
 def _nonmax(isobel, jsobel, magnitude, eroded, low):
     """scikit-image's _nonmaximum_suppression_bilinear (float32, its C arithmetic: the
     weight and one product in float32, the sum in double), evaluated only where the
     magnitude reaches the low threshold inside the eroded mask: the local maxima (flat
-    indices, ascending) and their magnitudes (float32, > 0)."""
+    indices, ascending) and their magnitudes (float32, > 0). The candidates are taken
+    NONMAX_CHUNK at a time (elementwise: the same result, several times less memory traffic)."""
     low = np.float32(low) if low != 0 else np.float32(1e-14)
-    width = magnitude.shape[1]
-    flat = magnitude.ravel()
     idx = np.flatnonzero(eroded & (magnitude >= low))
-    gi, gj = isobel.ravel()[idx], jsobel.ravel()[idx]
+    args = (isobel.ravel(), jsobel.ravel(), magnitude.ravel(), magnitude.shape[1])
+    parts = [_nonmax_at(idx[i:i + NONMAX_CHUNK], *args) for i in range(0, len(idx), NONMAX_CHUNK)]
+    k = np.concatenate(parts) if parts else idx
+    return k, magnitude.ravel()[k]
+
+
+def _nonmax_at(idx, isobel, jsobel, flat, width):
+    """_nonmax's test at the candidate pixels idx (flat, ascending): the ones kept."""
+    gi, gj = isobel[idx], jsobel[idx]
     ai, aj = np.abs(gi), np.abs(gj)
     cond1 = (gi <= 0) == (gj <= 0)
     # the cases: cond1 & |gi| > |gj|: neigh1_1 one row down; cond1 otherwise and not cond1 &
@@ -154,8 +164,7 @@ def _nonmax(isobel, jsobel, magnitude, eroded, low):
         s = np.flatnonzero(keep)  # the other side only where the first passed
         idx, o11, o12, w, w64, m = idx[s], o11[s], o12[s], w[s], w64[s], m[s]
         keep = ((flat[idx - o12] * w).astype(np.float64) + flat[idx - o11] * w64 <= m)
-    k = idx[keep]
-    return k, flat[k]
+    return idx[keep]
 
 
 def canny(image, sigma, low_quantile, high_quantile, mask, parts=None, with_index=False):
