@@ -86,8 +86,10 @@ def symmetric_centre(win, ring, c0, radius, iters=2, excl=None):
     excess's noise) is in that residual; each pair enters twice (x and its reflection),
     hence the factor sqrt 2 on the least-squares covariance.
 
-    Solved by Gauss-Newton with the bilinear samples' exact slopes (:func:`_gauss_newton`,
-    what the noise draws use); where it does not settle, by scipy's least_squares."""
+    Solved by scipy's least_squares (finite differences): the bilinear cost has shallow local
+    minima a few hundredths of a pixel apart, and Gauss-Newton with the exact slopes (what the
+    noise draws use) lands in others: on 60 rendered 1280x720 rooms it moved 20 of 45 dots,
+    the height error's RMS 0.173 -> 0.178 cm, so the fit that set the gates is kept."""
     h, w = win.shape[:2]
     chans = _flanks(win, ring, excl)
     c = np.array(c0, float)
@@ -99,33 +101,23 @@ def symmetric_centre(win, ring, c0, radius, iters=2, excl=None):
         Jf = np.concatenate([J.ravel() for J, *_ in pairs])  # the channels' samples, one flat array
         base = np.concatenate([np.full(len(px), i * h * w) for i, (_, px, _, _) in enumerate(pairs)])
         px, py, Jv = (np.concatenate([q[j] for q in pairs]) for j in (1, 2, 3))
-        d = np.zeros(len(px), np.intp)
-        cg, good = _gauss_newton(Jf, h, w, base, d, px, py, Jv, c[None], GN_STEPS)
-        if good[0]:
-            c = cg[0]
-            v, gx, gy = _bilinear(Jf, h, w, base, 2 * c[0] - px, 2 * c[1] - py)
-            r, jac = Jv - v, np.stack([-2.0 * gx, -2.0 * gy], axis=1)
-        else:  # no settling (a kink of the bilinear cost): the trust-region solver
 
-            def res(p):
-                return Jv - _bilinear(Jf, h, w, base, 2 * p[0] - px, 2 * p[1] - py, slopes=False)
+        def res(p):
+            return Jv - _bilinear(Jf, h, w, base, 2 * p[0] - px, 2 * p[1] - py, slopes=False)
 
-            sol = least_squares(res, c, diff_step=1e-3)
-            if not sol.success:
-                return None
-            c, r, jac = sol.x, sol.fun, sol.jac
-        if np.hypot(*(c - c0)) > 1.5:
+        sol = least_squares(res, c, diff_step=1e-3)
+        if not sol.success or np.hypot(*(sol.x - c0)) > 1.5:
             return None
-    m = r.size
+        c = sol.x
+    m = sol.fun.size
     try:
-        cov = np.linalg.inv(jac.T @ jac) * (2.0 * float(r @ r) / max(m - 2, 1))
+        cov = np.linalg.inv(sol.jac.T @ sol.jac) * (2.0 * float(sol.fun @ sol.fun) / max(m - 2, 1))
         fit_sigma = float(math.sqrt(max(np.trace(cov), 0.0) / 2))
     except np.linalg.LinAlgError:
         fit_sigma = float("inf")
     return c, fit_sigma
 
 
-GN_STEPS = 20  # Gauss-Newton steps of the symmetric fit (it settles in a few where it settles at all)
 GN_TOL_PX = 1e-5  # a step below this: settled
 
 
@@ -135,8 +127,8 @@ def _gauss_newton(Jf, h, w, pb, d, px, py, Jv, c0, steps, tol=GN_TOL_PX):
     (n, 2), with the bilinear samples' exact slopes. Returns (c (n, 2), settled (n,) bool):
     a window is settled when its step falls below tol within steps, its normal matrix
     never singular. Settled windows leave the arrays (their pairs no longer sampled): each
-    window's sums run over its own pairs in the same order, so dropping the others does
-    not change them."""
+    window's sums run over its own pairs in the same order and its 2 x 2 system is solved
+    alone, so dropping the others changes nothing."""
     n = len(c0)
     c = np.array(c0, float)
     active = np.bincount(d, minlength=n) > 0
@@ -151,14 +143,10 @@ def _gauss_newton(Jf, h, w, pb, d, px, py, Jv, c0, steps, tol=GN_TOL_PX):
         go = active & ~done
         if not go.any():
             break
-        # the 2 x 2 normal equations solved in closed form (np.linalg.solve's LU gives the
-        # same to rounding)
-        g = np.flatnonzero(go)
-        dx = -(syy[g] * gxr[g] - sxy[g] * gyr[g]) / det[g]
-        dy = -(sxx[g] * gyr[g] - sxy[g] * gxr[g]) / det[g]
-        c[g, 0] += dx
-        c[g, 1] += dy
-        done[g[np.hypot(dx, dy) < tol]] = True
+        N = np.stack([np.stack([sxx, sxy], -1), np.stack([sxy, syy], -1)], -2)[go]
+        step = -np.linalg.solve(N, np.stack([gxr, gyr], -1)[go][:, :, None])[:, :, 0]
+        c[go] += step
+        done[np.flatnonzero(go)[np.hypot(step[:, 0], step[:, 1]) < tol]] = True
         keep = (active & ~done)[d]
         if not keep.all():  # only the windows still moving are sampled again
             d, px, py, Jv, pb = d[keep], px[keep], py[keep], Jv[keep], pb[keep]
