@@ -84,7 +84,12 @@ def symmetric_centre(win, ring, c0, radius, iters=2, excl=None):
     1-sigma per axis from the fit's residual, px) or None: everything that breaks the
     blob's point symmetry (noise, JPEG's block error, the colour subsampling, a red
     excess's noise) is in that residual; each pair enters twice (x and its reflection),
-    hence the factor sqrt 2 on the least-squares covariance."""
+    hence the factor sqrt 2 on the least-squares covariance.
+
+    Solved by scipy's least_squares (finite differences): the bilinear cost has shallow local
+    minima a few hundredths of a pixel apart, and Gauss-Newton with the exact slopes (what the
+    noise draws use) lands in others: on 60 rendered 1280x720 rooms it moved 20 of 45 dots,
+    the height error's RMS 0.173 -> 0.178 cm, so the fit that set the gates is kept."""
     h, w = win.shape[:2]
     chans = _flanks(win, ring, excl)
     c = np.array(c0, float)
@@ -111,6 +116,41 @@ def symmetric_centre(win, ring, c0, radius, iters=2, excl=None):
     except np.linalg.LinAlgError:
         fit_sigma = float("inf")
     return c, fit_sigma
+
+
+GN_TOL_PX = 1e-5  # a step below this: settled
+
+
+def _gauss_newton(Jf, h, w, pb, d, px, py, Jv, c0, steps, tol=GN_TOL_PX):
+    """Gauss-Newton on the residuals Jv - J(2c - (px, py)) of n windows at once (pair i of
+    window d[i], its window's samples at flat offset pb[i] of Jf), from the centres c0
+    (n, 2), with the bilinear samples' exact slopes. Returns (c (n, 2), settled (n,) bool):
+    a window is settled when its step falls below tol within steps, its normal matrix
+    never singular. Settled windows leave the arrays (their pairs no longer sampled): each
+    window's sums run over its own pairs in the same order and its 2 x 2 system is solved
+    alone, so dropping the others changes nothing."""
+    n = len(c0)
+    c = np.array(c0, float)
+    active = np.bincount(d, minlength=n) > 0
+    done = np.zeros(n, bool)
+    for _ in range(steps):
+        v, gx, gy = _bilinear(Jf, h, w, pb, 2 * c[d, 0] - px, 2 * c[d, 1] - py)
+        r, ax, ay = Jv - v, -2.0 * gx, -2.0 * gy
+        sxx, sxy, syy = (np.bincount(d, q, minlength=n) for q in (ax * ax, ax * ay, ay * ay))
+        gxr, gyr = np.bincount(d, ax * r, minlength=n), np.bincount(d, ay * r, minlength=n)
+        det = sxx * syy - sxy ** 2
+        active &= (det > 0) | done
+        go = active & ~done
+        if not go.any():
+            break
+        N = np.stack([np.stack([sxx, sxy], -1), np.stack([sxy, syy], -1)], -2)[go]
+        step = -np.linalg.solve(N, np.stack([gxr, gyr], -1)[go][:, :, None])[:, :, 0]
+        c[go] += step
+        done[np.flatnonzero(go)[np.hypot(step[:, 0], step[:, 1]) < tol]] = True
+        keep = (active & ~done)[d]
+        if not keep.all():  # only the windows still moving are sampled again
+            d, px, py, Jv, pb = d[keep], px[keep], py[keep], Jv[keep], pb[keep]
+    return c, active & done
 
 
 def _flanks(win, ring, excl):
@@ -179,32 +219,18 @@ def _symmetric_draws(ctx, noisy, steps=20):
     Jf = (chs - (coef[:, :, 0] + coef[:, :, 1] * xx + coef[:, :, 2] * yy)).ravel()
     live = (chs < SAT) if excl is None else (chs < SAT) & ~excl
     rx, ry = 2 * c0[0] - xx, 2 * c0[1] - yy
-    base = (np.arange(n * nc) * (h * w)).reshape(n, nc, 1, 1)
-    lv = _bilinear(live.ravel().astype(float), h, w, base, rx, ry)[0]
     inside = (rx >= 0) & (rx <= w - 1) & (ry >= 0) & (ry <= h - 1)
-    ok = (np.hypot(xx - c0[0], yy - c0[1]) <= ctx["radius"]) & inside & live & (lv > 0.999)
-    ok &= ok.sum(axis=(2, 3), keepdims=True) >= 8  # a channel with fewer than 8 pairs is left out
-    d, k, py, px = np.nonzero(ok)
-    px, py, pb = px.astype(float), py.astype(float), (d * nc + k) * (h * w)
+    # the pixels of the disk whose reflection lies in the window: only there can a pair be
+    sy, sx = np.nonzero((np.hypot(xx - c0[0], yy - c0[1]) <= ctx["radius"]) & inside)
+    base = (np.arange(n * nc) * (h * w)).reshape(n, nc, 1)
+    lv = _bilinear(live.ravel().astype(float), h, w, base, rx[sy, sx], ry[sy, sx])[0]  # (n, nc, S)
+    ok = live[:, :, sy, sx] & (lv > 0.999)
+    ok &= ok.sum(axis=2, keepdims=True) >= 8  # a channel with fewer than 8 pairs is left out
+    d, k, j = np.nonzero(ok)
+    px, py, pb = sx[j].astype(float), sy[j].astype(float), (d * nc + k) * (h * w)
     Jv = Jf[pb + (py * w + px).astype(int)]
-    c = np.repeat(c0[None], n, axis=0)
-    active = np.bincount(d, minlength=n) > 0
-    done = np.zeros(n, bool)
-    for _ in range(steps):
-        v, gx, gy = _bilinear(Jf, h, w, pb, 2 * c[d, 0] - px, 2 * c[d, 1] - py)
-        r, ax, ay = Jv - v, -2.0 * gx, -2.0 * gy
-        sxx, sxy, syy = (np.bincount(d, q, minlength=n) for q in (ax * ax, ax * ay, ay * ay))
-        gxr, gyr = np.bincount(d, ax * r, minlength=n), np.bincount(d, ay * r, minlength=n)
-        det = sxx * syy - sxy ** 2
-        active &= (det > 0) | done
-        go = active & ~done
-        if not go.any():
-            break
-        N = np.stack([np.stack([sxx, sxy], -1), np.stack([sxy, syy], -1)], -2)[go]
-        step = -np.linalg.solve(N, np.stack([gxr, gyr], -1)[go][:, :, None])[:, :, 0]
-        c[go] += step
-        done[np.flatnonzero(go)[np.hypot(step[:, 0], step[:, 1]) < 1e-5]] = True
-    good = active & done & (np.hypot(*(c - c0).T) <= 1.5)
+    c, settled = _gauss_newton(Jf, h, w, pb, d, px, py, Jv, np.repeat(c0[None], n, axis=0), steps)
+    good = settled & (np.hypot(*(c - c0).T) <= 1.5)
     return np.where(good[:, None], c, np.nan)
 
 
