@@ -38,7 +38,9 @@ def cache_path(session: Session) -> Path:
 
 
 def _cache_header(board: Board) -> dict:
-    return {"format": 1, "detector_version": DETECTOR_VERSION, "opencv": cv2.__version__,
+    from .markers import MARKER_DETECTOR_VERSION
+    version = MARKER_DETECTOR_VERSION if board.self_identifying else DETECTOR_VERSION
+    return {"format": 1, "detector_version": version, "opencv": cv2.__version__,
             "board": board.spec()}
 
 

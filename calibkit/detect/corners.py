@@ -14,6 +14,7 @@ import numpy as np
 
 from ..boards import Board
 from .decode import _as_gray_u8, _decode, cv2_error_text
+from .grid import grid_residuals  # noqa: F401  (public here since detect-2)
 from .order import canonical_permutation
 from .refine import MAX_MOVE_FRACTION, SADDLE_BELOW_PX, local_square_px, refine_corners
 
@@ -48,7 +49,7 @@ class ImageCorners:
     status: str           # "found" | "not_found" | "unreadable" | "duplicate"
     corners: np.ndarray | None   # (N, 2) float64 px, board order, NaN rows dropped, or None
     image_size: tuple | None     # (width, height) or None when unreadable
-    detector: str | None  # "classic" | "sb" | "rectified" | None: the method that found it
+    detector: str | None  # "classic" | "sb" | "markers" | "rectified" | None: the method that found it
     reason: str = ""      # why not found/unreadable, or notes (e.g. "reordered: mirrored")
     dropped: tuple = ()   # ({"corner": k, "reason": str}, ...) corners set to NaN, board order
 
@@ -136,10 +137,17 @@ def finish_corners(gray: np.ndarray, raw, board: Board):
 def _detect_gray(gray: np.ndarray, board: Board):
     """-> (status, corners, detector, reason, dropped) for a uint8 grayscale image.
 
-    The classic detector first; the sector-based one when the classic finds no
+    Marker boards (ChArUco, AprilGrid): `markers.detect_marker_corners` (detector
+    "markers"). Checkerboards: the classic detector first; the sector-based one when the classic finds no
     usable board or dropped corners (the result with fewer dropped corners wins,
     the classic one on a tie).
     """
+    if board.self_identifying:
+        from .markers import detect_marker_corners
+        corners, note, dropped = detect_marker_corners(gray, board)
+        if corners is None:
+            return "not_found", None, None, note, ()
+        return "found", corners, "markers", note, dropped
     size = f"{board.cols}x{board.rows}"
     notes, best = [], None
     for name, find, flags in (("classic", cv2.findChessboardCorners, CLASSIC_FLAGS),
@@ -200,31 +208,3 @@ def detect_image(path, board: Board, *, image=None) -> ImageCorners:
 def _result(name: str, gray: np.ndarray, board: Board) -> ImageCorners:
     status, corners, detector, reason, dropped = _detect_gray(gray, board)
     return ImageCorners(name, status, corners, (int(gray.shape[1]), int(gray.shape[0])), detector, reason, dropped)
-
-
-
-def grid_residuals(corners: np.ndarray, board: Board, reach: int = 1) -> np.ndarray:
-    """(N,) distance (px) of each corner from where its grid neighbours put it.
-
-    For each corner, a homography from board to image is fitted (least squares) to the
-    corners within `reach` grid steps of it (itself excluded, NaN neighbours skipped)
-    and the corner compared with its prediction: locally a checkerboard's image is
-    projective, so a corner off its neighbours' grid sits on the wrong feature. NaN
-    where fewer than 5 neighbours are known (4 would fit any point exactly).
-    """
-    c = np.asarray(corners, np.float64).reshape(-1, 2)
-    rc = np.indices((board.rows, board.cols)).reshape(2, -1).T  # (N, 2) row, col
-    grid = rc[:, ::-1].astype(np.float64)  # board (x, y) in squares
-    out = np.full(len(c), np.nan)
-    known = np.isfinite(c[:, 0])
-    for k in range(len(c)):
-        near = known & (np.abs(rc - rc[k]).max(axis=1) <= reach)
-        near[k] = False
-        if near.sum() < 5 or not known[k]:
-            continue
-        H, _ = cv2.findHomography(grid[near], c[near], 0)
-        if H is None:
-            continue
-        p = H @ np.array([grid[k, 0], grid[k, 1], 1.0])
-        out[k] = float(np.linalg.norm(p[:2] / p[2] - c[k]))
-    return out

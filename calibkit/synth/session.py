@@ -1,5 +1,6 @@
-"""Synthetic checkerboard sessions: photos rendered through a known CameraModel at
-known poses, saved as a session folder with the ground truth beside it.
+"""Synthetic calibration sessions (checkerboard, ChArUco, AprilGrid): photos rendered
+through a known CameraModel at known poses, saved as a session folder with the ground
+truth beside it.
 
 Frames and units as in the rest of calibkit: pixels (x = column, y = row),
 0-based, integer = pixel centre; camera frame x right, y down, z forward; board
@@ -7,9 +8,15 @@ frame as in :mod:`calibkit.boards`; metres, radians. A pose (rvec, tvec) is
 T_cam_board: p_cam = R(rvec) p_board + tvec, R(rvec) the Rodrigues rotation
 (as OpenCV's).
 
-The printed side of the board is its -z side: with R = I the camera sees board
-x to the right and y down, as in a photo of the pattern. The square whose
-corners are inner corners 0, 1, cols, cols+1 is black.
+The printed side of a checkerboard or ChArUco board is its -z side: with R = I the
+camera sees board x to the right and y down, as in a photo of the pattern. The square
+whose corners are inner corners 0, 1, cols, cols+1 is black. An AprilGrid's board frame
+is Kalibr's (y up the page), so its printed side is its +z side: the camera sees it
+with R = diag(1, -1, -1). Marker boards are drawn from `calibkit.targets.target_layout`
+(the same rectangles the pattern writer prints), sampled as a texture.
+
+Boards cut by the image edge (``cut=True``): a pose may leave part of the board outside
+the image (or beyond the lens); its truth corners there are null (NaN) in truth.json.
 """
 
 import json
@@ -23,7 +30,8 @@ from tqdm import tqdm
 
 from .._jax import jax, jnp
 from .. import atomic
-from ..boards import Board, board_points
+from ..boards import Board, board_points, grid_coordinates
+from ..targets import rasterize, target_layout
 from ..errors import CalibkitError
 from ..lens.files import CONVENTIONS, model_to_dict, save_model
 from ..lens.model import CameraModel
@@ -49,9 +57,7 @@ def _board_outline(board: Board, margin_squares: float, per_side=24) -> np.ndarr
     """(4 * per_side, 3) points along the outer edge of the printed sheet (white margin
     included), board frame; dense enough that the fisheye's curved image of an edge
     cannot leave the image between samples."""
-    m = (1.0 + margin_squares) * board.square_m
-    x0, x1 = -m, (board.cols - 1) * board.square_m + m
-    y0, y1 = -m, (board.rows - 1) * board.square_m + m
+    x0, x1, y0, y1 = _sheet_box(board, margin_squares)
     u = np.linspace(0.0, 1.0, per_side, endpoint=False)
     edges = [np.stack([x0 + (x1 - x0) * u, np.full_like(u, y0)], 1),
              np.stack([np.full_like(u, x1), y0 + (y1 - y0) * u], 1),
@@ -59,6 +65,32 @@ def _board_outline(board: Board, margin_squares: float, per_side=24) -> np.ndarr
              np.stack([np.full_like(u, x0), y1 - (y1 - y0) * u], 1)]
     xy = np.concatenate(edges)
     return np.concatenate([xy, np.zeros((len(xy), 1))], axis=1)
+
+
+def _sheet_box(board: Board, margin_squares: float):
+    """(x0, x1, y0, y1): the printed sheet (target plus a white margin of margin_squares
+    squares) in the board frame, metres."""
+    if board.kind == "checkerboard":
+        m = (1.0 + margin_squares) * board.square_m
+        return -m, (board.cols - 1) * board.square_m + m, -m, (board.rows - 1) * board.square_m + m
+    lay = target_layout(board)
+    m = margin_squares * board.square_m
+    (w, h), (ox, oy) = lay.size_m, lay.origin_m
+    ys = sorted(((-m - oy), (h + m - oy)) if lay.y_down else ((oy + m), (oy - h - m)))
+    return -m - ox, w + m - ox, ys[0], ys[1]
+
+
+def _board_centre(board: Board) -> np.ndarray:
+    """(3,) the middle of the corner grid, board frame, metres."""
+    if board.kind == "checkerboard":
+        return np.array([(board.cols - 1) / 2, (board.rows - 1) / 2, 0.0]) * board.square_m
+    P = board_points(board)
+    return 0.5 * (P.min(axis=0) + P.max(axis=0))
+
+
+def printed_side(board: Board) -> int:
+    """-1 when the printed side is the board's -z side (checkerboard, ChArUco), +1 (AprilGrid)."""
+    return -1 if board.kind != "aprilgrid" else 1
 
 
 def _rot_about(axes, angles):
@@ -86,14 +118,19 @@ def _candidate_poses(model, board, k, rng, distance, max_tilt_deg):
     axis = ex * np.cos(phi)[:, None] + ey * np.sin(phi)[:, None]
     tilt = np.arccos(rng.uniform(np.cos(np.radians(max_tilt_deg)), 1.0, k))
     R = _rot_about(axis, tilt) @ R_view @ R_roll
-    centre_b = np.array([(board.cols - 1) / 2, (board.rows - 1) / 2, 0.0]) * board.square_m
-    t = d[:, None] * ray - R @ centre_b
+    if printed_side(board) > 0:  # the printed +z side towards the camera: turn 180 degrees about board x
+        R = R @ np.diag([1.0, -1.0, -1.0])
+    t = d[:, None] * ray - R @ _board_centre(board)
     return R, t, px, d
 
 
-def _pose_ok(model, board, R, t, margin_squares, edge_margin_px, min_square_px):
+def _pose_ok(model, board, R, t, margin_squares, edge_margin_px, min_square_px, cut=False,
+             min_visible=0.3):
     """(K,) bool: every corner inside the image by edge_margin_px, the sheet's outline
-    inside by 2 px, the board facing the camera, and no square's side under min_square_px."""
+    inside by 2 px, the board facing the camera, and no square's side under min_square_px.
+    cut: the board may reach beyond the image instead: at least min_visible of its corners
+    inside by edge_margin_px (and in the lens's view), some outside, the sizes judged on
+    the squares inside."""
     w, h = model.image_size
     pts = np.concatenate([board_points(board), _board_outline(board, margin_squares)])
     k, n = len(R), board.n_corners
@@ -101,21 +138,36 @@ def _pose_ok(model, board, R, t, margin_squares, edge_margin_px, min_square_px):
     q = q.reshape(k, len(pts), 2)
 
     def inside(q, m):
-        return np.all((q[..., 0] >= m) & (q[..., 0] <= w - 1 - m) & (q[..., 1] >= m) & (q[..., 1] <= h - 1 - m), axis=1)
+        return (q[..., 0] >= m) & (q[..., 0] <= w - 1 - m) & (q[..., 1] >= m) & (q[..., 1] <= h - 1 - m)
 
     with np.errstate(invalid="ignore"):  # NaN (beyond the field of view) compares False: rejected
-        ok = inside(q[:, :n], edge_margin_px) & inside(q[:, n:], 2.0)
-        grid = q[:, :n].reshape(k, board.rows, board.cols, 2)
-        side = np.minimum(np.linalg.norm(np.diff(grid, axis=1), axis=-1).min(axis=(1, 2)),
-                          np.linalg.norm(np.diff(grid, axis=2), axis=-1).min(axis=(1, 2)))
+        seen = inside(q[:, :n], edge_margin_px)
+        if cut:
+            frac = seen.mean(axis=1)
+            ok = (frac >= min_visible) & (frac < 1.0)
+        else:
+            ok = np.all(seen, axis=1) & np.all(inside(q[:, n:], 2.0), axis=1)
+        qs = np.where(seen[..., None], q[:, :n], np.nan) if cut else q[:, :n]
+        grid = qs.reshape(k, board.rows, board.cols, 2)
+        if board.kind == "checkerboard" and not cut:
+            side = np.minimum(np.linalg.norm(np.diff(grid, axis=1), axis=-1).min(axis=(1, 2)),
+                              np.linalg.norm(np.diff(grid, axis=2), axis=-1).min(axis=(1, 2)))
+        else:  # per metre of board, scaled to the square (AprilGrid: the tag side, not the gap); cut: seen ones
+            gx = np.diff(grid_coordinates(board, board.cols))
+            gy = np.diff(grid_coordinates(board, board.rows))
+            side = board.square_m * np.fmin(
+                np.nanmin(np.linalg.norm(np.diff(grid, axis=1), axis=-1) / gy[None, :, None], axis=(1, 2),
+                          initial=np.inf),
+                np.nanmin(np.linalg.norm(np.diff(grid, axis=2), axis=-1) / gx[None, None, :], axis=(1, 2),
+                          initial=np.inf))
         ok &= side >= min_square_px
-    ok &= np.einsum("ki,ki->k", R[:, :, 2], t) > 0
+    ok &= printed_side(board) * np.einsum("ki,ki->k", R[:, :, 2], t) < 0
     return ok
 
 
 def random_poses(model: CameraModel, board: Board, n_views: int, rng, *, distance=(0.2, 1.0),
                  max_tilt_deg=50.0, margin_squares=1.0, edge_margin_px=8.0, min_square_px=8.0,
-                 pool_factor=8, max_batches=400) -> list:
+                 pool_factor=8, max_batches=400, cut=False) -> list:
     """n_views poses T_cam_board [(rvec (3,), tvec (3,) metres)], spread over the field of view.
 
     Candidates put the board centre on the ray of a uniformly drawn pixel, at a
@@ -125,6 +177,8 @@ def random_poses(model: CameraModel, board: Board, n_views: int, rng, *, distanc
     min_square_px. From the pool the first pose is the one nearest the image
     centre, then each next is the farthest (in image position, distance and tilt)
     from those chosen, skipping near-duplicates. rng : np.random.Generator.
+    cut : every pose reaches beyond the image (or the lens's view), at least 30 % of its
+    corners inside (`_pose_ok`); the board centre may then be anywhere in the image.
     """
     if n_views < 1:
         raise CalibkitError(f"views = {n_views}: need at least 1")
@@ -134,7 +188,7 @@ def random_poses(model: CameraModel, board: Board, n_views: int, rng, *, distanc
     Rs, ts, feats = [], [], []
     for _ in range(max_batches):
         R, t, px, d = _candidate_poses(model, board, 256, rng, distance, max_tilt_deg)
-        ok = _pose_ok(model, board, R, t, margin_squares, edge_margin_px, min_square_px)
+        ok = _pose_ok(model, board, R, t, margin_squares, edge_margin_px, min_square_px, cut=cut)
         Rs.append(R[ok])
         ts.append(t[ok])
         # image position dominates the spread; distance and tilt direction break ties
@@ -202,6 +256,58 @@ def _shade(rays, R, t, square, cols, rows, margin, h, w, s):
 
 _shade_jit = jax.jit(_shade, static_argnums=(7, 8, 9))
 
+# Texture resolution of a marker board: texels per square (ChArUco) or tag side (AprilGrid).
+# 240 is divisible by every marker's cell count (4x4..7x7 + border: 6..9 cells, 36h11: 8)
+# but 7 and 9, and makes the AprilGrid's gaps whole texels for spacing ratios in steps of
+# 1/240; the corners themselves (square edges, tag edges) fall on texel edges exactly.
+TEXELS_PER_SQUARE = 240
+
+
+def _shade_texture(rays, R, t, texture, ppm, origin, ysign, front_sign, h, w, s):
+    """As `_shade`, for a target drawn as a texture: texture (TH, TW) grey levels of the
+    sheet (margin included), ppm texels per metre, origin (2,) the board origin in texels
+    from the sheet's top-left, ysign +1 when board y runs down the page."""
+    n = R[:, 2]
+    height = jnp.dot(n, t)
+    nv = rays @ n
+    lam = height / nv
+    p = lam[:, None] * rays - t
+    bx, by = p @ R[:, 0], p @ R[:, 1]
+    u = jnp.floor(origin[0] + bx * ppm)
+    v = jnp.floor(origin[1] + ysign * by * ppm)
+    th, tw = texture.shape
+    sheet = (lam > 0) & (u >= 0) & (u < tw) & (v >= 0) & (v < th)
+    tex = texture[jnp.clip(v, 0, th - 1).astype(jnp.int32), jnp.clip(u, 0, tw - 1).astype(jnp.int32)]
+    front = front_sign * height > 0
+    grey = jnp.where(front, tex, BOARD_BACK)
+    valid = jnp.isfinite(nv)
+    val = jnp.where(sheet, grey, 0.0)
+    hitf = sheet.astype(val.dtype)
+    lens = jnp.where(valid, 0.0, 1.0)
+    box = lambda a: a.reshape(h, s, w, s).mean(axis=(1, 3))  # noqa: E731
+    return box(val), box(hitf), box(lens)
+
+
+_shade_texture_jit = jax.jit(_shade_texture, static_argnums=(8, 9, 10))
+_texture_cache = {}
+
+
+def target_texture(board: Board, margin_squares: float):
+    """(texture (TH, TW) float32 grey levels, texels per metre, board origin (2,) texels):
+    the target of `target_layout` with a white margin of margin_squares squares, BLACK
+    on WHITE, TEXELS_PER_SQUARE texels per square."""
+    key = (board, float(margin_squares))
+    if key not in _texture_cache:
+        lay = target_layout(board)
+        ppm = TEXELS_PER_SQUARE / board.square_m
+        m = margin_squares * board.square_m
+        raster = rasterize(lay, ppm, m)
+        tex = np.where(raster == 0, BLACK, WHITE).astype(np.float32)
+        origin = ((np.array(lay.origin_m) + m) * ppm).astype(np.float64)
+        _texture_cache.clear()
+        _texture_cache[key] = (tex, ppm, origin)
+    return _texture_cache[key]
+
 _bg_cache = {}
 
 
@@ -227,7 +333,8 @@ def render_view(model: CameraModel, board: Board, rvec, tvec, *, supersample=3, 
     """Render one photo of the board at pose T_cam_board (rvec, tvec metres): (H, W) uint8.
 
     Each pixel averages supersample^2 rays (model.cam2world) hitting the board plane
-    (in front of the camera only): black/white squares (levels 30/220), a white margin
+    (in front of the camera only): black/white squares (levels 30/220) of a checkerboard,
+    or a marker board's `target_layout` as a texture (`target_texture`), a white margin
     of margin_squares squares, the rest background. Then a Gaussian blur of sigma
     blur_px px, vignetting as the gain 1 - vignetting * (theta / theta_max)^2 (theta
     the pixel centre's angle off-axis, theta_max the model's half field of view),
@@ -247,12 +354,43 @@ def render_view(model: CameraModel, board: Board, rvec, tvec, *, supersample=3, 
     rays, theta = subsample_rays(model, s)
     R = Rotation.from_rotvec(np.asarray(rvec, dtype=np.float64).reshape(3)).as_matrix()
     t = np.asarray(tvec, dtype=np.float64).reshape(3)
-    val, hitf, lens = (np.asarray(a) for a in _shade_jit(
-        rays, jnp.asarray(R, jnp.float32), jnp.asarray(t, jnp.float32), jnp.float32(board.square_m),
-        jnp.float32(board.cols), jnp.float32(board.rows), jnp.float32(margin_squares), h, w, s))
+    if board.kind == "checkerboard":
+        val, hitf, lens = (np.asarray(a) for a in _shade_jit(
+            rays, jnp.asarray(R, jnp.float32), jnp.asarray(t, jnp.float32), jnp.float32(board.square_m),
+            jnp.float32(board.cols), jnp.float32(board.rows), jnp.float32(margin_squares), h, w, s))
+    else:
+        tex, ppm, origin = target_texture(board, margin_squares)
+        ysign = 1.0 if target_layout(board).y_down else -1.0
+        val, hitf, lens = (np.asarray(a) for a in _shade_texture_jit(
+            rays, jnp.asarray(R, jnp.float32), jnp.asarray(t, jnp.float32), jnp.asarray(tex),
+            jnp.float32(ppm), jnp.asarray(origin, jnp.float32), jnp.float32(ysign),
+            jnp.float32(-printed_side(board)), h, w, s))
     img = (val + (1.0 - hitf - lens) * bg + lens * OUTSIDE_LENS).astype(np.float32)
     return develop(img, theta, model.theta_max, vignetting=vignetting, blur_px=blur_px, blur_first=True,
                    noise=sensor_noise(rng, noise_sigma, img.shape))
+
+
+def truth_corners(model: CameraModel, board: Board, rvec, tvec) -> np.ndarray:
+    """(N, 2) exact world2cam of the board corners at pose T_cam_board, px; NaN where a
+    corner is outside the image (beyond the pixel centres' range) or the lens."""
+    R = Rotation.from_rotvec(np.asarray(rvec, np.float64)).as_matrix()
+    q = np.array(model.world2cam(board_points(board) @ R.T + np.asarray(tvec, np.float64), exact=True))
+    w, h = model.image_size
+    with np.errstate(invalid="ignore"):
+        out = ~((q[:, 0] >= 0) & (q[:, 0] <= w - 1) & (q[:, 1] >= 0) & (q[:, 1] <= h - 1))
+    q[out] = np.nan
+    return q
+
+
+def pose_for_board(rvec, tvec, board_from: Board, board_to: Board):
+    """The pose (rvec, tvec) of board_to that puts its corner grid's middle where
+    board_from's is, its printed side the same way and its x along board_from's: the same
+    place in the image for another target (benchmarks compare targets on equal poses)."""
+    R = Rotation.from_rotvec(np.asarray(rvec, np.float64)).as_matrix()
+    flip = np.diag([1.0, -1.0, -1.0]) if printed_side(board_from) != printed_side(board_to) else np.eye(3)
+    R2 = R @ flip
+    t2 = R @ _board_centre(board_from) + np.asarray(tvec, np.float64) - R2 @ _board_centre(board_to)
+    return Rotation.from_matrix(R2).as_rotvec(), t2
 
 
 # ---- sessions ---------------------------------------------------------------------
@@ -267,36 +405,77 @@ def _toml_value(v):
     return json.dumps(str(v))  # a JSON string is a valid TOML basic string
 
 
+def board_toml_lines(board: Board) -> list:
+    """The [board] table of session.toml for a board (boards.board_from_toml reads it back)."""
+    if board.kind == "charuco":
+        return ["[board]", 'kind = "charuco"', f"squares = [{board.cols + 1}, {board.rows + 1}]",
+                f"square_m = {board.square_m!r}", f"marker_m = {board.marker_m!r}",
+                f"dictionary = {_toml_value(board.dictionary)}"]
+    if board.kind == "aprilgrid":
+        return ["[board]", 'kind = "aprilgrid"', f"tags = [{board.cols // 2}, {board.rows // 2}]",
+                f"tag_m = {board.square_m!r}", f"spacing_ratio = {board.spacing_ratio!r}",
+                f"dictionary = {_toml_value(board.dictionary)}"]
+    return ["[board]", 'kind = "checkerboard"', f"inner_corners = [{board.cols}, {board.rows}]",
+            f"square_m = {board.square_m!r}"]
+
+
 def _session_toml(name, board, synthetic) -> str:
     lines = ["# A synthetic session rendered by calibkit.synth.render_session; ground truth in truth.json.",
-             "", "[camera]", f"name = {_toml_value(name)}", "",
-             "[board]", 'kind = "checkerboard"', f"inner_corners = [{board.cols}, {board.rows}]",
-             f"square_m = {board.square_m!r}", "", "[synthetic]"]
+             "", "[camera]", f"name = {_toml_value(name)}", ""] + board_toml_lines(board) + ["", "[synthetic]"]
     lines += [f"{k} = {_toml_value(v)}" for k, v in synthetic.items()]
     return "\n".join(lines) + "\n"
 
 
-def _command_hint(out_dir, model, board, views, seed, noise_sigma, blur_px, vignetting, supersample, image_format):
+def _board_expr(board: Board) -> str:
+    if board.kind == "charuco":
+        return (f"make_board('charuco', ({board.cols + 1}, {board.rows + 1}), {board.square_m!r}, "
+                f"{board.marker_m!r}, '{board.dictionary}')")
+    if board.kind == "aprilgrid":
+        return (f"make_board('aprilgrid', ({board.cols // 2}, {board.rows // 2}), {board.square_m!r}, "
+                f"dictionary='{board.dictionary}', spacing_ratio={board.spacing_ratio!r})")
+    return f"Board({board.cols}, {board.rows}, {board.square_m!r})"
+
+
+def _command_hint(out_dir, model, board, views, seed, noise_sigma, blur_px, vignetting, supersample, image_format,
+                  cut=False):
     if is_default_true_model(model):
         imports, m = "from calibkit.synth import default_true_model, render_session", "default_true_model()"
     else:
         imports = "from calibkit.lens import load_model; from calibkit.synth import render_session"
         m = "load_model('truth_model.json')"
-    return (f"python -c \"from calibkit.boards import Board; {imports}; render_session('{out_dir}', {m}, "
-            f"board=Board({board.cols}, {board.rows}, {board.square_m!r}), views={views}, seed={seed}, "
+    return (f"python -c \"from calibkit.boards import Board, make_board; {imports}; render_session('{out_dir}', {m}, "
+            f"board={_board_expr(board)}, views={views}, seed={seed}, "
             f"noise_sigma={noise_sigma!r}, blur_px={blur_px!r}, vignetting={vignetting!r}, "
-            f"supersample={supersample}, image_format='{image_format}')\"")
+            f"supersample={supersample}, image_format='{image_format}'" + (", cut=True" if cut else "") + ")\"")
+
+
+def _truth_board(board: Board) -> dict:
+    common = {"margin_squares": MARGIN_SQUARES, "grey_levels": {"black": BLACK, "white": WHITE}}
+    if board.kind == "checkerboard":
+        return {"kind": "checkerboard", "inner_corners": [board.cols, board.rows],
+                "square_m": float(board.square_m), "first_square": "black (corners 0, 1, cols, cols+1)", **common}
+    if board.kind == "charuco":
+        return {"kind": "charuco", "squares": [board.cols + 1, board.rows + 1], "square_m": float(board.square_m),
+                "marker_m": float(board.marker_m), "dictionary": board.dictionary,
+                "corner_ids": "corner k is OpenCV's ChArUco corner id k", **common}
+    return {"kind": "aprilgrid", "tags": [board.cols // 2, board.rows // 2], "tag_m": float(board.square_m),
+            "spacing_ratio": float(board.spacing_ratio), "dictionary": board.dictionary,
+            "corner_ids": "Kalibr's: tag i at column i % tags_x, row i // tags_x from the bottom", **common}
 
 
 def render_session(out_dir, model=None, *, board=Board(9, 6, 0.04), views=15, seed=0, noise_sigma=2.0,
                    blur_px=0.7, vignetting=0.3, supersample=3, progress=True, image_format="png",
-                   overwrite=False) -> Path:
+                   overwrite=False, cut=False, poses=None) -> Path:
     """Render a session folder; returns its path.
 
     Writes out_dir/images/view_NN.<ext>, session.toml ([camera], [board], [synthetic]),
     truth.json (the model, board, render settings and per view the pose T_cam_board
     rvec/tvec (m) and corners_px (N, 2), exact world2cam of the board corners) and
     truth_model.json (the true model). model=None means default_true_model().
+    board : any kind (boards.make_board). cut : the boards reach beyond the image edge
+    (`random_poses`); a corner outside the image or the lens is null in corners_px.
+    poses : [(rvec, tvec)] to render instead of drawing them (the same poses for several
+    targets: `pose_for_board`).
     Everything is built in a temporary sibling folder renamed into place at the end,
     so a failure leaves no out_dir. An existing non-empty out_dir is a CalibkitError
     unless overwrite=True, which replaces it once the new one is complete.
@@ -313,8 +492,11 @@ def render_session(out_dir, model=None, *, board=Board(9, 6, 0.04), views=15, se
     atomic.check_dir_target(out, overwrite)
     seq = np.random.SeedSequence(seed)
     pose_seq, *view_seqs = seq.spawn(1 + views)  # one stream per view: view k's noise is independent of the others
-    poses = random_poses(model, board, views, np.random.default_rng(pose_seq), margin_squares=MARGIN_SQUARES)
-    pts = board_points(board)
+    if poses is None:
+        poses = random_poses(model, board, views, np.random.default_rng(pose_seq), margin_squares=MARGIN_SQUARES,
+                             cut=cut)
+    elif len(poses) != views:
+        raise CalibkitError(f"{len(poses)} poses given for {views} views")
     digits = max(2, len(str(views - 1)))
     with atomic.building_dir(out, overwrite) as tmp:
         (tmp / "images").mkdir()
@@ -330,9 +512,9 @@ def render_session(out_dir, model=None, *, board=Board(9, 6, 0.04), views=15, se
                 raise CalibkitError(f"OpenCV could not encode {name}")
             (tmp / "images" / name).write_bytes(buf.tobytes())
             R = Rotation.from_rotvec(rvec).as_matrix()
-            corners = model.world2cam(pts @ R.T + tvec, exact=True)
+            corners = truth_corners(model, board, rvec, tvec)
             records.append({"image": name, "rvec": [float(v) for v in rvec], "tvec": [float(v) for v in tvec],
-                            "corners_px": [[float(x), float(y)] for x, y in corners]})
+                            "corners_px": [[float(x), float(y)] if np.isfinite(x) else None for x, y in corners]})
         settings = {"supersample": int(supersample), "blur_px": float(blur_px), "vignetting": float(vignetting),
                     "noise_sigma": float(noise_sigma)}
         truth = {
@@ -340,10 +522,9 @@ def render_session(out_dir, model=None, *, board=Board(9, 6, 0.04), views=15, se
             "version": TRUTH_VERSION,
             "conventions": CONVENTIONS + "; pose T_cam_board: p_cam = R(rvec) p_board + tvec (Rodrigues)",
             "model": model_to_dict(model),
-            "board": {"kind": "checkerboard", "inner_corners": [board.cols, board.rows],
-                      "square_m": float(board.square_m), "margin_squares": MARGIN_SQUARES,
-                      "first_square": "black (corners 0, 1, cols, cols+1)",
-                      "grey_levels": {"black": BLACK, "white": WHITE}},
+            "board": _truth_board(board),
+            "cut": bool(cut),
+            "corners_px": "exact world2cam of the board corners; null where outside the image or the lens",
             "seed": int(seed),
             **settings,
             "vignetting_law": "gain = 1 - vignetting * (theta / theta_max)^2",
@@ -357,6 +538,6 @@ def render_session(out_dir, model=None, *, board=Board(9, 6, 0.04), views=15, se
                      **settings, "lensmodel": model.lensmodel, "image_size": list(model.image_size),
                      "truth": "truth.json", "truth_model": "truth_model.json",
                      "command": _command_hint(out_dir, model, board, views, seed, noise_sigma, blur_px,
-                                              vignetting, supersample, image_format)}
+                                              vignetting, supersample, image_format, cut)}
         (tmp / "session.toml").write_text(_session_toml(out.name, board, synthetic))
     return out

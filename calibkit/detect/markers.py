@@ -1,0 +1,291 @@
+"""Corners of marker boards (ChArUco, AprilGrid) in one image: every identified corner
+counts, from partial boards too.
+
+1. OpenCV's ArucoDetector (cv2.aruco, the board's dictionary: DICT_5X5_100 ...,
+   DICT_APRILTAG_36h11) finds and decodes the markers; ids the board does not hold are
+   ignored.
+2. Each marker's four corners, whose board positions are known, give a homography
+   board -> image; a board corner next to a found marker is *identified* and predicted
+   through it (the mean over its markers: a ChArUco corner touches up to two, an
+   AprilGrid corner belongs to one tag). The homography's Jacobian there gives the local
+   scale (px per metre, its smaller singular value: foreshortening shrinks one way).
+3. Sub-pixel refinement per corner (cornerSubPix) with a window from the *clear* radius
+   around the corner, the board distance to the nearest feature that is not the corner's
+   own saddle (`clear_radius_m`): a window reaching into a marker's bits would be pulled
+   by their edges.
+4. Per-corner checks as for checkerboards (`corners.corner_checks`), adapted to missing
+   neighbours: its clear radius is below MIN_CLEAR_PX, it moved more than MAX_MOVE_FRACTION
+   of the corner spacing, left the image,
+   landed on a neighbour, lies off its known neighbours' local grid, or its markers
+   disagree on where it is. A failing corner is NaN with its reason.
+5. The view counts when at least MIN_CORNERS corners pass and they span two dimensions
+   of the board (`spans_two_dimensions`).
+
+Corners are (N, 2) float64 px (x = column, y = row, 0-based, integer = pixel centre) in
+board order (boards.board_points), NaN for corners not identified or dropped.
+"""
+
+from functools import lru_cache
+
+import cv2
+import numpy as np
+
+from ..boards import Board, board_points, grid_coordinates
+from ..targets import _cv_dictionary
+from .decode import _as_gray_u8
+from .grid import grid_residuals
+
+# Bump whenever a change can alter any detected marker-board corner (the corner cache of
+# marker boards is keyed by it; checkerboards keep corners.DETECTOR_VERSION).
+MARKER_DETECTOR_VERSION = "markers-1"
+
+# A view needs this many corners ...
+MIN_CORNERS = 12
+# ... whose board positions spread at least this many squares (RMS about their mean)
+# across the board's thinnest direction: two full rows of a ChArUco board spread 0.5.
+MIN_SPREAD_SQUARES = 0.5
+# cornerSubPix half-windows (`refine_marker_corners`), px: WINDOW_FRACTION x the clear radius,
+# after (ChArUco) a pull pass of PULL_FRACTION x the square. Measured on rendered views of the
+# 190-degree lens (10x7 squares of 40 mm, markers 30 mm; AprilGrid 6x4 tags of 45 mm, 0.3),
+# RMS against truth: squares of 40-50 px 0.043-0.048 px at 1.0 (0.056-0.060 at 0.7, 0.21 at
+# 1.3: the window reaches the markers' bits); ChArUco squares of 12-17 px 0.40-0.52 px
+# without the pull pass, 0.09-0.40 with it at 0.35 (0.25: 0.25-0.79, 0.45: 0.09-0.45).
+WINDOW_FRACTION = 1.0
+PULL_FRACTION = 0.35
+MIN_HALF_WINDOW = 2
+MAX_HALF_WINDOW = 12
+# A corner that moved further than MAX_MOVE_FRACTION of the board's smallest corner spacing
+# (ChArUco: the square; AprilGrid: the gap) went to another corner. Not of the clear radius:
+# a marker's homography predicts small squares' corners 1-3 px off (rendered 12-17 px
+# squares), more than their clear radius (1.3-2.5 px), and the pull pass brings them in.
+MIN_NEIGHBOUR_FRACTION = 0.5  # of the nearest grid spacing, px
+MAX_GRID_FRACTION = 0.35   # of the local square, as corners.MAX_GRID_FRACTION
+MAX_MOVE_FRACTION = 0.5
+# A corner whose clear radius is below this (px) is dropped: its window cannot stay clear of
+# the markers (rendered 190-degree views, squares below 12 px, clear radius ~1.3 px: RMS
+# 0.80 px ChArUco, 0.94 px AprilGrid against 0.22-0.34 px for 12-20 px squares and 0.05 px
+# above 30 px).
+MIN_CLEAR_PX = 1.5
+MAX_DISAGREE_FRACTION = 0.5  # two markers' predictions of one corner, of the smallest spacing
+_SUBPIX_CRITERIA = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 100, 1e-3)
+
+
+def clear_radius_m(board: Board) -> float:
+    """Board distance (m, Chebyshev: a square window) from a corner to the nearest feature
+    other than its own saddle: ChArUco, the markers in the white squares ((square - marker)
+    / 2); AprilGrid, the tag's first data cell (one border cell, tag / (bits + 2)) or the
+    gap square's far side, whichever is nearer."""
+    if board.kind == "charuco":
+        return 0.5 * (board.square_m - board.marker_m)
+    cells = _cv_dictionary(board).markerSize + 2
+    return min(board.square_m / cells, board.spacing_ratio * board.square_m)
+
+
+def min_spacing_m(board: Board) -> float:
+    """The smallest distance between neighbouring corners on the board, metres."""
+    return float(min(np.diff(grid_coordinates(board, 2)).min(), np.diff(grid_coordinates(board, board.cols)).min()))
+
+
+@lru_cache(maxsize=16)
+def _layout(board: Board):
+    """(marker_xy {id: (4, 2) board metres, OpenCV's corner order}, adjacency (N, 2) int
+    marker ids per corner, -1 where none)."""
+    P = board_points(board)[:, :2]
+    cols = board.cols
+    markers, adj = {}, np.full((board.n_corners, 2), -1, int)
+    if board.kind == "charuco":
+        nx, ny = board.squares
+        s, off = board.square_m, 0.5 * (board.square_m - board.marker_m)
+        white = 0
+        for b in range(ny):
+            for a in range(nx):
+                if (a + b) % 2 == 0:
+                    continue
+                x0, y0 = a * s + off - s, b * s + off - s  # board frame: origin at the first inner corner
+                m = board.marker_m
+                markers[white] = np.array([[x0, y0], [x0 + m, y0], [x0 + m, y0 + m], [x0, y0 + m]])
+                # the square (a, b) touches inner corners (a-1..a, b-1..b)
+                for j in (b - 1, b):
+                    for i in (a - 1, a):
+                        if 0 <= i < cols and 0 <= j < board.rows:
+                            k = j * cols + i
+                            adj[k, 0 if adj[k, 0] < 0 else 1] = white
+                white += 1
+        return markers, adj
+    tx, ty = board.tags
+    for t in range(tx * ty):
+        c, r = t % tx, t // tx
+        ll, lr, ul, ur = ((2 * r + dr) * cols + 2 * c + dc for dr, dc in ((0, 0), (0, 1), (1, 0), (1, 1)))
+        markers[t] = P[[ul, ur, lr, ll]]  # OpenCV: top-left, top-right, bottom-right, bottom-left of the tag
+        adj[[ul, ur, lr, ll], 0] = t
+    return markers, adj
+
+
+@lru_cache(maxsize=16)
+def _detector(board: Board):
+    params = cv2.aruco.DetectorParameters()
+    # OpenCV's own sub-pixel step on the marker corners: the homographies predict from them
+    params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
+    return cv2.aruco.ArucoDetector(_cv_dictionary(board), params)
+
+
+def find_markers(gray, board: Board):
+    """(corners (M, 4, 2) px, ids (M,)) of the board's markers OpenCV decodes in the image
+    (ids outside the board, and a repeated id, are left out: both would be wrong)."""
+    markers, _ = _layout(board)
+    corners, ids, _ = _detector(board).detectMarkers(_as_gray_u8(gray))
+    if ids is None or len(ids) == 0:
+        return np.zeros((0, 4, 2)), np.zeros(0, int)
+    ids = ids.ravel().astype(int)
+    c = np.asarray(corners, np.float64).reshape(-1, 4, 2)
+    uniq, count = np.unique(ids, return_counts=True)
+    keep = np.isin(ids, uniq[count == 1]) & np.isin(ids, list(markers))
+    return c[keep], ids[keep]
+
+
+def predict_corners(board: Board, marker_px, ids):
+    """Board corners predicted from the found markers.
+
+    A corner is identified when a found marker touches it, and predicted by that marker's
+    homography (from its four corners; the mean over the corner's markers). Homographies
+    fitted over more markers predict worse on a fisheye (measured: 1.8 px median error
+    against 0.3 px on 40 px squares of the 190-degree lens): the lens bends the board
+    within a square or two.
+
+    Returns (start (N, 2) px, NaN where no marker is next to the corner; scale (N,) px per
+    metre, the smaller singular value of the homography's Jacobian there; spread (N,) px,
+    how far the corner's markers' predictions lie apart, 0 with one marker).
+    """
+    markers, adj = _layout(board)
+    P = board_points(board)[:, :2]
+    n = board.n_corners
+    sums, ssum, cnt = np.zeros((n, 2)), np.zeros(n), np.zeros(n)
+    preds = [[] for _ in range(n)]
+    for mid, q in zip(ids, marker_px):
+        H = cv2.getPerspectiveTransform(markers[int(mid)].astype(np.float32), np.asarray(q, np.float32))
+        ks = np.flatnonzero((adj == mid).any(axis=1))
+        X = np.column_stack([P[ks], np.ones(len(ks))]) @ H.T
+        p = X[:, :2] / X[:, 2:3]
+        for k, pk, w in zip(ks, p, X[:, 2]):
+            J = (H[:2, :2] - np.outer(pk, H[2, :2])) / w  # d(image)/d(board) at the corner
+            sums[k] += pk
+            ssum[k] += np.linalg.svd(J, compute_uv=False)[-1]
+            cnt[k] += 1
+            preds[k].append(pk)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        start = np.where(cnt[:, None] > 0, sums / cnt[:, None], np.nan)
+        scale = np.where(cnt > 0, ssum / cnt, np.nan)
+    spread = np.array([np.ptp(np.asarray(p), axis=0).max() if len(p) > 1 else 0.0 for p in preds])
+    return start, scale, spread
+
+
+def refine_marker_corners(gray, start, scale, board: Board) -> np.ndarray:
+    """(N, 2) px: cornerSubPix from `start`. ChArUco: first with a half-window of
+    PULL_FRACTION x the local square in px (scale x square_m), which converges from a
+    prediction a pixel or two off but feels the markers; then, for both kinds, with
+    WINDOW_FRACTION x the clear radius (scale x clear_radius_m), inside the saddle's own
+    zone. Clamped to [MIN_HALF_WINDOW, MAX_HALF_WINDOW]; NaN rows stay NaN. (An AprilGrid
+    has no pull pass: a tag corner's neighbour is only a gap away.)"""
+    gray = _as_gray_u8(gray)
+    out = np.array(start, np.float64)
+    ok = np.isfinite(out[:, 0])
+    sizes = [WINDOW_FRACTION * scale * clear_radius_m(board)]
+    if board.kind == "charuco":
+        sizes.insert(0, PULL_FRACTION * scale * board.square_m)
+    for size in sizes:
+        half = np.clip(np.round(size), MIN_HALF_WINDOW, MAX_HALF_WINDOW)
+        for w in np.unique(half[ok]):
+            sel = ok & (half == w)
+            pts = np.ascontiguousarray(out[sel], np.float32).reshape(-1, 1, 2)
+            out[sel] = cv2.cornerSubPix(gray, pts, (int(w), int(w)), (-1, -1), _SUBPIX_CRITERIA).reshape(-1, 2)
+    return out
+
+
+def marker_corner_checks(gray, start, refined, scale, spread, board: Board) -> dict:
+    """{corner: reason} of identified corners that fail a check (module docstring, step 4)."""
+    h, w = gray.shape[:2]
+    gap = scale * min_spacing_m(board)
+    square = scale * board.square_m
+    ok = np.isfinite(start[:, 0])
+    bad = {}
+    clear = scale * clear_radius_m(board)
+    for k in np.flatnonzero(ok & ~(clear >= MIN_CLEAR_PX)):
+        bad[int(k)] = (f"clear radius {clear[k]:.1f} px around it (below {MIN_CLEAR_PX:g} px the window "
+                       f"reaches the markers)")
+    for k in np.flatnonzero(ok & (spread > MAX_DISAGREE_FRACTION * gap)):
+        bad.setdefault(int(k), f"its markers put it {spread[k]:.1f} px apart (corner spacing {gap[k]:.1f} px)")
+    moved = np.linalg.norm(refined - start, axis=1)
+    for k in np.flatnonzero(ok & ~(moved <= MAX_MOVE_FRACTION * gap)):
+        bad.setdefault(int(k), f"refinement moved it {moved[k]:.1f} px, corner spacing {gap[k]:.1f} px "
+                               f"(limit {MAX_MOVE_FRACTION} x)")
+    g = refined.reshape(board.rows, board.cols, 2)
+    gx, gy = np.diff(grid_coordinates(board, board.cols)), np.diff(grid_coordinates(board, board.rows))
+    near = np.full((board.rows, board.cols), np.inf)
+    # distance to each grid neighbour, as a fraction of that neighbour's board spacing in px
+    dr = np.linalg.norm(np.diff(g, axis=0), axis=-1) / gy[:, None]
+    dc = np.linalg.norm(np.diff(g, axis=1), axis=-1) / gx[None, :]
+    for arr, sl_a, sl_b in ((dr, np.s_[:-1], np.s_[1:]), (dc, np.s_[:, :-1], np.s_[:, 1:])):
+        near[sl_a] = np.fmin(near[sl_a], arr)
+        near[sl_b] = np.fmin(near[sl_b], arr)
+    near = near.ravel()
+    for k in np.flatnonzero(ok & (near < MIN_NEIGHBOUR_FRACTION * scale)):
+        bad.setdefault(int(k), f"refined onto a neighbour's feature ({near[k] / scale[k]:.0%} of the "
+                               f"board spacing from it)")
+    off = refined.copy()
+    off[list(bad)] = np.nan
+    while True:  # the worst first, as corners.corner_checks
+        r = grid_residuals(off, board) / square
+        if not np.nanmax(r, initial=0.0) > MAX_GRID_FRACTION:
+            break
+        k = int(np.nanargmax(r))
+        bad[k] = f"{r[k] * square[k]:.1f} px off the grid of its neighbours in a {square[k]:.1f} px square"
+        off[k] = np.nan
+    with np.errstate(invalid="ignore"):
+        out = ok & ~((refined[:, 0] >= 0) & (refined[:, 0] <= w - 1) & (refined[:, 1] >= 0)
+                     & (refined[:, 1] <= h - 1))
+    for k in np.flatnonzero(out):
+        bad.setdefault(int(k), "refined outside the image")
+    return bad
+
+
+def spans_two_dimensions(corners, board: Board) -> tuple[bool, str]:
+    """(True, "") when enough corners are known (MIN_CORNERS) spread over two dimensions of
+    the board (MIN_SPREAD_SQUARES), else (False, why)."""
+    ok = np.isfinite(np.asarray(corners)[:, 0])
+    n = int(ok.sum())
+    if n < MIN_CORNERS:
+        return False, f"{n} corners identified (a view needs {MIN_CORNERS})"
+    P = board_points(board)[ok, :2]
+    thin = np.linalg.svd(P - P.mean(axis=0), compute_uv=False)[-1] / np.sqrt(n)
+    if thin < MIN_SPREAD_SQUARES * board.square_m - 1e-9:
+        return False, (f"its {n} corners lie along a line of the board (spread {thin / board.square_m:.2f} "
+                       f"squares across it, a view needs {MIN_SPREAD_SQUARES})")
+    return True, ""
+
+
+def detect_marker_corners(gray, board: Board, marker_px=None, ids=None):
+    """-> (corners (N, 2) px | None, note, dropped) for a marker board in one image.
+
+    marker_px, ids : markers found elsewhere (e.g. in rectified views, mapped back to this
+    image); by default `find_markers` on the image. corners None (the reason in note) when
+    the view does not count (`spans_two_dimensions`). dropped: ({"corner", "reason"}, ...)
+    of identified corners that failed a check, NaN in corners.
+    """
+    gray = _as_gray_u8(gray)
+    if marker_px is None:
+        marker_px, ids = find_markers(gray, board)
+    if len(ids) == 0:
+        return None, f"no {board.kind} markers ({board.dictionary}) found", ()
+    start, scale, spread = predict_corners(board, marker_px, ids)
+    refined = refine_marker_corners(gray, start, scale, board)
+    bad = marker_corner_checks(gray, start, refined, scale, spread, board)
+    corners = refined.copy()
+    corners[list(bad)] = np.nan
+    good, why = spans_two_dimensions(corners, board)
+    n_id = int(np.isfinite(start[:, 0]).sum())
+    if not good:
+        return None, f"{len(ids)} markers, {n_id} corners identified, {len(bad)} dropped: {why}", ()
+    dropped = tuple({"corner": k, "reason": bad[k]} for k in sorted(bad))
+    note = f"{len(ids)} markers, {n_id} of {board.n_corners} corners identified" + (
+        f"; {len(dropped)} corner(s) dropped" if dropped else "")
+    return corners, note, dropped
