@@ -44,7 +44,7 @@ def heldout_errors(train, q_test, P, board, rvecs0, tvecs0):
     free = np.zeros(x0.size, bool)
     ni = gauge.n_intrinsics(order)
     free[ni:ni + 6 * len(q_test)] = True
-    extent = np.array([(board.cols - 1) * board.square_m, (board.rows - 1) * board.square_m])
+    extent = np.ptp(P[:, :2], axis=0)  # the corner grid's span (AprilGrid: tags and gaps), m
     rho_bracket = 1.05 * m.rho_max
     observed = np.isfinite(q_test[..., 0]).astype(float)
     x, _ = refine.solve(x0, P, q_test, observed, order, free, extent, rho_bracket)

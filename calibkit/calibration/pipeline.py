@@ -137,7 +137,7 @@ def solve(corners, images, board: Board, image_size, order=4, warp=True, robust=
     if q.shape[0] < MIN_VIEWS:
         raise CalibkitError(f"only {q.shape[0]} usable view(s); calibration needs at least {MIN_VIEWS}")
     P = board_points(board)
-    extent = np.array([(board.cols - 1) * board.square_m, (board.rows - 1) * board.square_m])
+    extent = np.ptp(P[:, :2], axis=0)  # the corner grid's span (AprilGrid: tags and gaps), m
     say("centre search and linear initialisation")
     x, rho_bracket = _linear_start(P, q, image_size, order, images)
     ni = gauge.n_intrinsics(order)

@@ -102,6 +102,10 @@ def calibrate(session, *, board=None, square_m=None, order=4, warp=True, robust=
 
 def _no_board(s, readable) -> CalibkitError:
     """The error for a board size that matches no image, naming the sizes that would."""
+    if s.board.self_identifying:
+        why = next((r.reason for r in readable if r.reason), "")
+        return CalibkitError(f"no image in {s.path} shows enough of the {s.board.spec()} board"
+                             + (f" (e.g. {readable[0].image}: {why})" if why else ""))
     from ..detect import matching_board_sizes
     sizes = []
     for r in readable[:3]:  # a strongly distorted board can escape the quick check in one image: ask a few
@@ -129,6 +133,7 @@ def _facing(cal: Calibration) -> int:
 def redetect_missed(cal: Calibration, results, session, log=None, use_cache=True) -> dict:
     """{image: ImageCorners} for the images with no board found, searched again in rectified
     views through cal.model over the off-axis angles the first pass covers (+- RECTIFIED_MARGIN).
+    Marker boards: every image, a found view replaced when the search identifies more corners.
 
     Cached (detect.cache.load_rectified) per image bytes, first model and search range: the
     first model is the same whenever the first pass's corners are."""
@@ -137,14 +142,17 @@ def redetect_missed(cal: Calibration, results, session, log=None, use_cache=True
     from ..detect.decode import _decode
     from ..detect.rectified import detect_rectified, rectified_views
     from ..detect.session import _image_name
-    missed = [r for r in results if r.status == "not_found" and r.image_size == tuple(cal.model.image_size)]
+    # marker boards: partial views too, since rectified views decode markers the rim hid
+    again = ("not_found", "found") if session.board.self_identifying else ("not_found",)
+    missed = [r for r in results if r.status in again and r.image_size == tuple(cal.model.image_size)]
     if not missed:
         return {}
     rays = cal.model.cam2world(cal.observed[cal.inlier])
     theta = np.arccos(np.clip(rays[:, 2], -1, 1))
     lo = max(0.0, float(np.nanmin(theta)) - RECTIFIED_MARGIN)
     hi = min(float(cal.model.theta_max), float(np.nanmax(theta)) + RECTIFIED_MARGIN)
-    (log or (lambda m: None))(f"rectified search in {len(missed)} image(s) without a board, "
+    (log or (lambda m: None))(f"rectified search in {len(missed)} image(s)"
+                              f"{'' if session.board.self_identifying else ' without a board'}, "
                               f"{np.degrees(lo):.0f}..{np.degrees(hi):.0f} deg off-axis")
     views = None  # built on the first cache miss: the views' maps cost seconds
     facing = _facing(cal)
@@ -161,6 +169,10 @@ def redetect_missed(cal: Calibration, results, session, log=None, use_cache=True
             views = rectified_views(cal.model, (lo, hi)) if views is None else views
             got = detect_rectified(gray, session.board, cal.model, r.image, facing=facing, cameras=views)
             cache[key], changed = _to_entry(got, key), True
+        if r.status == "found":  # a marker board's view: replaced only when the rectified one has more corners
+            if got.status == "found" and got.n_used > r.n_used:
+                out[r.image] = got
+            continue
         out[r.image] = got if got.status == "found" else replace(r, reason=f"{r.reason}; rectified: {got.reason}")
     if use_cache and changed:
         save_rectified(session, session.board, cache)

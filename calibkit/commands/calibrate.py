@@ -68,7 +68,8 @@ def run_detect(a):
         for r in res:
             print(f"{r.image:32s} {r.status:11s} {r.detector or '':9s} {r.n_used:4d} used {len(r.dropped):3d} dropped"
                   f"  {r.reason}" + "".join(f"\n    corner {d['corner']}: {d['reason']}" for d in r.dropped))
-        print(f"{found}/{len(res)} images show the {s.board.cols}x{s.board.rows} board")
+        shown = s.board.spec() if s.board.self_identifying else f"{s.board.cols}x{s.board.rows}"
+        print(f"{found}/{len(res)} images show the {shown} board")
     return 0 if found else 1
 
 

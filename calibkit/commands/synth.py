@@ -6,13 +6,27 @@ from .common import check_flag, command_line
 def register(sub):
     s = sub.add_parser("synth", help="render synthetic data with ground truth")
     ss = s.add_subparsers(dest="what", required=True, metavar="WHAT")
-    sp = ss.add_parser("session", help="a checkerboard session rendered through a known model")
+    sp = ss.add_parser("session", help="a calibration session (checkerboard, ChArUco or AprilGrid) rendered "
+                                       "through a known model")
     sp.add_argument("out", help="folder to create")
     sp.add_argument("--model", help="true model (default: calibkit's built-in 190-degree fisheye)")
     sp.add_argument("--views", type=int, default=15)
     sp.add_argument("--seed", type=int, default=0)
-    sp.add_argument("--board", default="9x6", metavar="COLSxROWS")
-    sp.add_argument("--square", type=float, default=0.04, metavar="METRES")
+    sp.add_argument("--kind", choices=("checkerboard", "charuco", "aprilgrid"), default="checkerboard",
+                    help="target kind (default checkerboard)")
+    sp.add_argument("--board", default=None, metavar="COLSxROWS",
+                    help="checkerboard: inner corners (default 9x6); charuco: squares (default 10x7); "
+                         "aprilgrid: tags (default 6x4)")
+    sp.add_argument("--square", type=float, default=None, metavar="METRES",
+                    help="square side (aprilgrid: tag side); default 0.04 (aprilgrid 0.045)")
+    sp.add_argument("--marker", type=float, default=None, metavar="METRES",
+                    help="charuco: marker side (default 0.75 x the square)")
+    sp.add_argument("--dictionary", default=None,
+                    help="charuco: ArUco dictionary (default 5x5_100); aprilgrid: AprilTag family (default 36h11)")
+    sp.add_argument("--spacing", type=float, default=None, metavar="RATIO",
+                    help="aprilgrid: gap between tags / tag side (default 0.3)")
+    sp.add_argument("--cut", action="store_true",
+                    help="boards reach beyond the image edge (their corners outside are null in truth.json)")
     sp.add_argument("--noise", type=float, default=2.0, help="Gaussian noise sigma, grey levels")
     sp.add_argument("--blur", type=float, default=0.7, help="Gaussian blur sigma, px")
     sp.add_argument("--overwrite", action="store_true")
@@ -50,16 +64,30 @@ def _model(path):
     return load_model(path)
 
 
+SESSION_DEFAULTS = {"checkerboard": ("9x6", 0.04), "charuco": ("10x7", 0.04), "aprilgrid": ("6x4", 0.045)}
+
+
 def run_session(a):
-    from ..boards import Board, parse_board_size
+    from ..boards import make_board, parse_board_size
+    from ..errors import CalibkitError
     from ..synth import default_true_model, render_session
     check_flag("synth", "--noise", a.noise)
     check_flag("synth", "--blur", a.blur)
     check_flag("synth", "--views", a.views)
-    cols, rows = parse_board_size(a.board)
+    size, square = SESSION_DEFAULTS[a.kind]
+    square = a.square if a.square is not None else square
+    if not 0 < square < 10:
+        raise CalibkitError(f"synth: --square {square!r} is not a length in (0, 10) metres")
+    for flag, value, kinds in (("--marker", a.marker, ("charuco",)), ("--spacing", a.spacing, ("aprilgrid",)),
+                               ("--dictionary", a.dictionary, ("charuco", "aprilgrid"))):
+        if value is not None and a.kind not in kinds:
+            raise CalibkitError(f"synth: {flag} is for --kind {' or '.join(kinds)}, not {a.kind}")
+    marker = (0.75 * square if a.marker is None else a.marker) if a.kind == "charuco" else None
+    board = make_board(a.kind, parse_board_size(a.board or size), square, marker, a.dictionary, a.spacing,
+                       where="synth")
     model = _model(a.model) if a.model else default_true_model()
-    out = render_session(a.out, model, board=Board(cols, rows, a.square), views=a.views, seed=a.seed,
-                         noise_sigma=a.noise, blur_px=a.blur, overwrite=a.overwrite)
+    out = render_session(a.out, model, board=board, views=a.views, seed=a.seed,
+                         noise_sigma=a.noise, blur_px=a.blur, overwrite=a.overwrite, cut=a.cut)
     print(f"wrote {out}")
     return 0
 

@@ -191,6 +191,8 @@ def detect_rectified(gray, board: Board, model: CameraModel, name: str = "", *, 
     size = (int(gray.shape[1]), int(gray.shape[0]))
     if cameras is None:
         cameras = rectified_views(model, theta_range)
+    if board.self_identifying:
+        return _detect_rectified_markers(gray, board, model, name, cameras, facing)
     why = f"no {board.cols}x{board.rows} board in {len(cameras)} rectified views"
     fill = int(np.median(gray))
     for i, (cam, (mx, my)) in enumerate(cameras):
@@ -211,6 +213,52 @@ def detect_rectified(gray, board: Board, model: CameraModel, name: str = "", *, 
             note = "; ".join(filter(None, [f"rectified view {i} ({det}, f {cam.f:.0f} px)", note]))
             return ImageCorners(name, "found", corners, size, "rectified", note, dropped)
     return ImageCorners(name, "not_found", None, size, None, why)
+
+
+def rectified_markers(gray, board: Board, model: CameraModel, cameras):
+    """(marker corners (M, 4, 2) px, ids (M,)) in the fisheye image: those OpenCV decodes in
+    the image itself, then those it decodes only in rectified views (mapped back through the
+    model; the first view that decodes an id gives its corners)."""
+    from .markers import find_markers
+    px, ids = find_markers(gray, board)
+    found = {int(i): c for i, c in zip(ids, px)}
+    fill = int(np.median(gray))
+    for cam, (mx, my) in cameras:
+        view = cv2.remap(gray, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=fill)
+        vpx, vids = find_markers(view, board)
+        for i, c in zip(vids, vpx):
+            if int(i) in found:
+                continue
+            q = model.world2cam(cam.rays(c), exact=True)
+            if np.isfinite(q).all():
+                found[int(i)] = q
+    keys = sorted(found)
+    return np.array([found[k] for k in keys]).reshape(-1, 4, 2), np.array(keys, int)
+
+
+def _detect_rectified_markers(gray, board, model, name, cameras, facing):
+    """`detect_rectified` for marker boards: the markers of the image and of its rectified
+    views (`rectified_markers`), their corners refined and checked in the image
+    (`markers.detect_marker_corners`), accepted when they fit one board pose under the model
+    to MAX_FIT_FRACTION of their median corner spacing."""
+    from .markers import detect_marker_corners, min_spacing_m, predict_corners
+    size = (int(gray.shape[1]), int(gray.shape[0]))
+    px, ids = rectified_markers(gray, board, model, cameras)
+    corners, note, dropped = detect_marker_corners(gray, board, px, ids)
+    if corners is None:
+        return ImageCorners(name, "not_found", None, size, None, f"{len(cameras)} rectified views: {note}")
+    ok = np.isfinite(corners[:, 0])
+    d = model.cam2world(corners[ok]).mean(axis=0)
+    cam = VirtualCamera(_frame(d), 1.0, (1, 1))
+    fit = pose_fit(model, cam, corners, board)
+    _, scale, _ = predict_corners(board, px, ids)
+    limit = MAX_FIT_FRACTION * float(np.nanmedian(scale[ok])) * min_spacing_m(board)
+    if fit is None or not fit[0] <= limit or (facing and fit[1] != facing):
+        why = ("no board pose fits its corners under the first model" if fit is None else
+               "its corners make the board face the other way from the first-pass boards"
+               if fit[0] <= limit else f"its corners fit one board pose to {fit[0]:.2f} px RMS (limit {limit:.2f} px)")
+        return ImageCorners(name, "not_found", None, size, None, f"rectified markers refused: {why}")
+    return ImageCorners(name, "found", corners, size, "rectified", f"rectified views: {note}", dropped)
 
 
 def rectified_views(model: CameraModel, theta_range=None) -> list:
