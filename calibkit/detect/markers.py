@@ -2,8 +2,9 @@
 counts, from partial boards too.
 
 1. OpenCV's ArucoDetector (cv2.aruco, the board's dictionary: DICT_5X5_100 ...,
-   DICT_APRILTAG_36h11) finds and decodes the markers; ids the board does not hold are
-   ignored.
+   DICT_APRILTAG_36h11) finds and decodes the markers, on the image and two variants of it
+   that open the necks between an AprilGrid's tags and gap squares (`VARIANTS`); ids the
+   board does not hold are ignored.
 2. Each marker's four corners, whose board positions are known, give a homography
    board -> image; a board corner next to a found marker is *identified* and predicted
    through it (the mean over its markers: a ChArUco corner touches up to two, an
@@ -121,26 +122,54 @@ def _layout(board: Board):
     return markers, adj
 
 
+# The images OpenCV's marker detector is run on, in order (a marker's corners come from the
+# first that decodes it). An AprilGrid's tag touches its four gap squares at its corners, and
+# once blurred the necks between them threshold black: the tag's outline merges with them and
+# OpenCV finds no quad. Lifting the dark levels (a square root) with a higher threshold
+# constant, or a 2x2 dilation, opens the necks. Measured on a rendered 6x4 AprilGrid 0.35 m
+# in front of the 190-degree lens (tags 40-55 px): 9 of 24 tags decoded as it is, 22 with
+# the square root at constant 15, 23 dilated; 24 with the three together.
+VARIANTS = (("as is", 7), ("sqrt", 15), ("dilate2", 7))
+
+
+def _variant(gray, name):
+    if name == "sqrt":
+        lut = np.sqrt(np.arange(256) / 255.0) * 255.0
+        return lut.round().astype(np.uint8)[gray]
+    if name == "dilate2":
+        return cv2.dilate(gray, np.ones((2, 2), np.uint8))
+    return gray
+
+
 @lru_cache(maxsize=16)
-def _detector(board: Board):
+def _detector(board: Board, constant: float):
     params = cv2.aruco.DetectorParameters()
     # OpenCV's own sub-pixel step on the marker corners: the homographies predict from them
     params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
+    params.adaptiveThreshConstant = float(constant)
     return cv2.aruco.ArucoDetector(_cv_dictionary(board), params)
 
 
 def find_markers(gray, board: Board):
-    """(corners (M, 4, 2) px, ids (M,)) of the board's markers OpenCV decodes in the image
-    (ids outside the board, and a repeated id, are left out: both would be wrong)."""
+    """(corners (M, 4, 2) px, ids (M,)) of the board's markers OpenCV decodes in the image,
+    sorted by id: the union over VARIANTS of the image (the first variant that decodes an id
+    gives its corners; two of one id in one variant, and ids outside the board, are left out:
+    both would be wrong)."""
     markers, _ = _layout(board)
-    corners, ids, _ = _detector(board).detectMarkers(_as_gray_u8(gray))
-    if ids is None or len(ids) == 0:
-        return np.zeros((0, 4, 2)), np.zeros(0, int)
-    ids = ids.ravel().astype(int)
-    c = np.asarray(corners, np.float64).reshape(-1, 4, 2)
-    uniq, count = np.unique(ids, return_counts=True)
-    keep = np.isin(ids, uniq[count == 1]) & np.isin(ids, list(markers))
-    return c[keep], ids[keep]
+    gray = _as_gray_u8(gray)
+    found = {}
+    for name, constant in VARIANTS:
+        corners, ids, _ = _detector(board, constant).detectMarkers(_variant(gray, name))
+        if ids is None or len(ids) == 0:
+            continue
+        ids = ids.ravel().astype(int)
+        c = np.asarray(corners, np.float64).reshape(-1, 4, 2)
+        uniq, count = np.unique(ids, return_counts=True)
+        for i, ci in zip(ids, c):
+            if i in markers and count[uniq == i][0] == 1 and int(i) not in found:
+                found[int(i)] = ci
+    keys = sorted(found)
+    return np.array([found[k] for k in keys]).reshape(-1, 4, 2), np.array(keys, int)
 
 
 def predict_corners(board: Board, marker_px, ids):
