@@ -69,7 +69,8 @@ def evaluate(name, session, truth_model, cal, seconds):
     from calibkit.calibration.uncertainty import projection_sigma
     from calibkit.lens.derived import theta_of_pixels
     doc = json.loads((session / "truth.json").read_text())
-    truth = {v["image"]: np.array(v["corners_px"], dtype=float) for v in doc["views"]}
+    truth = {v["image"]: np.array([[np.nan, np.nan] if c is None else c for c in v["corners_px"]])
+             for v in doc["views"]}  # null: outside the image
     q_true = np.stack([truth[i] for i in cal.images])
     det_err = np.linalg.norm(cal.observed - q_true, axis=-1)[cal.inlier]
     m = truth_model

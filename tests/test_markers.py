@@ -190,3 +190,27 @@ def test_synth_cli_refuses_flags_of_another_kind(tmp_path, capsys):
     assert "--marker is for --kind charuco" in capsys.readouterr().err
     with pytest.raises(CalibkitError):
         make_board("charuco", (10, 7), 0.04, 0.05)
+
+
+@pytest.mark.slow
+def test_a_cut_aprilgrid_session_calibrates_near_the_truth(model, tmp_path):
+    """Render (8 views, every board cut by the image edge), detect, rectified pass, solve."""
+    from calibkit.calibration.session import calibrate
+    b = BOARDS["aprilgrid"]
+    out = render_session(tmp_path / "s", model, board=b, views=8, seed=4, cut=True, progress=False)
+    cal = calibrate(out, use_cache=False)
+    doc = json.loads((out / "truth.json").read_text())
+    truth = {v["image"]: np.array([[np.nan, np.nan] if c is None else c for c in v["corners_px"]])
+             for v in doc["views"]}
+    q = np.stack([truth[i] for i in cal.images])
+    assert len(cal.images) >= 5
+    assert not (np.isfinite(cal.observed[..., 0]) & ~np.isfinite(q[..., 0])).any()
+    e = np.linalg.norm(cal.observed - q, axis=-1)[cal.inlier]
+    assert np.sqrt(np.mean(e ** 2)) < 0.2  # the detection bounds above, inliers over all squares
+    theta = np.radians(np.arange(5, 80, 5))
+    rays = np.stack([np.sin(theta), np.zeros_like(theta), np.cos(theta)], 1)
+    err = np.linalg.norm(cal.model.world2cam(rays, exact=True) - model.world2cam(rays, exact=True), axis=1)
+    sig = projection_sigma(cal.model, cal.cov_intrinsics, rays)
+    # the calibration's own uncertainty plus a detector bias common to many corners, which
+    # sigma does not measure (a tenth of a pixel at most on these renders)
+    assert (err < 3 * sig + 0.1).all()

@@ -1,4 +1,5 @@
-"""Checkerboard corner detection for fisheye images, cached per session.
+"""Corner detection for fisheye images (checkerboards; ChArUco and AprilGrid in `markers`),
+cached per session.
 
 Pixel coordinates are (x = column, y = row), 0-based, integer = pixel centre
 (OpenCV's convention). Corners are float64 arrays of shape (N, 2) in board
@@ -11,7 +12,9 @@ checks (`corners.corner_checks`: a doubtful corner becomes NaN with its reason, 
 keeps the others), then `order.canonical_order`; the sector-based detector (findChessboardCornersSB) runs
 only when that fails. `session.detect_session` runs it over a session through the
 corner cache (`cache`); `board_size.matching_board_sizes` says which sizes an image
-shows. Image decoding is in `decode`.
+shows. Image decoding is in `decode`. Marker boards (`Board.self_identifying`) go to
+`markers.detect_marker_corners` instead: markers decoded by cv2.aruco, every corner they
+identify refined and checked, partial views kept (NaN for corners not seen).
 """
 
 from .board_size import DEFAULT_SIZE_CANDIDATES, matching_board_sizes
@@ -21,9 +24,10 @@ from .corners import (CLASSIC_FLAGS, DETECTOR_VERSION, MIN_GOOD_FRACTION, SB_FLA
 from .order import canonical_order, canonical_permutation, grid_orientation
 from .refine import (_SUBPIX_CRITERIA, MAX_MOVE_FRACTION, MIN_HALF_WINDOW, PASS_MAX_HALF_WINDOW, WINDOW_FRACTION,
                      local_square_px, refine_corners)
+from .markers import MARKER_DETECTOR_VERSION, detect_marker_corners, find_markers
 from .session import detect_session
 
-__all__ = ["CLASSIC_FLAGS", "DEFAULT_SIZE_CANDIDATES", "DETECTOR_VERSION", "MAX_MOVE_FRACTION", "MIN_GOOD_FRACTION",
+__all__ = ["MARKER_DETECTOR_VERSION", "detect_marker_corners", "find_markers", "CLASSIC_FLAGS", "DEFAULT_SIZE_CANDIDATES", "DETECTOR_VERSION", "MAX_MOVE_FRACTION", "MIN_GOOD_FRACTION",
            "MIN_HALF_WINDOW", "canonical_permutation", "corner_checks", "finish_corners",
            "PASS_MAX_HALF_WINDOW", "SB_FLAGS", "WINDOW_FRACTION", "ImageCorners", "cache_path", "canonical_order",
            "detect_image", "detect_session", "grid_orientation", "local_square_px", "matching_board_sizes",

@@ -16,7 +16,7 @@ counts, from partial boards too.
    by their edges.
 4. Per-corner checks as for checkerboards (`corners.corner_checks`), adapted to missing
    neighbours: its clear radius is below MIN_CLEAR_PX, it moved more than MAX_MOVE_FRACTION
-   of the corner spacing, left the image,
+   of the corner spacing, its window is not inside the image,
    landed on a neighbour, lies off its known neighbours' local grid, or its markers
    disagree on where it is. A failing corner is NaN with its reason.
 5. The view counts when at least MIN_CORNERS corners pass and they span two dimensions
@@ -213,21 +213,29 @@ def refine_marker_corners(gray, start, scale, board: Board) -> np.ndarray:
     PULL_FRACTION x the local square in px (scale x square_m), which converges from a
     prediction a pixel or two off but feels the markers; then, for both kinds, with
     WINDOW_FRACTION x the clear radius (scale x clear_radius_m), inside the saddle's own
-    zone. Clamped to [MIN_HALF_WINDOW, MAX_HALF_WINDOW]; NaN rows stay NaN. (An AprilGrid
+    zone. Clamped to [MIN_HALF_WINDOW, MAX_HALF_WINDOW]; NaN rows, and corners outside the
+    image, stay as they are (`marker_corner_checks` drops the latter). (An AprilGrid
     has no pull pass: a tag corner's neighbour is only a gap away.)"""
     gray = _as_gray_u8(gray)
+    h, w = gray.shape
     out = np.array(start, np.float64)
-    ok = np.isfinite(out[:, 0])
     sizes = [WINDOW_FRACTION * scale * clear_radius_m(board)]
     if board.kind == "charuco":
         sizes.insert(0, PULL_FRACTION * scale * board.square_m)
     for size in sizes:
+        with np.errstate(invalid="ignore"):  # a corner predicted outside the image stays there: checked later
+            ok = (out[:, 0] >= 0) & (out[:, 0] <= w - 1) & (out[:, 1] >= 0) & (out[:, 1] <= h - 1)
         half = np.clip(np.round(size), MIN_HALF_WINDOW, MAX_HALF_WINDOW)
-        for w in np.unique(half[ok]):
-            sel = ok & (half == w)
+        for w_ in np.unique(half[ok]):
+            sel = ok & (half == w_)
             pts = np.ascontiguousarray(out[sel], np.float32).reshape(-1, 1, 2)
-            out[sel] = cv2.cornerSubPix(gray, pts, (int(w), int(w)), (-1, -1), _SUBPIX_CRITERIA).reshape(-1, 2)
+            out[sel] = cv2.cornerSubPix(gray, pts, (int(w_), int(w_)), (-1, -1), _SUBPIX_CRITERIA).reshape(-1, 2)
     return out
+
+
+def _final_half_window(scale, board: Board) -> np.ndarray:
+    with np.errstate(invalid="ignore"):
+        return np.clip(np.round(WINDOW_FRACTION * scale * clear_radius_m(board)), MIN_HALF_WINDOW, MAX_HALF_WINDOW)
 
 
 def marker_corner_checks(gray, start, refined, scale, spread, board: Board) -> dict:
@@ -269,11 +277,14 @@ def marker_corner_checks(gray, start, refined, scale, spread, board: Board) -> d
         k = int(np.nanargmax(r))
         bad[k] = f"{r[k] * square[k]:.1f} px off the grid of its neighbours in a {square[k]:.1f} px square"
         off[k] = np.nan
+    # the window must lie inside the image: one cut by the edge sees half a saddle (a corner
+    # 0.1 px outside a rendered image was refined 1.6 px inside it)
+    m = _final_half_window(scale, board) + 1
     with np.errstate(invalid="ignore"):
-        out = ok & ~((refined[:, 0] >= 0) & (refined[:, 0] <= w - 1) & (refined[:, 1] >= 0)
-                     & (refined[:, 1] <= h - 1))
+        out = ok & ~((refined[:, 0] >= m) & (refined[:, 0] <= w - 1 - m) & (refined[:, 1] >= m)
+                     & (refined[:, 1] <= h - 1 - m))
     for k in np.flatnonzero(out):
-        bad.setdefault(int(k), "refined outside the image")
+        bad.setdefault(int(k), f"its {2 * m[k] - 1:.0f} px window is not inside the image")
     return bad
 
 
