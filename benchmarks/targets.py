@@ -34,7 +34,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-BANDS_DEG = ((0, 30), (30, 60), (60, 80), (80, 90), (90, 96))
+BANDS_DEG = ((0, 30), (30, 60), (60, 80), (80, 90), (90, 100), (100, 135))
 
 
 def boards():
@@ -65,7 +65,7 @@ def band_rays(model, lo_deg, hi_deg, n_theta=4, n_az=36):
     return v[ok]
 
 
-def evaluate(name, session, truth_model, cal, seconds):
+def evaluate(name, session, truth_model, cal, seconds, n_whole):
     from calibkit.calibration.uncertainty import projection_sigma
     from calibkit.lens.derived import theta_of_pixels
     doc = json.loads((session / "truth.json").read_text())
@@ -77,7 +77,8 @@ def evaluate(name, session, truth_model, cal, seconds):
     th_det = np.degrees(theta_of_pixels(m.params, m.order, q_true[cal.inlier], m.rho_max))
     row = {"target": name, "views": len(cal.images), "corners": int(cal.inlier.sum()),
            "outliers": len(cal.outliers), "rms_px": cal.stats()["rms_px"], "seconds": seconds,
-           "observed_fov_deg": float(2 * np.degrees(np.nanmax(th_det))), "det": {}, "model": {}}
+           "observed_fov_deg": float(2 * np.nanmax(th_det)), "det": {}, "model": {},
+           "cut_views": sum(int(i.split("_")[1].split(".")[0]) >= n_whole for i in cal.images)}
     for lo, hi in BANDS_DEG:
         sel = (th_det >= lo) & (th_det < hi)
         row["det"][(lo, hi)] = (int(sel.sum()), float(np.sqrt(np.mean(det_err[sel] ** 2))) if sel.any() else np.nan)
@@ -115,7 +116,7 @@ def main():
                 print(f"{name}: rendered {a.views} views in {time.perf_counter() - t0:.1f} s", file=sys.stderr)
             t0 = time.perf_counter()
             cal = calibrate(out, progress=True, use_cache=False)
-            rows.append(evaluate(name, out, model, cal, time.perf_counter() - t0))
+            rows.append(evaluate(name, out, model, cal, time.perf_counter() - t0, a.views - a.views // 2))
     finally:
         if not a.keep:
             shutil.rmtree(base, ignore_errors=True)
@@ -123,10 +124,10 @@ def main():
     ref = rows[0]
     print(f"\n190-degree lens (calibkit.synth.default_true_model), {a.views} views (seed {a.seed}): "
           f"{a.views - a.views // 2} whole, {a.views // 2} cut by the image edge; same poses for every target\n")
-    print(f"{'target':13s} {'views':>5s} {'corners':>7s} {'ratio':>6s} {'outl.':>5s} {'fit RMS':>8s} "
+    print(f"{'target':13s} {'views':>5s} {'cut':>4s} {'corners':>7s} {'ratio':>6s} {'outl.':>5s} {'fit RMS':>8s} "
           f"{'obs. FOV':>8s} {'sigma@80deg':>12s} {'ratio':>6s} {'calib s':>7s}")
     for r in rows:
-        print(f"{r['target']:13s} {r['views']:5d} {r['corners']:7d} {r['corners'] / ref['corners']:6.2f} "
+        print(f"{r['target']:13s} {r['views']:5d} {r['cut_views']:4d} {r['corners']:7d} {r['corners'] / ref['corners']:6.2f} "
               f"{r['outliers']:5d} {r['rms_px']:8.3f} {r['observed_fov_deg']:8.1f} {r['sigma80'][0]:12.3f} "
               f"{r['sigma80'][0] / ref['sigma80'][0]:6.2f} {r['seconds']:7.1f}")
     print("\nfitted model vs true model, px (RMS / max over rays at 36 azimuths), by off-axis band:")
@@ -137,7 +138,10 @@ def main():
     print(f"{'target':13s} " + " ".join(f"{f'{lo}-{hi} deg':>15s}" for lo, hi in BANDS_DEG))
     for r in rows:
         print(f"{r['target']:13s} " + " ".join(f"{r['det'][b][1]:7.3f} ({r['det'][b][0]:4d})" for b in BANDS_DEG))
-    print("\nsigma@80deg: the calibration's 1-sigma projection uncertainty (RMS over azimuths) 80 deg off-axis;"
+    print("\nviews: used of the session's (cut: of those cut by the image edge); corners: inliers; obs. FOV: "
+          "twice the largest off-axis angle of a used corner, deg; calib s: calibkit.calibrate, detection and the "
+          "rectified second pass included")
+    print("sigma@80deg: the calibration's 1-sigma projection uncertainty (RMS over azimuths) 80 deg off-axis;"
           " it measures sampling error, not model error (the model rows do).")
 
 
