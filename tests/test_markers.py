@@ -214,3 +214,30 @@ def test_a_cut_aprilgrid_session_calibrates_near_the_truth(model, tmp_path):
     # the calibration's own uncertainty plus a detector bias common to many corners, which
     # sigma does not measure (a tenth of a pixel at most on these renders)
     assert (err < 3 * sig + 0.1).all()
+
+
+def test_pose_for_board_keeps_the_grid_middle_and_the_printed_side(model):
+    chk = Board(9, 6, 0.04)
+    rvec, tvec = random_poses(model, chk, 1, np.random.default_rng(3))[0]
+    R = Rotation.from_rotvec(rvec).as_matrix()
+    mid = R @ (board_points(chk).min(0) + board_points(chk).max(0)) / 2 + tvec
+    for b in BOARDS.values():
+        r2, t2 = pose_for_board(rvec, tvec, chk, b)
+        R2 = Rotation.from_rotvec(r2).as_matrix()
+        P = board_points(b)
+        assert np.allclose(R2 @ (P.min(0) + P.max(0)) / 2 + t2, mid, atol=1e-12)
+        assert np.allclose(R2[:, 0], R[:, 0])  # board x the same way
+        assert printed_side(b) * (R2[:, 2] @ t2) < 0  # printed side towards the camera
+
+
+def test_synth_cli_renders_a_cut_charuco_session(tmp_path, capsys):
+    from calibkit import cli
+    out = tmp_path / "c"
+    rc = cli.main(["synth", "session", str(out), "--kind", "charuco", "--board", "6x5", "--square", "0.05",
+                   "--dictionary", "4x4_50", "--views", "3", "--cut"])
+    assert rc == 0
+    s = read_session(out)
+    b = s.board
+    assert (b.kind, b.squares, b.square_m, b.dictionary) == ("charuco", (6, 5), 0.05, "4x4_50")
+    assert b.marker_m == pytest.approx(0.75 * 0.05) and len(s.images) == 3  # --marker's default
+    assert json.loads((out / "truth.json").read_text())["cut"] is True
