@@ -1,5 +1,5 @@
-"""Synthetic data with ground truth: checkerboard photos rendered through a known lens
-at known poses (:mod:`.session`), noisy corner observations without images
+"""Synthetic data with ground truth: photos of checkerboard, ChArUco and AprilGrid targets
+rendered through a known lens at known poses, whole or cut by the image edge (:mod:`.session`), noisy corner observations without images
 (:mod:`.corners`), rooms seen by an upward-looking fisheye (:mod:`.room`, built on
 :mod:`.scene`, :mod:`.shading` and the shared sensor :mod:`.sensor`) and SLAM sequences
 (:mod:`.sequence`). The built-in true lenses live in :mod:`calibkit.lens.presets`."""
