@@ -113,6 +113,7 @@ def parse_board_size(text: str):
 # uses the AprilTag families (OpenCV's DICT_APRILTAG_<name>).
 ARUCO_DICTIONARIES = tuple(f"{b}x{b}_{n}" for b in (4, 5, 6, 7) for n in (50, 100, 250, 1000)) + ("aruco_original",)
 APRILTAG_FAMILIES = ("36h11", "36h10", "25h9", "16h5")
+APRILTAG_CAPACITY = {"36h11": 587, "36h10": 2320, "25h9": 35, "16h5": 30}  # OpenCV's DICT_APRILTAG_*
 
 
 def _length(b, key, where):
@@ -162,6 +163,10 @@ def make_board(kind, size, square_m, marker_m=None, dictionary=None, spacing_rat
         raise CalibkitError(f"{where}: AprilGrid spacing_ratio {spacing_ratio!r} must be in (0, 2)")
     if cols < 2 or rows < 2:
         raise CalibkitError(f"{where}: an AprilGrid needs at least 2x2 tags, got {cols}x{rows}")
+    capacity = APRILTAG_CAPACITY[dictionary]
+    if cols * rows > capacity:
+        raise CalibkitError(f"{where}: {cols}x{rows} = {cols * rows} tags, more than the {capacity} of AprilTag family "
+                            f"{dictionary}")
     return Board(2 * cols, 2 * rows, float(square_m), "aprilgrid", None, dictionary, spacing_ratio)
 
 
@@ -185,7 +190,7 @@ def board_from_toml(b: dict, where: str, board_size=None, square_m=None) -> Boar
     if square_m is None:
         if b.get(skey) is None:
             raise CalibkitError(f"{where}: no square size: give --square METRES or [board] {skey} in session.toml")
-        square_m = _length(b, skey, where)
+        square_m = b.get(skey)
     if isinstance(square_m, bool) or not isinstance(square_m, (int, float)) or not (0 < square_m < 10):
         raise CalibkitError(f"square size {square_m!r} m is not a length in (0, 10) metres")
     marker_m = _length(b, "marker_m", where) if kind == "charuco" else None

@@ -1,5 +1,6 @@
 """calibkit detect SESSION, calibrate SESSION: corners, then the OCam model and its error table."""
 
+from . import frames
 from .common import board_args, check_output, command_line, eprint, print_json
 
 
@@ -48,6 +49,7 @@ def register(sub):
     c.add_argument("-o", "--output", metavar="MODEL.json",
                    help="model file to write (default: ./<session name>.model.json)")
     c.add_argument("--ocamcalib", metavar="FILE", help="also write OCamCalib's calib_results.txt")
+    frames.add_args(c)
     c.set_defaults(run=run_calibrate)
 
 
@@ -107,6 +109,13 @@ def run_calibrate(a):
     from ..calibration.session import calibrate
     from ..lens.files import model_text, to_ocamcalib_text
     board, square = board_args(a)
+    video = None
+    if frames.wanted(a):  # a video (or a folder with --every): calibrate the frames chosen from it
+        src = Path(a.session).resolve()
+        a.output = a.output or f"{src.stem if src.is_file() else src.name}.model.json"
+        check_output(a.output, inputs=[src])
+        folder, video = frames.prepare(a, command_line(), progress=not a.json)
+        a.session, board, square = str(folder), None, None
     out = Path(a.output or f"{Path(a.session).resolve().name}.model.json")
     # both outputs are checked before the calibration runs, and both texts are made before
     # either is written: a bad --ocamcalib never leaves the JSON model written alone
@@ -116,6 +125,8 @@ def run_calibrate(a):
     cal = calibrate(a.session, board=board, square_m=square, order=a.order, warp=not a.no_warp,
                     robust=not a.no_robust, progress=not a.json, use_cache=not a.no_cache, log=log,
                     command=command_line())
+    if video is not None:
+        cal.model = cal.model.with_provenance(frames={k: video[k] for k in ("source", "every", "counts")})
     texts = [(out, model_text(cal.model))]
     if a.ocamcalib:
         texts.append((Path(a.ocamcalib), to_ocamcalib_text(cal.model)))
@@ -123,7 +134,9 @@ def run_calibrate(a):
         atomic.write_text(path, text)
     st = cal.stats()
     m = cal.model
+    from .info import fov_fields, fov_line
     summary = {
+        **fov_fields(m),
         "rms_px": st["rms_px"], "rms_all_px": st["rms_all_px"], "mean_px": st["mean_px"],
         "median_px": st["median_px"], "max_px": st["max_px"],
         "rms_definition": "root mean square of the per-corner Euclidean error (mrcal's per-coordinate RMS "
@@ -139,9 +152,14 @@ def run_calibrate(a):
         "per_image": cal.per_image(), "model_path": str(out.resolve()), "seconds": cal.seconds,
         "warnings": cal.warnings(), "order_selection": cal.order_selection,
     }
+    if video is not None:
+        summary["frames"] = video
     if a.json:
         print_json(summary)
         return 0
+    if video is not None:
+        print("\n".join(frames.summary_lines(video)))
+        print()
     if cal.order_selection:
         print("order chosen by error on held-out views (each fold's poses refitted, intrinsics fixed):")
         print(_order_table(cal.order_selection))
@@ -161,8 +179,8 @@ def run_calibrate(a):
           + "".join(f"\n  rejected {r['image']}: {r['reason']}" for r in cal.rejected))
     sd = dict(zip(m.params_info, m.stdev))
     print(f"centre  ({m.center[0]:.2f} +- {sd['cx']:.2f}, {m.center[1]:.2f} +- {sd['cy']:.2f}) px;"
-          f" order {m.order}; field of view {m.fov_deg:.1f} deg to the image corners,"
-          f" {summary['observed_fov_deg']:.1f} deg covered by corners")
+          f" order {m.order}")
+    print(fov_line(m).strip() + f"; corners reached {summary['observed_fov_deg']:.1f} deg")
     if summary["board_warp_m"] is not None:
         print(f"board   bow {1000 * summary['board_warp_m'][0]:.2f} mm x, {1000 * summary['board_warp_m'][1]:.2f} mm y")
     print(f"model   {out}  ({cal.seconds:.1f} s)")
