@@ -83,6 +83,11 @@ def _theta_contours(ax, model, theta_obs=None, step_deg=30):
         c = iso_theta_curve(model, theta_obs)
         ax.plot(c[:, 0], c[:, 1], color="#1f77b4", lw=1.2, ls="-.",
                 label=f"extent of the data (θ = {math.degrees(theta_obs):.1f}°)")
+    region = getattr(model, "trusted", None)
+    if region is not None:  # the region the model file stores (lens.trusted): what info's headline measures
+        for k, poly in enumerate(p for p in (region.polygon, region.inner_polygon) if p is not None):
+            ax.plot(poly[:, 0], poly[:, 1], color="#2ca02c", lw=1.4,
+                    label=None if k else f"trusted region (field of view {region.fov_deg:.1f}°)")
     ax.plot(*model.center, "k+", ms=10, mew=1.2, label="distortion centre")
 
 

@@ -220,13 +220,18 @@ def _data_sections(body, cal, model, board, crosscheck, theta_obs, fig):
         f"<p>Every corner used, coloured by image, over the image frame; dotted curves are off-axis angles every "
         f"30°, the dashed curve is the edge of the model's valid region, the dash-dotted one the largest "
         f"angle a corner reached (θ = {math.degrees(theta_obs):.1f}°: a field of view of "
-        f"{2 * math.degrees(theta_obs):.1f}° of the {model.fov_deg:.1f}° the image spans). "
-        "Where there are no corners the model is constrained only by the polynomial's shape.</p>"
+        f"{2 * math.degrees(theta_obs):.1f}° of the {model.fov_deg:.1f}° the image spans)"
+        + (f"; the green outline is the trusted region the model file stores (field of view "
+           f"{model.trusted.fov_deg:.1f}°, see the summary)" if getattr(model, "trusted", None) is not None else "")
+        + ". Where there are no corners the model is constrained only by the polynomial's shape.</p>"
         + img(f, "observation coverage"))
     if board is not None:
         f = fig(figures.poses, "poses.png", cal, board)
         body["poses"] = (
-            f"<p>Each board ({board.cols}×{board.rows} inner corners, {1000 * board.square_m:g} mm squares) as the "
+            f"<p>Each board ("
+            + (f"{board.cols}×{board.rows} inner corners, {1000 * board.square_m:g} mm squares"
+               if board.kind == "checkerboard" else f"{board.spec()}: a grid of {board.cols}×{board.rows} corners")
+            + ") as the "
             "outline of its inner-corner grid in the camera frame (x right, y down, z forward; drawn with up = −y), "
             "the dot at its first corner. Left: 3D view at equal scale; right: seen from above.</p>"
             + img(f, "board poses"))
