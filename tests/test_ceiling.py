@@ -441,19 +441,38 @@ def test_level_count_statistics_match_numpy_and_skimage():
         assert float(threshold_otsu(x)) == hist_otsu(c)
 
 
-def test_canny_is_skimages(batch, model):
-    """calibkit.ceiling.canny's edges (and their flat indices) are skimage.feature.canny's."""
+def _near(a, b):
+    """The fraction of a's True pixels within one pixel (8-neighbourhood) of one of b's."""
+    near_b = cv2.dilate(b.view(np.uint8), np.ones((3, 3), np.uint8)) > 0
+    return (a & near_b).sum() / max(int(a.sum()), 1)
+
+
+def test_canny_agrees_with_skimages(batch, model):
+    """calibkit.ceiling.canny (cv2.Canny) finds skimage.feature.canny's edges (same sigma,
+    quantiles and mask) within one pixel, both ways, on the batch's rendered rooms; its flat
+    indices are its edges'. OpenCV's non-maximum suppression uses four direction sectors where
+    skimage interpolates, which moves a few percent of the pixels or ends a weak chain
+    differently: on 89 rendered rooms (these 12, the benchmark's 65 at 640x480 and 12 at
+    1280x720) the worst image has 93.3% of either set near the other, the mean 96.7-98.2%.
+    Bounds 92% per image and 96% on average; a wrong detail fails them by far (dx and dy
+    swapped: 67-76% worst, L1 magnitude or thresholds 0.8x: ~35%, 1.25x: ~36% the other way,
+    sigma 1.0: 63%)."""
     from skimage.feature import canny as sk_canny
     from calibkit.ceiling.edges import CANNY_QUANTILES, CANNY_SIGMA, as_grey, detect_edges
     geo = geometry(model)
-    for _, img, _, _ in batch[:4]:
+    fractions = []
+    for _, img, _, _ in batch:
         grey = as_grey(img, model)
         edges, flat = detect_edges(grey, geo)
+        assert np.array_equal(flat, np.flatnonzero(edges))
         mask = geo.derived["canny"][0]
         ref = sk_canny(grey, sigma=CANNY_SIGMA, low_threshold=CANNY_QUANTILES[0], high_threshold=CANNY_QUANTILES[1],
                        use_quantiles=True, mask=mask)
-        assert np.array_equal(edges, ref)
-        assert np.array_equal(flat, np.flatnonzero(ref))
+        assert not (edges & ~mask).any()
+        fractions.append((_near(edges, ref), _near(ref, edges)))
+    fractions = np.array(fractions)
+    assert fractions.min() >= 0.92, fractions.min(axis=0)
+    assert np.all(fractions.mean(axis=0) >= 0.96), fractions.mean(axis=0)
 
 
 def test_ransac_great_circle_is_skimages(batch, model):

@@ -1,65 +1,39 @@
-"""scikit-image's Canny (``skimage.feature.canny`` with a mask and quantile thresholds),
-the same edges faster: what depends on the mask only (its smoothed bleed-over and its
-erosion) is computed once per mask, the filters run in OpenCV with scipy.ndimage's
-kernels, borders and double-precision accumulation (float32 between passes, as
-scipy stores them), the quantiles are counted (a histogram of the magnitudes' bits)
-rather than sorted, and the hysteresis labels with cv2.connectedComponents. Masks are (h, w) bool over the image's pixels.
+"""Canny's edges with quantile thresholds inside a mask, by OpenCV: cv2.Canny on the
+gradients of the image smoothed within the mask, thresholds at quantiles of their magnitude.
 
-Not bit-identical in every case: OpenCV and scipy sum a filter's taps in another order
-(double precision), so a smoothed value can differ in its last float32 bit where the
-double result lies on a float32 rounding boundary; tests/test_ceiling.py compares the
-edges with scikit-image's on rendered rooms.
+What it takes from ``skimage.feature.canny(image, sigma, low, high, mask=mask,
+use_quantiles=True)`` (the stage's reference before; tests/test_ceiling.py compares the two):
+the Gaussian smoothing normalised by the mask's own bleed-over (pixels outside the mask do
+not pull the smoothed values down), the 3x3 Sobel gradients, the thresholds at quantiles of
+the gradient magnitude over the image, and edges kept only inside the mask eroded by one
+pixel (3x3). OpenCV's non-maximum suppression quantises the gradient's direction to four
+sectors where skimage interpolates between neighbours, so a few percent of the edge pixels
+move by one pixel; the sub-pixel positions come later (calibkit.ceiling.edges), not from here.
+Masks are (h, w) bool over the image's pixels.
 """
 
 import sys
 
 import cv2
 import numpy as np
-from scipy import ndimage as ndi
+
+TRUNCATE = 4.0     # the Gaussian's radius in sigmas (scipy.ndimage.gaussian_filter's default, as skimage)
+GRAD_SCALE = 32.0  # the gradients go to cv2.Canny as int16 in 1/32 grey level per px (|Sobel| <= 4 * 255 * 32 < 2^15)
 
 
-TRUNCATE = 4.0  # skimage's gaussian: scipy.ndimage.gaussian_filter's default truncation
-
-
-def _gauss_kernel(sigma):
-    """scipy.ndimage.gaussian_filter's 1D kernel (its radius and normalisation)."""
-    radius = int(TRUNCATE * float(sigma) + 0.5)
-    x = np.arange(-radius, radius + 1)
-    phi = np.exp(-0.5 / (sigma * sigma) * x ** 2)
-    return phi / phi.sum()
-
-
-def _pass(img32, kernel, axis, border, depth=cv2.CV_64F):
-    """One scipy.ndimage.correlate1d pass of a float32 image: double accumulation (OpenCV reads
-    the float32 pixels into doubles), float32 output. depth CV_32F: in float32, exact for a
-    kernel (-1, 0, 1) (one subtraction, rounded once as the double result is)."""
-    one = np.ones(1)
-    kx, ky = (kernel, one) if axis == 1 else (one, kernel)
-    out = cv2.sepFilter2D(img32, depth, kx, ky, borderType=border)
-    return out if depth == cv2.CV_32F else out.astype(np.float32)
-
-
-def _gaussian(img32, sigma):
-    """skimage.filters.gaussian(mode='constant', cval=0) of a float32 image: axis 0, then 1."""
-    k = _gauss_kernel(sigma)
-    return _pass(_pass(img32, k, 0, cv2.BORDER_CONSTANT), k, 1, cv2.BORDER_CONSTANT)
-
-
-_DIFF, _SMOOTH = np.array([-1.0, 0.0, 1.0]), np.array([1.0, 2.0, 1.0])
-
-
-def _sobel(img32, axis):
-    """scipy.ndimage.sobel(img, axis) (mode 'reflect': OpenCV's BORDER_REFLECT)."""
-    d = _pass(img32, _DIFF, axis, cv2.BORDER_REFLECT, cv2.CV_32F)
-    return _pass(d, _SMOOTH, 1 - axis, cv2.BORDER_REFLECT)
+def _ksize(sigma):
+    """The Gaussian's kernel size: 2 round(TRUNCATE sigma) + 1 taps."""
+    return 2 * int(TRUNCATE * float(sigma) + 0.5) + 1
 
 
 def mask_parts(mask, sigma):
-    """What canny needs of the mask alone: (its smoothed bleed-over (h, w) float32, the
-    eroded mask (h, w) bool); compute once per mask and pass to :func:`canny`."""
-    bleed = _gaussian(mask.astype(np.float32), sigma) + np.finfo(np.float32).eps
-    eroded = ndi.binary_erosion(mask, ndi.generate_binary_structure(2, 2), border_value=0)
-    return bleed, eroded
+    """What canny needs of the mask alone: (GRAD_SCALE over the smoothed mask (its bleed-over)
+    (h, w) float32, the mask eroded by 3x3 as uint8 0/1); compute once per mask and pass to :func:`canny`."""
+    k = _ksize(sigma)
+    bleed = cv2.GaussianBlur(mask.astype(np.float32), (k, k), sigma, borderType=cv2.BORDER_CONSTANT)
+    scale = (GRAD_SCALE / (bleed + np.finfo(np.float32).eps)).astype(np.float32)
+    eroded = cv2.erode(mask.view(np.uint8), np.ones((3, 3), np.uint8), borderType=cv2.BORDER_CONSTANT, borderValue=0)
+    return scale, eroded
 
 
 def percentiles(x, q):
@@ -125,70 +99,28 @@ def lerp(a, b, gamma):
     return out
 
 
-NONMAX_CHUNK = 1 << 14  # candidates per pass of _nonmax: its temporaries stay in the cache
-
-
-def _nonmax(isobel, jsobel, magnitude, eroded, low):
-    """scikit-image's _nonmaximum_suppression_bilinear (float32, its C arithmetic: the
-    weight and one product in float32, the sum in double), evaluated only where the
-    magnitude reaches the low threshold inside the eroded mask: the local maxima (flat
-    indices, ascending) and their magnitudes (float32, > 0). The candidates are taken
-    NONMAX_CHUNK at a time (elementwise: the same result, several times less memory traffic)."""
-    low = np.float32(low) if low != 0 else np.float32(1e-14)
-    idx = np.flatnonzero(eroded & (magnitude >= low))
-    args = (isobel.ravel(), jsobel.ravel(), magnitude.ravel(), magnitude.shape[1])
-    parts = [_nonmax_at(idx[i:i + NONMAX_CHUNK], *args) for i in range(0, len(idx), NONMAX_CHUNK)]
-    k = np.concatenate(parts) if parts else idx
-    return k, magnitude.ravel()[k]
-
-
-def _nonmax_at(idx, isobel, jsobel, flat, width):
-    """_nonmax's test at the candidate pixels idx (flat, ascending): the ones kept."""
-    gi, gj = isobel[idx], jsobel[idx]
-    ai, aj = np.abs(gi), np.abs(gj)
-    cond1 = (gi <= 0) == (gj <= 0)
-    # the cases: cond1 & |gi| > |gj|: neigh1_1 one row down; cond1 otherwise and not cond1 &
-    # |gi| < |gj|: one column right; else one row up. neigh1_2: down-right (cond1), up-right;
-    # neigh2_* are the opposite pixels
-    row = ai > aj
-    row |= ~cond1 & (ai == aj)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        w = np.minimum(ai, aj) / np.maximum(ai, aj)  # aj / ai where row (ai >= aj there), else ai / aj
-    case = (cond1.view(np.uint8) << 1) | row.view(np.uint8)
-    o11 = np.array([1, -width, 1, width])[case]
-    o12 = np.where(cond1, width + 1, 1 - width)
-    m = flat[idx].astype(np.float64)
-    w64 = 1.0 - w.astype(np.float64)
-    with np.errstate(invalid="ignore"):
-        keep = ((flat[idx + o12] * w).astype(np.float64) + flat[idx + o11] * w64 <= m)
-        s = np.flatnonzero(keep)  # the other side only where the first passed
-        idx, o11, o12, w, w64, m = idx[s], o11[s], o12[s], w[s], w64[s], m[s]
-        keep = ((flat[idx - o12] * w).astype(np.float64) + flat[idx - o11] * w64 <= m)
-    return idx[keep]
-
-
 def canny(image, sigma, low_quantile, high_quantile, mask, parts=None, with_index=False):
-    """skimage.feature.canny(image, sigma, low_quantile, high_quantile, mask=mask,
-    use_quantiles=True) of a float32 image: (h, w) bool. parts: mask_parts(mask, sigma).
-    with_index: (edges, their flat indices ascending, as np.flatnonzero(edges))."""
+    """Canny's edges of an (h, w) float32 image: (h, w) bool, True inside the mask eroded by
+    one pixel only. The image is smoothed by a Gaussian of sigma px within the mask (divided by
+    the smoothed mask), differentiated by 3x3 Sobel, and cv2.Canny (L2 magnitude) thins and
+    links the edges with its hysteresis thresholds at the low and high quantiles (0..1) of the
+    gradient magnitude over the image. parts: mask_parts(mask, sigma). with_index: (edges,
+    their flat indices ascending, as np.flatnonzero(edges))."""
     image = np.asarray(image, np.float32)
-    bleed, eroded = mask_parts(mask, sigma) if parts is None else parts
-    smoothed = _gaussian(np.where(mask, image, np.float32(0)), sigma)
-    smoothed /= bleed
-    jsobel, isobel = _sobel(smoothed, 1), _sobel(smoothed, 0)
-    magnitude = isobel * isobel
-    magnitude += jsobel * jsobel
-    np.sqrt(magnitude, out=magnitude)
-    low, high = nonneg_percentiles(magnitude, [100.0 * low_quantile, 100.0 * high_quantile])
-    k, mk = _nonmax(isobel, jsobel, magnitude, eroded, low)
-    low_mask = np.zeros(magnitude.shape, np.uint8)
-    low_mask.ravel()[k] = 1
-    count, labels = cv2.connectedComponents(low_mask, connectivity=8)
-    lab = labels.ravel()[k]
-    good = np.zeros(count, bool)
-    good[lab[mk >= high]] = True
-    good[0] = False
-    sel = k[good[lab]]
-    edges = np.zeros(magnitude.shape, bool)
-    edges.ravel()[sel] = True
-    return (edges, sel) if with_index else edges
+    mask = np.asarray(mask, bool)
+    scale, eroded = mask_parts(mask, sigma) if parts is None else parts
+    k = _ksize(sigma)
+    smoothed = cv2.GaussianBlur(np.where(mask, image, np.float32(0)), (k, k), sigma, borderType=cv2.BORDER_CONSTANT)
+    smoothed *= scale  # in 1/GRAD_SCALE grey levels
+    dx = cv2.Sobel(smoothed, cv2.CV_32F, 1, 0, ksize=3, borderType=cv2.BORDER_REFLECT)
+    dy = cv2.Sobel(smoothed, cv2.CV_32F, 0, 1, ksize=3, borderType=cv2.BORDER_REFLECT)
+    low, high = nonneg_percentiles(cv2.magnitude(dx, dy), [100.0 * low_quantile, 100.0 * high_quantile])
+    # outside the mask the gradients are zero: no edge there, nor hysteresis through it
+    m8 = mask.view(np.uint8)
+    dx16 = cv2.multiply(dx, m8, dtype=cv2.CV_16S)
+    dy16 = cv2.multiply(dy, m8, dtype=cv2.CV_16S)
+    e = cv2.Canny(dx16, dy16, float(low), float(high), L2gradient=True)
+    e &= eroded
+    flat = np.flatnonzero(e)
+    edges = e.view(bool)
+    return (edges, flat) if with_index else edges

@@ -1,6 +1,7 @@
 """Edge pixels to rays: the per-model ray maps, Canny's edges, their sub-pixel positions.
 
-Edges: scikit-image's Canny (use_quantiles=True), kept within a few pixels of the
+Edges: OpenCV's Canny with thresholds at quantiles of the gradient magnitude, inside the
+lens's valid field (calibkit.ceiling.canny), kept within a few pixels of the
 ceiling region's boundary and away from saturation (bloom shifts edges), each moved to
 the sub-pixel position of a blurred step with its own linear shading on either side
 (the walls brighten away from the ceiling; a gradient maximum would be pulled towards
@@ -96,8 +97,7 @@ def as_grey(image, model):
 
 def detect_edges(grey, geo):
     """Canny's edges (quantile thresholds) inside the lens's valid field: ((h, w) bool, their
-    flat indices ascending): skimage.feature.canny's (calibkit.ceiling.canny), the mask's
-    part once per model."""
+    flat indices ascending): calibkit.ceiling.canny (cv2.Canny), the mask's part once per model."""
     got = geo.derived.get("canny")
     if got is None:
         inner_valid = cv2.erode(geo.valid.astype(np.uint8), np.ones((7, 7), np.uint8)) > 0
