@@ -120,7 +120,11 @@ def canny(image, sigma, low_quantile, high_quantile, mask, parts=None, with_inde
     dx16 = cv2.multiply(dx, m8, dtype=cv2.CV_16S)
     dy16 = cv2.multiply(dy, m8, dtype=cv2.CV_16S)
     e = cv2.Canny(dx16, dy16, float(low), float(high), L2gradient=True)
-    e &= eroded
-    flat = np.flatnonzero(e)
+    cv2.bitwise_and(e, eroded, dst=e)  # 255 & 1: 0/1, a bool view
     edges = e.view(bool)
-    return (edges, flat) if with_index else edges
+    if not with_index:
+        return edges
+    xy = cv2.findNonZero(e)  # x, y in row-major order (np.flatnonzero's, several times faster), None if none
+    xy = np.zeros((0, 2), np.intp) if xy is None else xy.reshape(-1, 2).astype(np.intp)
+    flat = xy[:, 1] * e.shape[1] + xy[:, 0]
+    return edges, flat
