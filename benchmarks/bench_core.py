@@ -74,16 +74,11 @@ def cpu_best(f, n=5):
 def nelder_mead_center(P, q, image_size, order, span=0.2, grid=5):
     """The centre search calibkit used before the pattern search: the same grid, then
     Nelder-Mead (xatol 0.5 px) one centre at a time, on the same cost."""
-    from calibkit.calibration.center import _costs, nelder_mead
-    w, h = image_size
-    c0 = np.array([(w - 1) / 2, (h - 1) / 2])
-    half = span * np.array([w, h])
-    gx, gy = np.meshgrid(np.linspace(c0[0] - half[0], c0[0] + half[0], grid),
-                         np.linspace(c0[1] - half[1], c0[1] + half[1], grid), indexing="ij")
-    centers = np.column_stack([gx.ravel(), gy.ravel()])
+    from calibkit.calibration.center import _costs, nelder_mead, start_grid
+    centers = start_grid(image_size, span, grid)
     cost = _costs(P, q, centers, order)[0]
     best = centers[int(np.argmin(cost))]
-    step = 2 * half / (grid - 1)
+    step = 2 * span * np.asarray(image_size, float) / (grid - 1)  # the grid's spacing
     simplex = np.array([best, best + [step[0], 0], best + [0, step[1]]])
     x = nelder_mead(lambda c: _costs(P, q, c[None], order)[0][0], simplex, xatol=0.5, fatol=1e-9, maxiter=200)
     return x, _costs(P, q, x[None], order)[0][0]

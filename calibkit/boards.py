@@ -200,6 +200,21 @@ def board_from_toml(b: dict, where: str, board_size=None, square_m=None) -> Boar
     return make_board(kind, board_size, square_m, marker_m, b.get("dictionary"), ratio, where)
 
 
+def board_toml(board: Board) -> str:
+    """The [board] table of session.toml for any board kind; board_from_toml reads it back."""
+    if board.kind == "charuco":
+        keys = [("squares", list(board.squares)), ("square_m", board.square_m), ("marker_m", board.marker_m),
+                ("dictionary", board.dictionary)]
+    elif board.kind == "aprilgrid":
+        keys = [("tags", list(board.tags)), ("tag_m", board.square_m), ("spacing_ratio", board.spacing_ratio),
+                ("dictionary", board.dictionary)]
+    else:
+        keys = [("inner_corners", [board.cols, board.rows]), ("square_m", board.square_m)]
+    def value(v):
+        return f'"{v}"' if isinstance(v, str) else f"[{v[0]}, {v[1]}]" if isinstance(v, list) else repr(v)
+    return "\n".join(["[board]", f'kind = "{board.kind}"'] + [f"{k} = {value(v)}" for k, v in keys]) + "\n"
+
+
 @dataclass(frozen=True)
 class Session:
     path: Path

@@ -101,6 +101,16 @@ def gross_views(P, q, center, solution, order):
 _STENCIL = np.array([(1, 0), (-1, 0), (0, 1), (0, -1)], dtype=np.float64)
 
 
+def start_grid(image_size, span=0.2, grid=5) -> np.ndarray:
+    """(grid * grid, 2) candidate centres, px: a grid over +-span of the image size about its middle."""
+    w, h = image_size
+    c0 = np.array([(w - 1) / 2, (h - 1) / 2])
+    half = span * np.array([w, h])
+    gx, gy = np.meshgrid(np.linspace(c0[0] - half[0], c0[0] + half[0], grid),
+                         np.linspace(c0[1] - half[1], c0[1] + half[1], grid), indexing="ij")
+    return np.column_stack([gx.ravel(), gy.ravel()])
+
+
 def find_center(P, q, image_size, order, span=0.2, grid=5, xatol=0.5, max_evals=200):
     """Best centre (cx, cy), px, with its linear solution (poly (order,), R (V, 3, 3),
     tvecs (V, 3)) and cost (rad); None when no centre gives a forward-looking fit.
@@ -115,18 +125,13 @@ def find_center(P, q, image_size, order, span=0.2, grid=5, xatol=0.5, max_evals=
     the others are left out of the cost (VIEW_TRIM). On the real sessions it lands
     within 0.5 px of the Nelder-Mead search it replaces, in half the time.
     """
-    w, h = image_size
-    c0 = np.array([(w - 1) / 2, (h - 1) / 2])
-    half = span * np.array([w, h])
-    gx, gy = np.meshgrid(np.linspace(c0[0] - half[0], c0[0] + half[0], grid),
-                         np.linspace(c0[1] - half[1], c0[1] + half[1], grid), indexing="ij")
-    centers = np.column_stack([gx.ravel(), gy.ravel()])
+    centers = start_grid(image_size, span, grid)
     cost, sols = _costs(P, q, centers, order)
     i = int(np.argmin(cost))
     if not np.isfinite(cost[i]):
         return None
     best = (cost[i], centers[i], tuple(a[i] for a in sols))
-    step = half / (grid - 1)  # half the grid's spacing: the best cell's edge
+    step = span * np.asarray(image_size, float) / (grid - 1)  # half the grid's spacing: the best cell's edge
     evals = centers.shape[0]
     while np.max(step) > xatol and evals < max_evals:
         stencil = best[1] + _STENCIL * step

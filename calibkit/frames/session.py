@@ -18,7 +18,7 @@ import numpy as np
 from tqdm import tqdm
 
 from .. import atomic
-from ..boards import Board
+from ..boards import Board, board_toml
 from ..detect import detect_image
 from ..errors import CalibkitError
 from ..jsonable import dumps
@@ -28,19 +28,6 @@ from .source import frame_source
 
 FRAMES_FILE = "frames.json"
 FRAMES_FORMAT = "calibkit-frames"
-
-
-def board_toml(board: Board) -> str:
-    """The [board] table of session.toml for any board kind (boards.board_from_toml reads it)."""
-    if board.kind == "charuco":
-        return (f'[board]\nkind = "charuco"\nsquares = [{board.cols + 1}, {board.rows + 1}]\n'
-                f"square_m = {board.square_m!r}\nmarker_m = {board.marker_m!r}\ndictionary = \"{board.dictionary}\"\n")
-    if board.kind == "aprilgrid":
-        return (f'[board]\nkind = "aprilgrid"\ntags = [{board.cols // 2}, {board.rows // 2}]\n'
-                f"tag_m = {board.square_m!r}\nspacing_ratio = {board.spacing_ratio!r}\n"
-                f'dictionary = "{board.dictionary}"\n')
-    return (f'[board]\nkind = "checkerboard"\ninner_corners = [{board.cols}, {board.rows}]\n'
-            f"square_m = {board.square_m!r}\n")
 
 
 def scan_frames(source, board: Board, every, *, progress=True):

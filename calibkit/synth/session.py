@@ -30,7 +30,7 @@ from tqdm import tqdm
 
 from .._jax import jax, jnp
 from .. import atomic
-from ..boards import Board, board_points, grid_coordinates
+from ..boards import Board, board_points, board_toml, grid_coordinates
 from ..targets import rasterize, target_layout
 from ..errors import CalibkitError
 from ..lens.files import CONVENTIONS, model_to_dict, save_model
@@ -405,23 +405,9 @@ def _toml_value(v):
     return json.dumps(str(v))  # a JSON string is a valid TOML basic string
 
 
-def board_toml_lines(board: Board) -> list:
-    """The [board] table of session.toml for a board (boards.board_from_toml reads it back)."""
-    if board.kind == "charuco":
-        return ["[board]", 'kind = "charuco"', f"squares = [{board.cols + 1}, {board.rows + 1}]",
-                f"square_m = {board.square_m!r}", f"marker_m = {board.marker_m!r}",
-                f"dictionary = {_toml_value(board.dictionary)}"]
-    if board.kind == "aprilgrid":
-        return ["[board]", 'kind = "aprilgrid"', f"tags = [{board.cols // 2}, {board.rows // 2}]",
-                f"tag_m = {board.square_m!r}", f"spacing_ratio = {board.spacing_ratio!r}",
-                f"dictionary = {_toml_value(board.dictionary)}"]
-    return ["[board]", 'kind = "checkerboard"', f"inner_corners = [{board.cols}, {board.rows}]",
-            f"square_m = {board.square_m!r}"]
-
-
 def _session_toml(name, board, synthetic) -> str:
     lines = ["# A synthetic session rendered by calibkit.synth.render_session; ground truth in truth.json.",
-             "", "[camera]", f"name = {_toml_value(name)}", ""] + board_toml_lines(board) + ["", "[synthetic]"]
+             "", "[camera]", f"name = {_toml_value(name)}", ""] + board_toml(board).splitlines() + ["", "[synthetic]"]
     lines += [f"{k} = {_toml_value(v)}" for k, v in synthetic.items()]
     return "\n".join(lines) + "\n"
 
