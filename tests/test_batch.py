@@ -136,3 +136,29 @@ def test_undistort_outputs_are_checked_before_any_work(folder, tmp_path, case, c
     code, _, err = cli(capsys, "undistort", *images, "--model", MODEL, "-o", out, "--workers", 1)
     assert code == 2 and err.startswith("calibkit: error: -o")
     assert sorted(str(p) for p in tmp_path.rglob("*")) == before  # nothing written, no folder made
+
+
+def test_forked_processes_give_the_results_of_one_worker(tmp_path):
+    """In a new process (no other thread, jax not started) --pool auto forks its workers; the
+    rows equal one worker's."""
+    import subprocess
+    import sys
+    base = [sys.executable, "-m", "calibkit.cli", "ceiling", *map(str, IMAGES[:3]), "--model", str(MODEL),
+            "--height", "2.8", "--json", "--quiet"]
+    one = subprocess.run(base + ["--workers", "1"], capture_output=True, text=True)
+    two = subprocess.run(base + ["--workers", "2", "--pool", "auto"], capture_output=True, text=True)
+    assert one.returncode == 0 and two.returncode == 0, two.stderr
+    assert [strip_seconds(d) for d in lines(one.stdout)] == [strip_seconds(d) for d in lines(two.stdout)]
+
+
+def test_fork_is_refused_beside_another_thread():
+    import threading
+    from calibkit.commands.batch import _fork_safe
+    stop = threading.Event()
+    t = threading.Thread(target=stop.wait)
+    t.start()
+    try:
+        assert not _fork_safe()
+    finally:
+        stop.set()
+        t.join()

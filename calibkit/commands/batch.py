@@ -12,8 +12,13 @@ nothing, an output that cannot be written) stops it before any work, exit 2.
 A worker's set-up (the model read, a remap table loaded, jax's functions compiled on the first
 image) is paid once per worker, not per image. Workers are threads (`--pool thread`: OpenCV
 and numpy release the GIL, jax's start-up and compiled code are shared) or processes
-(`--pool process`, started with `spawn`: safe whatever the parent has imported; each pays
-calibkit's and jax's start-up once). Results do not depend on the pool or on the number of
+(`--pool process`). Processes are forked from this one, inheriting its imports and set-up at
+no cost, where that is safe (Linux, no other thread, jax's runtime not started: `_fork_safe`);
+otherwise started with `spawn`, each paying calibkit's and jax's start-up once. `--pool auto`
+(laser's and ceiling's default) takes forked processes where it can, else threads: their
+per-image work is numpy on small arrays that holds the GIL, so two threads gain little
+(measured, 1280x720 rooms, batch of 32: ceiling 59 ms per image with threads, 39 ms with
+forked processes; laser 22 and 12 ms). Results do not depend on the pool or on the number of
 workers: each image is processed alone, seeded as in the single-image form.
 """
 
@@ -22,7 +27,7 @@ import sys
 import time
 
 GLOB_CHARS = "*?["
-POOLS = ("thread", "process")
+POOLS = ("auto", "thread", "process")
 EXIT_RULE = ("several images: exit 0 when every image gave a result, 1 when some found nothing, "
              "2 when some were bad input (each reported in its row; the batch goes on), 3 on an internal error")
 
@@ -32,7 +37,8 @@ def add_batch_args(p, default_pool):
     p.add_argument("--workers", type=int, default=2, metavar="N",
                    help="images processed at once, several images only (default 2)")
     p.add_argument("--pool", choices=POOLS, default=default_pool,
-                   help=f"workers as threads or processes (default {default_pool}, the faster for this command)")
+                   help=f"workers as threads or processes; auto: processes forked from this one where that is "
+                        f"safe (Linux), else threads (default {default_pool}, the faster for this command)")
     p.add_argument("--quiet", action="store_true", help="no progress bar (there is none when stderr is not a tty)")
 
 
@@ -116,6 +122,17 @@ def _task(work, path):
     return _one(work, _STATE, path)
 
 
+def _fork_safe() -> bool:
+    """True when process workers may be forked from this process (no start-up, the set-up
+    inherited): on Linux, with no thread but this one, and jax's runtime (its thread pools)
+    not started. Otherwise workers are spawned, each paying calibkit's start-up."""
+    import threading
+    if not sys.platform.startswith("linux") or threading.active_count() > 1:
+        return False
+    xb = sys.modules.get("jax._src.xla_bridge")
+    return xb is None or not xb.backends_are_initialized()
+
+
 def _results(paths, work, setup, setup_args, workers, pool):
     """Yield _one's result for each path, in input order. The set-up is made here first (so
     that a bad model stops the batch before any image, and a remap table is built once and
@@ -128,6 +145,8 @@ def _results(paths, work, setup, setup_args, workers, pool):
         for p in paths:
             yield _one(work, state, p)
         return
+    if pool == "auto":
+        pool = "process" if _fork_safe() else "thread"
     if pool == "thread":
         import cv2
         cv2_threads = _one_cv2_thread()
@@ -145,8 +164,14 @@ def _results(paths, work, setup, setup_args, workers, pool):
             cv2.setNumThreads(cv2_threads)
         return
     import multiprocessing
-    ex = cf.ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"),
-                                initializer=_init, initargs=(setup, setup_args))
+    global _STATE
+    if _fork_safe():  # the workers inherit this process: its imports and the set-up just made
+        _STATE = state
+        ex = cf.ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("fork"),
+                                    initializer=_one_cv2_thread)
+    else:
+        ex = cf.ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"),
+                                    initializer=_init, initargs=(setup, setup_args))
     futures = [ex.submit(_task, work, p) for p in paths]
     try:
         for f in futures:
@@ -167,6 +192,7 @@ def run_batch(paths, work, setup, setup_args, *, row, header, as_json, workers, 
     if workers < 1:
         raise CalibkitError(f"--workers {workers}: must be >= 1")
     width = max(len(str(p)) for p in paths)
+    tqdm.monitor_interval = 0  # no monitor thread: process workers can then be forked (_fork_safe)
     bar = tqdm(total=len(paths), desc=desc, unit="image", file=sys.stderr, leave=False,
                disable=quiet or not sys.stderr.isatty())
     say = (lambda line: bar.write(line, file=sys.stdout)) if not bar.disable else print

@@ -15,7 +15,7 @@ def register(sub):
     ce.add_argument("--sigma-height", type=float, default=0.0, metavar="METRES", help="1-sigma of --height")
     ce.add_argument("--debug-image", metavar="OUT.png", help="one image only: also draw what was found")
     ce.add_argument("--json", action="store_true", help="one JSON object (several images: one JSON line each)")
-    add_batch_args(ce, "thread")
+    add_batch_args(ce, "auto")
     ce.set_defaults(run=run)
 
 

@@ -17,7 +17,7 @@ def register(sub):
     la.add_argument("--fit", default="direction", choices=["direction", "tilt", "line"], help="(calibrate)")
     la.add_argument("-o", "--output", metavar="RIG.json", help="(calibrate) where to write the rig")
     la.add_argument("--json", action="store_true", help="one JSON object (several images: one JSON line each)")
-    add_batch_args(la, "thread")
+    add_batch_args(la, "auto")
     la.set_defaults(run=run)
 
 
