@@ -200,8 +200,8 @@ def board_from_toml(b: dict, where: str, board_size=None, square_m=None) -> Boar
     return make_board(kind, board_size, square_m, marker_m, b.get("dictionary"), ratio, where)
 
 
-def board_toml(board: Board) -> str:
-    """The [board] table of session.toml for any board kind; board_from_toml reads it back."""
+def board_toml_items(board: Board) -> list:
+    """[(key, TOML value text)] of the [board] table board_from_toml reads back as `board`."""
     if board.kind == "charuco":
         keys = [("squares", list(board.squares)), ("square_m", board.square_m), ("marker_m", board.marker_m),
                 ("dictionary", board.dictionary)]
@@ -210,9 +210,15 @@ def board_toml(board: Board) -> str:
                 ("dictionary", board.dictionary)]
     else:
         keys = [("inner_corners", [board.cols, board.rows]), ("square_m", board.square_m)]
+
     def value(v):
         return f'"{v}"' if isinstance(v, str) else f"[{v[0]}, {v[1]}]" if isinstance(v, list) else repr(v)
-    return "\n".join(["[board]", f'kind = "{board.kind}"'] + [f"{k} = {value(v)}" for k, v in keys]) + "\n"
+    return [("kind", f'"{board.kind}"')] + [(k, value(v)) for k, v in keys]
+
+
+def board_toml(board: Board) -> str:
+    """The [board] table of session.toml for any board kind; board_from_toml reads it back."""
+    return "\n".join(["[board]"] + [f"{k} = {v}" for k, v in board_toml_items(board)]) + "\n"
 
 
 @dataclass(frozen=True)

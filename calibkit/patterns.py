@@ -28,7 +28,7 @@ from decimal import Decimal, InvalidOperation
 from pathlib import Path
 
 from . import atomic
-from .boards import APRILTAG_FAMILIES, ARUCO_DICTIONARIES, KINDS, Board, make_board, parse_board_size
+from .boards import APRILTAG_FAMILIES, ARUCO_DICTIONARIES, KINDS, Board, board_toml_items, make_board, parse_board_size
 from .errors import CalibkitError
 
 # paper sizes, metres, portrait (width, height): ISO 216 and ANSI
@@ -390,24 +390,10 @@ def spec_text(board: Board) -> str:
 PRINT_TEXT = "Print at 100% / actual size, not fit to page; check the scale bar."
 
 
-def _board_keys(board: Board) -> list:
-    """(key, TOML value) of the [board] table board_from_toml reads back as this board."""
-    if board.kind == "charuco":
-        return [("kind", '"charuco"'), ("squares", f"[{board.squares[0]}, {board.squares[1]}]"),
-                ("square_m", repr(board.square_m)), ("marker_m", repr(board.marker_m)),
-                ("dictionary", f'"{board.dictionary}"')]
-    if board.kind == "aprilgrid":
-        return [("kind", '"aprilgrid"'), ("tags", f"[{board.tags[0]}, {board.tags[1]}]"),
-                ("tag_m", repr(board.square_m)), ("spacing_ratio", repr(board.spacing_ratio)),
-                ("dictionary", f'"{board.dictionary}"')]
-    return [("kind", '"checkerboard"'), ("inner_corners", f"[{board.cols}, {board.rows}]"),
-            ("square_m", repr(board.square_m))]
-
-
 def _config_text(board: Board) -> str:
     if board.kind == "checkerboard":
         return f"session.toml: [board] inner_corners = [{board.cols}, {board.rows}], square_m = {board.square_m!r}"
-    return "session.toml: [board] " + ", ".join(f"{k} = {v}" for k, v in _board_keys(board))
+    return "session.toml: [board] " + ", ".join(f"{k} = {v}" for k, v in board_toml_items(board))
 
 
 _SPEC_MM = 3.0  # text heights (font size), mm
@@ -542,7 +528,7 @@ def session_toml_snippet(board: Board, pdf_name: str = "", paper="A4") -> str:
             f"# {noun} {board.square_m * 1000:g} mm; if the {noun}s came out otherwise, put the measured edge "
             f"in {'tag_m' if board.kind == 'aprilgrid' else 'square_m'}"
             + (",\n# and marker_m in proportion" if board.kind == "charuco" else "") + ".\n")
-    keys = _board_keys(board)
+    keys = board_toml_items(board)
     return head + "[board]\n" + "".join(f"{k} = {v}" + (f"   # {notes[k]}" if k in notes else "") + "\n"
                                         for k, v in keys)
 
