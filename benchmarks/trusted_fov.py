@@ -39,7 +39,15 @@ def real_sessions(folder):
     from calibkit.calibration.session import calibrate
     from calibkit.boards import read_session
     from calibkit.calibration.trusted import calibration_region, coverage_limits
-    from calibkit.report.uncertainty import uncertainty_map
+    from calibkit.report.uncertainty import pixel_grid
+    from tests.uncertainty_jax import projection_sigma as jax_sigma
+
+    def jax_map(cal):  # the report's 64 x 48 map computed with jax's jacfwd, as the report did before
+        gx, gy = pixel_grid(cal.model.image_size)
+        X, Y = np.meshgrid(gx, gy)
+        rays = cal.model.cam2world(np.column_stack([X.ravel(), Y.ravel()]))
+        ok = np.all(np.isfinite(rays), axis=1)
+        return jax_sigma(cal.model, np.asarray(cal.cov_intrinsics), rays[ok])
     rows = []
     for d in sorted(p for p in Path(folder).iterdir() if (p / "session.toml").is_file()):
         cal = calibrate(d, progress=False)
@@ -48,9 +56,9 @@ def real_sessions(folder):
         t0 = time.perf_counter()
         calibration_region(cal, cols)
         t_np = time.perf_counter() - t0
-        uncertainty_map(cal)  # compile once: the peer's steady state is what a report pays per call
+        jax_map(cal)  # compile once: the peer's steady state
         t0 = time.perf_counter()
-        uncertainty_map(cal)
+        jax_map(cal)
         t_jax = time.perf_counter() - t0
         _, cov_hi = coverage_limits(m, cal.observed, cal.inlier & np.isfinite(cal.observed[..., 0]), r.margin_rad,
                                     r.n_sectors)
@@ -66,7 +74,8 @@ def real_sessions(folder):
               f"{tn:9.3f} {tj:9.3f} {tj / tn:6.1f}")
     print("(margin: how far past the corners the region reaches, deg; by sig: sectors of 36 the uncertainty "
           "threshold cut short of the corners' coverage; region s: calibration.trusted in numpy; jax map s: the "
-          "report's 64 x 48 uncertainty map, compiled, the peer; ratio = jax / region)")
+          "report's 64 x 48 uncertainty map by jax's jacfwd (tests/uncertainty_jax.py), compiled, the peer; "
+          "ratio = jax / region)")
     print()
 
 

@@ -141,9 +141,9 @@ def test_cli_capture_plan_bad_input(tmp_path):
 
 
 def test_plan_map_is_the_reports_map(start):
-    # the plan's numpy Jacobians (calibration.trusted) against jax's jacfwd behind the report's map
-    # (calibration.uncertainty.projection_sigma): both exact derivatives in float64, so 1e-9 relative
-    from calibkit.calibration.uncertainty import projection_sigma
+    # the plan's numpy Jacobians (calibration.uncertainty) against jax's jacfwd (the tests' reference,
+    # tests/uncertainty_jax.py): both exact derivatives in float64, so 1e-9 relative
+    from .uncertainty_jax import projection_sigma
     _, _, cal = start
     plan = capture_plan(cal, BOARD, n_next=0)
     X, Y = np.meshgrid(plan.grid_x, plan.grid_y)

@@ -14,6 +14,7 @@ import pytest
 
 from calibkit.boards import Board, board_points
 from calibkit.calibration import trusted as ct
+from calibkit.calibration import uncertainty as cu
 from calibkit.calibration.pipeline import solve
 from calibkit.errors import CalibkitError
 from calibkit.lens import derived, trusted
@@ -147,12 +148,12 @@ def test_coverage_catches_model_error_the_uncertainty_cannot():
 # ---- the uncertainty in numpy ----------------------------------------------------------
 
 def test_numpy_sigma_is_the_jax_one(known):
-    from calibkit.calibration.uncertainty import projection_sigma
+    from .uncertainty_jax import projection_sigma
     _, cal, _ = known
     m = cal.model
     rays = derived.cam2world(m.params, m.order, np.array([[100.0, 80.0], [516.0, 390.0], [900.0, 700.0],
                                                          [50.0, 390.0]]), m.rho_max)[0]
-    a = ct.projection_sigma(m, cal.cov_intrinsics, rays)
+    a = cu.projection_sigma(m, cal.cov_intrinsics, rays)
     b = projection_sigma(m, cal.cov_intrinsics, rays)
     np.testing.assert_allclose(a, b, rtol=1e-8)  # the same derivatives; float rounding only
 
@@ -162,7 +163,7 @@ def test_rotation_jacobian_against_finite_differences():
     m = default_true_model()
     q = np.random.default_rng(3).uniform([0, 0], [1031, 777], (40, 2))
     v = derived.cam2world(m.params, m.order, q, m.rho_max)[0]
-    _, K = ct.projection_jacobians(m, v)
+    _, K = cu.projection_jacobians(m, v)
     h = 1e-6
     for k in range(3):
         w = np.zeros(3)
@@ -179,7 +180,7 @@ def test_compensation_removes_only_a_rotation(known):
     _, cal, _ = known
     m = cal.model
     vc = derived.cam2world(m.params, m.order, cal.observed[cal.inlier], m.rho_max)[0]
-    fixed = ct.projection_sigma(m, cal.cov_intrinsics, vc)
+    fixed = cu.projection_sigma(m, cal.cov_intrinsics, vc)
     comp = ct.rotation_compensated_sigma(m, cal.cov_intrinsics, vc, vc)
     assert np.sum(comp ** 2) <= np.sum(fixed ** 2) * (1 + 1e-9)
     assert np.sum(comp ** 2) < 0.9 * np.sum(fixed ** 2)  # and the rotation is a real part of it
@@ -391,3 +392,12 @@ def test_calibrate_json_and_the_file_carry_the_region(name, blind, tmp_path):
     assert js["trusted_fov_deg"] < js["extrapolated_fov_deg"] - 50
     # a catadioptric lens's blind centre is not trusted; a fisheye's axis is
     assert (js["trusted_blind_theta_deg"] > 10) == blind and (js["trusted_cone_deg"] > 0) == (not blind)
+
+
+def test_sigma_outside_the_field_of_view_is_flagged():
+    """A ray beyond the model's theta_max gets NaN, not an extrapolated uncertainty."""
+    m = default_true_model()
+    t = np.array([m.theta_max - 0.01, m.theta_max + 0.01])
+    rays = np.stack([np.sin(t), np.zeros(2), np.cos(t)], axis=1)
+    s = cu.projection_sigma(m, np.eye(m.order + 4) * 1e-8, rays)
+    assert np.isfinite(s[0]) and np.isnan(s[1])

@@ -100,13 +100,13 @@ ROTATIONS = ("fixed", "compensated")
 def map_jacobian(model, grid=PLAN_GRID, covered_px=None):
     """(grid_x (W',), grid_y (H',), ok (H' W',) bool, J (K, 2, n)): d world2cam / d intrinsics
     at the rays of the grid's pixels inside the lens (K = ok.sum()); numpy,
-    calibration.trusted.projection_jacobians.
+    calibration.uncertainty.projection_jacobians.
 
     covered_px None: rays held fixed in the camera frame (the report's map). Else (M, 2) the
     corners' pixels: J less the part a small rotation of the camera frame, fitted over
     those corners' rays, absorbs (J - K (Kc^T Kc)^-1 Kc^T Jc, as the trusted region's
     rotation_compensated_sigma), the uncertainty a pose estimated with the model sees."""
-    from .trusted import projection_jacobians
+    from .uncertainty import projection_jacobians
     w, h = model.image_size
     gx = (np.arange(grid[0]) + 0.5) * (w / grid[0]) - 0.5
     gy = (np.arange(grid[1]) + 0.5) * (h / grid[1]) - 0.5

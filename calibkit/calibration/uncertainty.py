@@ -4,28 +4,70 @@ through world2cam, as mrcal's projection_uncertainty does for its models.
 It measures how far the fitted model may be from the best model of its family
 because of the corners' noise (sampling error), for rays fixed in the camera
 frame. It does NOT measure model error, nor errors shared by all corners.
+
+numpy, with the refinement's analytic partials (calibration.residuals): nothing here
+imports jax. tests/uncertainty_jax.py is the jax reference it is tested against.
 """
 
 import numpy as np
 
-from .._jax import jax, jnp
-from ..lens import gauge, ocam
+from ..lens.gauge import n_intrinsics
+from . import residuals
+
+
+def projection_jacobians(model, rays):
+    """(J (N, 2, n), K (N, 2, 3)) of the exact world2cam at rays (N, 3) (camera frame): J the
+    derivative of the pixel in the intrinsics (a0, a2..aN, cx, cy, c, e; d = e), K in a small
+    rotation w of the ray (v -> v + w x v), px per rad. The same root and partials as the
+    refinement's Jacobian (calibration.residuals), in numpy."""
+    from ..lens import derived
+    order = model.order
+    ni = n_intrinsics(order)
+    v = np.asarray(rays, np.float64)
+    n = np.hypot(v[:, 0], v[:, 1])
+    theta = np.arctan2(n, v[:, 2])
+    safe = np.where(n > 0, n, 1.0)
+    az = np.where((n > 0)[:, None], v[:, :2] / safe[:, None], 0.0)
+    rho, drho_dth, drho_da = residuals._rho_and_partials(model.params, order, theta, model.rho_max)
+    A, _ = derived.affine(model.params, order)
+    s = az * rho[:, None]
+    J = np.zeros((len(v), 2, ni))
+    J[:, :, :order] = (az @ A.T)[:, :, None] * drho_da[:, None, :]
+    J[:, 0, order] = 1.0          # cx
+    J[:, 1, order + 1] = 1.0      # cy
+    J[:, 1, order + 2] = s[:, 1]  # c
+    J[:, 0, order + 3] = s[:, 1]  # e (qx = sx + e sy)
+    J[:, 1, order + 3] = s[:, 0]  # d = e (qy = d sx + c sy)
+    r2 = np.maximum(np.sum(v * v, axis=1), 1e-300)
+    dth_dp = np.column_stack([v[:, 2] * az[:, 0], v[:, 2] * az[:, 1], -n]) / r2[:, None]
+    daz = (np.eye(2)[None] - az[:, :, None] * az[:, None, :]) / safe[:, None, None]
+    ds_dp = az[:, :, None] * (drho_dth[:, None] * dth_dp)[:, None, :]
+    ds_dp[:, :, :2] += rho[:, None, None] * daz
+    dq_dp = np.einsum("ij,mjk->mik", A, ds_dp)
+    cross = np.zeros((len(v), 3, 3))  # d (w x v) / d w = -[v]x
+    cross[:, 0, 1], cross[:, 0, 2], cross[:, 1, 2] = v[:, 2], -v[:, 1], v[:, 0]
+    cross[:, 1, 0], cross[:, 2, 0], cross[:, 2, 1] = -v[:, 2], v[:, 1], -v[:, 0]
+    return J, np.einsum("mij,mjk->mik", dq_dp, cross)
 
 
 def projection_sigma(model, cov_intrinsics, rays):
-    """(N,) 1-sigma Euclidean pixel uncertainty, sqrt(trace(J C J^T)), of world2cam(rays).
+    """(N,) 1-sigma Euclidean pixel uncertainty, sqrt(trace(J C J^T)), of the exact world2cam
+    of rays (N, 3) held fixed in the camera frame (NaN where a ray is outside the FOV).
 
-    cov_intrinsics : (n, n) over the optimised intrinsics (a0, a2..aN, cx, cy, c, e).
-    rays : (N, 3) directions in the camera frame. NaN where a ray is outside the FOV.
-    """
-    order = model.order
-    xi = jnp.asarray(gauge.reduced_params(model.params, order))
-    v = jnp.asarray(rays)
+    cov_intrinsics : (n, n) over the optimised intrinsics (a0, a2..aN, cx, cy, c, e)."""
+    J, _ = projection_jacobians(model, rays)
+    v = np.asarray(rays, np.float64)
+    outside = np.arctan2(np.hypot(v[:, 0], v[:, 1]), v[:, 2]) > model.theta_max  # flagged, not extrapolated
+    return np.where(outside, np.nan, _sigma(J, cov_intrinsics))
 
-    def project(xi):
-        q, _ = ocam.world2cam(gauge.full_params(xi, order), order, v, model.rho_max, model.theta_max)
-        return q
 
-    J = np.asarray(jax.jacfwd(project)(xi))  # (N, 2, n)
-    C = np.einsum("nij,jk,nlk->nil", J, cov_intrinsics, J)
-    return np.sqrt(np.trace(C, axis1=1, axis2=2))
+def _sigma(J, cov):
+    """(N,) sqrt(trace(J C J^T)) of J (N, 2, n): the squared norm of J L, C = L L^T. L comes
+    from the eigen-decomposition of the correlation matrix (C scaled by its standard
+    deviations: the parameters' scales span 1e-11..1e2, which C's own would lose)."""
+    C = np.asarray(cov, np.float64)
+    d = np.sqrt(np.maximum(np.diag(C), 0.0))
+    ds = np.where(d > 0, d, 1.0)
+    w, U = np.linalg.eigh(C / ds[:, None] / ds[None, :])
+    L = (d[:, None] * U) * np.sqrt(np.maximum(w, 0.0))
+    return np.sqrt(np.sum((J @ L) ** 2, axis=(1, 2)))
