@@ -81,7 +81,8 @@ def test_curve_is_the_image_of_the_beam(model):
 
 
 def test_height_sigma_jacobian_and_scale(model):
-    # a model with parameter stdevs: the jax Jacobian against central differences
+    # a model with parameter stdevs: the forward-mode numpy Jacobian (height_gradient) against
+    # central differences of triangulate on jax's cam2world (lens.ocam, an independent path)
     sd = np.array([0.3, 2e-6, 5e-9, 1e-11, 0.2, 0.15, 1e-4, 5e-5, 5e-5])
     m = make_model("ocam4", UPWARD_PARAMS, model.image_size, stdev=sd)
     rig = LaserRig(0.22, 0.3)
@@ -110,6 +111,20 @@ def test_height_sigma_jacobian_and_scale(model):
         var += ((H(p0 + dp, q, t0) - H(p0 - dp, q, t0)) / 2e-3) ** 2
     assert parts["model_m"] == pytest.approx(math.sqrt(var), rel=1e-3)
     assert parts["rig_m"] == 0.0 and total == pytest.approx(math.hypot(parts["pixel_m"], parts["model_m"]))
+    # a tilted, side-tilted beam from an offset origin with calibrated tilt sigmas: the rig term
+    rig2 = LaserRig(0.22, 0.3, offset_m=(0.21, 0.03, -0.02), side_tilt_deg=-0.4, tilt_sigma_deg=0.05,
+                    side_tilt_sigma_deg=0.08)
+    _, parts2 = height_sigma(m, rig2, q, 0.1)
+
+    def H2(tilt, side):
+        d = np.array([math.tan(tilt), math.tan(side), 1.0])
+        v, _ = ocam.cam2world(p0, 4, q[None], m.rho_max)
+        return triangulate(np.asarray(v), rig2.origin, d / np.linalg.norm(d))[0][0]
+
+    a0, a1, e = math.radians(0.3), math.radians(-0.4), 1e-6
+    gt = (H2(a0 + e, a1) - H2(a0 - e, a1)) / (2 * e), (H2(a0, a1 + e) - H2(a0, a1 - e)) / (2 * e)
+    want = math.hypot(gt[0] * math.radians(0.05), gt[1] * math.radians(0.08))
+    assert parts2["rig_m"] == pytest.approx(want, rel=1e-4) and parts2["rig_m"] > 0
     # the rule of thumb: sigma_H ~ (H^2 / b) sigma_theta, 1 mrad at 2.7 m ~ 3.3 cm
     q0 = model.world2cam(np.array([[0.22, 0.0, 2.7]]), exact=True)[0]
     px_per_mrad = px_per_rad(model, np.array([q0, q0])) * 1e-3

@@ -12,7 +12,8 @@ baseline b this is H = b / tan(theta), theta the ray's angle from the axis.
 
 Uncertainty (sigma_m, 1 sigma, :func:`height_sigma`): the centre's pixel sigma
 (calibkit.ceiling.centre) pushed through the exact Jacobian of the triangulated
-height with respect to the pixel (jax); the model's parameter standard deviations
+height with respect to the pixel (:func:`height_gradient`, forward mode in numpy: the laser
+and ceiling commands never load jax); the model's parameter standard deviations
 (``model.stdev``; None: no model term, said in the result) as a DIAGONAL covariance
 over the optimised intrinsics (a0, a2..aN, cx, cy, c, e; d moves with e as
 calibkit's gauge ties them, calibkit.lens.gauge), which ignores the correlations
@@ -23,12 +24,9 @@ sigma_theta: at 2.7 m and b = 0.22 m, 1 mrad is 3.3 cm, and on the 170-degree
 """
 
 import math
-from functools import lru_cache
-
 import numpy as np
 
-from .._jax import jax, jnp
-from ..lens import gauge, ocam
+from ..lens import gauge
 from .rig import LaserRig
 
 
@@ -67,33 +65,61 @@ def triangulate(rays, origin, direction):
     return h, miss, t, s
 
 
-def _height_fn(order):
-    """jax: H(q (2,), xi (reduced intrinsics), base params, tilts (2,), origin, rho_max), the
-    triangulated height as a differentiable function of the pixel, the optimised
-    intrinsics and the rig's two tilt angles (radians)."""
-
-    def height(q, dxi, params, ang, origin, rho_max):
-        # dxi perturbs (a0, a2..aN, cx, cy, c, e); e's perturbation moves d too (calibkit's gauge d = e)
-        v, _ = ocam.cam2world(params + gauge.full_params(dxi, order), order, q[None, :], rho_max)
-        r = v[0]
-        d = jnp.stack([jnp.tan(ang[0]), jnp.tan(ang[1]), 1.0])
-        d = d / jnp.linalg.norm(d)
-        n = jnp.cross(origin, d)
-        n = n / jnp.linalg.norm(n)
-        rp = r - (r @ n) * n  # into the plane of the camera centre and the beam (as triangulate)
-        rp = rp / jnp.linalg.norm(rp)
-        b = rp @ d
-        ro, do = rp @ origin, d @ origin
-        t = (b * ro - do) / (1.0 - b * b)
-        return origin[2] + t * d[2]
-
-    grad = jax.jit(jax.grad(height, argnums=(0, 1, 3)))
-    return jax.jit(height), grad
+def _unit(x, X):
+    """x / |x| and its tangent: X (3, P) the tangent of x (3,)."""
+    nx = np.linalg.norm(x)
+    u = x / nx
+    return u, (X - np.outer(u, u @ X)) / nx
 
 
-@lru_cache(maxsize=8)
-def _height_fns(order):
-    return _height_fn(order)
+def _ray_tangent(params, order, q):
+    """The unnormalised ray u = (sx, sy, g(rho)) of pixel q (2,) (lens.ocam.cam2world before its
+    normalisation, s = A^-1 (q - centre)) and its tangent U (3, 2 + N + 4) in the pixel and the
+    optimised intrinsics (a0, a2..aN, cx, cy, c, e; d moves with e, calibkit's gauge)."""
+    cx, cy, c, d, e = params[order:order + 5]
+    Ainv = np.array([[c, -e], [-d, 1.0]]) / (c - d * e)
+    s = Ainv @ (np.asarray(q, float) - (cx, cy))
+    S = np.zeros((2, 2 + order + 4))  # ds / d(q, xi)
+    S[:, 0:2] = Ainv
+    S[:, 2 + order:4 + order] = -Ainv
+    S[:, 4 + order] = -Ainv @ [0.0, s[1]]   # dA / dc = [[0, 0], [0, 1]]
+    S[:, 5 + order] = -Ainv @ [s[1], s[0]]  # dA / de = [[0, 1], [1, 0]] (d = e)
+    rho = math.hypot(s[0], s[1])
+    coef = np.concatenate([[params[0], 0.0], params[1:order]])
+    g = np.polynomial.polynomial.polyval(rho, coef)
+    dg = np.polynomial.polynomial.polyval(rho, np.polynomial.polynomial.polyder(coef))
+    G = dg * (s @ S) / rho if rho > 0 else np.zeros(S.shape[1])
+    G[2] += 1.0                                          # a0
+    G[3:2 + order] += rho ** np.arange(2, order + 1)     # a2..aN
+    return np.append(s, g), np.vstack([S, G])
+
+
+def height_gradient(params, order, q, ang, origin):
+    """The triangulated height (m) of pixel q (2,) and its exact gradient, in numpy:
+    (H, dH/dq (2,) m/px, dH/dxi (N + 4,) over the optimised intrinsics, dH/dang (2,) m/rad
+    over the rig's tilt and side tilt, ang (2,) rad), the beam from origin (3,) along
+    (tan ang0, tan ang1, 1). H is :func:`triangulate`'s, differentiated in forward mode:
+    every quantity carries its tangent (3, P) or (P,) over P = (q, xi, ang)."""
+    u, U = _ray_tangent(np.asarray(params, float), order, q)
+    P = U.shape[1] + 2
+    U = np.hstack([U, np.zeros((3, 2))])
+    o = np.asarray(origin, float)
+    dr = np.array([math.tan(ang[0]), math.tan(ang[1]), 1.0])
+    D = np.zeros((3, P))
+    D[0, -2], D[1, -1] = 1.0 + dr[0] ** 2, 1.0 + dr[1] ** 2
+    d, D = _unit(dr, D)
+    ox = np.array([[0.0, -o[2], o[1]], [o[2], 0.0, -o[0]], [-o[1], o[0], 0.0]])
+    n, N = _unit(np.cross(o, d), ox @ D)
+    un = u @ n
+    rp, Rp = _unit(u - un * n, U - np.outer(n, n @ U + u @ N) - un * N)  # into the camera-beam plane
+    b, B = rp @ d, d @ Rp + rp @ D
+    ro, RO = rp @ o, o @ Rp
+    do, DO = d @ o, o @ D
+    den = 1.0 - b * b
+    t = (b * ro - do) / den
+    T = ((B * ro + b * RO - DO) * den + (b * ro - do) * 2.0 * b * B) / den ** 2
+    dH = T * d[2] + t * D[2]
+    return o[2] + t * d[2], dH[:2], dH[2:-2], dH[-2:]
 
 
 def height_sigma(model, rig: LaserRig, px, sigma_px):
@@ -102,12 +128,8 @@ def height_sigma(model, rig: LaserRig, px, sigma_px):
     no stdev), 'rig_m', 'dH_dpx' (m/px, (2,))}. The model term is a diagonal covariance
     over the optimised intrinsics from model.stdev: it ignores their correlations."""
     order = model.order
-    _, grad = _height_fns(order)
     ang = np.radians([rig.tilt_deg, rig.side_tilt_deg])
-    nred = gauge.n_intrinsics(order)
-    # numpy arguments straight to the compiled gradient (no jnp.asarray round trips)
-    gq, gxi, gang = (np.asarray(g) for g in grad(np.asarray(px, np.float64), np.zeros(nred), np.asarray(model.params,
-                                                  np.float64), ang, np.asarray(rig.origin, np.float64), model.rho_max))
+    _, gq, gxi, gang = height_gradient(model.params, order, px, ang, rig.origin)
     pixel = float(np.linalg.norm(gq) * sigma_px)
     model_m = gauge.diagonal_sigma(gxi, model.stdev, order)
     rig_m = float(np.sqrt((gang[0] * math.radians(rig.tilt_sigma_deg)) ** 2

@@ -20,8 +20,14 @@ def register(sub):
 
 
 def _setup(model_path, height_m, baseline_m, sigma_height_m):
+    """The batch's set-up, made before the workers fork (they inherit it): the model, the
+    ceiling stage's modules and the model's per-pixel ray maps (0.3-0.4 s at 1280x720)."""
+    from ..ceiling import corners  # noqa: F401
+    from ..ceiling.edges import geometry
     from ..lens.files import load_model
-    return {"model": load_model(model_path), "model_path": model_path, "height_m": height_m,
+    model = load_model(model_path)
+    geometry(model)
+    return {"model": model, "model_path": model_path, "height_m": height_m,
             "baseline_m": baseline_m, "sigma_height_m": sigma_height_m}
 
 

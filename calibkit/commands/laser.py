@@ -68,6 +68,9 @@ def run_height(image_path, model_path, baseline_m=0.22, tilt_deg=0.0, as_json=Fa
 
 
 def _setup(model_path, rig_path, baseline_m, tilt_deg, band_px):
+    """The batch's set-up, made before the workers fork (they inherit it, the laser stage's
+    modules imported once): the model, the rig."""
+    from ..ceiling import laser  # noqa: F401
     from ..ceiling.rig import LaserRig, load_rig
     from ..lens.files import load_model
     rig = load_rig(rig_path) if rig_path else LaserRig(baseline_m, tilt_deg)

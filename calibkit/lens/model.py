@@ -1,8 +1,12 @@
 """The CameraModel value: a lens model name, its parameters, the image size,
 and what is derived from them once (the valid field of view and the fast inverse).
 
-jax is imported only when a model projects (cam2world, world2cam), so reading,
-checking and printing a model file never loads it.
+Projection is numpy (lens.derived, the same arithmetic as the jax functions of lens.ocam
+that the calibration differentiates): no command that only reads, checks, prints or applies
+a model loads jax. On a few thousand points numpy is the faster, and at every size it needs
+no start-up or compilation (measured, 1280x720 model: 10,000 points 1.0-2.6 ms against jax's
+1.4-10 ms warm; on an image-sized grid the fast path is 0.22 s against jax's 0.05 s warm,
+less than jax's start-up).
 
 Numpy in, numpy out, in the README's conventions: pixels (N, 2) as (x = column,
 y = row), 0-based, integer = pixel centre; rays and points (N, 3) in the camera
@@ -78,13 +82,8 @@ class CameraModel:
 
         with_mask adds the (N,) valid mask; with_trusted adds, last, the (N,) mask of
         pixels in the trusted region (lens.trusted; CalibkitError when the model has none)."""
-        from .._jax import jnp
-        from . import ocam
         q = _as_points(px, 2)
-        n = q.shape[0]
-        v, ok = ocam.cam2world_jit(jnp.asarray(self.params), self.order, jnp.asarray(padded(q, self.center)),
-                                   self.rho_max)
-        v, ok = np.asarray(v)[:n], np.asarray(ok)[:n]
+        v, ok = derived.cam2world(np.asarray(self.params, np.float64), self.order, q, self.rho_max)
         out = (v, ok) if with_mask else (v,)
         if with_trusted:
             out += (ok & self._trusted_mask(v, q),)
@@ -98,17 +97,8 @@ class CameraModel:
         the (N,) mask of points in the trusted region and the image (lens.trusted;
         CalibkitError when the model has none).
         """
-        from .._jax import jnp
-        from . import ocam
-        p = _as_points(points, 3)
-        n = p.shape[0]
-        p = jnp.asarray(padded(p, (0.0, 0.0, 1.0)))
-        prm = jnp.asarray(self.params)
-        if exact:
-            q, ok = ocam.world2cam_jit(prm, self.order, p, self.rho_max, self.theta_max)
-        else:
-            q, ok = ocam.world2cam_fast_jit(prm, self.order, p, jnp.asarray(self.inverse), self.theta_max)
-        q, ok = np.asarray(q)[:n], np.asarray(ok)[:n]
+        q, ok = derived.world2cam(np.asarray(self.params, np.float64), self.order, _as_points(points, 3),
+                                  self.rho_max, self.theta_max, None if exact else np.asarray(self.inverse, np.float64))
         out = (q, ok) if with_mask else (q,)
         if with_trusted:
             out += (ok & self._trusted_mask(np.asarray(points, np.float64).reshape(-1, 3), q),)
@@ -120,28 +110,6 @@ class CameraModel:
     def with_trusted(self, region):
         """The same model carrying the trusted region `region` (lens.trusted.TrustedRegion or None)."""
         return replace(self, trusted=region)
-
-
-MIN_BUCKET = 64
-
-
-def bucket(n: int) -> int:
-    """The padded length for n rows: a power of two, at least MIN_BUCKET.
-
-    jax compiles once per shape; padding every call to one of a few lengths keeps
-    that to a handful of compilations per lens model instead of one per call."""
-    return max(MIN_BUCKET, 1 << max(int(n) - 1, 0).bit_length())
-
-
-def padded(a, fill) -> np.ndarray:
-    """(N, D) rows followed by copies of ``fill`` (D,) up to ``bucket(N)`` rows.
-
-    The fill must be a harmless input (the centre pixel, the forward ray)."""
-    a = np.asarray(a, dtype=np.float64)
-    out = np.empty((bucket(a.shape[0]), a.shape[1]))
-    out[:a.shape[0]] = a
-    out[a.shape[0]:] = fill
-    return out
 
 
 def _as_points(x, dim):
