@@ -153,12 +153,44 @@ def test_forked_processes_give_the_results_of_one_worker(tmp_path):
 
 def test_fork_is_refused_beside_another_thread():
     import threading
-    from calibkit.commands.batch import _fork_safe
+    from calibkit.pool import fork_safe
     stop = threading.Event()
     t = threading.Thread(target=stop.wait)
     t.start()
     try:
-        assert not _fork_safe()
+        assert not fork_safe()
     finally:
         stop.set()
         t.join()
+
+
+def test_forked_workers_after_opencvs_thread_pool_ran(tmp_path):
+    """A process whose OpenCV thread pool has already run (any earlier OpenCV call) forks its
+    workers: they must not inherit the pool without its threads (they waited forever). Run
+    in its own process group, its output in a file, so that a hang is killed, never waited on."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    script = tmp_path / "fork_after_cv2.py"
+    script.write_text(
+        "import sys, cv2, numpy as np\n"
+        "a = np.random.default_rng(0).random((1500, 1500), np.float32)\n"
+        "[cv2.GaussianBlur(a, (0, 0), 3) for _ in range(3)]\n"
+        "assert cv2.getNumThreads() > 1\n"
+        "from calibkit.cli import main\n"
+        "from calibkit.pool import fork_safe\n"
+        "assert fork_safe()\n"
+        f"sys.exit(main(['ceiling', *{list(map(str, IMAGES[:3]))!r}, '--model', {MODEL!r}, '--height', '2.8', "
+        "'--json', '--quiet', '--pool', 'process']))\n")
+    out = tmp_path / "out.jsonl"
+    with open(out, "w") as f:
+        p = subprocess.Popen([sys.executable, str(script)], stdout=f, stderr=subprocess.STDOUT, start_new_session=True)
+        try:
+            rc = p.wait(timeout=120)
+        except subprocess.TimeoutExpired:
+            os.killpg(p.pid, signal.SIGKILL)
+            p.wait()
+            pytest.fail("the forked workers hung")
+    assert rc == 0, out.read_text()[-2000:]
+    assert len(lines(out.read_text())) == 3

@@ -9,33 +9,27 @@ model's, ...), else 1 when any image gave nothing (no dot, no corners), else 0; 
 internal error. Bad input that concerns the whole batch (the model, a glob that matches
 nothing, an output that cannot be written) stops it before any work, exit 2.
 
-A worker's set-up (the model read, a remap table loaded, jax's functions compiled on the first
-image) is paid once per worker, not per image. Workers are threads (`--pool thread`: OpenCV
-and numpy release the GIL, jax's start-up and compiled code are shared) or processes
-(`--pool process`). Processes are forked from this one, inheriting its imports and set-up at
-no cost, where that is safe (Linux, no other thread, jax's runtime not started: `_fork_safe`);
-otherwise started with `spawn`, each paying calibkit's and jax's start-up once. `--pool auto`
-(laser's and ceiling's default) takes forked processes where it can, else threads: their
-per-image work is numpy on small arrays that holds the GIL, so two threads gain little
-(measured, 1280x720 rooms, batch of 32: ceiling 59 ms per image with threads, 39 ms with
-forked processes; laser 22 and 12 ms). Results do not depend on the pool or on the number of
-workers: each image is processed alone, seeded as in the single-image form.
+A worker's set-up (the model read, a remap table loaded, the ray maps built) is paid once per
+worker, not per image, and the workers are calibkit.pool's: `--pool thread`, `process` or
+`auto` (laser's and ceiling's default: processes forked from this one where that is safe,
+else threads). Results do not depend on the pool or on the number of workers: each image is
+processed alone, seeded as in the single-image form.
 """
 
 import os
 import sys
 import time
 
+from ..pool import POOLS
+
 GLOB_CHARS = "*?["
-POOLS = ("auto", "thread", "process")
 EXIT_RULE = ("several images: exit 0 when every image gave a result, 1 when some found nothing, "
              "2 when some were bad input (each reported in its row; the batch goes on), 3 on an internal error")
 
 
-def add_batch_args(p, default_pool):
+def add_batch_args(p, default_pool, what="images processed at once, several images only"):
     """--workers, --pool, --quiet on a batch command's parser."""
-    p.add_argument("--workers", type=int, default=2, metavar="N",
-                   help="images processed at once, several images only (default 2)")
+    p.add_argument("--workers", type=int, default=2, metavar="N", help=f"{what} (default 2)")
     p.add_argument("--pool", choices=POOLS, default=default_pool,
                    help=f"workers as threads or processes; auto: processes forked from this one where that is "
                         f"safe (Linux), else threads (default {default_pool}, the faster for this command)")
@@ -82,26 +76,7 @@ def expand_images(args) -> list:
     return unique
 
 
-# ---- running ---------------------------------------------------------------------------------
-
-_STATE = None  # a process worker's set-up, made once by _init
-
-
-def _one_cv2_thread():
-    """OpenCV on one thread in each worker of a batch: the workers already occupy the cores, and
-    OpenCV's own thread pool on top of them only spins (measured, 2 thread workers on 1280x720
-    rooms: laser CPU per image 39 -> 35 ms, wall 25 -> 21 ms). Returns the previous count."""
-    import cv2
-    before = cv2.getNumThreads()
-    cv2.setNumThreads(1)
-    return before
-
-
-def _init(setup, args):
-    global _STATE
-    _one_cv2_thread()
-    _STATE = setup(*args)
-
+# ---- running ----------------------------------------------------------------------------------
 
 def _one(work, state, path):
     """(status, doc, seconds) of one image: status 'ok', 'none' (nothing found), 'bad' (bad
@@ -118,81 +93,22 @@ def _one(work, state, path):
     return status, doc, time.perf_counter() - t0
 
 
-def _task(work, path):
-    return _one(work, _STATE, path)
-
-
-def _fork_safe() -> bool:
-    """True when process workers may be forked from this process (no start-up, the set-up
-    inherited): on Linux, with no thread but this one, and jax's runtime (its thread pools)
-    not started. Otherwise workers are spawned, each paying calibkit's start-up."""
-    import threading
-    if not sys.platform.startswith("linux") or threading.active_count() > 1:
-        return False
-    xb = sys.modules.get("jax._src.xla_bridge")
-    return xb is None or not xb.backends_are_initialized()
-
-
-def _results(paths, work, setup, setup_args, workers, pool):
-    """Yield _one's result for each path, in input order. The set-up is made here first (so
-    that a bad model stops the batch before any image, and a remap table is built once and
-    cached), shared by threads, and made again by each process worker (loading what the first
-    one built)."""
-    import concurrent.futures as cf
-    workers = max(1, min(int(workers), len(paths)))
-    state = setup(*setup_args)  # here first: bad set-up (the model, the rig) stops the batch before any image
-    if workers == 1:
-        for p in paths:
-            yield _one(work, state, p)
-        return
-    if pool == "auto":
-        pool = "process" if _fork_safe() else "thread"
-    if pool == "thread":
-        import cv2
-        cv2_threads = _one_cv2_thread()
-        try:
-            # the first image alone: it warms what the threads then share (jax's compiled functions)
-            yield _one(work, state, paths[0])
-            ex = cf.ThreadPoolExecutor(workers)
-            futures = [ex.submit(_one, work, state, p) for p in paths[1:]]
-            try:
-                for f in futures:
-                    yield f.result()
-            finally:
-                ex.shutdown(wait=True, cancel_futures=True)
-        finally:
-            cv2.setNumThreads(cv2_threads)
-        return
-    import multiprocessing
-    global _STATE
-    if _fork_safe():  # the workers inherit this process: its imports and the set-up just made
-        _STATE = state
-        ex = cf.ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("fork"),
-                                    initializer=_one_cv2_thread)
-    else:
-        ex = cf.ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"),
-                                    initializer=_init, initargs=(setup, setup_args))
-    futures = [ex.submit(_task, work, p) for p in paths]
-    try:
-        for f in futures:
-            yield f.result()
-    finally:
-        ex.shutdown(wait=True, cancel_futures=True)
-
-
 def run_batch(paths, work, setup, setup_args, *, row, header, as_json, workers, pool, quiet, desc) -> int:
     """Process every path with work(state, path) -> (status 'ok' | 'none', JSON doc), where
     state = setup(*setup_args) is made once per worker; print one JSON line (as_json) or one
     table row (row(status, doc, seconds, width) -> text, under `header(width)`) per image in
     input order, then a summary line (table only). Returns the exit status (EXIT_RULE)."""
+    from functools import partial
+
     from tqdm import tqdm
 
     from .common import print_json
     from ..errors import CalibkitError
+    from ..pool import imap
     if workers < 1:
         raise CalibkitError(f"--workers {workers}: must be >= 1")
     width = max(len(str(p)) for p in paths)
-    tqdm.monitor_interval = 0  # no monitor thread: process workers can then be forked (_fork_safe)
+    tqdm.monitor_interval = 0  # no monitor thread: process workers can then be forked (pool.fork_safe)
     bar = tqdm(total=len(paths), desc=desc, unit="image", file=sys.stderr, leave=False,
                disable=quiet or not sys.stderr.isatty())
     say = (lambda line: bar.write(line, file=sys.stdout)) if not bar.disable else print
@@ -201,7 +117,7 @@ def run_batch(paths, work, setup, setup_args, *, row, header, as_json, workers, 
     counts = {"ok": 0, "none": 0, "bad": 0, "internal": 0}
     t0 = time.perf_counter()
     try:
-        for status, doc, seconds in _results(paths, work, setup, setup_args, workers, pool):
+        for status, doc, seconds in imap(partial(_one, work), paths, setup, setup_args, workers, pool):
             counts[status] += 1
             if as_json:
                 print_json(doc)

@@ -23,6 +23,8 @@ def register(sub):
     sn.add_argument("--filter", choices=["ekf", "ukf"], default="ekf")
     sn.add_argument("--report", metavar="DIR")
     sn.add_argument("--json", action="store_true")
+    from .batch import add_batch_args
+    add_batch_args(sn, "auto", what="photos measured at once")
     sn.set_defaults(run=run_sequence)
 
 
@@ -66,13 +68,16 @@ def run_sequence(a):
     from ..slam.sequence import read_sequence
     from .common import print_json
     check_output(a.report, inputs=(a.sequence,), kind="dir", flag="--report")
+    if a.workers < 1:
+        from ..errors import CalibkitError
+        raise CalibkitError(f"--workers {a.workers}: must be >= 1")
     if a.report:
         from ..slam.run import check_run_report_target
         check_run_report_target(a.report)
     seq = read_sequence(a.sequence)
     model_path = model_path_for(seq, a.model)
     model = load_model(model_path)
-    result = run(seq, model, filter=a.filter, progress=not a.json)
+    result = run(seq, model, filter=a.filter, progress=not (a.json or a.quiet), workers=a.workers, pool=a.pool)
     doc = to_doc(result, seq, model_path)
     for w in doc["warnings"]:
         eprint(f"calibkit: warning: {w}")

@@ -58,53 +58,89 @@ def room_from_map(xy):
     return {"width_m": float(min(a, b)), "length_m": float(max(a, b))}
 
 
-def laser_pass(seq, model, rig, progress=False):
-    """Every photo's laser dot ({step: DotResult}) and the ceiling's height from the dots
-    found (a calibkit.slam.photo.HeightEstimate, None when no photo has a dot)."""
-    from tqdm import tqdm
+def _photo_state(model, rig, prior=None, yaw_offset_rad=0.0, rng=0):
+    """The photo passes' set-up (calibkit.pool: made before the workers fork, which inherit
+    it): the stages' modules and the model's per-pixel ray maps."""
+    from ..ceiling import corners, laser  # noqa: F401
+    from ..ceiling.edges import geometry
+    geometry(model)
+    return {"model": model, "rig": rig, "prior": prior, "yaw": yaw_offset_rad, "rng": rng}
 
+
+def _dot(st, path):
     from ..ceiling.laser import find_dot
     from ..images import read_image
-    from .photo import HEIGHTS_M, ceiling_height
-    dots = {}
-    for k in tqdm(seq.photo_steps, desc="laser", unit="photo", disable=not progress, leave=False):
-        dots[int(k)] = find_dot(read_image(seq.images[k]), model, rig, heights=HEIGHTS_M)
+    from .photo import HEIGHTS_M
+    return find_dot(read_image(path), st["model"], st["rig"], heights=HEIGHTS_M)
+
+
+def _measure(st, item):
+    from ..images import read_image
+    from .photo import measure_photo
+    path, dot = item
+    return measure_photo(read_image(path), st["model"], st["rig"], st["prior"], st["yaw"], rng=st["rng"], dot=dot)
+
+
+def _photo_map(fn, items, setup_args, desc, progress, workers, pool):
+    from tqdm import tqdm
+
+    from ..pool import imap
+    tqdm.monitor_interval = 0  # no monitor thread: the workers can be forked (pool.fork_safe)
+    return list(tqdm(imap(fn, items, _photo_state, setup_args, workers, pool), total=len(items), desc=desc,
+                     unit="photo", disable=not progress, leave=False))
+
+
+def laser_pass(seq, model, rig, progress=False, workers=2, pool="auto"):
+    """Every photo's laser dot ({step: DotResult}) and the ceiling's height from the dots
+    found (a calibkit.slam.photo.HeightEstimate, None when no photo has a dot). The photos
+    go through calibkit.pool's workers, as the batch commands' images do."""
+    from .photo import ceiling_height
+    steps = [int(k) for k in seq.photo_steps]
+    found = _photo_map(_dot, [seq.images[k] for k in steps], (model, rig), "laser", progress, workers, pool)
+    dots = dict(zip(steps, found))
     ok = [d for d in dots.values() if d.ok]
     est = ceiling_height([d.height_m for d in ok], [d.sigma_m for d in ok])
     return dots, est
 
 
-def run_sequence(seq, model, *, filter="ekf", observation="range_bearing", progress=True, rng=0):
+def run_sequence(seq, model, *, filter="ekf", observation="range_bearing", progress=True, rng=0, workers=2,
+                 pool="auto"):
     """Run the SLAM over a read sequence (calibkit.slam.sequence.Sequence) with a camera
     model. Returns a dict (JSON-ready apart from numpy arrays, see :func:`to_doc`):
     poses (N+1, 3), pose_cov (N+1, 3, 3), odometry (N+1, 3), landmarks, photos (per photo:
     step, status, reason, height, corners, associations), height_prior (the ceiling's
     height, mean_m and sigma_m, from :func:`laser_pass`), warnings (the sequence's),
-    truth errors when known."""
+    truth errors when known.
+
+    The photos are measured first, on calibkit.pool's workers (workers, pool): each photo's
+    measurement depends on the photo and the height prior only, never on the filter's state;
+    the filter then takes them in step order."""
     from tqdm import tqdm
 
-    from ..images import read_image
     from .filter import Slam, SlamConfig
-    from .photo import measure_photo
     r = seq.robot
     ts = r.ts_s if r.ts_s is not None else float(np.median(seq.dt_s))
     cfg = SlamConfig(filter=filter, motion=r.model, ts_s=ts, wheelbase_m=r.wheelbase_m,
                      sigma_v_mps=max(r.sigma_v_mps, 1e-6), sigma_steer_rad=max(r.sigma_steer_rad, 1e-6),
                      observation=observation)
     pose0 = seq.truth_poses[0] if seq.truth_poses is not None else np.zeros(3)
-    slam = Slam(cfg, pose0, np.diag(np.square(P0_SIGMA)))
     rig = seq.camera.rig()
     t0 = time.perf_counter()
-    dots, est = laser_pass(seq, model, rig, progress)
+    # both photo passes before the filter: its jax runtime, once started, would stop the workers forking
+    dots, est = laser_pass(seq, model, rig, progress, workers, pool)
     prior = None if est is None else est.prior
+    steps = [k for k in range(seq.n_steps) if seq.images[k] is not None]
+    measured = _photo_map(_measure, [(seq.images[k], dots[k]) for k in steps],
+                          (model, rig, prior, seq.camera.yaw_offset_rad, rng), "ceiling", progress, workers, pool)
+    measured = dict(zip(steps, measured))
+    slam = Slam(cfg, pose0, np.diag(np.square(P0_SIGMA)))
     photos = []
     it = range(seq.n_steps)
     bar = tqdm(it, desc="slam", unit="step", disable=not progress, leave=False)
     for k in bar:
         path = seq.images[k]
         if path is not None:
-            img = read_image(path)
-            m = measure_photo(img, model, rig, prior, seq.camera.yaw_offset_rad, rng=rng, dot=dots[k])
+            m = measured[k]
             rec = {"step": k, "image": str(path.name), "status": m.status, "reason": m.reason,
                    "height_m": m.height_m, "sigma_height_m": m.sigma_height_m,
                    "laser_height_m": m.laser_height_m, "corners": [], "associations": [], "new_tentative": [],

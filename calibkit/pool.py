@@ -1,0 +1,107 @@
+"""One function over many items on a pool of workers, the set-up made once per worker, the
+results in input order: the batch commands' images (calibkit.commands.batch) and the photos
+of `slam run` (calibkit.slam.run).
+
+Workers are threads (``pool="thread"``: OpenCV and numpy release the GIL, and a set-up is
+shared) or processes (``"process"``). Processes are forked from this one, inheriting its
+imports and set-up at no cost, where that is safe (Linux, no other thread, jax's runtime not
+started: :func:`fork_safe`); otherwise they are started with ``spawn``, each making the
+set-up again and paying calibkit's start-up once. ``"auto"`` takes forked processes where it
+can, else threads: per-image work that is numpy on small arrays holds the GIL, so two threads
+gain little (measured, 1280x720 rooms, batch of 32: ceiling 59 ms per image with threads, 39 ms
+with forked processes; laser 22 and 12 ms). Results do not depend on the pool or the number of
+workers as long as fn(state, item) depends on nothing but its arguments.
+"""
+
+import sys
+
+POOLS = ("auto", "thread", "process")
+
+_STATE = None  # a process worker's set-up: inherited when forked, made by _init when spawned
+
+
+def one_cv2_thread():
+    """OpenCV on one thread in each worker: the workers already occupy the cores, and
+    OpenCV's own thread pool on top of them only spins (measured, 2 thread workers on 1280x720
+    rooms: laser CPU per image 39 -> 35 ms, wall 25 -> 21 ms). Returns the previous count."""
+    import cv2
+    before = cv2.getNumThreads()
+    cv2.setNumThreads(1)
+    return before
+
+
+def _init(setup, args):
+    global _STATE
+    one_cv2_thread()
+    _STATE = setup(*args)
+
+
+def _task(fn, item):
+    return fn(_STATE, item)
+
+
+def fork_safe() -> bool:
+    """True when process workers may be forked from this process (no start-up, the set-up
+    inherited): on Linux, with no thread but this one, and jax's runtime (its thread pools)
+    not started. Otherwise workers are spawned, each paying calibkit's start-up."""
+    import threading
+    if not sys.platform.startswith("linux") or threading.active_count() > 1:
+        return False
+    xb = sys.modules.get("jax._src.xla_bridge")
+    return xb is None or not xb.backends_are_initialized()
+
+
+def imap(fn, items, setup, setup_args, workers=2, pool="auto"):
+    """Yield fn(state, item) for each item, in input order, state = setup(*setup_args).
+
+    The set-up is made here first (a bad one raises before any item; what it builds, a remap
+    table or ray maps, is then inherited by forked workers or shared by threads) and made
+    again by each spawned worker. fn and setup must be module-level functions (spawned
+    workers are sent them by name). An exception of fn is raised here, at its item."""
+    import concurrent.futures as cf
+    global _STATE
+    items = list(items)
+    workers = max(1, min(int(workers), len(items)))
+    state = setup(*setup_args)
+    if workers == 1:
+        for it in items:
+            yield fn(state, it)
+        return
+    if pool == "auto":
+        pool = "process" if fork_safe() else "thread"
+    if pool == "thread":
+        cv2_threads = one_cv2_thread()
+        try:
+            # the first item alone: it warms what the threads then share (lazy imports, caches)
+            yield fn(state, items[0])
+            ex = cf.ThreadPoolExecutor(workers)
+            futures = [ex.submit(fn, state, it) for it in items[1:]]
+            try:
+                for f in futures:
+                    yield f.result()
+            finally:
+                ex.shutdown(wait=True, cancel_futures=True)
+        finally:
+            import cv2
+            cv2.setNumThreads(cv2_threads)
+        return
+    import multiprocessing
+    # OpenCV's thread pool, once it has run, would be inherited by forked workers without its
+    # threads (their first parallel OpenCV call then waits forever): one thread while they fork
+    cv2_threads = one_cv2_thread()
+    try:
+        if fork_safe():  # the workers inherit this process: its imports and the set-up just made
+            _STATE = state
+            ex = cf.ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("fork"))
+        else:
+            ex = cf.ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"),
+                                        initializer=_init, initargs=(setup, setup_args))
+        futures = [ex.submit(_task, fn, it) for it in items]
+        try:
+            for f in futures:
+                yield f.result()
+        finally:
+            ex.shutdown(wait=True, cancel_futures=True)
+    finally:
+        import cv2
+        cv2.setNumThreads(cv2_threads)
