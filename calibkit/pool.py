@@ -86,8 +86,8 @@ def imap(fn, items, setup, setup_args, workers=2, pool="auto"):
             cv2.setNumThreads(cv2_threads)
         return
     import multiprocessing
-    # OpenCV's thread pool, once it has run, would be inherited by forked workers without its
-    # threads (their first parallel OpenCV call then waits forever): one thread while they fork
+    # one OpenCV thread here, before the workers fork, never in them: a forked worker inherits
+    # a pool that has run without its threads, and setting its count there waits for them forever
     cv2_threads = one_cv2_thread()
     try:
         if fork_safe():  # the workers inherit this process: its imports and the set-up just made

@@ -166,7 +166,8 @@ def test_fork_is_refused_beside_another_thread():
 
 def test_forked_workers_after_opencvs_thread_pool_ran(tmp_path):
     """A process whose OpenCV thread pool has already run (any earlier OpenCV call) forks its
-    workers: they must not inherit the pool without its threads (they waited forever). Run
+    workers: they used to set OpenCV's thread count in the inherited pool, whose threads a fork does
+    not copy, and waited forever (one worker's set-up is now made in the parent before it forks). Run
     in its own process group, its output in a file, so that a hang is killed, never waited on."""
     import os
     import signal
