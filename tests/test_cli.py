@@ -110,3 +110,27 @@ def test_broken_model_file(tmp_path):
     assert_one_line_error(run("info", p), "version 7 unknown")
     p.write_text("{ not json")
     assert_one_line_error(run("info", p), "not valid JSON")
+
+
+@pytest.mark.parametrize("cmd", [
+    ["info", "{model}"],
+    ["export", "{model}", "--to", "calibkit", "-o", "{tmp}/e.json"],
+    ["undistort", "{image}", "--model", "{model}", "-o", "{tmp}/u.png"],
+    ["laser", "{image}", "--model", "{model}"],
+    ["ceiling", "{image}", "--model", "{model}", "--height", "2.8"],
+    ["ceiling", "{images}", "--model", "{model}", "--height", "2.8", "--quiet"],
+], ids=["info", "export", "undistort", "laser", "ceiling", "ceiling-batch"])
+def test_consumers_never_load_jax(tmp_path, cmd):
+    """Applying a model (undistort, laser, ceiling) or reading one needs no jax: its start-up
+    (0.4 s and more) is not paid. Each command in a new process, its modules listed after it ran."""
+    rooms = ROOT / "sessions" / "rooms"
+    args = [a.format(model=rooms / "model.json", image=rooms / "images" / "room_000.png", images=rooms / "images",
+                     tmp=tmp_path) for a in cmd]
+    code = ("import sys, contextlib, io\nfrom calibkit.cli import main\n"
+            f"with contextlib.redirect_stdout(io.StringIO()):\n    rc = main({args!r})\n"
+            "print(rc, sorted(m for m in ('jax', 'jaxopt', 'jaxlib') if m in sys.modules))\n")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300,
+                       env={**os.environ, "PYTHONPATH": str(ROOT)})
+    rc, loaded = r.stdout.strip().split(" ", 1)
+    assert rc in ("0", "1"), r.stderr
+    assert loaded == "[]", f"{cmd[0]} loaded {loaded}"

@@ -20,8 +20,6 @@ import os
 import sys
 import time
 
-from ..pool import POOLS
-
 GLOB_CHARS = "*?["
 EXIT_RULE = ("several images: exit 0 when every image gave a result, 1 when some found nothing, "
              "2 when some were bad input (each reported in its row; the batch goes on), 3 on an internal error")
@@ -29,6 +27,7 @@ EXIT_RULE = ("several images: exit 0 when every image gave a result, 1 when some
 
 def add_batch_args(p, default_pool, what="images processed at once, several images only"):
     """--workers, --pool, --quiet on a batch command's parser."""
+    from ..pool import POOLS
     p.add_argument("--workers", type=int, default=2, metavar="N", help=f"{what} (default 2)")
     p.add_argument("--pool", choices=POOLS, default=default_pool,
                    help=f"workers as threads or processes; auto: processes forked from this one where that is "
