@@ -16,7 +16,8 @@ OpenCV's fisheye calibration on the same corners (ratio = calibkit / peer).
 5. the consumers, each in a new process, cold (a fresh CALIBKIT_JAX_CACHE and a fresh
    XDG_CACHE_HOME: no compiled code, no remap table) and warm: `info`, `export --to
    calibkit`, and `undistort`, `laser`, `ceiling` on one image and on a batch of N (per
-   image: the batch's wall / N, and the marginal cost (batch - one image) / (N - 1)), with
+   image: the batch's wall / N, the marginal cost (batch - one image) / (N - 1), and the
+   steady cost (batch of N - batch of N/2) / (N/2), which no start-up enters), with
    threads and with processes; on the bundled 640x480 rooms and on 1280x720 rooms rendered
    here once (the issue's goals are stated at 1280x720). Anchors: the 2017 thesis's MATLAB
    per image (ceiling 2.2 s, undistort 1.25 s), cv2.remap alone (and cv2's read + PNG

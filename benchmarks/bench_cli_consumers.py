@@ -3,6 +3,7 @@ warm, one image and a batch, beside the anchors and goals (see bench_cli.py's do
 
 import os
 import shutil
+import subprocess
 import sys
 import tempfile
 import time
@@ -92,26 +93,37 @@ def run(cmd, env, cwd):
 
 
 def image_commands(room, tmp, n, label):
-    """undistort, laser, ceiling on one image and a batch of n, both pools."""
+    """undistort, laser, ceiling on one image and a batch of n, both pools; returns the best
+    pool's steady wall per image of each ({name: s})."""
     model = room / "model.json"
     img = sorted((room / "images").glob("*.png"))[0]
     folder = batch_folder(room, tmp, n, label)
+    half = batch_folder(room, tmp, n // 2, f"{label}_half")
     r_s, io_s = remap_anchor(room)
     cmds = {"undistort": ["--to", "perspective"], "laser": ["--baseline", 0.22],
             "ceiling": ["--height", 2.7]}
+    steadies = {}
     for name, extra in cmds.items():
         out1 = ["-o", tmp / f"u1_{label}.png"] if name == "undistort" else []
         env = fresh_env(tmp, f"{name}{label}")
         one = [name, img, "--model", model, *extra, *out1]
         cold = run(ck(*one), env, tmp)
         warm = run(ck(*one), env, tmp)
-        per = {}
+        per, full = {}, {}
         for pool in ("thread", "process"):
             outb = ["-o", tmp / f"ub_{label}_{pool}"] if name == "undistort" else []
             w, c = run(ck(name, folder, "--model", model, *extra, *outb, "--pool", pool, "--quiet"), env, tmp)
             per[pool] = (w / n, c / n, (w - warm[0]) / (n - 1), (c - warm[1]) / (n - 1))
+            full[pool] = (w, c)
         best = min(per, key=lambda k: per[k][0])
+        # the steady cost per image: two batches of the same pool differ only by their images
+        outh = ["-o", tmp / f"uh_{label}"] if name == "undistort" else []
+        wh, ch = run(ck(name, half, "--model", model, *extra, *outh, "--pool", best, "--quiet"), env, tmp)
+        m = n - n // 2
+        steady = ((full[best][0] - wh) / m, (full[best][1] - ch) / m)
+        steadies[name] = steady[0]
         txt = " ".join(f"{k[0]} {1000 * v[0]:4.0f}/{1000 * v[2]:4.0f} (cpu {1000 * v[3]:4.0f})" for k, v in per.items())
+        txt += f"; steady {1000 * steady[0]:4.0f} (cpu {1000 * steady[1]:4.0f})"
         if name == "undistort":
             anchor, ratio = f"remap {1000 * r_s:.1f} + io {1000 * io_s:.0f} ms", per[best][2] / (r_s + io_s)
         elif name in THESIS:
@@ -123,12 +135,44 @@ def image_commands(room, tmp, n, label):
         if name in THESIS:
             print(f"{'':38s} {'':>15s} {'':>15s} {'thesis ratio of a warm 1-image run:':>30s} "
                   f"{warm[0] / THESIS[name]:6.2f}")
+    return steadies
+
+
+def slam_photos(tmp, batch_steady):
+    """`slam run` in a new process on rendered sequences of the thesis's lap (640x480, 15 and 30
+    photos), one photo worker against two: its photo passes per photo (photo_seconds; the
+    steady cost: (30 photos - 15 photos) / 15), beside the batch commands' steady laser +
+    ceiling per 640x480 image (slam reads each photo twice, once per pass)."""
+    import json
+    from calibkit.synth.sequence import render_sequence
+    t = time.perf_counter()
+    seqs = {k: render_sequence(tmp / f"seq{k}", seed=1, photo_every=150 // k, progress=False) for k in (15, 30)}
+    print(f"rendered sequences of 15 and 30 photos in {time.perf_counter() - t:.1f} s")
+    env = fresh_env(tmp, "slam")
+    got = {}
+    for workers in (1, 2):
+        for k, seq in seqs.items():
+            t = time.perf_counter()
+            p = subprocess.run(ck("slam", "run", seq, "--json", "--workers", workers), env=env, cwd=tmp,
+                               capture_output=True, text=True)
+            wall = time.perf_counter() - t
+            if p.returncode not in (0, 1):
+                print(f"  FAILED slam run: {p.stderr.strip()[-300:]}")
+                return
+            got[workers, k] = (wall, json.loads(p.stdout)["photo_seconds"])
+    for workers in (1, 2):
+        w15, p15 = got[workers, 15]
+        w30, p30 = got[workers, 30]
+        print(f"slam run, {workers} photo worker(s): wall {w15:.2f} s (15 photos), {w30:.2f} s (30 photos); photo "
+              f"passes {1000 * p15 / 15:.0f} ms per photo over 15, steady {1000 * (p30 - p15) / 15:.0f} ms per photo; "
+              f"the batch's steady laser + ceiling {1000 * batch_steady:.0f} ms per image")
 
 
 def consumers(n=16):
     print(f"\nconsumers, each in a new process; wall s (user+sys s); cold = fresh jax and XDG caches; "
           f"per image in a batch of {n}: t(hread)/p(rocess) wall/N / marginal (batch - 1 image)/(N-1), and the "
-          f"marginal CPU (user + sys: the steady figure on a shared machine), ms; "
+          f"marginal CPU; steady = (batch of {n} - batch of {n // 2}) / {n - n // 2}, the best pool's cost of one "
+          f"more image, free of the start-up's noise; CPU = user + sys, ms; "
           f"ratio = best marginal / anchor; load average {os.getloadavg()[0]:.1f}")
     tmp = Path(tempfile.mkdtemp(prefix="bench_cli_consumers_"))
     try:
@@ -143,7 +187,8 @@ def consumers(n=16):
             goal=GOAL["info"])
         exp = ck("export", model, "--to", "calibkit", "-o", tmp / "e.json")
         row("export --to calibkit", run(exp, fresh_env(tmp, "exp"), tmp), run(exp, env, tmp), goal=GOAL["export"])
-        image_commands(ROOMS, tmp, n, "640x480")
+        small = image_commands(ROOMS, tmp, n, "640x480")
         image_commands(rooms_1280(tmp, 8), tmp, n, "1280x720")
+        slam_photos(tmp, small["laser"] + small["ceiling"])
     finally:
         shutil.rmtree(tmp, ignore_errors=True)

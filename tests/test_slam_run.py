@@ -71,6 +71,37 @@ def test_sequence_doc_is_json_and_cli(seq_dir, ekf_run, tmp_path, capsys):
     assert (tmp_path / "rep" / "index.html").stat().st_size > 1000 and (tmp_path / "rep" / "trajectory.png").exists()
 
 
+def _without_seconds(doc):
+    if isinstance(doc, dict):
+        return {k: _without_seconds(v) for k, v in doc.items() if k not in ("seconds", "photo_seconds")}
+    if isinstance(doc, list):
+        return [_without_seconds(v) for v in doc]
+    return doc
+
+
+def test_photo_workers_do_not_change_the_run(seq_dir, ekf_run):
+    """The photo passes on one worker, on threads and on forked processes (a new process,
+    where jax has not started) give the same run, to the bit: the filter sees the same
+    measurements in the same order."""
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+    seq, run = ekf_run
+    model = load_model(seq_dir / "model.json")
+    want = _without_seconds(json.loads(json.dumps(to_doc(run, seq, seq_dir / "model.json"))))
+    for workers, pool in ((1, "auto"), (2, "thread")):
+        got = run_sequence(seq, model, filter="ekf", progress=False, workers=workers, pool=pool)
+        assert _without_seconds(json.loads(json.dumps(to_doc(got, seq, seq_dir / "model.json")))) == want
+    code = ("import sys\nfrom calibkit.cli import main\nfrom calibkit.pool import fork_safe\n"
+            "assert fork_safe()\n"
+            f"sys.exit(main(['slam', 'run', {str(seq_dir)!r}, '--json', '--workers', '2', '--pool', 'process']))\n")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=600,
+                       env={**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1])})
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert _without_seconds(json.loads(r.stdout)) == want
+
+
 def test_slam_run_bad_input(tmp_path, capsys):
     assert main(["slam", "run", str(tmp_path / "nope"), "--model", "x.json"]) == 2
     err = capsys.readouterr().err

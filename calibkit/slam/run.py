@@ -110,7 +110,7 @@ def run_sequence(seq, model, *, filter="ekf", observation="range_bearing", progr
     poses (N+1, 3), pose_cov (N+1, 3, 3), odometry (N+1, 3), landmarks, photos (per photo:
     step, status, reason, height, corners, associations), height_prior (the ceiling's
     height, mean_m and sigma_m, from :func:`laser_pass`), warnings (the sequence's),
-    truth errors when known.
+    truth errors when known; seconds (the whole run) and photo_seconds (the two photo passes).
 
     The photos are measured first, on calibkit.pool's workers (workers, pool): each photo's
     measurement depends on the photo and the height prior only, never on the filter's state;
@@ -133,6 +133,7 @@ def run_sequence(seq, model, *, filter="ekf", observation="range_bearing", progr
     measured = _photo_map(_measure, [(seq.images[k], dots[k]) for k in steps],
                           (model, rig, prior, seq.camera.yaw_offset_rad, rng), "ceiling", progress, workers, pool)
     measured = dict(zip(steps, measured))
+    photo_seconds = time.perf_counter() - t0
     slam = Slam(cfg, pose0, np.diag(np.square(P0_SIGMA)))
     photos = []
     it = range(seq.n_steps)
@@ -160,7 +161,7 @@ def run_sequence(seq, model, *, filter="ekf", observation="range_bearing", progr
            "nis": L["nis"], "dof": L["dof"], "odometry": odometry_path(seq, pose0), "photos": photos,
            "landmarks": slam.landmarks, "tentative": slam.tentative, "height_prior": prior,
            "warnings": list(seq.warnings),
-           "seconds": time.perf_counter() - t0}
+           "seconds": time.perf_counter() - t0, "photo_seconds": photo_seconds}
     if seq.truth_poses is not None:
         out["errors"] = errors(out, seq)
     return out
@@ -216,7 +217,7 @@ def to_doc(run, seq, model_path=None) -> dict:
          "room_from_map": room_from_map(lm["xy"]),
          "tentative_left": len(run["tentative"]),
          "photos": [{k: v for k, v in p.items() if k != "nis" or p.get("dof")} for p in run["photos"]],
-         "seconds": float(run["seconds"])}
+         "seconds": float(run["seconds"]), "photo_seconds": float(run["photo_seconds"])}
     if "errors" in run:
         d["errors"] = run["errors"]
     return jsonable(d)
