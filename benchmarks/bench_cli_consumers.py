@@ -140,13 +140,14 @@ def image_commands(room, tmp, n, label):
 
 def slam_photos(tmp, batch_steady):
     """`slam run` in a new process on rendered sequences of the thesis's lap (640x480, 15 and 30
-    photos), one photo worker against two: its photo passes per photo (photo_seconds; the
+    photos, no table: it finds no place among 30 photos), one photo worker against two: its photo passes per photo (photo_seconds; the
     steady cost: (30 photos - 15 photos) / 15), beside the batch commands' steady laser +
     ceiling per 640x480 image (slam reads each photo twice, once per pass)."""
     import json
     from calibkit.synth.sequence import render_sequence
     t = time.perf_counter()
-    seqs = {k: render_sequence(tmp / f"seq{k}", seed=1, photo_every=150 // k, progress=False) for k in (15, 30)}
+    seqs = {k: render_sequence(tmp / f"seq{k}", seed=1, photo_every=150 // k, table=False, progress=False)
+            for k in (15, 30)}
     print(f"rendered sequences of 15 and 30 photos in {time.perf_counter() - t:.1f} s")
     env = fresh_env(tmp, "slam")
     got = {}

@@ -69,39 +69,30 @@ def imap(fn, items, setup, setup_args, workers=2, pool="auto"):
         return
     if pool == "auto":
         pool = "process" if fork_safe() else "thread"
-    if pool == "thread":
-        cv2_threads = one_cv2_thread()
-        try:
+    import cv2
+    import multiprocessing
+    # one OpenCV thread in every worker, set here, before processes fork, never in them: a forked
+    # worker inherits a pool that has run without its threads, and setting its count there
+    # waits for them forever
+    cv2_threads = one_cv2_thread()
+    try:
+        if pool == "thread":
             # the first item alone: it warms what the threads then share (lazy imports, caches)
             yield fn(state, items[0])
             ex = cf.ThreadPoolExecutor(workers)
             futures = [ex.submit(fn, state, it) for it in items[1:]]
-            try:
-                for f in futures:
-                    yield f.result()
-            finally:
-                ex.shutdown(wait=True, cancel_futures=True)
-        finally:
-            import cv2
-            cv2.setNumThreads(cv2_threads)
-        return
-    import multiprocessing
-    # one OpenCV thread here, before the workers fork, never in them: a forked worker inherits
-    # a pool that has run without its threads, and setting its count there waits for them forever
-    cv2_threads = one_cv2_thread()
-    try:
-        if fork_safe():  # the workers inherit this process: its imports and the set-up just made
-            _STATE = state
-            ex = cf.ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("fork"))
         else:
-            ex = cf.ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"),
-                                        initializer=_init, initargs=(setup, setup_args))
-        futures = [ex.submit(_task, fn, it) for it in items]
+            if fork_safe():  # the workers inherit this process: its imports and the set-up just made
+                _STATE = state
+                ex = cf.ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("fork"))
+            else:
+                ex = cf.ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"),
+                                            initializer=_init, initargs=(setup, setup_args))
+            futures = [ex.submit(_task, fn, it) for it in items]
         try:
             for f in futures:
                 yield f.result()
         finally:
             ex.shutdown(wait=True, cancel_futures=True)
     finally:
-        import cv2
         cv2.setNumThreads(cv2_threads)
