@@ -76,6 +76,25 @@ def remap_anchor(room):
     return best_r, best_io
 
 
+def read_anchor(room):
+    """The room set's PNGs read by OpenCV (imdecode) and by calibkit.images.read_image
+    (imagecodecs for 8-bit RGB), best of 5 over the set, ms per image, in this process."""
+    import cv2
+    import numpy as np
+    from calibkit.images import read_image
+    paths = sorted((room / "images").glob("*.png"))
+    best = {}
+    for name, f in (("cv2.imdecode", lambda p: cv2.imdecode(np.fromfile(p, np.uint8), cv2.IMREAD_UNCHANGED)),
+                    ("read_image", read_image)):
+        for _ in range(5):
+            t = time.perf_counter()
+            for p in paths:
+                f(p)
+            best[name] = min(best.get(name, 1e9), (time.perf_counter() - t) / len(paths))
+    print(f"reading a {room.name} PNG: cv2.imdecode {1000 * best['cv2.imdecode']:.1f} ms, calibkit's read_image "
+          f"{1000 * best['read_image']:.1f} ms (ratio {best['read_image'] / best['cv2.imdecode']:.2f})")
+
+
 def row(label, cold, warm, per=None, anchor="", ratio=None, goal=""):
     def f(x):
         return "" if x is None else f"{x[0]:6.2f} ({x[1]:5.2f})"
@@ -100,6 +119,7 @@ def image_commands(room, tmp, n, label):
     folder = batch_folder(room, tmp, n, label)
     half = batch_folder(room, tmp, n // 2, f"{label}_half")
     r_s, io_s = remap_anchor(room)
+    read_anchor(room)
     cmds = {"undistort": ["--to", "perspective"], "laser": ["--baseline", 0.22],
             "ceiling": ["--height", 2.7]}
     steadies = {}

@@ -8,8 +8,8 @@ imports and set-up at no cost, where that is safe (Linux, no other thread, jax's
 started: :func:`fork_safe`); otherwise they are started with ``spawn``, each making the
 set-up again and paying calibkit's start-up once. ``"auto"`` takes forked processes where it
 can, else threads: per-image work that is numpy on small arrays holds the GIL, so two threads
-gain little (measured, 1280x720 rooms, batch of 32: ceiling 59 ms per image with threads, 39 ms
-with forked processes; laser 22 and 12 ms). Results do not depend on the pool or the number of
+gain little (measured, 1280x720 rooms, batch of 64, marginal per image: ceiling 47 ms with
+threads, 33 ms with forked processes; laser 20 and 14 ms). Results do not depend on the pool or the number of
 workers as long as fn(state, item) depends on nothing but its arguments.
 """
 
