@@ -14,7 +14,7 @@ import numpy as np
 
 from ..boards import Board
 from .decode import _as_gray_u8, _decode, cv2_error_text
-from .grid import grid_residuals  # noqa: F401  (public here since detect-2)
+from .grid import MAX_GRID_FRACTION, grid_residuals, mark_off_grid  # noqa: F401  (public here since detect-2)
 from .order import canonical_permutation
 from .refine import MAX_MOVE_FRACTION, SADDLE_BELOW_PX, local_square_px, refine_corners
 
@@ -36,11 +36,6 @@ MIN_GOOD_FRACTION = 0.5
 # A refined corner nearer than this fraction of its local square to a grid
 # neighbour has converged onto the neighbour's feature.
 MIN_NEIGHBOUR_FRACTION = 0.5
-# A corner further than this fraction of its square from where its 3 x 3 neighbours'
-# homography puts it (`grid_residuals`, reach 1) is off the grid. Rendered fisheye
-# boards (190-degree lens, squares of 6-80 px): the true corners reach 0.17 (the
-# lens's curvature); a 5 x 5 reach would flag correct corners of big, bent boards.
-MAX_GRID_FRACTION = 0.35
 
 
 @dataclass(frozen=True)
@@ -89,15 +84,7 @@ def corner_checks(gray: np.ndarray, start: np.ndarray, refined: np.ndarray, boar
     for k in np.flatnonzero(near.ravel() < MIN_NEIGHBOUR_FRACTION * size):
         bad.setdefault(int(k), f"refined onto a neighbour's feature ({near.ravel()[k]:.1f} px from it "
                                f"in a {size[k]:.1f} px square)")
-    off = refined.copy()
-    off[list(bad)] = np.nan
-    while True:  # the worst first, since a wrong corner also pulls its neighbours' predictions
-        r = grid_residuals(off, board) / size
-        if not np.nanmax(r, initial=0.0) > MAX_GRID_FRACTION:
-            break
-        k = int(np.nanargmax(r))
-        bad[k] = f"{r[k] * size[k]:.1f} px off the grid of its neighbours in a {size[k]:.1f} px square"
-        off[k] = np.nan
+    mark_off_grid(refined, board, size, bad)
     out = ~((refined[:, 0] >= 0) & (refined[:, 0] <= w - 1) & (refined[:, 1] >= 0) & (refined[:, 1] <= h - 1))
     for k in np.flatnonzero(out):
         bad.setdefault(int(k), "refined outside the image")

@@ -6,6 +6,12 @@ import numpy as np
 
 from ..boards import Board, board_points
 
+# A corner further than this fraction of its square from where its 3 x 3 neighbours'
+# homography puts it (`grid_residuals`, reach 1) is off the grid. Rendered fisheye
+# boards (190-degree lens, squares of 6-80 px): the true corners reach 0.17 (the
+# lens's curvature); a 5 x 5 reach would flag correct corners of big, bent boards.
+MAX_GRID_FRACTION = 0.35
+
 
 def grid_residuals(corners: np.ndarray, board: Board, reach: int = 1) -> np.ndarray:
     """(N,) distance (px) of each corner from where its grid neighbours put it.
@@ -34,3 +40,19 @@ def grid_residuals(corners: np.ndarray, board: Board, reach: int = 1) -> np.ndar
         p = H @ np.array([grid[k, 0], grid[k, 1], 1.0])
         out[k] = float(np.linalg.norm(p[:2] / p[2] - c[k]))
     return out
+
+
+def mark_off_grid(refined: np.ndarray, board: Board, square: np.ndarray, bad: dict) -> None:
+    """Add to bad ({corner index: reason}) the corners of refined (N, 2) more than
+    MAX_GRID_FRACTION x their local square (N,) px off their neighbours' grid, the worst
+    first and the grid fitted again without it: a wrong corner also pulls its neighbours'
+    predictions. Corners already in bad take no part."""
+    off = np.array(refined, np.float64)
+    off[list(bad)] = np.nan
+    while True:
+        r = grid_residuals(off, board) / square
+        if not np.nanmax(r, initial=0.0) > MAX_GRID_FRACTION:
+            return
+        k = int(np.nanargmax(r))
+        bad[k] = f"{r[k] * square[k]:.1f} px off the grid of its neighbours in a {square[k]:.1f} px square"
+        off[k] = np.nan

@@ -34,7 +34,7 @@ import numpy as np
 from ..boards import Board, board_points, grid_coordinates
 from ..targets import _cv_dictionary
 from .decode import _as_gray_u8
-from .grid import grid_residuals
+from .grid import mark_off_grid
 
 # Bump whenever a change can alter any detected marker-board corner (the corner cache of
 # marker boards is keyed by it; checkerboards keep corners.DETECTOR_VERSION).
@@ -60,7 +60,6 @@ MAX_HALF_WINDOW = 12
 # a marker's homography predicts small squares' corners 1-3 px off (rendered 12-17 px
 # squares), more than their clear radius (1.3-2.5 px), and the pull pass brings them in.
 MIN_NEIGHBOUR_FRACTION = 0.5  # of the nearest grid spacing, px
-MAX_GRID_FRACTION = 0.35   # of the local square, as corners.MAX_GRID_FRACTION
 MAX_MOVE_FRACTION = 0.5
 # A corner whose clear radius is below this (px) is dropped: its window cannot stay clear of
 # the markers (rendered 190-degree views, squares below 12 px, clear radius ~1.3 px: RMS
@@ -268,15 +267,7 @@ def marker_corner_checks(gray, start, refined, scale, spread, board: Board) -> d
     for k in np.flatnonzero(ok & (near < MIN_NEIGHBOUR_FRACTION * scale)):
         bad.setdefault(int(k), f"refined onto a neighbour's feature ({near[k] / scale[k]:.0%} of the "
                                f"board spacing from it)")
-    off = refined.copy()
-    off[list(bad)] = np.nan
-    while True:  # the worst first, as corners.corner_checks
-        r = grid_residuals(off, board) / square
-        if not np.nanmax(r, initial=0.0) > MAX_GRID_FRACTION:
-            break
-        k = int(np.nanargmax(r))
-        bad[k] = f"{r[k] * square[k]:.1f} px off the grid of its neighbours in a {square[k]:.1f} px square"
-        off[k] = np.nan
+    mark_off_grid(refined, board, square, bad)
     # the window must lie inside the image: one cut by the edge sees half a saddle (a corner
     # 0.1 px outside a rendered image was refined 1.6 px inside it)
     m = _final_half_window(scale, board) + 1

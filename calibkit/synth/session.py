@@ -229,15 +229,32 @@ def _near_duplicate(rv, t, c, rvs, ts, cs, diag):
 
 # ---- rendering --------------------------------------------------------------------
 
-def _shade(rays, R, t, square, cols, rows, margin, h, w, s):
-    """Per pixel (each (h, w)), over its s x s samples: the mean board grey level (0 where
-    a sample misses the sheet), the fraction hitting the sheet, the fraction beyond the lens."""
+def _board_hit(rays, R, t):
+    """Where rays (M, 3) meet the board plane of pose (R, t): (height, the camera-to-plane
+    distance, > 0 when the camera sees the printed (-z) side; nv = rays . normal; lam, the
+    range along each ray; bx, by, the board coordinates of the hit, m)."""
     n = R[:, 2]
-    height = jnp.dot(n, t)  # camera-to-plane distance; > 0 when the camera sees the printed (-z) side
+    height = jnp.dot(n, t)
     nv = rays @ n
     lam = height / nv
     p = lam[:, None] * rays - t
-    bx, by = p @ R[:, 0], p @ R[:, 1]
+    return height, nv, lam, p @ R[:, 0], p @ R[:, 1]
+
+
+def _pixel_means(sheet, grey, nv, h, w, s):
+    """Per pixel (each (h, w)) over its s x s samples: the mean grey level (0 where a sample
+    misses the sheet), the fraction hitting the sheet, the fraction beyond the lens (nv NaN)."""
+    val = jnp.where(sheet, grey, 0.0)
+    hitf = sheet.astype(val.dtype)
+    lens = jnp.where(jnp.isfinite(nv), 0.0, 1.0)
+    box = lambda a: a.reshape(h, s, w, s).mean(axis=(1, 3))  # noqa: E731
+    return box(val), box(hitf), box(lens)
+
+
+def _shade(rays, R, t, square, cols, rows, margin, h, w, s):
+    """Per pixel (each (h, w)), over its s x s samples: the mean board grey level (0 where
+    a sample misses the sheet), the fraction hitting the sheet, the fraction beyond the lens."""
+    height, nv, lam, bx, by = _board_hit(rays, R, t)
     i, j = jnp.floor(bx / square), jnp.floor(by / square)
     checker = (i >= -1) & (i <= cols - 1) & (j >= -1) & (j <= rows - 1)
     black = checker & (jnp.mod(i + j, 2) == 0)  # square (0, 0) spans corners 0, 1, cols, cols+1
@@ -246,12 +263,7 @@ def _shade(rays, R, t, square, cols, rows, margin, h, w, s):
              & (by >= -lim) & (by <= (rows - 1) * square + lim))
     front = height > 0
     grey = jnp.where(front, jnp.where(black, BLACK, WHITE), BOARD_BACK)
-    valid = jnp.isfinite(nv)
-    val = jnp.where(sheet, grey, 0.0)
-    hitf = sheet.astype(val.dtype)
-    lens = jnp.where(valid, 0.0, 1.0)
-    box = lambda a: a.reshape(h, s, w, s).mean(axis=(1, 3))  # noqa: E731
-    return box(val), box(hitf), box(lens)
+    return _pixel_means(sheet, grey, nv, h, w, s)
 
 
 _shade_jit = jax.jit(_shade, static_argnums=(7, 8, 9))
@@ -267,12 +279,7 @@ def _shade_texture(rays, R, t, texture, ppm, origin, ysign, front_sign, h, w, s)
     """As `_shade`, for a target drawn as a texture: texture (TH, TW) grey levels of the
     sheet (margin included), ppm texels per metre, origin (2,) the board origin in texels
     from the sheet's top-left, ysign +1 when board y runs down the page."""
-    n = R[:, 2]
-    height = jnp.dot(n, t)
-    nv = rays @ n
-    lam = height / nv
-    p = lam[:, None] * rays - t
-    bx, by = p @ R[:, 0], p @ R[:, 1]
+    height, nv, lam, bx, by = _board_hit(rays, R, t)
     u = jnp.floor(origin[0] + bx * ppm)
     v = jnp.floor(origin[1] + ysign * by * ppm)
     th, tw = texture.shape
@@ -280,12 +287,7 @@ def _shade_texture(rays, R, t, texture, ppm, origin, ysign, front_sign, h, w, s)
     tex = texture[jnp.clip(v, 0, th - 1).astype(jnp.int32), jnp.clip(u, 0, tw - 1).astype(jnp.int32)]
     front = front_sign * height > 0
     grey = jnp.where(front, tex, BOARD_BACK)
-    valid = jnp.isfinite(nv)
-    val = jnp.where(sheet, grey, 0.0)
-    hitf = sheet.astype(val.dtype)
-    lens = jnp.where(valid, 0.0, 1.0)
-    box = lambda a: a.reshape(h, s, w, s).mean(axis=(1, 3))  # noqa: E731
-    return box(val), box(hitf), box(lens)
+    return _pixel_means(sheet, grey, nv, h, w, s)
 
 
 _shade_texture_jit = jax.jit(_shade_texture, static_argnums=(8, 9, 10))
