@@ -414,16 +414,6 @@ def _session_toml(name, board, synthetic) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _board_expr(board: Board) -> str:
-    if board.kind == "charuco":
-        return (f"make_board('charuco', ({board.cols + 1}, {board.rows + 1}), {board.square_m!r}, "
-                f"{board.marker_m!r}, '{board.dictionary}')")
-    if board.kind == "aprilgrid":
-        return (f"make_board('aprilgrid', ({board.cols // 2}, {board.rows // 2}), {board.square_m!r}, "
-                f"dictionary='{board.dictionary}', spacing_ratio={board.spacing_ratio!r})")
-    return f"Board({board.cols}, {board.rows}, {board.square_m!r})"
-
-
 def _command_hint(out_dir, model, board, views, seed, noise_sigma, blur_px, vignetting, supersample, image_format,
                   cut=False):
     if is_default_true_model(model):
@@ -431,8 +421,8 @@ def _command_hint(out_dir, model, board, views, seed, noise_sigma, blur_px, vign
     else:
         imports = "from calibkit.lens import load_model; from calibkit.synth import render_session"
         m = "load_model('truth_model.json')"
-    return (f"python -c \"from calibkit.boards import Board, make_board; {imports}; render_session('{out_dir}', {m}, "
-            f"board={_board_expr(board)}, views={views}, seed={seed}, "
+    return (f"python -c \"from calibkit.boards import Board; {imports}; render_session('{out_dir}', {m}, "
+            f"board={board!r}, views={views}, seed={seed}, "
             f"noise_sigma={noise_sigma!r}, blur_px={blur_px!r}, vignetting={vignetting!r}, "
             f"supersample={supersample}, image_format='{image_format}'" + (", cut=True" if cut else "") + ")\"")
 
