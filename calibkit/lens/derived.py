@@ -211,7 +211,8 @@ def cam2world(params, order, q, rho_max=np.inf):
 
 def world2cam(params, order, p, rho_max, theta_max, inverse=None):
     """(N, 3) points -> ((N, 2) pixels, (N,) valid): the exact root (inverse None) or the
-    Chebyshev fast path (inverse given), NaN beyond theta_max or at the origin: lens.ocam's."""
+    Chebyshev fast path (inverse given), NaN beyond theta_max or at the origin (lens.ocam's
+    exact world2cam, and the fast path CameraModel.world2cam takes by default)."""
     p = np.asarray(p, np.float64)
     norm = np.linalg.norm(p[:, :2], axis=-1)
     theta = np.arctan2(norm, p[:, 2])

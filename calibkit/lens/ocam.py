@@ -15,10 +15,10 @@ c, d, e keep OCamCalib's values, whose matrix [[c, d], [e, 1]] acts on
 theta, the angle of a ray from the optical axis, is atan2(rho, g(rho)); it
 passes 90 degrees where g changes sign, so fields of view beyond 180 degrees work.
 Every function is vectorised over N points, jit-able and differentiable in
-params and points.
+params and points: these are what the calibration differentiates. A CameraModel
+projects with their numpy twins (calibkit.lens.derived, which also holds the
+Chebyshev fast path), so applying a model never loads jax.
 """
-
-from functools import partial
 
 from .._jax import jax, jnp
 
@@ -133,37 +133,3 @@ def world2cam(params, order, p, rho_max, theta_max):
     q = sensor_to_pixel(params, order, az * rho[:, None])
     valid = (theta <= theta_max * (1 + 1e-12)) & (jnp.linalg.norm(p, axis=-1) > 0)
     return jnp.where(valid[:, None], q, jnp.nan), valid
-
-
-def _clenshaw(coef, x):
-    """Chebyshev series sum_k coef[k] T_k(x), x in [-1, 1]."""
-    b1 = jnp.zeros_like(x)
-    b2 = jnp.zeros_like(x)
-    for c in coef[:0:-1]:
-        b1, b2 = 2.0 * x * b1 - b2 + c, b1
-    return x * b1 - b2 + coef[0]
-
-
-def rho_of_theta_fast(inverse, theta, theta_max):
-    """The fitted inverse: rho (px) from theta (rad), a Chebyshev series on [0, theta_max]."""
-    return _clenshaw(inverse, 2.0 * theta / theta_max - 1.0)
-
-
-def world2cam_fast(params, order, p, inverse, theta_max):
-    """Project points to pixels with the fitted inverse (the fast path).
-
-    Same contract as :func:`world2cam`; its worst error against it over the
-    field of view is measured when the model is made (``fast_error_px``).
-    """
-    theta, az, _ = _angles(p)
-    rho = rho_of_theta_fast(inverse, theta, theta_max)
-    q = sensor_to_pixel(params, order, az * rho[:, None])
-    valid = (theta <= theta_max * (1 + 1e-12)) & (jnp.linalg.norm(p, axis=-1) > 0)
-    return jnp.where(valid[:, None], q, jnp.nan), valid
-
-
-# jitted entry points; order is static (it sets the parameter layout)
-cam2world_jit = jax.jit(cam2world, static_argnums=1)
-world2cam_jit = jax.jit(world2cam, static_argnums=1)
-world2cam_fast_jit = jax.jit(world2cam_fast, static_argnums=1)
-solve_rho_jit = jax.jit(_solve_rho, static_argnums=(1, 4, 5))
