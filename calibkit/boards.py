@@ -82,7 +82,7 @@ class Board:
         return f"{self.cols}x{self.rows}@{self.square_m:g}m"
 
 
-def grid_coordinates(board: Board, n: int, axis: int = 0) -> np.ndarray:
+def grid_coordinates(board: Board, n: int) -> np.ndarray:
     """(n,) positions, metres, of the corner columns (or rows) along one board axis."""
     k = np.arange(n)
     if board.kind == "aprilgrid":
@@ -200,20 +200,25 @@ def board_from_toml(b: dict, where: str, board_size=None, square_m=None) -> Boar
     return make_board(kind, board_size, square_m, marker_m, b.get("dictionary"), ratio, where)
 
 
-def board_toml_items(board: Board) -> list:
-    """[(key, TOML value text)] of the [board] table board_from_toml reads back as `board`."""
+def board_table(board: Board) -> dict:
+    """The [board] table of session.toml as Python values, kind first: what board_from_toml
+    reads back as `board` (and what a truth file records of it)."""
     if board.kind == "charuco":
-        keys = [("squares", list(board.squares)), ("square_m", board.square_m), ("marker_m", board.marker_m),
-                ("dictionary", board.dictionary)]
+        keys = {"squares": list(board.squares), "square_m": float(board.square_m),
+                "marker_m": float(board.marker_m), "dictionary": board.dictionary}
     elif board.kind == "aprilgrid":
-        keys = [("tags", list(board.tags)), ("tag_m", board.square_m), ("spacing_ratio", board.spacing_ratio),
-                ("dictionary", board.dictionary)]
+        keys = {"tags": list(board.tags), "tag_m": float(board.square_m),
+                "spacing_ratio": float(board.spacing_ratio), "dictionary": board.dictionary}
     else:
-        keys = [("inner_corners", [board.cols, board.rows]), ("square_m", board.square_m)]
+        keys = {"inner_corners": [board.cols, board.rows], "square_m": float(board.square_m)}
+    return {"kind": board.kind, **keys}
 
+
+def board_toml_items(board: Board) -> list:
+    """[(key, TOML value text)] of :func:`board_table`."""
     def value(v):
         return f'"{v}"' if isinstance(v, str) else f"[{v[0]}, {v[1]}]" if isinstance(v, list) else repr(v)
-    return [("kind", f'"{board.kind}"')] + [(k, value(v)) for k, v in keys]
+    return [(k, value(v)) for k, v in board_table(board).items()]
 
 
 def board_toml(board: Board) -> str:

@@ -59,6 +59,17 @@ def opencv_charuco_board(board: Board):
     return cv2.aruco.CharucoBoard(board.squares, board.square_m, board.marker_m, _cv_dictionary(board))
 
 
+def charuco_markers(board: Board) -> list:
+    """[(id, a, b, x0, y0)] of a ChArUco board's markers: marker id sits in the white square
+    (a, b) (column, row; the id-th white square in row-major order, OpenCV's), its top-left
+    corner at page metres (x0, y0), centred in the square."""
+    s, m = board.square_m, board.marker_m
+    off = (s - m) / 2
+    nx, ny = board.squares
+    white = [(a, b) for b in range(ny) for a in range(nx) if (a + b) % 2]
+    return [(i, a, b, a * s + off, b * s + off) for i, (a, b) in enumerate(white)]
+
+
 def target_layout(board: Board) -> TargetLayout:
     """The black rectangles of a board, page metres (see the module docstring).
 
@@ -74,16 +85,14 @@ def target_layout(board: Board) -> TargetLayout:
     rects = []
     if board.kind in ("checkerboard", "charuco"):
         nx, ny = board.squares
-        white = 0
-        m = board.marker_m
-        for b in range(ny):
+        markers = iter(charuco_markers(board) if board.kind == "charuco" else ())
+        for b in range(ny):  # row-major, each marker after the black square before it
             for a in range(nx):
                 if (a + b) % 2 == 0:
                     rects.append(np.array([[a * s, b * s, (a + 1) * s, (b + 1) * s]]))
                 elif board.kind == "charuco":
-                    off = (s - m) / 2
-                    rects += _cell_rects(marker_cells(board, white), a * s + off, b * s + off, m)
-                    white += 1
+                    i, _, _, x0, y0 = next(markers)
+                    rects += _cell_rects(marker_cells(board, i), x0, y0, board.marker_m)
         return TargetLayout((nx * s, ny * s), np.concatenate(rects), (s, s), True)
     tx, ty = board.tags
     g = board.spacing_ratio * s

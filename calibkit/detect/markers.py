@@ -32,7 +32,7 @@ import cv2
 import numpy as np
 
 from ..boards import Board, board_points, grid_coordinates
-from ..targets import _cv_dictionary
+from ..targets import _cv_dictionary, charuco_markers
 from .decode import _as_gray_u8
 from .grid import mark_off_grid
 
@@ -83,7 +83,7 @@ def clear_radius_m(board: Board) -> float:
 
 def min_spacing_m(board: Board) -> float:
     """The smallest distance between neighbouring corners on the board, metres."""
-    return float(min(np.diff(grid_coordinates(board, 2)).min(), np.diff(grid_coordinates(board, board.cols)).min()))
+    return float(np.diff(grid_coordinates(board, board.cols)).min())  # the first step is the square (tag) side
 
 
 @lru_cache(maxsize=16)
@@ -94,23 +94,16 @@ def _layout(board: Board):
     cols = board.cols
     markers, adj = {}, np.full((board.n_corners, 2), -1, int)
     if board.kind == "charuco":
-        nx, ny = board.squares
-        s, off = board.square_m, 0.5 * (board.square_m - board.marker_m)
-        white = 0
-        for b in range(ny):
-            for a in range(nx):
-                if (a + b) % 2 == 0:
-                    continue
-                x0, y0 = a * s + off - s, b * s + off - s  # board frame: origin at the first inner corner
-                m = board.marker_m
-                markers[white] = np.array([[x0, y0], [x0 + m, y0], [x0 + m, y0 + m], [x0, y0 + m]])
-                # the square (a, b) touches inner corners (a-1..a, b-1..b)
-                for j in (b - 1, b):
-                    for i in (a - 1, a):
-                        if 0 <= i < cols and 0 <= j < board.rows:
-                            k = j * cols + i
-                            adj[k, 0 if adj[k, 0] < 0 else 1] = white
-                white += 1
+        s, m = board.square_m, board.marker_m
+        for white, a, b, px0, py0 in charuco_markers(board):
+            x0, y0 = px0 - s, py0 - s  # board frame: origin at the first inner corner
+            markers[white] = np.array([[x0, y0], [x0 + m, y0], [x0 + m, y0 + m], [x0, y0 + m]])
+            # the square (a, b) touches inner corners (a-1..a, b-1..b)
+            for j in (b - 1, b):
+                for i in (a - 1, a):
+                    if 0 <= i < cols and 0 <= j < board.rows:
+                        k = j * cols + i
+                        adj[k, 0 if adj[k, 0] < 0 else 1] = white
         return markers, adj
     tx, ty = board.tags
     for t in range(tx * ty):
@@ -224,7 +217,7 @@ def refine_marker_corners(gray, start, scale, board: Board) -> np.ndarray:
     for size in sizes:
         with np.errstate(invalid="ignore"):  # a corner predicted outside the image stays there: checked later
             ok = (out[:, 0] >= 0) & (out[:, 0] <= w - 1) & (out[:, 1] >= 0) & (out[:, 1] <= h - 1)
-        half = np.clip(np.round(size), MIN_HALF_WINDOW, MAX_HALF_WINDOW)
+        half = _half_window(size)
         for w_ in np.unique(half[ok]):
             sel = ok & (half == w_)
             pts = np.ascontiguousarray(out[sel], np.float32).reshape(-1, 1, 2)
@@ -232,9 +225,10 @@ def refine_marker_corners(gray, start, scale, board: Board) -> np.ndarray:
     return out
 
 
-def _final_half_window(scale, board: Board) -> np.ndarray:
+def _half_window(size) -> np.ndarray:
+    """cornerSubPix's half-window (px) for a wanted size (N,) px: rounded and clamped."""
     with np.errstate(invalid="ignore"):
-        return np.clip(np.round(WINDOW_FRACTION * scale * clear_radius_m(board)), MIN_HALF_WINDOW, MAX_HALF_WINDOW)
+        return np.clip(np.round(size), MIN_HALF_WINDOW, MAX_HALF_WINDOW)
 
 
 def marker_corner_checks(gray, start, refined, scale, spread, board: Board) -> dict:
@@ -270,7 +264,7 @@ def marker_corner_checks(gray, start, refined, scale, spread, board: Board) -> d
     mark_off_grid(refined, board, square, bad)
     # the window must lie inside the image: one cut by the edge sees half a saddle (a corner
     # 0.1 px outside a rendered image was refined 1.6 px inside it)
-    m = _final_half_window(scale, board) + 1
+    m = _half_window(WINDOW_FRACTION * scale * clear_radius_m(board)) + 1  # the final pass's window
     with np.errstate(invalid="ignore"):
         out = ok & ~((refined[:, 0] >= m) & (refined[:, 0] <= w - 1 - m) & (refined[:, 1] >= m)
                      & (refined[:, 1] <= h - 1 - m))
@@ -302,11 +296,17 @@ def detect_marker_corners(gray, board: Board, marker_px=None, ids=None):
     the view does not count (`spans_two_dimensions`). dropped: ({"corner", "reason"}, ...)
     of identified corners that failed a check, NaN in corners.
     """
+    return _marker_corners(gray, board, marker_px, ids)[:3]
+
+
+def _marker_corners(gray, board: Board, marker_px=None, ids=None):
+    """detect_marker_corners' (corners, note, dropped) and the corners' local board spacing
+    (N,) px (`predict_corners`' scale; None when no marker was found)."""
     gray = _as_gray_u8(gray)
     if marker_px is None:
         marker_px, ids = find_markers(gray, board)
     if len(ids) == 0:
-        return None, f"no {board.kind} markers ({board.dictionary}) found", ()
+        return None, f"no {board.kind} markers ({board.dictionary}) found", (), None
     start, scale, spread = predict_corners(board, marker_px, ids)
     refined = refine_marker_corners(gray, start, scale, board)
     bad = marker_corner_checks(gray, start, refined, scale, spread, board)
@@ -315,8 +315,8 @@ def detect_marker_corners(gray, board: Board, marker_px=None, ids=None):
     good, why = spans_two_dimensions(corners, board)
     n_id = int(np.isfinite(start[:, 0]).sum())
     if not good:
-        return None, f"{len(ids)} markers, {n_id} corners identified, {len(bad)} dropped: {why}", ()
+        return None, f"{len(ids)} markers, {n_id} corners identified, {len(bad)} dropped: {why}", (), scale
     dropped = tuple({"corner": k, "reason": bad[k]} for k in sorted(bad))
     note = f"{len(ids)} markers, {n_id} of {board.n_corners} corners identified" + (
         f"; {len(dropped)} corner(s) dropped" if dropped else "")
-    return corners, note, dropped
+    return corners, note, dropped, scale

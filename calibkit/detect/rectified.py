@@ -239,19 +239,18 @@ def rectified_markers(gray, board: Board, model: CameraModel, cameras):
 def _detect_rectified_markers(gray, board, model, name, cameras, facing):
     """`detect_rectified` for marker boards: the markers of the image and of its rectified
     views (`rectified_markers`), their corners refined and checked in the image
-    (`markers.detect_marker_corners`), accepted when they fit one board pose under the model
+    (as `markers.detect_marker_corners`), accepted when they fit one board pose under the model
     to MAX_FIT_FRACTION of their median corner spacing."""
-    from .markers import detect_marker_corners, min_spacing_m, predict_corners
+    from .markers import _marker_corners, min_spacing_m
     size = (int(gray.shape[1]), int(gray.shape[0]))
     px, ids = rectified_markers(gray, board, model, cameras)
-    corners, note, dropped = detect_marker_corners(gray, board, px, ids)
+    corners, note, dropped, scale = _marker_corners(gray, board, px, ids)
     if corners is None:
         return ImageCorners(name, "not_found", None, size, None, f"{len(cameras)} rectified views: {note}")
     ok = np.isfinite(corners[:, 0])
     d = model.cam2world(corners[ok]).mean(axis=0)
     cam = VirtualCamera(_frame(d), 1.0, (1, 1))
     fit = pose_fit(model, cam, corners, board)
-    _, scale, _ = predict_corners(board, px, ids)
     limit = MAX_FIT_FRACTION * float(np.nanmedian(scale[ok])) * min_spacing_m(board)
     if fit is None or not fit[0] <= limit or (facing and fit[1] != facing):
         why = ("no board pose fits its corners under the first model" if fit is None else

@@ -30,7 +30,7 @@ from tqdm import tqdm
 
 from .._jax import jax, jnp
 from .. import atomic
-from ..boards import Board, board_points, board_toml, grid_coordinates
+from ..boards import Board, board_points, board_table, board_toml, grid_coordinates
 from ..targets import rasterize, target_layout
 from ..errors import CalibkitError
 from ..lens.files import CONVENTIONS, model_to_dict, save_model
@@ -82,8 +82,6 @@ def _sheet_box(board: Board, margin_squares: float):
 
 def _board_centre(board: Board) -> np.ndarray:
     """(3,) the middle of the corner grid, board frame, metres."""
-    if board.kind == "checkerboard":
-        return np.array([(board.cols - 1) / 2, (board.rows - 1) / 2, 0.0]) * board.square_m
     P = board_points(board)
     return 0.5 * (P.min(axis=0) + P.max(axis=0))
 
@@ -275,13 +273,15 @@ _shade_jit = jax.jit(_shade, static_argnums=(7, 8, 9))
 TEXELS_PER_SQUARE = 240
 
 
-def _shade_texture(rays, R, t, texture, ppm, origin, ysign, front_sign, h, w, s):
+def _shade_texture(rays, R, t, texture, ppm, origin, front_sign, h, w, s):
     """As `_shade`, for a target drawn as a texture: texture (TH, TW) grey levels of the
     sheet (margin included), ppm texels per metre, origin (2,) the board origin in texels
-    from the sheet's top-left, ysign +1 when board y runs down the page."""
+    from the sheet's top-left, front_sign -printed_side(board): +1 when the printed side
+    is the board's -z side, which is when board y runs down the page (x along the page's x,
+    z then points into it)."""
     height, nv, lam, bx, by = _board_hit(rays, R, t)
     u = jnp.floor(origin[0] + bx * ppm)
-    v = jnp.floor(origin[1] + ysign * by * ppm)
+    v = jnp.floor(origin[1] + front_sign * by * ppm)
     th, tw = texture.shape
     sheet = (lam > 0) & (u >= 0) & (u < tw) & (v >= 0) & (v < th)
     tex = texture[jnp.clip(v, 0, th - 1).astype(jnp.int32), jnp.clip(u, 0, tw - 1).astype(jnp.int32)]
@@ -290,14 +290,15 @@ def _shade_texture(rays, R, t, texture, ppm, origin, ysign, front_sign, h, w, s)
     return _pixel_means(sheet, grey, nv, h, w, s)
 
 
-_shade_texture_jit = jax.jit(_shade_texture, static_argnums=(8, 9, 10))
+_shade_texture_jit = jax.jit(_shade_texture, static_argnums=(7, 8, 9))
 _texture_cache = {}
 
 
 def target_texture(board: Board, margin_squares: float):
-    """(texture (TH, TW) float32 grey levels, texels per metre, board origin (2,) texels):
-    the target of `target_layout` with a white margin of margin_squares squares, BLACK
-    on WHITE, TEXELS_PER_SQUARE texels per square."""
+    """(texture (TH, TW) float32 grey levels, as a jax array, texels per metre, board origin
+    (2,) texels): the target of `target_layout` with a white margin of margin_squares squares,
+    BLACK on WHITE, TEXELS_PER_SQUARE texels per square; made (and put on the device) once
+    per board, not per view."""
     key = (board, float(margin_squares))
     if key not in _texture_cache:
         lay = target_layout(board)
@@ -307,7 +308,7 @@ def target_texture(board: Board, margin_squares: float):
         tex = np.where(raster == 0, BLACK, WHITE).astype(np.float32)
         origin = ((np.array(lay.origin_m) + m) * ppm).astype(np.float64)
         _texture_cache.clear()
-        _texture_cache[key] = (tex, ppm, origin)
+        _texture_cache[key] = (jnp.asarray(tex), ppm, origin)
     return _texture_cache[key]
 
 _bg_cache = {}
@@ -362,11 +363,9 @@ def render_view(model: CameraModel, board: Board, rvec, tvec, *, supersample=3, 
             jnp.float32(board.cols), jnp.float32(board.rows), jnp.float32(margin_squares), h, w, s))
     else:
         tex, ppm, origin = target_texture(board, margin_squares)
-        ysign = 1.0 if target_layout(board).y_down else -1.0
         val, hitf, lens = (np.asarray(a) for a in _shade_texture_jit(
-            rays, jnp.asarray(R, jnp.float32), jnp.asarray(t, jnp.float32), jnp.asarray(tex),
-            jnp.float32(ppm), jnp.asarray(origin, jnp.float32), jnp.float32(ysign),
-            jnp.float32(-printed_side(board)), h, w, s))
+            rays, jnp.asarray(R, jnp.float32), jnp.asarray(t, jnp.float32), tex,
+            jnp.float32(ppm), jnp.asarray(origin, jnp.float32), jnp.float32(-printed_side(board)), h, w, s))
     img = (val + (1.0 - hitf - lens) * bg + lens * OUTSIDE_LENS).astype(np.float32)
     return develop(img, theta, model.theta_max, vignetting=vignetting, blur_px=blur_px, blur_first=True,
                    noise=sensor_noise(rng, noise_sigma, img.shape))
@@ -428,17 +427,11 @@ def _command_hint(out_dir, model, board, views, seed, noise_sigma, blur_px, vign
 
 
 def _truth_board(board: Board) -> dict:
-    common = {"margin_squares": MARGIN_SQUARES, "grey_levels": {"black": BLACK, "white": WHITE}}
-    if board.kind == "checkerboard":
-        return {"kind": "checkerboard", "inner_corners": [board.cols, board.rows],
-                "square_m": float(board.square_m), "first_square": "black (corners 0, 1, cols, cols+1)", **common}
-    if board.kind == "charuco":
-        return {"kind": "charuco", "squares": [board.cols + 1, board.rows + 1], "square_m": float(board.square_m),
-                "marker_m": float(board.marker_m), "dictionary": board.dictionary,
-                "corner_ids": "corner k is OpenCV's ChArUco corner id k", **common}
-    return {"kind": "aprilgrid", "tags": [board.cols // 2, board.rows // 2], "tag_m": float(board.square_m),
-            "spacing_ratio": float(board.spacing_ratio), "dictionary": board.dictionary,
-            "corner_ids": "Kalibr's: tag i at column i % tags_x, row i // tags_x from the bottom", **common}
+    ids = {"checkerboard": {"first_square": "black (corners 0, 1, cols, cols+1)"},
+           "charuco": {"corner_ids": "corner k is OpenCV's ChArUco corner id k"},
+           "aprilgrid": {"corner_ids": "Kalibr's: tag i at column i % tags_x, row i // tags_x from the bottom"}}
+    return {**board_table(board), **ids[board.kind], "margin_squares": MARGIN_SQUARES,
+            "grey_levels": {"black": BLACK, "white": WHITE}}
 
 
 def render_session(out_dir, model=None, *, board=Board(9, 6, 0.04), views=15, seed=0, noise_sigma=2.0,
@@ -489,7 +482,6 @@ def render_session(out_dir, model=None, *, board=Board(9, 6, 0.04), views=15, se
             if not ok:
                 raise CalibkitError(f"OpenCV could not encode {name}")
             (tmp / "images" / name).write_bytes(buf.tobytes())
-            R = Rotation.from_rotvec(rvec).as_matrix()
             corners = truth_corners(model, board, rvec, tvec)
             records.append({"image": name, "rvec": [float(v) for v in rvec], "tvec": [float(v) for v in tvec],
                             "corners_px": [[float(x), float(y)] if np.isfinite(x) else None for x, y in corners]})

@@ -21,10 +21,10 @@ from scipy.spatial.transform import Rotation, RotationSpline
 from tqdm import tqdm
 
 from .. import atomic
-from ..boards import Board, board_points
+from ..boards import Board, board_points, board_table
 from ..errors import CalibkitError
 from ..lens.files import CONVENTIONS, model_to_dict, save_model
-from .session import MARGIN_SQUARES, random_poses, render_view
+from .session import MARGIN_SQUARES, _board_centre, random_poses, render_view
 
 CODECS = {".mp4": "mp4v", ".avi": "MJPG"}  # what the opencv wheel writes (no H.264 encoder in it)
 BLUR_SUBFRAMES = 9
@@ -63,8 +63,7 @@ def board_path(model, board, seconds, keyframes, rng):
 
 
 def _centre_px(model, board, rvec, tvec):
-    c = np.array([(board.cols - 1) / 2, (board.rows - 1) / 2, 0.0]) * board.square_m
-    p = Rotation.from_rotvec(rvec).apply(c) + tvec
+    p = Rotation.from_rotvec(rvec).apply(_board_centre(board)) + tvec
     return model.world2cam(p[None], exact=True)[0]
 
 
@@ -130,8 +129,7 @@ def render_video(out, model, *, board=Board(9, 6, 0.04), seconds=12.0, fps=8.0, 
         doc = {"format": VIDEO_TRUTH_FORMAT, "version": 1,
                "conventions": CONVENTIONS + "; pose T_cam_board: p_cam = R(rvec) p_board + tvec (Rodrigues)",
                "model": model_to_dict(model),
-               "board": {"kind": "checkerboard", "inner_corners": [board.cols, board.rows],
-                         "square_m": float(board.square_m)},
+               "board": board_table(board),
                "video": out.name, "codec": codec, "fps": float(fps), "seconds": float(seconds), "seed": int(seed),
                "keyframes": int(keyframes), "blur_fraction": float(blur_fraction), "blur_px": float(blur_px),
                "blur": f"mean of {BLUR_SUBFRAMES} renders over an exposure moving the board centre blur_px px",
