@@ -74,7 +74,8 @@ def cpu_best(f, n=5):
 def nelder_mead_center(P, q, image_size, order, span=0.2, grid=5):
     """The centre search calibkit used before the pattern search: the same grid, then
     Nelder-Mead (xatol 0.5 px) one centre at a time, on the same cost."""
-    from calibkit.calibration.center import _costs, nelder_mead, start_grid
+    from calibkit.calibration.center import _costs, start_grid
+    from tests.nelder_mead import nelder_mead
     centers = start_grid(image_size, span, grid)
     cost = _costs(P, q, centers, order)[0]
     best = centers[int(np.argmin(cost))]

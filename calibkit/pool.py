@@ -30,6 +30,14 @@ def one_cv2_thread():
     return before
 
 
+def progress(iterable=None, **kw):
+    """A tqdm bar that starts no monitor thread, so that workers can still be forked beside it
+    (:func:`fork_safe`); kw as tqdm's."""
+    from tqdm import tqdm
+    tqdm.monitor_interval = 0
+    return tqdm(iterable, **kw)
+
+
 def _init(setup, args):
     global _STATE
     one_cv2_thread()

@@ -10,6 +10,8 @@ from calibkit.boards import Board, board_points
 from calibkit.calibration import center, linear
 from calibkit.synth import default_true_model, noisy_corners
 
+from .nelder_mead import nelder_mead
+
 BOARD = Board(9, 6, 0.04)
 
 
@@ -27,14 +29,14 @@ def test_batch_is_each_centre_alone(truth):
     P = board_points(BOARD)
     C = truth.center + np.random.default_rng(0).normal(0, 40, (7, 2))
     poly, R, t, ok = linear.linear_init_batch(P, q, C, 4)
-    cost = linear.ray_error_batch(P, q, C, poly, R, t, 4)
+    cost = linear.ray_error_batch(P, q, C, poly, R, t)
     for k, c in enumerate(C):
         one = linear.linear_init(P, q, c, 4)
         assert ok[k] == (one is not None)
         # the same arithmetic per centre; 1e-12 relative leaves room for BLAS's blocking only
         assert np.allclose(poly[k], one[0], rtol=1e-12, atol=0)
         assert np.allclose(R[k], one[1], rtol=0, atol=1e-12) and np.allclose(t[k], one[2], rtol=1e-12, atol=1e-15)
-        assert abs(cost[k] - linear.ray_error(P, q, c, *one, 4)) <= 1e-12 * cost[k]
+        assert abs(cost[k] - linear.ray_error(P, q, c, *one)) <= 1e-12 * cost[k]
 
 
 def test_block_solve_is_the_dense_solve():
@@ -63,7 +65,7 @@ def _nelder_mead_center(P, q, size, order):
     best = C[int(np.argmin(center._costs(P, q, C, order)[0]))]
     step = half / 2
     simplex = np.array([best, best + [step[0], 0], best + [0, step[1]]])
-    x = center.nelder_mead(lambda c: center._costs(P, q, c[None], order)[0][0], simplex, 0.5, 1e-9, 200)
+    x = nelder_mead(lambda c: center._costs(P, q, c[None], order)[0][0], simplex, 0.5, 1e-9, 200)
     return x, center._costs(P, q, x[None], order)[0][0]
 
 
@@ -92,7 +94,7 @@ def test_a_wrong_detection_is_singled_out(truth):
     q[4] = q[4][np.random.default_rng(0).permutation(q.shape[1])]
     P = board_points(BOARD)
     x, sol, _ = center.find_center(P, q, truth.image_size, 4)
-    gross = center.gross_views(P, q, x, sol, 4)
+    gross = center.gross_views(P, q, x, sol)
     assert list(np.nonzero(gross)[0]) == [4]
     x_clean, _, _ = center.find_center(P, np.delete(q, 4, axis=0), truth.image_size, 4)
     assert np.max(np.abs(x - x_clean)) < 1.0
@@ -103,7 +105,7 @@ def test_clean_views_are_not_gross(truth):
     for seed in range(3):
         q = corners(truth, seed)
         x, sol, _ = center.find_center(P, q, truth.image_size, 4)
-        assert not np.any(center.gross_views(P, q, x, sol, 4))
+        assert not np.any(center.gross_views(P, q, x, sol))
 
 
 

@@ -124,7 +124,7 @@ def test_lm_and_covariance_match_jaxopt():
 def test_nelder_mead_is_scipys():
     from scipy.optimize import minimize
 
-    from calibkit.calibration.center import nelder_mead
+    from .nelder_mead import nelder_mead
 
     def f(c):
         return (1 - c[0]) ** 2 + 100 * (c[1] - c[0] ** 2) ** 2 + (np.inf if c[0] > 3 else 0.0)

@@ -1,64 +1,13 @@
 """Distortion-centre search: the centre that makes Scaramuzza's linear
 initialisation fit best (OCamCalib's findcenter idea), by a coarse grid and then
 a pattern search, both on the RMS ray-angle error of the linear fit, each step's
-candidate centres evaluated at once (linear.linear_init_batch).
-
-nelder_mead is kept for callers who want scipy's Nelder-Mead without scipy.optimize;
-the search no longer uses it (sequential evaluations: twice the time for the same centre)."""
+candidate centres evaluated at once (linear.linear_init_batch). (A Nelder-Mead search,
+sequential evaluations, took twice the time for the same centre: tests/nelder_mead.py is
+that reference.)"""
 
 import numpy as np
 
 from .linear import linear_init_batch, ray_error_views
-
-
-def nelder_mead(f, simplex, xatol, fatol, maxiter):
-    """The point (n,) of least f found by Nelder-Mead from simplex (n + 1, n).
-
-    scipy.optimize.minimize(method="Nelder-Mead") step for step (reflection 1,
-    expansion 2, contraction and shrink 1/2; stop when the simplex spans at most
-    xatol in every coordinate and fatol in f, or after maxiter iterations), so the
-    same centre, without importing scipy.optimize (0.3-1 s) into every calibration."""
-    sim = np.array(simplex, dtype=np.float64)
-    N = sim.shape[1]
-    fsim = np.array([f(np.copy(x)) for x in sim], dtype=float)
-    ind = np.argsort(fsim)
-    sim, fsim = np.take(sim, ind, 0), np.take(fsim, ind, 0)
-    iterations = 1
-    while iterations < maxiter:
-        if np.max(np.abs(sim[1:] - sim[0])) <= xatol and np.max(np.abs(fsim[0] - fsim[1:])) <= fatol:
-            break
-        xbar = np.add.reduce(sim[:-1], 0) / N
-        xr = 2.0 * xbar - sim[-1]
-        fxr = f(np.copy(xr))
-        shrink = False
-        if fxr < fsim[0]:
-            xe = 3.0 * xbar - 2.0 * sim[-1]
-            fxe = f(np.copy(xe))
-            sim[-1], fsim[-1] = (xe, fxe) if fxe < fxr else (xr, fxr)
-        elif fxr < fsim[-2]:
-            sim[-1], fsim[-1] = xr, fxr
-        elif fxr < fsim[-1]:
-            xc = 1.5 * xbar - 0.5 * sim[-1]
-            fxc = f(np.copy(xc))
-            if fxc <= fxr:
-                sim[-1], fsim[-1] = xc, fxc
-            else:
-                shrink = True
-        else:
-            xcc = 0.5 * xbar + 0.5 * sim[-1]
-            fxcc = f(np.copy(xcc))
-            if fxcc < fsim[-1]:
-                sim[-1], fsim[-1] = xcc, fxcc
-            else:
-                shrink = True
-        if shrink:
-            for j in range(1, N + 1):
-                sim[j] = sim[0] + 0.5 * (sim[j] - sim[0])
-                fsim[j] = f(np.copy(sim[j]))
-        iterations += 1
-        ind = np.argsort(fsim)
-        sim, fsim = np.take(sim, ind, 0), np.take(fsim, ind, 0)
-    return sim[0]
 
 
 # a view whose RMS angle exceeds this many times the median view's is left out of the
@@ -75,7 +24,7 @@ def _costs(P, q, centers, order):
     within VIEW_TRIM of the median view, inf where no fit looks forward, and those fits
     (poly (K, order), R (K, V, 3, 3), tvecs (K, V, 3))."""
     poly, R, tvecs, ok = linear_init_batch(P, q, centers, order)
-    sq, n = ray_error_views(P, q, centers, poly, R, tvecs, order)
+    sq, n = ray_error_views(P, q, centers, poly, R, tvecs)
     keep = ~_gross(sq, n)
     cost = np.sqrt(np.sum(np.where(keep, sq, 0.0), axis=-1) / np.sum(np.where(keep, n, 0), axis=-1))
     return np.where(ok & np.isfinite(cost), cost, np.inf), (poly, R, tvecs)
@@ -87,13 +36,13 @@ def _gross(sq, n):
     return ms > VIEW_TRIM ** 2 * np.median(ms, axis=-1, keepdims=True)
 
 
-def gross_views(P, q, center, solution, order):
+def gross_views(P, q, center, solution):
     """(V,) True for the views the centre's cost left out (VIEW_TRIM): views whose linear
     fit at ``center`` (find_center's solution: poly, R, tvecs) misses by far more than
     the others', a wrong detection rather than noise."""
     poly, R, tvecs = solution
     sq, n = ray_error_views(P, q, np.asarray(center, np.float64)[None], np.asarray(poly)[None], np.asarray(R)[None],
-                            np.asarray(tvecs)[None], order)
+                            np.asarray(tvecs)[None])
     return _gross(sq, n)[0]
 
 

@@ -11,6 +11,8 @@ Inputs throughout: board points P (N, 3) with z = 0 (metres) and pixels q
 
 import numpy as np
 
+from ..lens.derived import horner
+
 
 def _centred(q, centers):
     """u, v (K, V, N) relative to each centre (K, 2), 0 where unobserved, and the mask (V, N)."""
@@ -142,16 +144,14 @@ def linear_init(P, q, center, order):
     return (poly[0], R[0], tvecs[0]) if ok[0] else None
 
 
-def ray_error_views(P, q, centers, poly, R, tvecs, order):
+def ray_error_views(P, q, centers, poly, R, tvecs):
     """Per view the sum of squared angles (K, V), rad^2, between observed rays (identity
     affine) and the posed board points of K linear solutions (linear_init_batch's poly,
     R, tvecs), and the number of observed corners per view (V,)."""
     u, v, ok = _centred(q, np.asarray(centers, np.float64).reshape(-1, 2))
     rho = np.hypot(u, v)
     coef = np.concatenate([poly[:, :1], np.zeros((len(poly), 1)), poly[:, 1:]], axis=1)  # a0, a1 = 0, a2..aN
-    g = coef[:, -1, None, None] + 0.0 * rho
-    for k in range(order - 1, -1, -1):  # Horner
-        g = g * rho + coef[:, k, None, None]
+    g = horner(coef.T[:, :, None, None], rho)  # (K, V, N)
     ray = np.stack([u, v, g], -1)
     pc = np.einsum("kvij,nj->kvni", R, P) + tvecs[:, :, None, :]
     cosang = np.sum(ray * pc, -1) / (np.linalg.norm(ray, axis=-1) * np.linalg.norm(pc, axis=-1))
@@ -159,13 +159,13 @@ def ray_error_views(P, q, centers, poly, R, tvecs, order):
     return np.sum(e * e, axis=-1), np.count_nonzero(ok, axis=-1)
 
 
-def ray_error_batch(P, q, centers, poly, R, tvecs, order):
+def ray_error_batch(P, q, centers, poly, R, tvecs):
     """(K,) :func:`ray_error` of K linear solutions (linear_init_batch's poly, R, tvecs), rad."""
-    sq, n = ray_error_views(P, q, centers, poly, R, tvecs, order)
+    sq, n = ray_error_views(P, q, centers, poly, R, tvecs)
     return np.sqrt(np.sum(sq, axis=-1) / np.sum(n))
 
 
-def ray_error(P, q, center, poly, R, tvecs, order):
+def ray_error(P, q, center, poly, R, tvecs):
     """RMS angle (rad) between observed rays (identity affine) and the posed board points."""
     return float(ray_error_batch(P, q, np.asarray(center, np.float64)[None], np.asarray(poly)[None],
-                                 np.asarray(R)[None], np.asarray(tvecs)[None], order)[0])
+                                 np.asarray(R)[None], np.asarray(tvecs)[None])[0])

@@ -210,7 +210,7 @@ def _linear_start(P, q, image_size, order, images):
         raise CalibkitError("the linear initialisation found no forward-looking solution: "
                             "check the board size and that the images show one board each")
     center, (poly, R, tvecs), _ = found
-    gross = gross_views(P, q, center, (poly, R, tvecs), order)
+    gross = gross_views(P, q, center, (poly, R, tvecs))
     rvecs = np.array([rvec_of(r) for r in R])
     _check_diversity(rvecs, tvecs, images)
     rho_bracket = 1.05 * image_rho(np.concatenate([poly, center, [1.0, 0.0, 0.0]]), order, image_size)

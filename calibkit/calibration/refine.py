@@ -97,8 +97,9 @@ def levenberg_marquardt(fun, z0, maxiter):
     ne = Normal(r, *J)
     mu, nu = DAMPING * ne.max_diagonal(), 2.0
     loss = 0.5 * float(r @ r)
+    dec = ne.decrement()  # changes only with ne: once per accepted step
     it = 0
-    while it < maxiter and ne.decrement() > RTOL * loss:
+    while it < maxiter and dec > RTOL * loss:
         vg, vp = ne.solve(mu)
         dg, dp = -vg, -vp
         r_new = fun(g + dg, p + dp, False)
@@ -109,6 +110,7 @@ def levenberg_marquardt(fun, z0, maxiter):
             g, p = g + dg, p + dp
             r, *J = fun(g, p)
             ne, loss = Normal(r, *J), 0.5 * float(r @ r)
+            dec = ne.decrement()
             mu *= max(1.0 / 3.0, 1.0 - (2.0 * gain - 1.0) ** 3)
             nu = 2.0
         else:

@@ -36,48 +36,22 @@ def mask_parts(mask, sigma):
     return scale, eroded
 
 
-def percentiles(x, q):
-    """np.percentile(x, q) (method 'linear') of a float array without NaNs, for
-    q (2,) in percent, ascending: the order statistics are selected from the values
-    above a bound taken from a subsample (np.percentile on x when that bound is not
-    below them)."""
-    flat = x.ravel()
-    n = flat.size
-    qs = np.true_divide(np.asarray(q, np.float64), 100)
-    virtual = (n - 1) * qs
-    below = np.floor(virtual).astype(np.intp)
-    gamma = virtual - below
-    nxt = np.minimum(below + 1, n - 1)
-    sample = flat[::max(1, n // 20000)]
-    lo = np.percentile(sample, max(0.0, 100 * qs[0] - 3.0)) if len(sample) > 100 else -np.inf
-    top = flat[flat >= lo]
-    c = n - top.size
-    if c > below[0] or not np.isfinite(lo):
-        return np.percentile(x, q)
-    kth = np.unique(np.concatenate([below, nxt]) - c)
-    top = np.partition(top, kth)
-    return lerp(top[below - c], top[nxt - c], gamma)
-
-
 def nonneg_percentiles(x, q):
-    """percentiles(x, q) of a float32 array of values >= +0 (a gradient magnitude): the order
+    """np.percentile(x, q) (method 'linear') of a float32 array of values >= +0 (a gradient magnitude): the order
     statistics found by counting, not sorting. Such floats order as their bit patterns read as
     integers, so a histogram of their upper 16 bits (cv2.calcHist, its float32 counts exact
     below 2^24 values) gives the bin of each order statistic and its rank there, and only that
     bin's values are partitioned. Any other array (another dtype or byte order, a negative
-    sign bit, 2^24 values or more) goes to :func:`percentiles`."""
+    sign bit, 2^24 values or more) goes to np.percentile."""
     flat = np.ascontiguousarray(x).ravel()
     n = flat.size
     if flat.dtype != np.float32 or not 0 < n < 1 << 24 or sys.byteorder != "little":
-        return percentiles(x, q)
+        return np.percentile(x, q)
     top = np.ascontiguousarray(flat.view(np.uint16)[1::2])  # sign, exponent, 7 bits of mantissa
     counts = cv2.calcHist([top.reshape(1, -1)], [0], None, [1 << 16], [0, 1 << 16]).ravel()
     if counts[1 << 15:].any():  # a negative value
-        return percentiles(x, q)
-    virtual = (n - 1) * np.true_divide(np.asarray(q, np.float64), 100)
-    below = np.floor(virtual).astype(np.intp)
-    gamma = virtual - below
-    nxt = np.minimum(below + 1, n - 1)
+        return np.percentile(x, q)
+    below, nxt, gamma = ranks(n, q)
     cum = np.cumsum(counts.astype(np.int64))
     ks = np.unique(np.concatenate([below, nxt]))
     bins = np.searchsorted(cum, ks, side="right")  # the bin holding the k-th smallest (0-based)
@@ -88,6 +62,14 @@ def nonneg_percentiles(x, q):
         stat.update(zip(ks[bins == bn].tolist(), np.partition(flat[top == bn], sel)[sel]))
     return lerp(np.array([stat[k] for k in below.tolist()], np.float32),
                 np.array([stat[k] for k in nxt.tolist()], np.float32), gamma)
+
+
+def ranks(n, q):
+    """np.percentile's ranks (method 'linear') of n values for q in percent: (below, next)
+    (0-based order statistics) and the fraction gamma between them."""
+    virtual = (n - 1) * np.true_divide(np.asarray(q, np.float64), 100)
+    below = np.floor(virtual).astype(np.intp)
+    return below, np.minimum(below + 1, n - 1), virtual - below
 
 
 def lerp(a, b, gamma):

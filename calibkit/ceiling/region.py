@@ -11,7 +11,7 @@ import cv2
 import numpy as np
 from skimage.filters import threshold_otsu
 
-from .canny import lerp
+from .canny import lerp, ranks
 from .edges import SATURATED, smoothed_gradient
 
 REGION_LEVEL = 0.15         # the region's threshold, from the darker Otsu class's mean towards the brighter's
@@ -48,11 +48,8 @@ def _order_stats(counts, k):
 
 def hist_percentiles(counts, q):
     """np.percentile (method 'linear') of the float32 levels counted by `counts`, q in percent."""
-    n = int(counts.sum())
-    virtual = (n - 1) * np.true_divide(np.asarray(q, np.float64), 100)
-    below = np.floor(virtual).astype(np.intp)
-    nxt = np.minimum(below + 1, n - 1)
-    return lerp(_order_stats(counts, below), _order_stats(counts, nxt), virtual - below)
+    below, nxt, gamma = ranks(int(counts.sum()), q)
+    return lerp(_order_stats(counts, below), _order_stats(counts, nxt), gamma)
 
 
 def hist_median(counts):

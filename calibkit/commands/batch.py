@@ -35,6 +35,13 @@ def add_batch_args(p, default_pool, what="images processed at once, several imag
     p.add_argument("--quiet", action="store_true", help="no progress bar (there is none when stderr is not a tty)")
 
 
+def check_workers(workers):
+    """CalibkitError for --workers below 1, before any work."""
+    if workers < 1:
+        from ..errors import CalibkitError
+        raise CalibkitError(f"--workers {workers}: must be >= 1")
+
+
 def is_batch(args) -> bool:
     """False for today's single-image form: exactly one argument, neither a folder nor a glob."""
     if len(args) != 1:
@@ -99,17 +106,12 @@ def run_batch(paths, work, setup, setup_args, *, row, header, as_json, workers, 
     input order, then a summary line (table only). Returns the exit status (EXIT_RULE)."""
     from functools import partial
 
-    from tqdm import tqdm
-
     from .common import print_json
-    from ..errors import CalibkitError
-    from ..pool import imap
-    if workers < 1:
-        raise CalibkitError(f"--workers {workers}: must be >= 1")
+    from ..pool import imap, progress
+    check_workers(workers)
     width = max(len(str(p)) for p in paths)
-    tqdm.monitor_interval = 0  # no monitor thread: process workers can then be forked (pool.fork_safe)
-    bar = tqdm(total=len(paths), desc=desc, unit="image", file=sys.stderr, leave=False,
-               disable=quiet or not sys.stderr.isatty())
+    bar = progress(total=len(paths), desc=desc, unit="image", file=sys.stderr, leave=False,
+                   disable=quiet or not sys.stderr.isatty())
     say = (lambda line: bar.write(line, file=sys.stdout)) if not bar.disable else print
     if not as_json:
         say(header(width))

@@ -68,9 +68,8 @@ def run_sequence(a):
     from ..slam.sequence import read_sequence
     from .common import print_json
     check_output(a.report, inputs=(a.sequence,), kind="dir", flag="--report")
-    if a.workers < 1:
-        from ..errors import CalibkitError
-        raise CalibkitError(f"--workers {a.workers}: must be >= 1")
+    from .batch import check_workers
+    check_workers(a.workers)
     if a.report:
         from ..slam.run import check_run_report_target
         check_run_report_target(a.report)

@@ -84,10 +84,7 @@ class CameraModel:
         pixels in the trusted region (lens.trusted; CalibkitError when the model has none)."""
         q = _as_points(px, 2)
         v, ok = derived.cam2world(np.asarray(self.params, np.float64), self.order, q, self.rho_max)
-        out = (v, ok) if with_mask else (v,)
-        if with_trusted:
-            out += (ok & self._trusted_mask(v, q),)
-        return out if len(out) > 1 else v
+        return self._with_masks(v, ok, with_mask, with_trusted, v, q)
 
     def world2cam(self, points, exact=False, with_mask=False, with_trusted=False):
         """(N, 3) points in the camera frame -> (N, 2) pixels; NaN rows outside the field of view.
@@ -97,12 +94,17 @@ class CameraModel:
         the (N,) mask of points in the trusted region and the image (lens.trusted;
         CalibkitError when the model has none).
         """
-        q, ok = derived.world2cam(np.asarray(self.params, np.float64), self.order, _as_points(points, 3),
-                                  self.rho_max, self.theta_max, None if exact else np.asarray(self.inverse, np.float64))
-        out = (q, ok) if with_mask else (q,)
-        if with_trusted:
-            out += (ok & self._trusted_mask(np.asarray(points, np.float64).reshape(-1, 3), q),)
-        return out if len(out) > 1 else q
+        p = _as_points(points, 3)
+        q, ok = derived.world2cam(np.asarray(self.params, np.float64), self.order, p, self.rho_max, self.theta_max,
+                                  None if exact else np.asarray(self.inverse, np.float64))
+        return self._with_masks(q, ok, with_mask, with_trusted, p, q)
+
+    def _with_masks(self, out, ok, with_mask, with_trusted, v, q):
+        """out alone, or (out, ok if with_mask, trusted if with_trusted), for rays v and pixels q."""
+        if not (with_mask or with_trusted):
+            return out
+        return ((out,) + ((ok,) if with_mask else ())
+                + ((ok & self._trusted_mask(v, q),) if with_trusted else ()))
 
     def with_provenance(self, **kw):
         return replace(self, provenance={**self.provenance, **kw})

@@ -58,13 +58,20 @@ def room_from_map(xy):
     return {"width_m": float(min(a, b)), "length_m": float(max(a, b))}
 
 
-def _photo_state(model, rig, prior=None, yaw_offset_rad=0.0, rng=0):
-    """The photo passes' set-up (calibkit.pool: made before the workers fork, which inherit
-    it): the stages' modules and the model's per-pixel ray maps."""
-    from ..ceiling import corners, laser  # noqa: F401
+def _laser_state(model, rig):
+    """The laser pass's set-up (calibkit.pool: made before the workers fork, which inherit
+    it): the laser stage's modules."""
+    from ..ceiling import laser  # noqa: F401
+    return {"model": model, "rig": rig}
+
+
+def _measure_state(model, rig, prior, yaw_offset_rad, rng):
+    """The measuring pass's set-up: the ceiling stage's modules and the model's per-pixel ray
+    maps, and what every photo's measurement shares."""
+    from ..ceiling import corners  # noqa: F401
     from ..ceiling.edges import geometry
     geometry(model)
-    return {"model": model, "rig": rig, "prior": prior, "yaw": yaw_offset_rad, "rng": rng}
+    return {**_laser_state(model, rig), "prior": prior, "yaw": yaw_offset_rad, "rng": rng}
 
 
 def _dot(st, path):
@@ -81,13 +88,10 @@ def _measure(st, item):
     return measure_photo(read_image(path), st["model"], st["rig"], st["prior"], st["yaw"], rng=st["rng"], dot=dot)
 
 
-def _photo_map(fn, items, setup_args, desc, progress, workers, pool):
-    from tqdm import tqdm
-
-    from ..pool import imap
-    tqdm.monitor_interval = 0  # no monitor thread: the workers can be forked (pool.fork_safe)
-    return list(tqdm(imap(fn, items, _photo_state, setup_args, workers, pool), total=len(items), desc=desc,
-                     unit="photo", disable=not progress, leave=False))
+def _photo_map(fn, items, setup, setup_args, desc, progress, workers, pool):
+    from ..pool import imap, progress as bar
+    return list(bar(imap(fn, items, setup, setup_args, workers, pool), total=len(items), desc=desc,
+                    unit="photo", disable=not progress, leave=False))
 
 
 def laser_pass(seq, model, rig, progress=False, workers=2, pool="auto"):
@@ -96,7 +100,8 @@ def laser_pass(seq, model, rig, progress=False, workers=2, pool="auto"):
     go through calibkit.pool's workers, as the batch commands' images do."""
     from .photo import ceiling_height
     steps = [int(k) for k in seq.photo_steps]
-    found = _photo_map(_dot, [seq.images[k] for k in steps], (model, rig), "laser", progress, workers, pool)
+    found = _photo_map(_dot, [seq.images[k] for k in steps], _laser_state, (model, rig), "laser", progress,
+                       workers, pool)
     dots = dict(zip(steps, found))
     ok = [d for d in dots.values() if d.ok]
     est = ceiling_height([d.height_m for d in ok], [d.sigma_m for d in ok])
@@ -130,7 +135,7 @@ def run_sequence(seq, model, *, filter="ekf", observation="range_bearing", progr
     dots, est = laser_pass(seq, model, rig, progress, workers, pool)
     prior = None if est is None else est.prior
     steps = [k for k in range(seq.n_steps) if seq.images[k] is not None]
-    measured = _photo_map(_measure, [(seq.images[k], dots[k]) for k in steps],
+    measured = _photo_map(_measure, [(seq.images[k], dots[k]) for k in steps], _measure_state,
                           (model, rig, prior, seq.camera.yaw_offset_rad, rng), "ceiling", progress, workers, pool)
     measured = dict(zip(steps, measured))
     photo_seconds = time.perf_counter() - t0
