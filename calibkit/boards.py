@@ -62,6 +62,12 @@ class Board:
         return (self.cols // 2, self.rows // 2)
 
     @property
+    def size(self):
+        """The board's size in its kind's own units, as session.toml and --board give it:
+        inner corners (checkerboard), squares (ChArUco), tags (AprilGrid)."""
+        return {"charuco": self.squares, "aprilgrid": self.tags}.get(self.kind, (self.cols, self.rows))
+
+    @property
     def symmetric(self) -> bool:
         """True when a 180-degree turn maps the printed board onto itself.
 
@@ -204,13 +210,13 @@ def board_table(board: Board) -> dict:
     """The [board] table of session.toml as Python values, kind first: what board_from_toml
     reads back as `board` (and what a truth file records of it)."""
     if board.kind == "charuco":
-        keys = {"squares": list(board.squares), "square_m": float(board.square_m),
+        keys = {"squares": list(board.size), "square_m": float(board.square_m),
                 "marker_m": float(board.marker_m), "dictionary": board.dictionary}
     elif board.kind == "aprilgrid":
-        keys = {"tags": list(board.tags), "tag_m": float(board.square_m),
+        keys = {"tags": list(board.size), "tag_m": float(board.square_m),
                 "spacing_ratio": float(board.spacing_ratio), "dictionary": board.dictionary}
     else:
-        keys = {"inner_corners": [board.cols, board.rows], "square_m": float(board.square_m)}
+        keys = {"inner_corners": list(board.size), "square_m": float(board.square_m)}
     return {"kind": board.kind, **keys}
 
 
@@ -240,6 +246,15 @@ def _natural_key(p: Path):
     return [int(t) if t.isdigit() else t.lower() for t in re.split(r"(\d+)", p.name)]
 
 
+def session_images(path) -> tuple:
+    """(folder, [image files in natural order]) of a session folder: its images/ when it has
+    one, else the folder itself."""
+    path = Path(path)
+    folder = path / "images" if (path / "images").is_dir() else path
+    return folder, sorted((p for p in folder.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES),
+                          key=_natural_key)
+
+
 def read_session(path, board_size=None, square_m=None) -> Session:
     """Read a session folder; `board_size` ((cols, rows)) and `square_m` override the file."""
     path = Path(path)
@@ -254,9 +269,7 @@ def read_session(path, board_size=None, square_m=None) -> Session:
             raise CalibkitError(f"{toml_path}: not valid TOML ({e})") from None
     board = board_from_toml(meta.get("board", {}), str(toml_path) if toml_path.exists() else str(path),
                             board_size, square_m)
-    img_dir = path / "images" if (path / "images").is_dir() else path
-    images = sorted((p for p in img_dir.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES),
-                    key=_natural_key)
+    img_dir, images = session_images(path)
     if not images:
         raise CalibkitError(f"{img_dir}: no images ({', '.join(IMAGE_SUFFIXES)})")
     name = meta.get("camera", {}).get("name", path.resolve().name)

@@ -168,3 +168,40 @@ def test_rotation_compensated_plan(start):
     assert comp.to_dict()["rotation"] == "compensated"
     with pytest.raises(CalibkitError, match="rotation"):
         capture_plan(cal, BOARD, rotation="sideways")
+
+
+def _marker_board(kind):
+    from calibkit.boards import make_board
+    return (make_board("charuco", (7, 5), 0.05, 0.037, "4x4_50") if kind == "charuco"
+            else make_board("aprilgrid", (4, 3), 0.06, dictionary="36h11", spacing_ratio=0.3))
+
+
+@pytest.mark.parametrize("kind", ["checkerboard", "charuco", "aprilgrid"])
+def test_a_boards_own_size_reads_back_as_the_board(tmp_path, kind):
+    """Board.size is the --board / session.toml size of its kind (inner corners, squares,
+    tags): a session read with it as the override has the same board. (Passing the inner
+    corner grid read a ChArUco board as one square smaller, an AprilGrid as twice the tags.)"""
+    from calibkit.boards import board_toml, read_session
+    board = Board(9, 6, 0.04) if kind == "checkerboard" else _marker_board(kind)
+    (tmp_path / "images").mkdir()
+    (tmp_path / "images" / "a.png").write_bytes(b"")
+    (tmp_path / "session.toml").write_text(board_toml(board))
+    assert read_session(tmp_path, board.size, board.square_m).board == board
+
+
+@pytest.mark.slow
+def test_a_marker_boards_model_file_is_calibrated_again_with_its_board(tmp_path):
+    """capture-plan MODEL and report MODEL calibrate the model's session again
+    (recalibrate_model_session): with its board, to the same model."""
+    from calibkit.calibration.session import calibrate
+    from calibkit.commands.common import recalibrate_model_session
+    from calibkit.lens.files import load_model, save_model
+    from calibkit.synth import default_true_model, render_session
+    board = _marker_board("charuco")
+    s = render_session(tmp_path / "s", default_true_model(), board=board, views=5, seed=2, progress=False)
+    cal = calibrate(s, use_cache=False)
+    save_model(cal.model, tmp_path / "m.json")
+    again, b = recalibrate_model_session(load_model(tmp_path / "m.json"), cal.model.provenance["session"],
+                                         progress=False, log=lambda *_: None, command="test")
+    assert b == board
+    assert np.array_equal(again.model.params, cal.model.params)

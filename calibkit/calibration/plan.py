@@ -28,6 +28,7 @@ from ..boards import Board, board_points
 from ..errors import CalibkitError
 from ..lens import gauge
 from ..lens.model import image_rho
+from ..poses import matrix_of
 from .residuals import N_WARP, pack, project
 
 PLAN_GRID = (32, 24)           # pixels where the uncertainty is evaluated (x, y)
@@ -97,38 +98,35 @@ def information(cov):
 ROTATIONS = ("fixed", "compensated")
 
 
-def map_jacobian(model, grid=PLAN_GRID, covered_px=None):
+def map_jacobian(model, grid=PLAN_GRID, covered_rays=None):
     """(grid_x (W',), grid_y (H',), ok (H' W',) bool, J (K, 2, n)): d world2cam / d intrinsics
     at the rays of the grid's pixels inside the lens (K = ok.sum()); numpy,
     calibration.uncertainty.projection_jacobians.
 
-    covered_px None: rays held fixed in the camera frame (the report's map). Else (M, 2) the
-    corners' pixels: J less the part a small rotation of the camera frame, fitted over
-    those corners' rays, absorbs (J - K (Kc^T Kc)^-1 Kc^T Jc, as the trusted region's
+    covered_rays None: rays held fixed in the camera frame (the report's map). Else (M, 3) the
+    corners' rays: J less the part a small rotation of the camera frame, fitted over them,
+    absorbs (uncertainty.compensated_jacobian, as the trusted region's
     rotation_compensated_sigma), the uncertainty a pose estimated with the model sees."""
-    from .uncertainty import projection_jacobians
-    w, h = model.image_size
-    gx = (np.arange(grid[0]) + 0.5) * (w / grid[0]) - 0.5
-    gy = (np.arange(grid[1]) + 0.5) * (h / grid[1]) - 0.5
+    from .uncertainty import compensated_jacobian, pixel_grid, projection_jacobians
+    gx, gy = pixel_grid(model.image_size, grid)
     X, Y = np.meshgrid(gx, gy)
     rays = model.cam2world(np.column_stack([X.ravel(), Y.ravel()]))
     ok = np.all(np.isfinite(rays), axis=1)
-    J, K = projection_jacobians(model, rays[ok])
-    if covered_px is not None:
-        Jc, Kc = projection_jacobians(model, model.cam2world(np.asarray(covered_px, float)))
-        Jc, Kc = Jc.reshape(-1, Jc.shape[-1]), Kc.reshape(-1, 3)
-        J = J - K @ np.linalg.solve(Kc.T @ Kc, Kc.T @ Jc)
+    if covered_rays is None:
+        J, _ = projection_jacobians(model, rays[ok])
+    else:
+        J = compensated_jacobian(model, rays[ok], covered_rays)
     return gx, gy, ok, J
 
 
 def _covered(cal, rotation):
-    """The corners a rotation is fitted over, or None for rays held fixed."""
+    """The rays of the corners a rotation is fitted over (M, 3), or None for rays held fixed."""
     if rotation not in ROTATIONS:
         raise CalibkitError(f"rotation {rotation!r}: one of {', '.join(ROTATIONS)}")
     if rotation == "fixed":
         return None
-    q = cal.observed[cal.inlier]
-    return q[np.all(np.isfinite(cal.model.cam2world(q)), axis=1)]
+    v = cal.model.cam2world(cal.observed[cal.inlier])
+    return v[np.all(np.isfinite(v), axis=1)]
 
 
 def sigma_of(J, C):
@@ -156,7 +154,7 @@ def view_information(model, board: Board, rvecs, tvecs, sigma_px):
         # beyond the lens's monotonic region world2cam's root is not a pixel the lens sees
         rho = np.linalg.norm(q - np.asarray(model.center), axis=-1)
         ok = np.all(inside & np.isfinite(q).all(-1) & (rho < model.rho_max), axis=1)
-        R = np.stack([_rotation(r) for r in rv])
+        R = np.stack([matrix_of(r) for r in rv])
         ok &= np.einsum("ki,ki->k", R[:, :, 2], tv) > 0  # the printed side faces the camera
         g = q.reshape(K, board.rows, board.cols, 2)
         side = np.minimum(np.linalg.norm(np.diff(g, axis=1), axis=-1).min(axis=(1, 2)),
@@ -169,11 +167,6 @@ def view_information(model, board: Board, rvecs, tvecs, sigma_px):
     AtA, AtB, BtB = (np.swapaxes(A, 1, 2) @ A, np.swapaxes(A, 1, 2) @ B, np.swapaxes(B, 1, 2) @ B)
     dI = (AtA - AtB @ np.linalg.pinv(BtB) @ np.swapaxes(AtB, 1, 2)) / sigma_px ** 2
     return dI, q, ok
-
-
-def _rotation(rvec):
-    import cv2
-    return cv2.Rodrigues(np.asarray(rvec, float).reshape(3, 1))[0]
 
 
 def _rvec(R):
@@ -208,7 +201,7 @@ def candidate_poses(model, board: Board, distances_m):
         Rv = np.column_stack([ex, ey, ez])
         for ang, axis in tilts:
             u = {"-": ex, "x": ex, "y": ey}[axis]
-            Rt = _rotation(u * ang) @ Rv
+            Rt = matrix_of(u * ang) @ Rv
             for d in distances_m:
                 t = d * ez - Rt @ centre_b
                 for lst, v in zip(out, (_rvec(Rt), t, p, d, abs(ang), axis)):
@@ -220,17 +213,14 @@ def candidate_poses(model, board: Board, distances_m):
 
 def _coverage(cal, model, gx, gy, ok, sigma):
     """Corners per CELL_GRID cell (-1 where no grid pixel is in the lens), the off-axis bands."""
+    from ..frames.select import cell_index
     from ..lens.derived import theta_of_pixels
-    w, h = model.image_size
     q = cal.observed[cal.inlier]
     cells = np.zeros((CELL_GRID[1], CELL_GRID[0]), int)
-    ix = np.clip(((q[:, 0] + 0.5) * CELL_GRID[0] // w).astype(int), 0, CELL_GRID[0] - 1)
-    iy = np.clip(((q[:, 1] + 0.5) * CELL_GRID[1] // h).astype(int), 0, CELL_GRID[1] - 1)
-    np.add.at(cells, (iy, ix), 1)
+    np.add.at(cells, cell_index(q[:, 0], q[:, 1], model.image_size, CELL_GRID), 1)
     X, Y = np.meshgrid(gx, gy)
     lens = ok.reshape(X.shape)
-    gcx = np.clip(((X + 0.5) * CELL_GRID[0] // w).astype(int), 0, CELL_GRID[0] - 1)
-    gcy = np.clip(((Y + 0.5) * CELL_GRID[1] // h).astype(int), 0, CELL_GRID[1] - 1)
+    gcy, gcx = cell_index(X, Y, model.image_size, CELL_GRID)
     seen = np.zeros_like(cells, bool)
     seen[gcy[lens], gcx[lens]] = True
     cells[~seen] = -1
@@ -252,7 +242,7 @@ def _tilts(cal, board):
     centre_b = np.array([(board.cols - 1) / 2, (board.rows - 1) / 2, 0.0]) * board.square_m
     out = []
     for r, t in zip(cal.rvecs, cal.tvecs):
-        R = _rotation(r)
+        R = matrix_of(r)
         c = R @ centre_b + t
         out.append(np.arccos(np.clip(abs(R[:, 2] @ c) / np.linalg.norm(c), 0, 1)))
     return np.array(out)

@@ -36,7 +36,7 @@ import math
 import numpy as np
 
 from ..lens import trusted
-from .uncertainty import _sigma, projection_jacobians, projection_sigma
+from .uncertainty import _sigma, compensated_jacobian, projection_sigma  # noqa: F401 (projection_sigma: API)
 
 DEFAULT_THRESHOLD_PX = 1.0
 DEFAULT_SECTORS = 36
@@ -50,11 +50,7 @@ def rotation_compensated_sigma(model, cov_intrinsics, rays, covered_rays):
     (the boards' in the fit, a user's extrinsics) absorbs is removed, as in mrcal's
     projection_uncertainty. J_res = J - K (Kc^T Kc)^-1 Kc^T Jc (benchmarks/uncertainty_mc.py:
     it predicts the rotation-aligned error of a known lens, observed/predicted 0.88-1.01)."""
-    J, K = projection_jacobians(model, rays)
-    Jc, Kc = projection_jacobians(model, covered_rays)
-    Jc, Kc = Jc.reshape(-1, Jc.shape[-1]), Kc.reshape(-1, 3)
-    M = np.linalg.solve(Kc.T @ Kc, Kc.T @ Jc)  # (3, n): the rotation each intrinsic change brings
-    return _sigma(J - K @ M, cov_intrinsics)
+    return _sigma(compensated_jacobian(model, rays, covered_rays), cov_intrinsics)
 
 
 def corner_spacing(model, observed, inlier, cols):

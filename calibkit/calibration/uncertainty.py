@@ -50,6 +50,24 @@ def projection_jacobians(model, rays):
     return J, np.einsum("mij,mjk->mik", dq_dp, cross)
 
 
+def compensated_jacobian(model, rays, covered_rays):
+    """J (N, 2, n) of world2cam at rays (N, 3) less the part a small rotation of the camera
+    frame, fitted over covered_rays (M, 3), absorbs: J - K (Kc^T Kc)^-1 Kc^T Jc (K, Kc the
+    rays' rotation partials, projection_jacobians), what a pose estimated with the model sees."""
+    J, K = projection_jacobians(model, rays)
+    Jc, Kc = projection_jacobians(model, covered_rays)
+    Jc, Kc = Jc.reshape(-1, Jc.shape[-1]), Kc.reshape(-1, 3)
+    M = np.linalg.solve(Kc.T @ Kc, Kc.T @ Jc)  # (3, n): the rotation each intrinsic change brings
+    return J - K @ M
+
+
+def pixel_grid(image_size, grid=(64, 48)):
+    """Cell centres of a W' x H' grid over the image: grid_x (W',), grid_y (H',), px."""
+    w, h = image_size
+    nw, nh = int(grid[0]), int(grid[1])
+    return (np.arange(nw) + 0.5) * (w / nw) - 0.5, (np.arange(nh) + 0.5) * (h / nh) - 0.5
+
+
 def projection_sigma(model, cov_intrinsics, rays):
     """(N,) 1-sigma Euclidean pixel uncertainty, sqrt(trace(J C J^T)), of the exact world2cam
     of rays (N, 3) held fixed in the camera frame (NaN where a ray is outside the FOV).

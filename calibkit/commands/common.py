@@ -142,3 +142,18 @@ def check_flag(command, flag, value):
     key = f"{command} {flag}"
     override = None if key in HARD_HIGH else ("CALIBKIT_ALLOW_IMPLAUSIBLE=1", implausible_allowed())
     return check_range(value, flag, lo, hi, lo_open=lo_open, hi_open=hi_open, unit=unit, override=override)
+
+
+def recalibrate_model_session(model, session, *, progress, log, command):
+    """(Calibration, Board): the session a model file names (its provenance) calibrated again,
+    with the model's board (in its kind's own units) and order, and its board warp. For the
+    commands that need the corners and covariance a model file does not hold (report, capture-plan)."""
+    from ..boards import read_session
+    from ..calibration.session import calibrate
+    from ..report import parse_board_spec
+    prov = model.provenance or {}
+    board = parse_board_spec(prov.get("board")) or read_session(session).board
+    log(f"calibrating the model's session {session} again")
+    cal = calibrate(session, board=board.size, square_m=board.square_m, order=model.order,
+                    warp=prov.get("board_warp_m") is not None, progress=progress, log=log, command=command)
+    return cal, board

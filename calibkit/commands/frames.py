@@ -2,8 +2,6 @@
 becomes a session of chosen frames (calibkit.frames), which calibrate then calibrates.
 Not a command family of its own: calibrate.py registers the flags through `add_args`."""
 
-from .common import eprint
-
 
 def add_args(c):
     c.add_argument("--every", metavar="STEP",
@@ -65,8 +63,3 @@ def summary_lines(doc) -> list:
             t = "" if f["time_s"] is None else f" t={f['time_s']:6.2f}s"
             lines.append(f"  rejected {f['frame']}{t}  {f['reason']}")
     return lines
-
-
-def say_summary(doc):
-    for line in summary_lines(doc):
-        eprint(line)

@@ -80,10 +80,9 @@ def _worst_difference_px(model, reference):
 
 
 def _model_report(path, out, crosscheck, command):
-    from ..boards import read_session
-    from ..calibration.session import calibrate
     from ..lens.files import load_model
-    from ..report import parse_board_spec, write_report
+    from ..report import write_report
+    from .common import recalibrate_model_session
     model = load_model(path)
     prov = model.provenance or {}
     session = prov.get("session")
@@ -94,10 +93,7 @@ def _model_report(path, out, crosscheck, command):
                  "uncertainty, cross-check)."]
         _say("model-only report: " + why)
         return write_report(out, cal=None, model=model, command=command, notes=notes)
-    board = parse_board_spec(prov.get("board")) or read_session(session).board
-    _say(f"calibrating the model's session {session} again for the data pages")
-    cal = calibrate(session, board=(board.cols, board.rows), square_m=board.square_m, order=model.order,
-                    warp=prov.get("board_warp_m") is not None, progress=True, log=_say, command=command)
+    cal, board = recalibrate_model_session(model, session, progress=True, log=_say, command=command)
     d = _worst_difference_px(cal.model, model)
     notes = [f"Model file {path}: the parameter table and the θ(ρ) curve show the file's model. The data pages "
              f"(errors, coverage, poses, uncertainty{', cross-check' if crosscheck else ''}) come from "

@@ -261,11 +261,13 @@ def _detect_rectified_markers(gray, board, model, name, cameras, facing):
 
 
 def rectified_views(model: CameraModel, theta_range=None) -> list:
-    """[(VirtualCamera, remap tables)] for `detect_rectified`, 70-degree views first."""
+    """[(VirtualCamera, remap tables)] for `detect_rectified`, 70-degree views first. The
+    tables are built on a thread per core (numpy's array loops release the GIL; each view's
+    tables are its own): the 94 views of a 1032x778 ChArUco model, 9.1 -> 4.7-5.3 s on 2 cores."""
+    import os
+    from concurrent.futures import ThreadPoolExecutor
     if theta_range is None:
         theta_range = (0.0, float(model.theta_max))
-    out = []
-    for fov, step in VIEWS:
-        for cam in virtual_cameras(model, theta_range, fov, step):
-            out.append((cam, remap_tables(model, cam)))
-    return out
+    cams = [cam for fov, step in VIEWS for cam in virtual_cameras(model, theta_range, fov, step)]
+    with ThreadPoolExecutor(max(1, min(len(cams), os.cpu_count() or 1))) as ex:
+        return list(zip(cams, ex.map(lambda cam: remap_tables(model, cam), cams)))

@@ -11,7 +11,7 @@ import math
 import numpy as np
 
 from ..errors import CalibkitError
-from ..lens import derived
+from ..lens import derived, trusted
 
 
 def rays(model, q):
@@ -33,10 +33,7 @@ def theta(v):
 
 def in_image(model, q):
     """(N,) True where the pixel is finite and inside the image rectangle (edges included)."""
-    w, h = model.image_size
-    with np.errstate(invalid="ignore"):
-        return (np.isfinite(q).all(axis=1) & (q[:, 0] >= -0.5) & (q[:, 0] <= w - 0.5)
-                & (q[:, 1] >= -0.5) & (q[:, 1] <= h - 0.5))
+    return trusted.in_image(q, model.image_size)
 
 
 class Region:

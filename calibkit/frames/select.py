@@ -40,13 +40,20 @@ class FrameDecision:
         return asdict(self)
 
 
+def cell_index(x, y, image_size, grid):
+    """(row, column) int arrays of the cells of a grid = (nx, ny) over the image that finite
+    pixels (x, y) fall in (the image's edges included in the edge cells)."""
+    w, h = image_size
+    cx = np.clip((np.asarray(x, float) + 0.5) * grid[0] // w, 0, grid[0] - 1).astype(int)
+    cy = np.clip((np.asarray(y, float) + 0.5) * grid[1] // h, 0, grid[1] - 1).astype(int)
+    return cy, cx
+
+
 def coverage_cells(corners, image_size, grid=COVERAGE_GRID) -> set:
     """The set of flat cell indices (row-major over grid = (nx, ny)) holding a seen corner."""
     q = np.asarray(corners, float)
     q = q[np.isfinite(q[:, 0])]
-    w, h = image_size
-    cx = np.clip((q[:, 0] + 0.5) * grid[0] // w, 0, grid[0] - 1).astype(int)
-    cy = np.clip((q[:, 1] + 0.5) * grid[1] // h, 0, grid[1] - 1).astype(int)
+    cy, cx = cell_index(q[:, 0], q[:, 1], image_size, grid)
     return set((cy * grid[0] + cx).tolist())
 
 

@@ -8,7 +8,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from ..boards import IMAGE_SUFFIXES, _natural_key
+from ..boards import IMAGE_SUFFIXES, session_images
 from ..errors import CalibkitError
 
 VIDEO_SUFFIXES = (".mp4", ".avi", ".mov", ".mkv", ".m4v", ".webm", ".mpg", ".mpeg", ".wmv")
@@ -57,9 +57,7 @@ def frame_source(path, every: Every):
     Raises CalibkitError for a path that is neither, a video that cannot be opened or is empty."""
     p = Path(path)
     if p.is_dir():
-        folder = p / "images" if (p / "images").is_dir() else p  # a session folder's images, or the frames
-        files = sorted((f for f in folder.iterdir() if f.is_file() and f.suffix.lower() in IMAGE_SUFFIXES),
-                       key=_natural_key)
+        folder, files = session_images(p)  # a session folder's images, or the frames
         if not files:
             raise CalibkitError(f"{folder}: no image files ({', '.join(IMAGE_SUFFIXES)})")
         if every.unit == "s":

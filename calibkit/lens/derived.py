@@ -212,16 +212,39 @@ def cam2world(params, order, q, rho_max=np.inf):
 def world2cam(params, order, p, rho_max, theta_max, inverse=None):
     """(N, 3) points -> ((N, 2) pixels, (N,) valid): the exact root (inverse None) or the
     Chebyshev fast path (inverse given), NaN beyond theta_max or at the origin (lens.ocam's
-    exact world2cam, and the fast path CameraModel.world2cam takes by default)."""
+    exact world2cam, and the fast path CameraModel.world2cam takes by default).
+
+    The norms are written out and the series evaluated in place (chebval's operations, in its
+    order): the same bits as np.linalg.norm and np.polynomial.chebyshev.chebval, a third less
+    time on an image-sized grid (the undistort and rectified-view remap tables)."""
     p = np.asarray(p, np.float64)
-    norm = np.linalg.norm(p[:, :2], axis=-1)
-    theta = np.arctan2(norm, p[:, 2])
-    az = np.where((norm > 0)[:, None], p[:, :2] / np.where(norm > 0, norm, 1.0)[:, None], 0.0)
-    valid = (theta <= theta_max * (1 + 1e-12)) & (np.linalg.norm(p, axis=-1) > 0)
+    x, y, z = p[:, 0], p[:, 1], p[:, 2]
+    r2 = x * x + y * y
+    norm = np.sqrt(r2)
+    theta = np.arctan2(norm, z)
+    pos = norm > 0
+    az = np.where(pos[:, None], p[:, :2] / np.where(pos, norm, 1.0)[:, None], 0.0)
+    valid = (theta <= theta_max * (1 + 1e-12)) & (np.sqrt(r2 + z * z) > 0)
     if inverse is None:
         rho = exact_rho(params, order, np.where(valid, theta, 0.0), rho_max)
     else:
-        rho = np.polynomial.chebyshev.chebval(2.0 * theta / theta_max - 1.0, inverse)
+        rho = chebval_inplace(2.0 * theta / theta_max - 1.0, inverse)
     A, ctr = affine(params, order)
     q = (az * rho[:, None]) @ A.T + ctr
     return np.where(valid[:, None], q, np.nan), valid
+
+
+def chebval_inplace(x, c):
+    """np.polynomial.chebyshev.chebval(x, c) for a float64 array x and 3 or more coefficients:
+    its Clenshaw recurrence, operation for operation, without a new array per step."""
+    if len(c) < 3:
+        return np.polynomial.chebyshev.chebval(x, c)
+    x2 = 2 * x
+    c0, c1, tmp = np.full_like(x, c[-2]), np.full_like(x, c[-1]), np.empty_like(x)
+    for i in range(3, len(c) + 1):
+        tmp[...] = c0
+        np.subtract(c[-i], c1, out=c0)
+        np.multiply(c1, x2, out=c1)
+        c1 += tmp
+    np.multiply(c1, x, out=c1)
+    return np.add(c0, c1, out=c1)

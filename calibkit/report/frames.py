@@ -22,7 +22,6 @@ def frames_figure(doc, path):
     fr = doc["frames"]
     x = np.array([f["index"] if f["time_s"] is None else f["time_s"] for f in fr], float)
     wd = np.array([np.nan if f["edge_width_px"] is None else f["edge_width_px"] for f in fr], float)
-    sharp = wd[[f["status"] not in ("blurred", "no_board") for f in fr]]
     for status, colour in STATUS_COLOURS.items():
         m = np.array([f["status"] == status for f in fr])
         if not m.any():
@@ -35,7 +34,7 @@ def frames_figure(doc, path):
         ref = float(np.percentile(fin, s["sharp_quantile"]))
         ax.axhline(s["blur_factor"] * ref, color="#d62728", lw=0.8, ls="--",
                    label=f"blur limit ({s['blur_factor']:g}x the sharp frames' {ref:.1f} px)")
-    if sharp.size:
+    if any(f["status"] not in ("blurred", "no_board") for f in fr):
         ax.set_ylim(bottom=-0.05 * float(np.nanmax(wd)))
     ax.set_xlabel("time, s" if fr and fr[0]["time_s"] is not None else "frame")
     ax.set_ylabel("board edge width, px")

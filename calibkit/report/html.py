@@ -68,20 +68,17 @@ def _fov_facts(model):
         return math.degrees(math.acos(np.clip(v[2], -1, 1))) if np.all(np.isfinite(v)) else float("nan")
     hor = off_axis((-0.5, cy)) + off_axis((w - 0.5, cy))
     ver = off_axis((cx, -0.5)) + off_axis((cx, h - 0.5))
-    r = model.trusted
-    return {"horizontal_deg": hor, "vertical_deg": ver, "valid_deg": model.fov_deg,
-            "trusted_deg": None if r is None else r.fov_deg, "trusted_cone_deg": None if r is None else r.cone_deg,
-            "trusted_blind_deg": None if r is None else r.blind_theta_deg}
+    return {"horizontal_deg": hor, "vertical_deg": ver, "valid_deg": model.fov_deg}
 
 
-def _trusted_text(fov):
-    """The trusted field of view in words (lens.trusted's figures), or that it is unknown."""
-    if fov["trusted_deg"] is None:
+def _trusted_text(region):
+    """The trusted field of view of a lens.trusted.TrustedRegion in words, or that it is unknown (None)."""
+    if region is None:
         return "trusted field of view unknown (the model file has no trusted region)"
-    cone = (f"{fov['trusted_cone_deg']:.1f}° trusted in every direction" if fov["trusted_cone_deg"] > 0
-            else f"blind centre: trusted from {fov['trusted_blind_deg']:.1f}° off axis" if fov["trusted_blind_deg"] > 0
+    cone = (f"{region.cone_deg:.1f}° trusted in every direction" if region.cone_deg > 0
+            else f"blind centre: trusted from {region.blind_theta_deg:.1f}° off axis" if region.blind_theta_deg > 0
             else "no cone trusted in every direction")
-    return f"trusted {fov['trusted_deg']:.1f}° ({cone})"
+    return f"trusted {region.fov_deg:.1f}° ({cone})"
 
 
 TRUSTED_DEFINITION = (
@@ -252,7 +249,7 @@ def _fov_section(model, fov, theta_obs, fig):
     return (
         f"<p>The image frame with off-axis angles every 30° and the edge of the valid region: "
         f"{fov['horizontal_deg']:.1f}° horizontally and {fov['vertical_deg']:.1f}° vertically through the "
-        f"centre, {model.fov_deg:.1f}° to the farthest image corner (extrapolated; {_trusted_text(fov)})"
+        f"centre, {model.fov_deg:.1f}° to the farthest image corner (extrapolated; {_trusted_text(model.trusted)})"
         + (f"; the calibration's corners covered {2 * math.degrees(theta_obs):.1f}° (dash-dotted)"
            if theta_obs is not None else "") + ".</p>" + img(f, "field of view"))
 
@@ -261,7 +258,7 @@ def _summary_section(cal, model, fov, theta_obs, sigma_facts, notes):
     rows = [("lens model", f"{model.lensmodel} (order {model.order})"),
             ("image", f"{model.image_size[0]} × {model.image_size[1]} px"),
             ("distortion centre", f"({model.center[0]:.2f}, {model.center[1]:.2f}) px"),
-            ("field of view", f"{_trusted_text(fov)}; extrapolated {model.fov_deg:.1f}° to the image corners "
+            ("field of view", f"{_trusted_text(model.trusted)}; extrapolated {model.fov_deg:.1f}° to the image corners "
                               f"({fov['horizontal_deg']:.1f}° horizontal, {fov['vertical_deg']:.1f}° vertical "
                               "through the centre)")]
     if cal is not None:
@@ -415,7 +412,7 @@ def _parameters_section(model, fov, theta_obs, cal):
            table(["parameter", "value", "1σ", "relative"], rows, num_cols=(1, 2, 3), table_id="params-table")]
     if model.stdev is None:
         out.append('<p class="note">This model file carries no standard deviations.</p>')
-    facts = [("field of view, trusted", _trusted_text(fov)),
+    facts = [("field of view, trusted", _trusted_text(model.trusted)),
              ("field of view, valid region (extrapolated)", f"{model.fov_deg:.2f}° (θ max "
                                                             f"{math.degrees(model.theta_max):.2f}°, "
                                                             f"ρ max {model.rho_max:.1f} px)"),

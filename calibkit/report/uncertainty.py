@@ -7,12 +7,7 @@ centre; grid_x (W',) along x, grid_y (H',) along y, maps (H', W').
 
 import numpy as np
 
-
-def pixel_grid(image_size, grid=(64, 48)):
-    """Cell centres of a W' x H' grid over the image: grid_x (W',), grid_y (H',), px."""
-    w, h = image_size
-    nw, nh = int(grid[0]), int(grid[1])
-    return (np.arange(nw) + 0.5) * (w / nw) - 0.5, (np.arange(nh) + 0.5) * (h / nh) - 0.5
+from ..calibration.uncertainty import pixel_grid  # noqa: F401 (the report's grid, re-exported)
 
 
 def uncertainty_map(cal, grid=(64, 48)):

@@ -65,6 +65,7 @@ from ..errors import CalibkitError
 from ..jsonable import jsonable
 from ..lens.files import CONVENTIONS, model_to_dict, save_model
 from ..lens.model import CameraModel
+from ..lens.trusted import in_image
 from ..lens.presets import UPWARD_FOV_DEG, UPWARD_PARAMS, UPWARD_SIZE, is_upward_default, upward_fisheye_model
 from .scene import (WALLS, Box, CameraPose, Frame, Lamp, Laser, Room, Window, beam_furniture_hit, inside_box,
                     occluded, random_scene, wall_point)
@@ -90,9 +91,7 @@ def _project(model, pts):
 
 
 def _in_image(model, px):
-    w, h = model.image_size
-    with np.errstate(invalid="ignore"):
-        return ((px[:, 0] >= -0.5) & (px[:, 0] <= w - 0.5) & (px[:, 1] >= -0.5) & (px[:, 1] <= h - 0.5))
+    return in_image(px, model.image_size)
 
 
 
