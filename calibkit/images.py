@@ -26,7 +26,7 @@ def read_image(path) -> np.ndarray:
     if not path.is_file():
         raise CalibkitError(f"{path}: no such image")
     data = np.fromfile(path, dtype=np.uint8)
-    image = _png_rgb8(data) if png_rgb8(data) else None
+    image = _decode_png_rgb8(data) if png_rgb8(data) else None
     if image is None:
         image = cv2.imdecode(data, cv2.IMREAD_UNCHANGED) if data.size else None
     if image is None:
@@ -53,7 +53,7 @@ def png_rgb8(data) -> bool:
     return False
 
 
-def _png_rgb8(data):
+def _decode_png_rgb8(data):
     """The 8-bit RGB(A) PNG's pixels in OpenCV's channel order, or None when imagecodecs
     cannot decode it (OpenCV then tries, and reports the error)."""
     import imagecodecs
