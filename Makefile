@@ -6,7 +6,7 @@ VENV := .venv
 STAMP := $(VENV)/.installed
 export UV_PYTHON_DOWNLOADS := never
 
-.PHONY: setup demo calibrate-bundled test bench clean
+.PHONY: setup demo calibrate-bundled test test-quick bench clean
 
 setup: $(STAMP)
 
@@ -26,6 +26,10 @@ calibrate-bundled: $(STAMP)
 
 test: $(STAMP)
 	$(VENV)/bin/python -m pytest -q
+
+# every test but those marked slow (pyproject.toml's markers): a check while working
+test-quick: $(STAMP)
+	$(VENV)/bin/python -m pytest -q -m "not slow"
 
 bench: $(STAMP)
 	for b in bench_core bench_cli bench_detect ocamcalib_agreement bench_undistort bench_crosscheck ground_truth bench_laser bench_ceiling bench_slam; do $(VENV)/bin/python benchmarks/$$b.py || exit 1; done

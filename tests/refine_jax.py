@@ -76,7 +76,8 @@ def _lm(x0, D, P, q, sqrt_w, extent, rho_bracket, order, n_views, maxiter):
     return x0 + D * sol.params, sol.state.iter_num
 
 
-_jacobian_jit = jax.jit(jax.jacfwd(residuals), static_argnums=(4, 5))
+# the residuals' Jacobian by forward mode, compiled once per (order, n_views)
+jacobian_jit = jax.jit(jax.jacfwd(residuals), static_argnums=(4, 5))
 
 
 def _prepare(q, weights):
@@ -95,7 +96,7 @@ def solve(x0, P, q, weights, order, free, extent, rho_bracket, maxiter=100):
     n_views = q.shape[0]
     qz, sqrt_w = _prepare(q, weights)
     x0 = jnp.asarray(x0)
-    J = np.asarray(_jacobian_jit(x0, jnp.asarray(P), qz, sqrt_w, order, n_views, jnp.asarray(extent), rho_bracket))
+    J = np.asarray(jacobian_jit(x0, jnp.asarray(P), qz, sqrt_w, order, n_views, jnp.asarray(extent), rho_bracket))
     col = np.linalg.norm(J, axis=0)
     D = np.where(free & (col > 0), 1.0 / np.where(col > 0, col, 1.0), 0.0)
     x, it = _lm(x0, jnp.asarray(D), jnp.asarray(P), qz, sqrt_w, jnp.asarray(extent), rho_bracket,
@@ -113,7 +114,7 @@ def covariance(x, P, q, weights, order, free, extent, rho_bracket):
     n_views = q.shape[0]
     qz, sqrt_w = _prepare(q, weights)
     args = (jnp.asarray(P), qz, sqrt_w, order, n_views, jnp.asarray(extent), rho_bracket)
-    J = np.asarray(_jacobian_jit(jnp.asarray(x), *args))[:, free]
+    J = np.asarray(jacobian_jit(jnp.asarray(x), *args))[:, free]
     r = np.asarray(jax.jit(residuals, static_argnums=(4, 5))(jnp.asarray(x), *args))
     m = int(np.count_nonzero(np.asarray(sqrt_w))) * 2
     sigma2 = float(r @ r) / max(m - J.shape[1], 1)

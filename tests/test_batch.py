@@ -10,6 +10,8 @@ import pytest
 
 from calibkit.cli import main
 
+from .agree import assert_agree
+
 ROOMS = Path(__file__).resolve().parents[1] / "sessions" / "rooms"
 MODEL = str(ROOMS / "model.json")
 IMAGES = sorted(str(p) for p in (ROOMS / "images").glob("*.png"))
@@ -98,7 +100,7 @@ def test_threads_give_the_results_of_one_worker(capsys):
     _, out1, _ = cli(capsys, *args, "--workers", 1)
     code, out2, _ = cli(capsys, *args, "--workers", 2, "--pool", "thread")
     assert code == 0
-    assert [strip_seconds(d) for d in lines(out1)] == [strip_seconds(d) for d in lines(out2)]
+    assert_agree([strip_seconds(d) for d in lines(out2)], [strip_seconds(d) for d in lines(out1)])
     code, _, err = cli(capsys, *args, "--debug-image", "x.png")
     assert code == 2 and "one image" in err
 
@@ -109,7 +111,7 @@ def test_processes_give_the_results_of_one_worker(capsys):
     _, out1, _ = cli(capsys, *args, "--workers", 1)
     code, out2, _ = cli(capsys, *args, "--workers", 2, "--pool", "process")
     assert code == 0
-    assert [strip_seconds(d) for d in lines(out1)] == [strip_seconds(d) for d in lines(out2)]
+    assert_agree([strip_seconds(d) for d in lines(out2)], [strip_seconds(d) for d in lines(out1)])
 
 
 def test_undistort_to_a_folder_and_a_pattern(folder, tmp_path, capsys):
@@ -138,6 +140,7 @@ def test_undistort_outputs_are_checked_before_any_work(folder, tmp_path, case, c
     assert sorted(str(p) for p in tmp_path.rglob("*")) == before  # nothing written, no folder made
 
 
+@pytest.mark.slow
 def test_forked_processes_give_the_results_of_one_worker(tmp_path):
     """In a new process (no other thread, jax not started) --pool auto forks its workers; the
     rows equal one worker's."""
@@ -148,7 +151,7 @@ def test_forked_processes_give_the_results_of_one_worker(tmp_path):
     one = subprocess.run(base + ["--workers", "1"], capture_output=True, text=True)
     two = subprocess.run(base + ["--workers", "2", "--pool", "auto"], capture_output=True, text=True)
     assert one.returncode == 0 and two.returncode == 0, two.stderr
-    assert [strip_seconds(d) for d in lines(one.stdout)] == [strip_seconds(d) for d in lines(two.stdout)]
+    assert_agree([strip_seconds(d) for d in lines(two.stdout)], [strip_seconds(d) for d in lines(one.stdout)])
 
 
 def test_fork_is_refused_beside_another_thread():

@@ -74,6 +74,7 @@ def test_greedy_placements_never_raise_the_worst(start):
         assert np.all((p.corners_px >= 0) & (p.corners_px <= [w - 1, h - 1]))
 
 
+@pytest.mark.slow
 def test_advice_beats_random_views(start):
     # a short run of benchmarks/coverage_advice.py: 3 views added by the advice and by a random
     # choice among the same candidates, from the same start, 2 noise seeds each. In the benchmark
@@ -140,6 +141,7 @@ def test_cli_capture_plan_bad_input(tmp_path):
     assert r.returncode == 2 and "--next" in r.stderr
 
 
+@pytest.mark.slow
 def test_plan_map_is_the_reports_map(start):
     # the plan's numpy Jacobians (calibration.uncertainty) against jax's jacfwd (the tests' reference,
     # tests/uncertainty_jax.py): both exact derivatives in float64, so 1e-9 relative
@@ -199,7 +201,9 @@ def test_a_marker_boards_model_file_is_calibrated_again_with_its_board(tmp_path)
     from calibkit.synth import default_true_model, render_session
     board = _marker_board("charuco")
     s = render_session(tmp_path / "s", default_true_model(), board=board, views=5, seed=2, progress=False)
-    cal = calibrate(s, use_cache=False)
+    # cached: the second calibration reads the corners back only where it asks for the same board
+    # (the cache is keyed by the board; a wrong one detects again and finds no board)
+    cal = calibrate(s)
     save_model(cal.model, tmp_path / "m.json")
     again, b = recalibrate_model_session(load_model(tmp_path / "m.json"), cal.model.provenance["session"],
                                          progress=False, log=lambda *_: None, command="test")

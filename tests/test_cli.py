@@ -59,6 +59,7 @@ def test_missing_session(tmp_path):
     assert_one_line_error(run("calibrate", tmp_path / "nope"), "no such folder")
 
 
+@pytest.mark.slow
 def test_wrong_board_size_says_which_would_match(tmp_path):
     s = make_session(tmp_path, bundled_images()[:4], board="[10, 7]")
     out = tmp_path / "m.json"

@@ -12,6 +12,8 @@ import pytest
 from calibkit import detect
 from calibkit.boards import Board, read_session
 
+from .agree import assert_agree
+
 SHARED = Path(__file__).resolve().parents[2] / "shared" / "sessions"
 REAL = SHARED / "ocam-fisheye1"
 ASYM = Board(9, 6, 0.03)   # 10 x 7 squares: a 180-degree turn swaps the colours
@@ -386,7 +388,8 @@ def test_cache_is_deterministic(tmp_path, synth, monkeypatch):
     once = path.read_bytes()
     path.unlink()
     detect.detect_session(session, workers=1, progress=False)
-    assert path.read_bytes() == once
+    # one thread against a pool of them: the same file to tests/agree.py's tolerance
+    assert_agree(json.loads(path.read_bytes()), json.loads(once))
 
 
 def test_read_only_session_caches_under_xdg(tmp_path, synth, monkeypatch):

@@ -43,6 +43,7 @@ def _render(model, board, pose, seed=0, **kw):
     return render_view(model, board, *pose, rng=np.random.default_rng(seed), **kw)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("kind", ["charuco", "aprilgrid"])
 def test_a_close_board_is_found_whole_at_the_truth(model, kind):
     b = BOARDS[kind]

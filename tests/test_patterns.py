@@ -334,6 +334,7 @@ def _board_rects(source, board, tmp_path):
 K_MM = 0.25
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("source", ["svg", "pdf"])
 def test_charuco_file_is_detected_where_the_layout_says(source, tmp_path):
     board = _charuco(0.030, 0.022)

@@ -55,6 +55,7 @@ def test_views_tile_the_field_of_view():
     assert np.degrees(np.arccos(np.clip(v @ dirs.T, -1, 1)).min(axis=1)).max() < 20.0
 
 
+@pytest.mark.slow
 def test_rectified_finds_the_board_at_the_truth_in_board_order(rendered, monkeypatch):
     out, truth = rendered
     model = default_true_model()
@@ -80,6 +81,7 @@ def test_rectified_finds_the_board_at_the_truth_in_board_order(rendered, monkeyp
         assert np.median(near) < 0.5
 
 
+@pytest.mark.slow
 def test_wrong_corner_order_is_refused(rendered):
     out, truth = rendered
     model = default_true_model()

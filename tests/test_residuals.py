@@ -72,8 +72,9 @@ def test_residuals_and_jacobian_match_jax(order):
     r, Jg, Jp = res.residuals(x, P, q, sqrt_w, order, V, extent, rb, jacobian=True)
     J = res.dense_jacobian(Jg, Jp, order)
     args = (jnp.asarray(x), jnp.asarray(P), jnp.asarray(q), jnp.asarray(sqrt_w), order, V, jnp.asarray(extent), rb)
-    r_ref = np.asarray(refine_jax.residuals(*args))
-    J_ref = np.asarray(jax.jacfwd(refine_jax.residuals)(*args))
+    # jitted: the same jax.jacfwd, compiled once instead of dispatched op by op (5x quicker cold)
+    r_ref = np.asarray(jax.jit(refine_jax.residuals, static_argnums=(4, 5))(*args))
+    J_ref = np.asarray(refine_jax.jacobian_jit(*args))
     assert np.all(np.isfinite(r)) and np.max(np.abs(r - r_ref)) < 1e-9  # px
     # relative to each column's largest entry: columns differ in scale by 1e15 (a0 vs a6)
     scale = np.max(np.abs(J_ref), axis=0)
@@ -97,6 +98,7 @@ def test_jacobian_matches_finite_differences():
     assert np.max(np.abs(J - fd) / np.max(np.abs(J), axis=0)) < 1e-5
 
 
+@pytest.mark.slow
 def test_lm_and_covariance_match_jaxopt():
     order = 4
     x, P, extent, rb = problem(order, seed=7)

@@ -188,6 +188,7 @@ def test_yaw_by_90_degrees_rotates_the_corners_about_the_centre(model):
     assert np.median(np.abs(g1 - g2)) < 2.0
 
 
+@pytest.mark.slow
 def test_room_set_folder(tmp_path, model, monkeypatch, capsys):
     out = render_room_set(tmp_path / "a", model, n=2, seed=5, progress=False)
     names = sorted(p.name for p in (out / "images").iterdir())

@@ -79,27 +79,33 @@ def _without_seconds(doc):
     return doc
 
 
+@pytest.mark.slow
 def test_photo_workers_do_not_change_the_run(seq_dir, ekf_run):
     """The photo passes on one worker, on threads and on forked processes (a new process,
-    where jax has not started) give the same run, to the bit: the filter sees the same
-    measurements in the same order."""
+    where jax has not started) give the same run: the filter sees the same measurements in
+    the same order. One worker in this process gives it to the bit; threads and another
+    process (the command line's one BLAS thread: another rounding) to tests/agree.py's
+    derived tolerance, with every status, count and association equal."""
     import os
     import subprocess
     import sys
     from pathlib import Path
+
+    from .agree import assert_agree
     seq, run = ekf_run
     model = load_model(seq_dir / "model.json")
     want = _without_seconds(json.loads(json.dumps(to_doc(run, seq, seq_dir / "model.json"))))
-    for workers, pool in ((1, "auto"), (2, "thread")):
-        got = run_sequence(seq, model, filter="ekf", progress=False, workers=workers, pool=pool)
-        assert _without_seconds(json.loads(json.dumps(to_doc(got, seq, seq_dir / "model.json")))) == want
+    one = run_sequence(seq, model, filter="ekf", progress=False, workers=1)
+    assert _without_seconds(json.loads(json.dumps(to_doc(one, seq, seq_dir / "model.json")))) == want
+    threads = run_sequence(seq, model, filter="ekf", progress=False, workers=2, pool="thread")
+    assert_agree(_without_seconds(json.loads(json.dumps(to_doc(threads, seq, seq_dir / "model.json")))), want)
     code = ("import sys\nfrom calibkit.cli import main\nfrom calibkit.pool import fork_safe\n"
             "assert fork_safe()\n"
             f"sys.exit(main(['slam', 'run', {str(seq_dir)!r}, '--json', '--workers', '2', '--pool', 'process']))\n")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=600,
                        env={**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1])})
     assert r.returncode == 0, r.stderr[-2000:]
-    assert _without_seconds(json.loads(r.stdout)) == want
+    assert_agree(_without_seconds(json.loads(r.stdout)), want)
 
 
 def test_slam_run_bad_input(tmp_path, capsys):

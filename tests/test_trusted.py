@@ -376,7 +376,8 @@ def test_blind_centre_mask():
 
 
 @pytest.mark.real
-@pytest.mark.parametrize("name, blind", [("ocam-fisheye1", False), ("ocam-miniomni", True)])
+@pytest.mark.parametrize("name, blind", [("ocam-fisheye1", False),
+                                         pytest.param("ocam-miniomni", True, marks=pytest.mark.slow)])
 def test_calibrate_json_and_the_file_carry_the_region(name, blind, tmp_path):
 
     s = real_session(name)

@@ -60,6 +60,7 @@ def test_parse_every():
             parse_every(bad)
 
 
+@pytest.mark.slow
 def test_edge_width_grows_with_motion_blur(video):
     # a sharp rendered frame smeared by a horizontal line kernel of L px: with the sharp frame's
     # contrast the measured width must follow L once L exceeds the lens blur (~2.5 px wide here)
@@ -104,6 +105,7 @@ def test_select_frames_reasons():
     assert d["e"].status == "no_board"
 
 
+@pytest.mark.slow
 def test_blurred_frames_rejected_and_result_against_truth(video, chosen):
     from calibkit.calibration.session import calibrate
     from calibkit.crosscheck import covered_region
@@ -152,7 +154,13 @@ def test_cli_calibrate_video_and_report(video, tmp_path):
     assert (tmp_path / "rep" / "frames.png").is_file() and (tmp_path / "rep" / "capture_plan.png").is_file()
 
 
-def test_cli_video_bad_input(tmp_path, video):
+def test_cli_video_bad_input(tmp_path):
+    # the flags are checked before any frame is read: a 4-frame video stands for a real one
+    video = (tmp_path / "tiny.mp4",)
+    w = cv2.VideoWriter(str(video[0]), cv2.VideoWriter_fourcc(*"mp4v"), 6.0, (64, 48))
+    for i in range(4):
+        w.write(np.full((48, 64, 3), 60 * i, np.uint8))
+    w.release()
     (tmp_path / "broken.mp4").write_text("not a video")
     one_line_error(cli("calibrate", tmp_path / "broken.mp4", "--board", "9x6", "--square", "0.04", cwd=tmp_path),
                    "cannot open")
@@ -167,6 +175,7 @@ def test_cli_video_bad_input(tmp_path, video):
     assert not list(tmp_path.glob("*.model.json"))
 
 
+@pytest.mark.slow
 def test_folder_of_frames(chosen, tmp_path):
     # a recorder's folder (image files only): every 2nd frame of the chosen ones, chosen again
     folder, _ = chosen
