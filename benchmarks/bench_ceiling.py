@@ -14,7 +14,7 @@ worst) and its ratio to the reported sigma, the room's width and length error (c
 all four walls are seen, and the time per image against the 2017 thesis's MATLAB's 2.2 s (at 640x480 and
 in a batch at 1280x720, wall and CPU). Then the error
 budget on the default set: the line fit alone (the true height and lens), the height
-measured by the laser (calibkit.ceiling.laser; its part of a corner's error is
+measured by the laser (calibkit.laser.find; its part of a corner's error is
 |xy| / H * dH), and the lens model from a calibration (calibkit.solve on noisy corner
 observations of the same lens). Last, the robustness cases of `calibkit ceiling` with their
 exit codes.
@@ -274,7 +274,7 @@ def main(argv=None):
     print(f"  line fit (true height, true lens):       mean {cm(e0.mean()):.2f}, worst {cm(e0.max()):.2f}")
     # the height by the laser
     try:
-        from calibkit.ceiling.laser import LaserRig, find_dot
+        from calibkit.laser.find import LaserRig, find_dot
     except ImportError:
         find_dot = None
     if find_dot is not None:
@@ -305,7 +305,7 @@ def main(argv=None):
               f" wrong beyond {K:g} sigma (sigma includes the height's): {rl['wrong']}; room dims mean "
               f"{cm(dims.mean()):.2f} cm, worst {cm(dims.max()):.2f}")
     else:
-        print("  height by the laser: calibkit.ceiling.laser is not available")
+        print("  height by the laser: calibkit.laser.find is not available")
     # the lens model from a calibration
     t1 = time.perf_counter()
     models = calibrated_models(model, a.calibrations)

@@ -82,7 +82,7 @@ def judge(r, tr):
 
 
 def rooms(model, n, seed, cls=None):
-    from calibkit.ceiling.laser import LaserRig, find_dot
+    from calibkit.laser.find import LaserRig, find_dot
     from calibkit.synth.room import Laser, random_scene
     rig = LaserRig(0.22)
     rows, times = [], []
@@ -109,7 +109,7 @@ def rooms(model, n, seed, cls=None):
 
 
 def impostors(model, n, seed, cls=None):
-    from calibkit.ceiling.laser import LaserRig, find_dot
+    from calibkit.laser.find import LaserRig, find_dot
     from calibkit.synth.room import Lamp, Laser, random_scene
     out = {"off": [], "near": [], "glow_off": [], "glow_on": []}
     for k, sq in enumerate(np.random.SeedSequence(seed).spawn(4 * n)):
@@ -144,7 +144,7 @@ def impostors(model, n, seed, cls=None):
 
 
 def tilt(model, seed):
-    from calibkit.ceiling import LaserRig, calibrate_rig, find_dot
+    from calibkit.laser import LaserRig, calibrate_rig, find_dot
     from calibkit.synth.room import CameraPose, Laser, Room, render_room
     rng = np.random.default_rng(seed)
 

@@ -22,7 +22,8 @@ LAYERS = [
     {"boards", "targets", "images", "detect", "frames"},               # sessions, targets, corners, video frames
     {"calibration"},
     {"crosscheck", "export", "undistort", "report", "patterns"},       # consumers of a calibration
-    {"ceiling"},                                                       # laser height, ceiling corners
+    {"laser"},                                                         # the laser's ceiling height
+    {"ceiling"},                                                       # ceiling corners (height from laser or tape)
     {"slam"},
     {"synth", "demo"},                                                 # renderers and the end-to-end demo
     {"commands", "cli", "__init__"},                                   # the command layer and the facade

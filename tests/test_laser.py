@@ -1,4 +1,4 @@
-"""Laser height (calibkit.ceiling: laser, rig, rigfit, triangulate) on rendered rooms with known truth: the dot, the
+"""Laser height (calibkit.laser: find, rig, rigfit, triangulate) on rendered rooms with known truth: the dot, the
 height against truth within the propagated sigma, no wrong dots (laser off, on a lamp,
 glints, laser-like spots off the curve), the tilt bias and its calibration, and bad input."""
 
@@ -10,12 +10,12 @@ import cv2
 import numpy as np
 import pytest
 
-from calibkit.ceiling.curve import laser_curve, px_per_rad
-from calibkit.ceiling.laser import find_dot, result_doc
-from calibkit.ceiling.rig import LaserRig, load_rig
-from calibkit.ceiling.rigfit import calibrate_rig, read_shots
-from calibkit.ceiling.triangulate import height_sigma, triangulate
-from calibkit.ceiling.whitecore import WHITE_REFUSAL
+from calibkit.laser.curve import laser_curve, px_per_rad
+from calibkit.laser.find import find_dot, result_doc
+from calibkit.laser.rig import LaserRig, load_rig
+from calibkit.laser.rigfit import calibrate_rig, read_shots
+from calibkit.laser.triangulate import height_sigma, triangulate
+from calibkit.laser.whitecore import WHITE_REFUSAL
 from calibkit.cli import main
 from calibkit.errors import CalibkitError
 from calibkit.lens.model import make_model
@@ -408,7 +408,7 @@ def test_tophat_equals_skimage():
     """dot.tophat (OpenCV) is skimage's white_tophat with the disk, borders reflected."""
     from skimage.morphology import disk, white_tophat
 
-    from calibkit.ceiling.dot import TOPHAT_RADIUS_PX, tophat
+    from calibkit.laser.dot import TOPHAT_RADIUS_PX, tophat
     rng = np.random.default_rng(3)
     for shape in [(53, 183), (9, 11), (40, 40)]:
         img = np.rint(rng.normal(120, 40, shape) * 3).astype(np.float32) / 3

@@ -11,7 +11,7 @@ import math
 import numpy as np
 import pytest
 
-from calibkit.ceiling.laser import find_dot
+from calibkit.laser.find import find_dot
 from calibkit.synth.appearance import CLASSES, draw_appearance, jpeg_roundtrip, motion_kernel
 from calibkit.synth.room import CameraPose, Laser, Room, random_scene, render_room, upward_fisheye_model
 
@@ -77,7 +77,7 @@ def test_red_dot_lowers_green_and_blue_and_is_found(model):
 
 
 # 'discernible' (5 noise sigmas of contrast) is not 'told from a red glint': a dim dot as
-# small as a glint is told from one by its profile (calibkit.ceiling.dot.glow_profile: a
+# small as a glint is told from one by its profile (calibkit.laser.dot.glow_profile: a
 # core wider than a point's image and the beam's glow), refused where that glow is not
 # seen above the noise (glow / core 0.015-0.018 on 2 of 35 rendered dim dots, as a clean
 # glint's) or another red lies within its glow; a JPEG dot whose 4:2:0 chroma smears its

@@ -51,9 +51,9 @@ from ..lens.model import decimate, decimation_factor, full_px
 from .draw import draw_debug
 from .edges import as_grey, detect_edges, edge_data, edge_points, geometry, smoothed_gradient
 from .greatcircle import MIN_INLIERS, ransac_circles
-from .laser import find_dot
+from ..laser.find import find_dot
 from .region import ceiling_region
-from .rig import LaserRig
+from ..laser.rig import LaserRig
 from .roomfit import Corner, Line, camera_in_room, fit_room, line_of, room_corners, room_size, wall_lines
 from .walls import assign_grid, candidates, select_walls
 
@@ -152,7 +152,7 @@ def find_ceiling(image_bgr, model, height_m, sigma_height_m=0.0, *, debug=False,
 
     image_bgr : (H, W, 3) uint8 BGR (or (H, W) grey), the size of model.image_size.
     model : a CameraModel. height_m : the ceiling's height above the camera centre, m
-    (from a tape, or the laser: calibkit.ceiling.laser); sigma_height_m : its 1-sigma error.
+    (from a tape, or the laser: calibkit.laser.find); sigma_height_m : its 1-sigma error.
     debug : keep the intermediate masks and points in result.debug (for :func:`draw_debug`).
     rng : seed of RANSAC's sampling (the result is deterministic per seed).
 
@@ -222,7 +222,7 @@ def find_ceiling(image_bgr, model, height_m, sigma_height_m=0.0, *, debug=False,
 # ---- what `calibkit ceiling IMAGE` reports ----------------------------------------------------------
 
 def _laser_height(image, model, baseline_m):
-    """(height_m, sigma_m, reason) from the laser stage (calibkit.ceiling.laser)."""
+    """(height_m, sigma_m, reason) from the laser stage (calibkit.laser.find)."""
     dot = find_dot(image, model, LaserRig(baseline_m=float(baseline_m)))
     if not dot.ok:
         return None, None, "laser dot not found" + (f": {dot.reason}" if dot.reason else "")
@@ -259,7 +259,7 @@ def ceiling_from_files(image_path, model_path, height_m=None, baseline_m=None, s
 
     height_m: the ceiling's height above the camera centre (m; sigma_height_m its 1-sigma
     error, default 0: taken as exact); baseline_m instead: measure it with the laser dot
-    (calibkit.ceiling.laser, its sigma included). debug_image: also write
+    (calibkit.laser.find, its sigma included). debug_image: also write
     :func:`draw_debug`'s picture there, atomically. Nothing found (no ceiling, no walls,
     one wall, no laser dot) is a result without corners and the reason. Bad input (no
     such image or model, an image of another size than the model's, no or both heights,

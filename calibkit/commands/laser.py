@@ -49,7 +49,7 @@ def run_height(image_path, model_path, baseline_m=0.22, tilt_deg=0.0, as_json=Fa
     a dot is found, 1 when there is no credible dot (ok false and the reason; no height);
     bad input raises CalibkitError (exit 2).
     """
-    from ..ceiling.laser import height_from_files
+    from ..laser.find import height_from_files
     from .common import print_json
     r, doc = height_from_files(image_path, model_path, baseline_m, tilt_deg, rig_path=rig_path, band_px=band_px)
     if as_json:
@@ -70,15 +70,15 @@ def run_height(image_path, model_path, baseline_m=0.22, tilt_deg=0.0, as_json=Fa
 def _setup(model_path, rig_path, baseline_m, tilt_deg, band_px):
     """The batch's set-up, made before the workers fork (they inherit it, the laser stage's
     modules imported once): the model, the rig."""
-    from ..ceiling import laser  # noqa: F401
-    from ..ceiling.rig import LaserRig, load_rig
+    from ..laser import find  # noqa: F401
+    from ..laser.rig import LaserRig, load_rig
     from ..lens.files import load_model
     rig = load_rig(rig_path) if rig_path else LaserRig(baseline_m, tilt_deg)
     return {"model": load_model(model_path), "rig": rig, "model_path": model_path, "band_px": band_px}
 
 
 def _work(st, path):
-    from ..ceiling.laser import height_from_files
+    from ..laser.find import height_from_files
     r, doc = height_from_files(path, st["model_path"], band_px=st["band_px"], model=st["model"], rig=st["rig"])
     return ("ok" if r.ok else "none"), doc
 
@@ -111,7 +111,7 @@ def run_calibrate(shots, model_path, baseline_m, out_path, fit="direction", as_j
     height_rms_m, rig_path). Returns 0; bad input or a shot without a credible dot
     raises CalibkitError (exit 2), nothing written."""
     from pathlib import Path
-    from ..ceiling.rigfit import calibrate_from_files
+    from ..laser.rigfit import calibrate_from_files
     from .common import print_json
     doc = calibrate_from_files(shots, model_path, baseline_m, out_path, fit)
     if as_json:

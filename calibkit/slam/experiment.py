@@ -19,7 +19,7 @@ Measurement noise is DERIVED from the measurement stages: a corner at robot-fram
 is seen at the pixel q = world2cam((x, y, H)) of the upward 170-degree lens
 (calibkit.lens.presets.upward_fisheye_model, camera x = robot forward, y = robot left) with
 isotropic pixel noise SIGMA_CORNER_PX, and H has the laser stage's sigma
-(calibkit.ceiling.laser.height_sigma of the dot of LaserRig(0.22) at that height). The
+(calibkit.laser.find.height_sigma of the dot of LaserRig(0.22) at that height). The
 point p = H r_xy / r_z (r = cam2world(q)) gets cov = Jq sigma_px^2 Jq^T + JH sigma_H^2 JH^T
 by the jax Jacobian, and simulated measurements are drawn from that same covariance.
 What this does not model: in a real photo the height error is common to all its corners
@@ -36,7 +36,8 @@ import sys
 import numpy as np
 
 from .._jax import jax, jnp
-from ..ceiling.laser import LaserRig, height_sigma
+from ..laser.rig import LaserRig
+from ..laser.triangulate import height_sigma
 from ..errors import CalibkitError
 from ..lens import ocam
 from ..lens.presets import upward_fisheye_model
@@ -48,7 +49,7 @@ from .scenario import (CEILING_ABOVE_CAMERA_M, FALSE_OFFSET_M, FALSE_PHOTO, LASE
                        room_corners, start_pose)
 
 SIGMA_CORNER_PX = 0.3  # the ceiling corners' line-fit error, px (calibkit.ceiling.corners on rendered rooms)
-SIGMA_LASER_PX = 0.3   # the laser dot's centroid error, px (calibkit.ceiling.laser, same order)
+SIGMA_LASER_PX = 0.3   # the laser dot's centroid error, px (calibkit.laser.find, same order)
 # Odometry noise, per step. White control noise on a closed 1.49 m-radius lap cannot reach the thesis's
 # 4.6 m RMS (it saturates near 3 m at a 40-degree steering sigma, where tan's pole at 90 deg is 1.9 sigma
 # away); the thesis's figure needs a systematic bias it does not describe. 10 deg gives ~0.55 m RMS after

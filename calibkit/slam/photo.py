@@ -195,7 +195,7 @@ def measure_photo(image_bgr, model, rig=None, height_prior=None, yaw_offset_rad=
     """Laser height, gate, ceiling corners in the robot frame (module docstring).
 
     image_bgr : (H, W, 3) uint8 BGR at model.image_size; model : CameraModel; rig :
-    calibkit.ceiling.laser.LaserRig (None: LaserRig(), 0.22 m); height_prior :
+    calibkit.laser.find.LaserRig (None: LaserRig(), 0.22 m); height_prior :
     (mean_m, sigma_m) of the ceiling's height above the camera, or None; yaw_offset_rad :
     camera x from the robot's forward; rng : find_ceiling's RANSAC seed.
     fuse_prior : compute the corners at fuse_height(prior, laser) instead of the laser's
@@ -206,7 +206,8 @@ def measure_photo(image_bgr, model, rig=None, height_prior=None, yaw_offset_rad=
     Bad input (image size, type) raises CalibkitError.
     """
     from ..ceiling.corners import find_ceiling
-    from ..ceiling.laser import LaserRig, find_dot
+    from ..laser.find import find_dot
+    from ..laser.rig import LaserRig
     t0 = time.perf_counter()
     rig = LaserRig() if rig is None else rig
     if height_prior is not None:

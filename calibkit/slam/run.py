@@ -61,7 +61,7 @@ def room_from_map(xy):
 def _laser_state(model, rig):
     """The laser pass's set-up (calibkit.pool: made before the workers fork, which inherit
     it): the laser stage's modules."""
-    from ..ceiling import laser  # noqa: F401
+    from ..laser import find  # noqa: F401
     return {"model": model, "rig": rig}
 
 
@@ -75,7 +75,7 @@ def _measure_state(model, rig, prior, yaw_offset_rad, rng):
 
 
 def _dot(st, path):
-    from ..ceiling.laser import find_dot
+    from ..laser.find import find_dot
     from ..images import read_image
     from .photo import HEIGHTS_M
     return find_dot(read_image(path), st["model"], st["rig"], heights=HEIGHTS_M)

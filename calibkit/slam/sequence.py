@@ -115,8 +115,8 @@ class CameraConfig:
     model_path: Path | None = None
 
     def rig(self):
-        """The nominal laser rig (calibkit.ceiling.laser.LaserRig) of this camera."""
-        from ..ceiling.laser import LaserRig
+        """The nominal laser rig (calibkit.laser.find.LaserRig) of this camera."""
+        from ..laser.rig import LaserRig
         return LaserRig(baseline_m=self.baseline_m)
 
     def load_model(self):

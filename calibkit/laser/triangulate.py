@@ -11,7 +11,7 @@ see :func:`triangulate`), H = o_z + t d_z. For a laser parallel to the axis at
 baseline b this is H = b / tan(theta), theta the ray's angle from the axis.
 
 Uncertainty (sigma_m, 1 sigma, :func:`height_sigma`): the centre's pixel sigma
-(calibkit.ceiling.centre) pushed through the exact Jacobian of the triangulated
+(calibkit.laser.centre) pushed through the exact Jacobian of the triangulated
 height with respect to the pixel (:func:`height_gradient`, forward mode in numpy: the laser
 and ceiling commands never load jax); the model's parameter standard deviations
 (``model.stdev``; None: no model term, said in the result) as a DIAGONAL covariance

@@ -7,7 +7,7 @@ The beam starts at ``origin`` ((baseline_m, 0, 0) unless ``offset_m`` is given) 
 runs along ``direction`` = normalise((tan tilt, tan side_tilt, 1)): ``tilt_deg`` leans
 it towards camera +x (about camera y; for no side tilt the direction is (sin tilt, 0,
 cos tilt), as :class:`calibkit.synth.room.Laser` has it), ``side_tilt_deg`` towards
-camera +y. A calibrated rig (:func:`calibkit.ceiling.rigfit.calibrate_rig`) also
+camera +y. A calibrated rig (:func:`calibkit.laser.rigfit.calibrate_rig`) also
 carries the 1-sigma uncertainty of its direction and what the calibration measured.
 """
 

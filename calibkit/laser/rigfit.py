@@ -22,7 +22,7 @@ from ..errors import CalibkitError
 from ..images import read_image
 from ..lens.files import load_model, now_iso
 from .curve import HEIGHTS_M, px_per_rad
-from .laser import find_dot
+from .find import find_dot
 from .rig import LaserRig, save_rig
 from .triangulate import triangulate
 

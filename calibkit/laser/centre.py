@@ -15,7 +15,7 @@ rendered rooms, see :func:`centre_sigma_px`), and JPEG's quantisation error wher
 image shows JPEG's 8 x 8 block grid (:func:`jpeg_blockiness`).
 
 Windows are (h, w, 3) float BGR crops; coordinates are window pixels (x = column,
-y = row, 0-based). A measuring context ``ctx`` (made by calibkit.ceiling.dot) holds
+y = row, 0-based). A measuring context ``ctx`` (made by calibkit.laser.dot) holds
 the window ``win``, its unsaturated background ``ring``, the centre ``c``, the
 centroid's window ``sig_w``, the symmetric fit's ``radius``, ``symmetric`` (refined
 yet), the masked-out pixels ``excl`` and the window's ``offset`` in the region.

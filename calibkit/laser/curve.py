@@ -5,7 +5,7 @@ centre; a level camera, the ceiling the plane z = H) the dot o + t d with
 o_z + t d_z = H traces a short curve on the image (for a laser parallel to the
 optical axis at baseline b: the image of (b, 0, H), a segment of the line through the
 distortion centre towards the laser). Only blobs within a band about that curve are
-candidates (calibkit.ceiling.laser); the band's default width includes 3 sigma of the
+candidates (calibkit.laser.find); the band's default width includes 3 sigma of the
 model's and the rig's uncertainty, turned into pixels here. Pixels (x = column,
 y = row), 0-based; points in the camera frame, metres.
 """

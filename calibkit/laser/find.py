@@ -3,23 +3,23 @@ upward-looking fisheye camera and triangulate the ceiling's height above the cam
 
 Geometry (camera frame as everywhere in calibkit: x right, y down, z forward, and here
 the optical axis points up at the ceiling; metres, radians inside): the beam of the
-rig (calibkit.ceiling.rig) meets the ceiling, the plane z = H of a level camera, at
+rig (calibkit.laser.rig) meets the ceiling, the plane z = H of a level camera, at
 the dot. As H runs over ``heights`` (0.8 .. 8 m) the dot's image traces a short curve
-(calibkit.ceiling.curve); only blobs within ``band_px`` of that curve are candidates,
+(calibkit.laser.curve); only blobs within ``band_px`` of that curve are candidates,
 and the height is the triangulation of the dot's ray against the beam line with its
-1-sigma uncertainty (calibkit.ceiling.triangulate).
+1-sigma uncertainty (calibkit.laser.triangulate).
 
 Detection (:func:`find_dot`, a region of interest around the curve only): the white
 top-hat of the mean of B, G, R (scikit-image, a disk larger than the dot) finds small
 bright blobs, and the white top-hat of the red excess R - max(G, B) red ones (a camera
 whose colour correction subtracts red from G and B shows the dot red, its mean below the
 ceiling's; its centre is then that of the red excess); each local maximum near the curve is measured and gated
-(calibkit.ceiling.dot) and its centre refined (calibkit.ceiling.centre). The best
+(calibkit.laser.dot) and its centre refined (calibkit.laser.centre). The best
 credible blob is the dot, and if a second credible blob scores above AMBIGUOUS_RATIO
 of it the result is refused as ambiguous (a wrong dot is worse than none). Where a
 lamp's glow saturates the red channel, a colourless core on the curve is reported
-and refused (calibkit.ceiling.whitecore: it cannot be told from a red glint there). The calibration of the rig from shots at known heights
-is in calibkit.ceiling.rigfit.
+and refused (calibkit.laser.whitecore: it cannot be told from a red glint there). The calibration of the rig from shots at known heights
+is in calibkit.laser.rigfit.
 """
 
 import math
@@ -254,7 +254,7 @@ def find_dot(image_bgr, model, rig: LaserRig | None = None, *, band_px=None, hei
         qroi = qc - np.array(off)
         why = _red_saturated_note(roi, qroi)
         got = white_core(roi, qroi, qc, band, sigma_n, off, model, rig, heights)
-        if isinstance(got, Candidate):  # seen, and refused: see calibkit.ceiling.whitecore
+        if isinstance(got, Candidate):  # seen, and refused: see calibkit.laser.whitecore
             c = got
             why += (f"; a colourless core at ({c.px[0]:.1f}, {c.px[1]:.1f}) on the curve is refused: {WHITE_REFUSAL}")
             shown = [replace(c, credible=False, reject=WHITE_REFUSAL), *shown][:8]

@@ -2,7 +2,7 @@
 
 There no blob can look red: then (and only where the red is saturated round it)
 :func:`white_core` measures the one compact, round bump of mean(G, B) on the curve,
-placed on the curve at its centroid's position along it. calibkit.ceiling.laser
+placed on the curve at its centroid's position along it. calibkit.laser.find
 reports it and refuses it (WHITE_REFUSAL): with R clipped, a red glint's G / R (0.23)
 is the laser core's (0.25), their sizes differ by a quarter under the optics' blur,
 and on rendered rooms (benchmarks/bench_laser.py, seed 2027, every appearance class)
@@ -73,7 +73,7 @@ def _core_centre(roi, t, y0, x0):
     rr = np.hypot(xx - c0[0], yy - c0[1])
     ring_all = (rr >= WIN_PX - 4) & (rr <= WIN_PX)
     red_sat = float((win[:, :, 2][(rr >= 5) & (rr <= 9)] >= SAT).mean())
-    if red_sat < 0.5:  # where the red can be seen, a dot must look red (the gates of calibkit.ceiling.dot)
+    if red_sat < 0.5:  # where the red can be seen, a dot must look red (the gates of calibkit.laser.dot)
         return None, "not in a red-saturated glow, and not red", None
     ring = ring_all & (np.max(win[:, :, :2], axis=2) < SAT)
     if ring.sum() < 10:

@@ -1,5 +1,5 @@
 """Laser dot candidates: each bright blob near the laser's curve measured in a window,
-its credibility gates, its score, and what :func:`calibkit.ceiling.laser.find_dot`
+its credibility gates, its score, and what :func:`calibkit.laser.find.find_dot`
 returns.
 
 Each local maximum of the white top-hat near the curve is measured in a 31 x 31 px
@@ -98,7 +98,7 @@ class Candidate:
 
 @dataclass
 class DotResult:
-    """What :func:`calibkit.ceiling.laser.find_dot` found. ok False: no credible dot
+    """What :func:`calibkit.laser.find.find_dot` found. ok False: no credible dot
     (reason says why), and dot_px, height_m, sigma_m are None: never a made-up height."""
     ok: bool
     reason: str

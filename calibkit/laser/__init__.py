@@ -1,0 +1,30 @@
+"""The ceiling's height from a laser dot seen by the same upward-looking fisheye.
+
+A different measurement from the ceiling corners (calibkit.ceiling), with its own rig, rig
+fit and error budget: rig.py (the laser rig and its file), curve.py (where the dot can
+appear), dot.py (candidates: red-excess peaks and white cores, their evidence), centre.py
+(the sub-pixel centre and its sigma), whitecore.py (a colourless core in a red-saturated
+glow), triangulate.py (height and sigma from the dot's ray and the beam), find.py
+(:func:`find_dot`, one photo; :func:`find_dots`, photos together), rigfit.py (the rig's
+calibration from shots at known heights).
+
+The public names below are imported lazily so that importing the package stays cheap.
+"""
+
+_API = {
+    "calibkit.laser.rig": ("LaserRig", "load_rig", "save_rig"),
+    "calibkit.laser.dot": ("DotResult", "Candidate"),
+    "calibkit.laser.triangulate": ("triangulate", "height_sigma"),
+    "calibkit.laser.curve": ("laser_curve", "HEIGHTS_M"),
+    "calibkit.laser.find": ("find_dot", "result_doc", "height_from_files"),
+    "calibkit.laser.rigfit": ("calibrate_rig", "read_shots", "calibrate_from_files"),
+}
+_WHERE = {name: mod for mod, names in _API.items() for name in names}
+__all__ = sorted(_WHERE)
+
+
+def __getattr__(name):
+    if name in _WHERE:
+        import importlib
+        return getattr(importlib.import_module(_WHERE[name]), name)
+    raise AttributeError(f"module 'calibkit.laser' has no attribute {name!r}")
