@@ -4,6 +4,7 @@ glints, laser-like spots off the curve), the tilt bias and its calibration, and 
 
 import json
 import math
+import re
 from pathlib import Path
 
 import cv2
@@ -11,11 +12,10 @@ import numpy as np
 import pytest
 
 from calibkit.laser.curve import laser_curve, px_per_rad
-from calibkit.laser.find import find_dot, result_doc
+from calibkit.laser.find import agreement, find_dot, find_dots, result_doc
 from calibkit.laser.rig import LaserRig, load_rig
 from calibkit.laser.rigfit import calibrate_rig, read_shots
 from calibkit.laser.triangulate import height_sigma, triangulate
-from calibkit.laser.whitecore import WHITE_REFUSAL
 from calibkit.cli import main
 from calibkit.errors import CalibkitError
 from calibkit.lens.model import make_model
@@ -182,12 +182,38 @@ def test_extreme_heights_with_glints(model, H):
 # ---- never a wrong dot ------------------------------------------------------------------------
 
 def test_laser_off_with_glint_where_the_dot_would_be(model):
-    # a strong red glint exactly at the beam's ceiling point, laser off: a glint, refused
+    """Laser off, a strong red glint exactly at the beam's ceiling point, drawn (by calibkit's
+    renderer) in the laser's own colour: one photo's geometry and colour cannot refuse it,
+    and size is no evidence. The evidence that can: the laser-off photo of the same pose
+    (the glint is in both, the difference holds nothing), and other photos of the sequence
+    (the glint moves with the robot, a level ceiling's dot does not)."""
     img, tr = plain_room(model, 2.7, laser=Laser(on=False), glints=((2.72, 3.0, 3.0, 3.0),))
     assert tr["glints"][0]["visible"]
-    r = find_dot(img, model)
-    assert not r.ok and r.height_m is None
-    assert any("glint" in c.reject for c in r.candidates), r.reason
+    off, _ = plain_room(model, 2.7, laser=Laser(on=False), glints=((2.72, 3.0, 3.0, 3.0),), seed=1)
+    r = find_dot(img, model, off=off)  # another noise draw of the same pose, laser off: nothing added
+    assert not r.ok and r.height_m is None and r.dot_px is None, r.reason
+    # the sequence: the robot moves 0.3 and 0.6 m along y; the glint's pixel moves with it
+    poses = [plain_room(model, 2.7, laser=Laser(on=False), glints=((2.72, 3.0 + dy, 3.0, 3.0),), seed=2 + k)[0]
+             for k, dy in enumerate((0.0, 0.3, 0.6))]
+    rs = find_dots(poses, model)
+    assert not any(r.ok for r in rs), [r.reason for r in rs]
+    assert rs[0].reason.startswith("unconfirmed") or not rs[0].dot_px, rs[0].reason
+
+
+def test_agreement_rules():
+    """agreement: a dot another photo's dot confirms is kept, a lone one is unconfirmed, an
+    ambiguous photo takes the one spot the others back; one photo alone is not judged."""
+    d = [([400.0, 240.0], [], False), ([400.8, 240.3], [], False), ([330.0, 240.0], [], False),
+         (None, [[400.5, 239.8], [380.0, 240.0]], True), (None, [], False)]
+    act = agreement(d)
+    assert act[0] is None and act[1] is None
+    assert act[2][0] == "unconfirmed" and "330.0" in act[2][1]
+    assert act[3][0] == "settle" and act[3][1] == [400.5, 239.8] and act[3][2] == 2
+    assert act[4] is None  # no dot, not ambiguous: nothing to settle
+    assert agreement([([330.0, 240.0], [], False)]) == [None]
+    # two spots both backed: nothing separates them, the photo stays ambiguous
+    assert agreement([([400.0, 240.0], [], False), ([380.0, 240.0], [], False),
+                      (None, [[400.0, 240.0], [380.0, 240.0]], True)])[2] is None
 
 
 def test_laser_on_a_lamp(model):
@@ -307,7 +333,8 @@ def test_cmd_laser_calibrate(model, tmp_path, capsys):
     (tmp_path / "shots.csv").write_text("\n".join(lines) + "\n")
     out = tmp_path / "rig.json"
     code, text, _ = laser_cli(capsys, "calibrate", tmp_path / "shots.csv", "--model", mp, "--baseline", 0.22, "-o", out)
-    assert code == 0 and "tilt -0.4" in text
+    printed = re.search(r"tilt (-?\d+\.\d+) \+-", text)
+    assert code == 0 and printed and abs(float(printed.group(1)) + 0.4) < 0.02, text
     rig = load_rig(out)
     assert rig.tilt_deg == pytest.approx(-0.4, abs=0.02)
     img, _ = plain_room(model, 2.6, laser=tilted, seed=30)
@@ -326,8 +353,9 @@ def test_cmd_laser_calibrate(model, tmp_path, capsys):
 
 
 def test_model_stdev_enters_sigma():
-    """A model with parameter stdevs: the height's sigma gains the model term (the
-    distortion centre dominates near the axis) and the JSON notes say what it ignores."""
+    """A model with parameter stdevs: the height's sigma gains the model term (with these
+    stdevs, larger than the pixel term of a clipped core's centre, 0.15 px: the distortion
+    centre dominates near the axis) and the JSON notes say what it ignores."""
     from calibkit.lens.files import load_model
     m0 = load_model(ROOMS / "model.json")
     sd = np.array([0.3, 2e-6, 5e-9, 1e-11, 0.2, 0.15, 1e-4, 5e-5, 5e-5])
@@ -336,36 +364,40 @@ def test_model_stdev_enters_sigma():
     img = cv2.imread(str(ROOMS / "images" / rec["image"]), cv2.IMREAD_COLOR)
     r0, r = find_dot(img, m0), find_dot(img, m)
     assert r0.ok and r.ok and r.dot_px == r0.dot_px
-    assert r0.sigma_parts["model_m"] is None and r.sigma_parts["model_m"] > 3 * r.sigma_parts["pixel_m"]
+    assert r0.sigma_parts["model_m"] is None and r.sigma_parts["model_m"] > r.sigma_parts["pixel_m"]
     assert r.sigma_m == pytest.approx(math.hypot(r.sigma_parts["pixel_m"], r.sigma_parts["model_m"]))
     doc = result_doc(r, "x.png", "m.json", LaserRig(), m)
     assert any("correlations ignored" in n for n in doc["notes"])
 
 
-def _glow_scene(model, brightness, on, glint=False):
+def _glow_scene(model, brightness, on, glint=False, seed=3):
     """A bright lamp 0.45 m from the dot: its glow saturates the red channel round it."""
     from calibkit.synth.room import Lamp
     pose, H = CameraPose(2.0, 2.5, 0.3, 0.3), 2.6
     dot_w = pose.cam_to_world(np.array([0.22, 0.0, H]))
     room = Room(5.0, 6.0, H + 0.3, lamps=(Lamp(dot_w[0] + 0.45, dot_w[1], 0.6, 0.6, brightness),))
     g = ((*dot_w, 2.0),) if glint else ()
-    img, tr = render_room(model, room, pose, laser=Laser(on=on), glints=g, rng=np.random.default_rng(3),
+    img, tr = render_room(model, room, pose, laser=Laser(on=on), glints=g, rng=np.random.default_rng(seed),
                           noise_sigma=1.5)
     return img, tr, H
 
 
-def test_dot_in_a_red_saturated_glow_is_refused_as_a_white_core(model):
-    """In a glow that saturates the red a laser's clipped core and a red glint look alike:
-    the core on the curve is reported (not credible) and refused, never a height."""
+def test_dot_in_a_red_saturated_glow_is_refused(model):
+    """In a glow that saturates the red a laser's clipped core and a red glint look alike
+    (R clipped round both, their colour not seen): refused with that reason, never a height.
+    The same glow with the laser off and a red glint (drawn in the laser's colour) where the
+    dot would be: one photo cannot refuse it by colour or geometry (size is no evidence); the
+    laser-off photo of the pose does (the glint is in both)."""
     img, tr, H = _glow_scene(model, 6.0, on=True)
     lz = tr["laser"]
     assert lz["visible"] and lz["discernible"] and min(lz["contrast_bgr"]) > 20
     r = find_dot(img, model, LaserRig(0.22))
-    assert not r.ok and r.height_m is None and WHITE_REFUSAL in r.reason
-    assert r.candidates[0].features.get("white_core") and not r.candidates[0].credible
-    # the same glow with the laser off and a red glint where the dot would be: refused
+    assert not r.ok and r.height_m is None and "red channel is saturated" in r.reason, r.reason
+    assert r.candidates and not r.candidates[0].credible
     img, tr, _ = _glow_scene(model, 6.0, on=False, glint=True)
-    assert not find_dot(img, model, LaserRig(0.22)).ok
+    off, _, _ = _glow_scene(model, 6.0, on=False, glint=True, seed=4)
+    r = find_dot(img, model, LaserRig(0.22), off=off)
+    assert not r.ok and r.height_m is None, r.reason
 
 
 def test_a_dot_drowned_in_glow_is_not_discernible(model):
@@ -404,13 +436,37 @@ def test_large_image_is_searched_decimated():
     assert peak < 2e9 - 2 * big.nbytes
 
 
-def test_tophat_equals_skimage():
-    """dot.tophat (OpenCV) is skimage's white_tophat with the disk, borders reflected."""
-    from skimage.morphology import disk, white_tophat
-
-    from calibkit.laser.dot import TOPHAT_RADIUS_PX, tophat
-    rng = np.random.default_rng(3)
-    for shape in [(53, 183), (9, 11), (40, 40)]:
-        img = np.rint(rng.normal(120, 40, shape) * 3).astype(np.float32) / 3
-        img[5:8, 4:7] += 200
-        assert np.array_equal(tophat(img), white_tophat(img, disk(TOPHAT_RADIUS_PX)))
+def test_cmd_laser_off_and_photos_together(model, tmp_path, capsys):
+    """`laser IMAGE --off OFF`: the laser-off photo differenced (a laser-coloured glint where the
+    dot would be cancels; the dot stays); several photos: a lone dot no other photo confirms is
+    reported unconfirmed, no height; --off with a batch is bad input."""
+    from calibkit.lens.files import save_model
+    mp = save_model(model, tmp_path / "model.json")
+    glint, beside = ((2.72, 3.0, 3.0, 3.0),), ((2.72, 3.1, 3.0, 3.0),)  # at the dot; 10 cm (~10 px) beside it
+    for name, on, g, seed in (("glint_on.png", False, glint, 0), ("glint_off.png", False, glint, 1),
+                              ("dot.png", True, beside, 2), ("dot_off.png", False, beside, 3)):
+        cv2.imwrite(str(tmp_path / name), plain_room(model, 2.7, laser=Laser(on=on), glints=g, seed=seed)[0])
+    code, out, _ = laser_cli(capsys, tmp_path / "glint_on.png", "--model", mp, "--off", tmp_path / "glint_off.png",
+                             "--json")
+    assert code == 1 and json.loads(out)["ok"] is False
+    code, out, _ = laser_cli(capsys, tmp_path / "dot.png", "--model", mp, "--off", tmp_path / "dot_off.png", "--json")
+    doc = json.loads(out)
+    assert code == 0 and doc["ok"] and abs(doc["height_m"] - 2.7) < 4 * doc["sigma_m"]
+    # a sequence: the robot moves along y, the dot stays, the glint moves; one photo with the laser off
+    for k, (dy, on) in enumerate(((0.0, True), (0.3, True), (0.6, True), (0.0, False))):
+        g = ((2.72, 3.0 + dy, 3.0, 3.0),) if on else glint
+        img, _ = plain_room(model, 2.7, laser=Laser(on=on), glints=g if on else glint, seed=10 + k)
+        cv2.imwrite(str(tmp_path / f"seq{k}.png"), img)
+    code, out, _ = laser_cli(capsys, *[tmp_path / f"seq{k}.png" for k in range(3)], "--model", mp, "--json",
+                             "--workers", 1)
+    docs = [json.loads(line) for line in out.splitlines()]
+    assert code == 0 and all(d["ok"] and abs(d["height_m"] - 2.7) < 4 * d["sigma_m"] for d in docs)
+    # the laser-off photo whose glint sits where the dot would be, with a photo elsewhere in the room
+    cv2.imwrite(str(tmp_path / "far.png"), plain_room(model, 2.7, laser=Laser(on=False), seed=20, yaw=1.0)[0])
+    code, out, _ = laser_cli(capsys, tmp_path / "seq3.png", tmp_path / "far.png", "--model", mp, "--json",
+                             "--workers", 1)
+    docs = [json.loads(line) for line in out.splitlines()]
+    assert code == 1 and not any(d["ok"] for d in docs)
+    code, _, err = laser_cli(capsys, tmp_path / "seq0.png", tmp_path / "seq1.png", "--model", mp, "--off",
+                             tmp_path / "dot_off.png")
+    assert code == 2 and "--off takes one IMAGE" in err

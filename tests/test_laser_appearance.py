@@ -76,12 +76,9 @@ def test_red_dot_lowers_green_and_blue_and_is_found(model):
     assert r.candidates[0].features["kind"] == "red"
 
 
-# 'discernible' (5 noise sigmas of contrast) is not 'told from a red glint': a dim dot as
-# small as a glint is told from one by its profile (calibkit.laser.dot.glow_profile: a
-# core wider than a point's image and the beam's glow), refused where that glow is not
-# seen above the noise (glow / core 0.015-0.018 on 2 of 35 rendered dim dots, as a clean
-# glint's) or another red lies within its glow; a JPEG dot whose 4:2:0 chroma smears its
-# red region out of the window is refused as a lamp's red rim is.
+# 'discernible' (5 noise sigmas of contrast) is not 'found': a dot is refused where its colour
+# cannot be seen (the red clipped round it), where two credible spots lie on the curve
+# (ambiguous), or where its red runs out of the measuring window as a lamp's red rim does.
 # REGRESSION FLOOR, not a tolerance: found / discernible on the seed never used to set the
 # gates (benchmarks/bench_laser.py --n 15 --seed 5151, this commit): white-core 12/13,
 # red 10/14, dim 12/14, jpeg 14/14, motion-blur 14/14, awb 13/13. On these 5 rooms a class
@@ -117,14 +114,18 @@ def test_class_found_where_discernible_never_wrong(model, cls):
 @pytest.mark.slow
 @pytest.mark.parametrize("cls", list(CLASSES))
 def test_class_impostor_glint_where_the_dot_would_be(model, cls):
-    """Laser off, a red glint where the dot would be: refused in every appearance."""
+    """Laser off, a red glint (drawn in the laser's own colour) where the dot would be: a
+    single photo's colour and geometry cannot refuse it, and size is no evidence, so the
+    evidence is the laser-off photo of the same pose (another noise draw, the glint in both):
+    refused in every appearance."""
     for sq in np.random.SeedSequence(777).spawn(3):
         rng = np.random.default_rng(sq)
         room, pose, g = random_scene(rng, heights=(2.2, 3.2), glints=True)
         H = room.height_m - pose.z_m
         dot_w = pose.R_world_cam @ np.array([0.22, 0.0, H]) + pose.t_world_cam
         g = (*g, (*dot_w, float(rng.uniform(0.5, 3.0))))
-        img, tr = render_room(model, room, pose, laser=Laser(on=False), glints=g, rng=rng,
-                              appearance=draw_appearance(cls, rng))
-        r = find_dot(img, model)
+        app = draw_appearance(cls, rng)
+        img, off = (render_room(model, room, pose, laser=Laser(on=False), glints=g, rng=np.random.default_rng(s),
+                                appearance=app)[0] for s in (1, 2))
+        r = find_dot(img, model, off=off)
         assert not r.ok and r.dot_px is None and r.height_m is None, (cls, r.dot_px)

@@ -99,11 +99,15 @@ def _one(work, state, path):
     return status, doc, time.perf_counter() - t0
 
 
-def run_batch(paths, work, setup, setup_args, *, row, header, as_json, workers, pool, quiet, desc) -> int:
+def run_batch(paths, work, setup, setup_args, *, row, header, as_json, workers, pool, quiet, desc,
+              together=None) -> int:
     """Process every path with work(state, path) -> (status 'ok' | 'none', JSON doc), where
     state = setup(*setup_args) is made once per worker; print one JSON line (as_json) or one
     table row (row(status, doc, seconds, width) -> text, under `header(width)`) per image in
-    input order, then a summary line (table only). Returns the exit status (EXIT_RULE)."""
+    input order, then a summary line (table only). together : None, or a function of the
+    list of every image's (status, doc, seconds) returning that list revised by what the
+    images say together (the laser's agreement across photos): then nothing is printed until
+    every image is done. Returns the exit status (EXIT_RULE)."""
     from functools import partial
 
     from .common import print_json
@@ -118,14 +122,18 @@ def run_batch(paths, work, setup, setup_args, *, row, header, as_json, workers, 
     counts = {"ok": 0, "none": 0, "bad": 0, "internal": 0}
     t0 = time.perf_counter()
     try:
-        for status, doc, seconds in imap(partial(_one, work), paths, setup, setup_args, workers, pool):
+        results = imap(partial(_one, work), paths, setup, setup_args, workers, pool)
+        if together is not None:
+            results = together([bar.update(1) or r for r in results])
+        for status, doc, seconds in results:
             counts[status] += 1
             if as_json:
                 print_json(doc)
             else:
                 say(row(status, doc, seconds, width) if status in ("ok", "none")
                     else f"{str(doc['image']):{width}s}  error: {doc['error']}")
-            bar.update(1)
+            if together is None:
+                bar.update(1)
     finally:
         bar.close()
     wall = time.perf_counter() - t0

@@ -14,6 +14,8 @@ def register(sub):
     la.add_argument("--tilt", type=float, default=0.0, metavar="DEG", help="the laser's known tilt")
     la.add_argument("--rig", metavar="RIG.json", help="a rig from `calibkit laser calibrate` (replaces --tilt)")
     la.add_argument("--band", type=float, metavar="PX", help="search this far either side of the laser's curve")
+    la.add_argument("--off", metavar="IMAGE", help="the laser-off photo of the same pose (one IMAGE): differenced, "
+                    "whatever both photos hold (glints, lamps) cancels")
     la.add_argument("--fit", default="direction", choices=["direction", "tilt", "line"], help="(calibrate)")
     la.add_argument("-o", "--output", metavar="RIG.json", help="(calibrate) where to write the rig")
     la.add_argument("--json", action="store_true", help="one JSON object (several images: one JSON line each)")
@@ -35,12 +37,15 @@ def run(a):
         return run_calibrate(shots, a.model, a.baseline, a.output, fit=a.fit, as_json=a.json)
     from .batch import is_batch
     if is_batch(a.args):
+        if a.off:
+            raise CalibkitError("laser --off takes one IMAGE (the laser-on photo of the same pose)")
         return run_batch_heights(a)
-    return run_height(a.args[0], a.model, a.baseline, a.tilt, as_json=a.json, rig_path=a.rig, band_px=a.band)
+    return run_height(a.args[0], a.model, a.baseline, a.tilt, as_json=a.json, rig_path=a.rig, band_px=a.band,
+                      off_path=a.off)
 
 
 def run_height(image_path, model_path, baseline_m=0.22, tilt_deg=0.0, as_json=False, rig_path=None,
-               band_px=None) -> int:
+               band_px=None, off_path=None) -> int:
     """`calibkit laser IMAGE --model M [--baseline 0.22] [--tilt DEG] [--rig RIG.json] [--json]`.
 
     Prints the height, its 1-sigma uncertainty, the dot pixel and the confidence (or one
@@ -51,7 +56,8 @@ def run_height(image_path, model_path, baseline_m=0.22, tilt_deg=0.0, as_json=Fa
     """
     from ..laser.find import height_from_files
     from .common import print_json
-    r, doc = height_from_files(image_path, model_path, baseline_m, tilt_deg, rig_path=rig_path, band_px=band_px)
+    r, doc = height_from_files(image_path, model_path, baseline_m, tilt_deg, rig_path=rig_path, band_px=band_px,
+                               off_path=off_path)
     if as_json:
         print_json(doc)
         return 0 if r.ok else 1
@@ -95,13 +101,43 @@ def _row(status, d, seconds, w):
             f"{d['confidence']:10.2f}  {1000 * seconds:6.0f}")
 
 
+def _together(results, st):
+    """The batch's photos of one level ceiling together (calibkit.laser.find.agreement): a dot
+    no other photo confirms is reported as unconfirmed, no height; an ambiguous photo takes
+    the spot the other photos see (found again near it, in this process)."""
+    from ..laser.find import agreement, height_from_files
+    docs = [d if s in ("ok", "none") else None for s, d, _ in results]
+    dots = [(d["dot_px"] if d and d["ok"] else None,
+             [c["px"] for c in d["candidates"] if c["credible"]] if d else [],
+             bool(d and (d["reason"] or "").startswith("ambiguous"))) for d in docs]
+    out = list(results)
+    for k, act in enumerate(agreement(dots)):
+        if act is None or docs[k] is None:
+            continue
+        s, d, sec = results[k]
+        if act[0] == "unconfirmed":
+            d = {**d, "ok": False, "reason": act[1], "height_m": None, "sigma_m": None, "dot_px": None,
+                 "confidence": 0.0, "sigma_px": None, "sigma_parts": None, "miss_m": None}
+            out[k] = ("none", d, sec)
+        else:
+            r, d2 = height_from_files(d["image"], st["model_path"], band_px=st["band_px"], model=st["model"],
+                                      rig=st["rig"], near_px=act[1])
+            if r.ok:
+                d2["reason"] = f"of the spots on the curve, the one {act[2]} other photo(s) see"
+                out[k] = ("ok", d2, sec)
+    return out
+
+
 def run_batch_heights(a) -> int:
     """`calibkit laser IMAGE... --model M`: every image's height, one table row (or JSON line,
-    run_height's object) per image in input order; see calibkit.commands.batch."""
+    run_height's object) per image in input order, the photos' agreement used (:func:`_together`);
+    see calibkit.commands.batch."""
     from .batch import expand_images, run_batch
     paths = expand_images(a.args)
-    return run_batch(paths, _work, _setup, (a.model, a.rig, a.baseline, a.tilt, a.band), row=_row,
-                     header=_header, as_json=a.json, workers=a.workers, pool=a.pool, quiet=a.quiet, desc="laser")
+    args = (a.model, a.rig, a.baseline, a.tilt, a.band)
+    st = _setup(*args)
+    return run_batch(paths, _work, _setup, args, row=_row, header=_header, as_json=a.json, workers=a.workers,
+                     pool=a.pool, quiet=a.quiet, desc="laser", together=lambda res: _together(res, st))
 
 
 def run_calibrate(shots, model_path, baseline_m, out_path, fit="direction", as_json=False) -> int:

@@ -24,6 +24,7 @@ yet), the masked-out pixels ``excl`` and the window's ``offset`` in the region.
 import math
 
 import numpy as np
+from scipy import ndimage
 from scipy.ndimage import map_coordinates
 from scipy.optimize import least_squares
 
@@ -284,3 +285,78 @@ def centre_sigma_px(noise_px, asymmetry, jpeg=False):
     residual, adds JPEG_FLOOR_PX."""
     jp = JPEG_FLOOR_PX if jpeg else 0.0
     return float(math.sqrt(noise_px ** 2 + CENTROID_FLOOR_PX ** 2 + (ASYM_GAIN * (asymmetry or 0.0)) ** 2 + jp ** 2))
+
+
+# the level of a clipped core's contour, as a fraction of the way from the background to the clip in the channel
+# that clips last (min of B, G, R: the red halo does not raise it). Halfway: JPEG's error on a plateau (a few to
+# 8 levels at quality 75, the cores' pixels 246-253 of a 250 clip) and the background's noise are both far from
+# it; for a beam whose light falls off monotonically from its axis every level set is centred on the axis
+CORE_LEVEL = 0.5
+
+
+def _plateau_centre(z, core, c0):
+    """Centre of the clipped plateau: the area centroid of the contour (marching squares,
+    skimage.measure.find_contours) of z at CORE_LEVEL that closes about the core (the
+    component of core nearest c0). None when no closed contour holds it."""
+    from skimage.measure import find_contours, points_in_poly
+    lab, n = ndimage.label(core)
+    if n == 0:
+        return None
+    ys, xs = np.nonzero(lab)
+    k = lab[ys, xs][np.argmin((xs - c0[0]) ** 2 + (ys - c0[1]) ** 2)]
+    blob = lab == k
+    level = CORE_LEVEL
+    inner = np.array([[ys[lab[ys, xs] == k].mean(), xs[lab[ys, xs] == k].mean()]])  # (row, col) of the core
+    for cnt in find_contours(z, level):
+        if len(cnt) < 4 or np.hypot(*(cnt[0] - cnt[-1])) > 1e-6 or not points_in_poly(inner, cnt)[0]:
+            continue  # open, or not about this core
+        y, x = cnt[:, 0], cnt[:, 1]
+        cross = x[:-1] * y[1:] - x[1:] * y[:-1]
+        a = 0.5 * cross.sum()
+        if abs(a) > 1e-9:
+            return np.array([((x[:-1] + x[1:]) * cross).sum() / (6 * a), ((y[:-1] + y[1:]) * cross).sum() / (6 * a)])
+    return None
+
+
+def core_centre(win, clip, core, ring, sigma_n, c0, n=NOISE_DRAWS, seed=0):
+    """The centre of a core clipped to white, from the clipped plateau itself: (c (2,),
+    its noise 1-sigma per axis, px) or None.
+
+    The beam's axis is where its light is strongest; the camera clips the top of that
+    light to a plateau whose edge is the level set of the beam's profile at the clip
+    level: for any profile that falls off monotonically from the axis, that level set
+    is centred on it. The red halo round a real core is the beam's scatter and the
+    other camera's optics (blooming, flare), often lopsided (a real core 1-3 px off its
+    halo's centre): it confirms the colour but does not place the centre. Per pixel
+    z = min over channels of (v - bg) / (clip - bg) (1 where all three clip); the
+    plateau's edge is found to sub-pixel by :func:`_plateau_centre`, and its noise by
+    n draws of Gaussian noise of the measured level on the unclipped pixels (seeded).
+    win (h, w, 3) float; clip (3,) the channels' clip levels; core (h, w) bool, the
+    pixels clipped in every channel; ring (h, w) bool, the background's pixels, to which a
+    plane per channel is fitted (a core beside a lamp sits on a slope, which would move a
+    level set towards the bright side)."""
+    h, w = core.shape
+    yy, xx = np.mgrid[0:h, 0:w]
+    A = np.column_stack([np.ones(int(ring.sum())), xx[ring], yy[ring]]).astype(float)
+    coef, *_ = np.linalg.lstsq(A, win[ring].astype(float), rcond=None)  # (3, 3): a plane per channel
+    bg = coef[0] + xx[..., None] * coef[1] + yy[..., None] * coef[2]
+    span = np.maximum(np.asarray(clip, float) - bg, 1.0)
+
+    def zmap(w):
+        return np.clip(np.min((w - bg) / span, axis=2), -1.0, 1.0)
+
+    c = _plateau_centre(zmap(win), core, c0)
+    if c is None:
+        return None
+    rng = np.random.default_rng(seed)
+    live = ~core[:, :, None] & (win < np.asarray(clip, float))
+    cs = []
+    for _ in range(n):
+        noisy = np.where(live, np.clip(np.rint(win + rng.normal(0.0, sigma_n, win.shape)), 0, 255), win)
+        got = _plateau_centre(zmap(noisy), core, c)
+        if got is not None:
+            cs.append(got)
+    if len(cs) < n // 2:
+        return c, float("inf")
+    cs = np.array(cs)
+    return c, float(np.sqrt(np.mean(np.sum((cs - c) ** 2, axis=1)) / 2))

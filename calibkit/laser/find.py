@@ -9,26 +9,24 @@ the dot. As H runs over ``heights`` (0.8 .. 8 m) the dot's image traces a short 
 and the height is the triangulation of the dot's ray against the beam line with its
 1-sigma uncertainty (calibkit.laser.triangulate).
 
-Detection (:func:`find_dot`, a region of interest around the curve only): the white
-top-hat of the mean of B, G, R (scikit-image, a disk larger than the dot) finds small
-bright blobs, and the white top-hat of the red excess R - max(G, B) red ones (a camera
-whose colour correction subtracts red from G and B shows the dot red, its mean below the
-ceiling's; its centre is then that of the red excess); each local maximum near the curve is measured and gated
-(calibkit.laser.dot) and its centre refined (calibkit.laser.centre). The best
-credible blob is the dot, and if a second credible blob scores above AMBIGUOUS_RATIO
-of it the result is refused as ambiguous (a wrong dot is worse than none). Where a
-lamp's glow saturates the red channel, a colourless core on the curve is reported
-and refused (calibkit.laser.whitecore: it cannot be told from a red glint there). The calibration of the rig from shots at known heights
-is in calibkit.laser.rigfit.
+Detection (:func:`find_dot`, a region of interest around the curve only): every spot that
+adds light near the curve, of any size and any appearance (a red-excess peak, a core
+clipped to white), is measured and judged by evidence, never by its size
+(calibkit.laser.spots): on the curve at a height in the range, the laser's colour in its
+unclipped light (a white core: in its halo), compact. One spot left is the dot, its centre
+refined (calibkit.laser.centre). Two left that nothing separates: "ambiguous", no height.
+With a laser-off photo of the same pose (``off``) the search runs on the difference.
+Photos together (:func:`find_dots`): for a level ceiling the dot stays at nearly the same
+pixel while glints move with the robot, so a photo's ambiguity is settled by the pixel the
+other photos agree on. The calibration of the rig from shots at known heights is in
+calibkit.laser.rigfit.
 """
 
 import math
 import time
 from dataclasses import replace
 
-import cv2
 import numpy as np
-from skimage.feature import peak_local_max
 
 from ..errors import CalibkitError
 from ..images import read_image
@@ -37,20 +35,22 @@ from ..lens.files import load_model
 from ..lens.model import decimate, decimation_factor, full_px
 from .centre import JPEG_BLOCKINESS, SAT, centre_sigma_px, centroid_noise, jpeg_blockiness, refine_centre
 from .curve import HEIGHTS_M, curve_distance, laser_curve, model_band_sigma, px_per_rad
-from .dot import (MIN_PEAK, Candidate, DotResult, as_bgr8, confidence, gates, measure,
-                  noise_sigma, score, tophat)
+from .dot import Candidate, DotResult, as_bgr8, noise_sigma
 from .rig import LaserRig, load_rig
 from .triangulate import height_sigma, triangulate
-from .whitecore import WHITE_REFUSAL, white_core
+from .spots import spots, verdict
 
-__all__ = ["find_dot", "DotResult", "Candidate", "LaserRig", "triangulate", "height_sigma", "laser_curve",
+__all__ = ["find_dot", "find_dots", "DotResult", "Candidate", "LaserRig", "triangulate", "height_sigma", "laser_curve",
            "HEIGHTS_M", "result_doc", "height_from_files"]
 
 BAND_PX = 4.0  # half-width of the search band about the curve, px (plus 3 sigma of the model and the rig)
-OUTER_BAND_PX = 15.0  # blobs up to here are measured and reported (as off the curve), never chosen
-ROI_MARGIN_PX = 26  # region of interest: the curve's bounding box plus this
-AMBIGUOUS_RATIO = 0.5  # a second credible blob scoring above this fraction of the best: refuse
-RED_ONLY_PX = 3.0  # a red-excess peak this close to a white top-hat peak is that blob, measured as white
+OUTER_BAND_PX = 15.0  # spots up to here are measured and reported (as off the curve), never chosen
+ROI_MARGIN_PX = 40  # region of interest: the curve's bounding box plus a spot's window
+SAME_SPOT_PX = 3.0  # two credible spots closer than this are one (a core and its halo measured twice)
+# photos together: a level ceiling keeps the dot within a pixel or two (the robot's tilt on a floor of +-0.3 deg
+# moves it by ~ f 0.005 rad = 2.5 px at 500 px / rad); glints move with the robot by tens of pixels
+AGREE_PX = 3.0
+WHITE_FLOOR_PX = 0.15  # a clipped core's centroid: its edge quantised at the clip level (0.29 px / sqrt(edge px))
 MAX_SIDE_PX = 1600  # a larger image is searched decimated by an integer factor to at most this a side
 
 
@@ -93,79 +93,33 @@ def _beam_height(model, rig, q):
     return None
 
 
-def _candidate(roi, tI, e, peak_xy, dk, others, qc, off, band, outer, model, rig, heights, kind="white"):
-    """One peak of the region measured as a Candidate (with its centre context, or None),
-    or None when its centre lies beyond the outer band. kind : 'white' (a peak of the
-    white top-hat tI) or 'red' (a peak of the red-excess top-hat, passed as tI)."""
-    px_, py = peak_xy
-    xa, ya = off
-    feats, cen, why = measure(roi, tI, e, int(px_), int(py), others, kind=kind)
-    if cen is None:
-        q = np.array([px_ + xa, py + ya], float)
-        dist = float(dk)
-        sc = 0.0
-    else:
-        q = np.array([cen[0] + xa, cen[1] + ya])
+def _judged(roi, qc, off, band, sigma_n, model, rig, heights, jpeg):
+    """Every spot near the curve, measured and judged: [(Candidate, centre context or None)],
+    credible first (strongest red evidence first)."""
+    outer = max(OUTER_BAND_PX, band + 5.0)
+    qroi = qc - np.array(off)
+    out = []
+    for f, ctx in spots(roi, qroi, outer + 3.0, sigma_n, jpeg=jpeg):
+        q = np.array(f["centre"]) + np.array(off, float)
+        if ctx is not None and not verdict(f, 0.0, 1.0, 1.0, (0.0, 2.0)):  # worth the finer centre
+            rx, ry = refine_centre(ctx)
+            q = np.array([rx + off[0], ry + off[1]])
         dist = float(curve_distance(qc, q[None])[0][0])
         if dist > outer:
-            return None
-        why = gates(feats, dist, band)
-        if not why:  # worth the finer centre (symmetric flanks)
-            rx, ry = refine_centre(cen[2])
-            q = np.array([rx + xa, ry + ya])
-            dist = float(curve_distance(qc, q[None])[0][0])
-            why = gates(feats, dist, band)
-        sc = score(feats, dist, band)
-    hq = _beam_height(model, rig, q)
-    if not why and (hq is None or not heights[0] <= hq <= heights[1]):
-        why = "its ray does not meet the beam within the height range"
-    feats = {k: (round(v, 3) if isinstance(v, float) else v) for k, v in feats.items()}
-    return Candidate([float(q[0]), float(q[1])], round(dist, 3), hq, round(sc, 2), not why, why, feats), cen
-
-
-def _peaks(t, thr):
-    """Local maxima (row, col) of the top-hat t (lightly smoothed) above thr."""
-    return peak_local_max(cv2.GaussianBlur(t, (0, 0), 1.0), min_distance=3, threshold_abs=thr,
-                          exclude_border=False)
-
-
-def _candidates(roi, qc, off, band, sigma_n, model, rig, heights):
-    """Every bright or red blob near the curve, measured: [(Candidate, centre context or
-    None)], credible first, by score; one per blob (peaks of one blob converge to one
-    centroid). Peaks of the white top-hat of the mean of B, G, R, and peaks of the
-    red-excess top-hat (R - max(G, B)) that no white peak lies within RED_ONLY_PX of: a
-    red dot whose G and B fall below the ceiling lowers the mean."""
-    B, G, R = (roi[:, :, k].astype(np.float32) for k in range(3))
-    outer = max(OUTER_BAND_PX, band + 5.0)
-    tI = tophat((B + G + R) / 3.0)
-    e = R - np.maximum(G, B)
-    thr = max(MIN_PEAK * 0.75, 5.0 * sigma_n)
-    peaks = _peaks(tI, thr)
-    tE = tophat(e)
-    rpk = _peaks(tE, max(MIN_PEAK * 0.75, 5.0 * math.sqrt(2) * sigma_n))
-    if len(rpk) and len(peaks):
-        dmin = np.min(np.hypot(*(rpk[:, None, :] - peaks[None, :, :]).transpose(2, 0, 1)), axis=1)
-        rpk = rpk[dmin > RED_ONLY_PX]
-    qroi = qc - np.array(off)
-    white_others = [(int(x), int(y)) for y, x in peaks]
-    all_others = white_others + [(int(x), int(y)) for y, x in rpk]
-    cands = []
-    for kind, pk, tmap, others in (("white", peaks, tI, white_others), ("red", rpk, tE, all_others)):
-        if not len(pk):
             continue
-        dpk, _ = curve_distance(qroi, pk[:, ::-1].astype(float))
-        for (py, px_), dk in zip(pk, dpk):
-            if dk > outer + 3:
-                continue
-            got = _candidate(roi, tmap, e, (px_, py), dk, others, qc, off, band, outer, model, rig, heights, kind)
-            if got is not None:
-                cands.append(got)
-    cands.sort(key=lambda c: (not c[0].credible, -c[0].score))
-    uniq = []
-    for c in cands:  # peaks of one blob converge to one centroid: keep its best measurement
-        if all(math.hypot(c[0].px[0] - u[0].px[0], c[0].px[1] - u[0].px[1]) > 2.0 for u in uniq):
-            uniq.append(c)
-    return uniq
+        hq = _beam_height(model, rig, q)
+        why = verdict(f, dist, band, hq, heights)
+        feats = {k: (round(v, 3) if isinstance(v, float) else v) for k, v in f.items() if k != "centre"}
+        c = Candidate([float(q[0]), float(q[1])], round(dist, 3), hq, float(f["red_snr"]), not why, why, feats)
+        out.append((c, ctx))
+    out.sort(key=lambda t: (not t[0].credible, -t[0].score))
+    return out
+
+
+def _white_sigma(f):
+    """The 1-sigma (px per axis) of a clipped core's centre: its noise (the plateau's edge
+    measured again under noise draws, calibkit.laser.centre.core_centre) and WHITE_FLOOR_PX."""
+    return float(math.hypot(WHITE_FLOOR_PX, f.get("core_noise_px") or 0.0))
 
 
 def _red_saturated_note(roi, qroi):
@@ -187,13 +141,14 @@ def _red_saturated_note(roi, qroi):
     return ""
 
 
-def _decimated(img, model, rig, k, band_px, heights, t0) -> DotResult:
+def _decimated(img, model, rig, k, band_px, heights, t0, near_px=None) -> DotResult:
     """find_dot on the image decimated by k (INTER_AREA) with the model scaled to match (the
     dot's size in pixels scales with the resolution; the windows and gates are in pixels):
     the centre, its sigma and the candidates mapped back to the full image, and the height
     and its sigma from the full model."""
     small, sm = decimate(img, model, k)
-    r = find_dot(small, sm, rig, band_px=None if band_px is None else band_px / k, heights=heights)
+    near = None if near_px is None else [(float(v) + 0.5) / k - 0.5 for v in near_px]
+    r = find_dot(small, sm, rig, band_px=None if band_px is None else band_px / k, heights=heights, near_px=near)
     cands = [replace(c, px=[float(v) for v in full_px(c.px, k)], dist_px=round(c.dist_px * k, 3))
              for c in r.candidates]
     note = f"searched decimated {k}x ({small.shape[1]}x{small.shape[0]} px)"
@@ -212,7 +167,8 @@ def _decimated(img, model, rig, k, band_px, heights, t0) -> DotResult:
                    seconds=time.perf_counter() - t0)
 
 
-def find_dot(image_bgr, model, rig: LaserRig | None = None, *, band_px=None, heights=HEIGHTS_M) -> DotResult:
+def find_dot(image_bgr, model, rig: LaserRig | None = None, *, band_px=None, heights=HEIGHTS_M, off=None,
+             near_px=None) -> DotResult:
     """Find the laser dot near its curve in a BGR image and triangulate the height.
 
     image_bgr : (H, W, 3) uint8 (or uint16) BGR at the model's image size (else
@@ -220,7 +176,10 @@ def find_dot(image_bgr, model, rig: LaserRig | None = None, *, band_px=None, hei
     (None: BAND_PX plus 3 sigma of the model's projection at the curve and of the rig's
     calibrated direction, in pixels). heights : the range searched, m above the camera
     (a level camera: the ceiling is the plane z = H of the camera frame).
-    Returns a :class:`DotResult`; ok False with the reason when no credible dot is found.
+    off : the laser-off photo of the same pose (BGR, same size): the search runs on their
+    difference. near_px : (x, y) keep only a dot within AGREE_PX of it (see :func:`find_dots`).
+    Returns a :class:`DotResult`; ok False with the reason when no credible dot is found, or
+    two that nothing separates ("ambiguous").
     An image larger than MAX_SIDE_PX a side is searched decimated by an integer factor (the
     model scaled to match, :func:`calibkit.lens.model.decimate`); pixels are given in the
     full image and the height is triangulated with the full model.
@@ -228,9 +187,11 @@ def find_dot(image_bgr, model, rig: LaserRig | None = None, *, band_px=None, hei
     t0 = time.perf_counter()
     rig = LaserRig() if rig is None else rig
     img = as_bgr8(image_bgr, model)
+    if off is not None:
+        img = _difference(img, as_bgr8(off, model))
     k = decimation_factor(model.image_size, MAX_SIDE_PX)
     if k > 1:
-        return _decimated(img, model, rig, k, band_px, heights, t0)
+        return _decimated(img, model, rig, k, band_px, heights, t0, near_px)
 
     def fail(reason, cands=()):
         return DotResult(False, reason, candidates=list(cands), seconds=time.perf_counter() - t0)
@@ -247,40 +208,122 @@ def find_dot(image_bgr, model, rig: LaserRig | None = None, *, band_px=None, hei
     if (np.min(roi, axis=2) >= SAT).mean() > 0.9:
         return fail("the image is saturated around the laser's curve: over-exposed")
     sigma_n = max(noise_sigma(ch, ch >= SAT) for ch in (roi[:, :, k].astype(np.float32) for k in range(3)))
-    cands = _candidates(roi, qc, off, band, sigma_n, model, rig, heights)
+    blocky = jpeg_blockiness(roi, off)
+    cands = _judged(roi, qc, off, band, sigma_n, model, rig, heights, blocky > JPEG_BLOCKINESS)
     shown = [c for c, _ in cands[:8]]
     good = [(c, cen) for c, cen in cands if c.credible]
+    if near_px is not None:
+        good = [(c, cen) for c, cen in good if math.hypot(c.px[0] - near_px[0], c.px[1] - near_px[1]) <= AGREE_PX]
     if not good:
         qroi = qc - np.array(off)
         why = _red_saturated_note(roi, qroi)
-        got = white_core(roi, qroi, qc, band, sigma_n, off, model, rig, heights)
-        if isinstance(got, Candidate):  # seen, and refused: see calibkit.laser.whitecore
-            c = got
-            why += (f"; a colourless core at ({c.px[0]:.1f}, {c.px[1]:.1f}) on the curve is refused: {WHITE_REFUSAL}")
-            shown = [replace(c, credible=False, reject=WHITE_REFUSAL), *shown][:8]
-        else:
-            why += f"; no colourless dot either: {got}"
+        if near_px is not None:
+            why += f"; none within {AGREE_PX:g} px of ({near_px[0]:.1f}, {near_px[1]:.1f}), where the other photos see it"
         if not cands:
-            return fail("no bright blob near the laser's curve (laser off, blocked, or outside the image)" + why)
+            return fail("no spot near the laser's curve (laser off, blocked, or outside the image)" + why)
         best = cands[0][0]
-        return fail(f"no credible laser dot near its curve; best blob at ({best.px[0]:.1f}, {best.px[1]:.1f}): "
+        return fail(f"no credible laser dot near its curve; best spot at ({best.px[0]:.1f}, {best.px[1]:.1f}): "
                     f"{best.reject}" + why, shown)
     (c1, cen1) = good[0]
-    ratio = good[1][0].score / c1.score if len(good) > 1 and c1.score > 0 else 0.0
-    if ratio > AMBIGUOUS_RATIO:
-        c2 = good[1][0]
-        return fail(f"ambiguous: two dot-like blobs on the laser's curve, at ({c1.px[0]:.1f}, {c1.px[1]:.1f}) "
-                    f"and ({c2.px[0]:.1f}, {c2.px[1]:.1f})", shown)
-    noise_px = centroid_noise(cen1[2], sigma_n)
-    fit_px = cen1[2].get("fit_sigma")
-    blocky = jpeg_blockiness(roi, off)
-    sigma_px = centre_sigma_px(noise_px, c1.features["asymmetry"], jpeg=blocky > JPEG_BLOCKINESS)
+    others = [c for c, _ in good[1:] if math.hypot(c.px[0] - c1.px[0], c.px[1] - c1.px[1]) > SAME_SPOT_PX]
+    if others:
+        c2 = others[0]
+        return fail(f"ambiguous: two red spots on the curve at ({c1.px[0]:.1f}, {c1.px[1]:.1f}) and "
+                    f"({c2.px[0]:.1f}, {c2.px[1]:.1f}) (heights {c1.height_m:.2f} and {c2.height_m:.2f} m), "
+                    "nothing separates them: give a laser-off photo (--off) or several photos", shown)
+    if cen1 is None:  # a clipped core
+        noise_px, fit_px = _white_sigma(c1.features), None
+        sigma_px = centre_sigma_px(noise_px, 0.0, jpeg=blocky > JPEG_BLOCKINESS)
+    else:
+        noise_px = centroid_noise(cen1, sigma_n)
+        fit_px = cen1.get("fit_sigma")
+        sigma_px = centre_sigma_px(noise_px, 0.0, jpeg=blocky > JPEG_BLOCKINESS)
+    if not math.isfinite(sigma_px):  # the centre is lost under the image's own noise in half the draws
+        return fail(f"the spot at ({c1.px[0]:.1f}, {c1.px[1]:.1f}) has the laser's colour on its curve, but its "
+                    "centre is not stable under the image's noise: no height to trust", shown)
     sigma_m, parts = height_sigma(model, rig, c1.px, sigma_px)
     parts = {**parts, "noise_px": round(noise_px, 4), "fit_px": None if fit_px is None else round(fit_px, 4),
              "jpeg_blockiness": round(blocky, 3)}
     hh, miss, _, _ = triangulate(_rays(model, np.array([c1.px])), rig.origin, rig.direction)
+    conf = float(round(min(1.0, c1.score / 50.0) * (1.0 - 0.5 * (c1.dist_px / band) ** 2), 3))
     return DotResult(True, "", [round(v, 4) for v in c1.px], float(hh[0]), float(sigma_m),
-                     confidence(c1, ratio, band), sigma_px, parts, float(miss[0]), shown, time.perf_counter() - t0)
+                     max(conf, 0.01), sigma_px, parts, float(miss[0]), shown, time.perf_counter() - t0)
+
+
+def _difference(on, off):
+    """The laser-on photo minus the laser-off photo of the same pose, on a flat grey of 128
+    (the light only the laser adds; whatever both photos hold cancels); where the on photo
+    clips in every channel and the off photo does not, the difference clips too (the laser's
+    clipped core); where both clip, nothing the laser adds can be seen: grey."""
+    d = np.clip(on.astype(np.int16) - off.astype(np.int16) + 128, 0, 255).astype(np.uint8)
+    d[np.all(on >= SAT, axis=2) & ~np.all(off >= SAT, axis=2)] = 255
+    return d
+
+
+def find_dots(images, model, rig: LaserRig | None = None, *, band_px=None, heights=HEIGHTS_M, offs=None) -> list:
+    """find_dot on every image (BGR arrays) of one ceiling seen from a level camera, the photos'
+    agreement used (:func:`agreement`). offs : the laser-off photo of each pose, or None.
+    Returns the DotResults in order."""
+    offs = [None] * len(images) if offs is None else list(offs)
+    rs = [find_dot(im, model, rig, band_px=band_px, heights=heights, off=o) for im, o in zip(images, offs)]
+    return settle(rs, lambda k, near: find_dot(images[k], model, rig, band_px=band_px, heights=heights,
+                                               off=offs[k], near_px=near))
+
+
+def agreement(dots):
+    """What several photos of one level ceiling say together. For a level ceiling the dot
+    stays within AGREE_PX of one pixel from photo to photo (it moves only with the height),
+    while a glint, or the beam on a table top, moves with the robot. dots : per photo
+    (dot_px or None, [(x, y) of its credible spots], ambiguous bool). Returns per photo None
+    (keep it as it is), ("settle", px, n): an ambiguous photo's one spot that n other
+    photos' dots confirm (find it again near px), or ("unconfirmed", reason): a dot no other
+    photo's dot or credible spot lies near. One photo alone: nothing to compare, all None."""
+    pts = [None if d is None else np.asarray(d, float) for d, _, _ in dots]
+    out = [None] * len(dots)
+    if len(dots) < 2:
+        return out
+
+    def support(k, q):
+        n = 0
+        for j, (d, cands, _) in enumerate(dots):
+            if j == k:
+                continue
+            seen = [d] if d is not None else list(cands)
+            n += any(math.hypot(*(np.asarray(c, float) - q)) <= AGREE_PX for c in seen)
+        return n
+
+    for k, (d, cands, amb) in enumerate(dots):
+        if pts[k] is not None and support(k, pts[k]) == 0:
+            out[k] = ("unconfirmed", f"unconfirmed: no other photo sees a dot within {AGREE_PX:g} px of "
+                                     f"({pts[k][0]:.1f}, {pts[k][1]:.1f}), where a level ceiling keeps it; "
+                                     "a glint or the beam on something below the ceiling")
+        elif amb:
+            backed = [(support(k, np.asarray(c, float)), c) for c in cands]
+            backed = [(n, c) for n, c in backed if n >= 1]
+            if len(backed) == 1:
+                out[k] = ("settle", [float(v) for v in backed[0][1]], backed[0][0])
+    return out
+
+
+def settle(results, again):
+    """DotResults of photos of one ceiling after :func:`agreement`: an unconfirmed dot becomes
+    ok False with the reason (no height); an ambiguous photo takes its spot that other photos
+    confirm, again(k, near_px) finding it. Returns the new list."""
+    dots = [(r.dot_px if r.ok else None, [c.px for c in r.candidates if c.credible],
+             r.reason.startswith("ambiguous")) for r in results]
+    out = list(results)
+    for k, act in enumerate(agreement(dots)):
+        if act is None:
+            continue
+        r = results[k]
+        if act[0] == "unconfirmed":
+            out[k] = replace(r, ok=False, reason=act[1], dot_px=None, height_m=None, sigma_m=None, confidence=0.0,
+                             sigma_px=None, sigma_parts=None, miss_m=None)
+        else:
+            got = again(k, act[1])
+            if got.ok:
+                out[k] = replace(got, reason=f"of the spots on the curve, the one {act[2]} other photo(s) see")
+    return out
 
 
 # ---- what `calibkit laser IMAGE` reports ----------------------------------------------------------
@@ -308,18 +351,20 @@ def result_doc(r: DotResult, image_path, model_path, rig, model) -> dict:
 
 
 def height_from_files(image_path, model_path, baseline_m=0.22, tilt_deg=0.0, rig_path=None,
-                      band_px=None, *, model=None, rig=None) -> tuple:
+                      band_px=None, *, model=None, rig=None, off_path=None, near_px=None) -> tuple:
     """The laser height of the image file with the model file: (DotResult, its
     :func:`result_doc`). rig_path (a file from `calibkit laser calibrate`) replaces
     baseline_m and tilt_deg. No credible dot is a result (ok False, the reason); bad
     input (unreadable image or model, grey image, an image size other than the
-    model's) raises CalibkitError. model, rig: already read (a batch reads them once)."""
+    model's) raises CalibkitError. model, rig: already read (a batch reads them once).
+    off_path : the laser-off photo of the same pose (find_dot's off); near_px : find_dot's."""
     model = load_model(model_path) if model is None else model
     if rig is None:
         rig = load_rig(rig_path) if rig_path else LaserRig(baseline_m, tilt_deg)
     image = read_image(image_path)
+    off = None if off_path is None else read_image(off_path)
     try:
-        r = find_dot(image, model, rig, band_px=band_px)
+        r = find_dot(image, model, rig, band_px=band_px, off=off, near_px=near_px)
     except CalibkitError as e:
         raise CalibkitError(f"{image_path}: {e}") from None
     return r, result_doc(r, image_path, model_path, rig, model)
