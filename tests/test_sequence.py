@@ -389,9 +389,10 @@ def test_under_the_table_photo_is_rejected(seq, model):
     assert m.status == "rejected" and not m.corners and m.ceiling is None and not m.ok
     assert abs(m.laser_height_m - 0.41) < 0.02
     assert "the beam hit something below the ceiling: 0.41 m vs 3.00 m" in m.reason and "3.000" in m.reason
-    # without a prior nothing tells the table from a low ceiling: the laser's height is used
+    # without a prior: 0.41 m is below any plausible ceiling (photo.MIN_CEILING_M), an obstacle
     m0 = measure_photo(img, model, seq.camera.rig(), None, seq.camera.yaw_offset_rad)
-    assert m0.status == "ok" and abs(m0.height_m - 0.41) < 0.02
+    assert m0.status == "rejected" and not m0.corners and "obstacle" in m0.reason
+    assert abs(m0.laser_height_m - 0.41) < 0.02
 
 
 def test_no_dot_uses_the_prior_or_gives_no_height(seq, model):
@@ -456,14 +457,21 @@ def test_ceiling_height_is_the_largest_consistent_cluster():
     # a photo under the table first, then 14 of the ceiling: the table is outvoted
     e = ceiling_height([0.41] + good, sig)
     assert e.outliers == (0,) and e.members == tuple(range(1, 15))
-    assert abs(e.mean_m - np.mean(good)) < 1e-12 and e.sigma_m == pytest.approx(0.01 / math.sqrt(14))
+    # the fused sigma, 0.01 / sqrt(14), floored at a ceiling's flatness over a room
+    assert abs(e.mean_m - np.mean(good)) < 1e-12 and e.sigma_m == pytest.approx(max(0.01 / math.sqrt(14), 0.01))
     # a photo from a room 0.5 m higher first
     e = ceiling_height([3.5] + good, sig)
     assert e.outliers == (0,) and abs(e.mean_m - 3.0) < 0.01
     # a tie goes to the higher height: what blocks a beam is below the ceiling
-    e = ceiling_height([0.41, 3.0], [0.01, 0.01])
-    assert e.mean_m == 3.0 and e.outliers == (0,)
-    assert ceiling_height([], []) is None
+    e = ceiling_height([2.6, 2.6, 3.0, 3.0], [0.01] * 4)
+    assert e.mean_m == 3.0 and e.outliers == (0, 1)
+    # one photo's height never becomes the ceiling; a table top is an obstacle; a zero sigma is floored
+    assert "one photo's height is not the ceiling's" in ceiling_height([0.41, 3.0], [0.01, 0.01])
+    assert "obstacles" in ceiling_height([0.55], [0.0])
+    assert "obstacles" in ceiling_height([0.55, 0.551], [0.0, 0.0])
+    e = ceiling_height([2.6, 2.6], [0.0, 0.0])
+    assert e.mean_m == 2.6 and e.sigma_m == 0.01
+    assert ceiling_height([], []) == "no photo has a laser dot"
     with pytest.raises(CalibkitError):
         ceiling_height([3.0, float("nan")], [0.01, 0.01])
 

@@ -108,6 +108,24 @@ def test_slam_run_bad_input(tmp_path, capsys):
     assert err.startswith("calibkit: error:") and len(err.strip().splitlines()) == 1
 
 
+def test_slam_run_with_a_measured_height(seq_dir, ekf_run, capsys):
+    """`slam run --height H [--sigma-height S]`: the height measured once is every photo's
+    prior (the run does not need a dot); the map is as good as with the laser's; bad values
+    are one line and exit 2."""
+    seq, run = ekf_run
+    H = run["height_prior"][0]
+    rc = main(["slam", "run", str(seq_dir), "--json", "--height", f"{H:.3f}", "--sigma-height", "0.01",
+               "--workers", "1"])
+    out = json.loads(capsys.readouterr().out)
+    assert rc == 0 and out["ceiling_height_m"] == pytest.approx(round(H, 3)) and out["ceiling_height_sigma_m"] == 0.01
+    assert len(out["map"]) == 4
+    assert out["errors"]["position_rmse_m"] < 0.5 * out["errors"]["odometry_position_rmse_m"]
+    for bad in (("--height", "-1"), ("--height", "nan"), ("--height", "2.6", "--sigma-height", "0")):
+        assert main(["slam", "run", str(seq_dir), *bad]) == 2
+        err = capsys.readouterr().err
+        assert err.startswith("calibkit: error:") and len(err.strip().splitlines()) == 1, err
+
+
 @pytest.mark.slow
 def test_demo_end_to_end(tmp_path, capsys):
     out = tmp_path / "demo"

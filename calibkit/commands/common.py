@@ -124,6 +124,8 @@ RANGES = {
     "ceiling --sigma-height": (0.0, 2.0, "m", False, False),
     "ceiling --baseline": (0.0, 2.0, "m", True, False),
     "laser --baseline": (0.0, 2.0, "m", True, False),
+    "slam run --height": (0.1, 20.0, "m", False, False),
+    "slam run --sigma-height": (0.0, 2.0, "m", True, False),  # a zero sigma is never right: a tape is +-5 mm
     "laser --band": (0.0, 500.0, "px", True, False),
     "laser --tilt": (-45.0, 45.0, "deg", False, False),
     "export --fov": (0.0, 360.0, "deg", True, False),

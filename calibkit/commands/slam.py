@@ -21,6 +21,11 @@ def register(sub):
     sn.add_argument("sequence")
     sn.add_argument("--model", help="lens model (default: the one sequence.toml names)")
     sn.add_argument("--filter", choices=["ekf", "ukf"], default="ekf")
+    sn.add_argument("--height", type=float, metavar="METRES",
+                    help="the ceiling's height above the camera, measured once (a tape, the laser): used for every "
+                         "photo instead of the photos' laser heights")
+    sn.add_argument("--sigma-height", type=float, default=0.01, metavar="METRES",
+                    help="1-sigma of --height (default 0.01 m: a tape measure over a room's ceiling)")
     sn.add_argument("--report", metavar="DIR")
     sn.add_argument("--json", action="store_true")
     from .batch import add_batch_args
@@ -67,6 +72,9 @@ def run_sequence(a):
     from ..slam.run import model_path_for, run_sequence as run, to_doc, write_run_report
     from ..slam.sequence import read_sequence
     from .common import print_json
+    if a.height is not None:
+        check_flag("slam run", "--height", a.height)
+    check_flag("slam run", "--sigma-height", a.sigma_height)
     check_output(a.report, inputs=(a.sequence,), kind="dir", flag="--report")
     from .batch import check_workers
     check_workers(a.workers)
@@ -76,7 +84,9 @@ def run_sequence(a):
     seq = read_sequence(a.sequence)
     model_path = model_path_for(seq, a.model)
     model = load_model(model_path)
-    result = run(seq, model, filter=a.filter, progress=not (a.json or a.quiet), workers=a.workers, pool=a.pool)
+    height = None if a.height is None else (a.height, a.sigma_height)
+    result = run(seq, model, filter=a.filter, progress=not (a.json or a.quiet), workers=a.workers, pool=a.pool,
+                 height=height)
     doc = to_doc(result, seq, model_path)
     for w in doc["warnings"]:
         eprint(f"calibkit: warning: {w}")

@@ -305,10 +305,11 @@ def agreement(dots):
     return out
 
 
-def settle(results, again):
+def settle(results, again, confirm=True):
     """DotResults of photos of one ceiling after :func:`agreement`: an unconfirmed dot becomes
-    ok False with the reason (no height); an ambiguous photo takes its spot that other photos
-    confirm, again(k, near_px) finding it. Returns the new list."""
+    ok False with the reason (no height; confirm False: kept, for a caller that gates the
+    heights itself); an ambiguous photo takes its spot that other photos confirm,
+    again(k, near_px) finding it. Returns the new list."""
     dots = [(r.dot_px if r.ok else None, [c.px for c in r.candidates if c.credible],
              r.reason.startswith("ambiguous")) for r in results]
     out = list(results)
@@ -317,6 +318,8 @@ def settle(results, again):
             continue
         r = results[k]
         if act[0] == "unconfirmed":
+            if not confirm:
+                continue
             out[k] = replace(r, ok=False, reason=act[1], dot_px=None, height_m=None, sigma_m=None, confidence=0.0,
                              sigma_px=None, sigma_parts=None, miss_m=None)
         else:

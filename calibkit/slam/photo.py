@@ -46,6 +46,16 @@ from ..errors import CalibkitError
 GATE_SIGMAS = 3.0
 HEIGHT_FLOOR_M = 0.03
 HEIGHTS_M = (0.3, 8.0)
+# the ceiling's height from the photos (ceiling_height): at least two photos' laser heights must agree (one photo's
+# dot may be a glint or the beam on a table top; a level ceiling gives every photo the same height)
+MIN_AGREEING_PHOTOS = 2
+# the fused height's sigma is never below a real ceiling's flatness over a room (1-2 cm, building tolerance): the
+# corners are measured where the dots did not hit, and that error does not shrink as 1 / sqrt(photos)
+CEILING_FLATNESS_M = 0.01
+# a room's ceiling is at least ~2.1 m above the floor (habitable rooms' minimum, 2.1-2.4 m by country) and the camera
+# rides at most ~0.5 m up on the robot: a laser height below 1.5 m is furniture (a table top at 0.7-0.8 m above the
+# floor is 0.4-0.6 m above the camera), an obstacle, never the ceiling
+MIN_CEILING_M = 1.5
 STATUSES = ("ok", "prior", "rejected", "no_height")
 
 
@@ -145,22 +155,28 @@ def _fuse_all(h, s, idx):
     return est
 
 
-def ceiling_height(heights_m, sigmas_m) -> HeightEstimate | None:
-    """The largest set of laser heights consistent with their fused mean under
-    :func:`height_gate` (module docstring); None without any height. Each height
-    seeds a candidate cluster (the heights within the gate of it), which is fused and
-    re-gated until it stops changing; the largest wins, ties to the higher mean. Pure,
-    O(n^2) in the photos."""
+def ceiling_height(heights_m, sigmas_m):
+    """The ceiling's height from many photos' laser heights: the largest set consistent with
+    their fused mean under :func:`height_gate` (module docstring), among the heights of at
+    least MIN_CEILING_M (lower ones are obstacles), with at least MIN_AGREEING_PHOTOS
+    members; its sigma floored at CEILING_FLATNESS_M. Returns a HeightEstimate, or the
+    reason (str) there is none. Each height seeds a candidate cluster (the heights within
+    the gate of it), which is fused and re-gated until it stops changing; the largest wins,
+    ties to the higher mean. Pure, O(n^2) in the photos."""
     h, s = np.asarray(heights_m, float).ravel(), np.asarray(sigmas_m, float).ravel()
     if len(h) != len(s) or not (np.all(np.isfinite(h)) and np.all(np.isfinite(s)) and np.all(s >= 0)):
         raise CalibkitError("ceiling_height: need as many finite heights as sigmas >= 0")
     if not len(h):
-        return None
+        return "no photo has a laser dot"
+    cand = [j for j in range(len(h)) if h[j] >= MIN_CEILING_M]
+    if not cand:
+        return (f"every laser height is below {MIN_CEILING_M} m ({', '.join(f'{v:.2f}' for v in h[:5])} m): "
+                "obstacles (a table top), not the ceiling")
     best = None
-    for i in range(len(h)):
+    for i in cand:
         est, members = (h[i], s[i]), None
         for _ in range(10):
-            new = tuple(j for j in range(len(h)) if height_gate(est, h[j], s[j])[0])
+            new = tuple(j for j in cand if height_gate(est, h[j], s[j])[0])
             if new == members or not new:
                 break
             members, est = new, _fuse_all(h, s, new)
@@ -169,9 +185,13 @@ def ceiling_height(heights_m, sigmas_m) -> HeightEstimate | None:
         key = (len(members), est[0])
         if best is None or key > best[0]:
             best = (key, est, members)
+    if best is None or len(best[2]) < MIN_AGREEING_PHOTOS:
+        n = 0 if best is None else len(best[2])
+        return (f"no {MIN_AGREEING_PHOTOS} photos' laser heights agree ({n} at most, of {len(cand)} at or above "
+                f"{MIN_CEILING_M} m): one photo's height is not the ceiling's")
     _, est, members = best
-    outliers = tuple(j for j in range(len(h)) if j not in members)
-    return HeightEstimate(float(est[0]), float(est[1]), members, outliers)
+    outliers = tuple(sorted(set(range(len(h))) - set(members)))
+    return HeightEstimate(float(est[0]), float(max(est[1], CEILING_FLATNESS_M)), members, outliers)
 
 
 def _rot(a):
@@ -231,6 +251,11 @@ def measure_photo(image_bgr, model, rig=None, height_prior=None, yaw_offset_rad=
                                 f"gate {GATE_SIGMAS:g})", None, None, [], None, dot,
                     time.perf_counter() - t0, lh, ls)
             h, s = fuse_height(height_prior, lh, ls) if fuse_prior else (lh, ls)
+        elif lh < MIN_CEILING_M:
+            return PhotoMeasurement(
+                "rejected", f"the beam hit an obstacle, not the ceiling: {lh:.2f} m above the camera, below any "
+                            f"plausible ceiling ({MIN_CEILING_M} m)", None, None, [], None, dot,
+                time.perf_counter() - t0, lh, ls)
         else:
             h, s = lh, ls
         status = "ok"

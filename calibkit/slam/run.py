@@ -96,12 +96,19 @@ def _photo_map(fn, items, setup, setup_args, desc, progress, workers, pool):
 
 def laser_pass(seq, model, rig, progress=False, workers=2, pool="auto"):
     """Every photo's laser dot ({step: DotResult}) and the ceiling's height from the dots
-    found (a calibkit.slam.photo.HeightEstimate, None when no photo has a dot). The photos
-    go through calibkit.pool's workers, as the batch commands' images do."""
+    found (a calibkit.slam.photo.HeightEstimate, or the reason (str) there is none). The
+    photos go through calibkit.pool's workers, as the batch commands' images do; then
+    what they say together settles ambiguous photos (calibkit.laser.find.agreement: a
+    level ceiling keeps the dot at one pixel, glints move with the robot). A lone dot is
+    kept as measured: the height gate judges it (a table top is rejected, not ignored)."""
+    from ..images import read_image
+    from ..laser.find import find_dot, settle
     from .photo import ceiling_height
     steps = [int(k) for k in seq.photo_steps]
     found = _photo_map(_dot, [seq.images[k] for k in steps], _laser_state, (model, rig), "laser", progress,
                        workers, pool)
+    found = settle(found, lambda k, near: find_dot(read_image(seq.images[steps[k]]), model, rig, heights=HEIGHTS_M,
+                                                    near_px=near), confirm=False)
     dots = dict(zip(steps, found))
     ok = [d for d in dots.values() if d.ok]
     est = ceiling_height([d.height_m for d in ok], [d.sigma_m for d in ok])
@@ -109,7 +116,7 @@ def laser_pass(seq, model, rig, progress=False, workers=2, pool="auto"):
 
 
 def run_sequence(seq, model, *, filter="ekf", observation="range_bearing", progress=True, rng=0, workers=2,
-                 pool="auto"):
+                 pool="auto", height=None):
     """Run the SLAM over a read sequence (calibkit.slam.sequence.Sequence) with a camera
     model. Returns a dict (JSON-ready apart from numpy arrays, see :func:`to_doc`):
     poses (N+1, 3), pose_cov (N+1, 3, 3), odometry (N+1, 3), landmarks, photos (per photo:
@@ -119,7 +126,9 @@ def run_sequence(seq, model, *, filter="ekf", observation="range_bearing", progr
 
     The photos are measured first, on calibkit.pool's workers (workers, pool): each photo's
     measurement depends on the photo and the height prior only, never on the filter's state;
-    the filter then takes them in step order."""
+    the filter then takes them in step order. height : (mean_m, sigma_m) of the ceiling's
+    height measured once (a tape, the laser): the prior of every photo instead of the
+    photos' laser heights (each photo's laser height is still gated against it)."""
     from tqdm import tqdm
 
     from .filter import Slam, SlamConfig
@@ -133,7 +142,14 @@ def run_sequence(seq, model, *, filter="ekf", observation="range_bearing", progr
     t0 = time.perf_counter()
     # both photo passes before the filter: its jax runtime, once started, would stop the workers forking
     dots, est = laser_pass(seq, model, rig, progress, workers, pool)
-    prior = None if est is None else est.prior
+    warnings = list(seq.warnings)
+    if height is not None:
+        prior = (float(height[0]), float(height[1]))
+    elif isinstance(est, str):
+        prior = None
+        warnings.append(f"no ceiling height: {est}; give it with --height H [--sigma-height S]")
+    else:
+        prior = est.prior
     steps = [k for k in range(seq.n_steps) if seq.images[k] is not None]
     measured = _photo_map(_measure, [(seq.images[k], dots[k]) for k in steps], _measure_state,
                           (model, rig, prior, seq.camera.yaw_offset_rad, rng), "ceiling", progress, workers, pool)
@@ -165,7 +181,7 @@ def run_sequence(seq, model, *, filter="ekf", observation="range_bearing", progr
     out = {"config": cfg, "poses": L["pose"], "pose_cov": L["pose_cov"], "map_det": L["map_det"],
            "nis": L["nis"], "dof": L["dof"], "odometry": odometry_path(seq, pose0), "photos": photos,
            "landmarks": slam.landmarks, "tentative": slam.tentative, "height_prior": prior,
-           "warnings": list(seq.warnings),
+           "warnings": warnings,
            "seconds": time.perf_counter() - t0, "photo_seconds": photo_seconds}
     if seq.truth_poses is not None:
         out["errors"] = errors(out, seq)
