@@ -96,12 +96,17 @@ def select_order(q, images, board, image_size, *, orders=ORDERS, folds=FOLDS, se
         fits[order] = full
         rows.append({"order": order, "params": names.n_params(order), "rms_px": st_in["rms_px"],
                      "rms_all_px": st_in["rms_all_px"], "outliers": st_in["outliers"],
-                     "heldout_rms_px": held["rms_all_px"], "heldout_median_px": held["median_px"]})
+                     "heldout_rms_px": held["rms_all_px"], "heldout_median_px": held["median_px"],
+                     "center_px": [float(v) for v in full.model.center]})
     scored = [r for r in rows if "failed" not in r and np.isfinite(r["heldout_rms_px"])]
     if not scored:
         raise CalibkitError("no order could be calibrated and scored on held-out views")
     best = min(r["heldout_rms_px"] for r in scored)
     chosen = min(r["order"] for r in scored if r["heldout_rms_px"] <= best * (1 + TOLERANCE))
+    # the corners every fitted order rejects: bad corners, which no order can keep
+    every = set.intersection(*({(o["image"], o["corner"]) for o in f.outliers} for f in fits.values()))
     for r in rows:
         r["chosen"] = r["order"] == chosen
+        if r["order"] in fits:
+            r["outliers_at_every_order"] = sum((o["image"], o["corner"]) in every for o in fits[r["order"]].outliers)
     return chosen, fits[chosen], rows

@@ -25,6 +25,11 @@ OUTLIER_FLOOR_PX = 0.25
 HUBER_SIGMAS = 2.0
 OUTLIER_WARN_FRACTION = 0.02
 MIN_VIEWS = 3
+# The centre fixes the optical axis: near it a ray's off-axis angle is rho / a0, so a centre
+# uncertain by sigma px leaves the axis uncertain by sigma / a0 rad. Beyond a degree the
+# central rays are off by more than a typical lens's whole distortion near the axis, and the
+# polynomial and the poses are trading the centre between them.
+CENTRE_WARN_DEG = 1.0
 
 
 @dataclass
@@ -54,22 +59,61 @@ class Calibration:
     def warnings(self) -> list:
         """What a user should know before trusting the figures, in words.
 
-        An image that repeats another (identical content) was used once. More than
-        OUTLIER_WARN_FRACTION of the corners rejected by the gate usually means the model
-        cannot follow the lens there (model error), not bad corners: the inlier RMS then
-        hides it."""
+        An image that repeats another (identical content) was used once. A centre whose
+        sigma leaves the optical axis uncertain by more than CENTRE_WARN_DEG, or that moves
+        with the order (--order auto's fits), is weakly held. More than
+        OUTLIER_WARN_FRACTION of the corners rejected by the gate is model error when a
+        higher order would keep them, bad corners when every order rejects the same ones
+        (--order auto tells which); the inlier RMS hides either."""
         st = self.stats()
         total = st["corners_used"] + st["outliers"]
         out = [f"{r['image']} is {r['reason'][len('duplicate: '):]}" for r in self.rejected
                if r["reason"].startswith("duplicate: ")]
+        out += self._centre_warnings()
         if total and st["outliers"] > OUTLIER_WARN_FRACTION * total:
-            order = self.model.order
-            hint = (f"; try a higher order (--order {order + 1}, or --order auto)" if order < max(names.ORDERS)
-                    else "")
-            out.append(f"{st['outliers']} of {total} corners ({100 * st['outliers'] / total:.1f}%) were rejected as "
-                       f"outliers; above {100 * OUTLIER_WARN_FRACTION:.0f}% this usually means model error, not bad "
-                       f"corners: the RMS over all corners is {st['rms_all_px']:.3f} px against "
-                       f"{st['rms_px']:.3f} px over inliers{hint}")
+            head = (f"{st['outliers']} of {total} corners ({100 * st['outliers'] / total:.1f}%) were rejected as "
+                    f"outliers: the RMS over all corners is {st['rms_all_px']:.3f} px against {st['rms_px']:.3f} px "
+                    "over inliers")
+            out.append(head + self._outlier_cause())
+        return out
+
+    def _outlier_cause(self) -> str:
+        order = self.model.order
+        rows = [r for r in (self.order_selection or []) if "failed" not in r]
+        if not rows:
+            higher = f", which --order {order + 1} would keep" if order < max(names.ORDERS) else ""
+            return (f"; above {100 * OUTLIER_WARN_FRACTION:.0f}% this is model error{higher}, or bad corners, which "
+                    "every order rejects: --order auto tells which")
+        chosen = next(r for r in rows if r["chosen"])
+        shared = chosen.get("outliers_at_every_order", 0)
+        span = f"every order from {rows[0]['order']} to {rows[-1]['order']}"
+        if shared >= 0.9 * chosen["outliers"]:
+            return f"; {span} rejects these same corners: they are bad corners (detection), not model error (outlier_list)"
+        # the chosen order predicts held-out views best: a higher one would not keep them
+        return (f"; --order auto chose order {order} by held-out error, so a higher order would not keep them: "
+                f"{shared} are rejected at {span} (bad corners, outlier_list), the others lie near the gate, "
+                "which follows each order's noise level")
+
+    def _centre_warnings(self) -> list:
+        out = []
+        m = self.model
+        a0 = float(m.params[0])
+        sig = m.center_sigma
+        advice = "more views, with the board near the image's edges and corners and tilted"
+        if sig is not None and a0 > 0 and np.all(np.isfinite(sig)):
+            deg = math.degrees(float(np.max(sig)) / a0)
+            if deg > CENTRE_WARN_DEG:
+                out.append(f"the distortion centre is weakly held: sigma ({sig[0]:.1f}, {sig[1]:.1f}) px, the optical "
+                           f"axis uncertain by {deg:.1f} deg (> {CENTRE_WARN_DEG:g}); {advice} would fix it")
+        rows = [r for r in (self.order_selection or []) if "failed" not in r and r.get("center_px")]
+        if len(rows) > 1 and sig is not None:
+            c = np.array([r["center_px"] for r in rows])
+            move = float(np.max(np.linalg.norm(c - np.asarray(m.center), axis=1)))
+            # beyond 3 sigma the orders disagree about the centre more than its noise allows
+            if move > 3 * float(np.max(sig)) and math.degrees(move / a0) > CENTRE_WARN_DEG:
+                out.append(f"the distortion centre moves with the order: up to {move:.1f} px between orders "
+                           f"{rows[0]['order']} and {rows[-1]['order']} (its sigma {float(np.max(sig)):.1f} px); "
+                           f"{advice} would fix it")
         return out
 
     @property

@@ -65,6 +65,11 @@ class CameraModel:
         return np.asarray(self.params[self.order:self.order + 2])
 
     @property
+    def center_sigma(self) -> np.ndarray | None:
+        """The centre's standard deviations (cx, cy), px; None without parameter stdevs."""
+        return None if self.stdev is None else np.asarray(self.stdev[self.order:self.order + 2])
+
+    @property
     def trusted_fov_deg(self) -> float | None:
         """Twice the largest trusted off-axis angle, deg (lens.trusted); None when unknown."""
         return None if self.trusted is None else self.trusted.fov_deg
