@@ -163,7 +163,9 @@ def test_opencv_fisheye_traces_named_and_unnamed_errors(synth_cal, monkeypatch):
     reasons = {d["image"]: d["reason"] for d in fit.images_dropped}
     assert set(reasons) == {f"v{named}", f"v{unnamed}"}
     assert "CALIB_CHECK_COND" in reasons[f"v{named}"]
-    assert reasons[f"v{unnamed}"].startswith("OpenCV InitExtrinsics: Too few image points")
+    # in a user's words first, OpenCV's own text after it
+    assert reasons[f"v{unnamed}"].startswith("OpenCV's initial pose needs this view's corners undistorted")
+    assert "(OpenCV: InitExtrinsics: Too few image points" in reasons[f"v{unnamed}"]
     assert len(fit.images_used) == len(synth_cal.images) - 2
 
 
@@ -205,7 +207,7 @@ def test_real_crosscheck_end_to_end(real_cal):
         assert 0.95 * ck["rms_px"] < fits[name].rms_px < 1.05 * ck["rms_all_px"], name
     # the spline has hundreds of parameters: it follows the noise as well as the lens
     assert fits["mrcal-splined"].rms_px < ck["rms_px"]
-    assert len(res["diffs"]) == 4
+    assert len(res["diffs"]) == 5
     for d in res["diffs"]:
         assert d.name.startswith("calibkit-ocam4 vs ")
         assert np.isfinite(d.median_px) and d.median_px < 0.5 and d.covered.any()
@@ -219,7 +221,7 @@ def test_real_crosscheck_end_to_end(real_cal):
     text = out.getvalue()
     for name in xc.PEERS:
         assert name in text
-    assert text.count(" within ") == 4
+    assert text.count(" within ") == 5
     json.dumps(xc.crosscheck_to_json(res), allow_nan=False)
 
 
@@ -263,6 +265,19 @@ def test_crosscheck_command_json_against_a_model_file(real_cal, tmp_path, capsys
     doc = json.loads(capsys.readouterr().out)
     assert doc["reference"] == "model-file"
     names = [d["name"] for d in doc["diffs"]]
-    assert names[0] == "model-file vs calibkit-ocam4" and len(names) == 5
+    assert names[0] == "model-file vs calibkit-ocam4" and len(names) == 6
     assert doc["diffs"][0]["median_px"] < 0.01  # the same corners calibrate to the same model
     assert all(f["ok"] for f in doc["fits"])
+
+
+def test_a_peer_that_did_not_converge_is_reported_failed(synth_cal):
+    """A fit hundreds of pixels off on corners calibkit fits to a fraction of one is no result:
+    failed, with its RMS in the reason, and no callables left to difference."""
+    from dataclasses import replace
+    from calibkit.crosscheck.run import FAILED_RMS_FLOOR_PX, converged
+    fit = xc.fit_opencv_fisheye(synth_cal, BOARD)
+    assert fit.ok and converged(fit, synth_cal) is fit  # a converged peer is kept as it is
+    bad = converged(replace(fit, rms_px=174.8, reason="board bow from calibkit"), synth_cal)
+    assert not bad.ok and bad.project is None and bad.unproject is None
+    assert bad.reason.startswith("did not converge: RMS 174.8 px") and bad.reason.endswith("board bow from calibkit")
+    assert converged(replace(fit, rms_px=0.9 * FAILED_RMS_FLOOR_PX), synth_cal).ok

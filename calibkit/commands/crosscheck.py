@@ -79,12 +79,12 @@ def _short_lensmodel(lm):
     return f"SPLINED_STEREOGRAPHIC o{m.group(1)} {m.group(2)}x{m.group(3)} {m.group(4)}deg" if m else lm
 
 
-def _row(name, lensmodel, ok, rms, rms_all, med, mx, outl, n_img, secs, ratio, w=24):
+def _row(name, lensmodel, ok, rms, rms_all, med, mx, outl, n_img, secs, ratio, w=24, nw=16):
     f = (lambda v: f"{v:7.3f}" if v is not None and math.isfinite(v) else "      -")
     lm = _short_lensmodel(lensmodel)
     if not ok:
-        return f"{name:16s} {lm:{w}s}  failed"
-    return (f"{name:16s} {lm:{w}s} {f(rms)} {f(rms_all)} {f(med)} {f(mx)} {outl:8d} {n_img:6d} "
+        return f"{name:{nw}s} {lm:{w}s}  failed"
+    return (f"{name:{nw}s} {lm:{w}s} {f(rms)} {f(rms_all)} {f(med)} {f(mx)} {outl:8d} {n_img:6d} "
             f"{secs:7.2f} {ratio:6.2f}")
 
 
@@ -110,17 +110,18 @@ def print_crosscheck(result, file=None):
         return
     ck = result["calibkit"]
     w = max([len(_short_lensmodel(ck["lensmodel"]))] + [len(_short_lensmodel(f.lensmodel)) for f in result["fits"]])
-    hdr = (f"{'model':16s} {'lens model':{w}s} {'RMS':>7s} {'RMS all':>7s} {'median':>7s} {'worst':>7s} "
+    nw = max([16, len(ck["name"])] + [len(f.name) for f in result["fits"]])
+    hdr = (f"{'model':{nw}s} {'lens model':{w}s} {'RMS':>7s} {'RMS all':>7s} {'median':>7s} {'worst':>7s} "
            f"{'outliers':>8s} {'images':>6s} {'time s':>7s} {'ratio':>6s}")
     p("reprojection error on the same corners (Euclidean per corner, px; RMS over the fit's inliers, "
       "RMS all over every corner it was given; ratio = time / calibkit's)")
     p(hdr)
     base = ck["seconds"] or float("nan")
     p(_row(ck["name"], ck["lensmodel"], True, ck["rms_px"], ck["rms_all_px"], ck["median_px"], ck["max_px"],
-           ck["outliers"], len(ck["images_used"]), ck["seconds"], 1.0, w))
+           ck["outliers"], len(ck["images_used"]), ck["seconds"], 1.0, w, nw))
     for f in result["fits"]:
         p(_row(f.name, f.lensmodel, f.ok, f.rms_px, f.rms_all_px, f.median_px, f.max_px, f.outliers,
-               len(f.images_used), f.seconds, f.seconds / base, w))
+               len(f.images_used), f.seconds, f.seconds / base, w, nw))
     for f in result["fits"]:
         notes = [f.reason] if f.reason else []
         for d in f.images_dropped:

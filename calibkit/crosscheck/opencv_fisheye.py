@@ -82,7 +82,9 @@ class _Attempts:
         self.cv2, self.P, self.q, self.usable, self.size, self.K0 = cv2, P, q, usable, size, K0
         self.max_attempts, self.count = max_attempts, 0
         self.flags = (cv2.fisheye.CALIB_RECOMPUTE_EXTRINSIC | cv2.fisheye.CALIB_CHECK_COND
-                      | cv2.fisheye.CALIB_FIX_SKEW | cv2.fisheye.CALIB_USE_INTRINSIC_GUESS)
+                      | cv2.fisheye.CALIB_FIX_SKEW)
+        if K0 is not None:  # seeded; unseeded is OpenCV's own start, as its users run it
+            self.flags |= cv2.fisheye.CALIB_USE_INTRINSIC_GUESS
         self.crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 200, 1e-12)
 
     def __call__(self, views):
@@ -90,11 +92,21 @@ class _Attempts:
             raise _GaveUp
         self.count += 1
         obj, img = opencv_obj_img(self.P, self.q[views], self.usable[views])
+        K0 = np.eye(3) if self.K0 is None else self.K0.copy()
         try:
-            return self.cv2.fisheye.calibrate(obj, img, self.size, self.K0.copy(), np.zeros((4, 1)),
+            return self.cv2.fisheye.calibrate(obj, img, self.size, K0, np.zeros((4, 1)),
                                               flags=self.flags, criteria=self.crit), None
         except self.cv2.error as e:
             return None, cv_error_text(e)
+
+
+def readable(text):
+    """An OpenCV error behind a dropped view, in a user's words (OpenCV's own text after it)."""
+    if "InitExtrinsics" in text:
+        why = "OpenCV's initial pose needs this view's corners undistorted, and its start cannot undistort enough of them"
+    else:
+        why = "OpenCV's fisheye calibration fails with this view included"
+    return f"{why} (OpenCV: {text})"
 
 
 def _error_kind(text):
@@ -151,12 +163,18 @@ def _calibrate_dropping(attempt, views, names, max_theta, dropped):
         if culprits is None:
             return None, f"cv2.fisheye.calibrate fails ({text}) whichever views are removed"
         for j in culprits:
-            dropped.append({"image": names[j], "reason": f"OpenCV {text}"})
+            dropped.append({"image": names[j], "reason": readable(text)})
         views[:] = [i for i in views if i not in culprits]
 
 
+def fit_opencv_fisheye_as_run(cal, board: Board) -> PeerFit:
+    """cv2.fisheye.calibrate as its own users run it: a flat board, OpenCV's own start (no
+    seed from calibkit), every corner calibkit was given (its outliers too)."""
+    return fit_opencv_fisheye(cal, board, board_warp="flat", seeded=False, name="opencv-fisheye-as-run")
+
+
 def fit_opencv_fisheye(cal, board: Board, theta_limit_deg=THETA_LIMIT_DEG, board_warp="calibkit",
-                       max_attempts=60) -> PeerFit:
+                       max_attempts=60, seeded=True, name="opencv-fisheye") -> PeerFit:
     """cv2.fisheye.calibrate on calibkit's corners, dropping what OpenCV cannot take.
 
     Before the fit, corners whose ray (by calibkit's model) is theta_limit_deg or more
@@ -167,10 +185,11 @@ def fit_opencv_fisheye(cal, board: Board, theta_limit_deg=THETA_LIMIT_DEG, board
     view is reported with its reason. Seeded with calibkit's a0 and centre; skew fixed.
     board_warp : "calibkit" gives OpenCV the board bowed as calibkit estimated it (OpenCV
     cannot estimate the bow, and a 0.2 mm bow moves the lens model by ~0.4 px); "flat".
+    seeded : False leaves the start to OpenCV (no CALIB_USE_INTRINSIC_GUESS).
     """
     import cv2
     t0 = time.perf_counter()
-    name, lensmodel = "opencv-fisheye", "KANNALA_BRANDT4"
+    lensmodel = "KANNALA_BRANDT4"
     q, names, rays = corners_used(cal)
     P, warp = opencv_board(cal, board, board_warp)
     theta = off_axis_deg(rays)
@@ -178,7 +197,7 @@ def fit_opencv_fisheye(cal, board: Board, theta_limit_deg=THETA_LIMIT_DEG, board
     views, dropped, withheld = select_views(
         cal, usable, f">= {theta_limit_deg:g} deg off-axis, where OpenCV's KB cannot project")
     a0, c = float(cal.model.params[0]), cal.model.center
-    K0 = np.array([[a0, 0.0, c[0]], [0.0, a0, c[1]], [0.0, 0.0, 1.0]])
+    K0 = np.array([[a0, 0.0, c[0]], [0.0, a0, c[1]], [0.0, 0.0, 1.0]]) if seeded else None
     attempt = _Attempts(P, q, usable, tuple(int(v) for v in cal.model.image_size), K0, max_attempts)
     max_theta = {i: float(np.max(theta[i][usable[i]])) for i in views}
     try:
@@ -197,7 +216,7 @@ def fit_opencv_fisheye(cal, board: Board, theta_limit_deg=THETA_LIMIT_DEG, board
     used = np.zeros(q.shape[:2], bool)
     used[views] = usable[views]
     project, unproject = kb_callables(K, D)
-    notes = (["board bow from calibkit"] if warp is not None else []) + (
+    notes = (["board bow from calibkit"] if warp is not None else []) + ([] if seeded else ["a flat board and OpenCV's own start, as its users run it"]) + (
         [f"{withheld} corner(s) >= {theta_limit_deg:g} deg off-axis withheld"] if withheld else [])
     return PeerFit(name, lensmodel, True, "; ".join(notes), outliers=0, images_used=[names[i] for i in views],
                    images_dropped=dropped, seconds=seconds, project=project, unproject=unproject,

@@ -13,12 +13,18 @@ from ..errors import CalibkitError
 from ..jsonable import jsonable
 from .diff import GRID, covered_region, default_threshold, grid_pixels, projection_diff
 from .mrcal_peers import calibkit_seed, fit_mrcal_opencv8, fit_mrcal_splined
-from .opencv_fisheye import fit_opencv_fisheye
+from .opencv_fisheye import fit_opencv_fisheye, fit_opencv_fisheye_as_run
 from .opencv_omnidir import fit_opencv_omnidir
 from .peer import PeerFit, ocam_callables
 
-PEERS = ("opencv-fisheye", "opencv-omnidir", "mrcal-opencv8", "mrcal-splined")
+PEERS = ("opencv-fisheye", "opencv-fisheye-as-run", "opencv-omnidir", "mrcal-opencv8", "mrcal-splined")
 SEED_RMS_RATIO = 1.5        # mrcal-splined seeds from mrcal-opencv8 unless its RMS is worse than this x calibkit's
+# A peer that follows the lens at all fits the same corners within a small multiple of
+# calibkit's error over all of them (another lens family's mismatch costs pixels, measured
+# up to 3x on the catadioptric sets), never hundreds of pixels: beyond this it did not
+# converge, and is reported failed, with no projection difference.
+FAILED_RMS_RATIO = 10.0
+FAILED_RMS_FLOOR_PX = 5.0
 
 
 def _calibkit_entry(cal, name=None):
@@ -30,8 +36,21 @@ def _calibkit_entry(cal, name=None):
                        "params_info": list(cal.model.params_info)}}
 
 
-_FITTERS = {"opencv-fisheye": fit_opencv_fisheye, "opencv-omnidir": fit_opencv_omnidir,
-            "mrcal-opencv8": fit_mrcal_opencv8}
+_FITTERS = {"opencv-fisheye": fit_opencv_fisheye, "opencv-fisheye-as-run": fit_opencv_fisheye_as_run,
+            "opencv-omnidir": fit_opencv_omnidir, "mrcal-opencv8": fit_mrcal_opencv8}
+
+
+def converged(fit, cal):
+    """fit, or a copy marked failed (ok False, its reason first) when its RMS is beyond what a
+    converged peer reaches on cal's corners (FAILED_RMS_RATIO, FAILED_RMS_FLOOR_PX)."""
+    from dataclasses import replace
+    ck = cal.stats()["rms_all_px"]
+    limit = max(FAILED_RMS_FLOOR_PX, FAILED_RMS_RATIO * ck)
+    if not fit.ok or fit.rms_px <= limit:
+        return fit
+    why = (f"did not converge: RMS {fit.rms_px:.1f} px over {len(fit.images_used)} of {len(cal.images)} images, "
+           f"on corners calibkit fits to {ck:.2f} px over all (a converged fit is within {limit:.1f} px)")
+    return replace(fit, ok=False, reason="; ".join(r for r in (why, fit.reason) if r), project=None, unproject=None)
 
 
 def run_crosscheck(cal, board: Board, *, peers=PEERS, log=None, progress=False, reference=None,
@@ -68,7 +87,7 @@ def run_crosscheck(cal, board: Board, *, peers=PEERS, log=None, progress=False, 
             fit = fit_mrcal_splined(cal, board, seed_fit=seed)
         else:
             fit = _FITTERS[p](cal, board)
-        fits.append(fit)
+        fits.append(converged(fit, cal))
     ref_model = reference if reference is not None else cal.model
     ref_name = "model-file" if reference is not None else ck_name
     rp, ru = ocam_callables(ref_model)
