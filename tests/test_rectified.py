@@ -181,3 +181,20 @@ def test_the_rectified_pass_is_cached(rendered, monkeypatch, tmp_path):
     second = calibrate(sess)
     assert second.detections["view_02.png"] == first.detections["view_02.png"]
     assert np.array_equal(second.model.params, first.model.params)
+
+
+def test_views_beyond_the_field_of_view_warn_nothing():
+    """Directions the lens does not see, or sees without their neighbours, get no local
+    scale (NaN) and no numpy warning leaks to the user."""
+    import warnings
+    model = default_true_model()
+    edge = model.theta_max
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert np.isnan(rectified._local_scale(model, np.array([np.sin(edge + 0.1), 0.0, np.cos(edge + 0.1)])))
+        # 1e-9 rad inside the edge, both neighbours beyond it: NaN, no warning
+        th, ph = edge - 1e-9, 4.974188368183839
+        d = np.array([np.sin(th) * np.cos(ph), np.sin(th) * np.sin(ph), np.cos(th)])
+        assert np.isfinite(model.world2cam(d[None])).all() and np.isnan(rectified._local_scale(model, d))
+        cams = rectified.virtual_cameras(model, (edge - 0.3, edge + 0.2), 70.0)
+    assert cams

@@ -69,7 +69,9 @@ def _local_scale(model: CameraModel, d: np.ndarray) -> float:
     eps = 2e-3
     pts = np.array([d, d + eps * frame[:, 0], d + eps * frame[:, 1]])
     q = model.world2cam(pts)
-    return float(np.nanmax(np.linalg.norm(q[1:] - q[0], axis=1)) / eps) if np.isfinite(q[0]).all() else np.nan
+    steps = np.linalg.norm(q[1:] - q[0], axis=1)
+    steps = steps[np.isfinite(steps)]  # a neighbour beyond the field of view has no pixel
+    return float(steps.max() / eps) if steps.size else np.nan
 
 
 def virtual_cameras(model: CameraModel, theta_range, fov_deg: float, step_fraction: float = 1 / 3) -> list:
