@@ -135,3 +135,17 @@ def test_consumers_never_load_jax(tmp_path, cmd):
     rc, loaded = r.stdout.strip().split(" ", 1)
     assert rc in ("0", "1"), r.stderr
     assert loaded == "[]", f"{cmd[0]} loaded {loaded}"
+
+
+@pytest.mark.slow
+def test_too_few_views_of_a_board_name_the_size_the_others_show(tmp_path):
+    # one view of a 10x7 board among three of the bundled 9x6: with --board 10x7 only that view
+    # shows the board, and the error names the size the other images show
+    from calibkit.boards import Board
+    from calibkit.synth import render_session
+    odd = render_session(tmp_path / "odd", board=Board(10, 7, 0.03), views=1, seed=1, progress=False)
+    s = make_session(tmp_path, bundled_images()[:3] + sorted((odd / "images").glob("*.png")), board="[10, 7]")
+    out = tmp_path / "m.json"
+    assert_one_line_error(run("calibrate", s, "-o", out), "only 1 of 4 image(s) show the 10x7 board",
+                          "9x6 would match (in img00.png)")
+    assert not out.exists()

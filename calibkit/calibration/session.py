@@ -61,8 +61,9 @@ def calibrate(session, *, board=None, square_m=None, order=4, warp=True, robust=
     if q is None:
         raise _no_board(s, readable)
     if len(names) < MIN_VIEWS:
-        raise CalibkitError(f"only {len(names)} of {len(results)} image(s) show the board; "
-                            f"calibration needs at least {MIN_VIEWS}")
+        missed = [r for r in readable if r.image not in names]
+        raise CalibkitError(f"only {len(names)} of {len(results)} image(s) show the {s.board.cols}x{s.board.rows} "
+                            f"board; calibration needs at least {MIN_VIEWS}" + _size_hint(s, missed))
     prov = {"date": now_iso(), "calibkit_version": calibkit_version(),
             "command": command or "calibkit.calibrate (Python API)",
             "session": str(Path(s.path).resolve()), "board": s.board.spec()}
@@ -108,15 +109,19 @@ def _no_board(s, readable) -> CalibkitError:
         why = next((r.reason for r in readable if r.reason), "")
         return CalibkitError(f"no image in {s.path} shows enough of the {s.board.spec()} board"
                              + (f" (e.g. {readable[0].image}: {why})" if why else ""))
+    hint = _size_hint(s, readable) or "; no other board size matched either"
+    return CalibkitError(f"board {s.board.cols}x{s.board.rows} matches no image in {s.path}{hint}")
+
+
+def _size_hint(s, results) -> str:
+    """'; 8x6 would match (in a.jpg)': the board sizes the first of a few of these images
+    (detection results) shows, or '' when none does."""
     from ..detect import matching_board_sizes
-    sizes = []
-    for r in readable[:3]:  # a strongly distorted board can escape the quick check in one image: ask a few
+    for r in results[:3]:  # a strongly distorted board can escape the quick check in one image: ask a few
         sizes = matching_board_sizes(next(p for p in s.images if p.name == r.image))
         if sizes:
-            break
-    hint = (f"; {', '.join(f'{c}x{r}' for c, r in sizes)} would match" if sizes
-            else "; no other board size matched either")
-    return CalibkitError(f"board {s.board.cols}x{s.board.rows} matches no image in {s.path}{hint}")
+            return f"; {', '.join(f'{c}x{r}' for c, r in sizes)} would match (in {r.image})"
+    return ""
 
 
 def detection_summary(r) -> dict:
