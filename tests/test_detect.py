@@ -260,9 +260,12 @@ def test_implausible_refinement_drops_that_corner_and_keeps_the_view(synth, monk
 def test_corner_collapsed_onto_its_neighbour_is_dropped(synth, monkeypatch):
     img, _ = synth
     ok, raw = cv2.findChessboardCorners(img, ASYM.pattern_size, flags=detect.CLASSIC_FLAGS)
+    from calibkit.detect.refine import refine_corners
     raw = raw.reshape(-1, 2).astype(np.float64)
-    step = raw[11] - raw[10]  # corner 10 slides onto 11 (a short way when the square is small)
-    bad = detect.corner_checks(img, raw, np.where(np.arange(len(raw))[:, None] == 10, raw + 0.95 * step, raw), ASYM)
+    refined, _ = refine_corners(img, raw, ASYM)  # the others where refinement puts them: on their X-junctions
+    step = refined[11] - refined[10]  # corner 10 slides onto 11 (a short way when the square is small)
+    bad = detect.corner_checks(img, raw, np.where(np.arange(len(raw))[:, None] == 10, refined + 0.95 * step, refined),
+                               ASYM)
     assert 10 in bad and set(bad) <= {10, 11}
 
 
@@ -527,3 +530,44 @@ def test_rendered_session_small_squares_accuracy(tmp_path):
     e = np.concatenate(errs)
     assert small > 50  # the session really has small squares
     assert np.sqrt(np.mean(e ** 2)) < 0.07 and e.max() < 0.3, (np.sqrt(np.mean(e ** 2)), e.max())
+
+
+# ---- corners that slide along an edge ------------------------------------------------------
+
+PINHOLE_POSES = [(0.8, 31.5, -21.4, 15.7, -0.1, 0.0), (-20.8, -16.6, 15.0, 12.4, 0.0, 0.1),
+                 (32.3, 15.7, 2.5, 12.4, -0.1, 0.1)]
+
+
+def _pinhole_board(pose, seed):
+    # a 640x480 view of a 9x6 board filling much of it, a narrow white margin (0.15 square) on a
+    # dark background: OpenCV's pinhole sample's look (f = 700 px: under 0.5 % from a pinhole
+    # over this field)
+    return render_board(9, 6, size=(640, 480), f=700.0, pose=pose, ss=2, margin=0.15, defocus=4.0, seed=seed)
+
+
+@pytest.mark.parametrize("k", range(len(PINHOLE_POSES)))
+def test_a_rendered_pinhole_board_keeps_no_corner_half_a_pixel_off(k):
+    img, truth = _pinhole_board(PINHOLE_POSES[k], k)
+    r = detect.detect_image("p.png", Board(9, 6, 1.0), image=img)
+    assert r.status == "found"
+    kept = np.isfinite(r.corners[:, 0])
+    assert kept.sum() >= 50
+    assert np.max(np.linalg.norm(r.corners[kept] - truth[kept], axis=1)) < 0.5
+
+
+def test_a_corner_slid_along_an_edge_is_dropped():
+    """A refined corner moved along its grid row, as a cornerSubPix window reaching the board's
+    border pulls it, passes the move and grid checks; it is no X-junction, and is dropped."""
+    from calibkit.detect.corners import corner_checks
+    board = Board(9, 6, 1.0)
+    img, truth = _pinhole_board(PINHOLE_POSES[1], 1)
+    c = detect.detect_image("p.png", board, image=img).corners
+    assert corner_checks(img, c, c, board) == {}  # the detection's own corners all pass
+    g = c.reshape(board.rows, board.cols, 2)
+    for k in (0, 8, 45, 53):  # the four outer corners
+        i, j = divmod(k, board.cols)
+        along = g[i, j + 1] - g[i, j] if j < board.cols - 1 else g[i, j - 1] - g[i, j]
+        for frac in (0.1, 0.2, 0.35):  # 4-25 px: within the move limit of half a square
+            slid = c.copy()
+            slid[k] += frac * along
+            assert "X-junction" in corner_checks(img, c, slid, board).get(k, ""), (k, frac)

@@ -16,12 +16,14 @@ from ..boards import Board
 from .decode import _as_gray_u8, _decode, cv2_error_text
 from .grid import MAX_GRID_FRACTION, grid_residuals, mark_off_grid  # noqa: F401  (public here since detect-2)
 from .order import canonical_permutation
-from .refine import MAX_MOVE_FRACTION, SADDLE_BELOW_PX, local_square_px, refine_corners
+from .refine import (MAX_MOVE_FRACTION, MAX_SADDLE_OFFSET_PX, SADDLE_BELOW_PX, local_square_px, refine_corners,
+                     saddle_points)
 
 # Bump whenever a change can alter any detected corner: it invalidates caches.
 # detect-2: a doubtful corner is dropped (NaN, with its reason), not its whole view.
 # detect-3: corners in squares below refine.SADDLE_BELOW_PX located by a saddle-point fit.
-DETECTOR_VERSION = "detect-3"
+# detect-4: a refined corner with no saddle point near it (slid along an edge) is dropped.
+DETECTOR_VERSION = "detect-4"
 
 CLASSIC_FLAGS = cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE
 SB_FLAGS = cv2.CALIB_CB_NORMALIZE_IMAGE | cv2.CALIB_CB_EXHAUSTIVE | cv2.CALIB_CB_ACCURACY
@@ -60,8 +62,10 @@ def corner_checks(gray: np.ndarray, start: np.ndarray, refined: np.ndarray, boar
     square, `refine.saddle_points`), when it moved it more than MAX_MOVE_FRACTION x its
     local square (measured on `start`; it landed on another feature), when it left
     the image, when it ended nearer than MIN_NEIGHBOUR_FRACTION x its square to
-    a grid neighbour (two corners on one feature), or when it lies more than
-    MAX_GRID_FRACTION x its square off its neighbours' local grid (`grid_residuals`).
+    a grid neighbour (two corners on one feature), when it lies more than
+    MAX_GRID_FRACTION x its square off its neighbours' local grid (`grid_residuals`),
+    or when the image has no saddle point within MAX_SADDLE_OFFSET_PX of it (it slid
+    along an edge: no X-junction there).
     """
     h, w = gray.shape[:2]
     size = local_square_px(start, board)
@@ -85,6 +89,12 @@ def corner_checks(gray: np.ndarray, start: np.ndarray, refined: np.ndarray, boar
         bad.setdefault(int(k), f"refined onto a neighbour's feature ({near.ravel()[k]:.1f} px from it "
                                f"in a {size[k]:.1f} px square)")
     mark_off_grid(refined, board, size, bad)
+    live = np.flatnonzero(np.isfinite(refined).all(axis=1))
+    off = np.linalg.norm(saddle_points(gray, refined[live]) - refined[live], axis=1)
+    for k, d in zip(live[~(off <= MAX_SADDLE_OFFSET_PX)], off[~(off <= MAX_SADDLE_OFFSET_PX)]):
+        bad.setdefault(int(k), "no X-junction where it was refined (slid along an edge): "
+                       + (f"the nearest saddle point is {d:.1f} px away" if np.isfinite(d) else "no saddle point near it")
+                       + f" (limit {MAX_SADDLE_OFFSET_PX} px)")
     out = ~((refined[:, 0] >= 0) & (refined[:, 0] <= w - 1) & (refined[:, 1] >= 0) & (refined[:, 1] <= h - 1))
     for k in np.flatnonzero(out):
         bad.setdefault(int(k), "refined outside the image")

@@ -33,6 +33,13 @@ SADDLE_BELOW_PX = 11.0
 SADDLE_SIGMA = 2.0
 SADDLE_RADIUS = 2
 SADDLE_ITERATIONS = 5
+# A cornerSubPix window that reaches a straight edge (the board's border, a cut square, a dark
+# margin) can pull a corner along that edge by up to half a square, where the move and grid
+# checks still pass it. A corner is an X-junction: the saddle point of the smoothed image
+# (`saddle_points`) lies within this of every refined corner on the real sessions (p99 0.14-0.7
+# px, worst 1.9 px over 4300 corners of ocam-* and opencv-omnidir); a point on an edge has no
+# saddle, or one farther away.
+MAX_SADDLE_OFFSET_PX = 2.5
 _SUBPIX_CRITERIA = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 100, 1e-3)
 
 
