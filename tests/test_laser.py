@@ -470,3 +470,42 @@ def test_cmd_laser_off_and_photos_together(model, tmp_path, capsys):
     code, _, err = laser_cli(capsys, tmp_path / "seq0.png", tmp_path / "seq1.png", "--model", mp, "--off",
                              tmp_path / "dot_off.png")
     assert code == 2 and "--off takes one IMAGE" in err
+
+
+def _clipped_core_window(offset_px, seed=0):
+    """A 45 x 45 window: a beam of sigma 1.5 px at (22.3, 21.8) whose light, with a second, weaker lobe
+    (a sixth of the peak, sigma 2.5 px, too faint to clip alone) offset_px along x (a lopsided real beam; 0:
+    point-symmetric), clips at 250 in every channel over a grey 120 with noise 1.5; returns (win, clip, core,
+    ring, axis): the axis is where the beam's light is strongest (found on a 0.001 px grid)."""
+    rng = np.random.default_rng(seed)
+    yy, xx = np.mgrid[0:45, 0:45].astype(float)
+    axis = np.array([22.3, 21.8])
+    light = 600 * np.exp(-((xx - axis[0]) ** 2 + (yy - axis[1]) ** 2) / (2 * 1.5 ** 2))
+    light += 100 * np.exp(-((xx - axis[0] - offset_px) ** 2 + (yy - axis[1]) ** 2) / (2 * 2.5 ** 2))
+    win = np.clip(np.rint(120 + light[..., None] * np.array([0.8, 0.9, 1.0]) + rng.normal(0, 1.5, (45, 45, 3))),
+                  0, 250).astype(np.float32)
+    u = np.linspace(-3, 8, 11001)
+    axis[0] += u[np.argmax(600 * np.exp(-u ** 2 / 4.5) + 100 * np.exp(-(u - offset_px) ** 2 / 12.5))]
+    clip = np.array([250.0, 250.0, 250.0])
+    core = (win >= 250).all(axis=2)
+    rr = np.hypot(xx - 22, yy - 22)
+    ring = (rr >= 12) & (rr <= 16)
+    return win, clip, core, ring, axis
+
+
+def test_core_centre_lopsidedness_makes_its_sigma_honest():
+    from calibkit.laser.centre import core_centre
+    from calibkit.laser.find import _white_sigma
+    # point-symmetric: centred on the axis (its noise and the edge's quantisation: within 0.1 px), level sets agree
+    win, clip, core, ring, axis = _clipped_core_window(0.0)
+    c, noise, lop = core_centre(win, clip, core, ring, 1.5, (22, 22))
+    assert np.hypot(*(c - axis)) < 0.1 and lop < 0.1
+    assert _white_sigma({"core_noise_px": noise, "core_lopsided_px": lop}) < 0.16  # the floor's 0.15 and no more
+    # a lopsided beam: the plateau's centre leaves the axis, the level sets' centres drift, and the sigma grows
+    # so that the error stays within 3 sigma per axis
+    for off in (1.0, 2.0, 3.0, 4.0, 5.0):
+        win, clip, core, ring, axis = _clipped_core_window(off)
+        c, noise, lop = core_centre(win, clip, core, ring, 1.5, (22, 22))
+        s = _white_sigma({"core_noise_px": noise, "core_lopsided_px": lop})
+        assert lop > 0.1 and abs(c[0] - axis[0]) > 0.15  # lopsided: the plateau's centre is off by more than the floor
+        assert abs(c[0] - axis[0]) <= 3 * s, (off, c, lop, s)

@@ -292,9 +292,13 @@ def centre_sigma_px(noise_px, asymmetry, jpeg=False):
 # 8 levels at quality 75, the cores' pixels 246-253 of a 250 clip) and the background's noise are both far from
 # it; for a beam whose light falls off monotonically from its axis every level set is centred on the axis
 CORE_LEVEL = 0.5
+# the levels whose contours' centres measure how lopsided the beam's profile is (see core_centre): a quarter of the
+# way to the clip (the core's flank, where a lopsided halo or a real beam's asymmetric profile shows) and three
+# quarters (the plateau's shoulder); both far from the noise (a few levels of a 150-250 span) as CORE_LEVEL is
+LOPSIDED_LEVELS = (0.25, 0.75)
 
 
-def _plateau_centre(z, core, c0):
+def _plateau_centre(z, core, c0, level=CORE_LEVEL):
     """Centre of the clipped plateau: the area centroid of the contour (marching squares,
     skimage.measure.find_contours) of z at CORE_LEVEL that closes about the core (the
     component of core nearest c0). None when no closed contour holds it."""
@@ -304,8 +308,6 @@ def _plateau_centre(z, core, c0):
         return None
     ys, xs = np.nonzero(lab)
     k = lab[ys, xs][np.argmin((xs - c0[0]) ** 2 + (ys - c0[1]) ** 2)]
-    blob = lab == k
-    level = CORE_LEVEL
     inner = np.array([[ys[lab[ys, xs] == k].mean(), xs[lab[ys, xs] == k].mean()]])  # (row, col) of the core
     for cnt in find_contours(z, level):
         if len(cnt) < 4 or np.hypot(*(cnt[0] - cnt[-1])) > 1e-6 or not points_in_poly(inner, cnt)[0]:
@@ -320,7 +322,7 @@ def _plateau_centre(z, core, c0):
 
 def core_centre(win, clip, core, ring, sigma_n, c0, n=NOISE_DRAWS, seed=0):
     """The centre of a core clipped to white, from the clipped plateau itself: (c (2,),
-    its noise 1-sigma per axis, px) or None.
+    its noise 1-sigma per axis, px, its lopsidedness, px) or None.
 
     The beam's axis is where its light is strongest; the camera clips the top of that
     light to a plateau whose edge is the level set of the beam's profile at the clip
@@ -345,9 +347,15 @@ def core_centre(win, clip, core, ring, sigma_n, c0, n=NOISE_DRAWS, seed=0):
     def zmap(w):
         return np.clip(np.min((w - bg) / span, axis=2), -1.0, 1.0)
 
-    c = _plateau_centre(zmap(win), core, c0)
+    z0 = zmap(win)
+    c = _plateau_centre(z0, core, c0)
     if c is None:
         return None
+    lop = 0.0
+    for level in LOPSIDED_LEVELS:
+        cl = _plateau_centre(z0, core, c, level)
+        if cl is not None:
+            lop = max(lop, float(np.hypot(*(cl - c))))
     rng = np.random.default_rng(seed)
     live = ~core[:, :, None] & (win < np.asarray(clip, float))
     cs = []
@@ -357,6 +365,6 @@ def core_centre(win, clip, core, ring, sigma_n, c0, n=NOISE_DRAWS, seed=0):
         if got is not None:
             cs.append(got)
     if len(cs) < n // 2:
-        return c, float("inf")
+        return c, float("inf"), lop
     cs = np.array(cs)
-    return c, float(np.sqrt(np.mean(np.sum((cs - c) ** 2, axis=1)) / 2))
+    return c, float(np.sqrt(np.mean(np.sum((cs - c) ** 2, axis=1)) / 2)), lop

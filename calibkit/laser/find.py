@@ -51,6 +51,9 @@ SAME_SPOT_PX = 3.0  # two credible spots closer than this are one (a core and it
 # moves it by ~ f 0.005 rad = 2.5 px at 500 px / rad); glints move with the robot by tens of pixels
 AGREE_PX = 3.0
 WHITE_FLOOR_PX = 0.15  # a clipped core's centroid: its edge quantised at the clip level (0.29 px / sqrt(edge px))
+# a lopsided core's axis lies somewhere among its level sets' centres, up to the drift D either side of the
+# plateau's: uniform over 2 D has sigma 2 D / sqrt(12) = 0.58 D per direction, about half of it per axis
+LOPSIDED_GAIN = 0.5
 MAX_SIDE_PX = 1600  # a larger image is searched decimated by an integer factor to at most this a side
 
 
@@ -118,8 +121,10 @@ def _judged(roi, qc, off, band, sigma_n, model, rig, heights, jpeg):
 
 def _white_sigma(f):
     """The 1-sigma (px per axis) of a clipped core's centre: its noise (the plateau's edge
-    measured again under noise draws, calibkit.laser.centre.core_centre) and WHITE_FLOOR_PX."""
-    return float(math.hypot(WHITE_FLOOR_PX, f.get("core_noise_px") or 0.0))
+    measured again under noise draws, calibkit.laser.centre.core_centre), WHITE_FLOOR_PX and
+    LOPSIDED_GAIN x its lopsidedness (the drift of its level sets' centres), in quadrature."""
+    return float(math.sqrt(WHITE_FLOOR_PX ** 2 + (f.get("core_noise_px") or 0.0) ** 2
+                           + (LOPSIDED_GAIN * (f.get("core_lopsided_px") or 0.0)) ** 2))
 
 
 def _red_saturated_note(roi, qroi):
@@ -157,7 +162,7 @@ def _decimated(img, model, rig, k, band_px, heights, t0, near_px=None) -> DotRes
     q = full_px(r.dot_px, k)
     sigma_px = r.sigma_px * k
     sigma_m, parts = height_sigma(model, rig, q, sigma_px)
-    px_keys = ("noise_px", "fit_px")
+    px_keys = ("noise_px", "fit_px", "lopsided_px")
     parts = {**r.sigma_parts, **parts, **{key: (None if r.sigma_parts.get(key) is None
                                                else round(r.sigma_parts[key] * k, 4)) for key in px_keys},
              "decimated_by": k}
@@ -243,7 +248,7 @@ def find_dot(image_bgr, model, rig: LaserRig | None = None, *, band_px=None, hei
                     "centre is not stable under the image's noise: no height to trust", shown)
     sigma_m, parts = height_sigma(model, rig, c1.px, sigma_px)
     parts = {**parts, "noise_px": round(noise_px, 4), "fit_px": None if fit_px is None else round(fit_px, 4),
-             "jpeg_blockiness": round(blocky, 3)}
+             "jpeg_blockiness": round(blocky, 3), "lopsided_px": c1.features.get("core_lopsided_px")}
     hh, miss, _, _ = triangulate(_rays(model, np.array([c1.px])), rig.origin, rig.direction)
     conf = float(round(min(1.0, c1.score / 50.0) * (1.0 - 0.5 * (c1.dist_px / band) ** 2), 3))
     return DotResult(True, "", [round(v, 4) for v in c1.px], float(hh[0]), float(sigma_m),

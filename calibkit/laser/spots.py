@@ -252,7 +252,7 @@ def measure(roi, x0, y0, sigma_n, clip=None, jpeg=False):
         got = core_centre(win, clip, core, ringu, sigma_n, (cx, cy))
         if got is None:
             return f, None
-        c, f["core_noise_px"] = got[0], round(got[1], 4)
+        c, f["core_noise_px"], f["core_lopsided_px"] = got[0], round(got[1], 4), round(got[2], 4)
         ctx = None
     else:
         if jpeg:
