@@ -85,7 +85,8 @@ def test_red_dot_lowers_green_and_blue_and_is_found(model):
 # may miss that rate's share of its discernible dots (rounded up) plus one room: a change
 # that finds fewer is a regression.
 UNTUNED_FOUND = {"white-core": 12 / 13, "red": 10 / 14, "dim": 12 / 14, "jpeg": 14 / 14, "motion-blur": 14 / 14,
-                 "awb": 13 / 13}
+                 "awb": 13 / 13, "clip-low": 1.0, "small-red": 1.0,
+                 "small-red-jpeg": 2 / 4}
 
 
 @pytest.mark.slow
@@ -129,3 +130,25 @@ def test_class_impostor_glint_where_the_dot_would_be(model, cls):
                                 appearance=app)[0] for s in (1, 2))
         r = find_dot(img, model, off=off)
         assert not r.ok and r.dot_px is None and r.height_m is None, (cls, r.dot_px)
+
+
+def test_clip_low_and_small_red_classes_render_what_they_say(model):
+    """The classes the second renderer showed: a white core clipped at the camera's white of 240-248 inside a red
+    halo, and a small unsaturated red dot (raw and through JPEG 4:2:0): drawn as recorded, found at the truth."""
+    room, pose = Room(5.0, 6.0, 3.0, lamps=((1.0, 1.2),)), CameraPose(2.5, 3.0, 0.3, 0.4)
+    for cls, seed in (("clip-low", 3), ("small-red", 4), ("small-red-jpeg", 5)):
+        rng = np.random.default_rng(seed)
+        app = draw_appearance(cls, rng)
+        img, tr = render_room(model, room, pose, laser=Laser(), rng=rng, appearance=app, noise_sigma=1.5)
+        x, y = np.rint(tr["laser"]["dot_px"]).astype(int)
+        win = img[y - 6:y + 7, x - 6:x + 7].astype(int)
+        if cls == "clip-low":
+            assert 240 <= app.white_level <= 248 and img.max() == round(app.white_level)
+            assert (win.min(axis=2) == round(app.white_level)).sum() >= 1  # a core clipped in every channel
+        else:
+            assert 0.7 <= app.laser_sigma_px[0] <= 1.6
+            exc = win[..., 2] - win[..., :2].max(axis=2)
+            assert exc.max() >= 20 and win[..., 2].max() < 255  # red, unsaturated (0.25-0.6 of the ceiling's grey)
+        r = find_dot(img, model)
+        assert r.ok and np.hypot(*(np.array(r.dot_px) - tr["laser"]["dot_px"])) < 1.0, (cls, r.reason)
+        assert abs(r.height_m - tr["ceiling_height_m"]) < 4 * r.sigma_m, (cls, r.height_m, r.sigma_m)

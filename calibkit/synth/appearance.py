@@ -25,7 +25,10 @@ Appearance classes (:data:`CLASSES`; :func:`draw_appearance` draws one, seeded):
 purer red beam, a strong CCM: the dot is red and its G and B fall below the ceiling
 round it), ``dim`` (a weak beam on a dark or grey ceiling), ``jpeg`` (quality 70-95,
 4:2:0), ``motion-blur`` (1.5-4 px), ``awb`` (white balance off neutral by up to
-+-25% in R and B: the whole ceiling tinted).
++-25% in R and B: the whole ceiling tinted), ``clip-low`` (a white core in a red halo
+from a camera whose white is 240-248), ``small-red`` (an unsaturated red dot of sigma
+0.7-1.6 px, no halo), ``small-red-jpeg`` (the same through JPEG 4:2:0 at quality 70-92:
+its redness smeared over 2 x 2 chroma blocks).
 """
 
 import math
@@ -46,7 +49,8 @@ class Appearance:
     """One camera's pipeline (see the module's docstring). BGR order throughout.
     laser_power multiplies the beam's power; laser_core_bgr / laser_halo_bgr (None:
     the renderer's LASER_CORE / LASER_HALO) are the dot's colour per unit power as the
-    sensor's channels see it before their responses."""
+    sensor's channels see it before their responses; laser_sigma_px its (core, halo)
+    sigmas; white_level the grey level a clipped channel is written as."""
     name: str = "custom"
     exposure_gain: float = 1.0
     sensitivity_bgr: tuple = (1.0, 1.0, 1.0)
@@ -60,6 +64,8 @@ class Appearance:
     laser_power: float = 1.0
     laser_core_bgr: tuple | None = None
     laser_halo_bgr: tuple | None = None
+    laser_sigma_px: tuple | None = None  # (core, halo) sigmas of the dot, px; None: the renderer's LASER_SIGMA_PX
+    white_level: float = 255.0  # the grey level the file's white maps to (cameras that clip at 240-248)
     params: dict = field(default_factory=dict, compare=False)  # what was drawn, for the truth
 
     def to_dict(self) -> dict:
@@ -134,8 +140,32 @@ def _awb(rng):
     return Appearance("awb", wb_bgr=tint, params={"wb_bgr": _round(tint)})
 
 
+def _clip_low(rng):
+    # a white core inside a red halo from a camera whose white is 240-248 (a limited output range, or white
+    # balance after the clip): the core's plateau sits below 250; the halo sigma 2.5-4 px as real halos scaled
+    wl = float(rng.uniform(240.0, 248.0))
+    p = float(rng.uniform(2.0, 4.0))  # 2-4 x white-core's: G and B clip too over the wider core (white, not red)
+    sig = (float(rng.uniform(1.0, 1.6)), float(rng.uniform(2.5, 4.0)))
+    return Appearance("clip-low", laser_power=p, laser_sigma_px=sig, white_level=wl,
+                      params={"white_level": wl, "laser_power": p, "laser_sigma_px": _round(sig)})
+
+
+def _small_red(rng, jpeg=False):
+    # a small unsaturated red dot (sigma 0.7-1.6 px, no halo): R rises by 0.25-0.6 of the ceiling's albedo,
+    # G and B hardly (a 650 nm beam through a Bayer sensor's green and blue filters: a few per cent)
+    sig = float(rng.uniform(0.7, 1.6))
+    p = float(rng.uniform(0.25, 0.6))  # the blob's peak, per the ceiling's albedo
+    q = int(rng.integers(70, 93)) if jpeg else None
+    name = "small-red-jpeg" if jpeg else "small-red"
+    return Appearance(name, laser_power=p, laser_core_bgr=(0.03, 0.05, 1.0), laser_halo_bgr=(0.0, 0.0, 0.0),
+                      laser_sigma_px=(sig, sig), jpeg_quality=q,
+                      params={"laser_sigma_px": round(sig, 4), "laser_power": p,
+                              **({"jpeg_quality": q, "chroma": "4:2:0"} if jpeg else {})})
+
+
 CLASSES = {"white-core": _white_core, "red": _red, "dim": _dim, "jpeg": _jpeg, "motion-blur": _motion,
-           "awb": _awb}
+           "awb": _awb, "clip-low": _clip_low, "small-red": _small_red,
+           "small-red-jpeg": lambda rng: _small_red(rng, jpeg=True)}
 
 
 def motion_kernel(length_px, angle_deg):
@@ -193,10 +223,11 @@ def develop_appearance(light, theta, theta_max, app: Appearance, *, exposure=1.0
     img = np.clip(img, 0.0, 1.0)
     if app.gamma != 1.0:
         img = img ** np.float32(1.0 / app.gamma)
-    img *= np.float32(255.0)
+    img *= np.float32(app.white_level)
     if noise is not None:
         img += noise
-    out = np.clip(np.rint(img), 0, 255).astype(np.uint8)
+    # the file's white is the camera's clip: noise cannot rise above it (255: as without white_level)
+    out = np.clip(np.rint(img), 0, round(app.white_level)).astype(np.uint8)
     if app.jpeg_quality is not None:
         out = jpeg_roundtrip(out, app.jpeg_quality)
     return out

@@ -318,7 +318,9 @@ def _draw_spots(img, room, laser, truth, appearance=None):
     lz = truth["laser"]
     dotless = None
     core, halo, power = LASER_CORE, LASER_HALO, laser.power
+    sig = LASER_SIGMA_PX
     if appearance is not None:
+        sig = appearance.laser_sigma_px or LASER_SIGMA_PX
         power *= appearance.laser_power
         if appearance.laser_core_bgr is not None:
             core = np.asarray(appearance.laser_core_bgr, np.float32)
@@ -328,13 +330,13 @@ def _draw_spots(img, room, laser, truth, appearance=None):
         dotless = img.copy()
         q = lz["dot_px"]
         k = power * float(np.mean(room.ceiling_bgr))
-        blob(img, q, LASER_SIGMA_PX[0], k * core)
-        blob(img, q, LASER_SIGMA_PX[1], k * halo)
+        blob(img, q, sig[0], k * core)
+        blob(img, q, sig[1], k * halo)
     hit = lz["hit"]
     if hit["surface"] == "furniture" and hit["visible"]:  # the dot on a table top, say
         k = power * float(np.mean(room.furniture[hit["box"]].bgr))
-        blob(img, hit["dot_px"], LASER_SIGMA_PX[0], k * core)
-        blob(img, hit["dot_px"], LASER_SIGMA_PX[1], k * halo)
+        blob(img, hit["dot_px"], sig[0], k * core)
+        blob(img, hit["dot_px"], sig[1], k * halo)
     for g in truth["glints"]:
         if g["visible"]:
             for im in (img, dotless) if dotless is not None else (img,):
