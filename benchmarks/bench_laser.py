@@ -24,12 +24,18 @@ first call, which loads jax's compiled programs, is reported apart).
 4. 1280x720 (the issue-13 goal's size): default rooms and impostors through the same lens
    fitted to 1280x720 (calibkit.lens.presets.upward_fisheye_model), the same table row.
 
-Each part runs per appearance class (calibkit.synth.appearance: white-core, red, dim,
-jpeg, motion-blur, awb; 'default' is today's development without an appearance), and
+5. Shared photo sets (--shared, default ../shared/rooms: laser-b and laser-real from a second renderer and
+   real dots, skipped when absent): per class found (height within 3 cm) / dots, wrong, the worst |error| in cm
+   and in sigmas, beside the thesis's annex-D rule; and the wall time of `calibkit laser` per 1280x720 photo,
+   alone in a new process and per photo in a batch (--only-shared: just this part).
+
+Each of parts 1-4 runs per appearance class (calibkit.synth.appearance: white-core, red, dim,
+jpeg, motion-blur, awb, clip-low, small-red, small-red-jpeg; 'default' is today's development), and
 the table prints found / discernible / wrong, the height error and the impostors per
 class.
 
 Run: .venv/bin/python benchmarks/bench_laser.py [--n ROOMS_PER_CLASS] [--seed S] [--classes a,b] [--n720 N]
+     [--shared DIR] [--only-shared]
 """
 
 import argparse
@@ -163,6 +169,86 @@ def tilt(model, seed):
     return r27, rig, res, errs
 
 
+def annex_d(bgr):
+    """The 2017 thesis's first finder (its annex D): red minus green above 30 at half scale, the hit nearest
+    the image centre; (x, y) full-scale pixel or None."""
+    import cv2
+    r, g = bgr[..., 2].astype(int), bgr[..., 1].astype(int)
+    m = cv2.resize(((r - g) > 30).astype(np.uint8), None, fx=0.5, fy=0.5, interpolation=cv2.INTER_NEAREST)
+    ys, xs = np.nonzero(m)
+    if len(xs) == 0:
+        return None
+    k = np.argmin((xs - m.shape[1] / 2) ** 2 + (ys - m.shape[0] / 2) ** 2)
+    return 2.0 * xs[k], 2.0 * ys[k]
+
+
+def photo_set(folder):
+    """A folder of photos with a truth.json (laser_pixel, height_m, cls; laser_pixel null: laser off): per class,
+    photos, dots, found (height within 3 cm), wrong (off by more, or any dot with the laser off), the worst
+    |error| of the found ones in cm and in sigmas, and the annex-D rule's found (within 8 px) and wrong."""
+    import json
+    import cv2
+    from calibkit.laser.find import LaserRig, find_dot
+    from calibkit.lens import load_model
+    truth = json.loads((folder / "truth.json").read_text())
+    model = load_model(folder / "calib_results.txt")
+    rig = LaserRig(float(truth.get("baseline_m", 0.22)))
+    rows = {}
+    for sc in truth["scenes"]:
+        r = rows.setdefault(sc.get("cls", "-"), dict(photos=0, dots=0, found=0, wrong=0, cm=0.0, sig=0.0, d=0, dw=0))
+        img = cv2.imread(str(folder / sc["image"]))
+        res, dot, t = find_dot(img, model, rig), sc.get("laser_pixel"), annex_d(img)
+        r["photos"] += 1
+        if dot is None:
+            r["wrong"] += res.ok
+            r["dw"] += t is not None
+            continue
+        r["dots"] += 1
+        if res.ok:
+            e = res.height_m - sc["height_m"]
+            if abs(e) > 0.03:
+                r["wrong"] += 1
+            else:
+                r["found"] += 1
+            r["cm"], r["sig"] = max(r["cm"], 100 * abs(e)), max(r["sig"], abs(e) / res.sigma_m)
+        if t is not None:
+            ok = math.hypot(t[0] - dot[0], t[1] - dot[1]) <= 8
+            r["d"] += ok
+            r["dw"] += not ok
+    return rows
+
+
+def shared_part(root):
+    """The shared photo sets under root (laser-b, laser-real; skipped when absent), and the wall time of
+    `calibkit laser` per 1280x720 photo: one photo in a new process, and per photo of a batch."""
+    import subprocess
+    sets = [root / n for n in ("laser-b", "laser-real") if (root / n / "truth.json").exists()]
+    if not sets:
+        print(f"shared photo sets: none under {root} (skipped)")
+        return
+    print("shared photo sets (found: height within 3 cm; wrong: off by more, or a dot with the laser off; worst over "
+          "every reported dot, in cm and in its own sigmas; annex D: within 8 px)")
+    print(f"{'set/class':34s} {'photos':>6s} {'dots':>4s} {'found':>5s} {'wrong':>5s} {'worst cm':>8s} "
+          f"{'sigmas':>6s} | {'annex D found':>13s} {'wrong':>5s}")
+    for folder in sets:
+        for cls, r in sorted(photo_set(folder).items()):
+            print(f"{folder.name + '/' + cls:34s} {r['photos']:6d} {r['dots']:4d} {r['found']:5d} {r['wrong']:5d} "
+                  f"{r['cm']:8.2f} {r['sig']:6.2f} | {r['d']:13d} {r['dw']:5d}")
+    exe = ROOT / ".venv" / "bin" / "calibkit"
+    folder = sets[0]
+    imgs = sorted(str(p) for p in folder.iterdir() if p.suffix in (".png", ".jpg"))
+    model = str(folder / "calib_results.txt")
+    t = time.perf_counter()
+    subprocess.run([str(exe), "laser", imgs[0], "--model", model], capture_output=True)
+    single = time.perf_counter() - t
+    t = time.perf_counter()
+    subprocess.run([str(exe), "laser", *imgs, "--model", model], capture_output=True)
+    batch = (time.perf_counter() - t) / len(imgs)
+    print(f"wall time per 1280x720 photo ({folder.name}): {single:.2f} s alone (a new `calibkit laser` process), "
+          f"{batch:.3f} s per photo in a batch of {len(imgs)} (one process, its default pool; load average "
+          f"{os.getloadavg()[0]:.1f})")
+
+
 def class_summary(cls, rows, times, imp):
     """One table line of an appearance class, and the lines of its misses and wrong dots."""
     seeable = [r for r in rows if r["discernible"]]
@@ -203,8 +289,14 @@ def main():
                     help="comma-separated appearance classes; 'default' is today's development (no appearance)")
     ap.add_argument("--no-tilt", action="store_true", help="skip the tilt calibration part")
     ap.add_argument("--n720", type=int, default=15, help="default rooms at 1280x720 (0: none)")
+    ap.add_argument("--shared", default=str(ROOT.parent / "shared" / "rooms"),
+                    help="folder holding the shared photo sets laser-b and laser-real (skipped when absent)")
+    ap.add_argument("--only-shared", action="store_true", help="only the shared photo sets and the wall times")
     a = ap.parse_args()
     n = a.n_legacy if a.n_legacy is not None else a.n
+    if a.only_shared:
+        shared_part(Path(a.shared))
+        return 0
     from calibkit.synth.room import upward_fisheye_model
     model = upward_fisheye_model()
     t0 = time.perf_counter()
@@ -250,6 +342,7 @@ def main():
               f"{rig.side_tilt_deg:+.4f} +- {rig.side_tilt_sigma_deg:.4f} deg; then at "
               + ", ".join(f"{H:.1f} m {100 * e:+.2f} cm (sigma {100 * s:.2f})" if e is not None else f"{H:.1f} m refused"
                           for H, e, s in errs))
+    shared_part(Path(a.shared))
     print(f"total {time.perf_counter() - t0:.0f} s")
     return 1 if n_wrong else 0
 

@@ -83,7 +83,8 @@ def test_red_dot_lowers_green_and_blue_and_is_found(model):
 # gates (benchmarks/bench_laser.py --n 15 --seed 5151, this commit): white-core 12/13,
 # red 10/14, dim 12/14, jpeg 14/14, motion-blur 14/14, awb 13/13. On these 5 rooms a class
 # may miss that rate's share of its discernible dots (rounded up) plus one room: a change
-# that finds fewer is a regression.
+# that finds fewer is a regression. clip-low, small-red, small-red-jpeg: what this test's 5 rooms gave when the
+# classes were added (all, all, 2 of 4 discernible).
 UNTUNED_FOUND = {"white-core": 12 / 13, "red": 10 / 14, "dim": 12 / 14, "jpeg": 14 / 14, "motion-blur": 14 / 14,
                  "awb": 13 / 13, "clip-low": 1.0, "small-red": 1.0,
                  "small-red-jpeg": 2 / 4}
