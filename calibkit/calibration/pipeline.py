@@ -55,6 +55,8 @@ class Calibration:
     # ("classic" | "sb" | "rectified"), corners_used, dropped, dropped_corners, reason
     detections: dict = field(default_factory=dict)
     order_selection: list | None = None  # the table --order auto chose from (calibration.order)
+    # the rectified second pass (calibration.session.redetect_missed): searched, skipped_complete, found, seconds
+    second_pass: dict | None = None
 
     def warnings(self) -> list:
         """What a user should know before trusting the figures, in words.

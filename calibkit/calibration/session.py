@@ -72,8 +72,10 @@ def calibrate(session, *, board=None, square_m=None, order=4, warp=True, robust=
                                     provenance=prov, log=log)
     cal = run(q, names, first_order)
     second = False
+    second_pass = None
     if rectified:
-        again = redetect_missed(cal, results, s, log=log, use_cache=use_cache)
+        second_pass = {}
+        again = redetect_missed(cal, results, s, log=log, use_cache=use_cache, record=second_pass)
         results = [again.get(r.image, r) for r in results]
         q, names, rejected, size = usable_views(results, s.board)
         second = any(r.status == "found" for r in again.values())
@@ -100,6 +102,7 @@ def calibrate(session, *, board=None, square_m=None, order=4, warp=True, robust=
     if selection is not None:
         cal.model = cal.model.with_provenance(order_selection=selection)
     cal.order_selection = selection
+    cal.second_pass = second_pass
     return cal
 
 
@@ -137,21 +140,52 @@ def _facing(cal: Calibration) -> int:
     return int(np.sign(side.sum()))
 
 
-def redetect_missed(cal: Calibration, results, session, log=None, use_cache=True) -> dict:
+def _missing_rays(cal: Calibration, r, board):
+    """(M, 3) camera-frame rays of the corners a found view of a marker board lacks that its
+    first-pass pose puts inside the image and the lens's view (only there can a rectified
+    search add one); None when the view has no pose of its own (then search it whole)."""
+    from ..boards import board_points
+    from ..poses import matrix_of
+    missing = ~np.isfinite(r.corners[:, 0])
+    if r.image not in cal.images:
+        return None if missing.any() else np.zeros((0, 3))
+    i = cal.images.index(r.image)
+    p = board_points(board)[missing] @ matrix_of(cal.rvecs[i]).T + cal.tvecs[i]
+    q = cal.model.world2cam(p)
+    w, h = cal.model.image_size
+    inside = np.isfinite(q).all(axis=1) & (q[:, 0] >= 0) & (q[:, 0] <= w - 1) & (q[:, 1] >= 0) & (q[:, 1] <= h - 1)
+    return p[inside]
+
+
+def redetect_missed(cal: Calibration, results, session, log=None, use_cache=True, record=None) -> dict:
     """{image: ImageCorners} for the images with no board found, searched again in rectified
     views through cal.model over the off-axis angles the first pass covers (+- RECTIFIED_MARGIN).
-    Marker boards: every image, a found view replaced when the search identifies more corners.
+    Marker boards: also a found view that lacks a corner its first-pass pose puts in the image,
+    replaced when the search identifies more corners; a view with every corner is not searched.
 
     Cached (detect.cache.load_rectified) per image bytes, first model and search range: the
-    first model is the same whenever the first pass's corners are."""
+    first model is the same whenever the first pass's corners are. record : an optional dict
+    filled with what the pass did (images searched, skipped as complete, found, seconds)."""
     import hashlib
+    import time
     from ..detect.cache import _from_entry, _to_entry, load_rectified, save_rectified
     from ..detect.decode import _decode
-    from ..detect.rectified import detect_rectified, rectified_views
+    from ..detect.rectified import detect_rectified, rectified_cameras, rectified_views, sees
     from ..detect.session import _image_name
-    # marker boards: partial views too, since rectified views decode markers the rim hid
-    again = ("not_found", "found") if session.board.self_identifying else ("not_found",)
-    missed = [r for r in results if r.status in again and r.image_size == tuple(cal.model.image_size)]
+    t0 = time.perf_counter()
+    record = {} if record is None else record
+    same = [r for r in results if r.image_size == tuple(cal.model.image_size)]
+    missed = [r for r in same if r.status == "not_found"]
+    where = {}  # a marker view's missing corners' rays: only the views that see them are rendered
+    complete = 0
+    if session.board.self_identifying:  # rectified views decode markers the rim hid
+        for r in same:
+            if r.status == "found":
+                where[r.image] = _missing_rays(cal, r, session.board)
+        partial = [r for r in same if r.status == "found" and (where[r.image] is None or len(where[r.image]))]
+        complete = sum(r.status == "found" for r in same) - len(partial)
+        missed += partial
+    record.update(searched=[r.image for r in missed], skipped_complete=complete, found=[], seconds=0.0)
     if not missed:
         return {}
     rays = cal.model.cam2world(cal.observed[cal.inlier])
@@ -161,7 +195,16 @@ def redetect_missed(cal: Calibration, results, session, log=None, use_cache=True
     (log or (lambda m: None))(f"rectified search in {len(missed)} image(s)"
                               f"{'' if session.board.self_identifying else ' without a board'}, "
                               f"{np.degrees(lo):.0f}..{np.degrees(hi):.0f} deg off-axis")
-    views = None  # built on the first cache miss: the views' maps cost seconds
+    cams = rectified_cameras(cal.model, (lo, hi))
+    tables = {}  # a camera's remap tables, built when an image first needs it: they cost seconds
+
+    def views_for(image):
+        rays = where.get(image)
+        use = [k for k, c in enumerate(cams) if rays is None or sees(c, rays)]
+        new = [k for k in use if k not in tables]
+        tables.update(zip(new, (t for _, t in rectified_views(cal.model, cameras=[cams[k] for k in new]))))
+        return [(cams[k], tables[k]) for k in use]
+
     facing = _facing(cal)
     paths = {_image_name(session, p): p for p in session.images}
     cache = load_rectified(session, session.board) if use_cache else {}
@@ -173,8 +216,7 @@ def redetect_missed(cal: Calibration, results, session, log=None, use_cache=True
         got = _from_entry(r.image, cache[key], session.board.n_corners) if key in cache else None
         if got is None:
             gray, _ = _decode(data)
-            views = rectified_views(cal.model, (lo, hi)) if views is None else views
-            got = detect_rectified(gray, session.board, cal.model, r.image, facing=facing, cameras=views)
+            got = detect_rectified(gray, session.board, cal.model, r.image, facing=facing, cameras=views_for(r.image))
             cache[key], changed = _to_entry(got, key), True
         if r.status == "found":  # a marker board's view: replaced only when the rectified one has more corners
             if got.status == "found" and got.n_used > r.n_used:
@@ -183,6 +225,8 @@ def redetect_missed(cal: Calibration, results, session, log=None, use_cache=True
         out[r.image] = got if got.status == "found" else replace(r, reason=f"{r.reason}; rectified: {got.reason}")
     if use_cache and changed:
         save_rectified(session, session.board, cache)
+    record.update(found=sorted(k for k, v in out.items() if v.status == "found" and v.detector == "rectified"),
+                  seconds=time.perf_counter() - t0)
     return out
 
 

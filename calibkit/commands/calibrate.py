@@ -150,7 +150,7 @@ def run_calibrate(a):
         "observed_fov_deg": m.provenance.get("observed_fov_deg"), "fast_path_error_px": m.fast_error_px,
         "sigma_px": cal.sigma_px, "iterations": cal.iterations,
         "per_image": cal.per_image(), "model_path": str(out.resolve()), "seconds": cal.seconds,
-        "warnings": cal.warnings(), "order_selection": cal.order_selection,
+        "warnings": cal.warnings(), "order_selection": cal.order_selection, "second_pass": cal.second_pass,
     }
     if video is not None:
         summary["frames"] = video

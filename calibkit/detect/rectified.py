@@ -262,14 +262,30 @@ def _detect_rectified_markers(gray, board, model, name, cameras, facing):
     return ImageCorners(name, "found", corners, size, "rectified", f"rectified views: {note}", dropped)
 
 
-def rectified_views(model: CameraModel, theta_range=None) -> list:
-    """[(VirtualCamera, remap tables)] for `detect_rectified`, 70-degree views first. The
-    tables are built on a thread per core (numpy's array loops release the GIL; each view's
-    tables are its own): the 94 views of a 1032x778 ChArUco model, 9.1 -> 4.7-5.3 s on 2 cores."""
-    import os
-    from concurrent.futures import ThreadPoolExecutor
+def rectified_cameras(model: CameraModel, theta_range=None) -> list:
+    """The virtual cameras of `detect_rectified` over theta_range (rad; default the whole
+    field of view), 70-degree views first."""
     if theta_range is None:
         theta_range = (0.0, float(model.theta_max))
-    cams = [cam for fov, step in VIEWS for cam in virtual_cameras(model, theta_range, fov, step)]
+    return [cam for fov, step in VIEWS for cam in virtual_cameras(model, theta_range, fov, step)]
+
+
+def sees(cam: VirtualCamera, rays) -> bool:
+    """Whether any of rays (N, 3), camera frame, falls inside cam's image."""
+    v = np.asarray(rays, np.float64).reshape(-1, 3) @ cam.R
+    v = v[v[:, 2] > 0]
+    q = v[:, :2] / v[:, 2:] * cam.f + (np.asarray(cam.size, np.float64) - 1) / 2
+    return bool(np.any(np.all((q >= 0) & (q <= np.asarray(cam.size) - 1), axis=1)))
+
+
+def rectified_views(model: CameraModel, theta_range=None, cameras=None) -> list:
+    """[(VirtualCamera, remap tables)] for `detect_rectified`: of cameras, default
+    `rectified_cameras(model, theta_range)`. The tables are built on a thread per core
+    (numpy's array loops release the GIL; each view's tables are its own)."""
+    import os
+    from concurrent.futures import ThreadPoolExecutor
+    cams = rectified_cameras(model, theta_range) if cameras is None else list(cameras)
+    if not cams:
+        return []
     with ThreadPoolExecutor(max(1, min(len(cams), os.cpu_count() or 1))) as ex:
         return list(zip(cams, ex.map(lambda cam: remap_tables(model, cam), cams)))
