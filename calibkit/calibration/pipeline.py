@@ -15,6 +15,8 @@ from ..lens.model import CameraModel, image_rho, make_model
 from ..poses import rvec_of
 from . import refine
 from .center import find_center, gross_views
+from .modelerror import residual_split
+from .trusted import DEFAULT_THRESHOLD_PX
 
 # 2-dof chi-square at 99.99 %: a corner whose error exceeds sqrt(18.42) sigma is
 # an outlier with probability 1e-4 under Gaussian noise
@@ -50,6 +52,9 @@ class Calibration:
     # ("classic" | "sb" | "rectified"), corners_used, dropped, dropped_corners, reason
     detections: dict = field(default_factory=dict)
     order_selection: list | None = None  # the table --order auto chose from (calibration.order)
+    # calibration.modelerror.residual_split of the inliers: the residual's noise and systematic
+    # (model error) parts, px; None without neighbouring inlier corners
+    model_error: dict | None = None
 
     def warnings(self) -> list:
         """What a user should know before trusting the figures, in words.
@@ -57,7 +62,10 @@ class Calibration:
         An image that repeats another (identical content) was used once. More than
         OUTLIER_WARN_FRACTION of the corners rejected by the gate usually means the model
         cannot follow the lens there (model error), not bad corners: the inlier RMS then
-        hides it."""
+        hides it. A systematic residual (calibration.modelerror) above the trusted region's
+        accuracy (calibration.trusted.DEFAULT_THRESHOLD_PX) is model error whatever the outlier
+        count: the warning gives its size and, where calibration.session measured it at the
+        highest order (highest_order_systematic_px), whether a higher order removes it."""
         st = self.stats()
         total = st["corners_used"] + st["outliers"]
         out = [f"{r['image']} is {r['reason'][len('duplicate: '):]}" for r in self.rejected
@@ -70,6 +78,20 @@ class Calibration:
                        f"outliers; above {100 * OUTLIER_WARN_FRACTION:.0f}% this usually means model error, not bad "
                        f"corners: the RMS over all corners is {st['rms_all_px']:.3f} px against "
                        f"{st['rms_px']:.3f} px over inliers{hint}")
+        me = self.model_error
+        if me is not None and me["systematic_px"] > DEFAULT_THRESHOLD_PX:
+            top = me.get("highest_order_systematic_px")
+            if top is not None and top > DEFAULT_THRESHOLD_PX:
+                why = (f"at order {max(names.ORDERS)} it is still {top:.2f} px, so no polynomial order removes it: "
+                       "the lens is outside what the OCam model (radially symmetric about one centre) can "
+                       "express, as a decentred catadioptric camera (a mirror off the camera's axis) is")
+            else:
+                why = "a higher order may remove it (--order auto)"
+            out.append(f"the model cannot follow this lens: neighbouring corners share {me['systematic_px']:.2f} px "
+                       f"RMS of their residuals (model error; corner noise is {me['noise_px']:.2f} px), "
+                       f"{me['tangential_px']:.2f} px tangential and {me['radial_px']:.2f} px radial, {why}; above "
+                       f"the {DEFAULT_THRESHOLD_PX:g} px the trusted region stands for, so no direction is trusted "
+                       "(calibration.trusted)")
         return out
 
     @property
@@ -198,7 +220,8 @@ def solve(corners, images, board: Board, image_size, order=4, warp=True, robust=
     return Calibration(model=model, images=images, rvecs=poses[:, :3], tvecs=poses[:, 3:],
                        warp_m=w if warp else None, observed=q, predicted=q + res,
                        inlier=inlier, outliers=outliers, rejected=rejected, sigma_px=math.sqrt(sigma2),
-                       iterations=iters, seconds=time.perf_counter() - t0, cov_intrinsics=cov[:ni, :ni])
+                       iterations=iters, seconds=time.perf_counter() - t0, cov_intrinsics=cov[:ni, :ni],
+                       model_error=residual_split(model, q, q + res, inlier, board.cols))
 
 
 def _linear_start(P, q, image_size, order, images):

@@ -84,6 +84,7 @@ def calibrate(session, *, board=None, square_m=None, order=4, warp=True, robust=
     elif second:
         (log or (lambda m: None))(f"second pass: calibrating {len(names)} views")
         cal = run(q, names, order)
+    _model_error_at_highest_order(cal, q, names, run)
     cal.rejected = rejected + cal.rejected
     cal.detections = {r.image: detection_summary(r) for r in results}
     st = cal.stats()
@@ -93,13 +94,35 @@ def calibrate(session, *, board=None, square_m=None, order=4, warp=True, robust=
         outliers=st["outliers"], images_total=len(results), images_used=len(cal.images),
         images_rejected=cal.rejected, sigma_px=cal.sigma_px,
         board_warp_m=None if cal.warp_m is None else [float(v) for v in cal.warp_m],
-        observed_fov_deg=math.degrees(2 * theta_obs))
+        observed_fov_deg=math.degrees(2 * theta_obs), model_error=cal.model_error)
     from .trusted import calibration_region
     cal.model = cal.model.with_trusted(calibration_region(cal, s.board.cols))
     if selection is not None:
         cal.model = cal.model.with_provenance(order_selection=selection)
     cal.order_selection = selection
     return cal
+
+
+def _model_error_at_highest_order(cal, q, names, run):
+    """Where the residual is mostly model error (calibration.modelerror, above the trusted
+    region's accuracy), calibrate once more at the highest order and keep its systematic part
+    in cal.model_error["highest_order_systematic_px"]: the measurement that tells a polynomial
+    too low (it falls) from a lens outside the model's form (it stays). Costs one more solve,
+    only then."""
+    from ..lens.names import ORDERS
+    from .trusted import DEFAULT_THRESHOLD_PX
+    me = cal.model_error
+    if me is None or me["systematic_px"] <= DEFAULT_THRESHOLD_PX:
+        return
+    top = max(ORDERS)
+    other = cal if cal.model.order == top else None
+    if other is None:
+        try:
+            other = run(q, names, top)
+        except CalibkitError:
+            return
+    if other.model_error is not None:
+        cal.model_error = {**me, "highest_order_systematic_px": other.model_error["systematic_px"]}
 
 
 def _no_board(s, readable) -> CalibkitError:

@@ -18,7 +18,15 @@ In each azimuth sector (lens.trusted's phi sectors) a direction is trusted when
    (calibration.uncertainty) keeps the rays fixed and is 1.5-2.5x larger;
 
 and it belongs to the run of such directions, outward from the smallest trusted theta,
-that holds at three azimuths of the sector (its two edges and its middle).
+that holds at three azimuths of the sector (its two edges and its middle);
+
+3. its sector's model error, measured by the residuals, is at most threshold_px: the
+   systematic part of the inlier residuals there (calibration.modelerror: what neighbouring
+   corners share). The uncertainty above is sampling error only and stays small where the
+   model is wrong among the corners themselves (a decentred catadioptric camera the
+   radially symmetric model cannot follow); there the residuals show it, and a sector whose
+   corners the model misses by more than the stated accuracy is not trusted, and when the
+   whole fit's systematic residual exceeds it, no direction is.
 
 This is mrcal's valid-intrinsics idea (mrcal-calibrate-cameras: projection uncertainty
 below a threshold, with observations in the region) in angles rather than image bins, so
@@ -136,12 +144,14 @@ def _crossing(t_in, s_in, t_out, s_out, threshold):
 
 
 def trusted_region(model, cov_intrinsics, observed, inlier, cols, threshold_px=DEFAULT_THRESHOLD_PX,
-                   n_sectors=DEFAULT_SECTORS, compensate_rotation=True):
+                   n_sectors=DEFAULT_SECTORS, compensate_rotation=True, predicted=None):
     """The lens.trusted.TrustedRegion of a calibration: model (CameraModel), cov_intrinsics
     (n, n) or None, observed (V, N, 2) px and inlier (V, N) its corners, cols the board's inner
     corners per row. Without a covariance only the coverage limits it (the method says so).
     compensate_rotation : the uncertainty after the camera rotation the corners fix
-    (rotation_compensated_sigma; default) or with rays fixed in the camera frame."""
+    (rotation_compensated_sigma; default) or with rays fixed in the camera frame.
+    predicted : (V, N, 2) px the model's pixels of the corners; given, a sector whose systematic
+    residual (modelerror.systematic_per_sector) exceeds threshold_px is left out."""
     observed = np.asarray(observed, np.float64)
     inlier = np.asarray(inlier, bool) & np.isfinite(observed[..., 0])
     margin = 0.5 * corner_spacing(model, observed, inlier, cols)
@@ -163,6 +173,20 @@ def trusted_region(model, cov_intrinsics, observed, inlier, cols, threshold_px=D
                 else "rays fixed in the camera frame")
         method = (f"projection uncertainty (Euclidean 1 sigma, {kind}) <= {threshold_px:g} px, "
                   f"inside the image, and {coverage}")
+    if predicted is not None:
+        from .modelerror import residual_split, systematic_per_sector
+        model_err = systematic_per_sector(model, observed, predicted, inlier, cols, n_sectors)
+        wrong = model_err > threshold_px  # NaN (too few corners to tell) is not evidence either way
+        whole = residual_split(model, observed, predicted, inlier, cols)
+        if whole is not None and whole["systematic_px"] > threshold_px:
+            # the model misses the lens as a whole: the poses and intrinsics are fitted to every
+            # corner, so its error bends the fit everywhere, and a sector measured just below the
+            # threshold (a per-sector estimate scatters by about 1 / sqrt(its pairs), 15 % at 40)
+            # is the same error's variation, not a region where the model holds
+            wrong[:] = True
+        lo, hi = np.where(wrong, np.nan, lo), np.where(wrong, np.nan, hi)
+        method += (f"; the sector's model error (the systematic part of its residuals) <= {threshold_px:g} px"
+                   + (f": {int(wrong.sum())} of {n_sectors} sectors exceed it" if wrong.any() else ""))
     return trusted.make_region(model, lo, hi, threshold_px, margin, method)
 
 
@@ -170,4 +194,4 @@ def calibration_region(cal, cols, threshold_px=DEFAULT_THRESHOLD_PX, n_sectors=D
                        compensate_rotation=True):
     """trusted_region of a calibration.pipeline.Calibration."""
     return trusted_region(cal.model, cal.cov_intrinsics, cal.observed, cal.inlier, cols, threshold_px, n_sectors,
-                          compensate_rotation)
+                          compensate_rotation, predicted=cal.predicted)

@@ -148,7 +148,7 @@ def run_calibrate(a):
         "params_stdev": dict(zip(m.params_info, map(float, m.stdev))),
         "board_warp_m": m.provenance.get("board_warp_m"), "fov_deg": m.fov_deg,
         "observed_fov_deg": m.provenance.get("observed_fov_deg"), "fast_path_error_px": m.fast_error_px,
-        "sigma_px": cal.sigma_px, "iterations": cal.iterations,
+        "sigma_px": cal.sigma_px, "iterations": cal.iterations, "model_error": cal.model_error,
         "per_image": cal.per_image(), "model_path": str(out.resolve()), "seconds": cal.seconds,
         "warnings": cal.warnings(), "order_selection": cal.order_selection,
     }
