@@ -15,6 +15,8 @@ from ..lens.model import CameraModel, image_rho, make_model
 from ..poses import rvec_of
 from . import refine
 from .center import find_center, gross_views
+from .modelerror import residual_split
+from .trusted import DEFAULT_THRESHOLD_PX
 
 # 2-dof chi-square at 99.99 %: a corner whose error exceeds sqrt(18.42) sigma is
 # an outlier with probability 1e-4 under Gaussian noise
@@ -57,6 +59,9 @@ class Calibration:
     order_selection: list | None = None  # the table --order auto chose from (calibration.order)
     # the rectified second pass (calibration.session.redetect_missed): searched, skipped_complete, found, seconds
     second_pass: dict | None = None
+    # calibration.modelerror.residual_split of the inliers: the residual's noise and systematic
+    # (model error) parts, px; None without neighbouring inlier corners
+    model_error: dict | None = None
 
     def warnings(self) -> list:
         """What a user should know before trusting the figures, in words.
@@ -66,7 +71,11 @@ class Calibration:
         with the order (--order auto's fits), is weakly held. More than
         OUTLIER_WARN_FRACTION of the corners rejected by the gate is model error when a
         higher order would keep them, bad corners when every order rejects the same ones
-        (--order auto tells which); the inlier RMS hides either."""
+        (--order auto tells which); the inlier RMS hides either.
+        A systematic residual (calibration.modelerror) above the trusted region's accuracy
+        (calibration.trusted.DEFAULT_THRESHOLD_PX) is model error whatever the outlier count:
+        the warning gives its size and, where calibration.session measured it at the highest
+        order (highest_order_systematic_px), whether a higher order removes it."""
         st = self.stats()
         total = st["corners_used"] + st["outliers"]
         out = [f"{r['image']} is {r['reason'][len('duplicate: '):]}" for r in self.rejected
@@ -77,11 +86,28 @@ class Calibration:
                     f"outliers: the RMS over all corners is {st['rms_all_px']:.3f} px against {st['rms_px']:.3f} px "
                     "over inliers")
             out.append(head + self._outlier_cause())
+        me = self.model_error
+        if me is not None and me["systematic_px"] > DEFAULT_THRESHOLD_PX:
+            top = me.get("highest_order_systematic_px")
+            if top is not None and top > DEFAULT_THRESHOLD_PX:
+                why = (f"at order {max(names.ORDERS)} it is still {top:.2f} px, so no polynomial order removes it: "
+                       "the lens is outside what the OCam model (radially symmetric about one centre) can "
+                       "express, as a decentred catadioptric camera (a mirror off the camera's axis) is")
+            else:
+                why = "a higher order may remove it (--order auto)"
+            out.append(f"the model cannot follow this lens: neighbouring corners share {me['systematic_px']:.2f} px "
+                       f"RMS of their residuals (model error; corner noise is {me['noise_px']:.2f} px), "
+                       f"{me['tangential_px']:.2f} px tangential and {me['radial_px']:.2f} px radial, {why}; above "
+                       f"the {DEFAULT_THRESHOLD_PX:g} px the trusted region stands for, so no direction is trusted "
+                       "(calibration.trusted)")
         return out
 
     def _outlier_cause(self) -> str:
         order = self.model.order
         rows = [r for r in (self.order_selection or []) if "failed" not in r]
+        top = (self.model_error or {}).get("highest_order_systematic_px")
+        if top is not None and top > DEFAULT_THRESHOLD_PX:
+            return "; the model error below, which no order removes, is their likely cause"
         if not rows:
             higher = f", which --order {order + 1} would keep" if order < max(names.ORDERS) else ""
             return (f"; above {100 * OUTLIER_WARN_FRACTION:.0f}% this is model error{higher}, or bad corners, which "
@@ -244,7 +270,8 @@ def solve(corners, images, board: Board, image_size, order=4, warp=True, robust=
     return Calibration(model=model, images=images, rvecs=poses[:, :3], tvecs=poses[:, 3:],
                        warp_m=w if warp else None, observed=q, predicted=q + res,
                        inlier=inlier, outliers=outliers, rejected=rejected, sigma_px=math.sqrt(sigma2),
-                       iterations=iters, seconds=time.perf_counter() - t0, cov_intrinsics=cov[:ni, :ni])
+                       iterations=iters, seconds=time.perf_counter() - t0, cov_intrinsics=cov[:ni, :ni],
+                       model_error=residual_split(model, q, q + res, inlier, board.cols))
 
 
 def _linear_start(P, q, image_size, order, images):
