@@ -32,7 +32,7 @@ test-quick: $(STAMP)
 	$(VENV)/bin/python -m pytest -q -m "not slow"
 
 bench: $(STAMP)
-	for b in bench_core bench_cli bench_detect ocamcalib_agreement bench_undistort bench_crosscheck ground_truth bench_laser bench_ceiling bench_slam; do $(VENV)/bin/python benchmarks/$$b.py || exit 1; done
+	for b in bench_core bench_cli bench_detect bench_from_images ocamcalib_agreement bench_undistort bench_crosscheck ground_truth bench_laser bench_ceiling bench_slam; do $(VENV)/bin/python benchmarks/$$b.py || exit 1; done
 
 clean:
 	rm -rf $(VENV) .pytest_cache

@@ -208,7 +208,7 @@ def test_a_marker_boards_model_file_is_calibrated_again_with_its_board(tmp_path)
     # none found whole by the first pass, and it says what it did
     sp = cal.second_pass
     whole = {k for k, d in cal.detections.items() if d["method"] != "rectified" and d["corners_used"] == board.n_corners}
-    assert not whole & set(sp["searched"]) and sp["skipped_complete"] == len(whole) > 0
+    assert not whole & set(sp["searched"]) and sp["skipped"] >= len(whole) > 0
     assert set(sp["found"]) <= set(sp["searched"]) and sp["seconds"] >= 0
     save_model(cal.model, tmp_path / "m.json")
     again, b = recalibrate_model_session(load_model(tmp_path / "m.json"), cal.model.provenance["session"],

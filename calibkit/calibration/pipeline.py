@@ -57,7 +57,7 @@ class Calibration:
     # ("classic" | "sb" | "rectified"), corners_used, dropped, dropped_corners, reason
     detections: dict = field(default_factory=dict)
     order_selection: list | None = None  # the table --order auto chose from (calibration.order)
-    # the rectified second pass (calibration.session.redetect_missed): searched, skipped_complete, found, seconds
+    # the rectified second pass (calibration.session.redetect_missed): searched, skipped, found, seconds
     second_pass: dict | None = None
     # calibration.modelerror.residual_split of the inliers: the residual's noise and systematic
     # (model error) parts, px; None without neighbouring inlier corners

@@ -164,31 +164,39 @@ def _facing(cal: Calibration) -> int:
 
 
 def _missing_rays(cal: Calibration, r, board):
-    """(M, 3) camera-frame rays of the corners a found view of a marker board lacks that its
-    first-pass pose puts inside the image and the lens's view (only there can a rectified
-    search add one); None when the view has no pose of its own (then search it whole)."""
-    from ..boards import board_points
+    """(M, 3) camera-frame points of the markers whose decoding could give a corner that a found
+    view of a marker board lacks, and that its first-pass pose puts wholly inside the image and
+    the lens's view (a marker cut by the edge decodes in no view: only whole ones can add a
+    corner); None when the view has no pose of its own (then it is searched whole)."""
+    from ..detect.markers import marker_layout
     from ..poses import matrix_of
     missing = ~np.isfinite(r.corners[:, 0])
     if r.image not in cal.images:
         return None if missing.any() else np.zeros((0, 3))
+    markers, adjacent = marker_layout(board)
+    ids = sorted({int(m) for m in adjacent[missing].ravel() if m >= 0})
+    if not ids:
+        return np.zeros((0, 3))
     i = cal.images.index(r.image)
-    p = board_points(board)[missing] @ matrix_of(cal.rvecs[i]).T + cal.tvecs[i]
+    xy = np.concatenate([markers[m] for m in ids])  # (4 M, 2) board metres
+    p = np.column_stack([xy, np.zeros(len(xy))]) @ matrix_of(cal.rvecs[i]).T + cal.tvecs[i]
     q = cal.model.world2cam(p)
     w, h = cal.model.image_size
     inside = np.isfinite(q).all(axis=1) & (q[:, 0] >= 0) & (q[:, 0] <= w - 1) & (q[:, 1] >= 0) & (q[:, 1] <= h - 1)
-    return p[inside]
+    whole = inside.reshape(-1, 4).all(axis=1)
+    return p.reshape(-1, 4, 3)[whole].reshape(-1, 3)
 
 
 def redetect_missed(cal: Calibration, results, session, log=None, use_cache=True, record=None) -> dict:
     """{image: ImageCorners} for the images with no board found, searched again in rectified
     views through cal.model over the off-axis angles the first pass covers (+- RECTIFIED_MARGIN).
-    Marker boards: also a found view that lacks a corner its first-pass pose puts in the image,
-    replaced when the search identifies more corners; a view with every corner is not searched.
+    Marker boards: also a found view that lacks a corner one of whose markers its first-pass pose
+    puts wholly in the image, through the virtual cameras that see those markers only, and
+    replaced when the search identifies more corners; other found views are skipped.
 
     Cached (detect.cache.load_rectified) per image bytes, first model and search range: the
     first model is the same whenever the first pass's corners are. record : an optional dict
-    filled with what the pass did (images searched, skipped as complete, found, seconds)."""
+    filled with what the pass did (images searched, found views skipped, found, seconds)."""
     import hashlib
     import time
     from ..detect.cache import _from_entry, _to_entry, load_rectified, save_rectified
@@ -208,7 +216,7 @@ def redetect_missed(cal: Calibration, results, session, log=None, use_cache=True
         partial = [r for r in same if r.status == "found" and (where[r.image] is None or len(where[r.image]))]
         complete = sum(r.status == "found" for r in same) - len(partial)
         missed += partial
-    record.update(searched=[r.image for r in missed], skipped_complete=complete, found=[], seconds=0.0)
+    record.update(searched=[r.image for r in missed], skipped=complete, found=[], seconds=0.0)
     if not missed:
         return {}
     rays = cal.model.cam2world(cal.observed[cal.inlier])

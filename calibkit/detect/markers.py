@@ -87,7 +87,7 @@ def min_spacing_m(board: Board) -> float:
 
 
 @lru_cache(maxsize=16)
-def _layout(board: Board):
+def marker_layout(board: Board):
     """(marker_xy {id: (4, 2) board metres, OpenCV's corner order}, adjacency (N, 2) int
     marker ids per corner, -1 where none)."""
     P = board_points(board)[:, :2]
@@ -147,7 +147,7 @@ def find_markers(gray, board: Board):
     sorted by id: the union over VARIANTS of the image (the first variant that decodes an id
     gives its corners; two of one id in one variant, and ids outside the board, are left out:
     both would be wrong)."""
-    markers, _ = _layout(board)
+    markers, _ = marker_layout(board)
     gray = _as_gray_u8(gray)
     found = {}
     for name, constant in VARIANTS:
@@ -177,7 +177,7 @@ def predict_corners(board: Board, marker_px, ids):
     metre, the smaller singular value of the homography's Jacobian there; spread (N,) px,
     how far the corner's markers' predictions lie apart, 0 with one marker).
     """
-    markers, adj = _layout(board)
+    markers, adj = marker_layout(board)
     P = board_points(board)[:, :2]
     n = board.n_corners
     sums, ssum, cnt = np.zeros((n, 2)), np.zeros(n), np.zeros(n)
