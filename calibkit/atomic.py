@@ -73,7 +73,8 @@ def check_dir_target(out, overwrite: bool):
     if out.exists() and not out.is_dir():
         raise CalibkitError(f"{out}: exists and is not a folder")
     if out.is_dir() and not is_empty_dir(out) and not overwrite:
-        raise CalibkitError(f"{out}: folder exists and is not empty (pass overwrite=True to replace it)")
+        raise CalibkitError(f"{out}: folder exists, is not empty and is not an earlier output of this command; "
+                            "choose another folder or empty it")
 
 
 def _alive(pid: int) -> bool:
@@ -96,6 +97,15 @@ def remove_stale_partials(out):
             shutil.rmtree(p, ignore_errors=True)
 
 
+def partial_dir(out) -> Path:
+    """A new empty temporary sibling folder ``.NAME.PID.*.partial`` of `out` to build it in,
+    after the ones that dead processes left for `out` are removed (remove_stale_partials).
+    The one temporary-folder scheme of calibkit's folder outputs (building_dir, the report)."""
+    out = Path(out)
+    remove_stale_partials(out)
+    return Path(tempfile.mkdtemp(prefix=f".{out.name}.{os.getpid()}.", suffix=".partial", dir=out.parent))
+
+
 @contextlib.contextmanager
 def building_dir(out, overwrite=False):
     """Yield a temporary sibling folder to fill; when the block completes it
@@ -104,8 +114,7 @@ def building_dir(out, overwrite=False):
     out = Path(out)
     check_dir_target(out, overwrite)
     out.parent.mkdir(parents=True, exist_ok=True)
-    remove_stale_partials(out)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.{os.getpid()}.", suffix=".partial", dir=out.parent))
+    tmp = partial_dir(out)
     try:
         yield tmp
         os.chmod(tmp, 0o755)  # mkdtemp makes it 0700

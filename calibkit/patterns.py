@@ -545,19 +545,39 @@ def _stem(out_path) -> Path:
     return p
 
 
+def pattern_paths(out_path) -> tuple:
+    """(NAME.pdf, NAME.svg, NAME.session.toml): the three files a pattern `out_path` writes."""
+    stem = _stem(out_path)
+    return tuple(stem.with_name(stem.name + ext) for ext in (".pdf", ".svg", ".session.toml"))
+
+
+# What the first bytes of each file calibkit pattern writes begin with (or hold)
+_PATTERN_MARKS = {".pdf": b"calibkit pattern", ".svg": b'<rect id="paper"', ".toml": b"# session.toml for the board in"}
+
+
+def written_by_pattern(path) -> bool:
+    """True when the file at `path` is one `calibkit pattern` wrote (so another pattern may replace it)."""
+    path = Path(path)
+    try:
+        with open(path, "rb") as f:
+            head = f.read(1 << 16)
+    except OSError:
+        return False
+    mark = _PATTERN_MARKS.get(path.suffix.lower())
+    return mark is not None and mark in head
+
+
 def write_pattern(board: Board, paper, out_path, lay: Layout | None = None) -> list:
     """Write NAME.pdf, NAME.svg and NAME.session.toml (atomically) for `out_path` NAME[.pdf].
     `paper` None: the smallest ISO A paper that holds the board. Refuses (CalibkitError,
     nothing written) a board that does not fit the paper."""
-    stem = _stem(out_path)
+    pdf_path, svg_path, toml_path = pattern_paths(out_path)
     lay = layout(board, paper) if lay is None else lay  # raises before anything is written
     svg = pattern_svg(board, lay=lay)
     pdf = pattern_pdf(board, lay=lay)
-    pdf_path = stem.with_name(stem.name + ".pdf")
     paths = [atomic.write_bytes(pdf_path, pdf),
-             atomic.write_text(stem.with_name(stem.name + ".svg"), svg),
-             atomic.write_text(stem.with_name(stem.name + ".session.toml"),
-                               session_toml_snippet(board, pdf_path.name, lay.paper))]
+             atomic.write_text(svg_path, svg),
+             atomic.write_text(toml_path, session_toml_snippet(board, pdf_path.name, lay.paper))]
     return paths
 
 

@@ -432,3 +432,73 @@ def test_sigterm_during_synth_leaves_no_partial_folder_and_stale_ones_are_remove
 def test_slam_report_into_a_foreign_folder_is_refused_before_the_run(out, capsys, args):
     (out / "adir" / "notes.txt").write_text("mine\n")
     assert_refused(capsys, [*args, "--report", out / "adir"], "not empty", folder=out / "adir")
+
+
+# ---- issue 22: outputs that would overwrite an input, or what is not a file -----------------------
+
+@pytest.mark.parametrize("which", ["-o image", "--ocamcalib session.toml", "--ocamcalib image"])
+def test_calibrate_never_writes_over_the_sessions_own_files(tmp_path, out, capsys, which):
+    s, first = _small_session(tmp_path, duplicate=False)
+    img, toml = s / "images" / first, s / "session.toml"
+    args = {"-o image": ["-o", img],
+            "--ocamcalib session.toml": ["-o", out / "m.json", "--ocamcalib", toml],
+            "--ocamcalib image": ["-o", out / "m.json", "--ocamcalib", img]}[which]
+    assert_refused(capsys, ["calibrate", s, *args], which.split()[0], "is the input", folder=out,
+                   untouched=[img, toml])
+
+
+def test_frames_target_that_holds_the_input_is_refused(tmp_path, out, capsys):
+    fr = tmp_path / "fr"
+    (fr / "images").mkdir(parents=True)
+    imgs = sorted((SYNTH / "images").iterdir())[:3]
+    for p in imgs:
+        shutil.copy(p, fr / "images" / p.name)
+    (fr / "frames.json").write_text('{"format": "calibkit-frames"}\n')  # an earlier run's output: replaceable
+    assert_refused(capsys, ["calibrate", fr / "images", "--every", "1f", "--max-frames", "3", "--frames", fr,
+                            "--board", "9x6", "--square", "0.04", "-o", out / "m.json"],
+                   "--frames", "holds the input", folder=fr / "images",
+                   untouched=[fr / "images" / p.name for p in imgs])
+
+
+@pytest.mark.parametrize("target", ["fifo", "link to fifo", "link to /dev/null"])
+def test_an_output_that_is_a_device_or_a_pipe_is_refused(out, capsys, target):
+    os.mkfifo(out / "fifo")
+    (out / "link to fifo").symlink_to(out / "fifo")
+    (out / "link to /dev/null".replace("/", "_")).symlink_to("/dev/null")
+    o = out / target.replace("/", "_")
+    assert_refused(capsys, ["export", MODEL, "--to", "calibkit", "-o", o], str(o), "not a regular file", folder=out)
+    assert o.is_symlink() == target.startswith("link")  # the link (and /dev/null) left as they were
+    assert Path("/dev/null").is_char_device()
+
+
+def test_pattern_never_replaces_a_sibling_it_did_not_write(out, capsys):
+    svg, toml = out / "mine.svg", out / "mine.session.toml"
+    svg.write_text("my drawing\n")
+    assert_refused(capsys, ["pattern", "--board", "9x7", "--square", "20mm", "-o", out / "mine.pdf"],
+                   "mine.svg", "did not write", folder=out, untouched=[svg])
+    svg.unlink()
+    toml.write_text("[camera]\nname = 'mine'\n")
+    assert_refused(capsys, ["pattern", "--board", "9x7", "--square", "20mm", "-o", out / "mine.pdf"],
+                   "mine.session.toml", folder=out, untouched=[toml])
+    toml.unlink()
+    for _ in range(2):  # its own earlier files are replaced
+        assert cli(capsys, "pattern", "--board", "9x7", "--square", "20mm", "-o", out / "mine.pdf")[0] == 0
+    assert svg.read_text().startswith("<?xml")
+
+
+def test_a_report_killed_outright_leaves_nothing_the_next_one_keeps(out, capsys):
+    from calibkit.report.folder import make_tmp
+    stale = out / ".rep.999999999.abcd.partial"  # what a report killed by SIGKILL leaves
+    stale.mkdir()
+    (stale / "index.html").write_text("half")
+    tmp = make_tmp(out / "rep")  # the report's temporary folder: the stale one goes first
+    assert not stale.exists() and tmp.parent == out
+    tmp.rmdir()
+
+
+@pytest.mark.slow
+def test_a_report_after_a_killed_one_through_the_cli(out, capsys):
+    stale = out / ".rep.999999999.abcd.partial"
+    stale.mkdir()
+    assert cli(capsys, "report", MODEL, "--out", out / "rep", "--no-crosscheck")[0] == 0
+    assert not stale.exists() and not [p for p in out.iterdir() if p.name.startswith(".rep")]

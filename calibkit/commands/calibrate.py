@@ -108,19 +108,25 @@ def run_calibrate(a):
     from .. import atomic
     from ..calibration.session import calibrate
     from ..lens.files import model_text, to_ocamcalib_text
+    from .common import session_inputs
     board, square = board_args(a)
     video = None
     if frames.wanted(a):  # a video (or a folder with --every): calibrate the frames chosen from it
         src = Path(a.session).resolve()
         a.output = a.output or f"{src.stem if src.is_file() else src.name}.model.json"
-        check_output(a.output, inputs=[src])
+        # every output against every input: the video, or the folder's frames (and session.toml)
+        srcs = [src] if src.is_file() else session_inputs(src)
+        check_output(a.output, inputs=srcs)
+        check_output(a.ocamcalib, inputs=[*srcs, a.output], flag="--ocamcalib")
         folder, video = frames.prepare(a, command_line(), progress=not a.json)
         a.session, board, square = str(folder), None, None
     out = Path(a.output or f"{Path(a.session).resolve().name}.model.json")
-    # both outputs are checked before the calibration runs, and both texts are made before
-    # either is written: a bad --ocamcalib never leaves the JSON model written alone
-    check_output(out, inputs=[Path(a.session) / "session.toml"])
-    check_output(a.ocamcalib, inputs=[out], flag="--ocamcalib")
+    # both outputs are checked before the calibration runs, against the session's images and
+    # session.toml, and both texts are made before either is written: a bad --ocamcalib never
+    # leaves the JSON model written alone
+    inputs = session_inputs(a.session)
+    check_output(out, inputs=inputs)
+    check_output(a.ocamcalib, inputs=[*inputs, out], flag="--ocamcalib")
     log = (lambda s: None) if a.json else (lambda s: eprint(f"calibkit: {s}"))
     cal = calibrate(a.session, board=board, square_m=square, order=a.order, warp=not a.no_warp,
                     robust=not a.no_robust, progress=not a.json, use_cache=not a.no_cache, log=log,

@@ -60,16 +60,32 @@ def check_output(path, *, inputs=(), kind="file", flag="-o"):
     from ..errors import CalibkitError
     if path is None:
         return path
+    import stat
     p = os.fspath(path)
     if not p:
         raise CalibkitError(f"{flag}: an empty path")
-    if kind == "file" and os.path.isdir(p):
+    check_output_name(p, flag)
+    try:
+        st = os.stat(p)  # through symlinks: what a write would replace or write into
+    except FileNotFoundError:
+        st = None  # a new file (or a dangling symlink, which the atomic rename replaces)
+    except OSError as e:
+        raise CalibkitError(f"{flag} {p}: {_os_reason(e)}") from None
+    if kind == "file" and st is not None and stat.S_ISDIR(st.st_mode):
         raise CalibkitError(f"{flag} {p}: is an existing folder, not a file name")
-    if kind == "dir" and os.path.exists(p) and not os.path.isdir(p):
+    if kind == "file" and st is not None and not stat.S_ISREG(st.st_mode):
+        # the atomic rename would replace a device, a pipe or a socket (or the symlink to one,
+        # as /dev/stdout is) with a regular file
+        raise CalibkitError(f"{flag} {p}: is {_file_kind(st.st_mode)}, not a regular file; write to a file")
+    if kind == "dir" and st is not None and not stat.S_ISDIR(st.st_mode):
         raise CalibkitError(f"{flag} {p}: exists and is not a folder")
     for src in inputs:
         if src is not None and _same_file(p, src):
             raise CalibkitError(f"{flag} {p}: is the input {src}; write the output elsewhere")
+        if src is not None and kind == "dir" and _inside(src, p):
+            # a folder output is replaced as a whole: it must not hold what the command reads
+            raise CalibkitError(f"{flag} {p}: holds the input {src}, which writing it would delete; "
+                                "write the output elsewhere")
     parent = os.path.dirname(os.path.abspath(p))
     if kind == "dir" and os.path.isdir(p):
         if not _writable_dir(p):
@@ -86,6 +102,67 @@ def check_output(path, *, inputs=(), kind="file", flag="-o"):
     if not _writable_dir(parent):
         raise CalibkitError(f"{flag} {p}: the folder {parent} is not writable")
     return path
+
+
+def _inside(src, folder) -> bool:
+    """True when `src` lies inside `folder` (after symlinks)."""
+    import os
+    a, d = os.path.realpath(src), os.path.realpath(folder)
+    return a != d and os.path.commonpath([a, d]) == d
+
+
+def _file_kind(mode) -> str:
+    import stat
+    return ("a character device" if stat.S_ISCHR(mode) else "a block device" if stat.S_ISBLK(mode)
+            else "a pipe (FIFO)" if stat.S_ISFIFO(mode) else "a socket" if stat.S_ISSOCK(mode)
+            else "not a regular file")
+
+
+def _os_reason(e: OSError) -> str:
+    """An OSError as a few words: 'a symlink loop', 'permission denied', ..."""
+    import errno
+    return {errno.ELOOP: "a symlink loop", errno.ENAMETOOLONG: "the name is too long",
+            errno.EACCES: "permission denied", errno.ENOTDIR: "a part of the path is not a folder"}.get(
+        e.errno, e.strerror or e.__class__.__name__)
+
+
+NAME_MAX = 255  # the longest file name (one path component) Linux's file systems take, bytes
+
+
+def check_output_name(p, flag="-o"):
+    """Refuse an output path with a component longer than NAME_MAX bytes or a NUL (CalibkitError)."""
+    import os
+    from ..errors import CalibkitError
+    if "\0" in p:
+        raise CalibkitError(f"{flag} {p!r}: a path with a NUL character")
+    for part in p.split(os.sep):
+        if len(os.fsencode(part)) > NAME_MAX:
+            raise CalibkitError(f"{flag} {p[:80]}...: a file name of {len(os.fsencode(part))} bytes, longer than "
+                                f"the {NAME_MAX} a file system takes")
+
+
+def check_replace(out, overwrite, mark=None, flag="--overwrite"):
+    """Refuse, before any work, a non-empty folder `out` that the command would replace without
+    `overwrite` (unless it holds `mark`, an earlier output's own file), naming the flag that would."""
+    import os
+    from ..errors import CalibkitError
+    if (out is not None and os.path.isdir(out) and os.listdir(out) and not overwrite
+            and not (mark and os.path.exists(os.path.join(out, mark)))):
+        raise CalibkitError(f"{out}: folder exists and is not empty ({flag} replaces it)")
+
+
+def session_inputs(session) -> list:
+    """Every file a command reads from a session folder: its session.toml and its images
+    (boards.session_images). Outputs are checked against all of them (check_output)."""
+    from pathlib import Path
+    path = Path(session)
+    if not path.is_dir():
+        return [path]
+    from ..boards import session_images
+    try:
+        return [path / "session.toml", *session_images(path)[1]]
+    except OSError:
+        return [path / "session.toml"]
 
 
 def check_range(value, flag, lo=None, hi=None, *, lo_open=False, hi_open=False, unit="", override=None):

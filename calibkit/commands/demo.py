@@ -1,6 +1,6 @@
 """calibkit demo: every stage end to end from a rendered lens, one HTML page."""
 
-from .common import check_output, eprint
+from .common import check_output, check_replace, eprint
 
 
 def register(sub):
@@ -15,8 +15,9 @@ def register(sub):
 def run(a):
     """Run the demo; print each stage's figures against the truth."""
     from pathlib import Path
-    from ..demo import run_demo
+    from ..demo import DEMO_MARK, run_demo
     check_output(a.out, kind="dir", flag="--out")
+    check_replace(a.out, a.overwrite, mark=DEMO_MARK)
     s = run_demo(a.out, seed=a.seed, overwrite=a.overwrite, log=lambda msg: eprint(f"calibkit demo: {msg}"))
     c, st = s["calibration"], s["stages"]
     print(f"calibration: RMS {c['rms_px']:.3f} px on {c['images_used']}/{c['images_total']} views; calibrated vs "

@@ -1,5 +1,7 @@
 """calibkit pattern --board 9x7|charuco:11x8|aprilgrid:6x6 ... -o F.pdf: a printable target at 1:1."""
 
+from pathlib import Path
+
 
 def register(sub):
     pt = sub.add_parser(
@@ -23,9 +25,17 @@ def register(sub):
 
 def run(a):
     """Two lines: the board, paper and files written; how to print it."""
-    from ..patterns import make_pattern, spec_text
+    from ..errors import CalibkitError
+    from ..patterns import make_pattern, pattern_paths, spec_text, written_by_pattern
     from .common import check_output
     check_output(a.output)
+    # the three files are one output: each checked, and the two that -o does not name replace
+    # only a file an earlier `calibkit pattern` wrote
+    for p in pattern_paths(a.output):
+        check_output(p)
+        if p.exists() and p.name != Path(a.output).name and not written_by_pattern(p):
+            raise CalibkitError(f"-o {a.output}: would replace {p}, which calibkit pattern did not write; "
+                                "move it or choose another -o")
     r = make_pattern(a.board, a.square, a.paper, a.output, marker=a.marker, dictionary=a.dictionary,
                      spacing=a.spacing, tag=a.tag)
     board, lay = r["board"], r["layout"]

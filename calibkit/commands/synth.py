@@ -1,6 +1,6 @@
 """calibkit synth session|room|sequence OUT: rendered data with ground truth."""
 
-from .common import check_flag, command_line
+from .common import check_flag, check_replace, command_line
 
 
 def register(sub):
@@ -74,6 +74,7 @@ def run_session(a):
     check_flag("synth", "--noise", a.noise)
     check_flag("synth", "--blur", a.blur)
     check_flag("synth", "--views", a.views)
+    check_replace(a.out, a.overwrite)
     size, square = SESSION_DEFAULTS[a.kind]
     square = a.square if a.square is not None else square
     if not 0 < square < 10:
@@ -96,6 +97,7 @@ def run_room(a):
     """Render a room set (default model: the 170-degree upward fisheye)."""
     from ..synth.room import render_room_set
     check_flag("synth", "--n", a.n)
+    check_replace(a.out, a.overwrite)
     path = render_room_set(a.out, _model(a.model), n=a.n, seed=a.seed, overwrite=a.overwrite,
                            command=command_line(), appearance=a.appearance)
     print(f"wrote {path} ({a.n} images)")
@@ -106,6 +108,7 @@ def run_sequence(a):
     """Render a SLAM sequence (default: the 2017 thesis's experiment) and say what it holds."""
     import json
     from ..synth.sequence import render_sequence
+    check_replace(a.out, a.overwrite)
     path = render_sequence(a.out, _model(a.model), seed=a.seed, steps=a.steps, photo_every=a.photo_every,
                            overwrite=a.overwrite, table=not a.no_table, table_photo=a.table_photo,
                            command=command_line(), appearance=a.appearance)

@@ -11,6 +11,7 @@ import shutil
 import tempfile
 from pathlib import Path
 
+from .. import atomic
 from ..errors import CalibkitError
 
 MANIFEST = ".calibkit-report.json"  # the files a report wrote: only those are replaced next time
@@ -19,8 +20,9 @@ MODEL_FILE = "report-model.json"  # the model the page describes (not model.json
 
 
 def make_tmp(out: Path) -> Path:
-    """An empty temporary sibling of out, with the permissions a user's folder has."""
-    tmp = Path(tempfile.mkdtemp(dir=out.parent, prefix=f".{out.name}.tmp-"))
+    """An empty temporary sibling of out (atomic.partial_dir: what a killed report left there is
+    removed first), with the permissions a user's folder has."""
+    tmp = atomic.partial_dir(out)
     umask = os.umask(0)
     os.umask(umask)
     os.chmod(tmp, 0o777 & ~umask)
