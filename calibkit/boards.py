@@ -16,6 +16,7 @@ Board frame: origin at corner 0, x along a row of corners, y along a column,
 z = x cross y, metres; `board_points` gives every corner's position.
 """
 
+import os
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
@@ -255,22 +256,43 @@ def session_images(path) -> tuple:
                           key=_natural_key)
 
 
+def read_toml(path, what="TOML file") -> dict:
+    """The document of a user's TOML file (atomic.read_user_text: a regular file of sane size,
+    a BOM dropped); CalibkitError naming it when it is not valid TOML."""
+    from .atomic import read_user_text
+    try:
+        return tomllib.loads(read_user_text(path, what))
+    except tomllib.TOMLDecodeError as e:
+        raise CalibkitError(f"{path}: not valid TOML ({e})") from None
+
+
+def toml_table(doc, name, where, required=False) -> dict | None:
+    """Table [name] of a TOML document: {} (or CalibkitError when `required`) when absent,
+    CalibkitError when it is a value of another type (`board = 5`). The one check of a TOML
+    table's type, for session.toml and sequence.toml."""
+    t = doc.get(name)
+    if t is None:
+        if required:
+            raise CalibkitError(f"{where}: missing [{name}]")
+        return {}
+    if not isinstance(t, dict):
+        raise CalibkitError(f"{where}: {name} = {t!r} must be a table [{name}]")
+    return t
+
+
 def read_session(path, board_size=None, square_m=None) -> Session:
     """Read a session folder; `board_size` ((cols, rows)) and `square_m` override the file."""
     path = Path(path)
     if not path.is_dir():
         raise CalibkitError(f"session {path}: no such folder")
     toml_path = path / "session.toml"
-    meta = {}
-    if toml_path.exists():
-        try:
-            meta = tomllib.loads(toml_path.read_text())
-        except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
-            raise CalibkitError(f"{toml_path}: not valid TOML ({e})") from None
-    board = board_from_toml(meta.get("board", {}), str(toml_path) if toml_path.exists() else str(path),
-                            board_size, square_m)
+    meta = read_toml(toml_path, "session.toml") if os.path.lexists(toml_path) else {}
+    where = str(toml_path) if toml_path.exists() else str(path)
+    board = board_from_toml(toml_table(meta, "board", where), where, board_size, square_m)
     img_dir, images = session_images(path)
     if not images:
         raise CalibkitError(f"{img_dir}: no images ({', '.join(IMAGE_SUFFIXES)})")
-    name = meta.get("camera", {}).get("name", path.resolve().name)
+    name = toml_table(meta, "camera", where).get("name", path.resolve().name)
+    if not isinstance(name, str):
+        raise CalibkitError(f"{where}: [camera] name = {name!r} must be a string")
     return Session(path, board, tuple(images), name, meta)

@@ -44,6 +44,9 @@ class _Terminated(BaseException):
 
 
 def _terminated(signum, frame):
+    # once terminating, a second SIGTERM must not interrupt the unwinding (the cleanup of the
+    # half-written outputs); SIGKILL still ends the process
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
     raise _Terminated()
 
 
@@ -56,30 +59,56 @@ def _parser():
     return p
 
 
+def _stdout_closed():
+    """The reader of stdout went away (`calibkit info M | head -1`): stop quietly, as a tool
+    killed by SIGPIPE does, and point stdout at /dev/null so that the interpreter's last flush
+    does not complain."""
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        os.close(devnull)
+    except (OSError, ValueError, AttributeError):  # no real stdout (a test's capture): nothing to point
+        pass
+    return 128 + signal.SIGPIPE
+
+
 def main(argv=None):
     a = _parser().parse_args(argv)
-    from .commands.common import eprint, set_argv
+    from .commands.common import check_numbers, eprint, set_argv
     set_argv(argv)
     from .errors import CalibkitError
     # SIGTERM unwinds like Ctrl-C, so that every half-written output is removed on the way out
     main_thread = threading.current_thread() is threading.main_thread()
     previous = signal.signal(signal.SIGTERM, _terminated) if main_thread else None
+    command = " ".join(str(v) for v in (a.command, getattr(a, "what", None)) if v)
     try:
-        return a.run(a)
-    except CalibkitError as e:
-        eprint(f"calibkit: error: {e}")
-        return 2
+        try:
+            check_numbers(a, command)
+            code = a.run(a)
+            sys.stdout.flush()  # here, where a closed pipe is caught, not at the interpreter's exit
+            return code
+        except CalibkitError as e:
+            eprint(f"calibkit: error: {e}")
+            return 2
+        except BrokenPipeError:
+            return _stdout_closed()
+        except (KeyboardInterrupt, _Terminated):
+            raise
+        except Exception as e:  # a bug, not bad input: still one line unless asked
+            if os.environ.get("CALIBKIT_DEBUG"):
+                raise
+            eprint(f"calibkit: internal error: {e.__class__.__name__}: {e} (CALIBKIT_DEBUG=1 shows the traceback)")
+            return 3
+    # outside the handlers above, so that a signal arriving while one of them runs (an error
+    # being printed, a file being removed) still ends here and not in a traceback
     except KeyboardInterrupt:
         eprint("calibkit: interrupted")
         return 130
     except _Terminated:
         eprint("calibkit: terminated")
         return 143
-    except Exception as e:  # a bug, not bad input: still one line unless asked
-        if os.environ.get("CALIBKIT_DEBUG"):
-            raise
-        eprint(f"calibkit: internal error: {e.__class__.__name__}: {e} (CALIBKIT_DEBUG=1 shows the traceback)")
-        return 3
+    except BrokenPipeError:  # stdout's reader gone while an error was printed to stderr's pipe
+        return _stdout_closed()
     finally:
         if main_thread:
             signal.signal(signal.SIGTERM, previous)

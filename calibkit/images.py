@@ -14,7 +14,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from .atomic import MAX_IMAGE_BYTES, read_user_bytes
 from .errors import CalibkitError
+from .lens.model import image_size_problem
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 _TO_OPENCV = {3: cv2.COLOR_RGB2BGR, 4: cv2.COLOR_RGBA2BGRA}
@@ -23,14 +25,15 @@ _TO_OPENCV = {3: cv2.COLOR_RGB2BGR, 4: cv2.COLOR_RGBA2BGRA}
 def read_image(path) -> np.ndarray:
     """The image at `path` as OpenCV decodes it (IMREAD_UNCHANGED), or CalibkitError."""
     path = Path(path)
-    if not path.is_file():
-        raise CalibkitError(f"{path}: no such image")
-    data = np.fromfile(path, dtype=np.uint8)
+    data = np.frombuffer(read_user_bytes(path, "image", MAX_IMAGE_BYTES), dtype=np.uint8)
     image = _decode_png_rgb8(data) if png_rgb8(data) else None
     if image is None:
         image = cv2.imdecode(data, cv2.IMREAD_UNCHANGED) if data.size else None
     if image is None:
         raise CalibkitError(f"{path}: not an image OpenCV can read")
+    why = image_size_problem((image.shape[1], image.shape[0]))
+    if why:
+        raise CalibkitError(f"{path}: a {image.shape[1]}x{image.shape[0]} image: {why}")
     return image
 
 

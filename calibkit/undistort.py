@@ -56,6 +56,7 @@ import numpy as np
 from . import atomic
 from .errors import CalibkitError
 from .images import read_image
+from .lens.model import MAX_IMAGE_SIDE, image_size_problem
 
 KINDS = ("perspective", "cylindrical", "equirectangular")
 DEFAULT_FOV_DEG = {"perspective": 120.0, "cylindrical": 180.0, "equirectangular": 180.0}
@@ -63,6 +64,7 @@ TABLE_VERSION = 2  # bump when the table's meaning changes: old cache files are 
 _CHUNK = 1 << 18  # points per world2cam call: bounds the memory of one call (jax pads each internally)
 _MEMORY_ENTRIES = 8  # tables kept in memory (6.4 MB each at 1032x778)
 DEFAULT_DISK_CAP_MB = 1024
+MAX_DISK_CAP_MB = 1e9  # a petabyte: a larger CALIBKIT_REMAP_CACHE_MB is taken as this
 
 INTERPOLATIONS = {"nearest": cv2.INTER_NEAREST, "linear": cv2.INTER_LINEAR, "cubic": cv2.INTER_CUBIC,
                   "lanczos": cv2.INTER_LANCZOS4}
@@ -85,13 +87,13 @@ class OutputGeometry:
     def __post_init__(self):
         if self.kind not in KINDS:
             raise CalibkitError(f"projection {self.kind!r} unknown: use one of {', '.join(KINDS)}")
-        try:
-            w, h = (int(v) for v in self.size)
-            ok = (w, h) == tuple(self.size)
-        except (TypeError, ValueError):
-            ok = False
-        if not ok or w < 1 or h < 1 or w * h > 100_000_000:
-            raise CalibkitError(f"output size {self.size!r} is not WxH positive integer pixels (at most 100 Mpx)")
+        why = image_size_problem(self.size)
+        if why is None and self.size[0] * self.size[1] > 100_000_000:
+            why = "more than 100 Mpx"
+        if why:
+            raise CalibkitError(f"output size {self.size!r} is not WxH positive integer pixels, each side at most "
+                                f"{MAX_IMAGE_SIDE} and at most 100 Mpx: {why}")
+        w, h = (int(v) for v in self.size)
         object.__setattr__(self, "size", (w, h))
         try:
             fov = float(self.fov_deg)
@@ -260,7 +262,9 @@ def disk_cap_bytes() -> int:
         mb = float(os.environ.get("CALIBKIT_REMAP_CACHE_MB", DEFAULT_DISK_CAP_MB))
     except ValueError:
         mb = DEFAULT_DISK_CAP_MB
-    return int(max(mb, 0.0) * 1e6) if math.isfinite(mb) else int(DEFAULT_DISK_CAP_MB * 1e6)
+    if not math.isfinite(mb):
+        mb = DEFAULT_DISK_CAP_MB
+    return int(min(max(mb, 0.0), MAX_DISK_CAP_MB) * 1e6)  # beyond a petabyte: no cap at all, in effect
 
 
 def _digest(mx, my) -> str:

@@ -244,7 +244,8 @@ def test_remap_cache_is_capped_lru(tmp_path, monkeypatch):
     (["ceiling", IMG, "--model", MODEL, "--height", H, "--sigma-height", "-1"], ["--sigma-height"]),
     (["ceiling", IMG, "--model", MODEL, "--baseline", "50"], ["--baseline", "<= 2 m"]),
     (["ceiling", IMG, "--model", MODEL, "--baseline", "0"], ["--baseline", "0 < baseline"]),
-    (["laser", IMG, "--model", MODEL, "--band", "0"], ["--band", "0 < band"]),
+    (["laser", IMG, "--model", MODEL, "--band", "0"], ["--band", "1 <= band"]),
+    (["laser", IMG, "--model", MODEL, "--band", "1e-300"], ["--band", "1 <= band"]),
     (["laser", IMG, "--model", MODEL, "--band", "nan", "--json"], ["--band"]),
     (["laser", IMG, "--model", MODEL, "--tilt", "inf"], ["--tilt"]),
     (["laser", IMG, "--model", MODEL, "--tilt", "60"], ["--tilt", "-45 <= tilt <= 45 deg"]),
@@ -502,3 +503,184 @@ def test_a_report_after_a_killed_one_through_the_cli(out, capsys):
     stale.mkdir()
     assert cli(capsys, "report", MODEL, "--out", out / "rep", "--no-crosscheck")[0] == 0
     assert not stale.exists() and not [p for p in out.iterdir() if p.name.startswith(".rep")]
+
+
+
+# ---- issue 22: internal errors and hangs on bad input --------------------------------------------
+
+@pytest.mark.parametrize("args", [["synth", "session", "{t}/s", "--views", "3"], ["synth", "room", "{t}/r", "--n", "1"],
+                                  ["synth", "sequence", "{t}/q"], ["slam", "experiment", "--runs", "1"],
+                                  ["crosscheck", SYNTH, "--cross-validate", "halves"], ["demo", "--out", "{t}/d"]])
+def test_a_negative_seed_is_refused_before_any_work(tmp_path, capsys, args):
+    args = [a.replace("{t}", str(tmp_path)) if isinstance(a, str) else a for a in args]
+    assert_refused(capsys, [*args, "--seed", "-1"], "--seed -1", "0 <= seed", folder=tmp_path)
+
+
+@pytest.mark.parametrize("size", ["32767x1", "1x40000", "100000000x1"])
+def test_undistort_sizes_beyond_opencvs_remap_are_refused(out, capsys, size):
+    assert_refused(capsys, ["undistort", IMG, "--model", MODEL, "--size", size, "-o", out / "u.png"],
+                   "output size", "32766", folder=out)
+
+
+def _session_with_toml(tmp_path, toml):
+    s = tmp_path / "s"
+    (s / "images").mkdir(parents=True)
+    shutil.copy(IMG, s / "images" / "a.png")
+    if toml is None:
+        (s / "session.toml").mkdir()
+    else:
+        (s / "session.toml").write_text(toml)
+    return s
+
+
+@pytest.mark.parametrize("toml,words", [("board = 5\n", ["board = 5", "must be a table [board]"]),
+                                        ('camera = "x"\n[board]\ninner_corners = [9, 6]\nsquare_m = 0.04\n',
+                                         ["camera = 'x'", "must be a table [camera]"]),
+                                        (None, ["is a folder, not a session.toml"])])
+def test_session_toml_of_the_wrong_type(tmp_path, capsys, toml, words):
+    s = _session_with_toml(tmp_path, toml)
+    for cmd in ("detect", "calibrate"):
+        assert_refused(capsys, [cmd, s], "session.toml", *words, folder=s)
+
+
+def test_a_bom_in_session_toml_is_read_as_text(tmp_path, capsys):
+    from calibkit.boards import read_session
+    s = _session_with_toml(tmp_path, "\ufeff[board]\ninner_corners = [9, 6]\nsquare_m = 0.04\n")
+    assert read_session(s).board.cols == 9
+
+
+@pytest.mark.parametrize("value,words", [("Infinity", ["Infinity", "line 30"]), ("NaN", ["NaN", "line 30"]),
+                                         ("1e400", ["1e400", "beyond floating-point range", "line 30"]),
+                                         ("1" + "0" * 400, ["401 digits", "line 30"]),
+                                         ("1" * 5000, ["5000 digits", "line 30"]),
+                                         ("40000", ["image_size", "40000", "32766"]),
+                                         ("true", ["image_size", "True"])])
+def test_model_json_with_absurd_numbers(tmp_path, out, capsys, value, words):
+    m = tmp_path / "m.json"
+    m.write_text(MODEL.read_text().replace('"image_size": [\n    640,', f'"image_size": [\n    {value},', 1))
+    assert value in m.read_text()
+    for args in (["info", m], ["undistort", IMG, "--model", m, "-o", out / "u.png"]):
+        assert_refused(capsys, args, str(m), *words, folder=out)
+
+
+def test_model_json_nested_too_deep_and_with_a_bom(tmp_path, capsys):
+    deep = tmp_path / "deep.json"
+    deep.write_text('{"format": "calibkit-camera-model", "x": ' + "[" * 100000 + "]" * 100000 + "}")
+    assert_refused(capsys, ["info", deep], str(deep), "nested too deeply")
+    bom = tmp_path / "bom.json"
+    bom.write_bytes(b"\xef\xbb\xbf" + MODEL.read_bytes())
+    code, outp, err = cli(capsys, "info", bom)
+    assert code == 0 and "ocam" in outp, err
+    vtrue = tmp_path / "vtrue.json"
+    vtrue.write_text(MODEL.read_text().replace('"version": 1', '"version": true', 1))
+    assert_refused(capsys, ["info", vtrue], "version True")
+
+
+def test_info_of_a_device_or_a_fifo_is_refused_without_reading(tmp_path, capsys):
+    os.mkfifo(tmp_path / "fifo")  # opening it would block until a writer comes: never opened
+    assert_refused(capsys, ["info", tmp_path / "fifo"], "a pipe (FIFO), not a model file")
+    assert_refused(capsys, ["info", "/dev/zero"], "/dev/zero", "a character device")
+    assert_refused(capsys, ["info", tmp_path], "a folder, not a model file")
+    (tmp_path / "loop").symlink_to(tmp_path / "loop")
+    assert_refused(capsys, ["info", tmp_path / "loop"], "a symlink loop")
+
+
+@pytest.mark.parametrize("damage", ["deep", "found without corners"])
+def test_a_damaged_corner_cache_is_detected_again(tmp_path, capsys, damage):
+    s, _ = _small_session(tmp_path, n=3, duplicate=False)
+    assert cli(capsys, "detect", s)[0] == 0
+    cache = s / ".calibkit" / "corners.json"
+    if damage == "deep":
+        cache.write_text("[" * 100000 + "]" * 100000)
+    else:
+        doc = json.loads(cache.read_text())
+        for e in doc["images"]:
+            e["corners"] = None
+        cache.write_text(json.dumps(doc))
+    code, outp, err = cli(capsys, "detect", s, "--json")
+    assert code == 0 and json.loads(outp)["images_found"] == 3, err
+
+
+def test_a_symlink_loop_in_a_sequences_image_column(tmp_path, capsys):
+    from tests.test_sequence import _write_seq
+    folder = _write_seq(tmp_path / "q")
+    (folder / "images" / "0002.png").unlink()
+    (folder / "images" / "0002.png").symlink_to(folder / "images" / "0002.png")
+    assert_refused(capsys, ["slam", "run", folder], "odometry.csv row 4", "0002.png", "symlink loop")
+
+
+def test_two_odometry_rows_with_one_photo(tmp_path, capsys):
+    from tests.test_sequence import _edit, _write_seq
+    folder = _write_seq(tmp_path / "q")
+    _edit(folder / "odometry.csv", "images/0002.png", "images/0000.png")
+    assert_refused(capsys, ["slam", "run", folder], "odometry.csv row 4", "0000.png", "photo of row 2")
+
+
+@pytest.mark.parametrize("every", ["1e308f", "1e308", "1e308s"])
+def test_absurd_frame_steps(tmp_path, out, capsys, every):
+    fr = tmp_path / "fr"
+    fr.mkdir()
+    shutil.copy(IMG, fr / "a.png")
+    assert_refused(capsys, ["calibrate", fr, "--every", every, "--board", "9x6", "--square", "0.04",
+                            "-o", out / "m.json"], "--every", "at most", folder=out)
+
+
+def test_an_absurd_remap_cache_cap_is_no_cap(tmp_path, out, capsys, monkeypatch):
+    from calibkit import undistort
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
+    monkeypatch.setenv("CALIBKIT_REMAP_CACHE_MB", "1e308")
+    assert undistort.disk_cap_bytes() == int(undistort.MAX_DISK_CAP_MB * 1e6)
+    undistort.clear_memory_cache()
+    code, _, err = cli(capsys, "undistort", IMG, "--model", MODEL, "--size", "64x48", "-o", out / "u.png")
+    assert code == 0, err
+    assert len(list((tmp_path / "xdg" / "calibkit" / "remap").glob("*.npz"))) == 1
+
+
+@pytest.mark.parametrize("pattern", ["{stem:>300}.png", "{stem!r}.png", "{0}.png", "{stem.upper}.png", "{stem"])
+def test_output_patterns_hold_stem_and_name_only(tmp_path, out, capsys, pattern):
+    d = tmp_path / "in"
+    d.mkdir()
+    for n in ("a.png", "b.png"):
+        shutil.copy(IMG, d / n)
+    assert_refused(capsys, ["undistort", d, "--model", MODEL, "-o", str(out / pattern)], "{stem} and {name} only",
+                   folder=out)
+
+
+def test_an_output_name_too_long_for_a_file_system(out, capsys):
+    o = out / ("x" * 300 + ".json")
+    assert_refused(capsys, ["export", MODEL, "--to", "calibkit", "-o", o], "longer than the 255", folder=out)
+
+
+def test_a_closed_stdout_ends_quietly():
+    import subprocess
+    import sys
+    p = subprocess.Popen([sys.executable, "-m", "calibkit.cli", "info", "--json", str(MODEL)],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    p.stdout.close()  # the reader is gone before calibkit writes (as `| head -0`)
+    err = p.stderr.read().decode()
+    assert p.wait(timeout=60) == 141 and err == "", err
+
+
+def test_sigterm_while_an_error_is_being_reported(capsys, monkeypatch):
+    import signal
+    from calibkit.commands import common
+    said = []
+
+    def eprint(*a):
+        said.append(" ".join(map(str, a)))
+        if len(said) == 1:  # the signal lands inside the CalibkitError handler
+            os.kill(os.getpid(), signal.SIGTERM)
+
+    monkeypatch.setattr(common, "eprint", eprint)
+    before = signal.getsignal(signal.SIGTERM)
+    assert main(["info", str(ROOT / "no-such-model.json")]) == 143
+    assert said[0].startswith("calibkit: error:") and said[-1] == "calibkit: terminated"
+    assert signal.getsignal(signal.SIGTERM) == before
+
+
+def test_laser_tilt_with_a_rig_and_a_shot_given_twice(tmp_path, out, capsys):
+    rig = tmp_path / "rig.json"
+    rig.write_text("{}")
+    assert_refused(capsys, ["laser", IMG, "--model", MODEL, "--rig", rig, "--tilt", "2"], "--tilt 2", "--rig")
+    assert_refused(capsys, ["laser", "calibrate", f"{IMG}={H}", f"{IMG}=2.5", "--model", MODEL, "-o", out / "r.json"],
+                   "the same image", "counts once", folder=out)

@@ -11,7 +11,6 @@ camera +y. A calibrated rig (:func:`calibkit.ceiling.rigfit.calibrate_rig`) also
 carries the 1-sigma uncertainty of its direction and what the calibration measured.
 """
 
-import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -117,10 +116,4 @@ def save_rig(rig: LaserRig, path) -> Path:
 def load_rig(path) -> LaserRig:
     """A rig written by :func:`save_rig`; CalibkitError when missing or not a rig file."""
     path = Path(path)
-    try:
-        doc = json.loads(path.read_text())
-    except FileNotFoundError:
-        raise CalibkitError(f"{path}: no such laser rig file") from None
-    except (OSError, UnicodeDecodeError, ValueError) as e:
-        raise CalibkitError(f"{path}: cannot read the laser rig file ({e.__class__.__name__})") from None
-    return LaserRig.from_dict(doc, str(path))
+    return LaserRig.from_dict(atomic.read_user_json(path, "laser rig file"), str(path))

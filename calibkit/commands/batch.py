@@ -149,11 +149,17 @@ def name_outputs(images, out, inputs, flag="-o", check=None) -> list:
     from pathlib import Path
     from ..errors import CalibkitError
     from .common import check_output
-    if "{" in out:
+    if "{" in out or "}" in out:
+        import string
         try:
-            outs = [out.format(stem=Path(p).stem, name=Path(p).name) for p in images]
-        except (KeyError, IndexError, ValueError) as e:
+            fields = [(f, spec, conv) for _, f, spec, conv in string.Formatter().parse(out) if f is not None]
+        except ValueError as e:
             raise CalibkitError(f"{flag} {out}: a pattern may hold {{stem}} and {{name}} only ({e})") from None
+        bad = [f"{{{f}{'!' + c if c else ''}{':' + sp if sp else ''}}}" for f, sp, c in fields
+               if f not in ("stem", "name") or sp or c]
+        if bad:  # no format specs or conversions: {stem:>300} would make names no file system takes
+            raise CalibkitError(f"{flag} {out}: a pattern may hold {{stem}} and {{name}} only, not {bad[0]}")
+        outs = [out.format(stem=Path(p).stem, name=Path(p).name) for p in images]
     else:
         from ..boards import IMAGE_SUFFIXES
         if Path(out).suffix.lower() in IMAGE_SUFFIXES and not os.path.isdir(out):

@@ -61,6 +61,7 @@ def check_output(path, *, inputs=(), kind="file", flag="-o"):
     if path is None:
         return path
     import stat
+    from ..atomic import file_kind, os_reason
     p = os.fspath(path)
     if not p:
         raise CalibkitError(f"{flag}: an empty path")
@@ -70,13 +71,13 @@ def check_output(path, *, inputs=(), kind="file", flag="-o"):
     except FileNotFoundError:
         st = None  # a new file (or a dangling symlink, which the atomic rename replaces)
     except OSError as e:
-        raise CalibkitError(f"{flag} {p}: {_os_reason(e)}") from None
+        raise CalibkitError(f"{flag} {p}: {os_reason(e)}") from None
     if kind == "file" and st is not None and stat.S_ISDIR(st.st_mode):
         raise CalibkitError(f"{flag} {p}: is an existing folder, not a file name")
     if kind == "file" and st is not None and not stat.S_ISREG(st.st_mode):
         # the atomic rename would replace a device, a pipe or a socket (or the symlink to one,
         # as /dev/stdout is) with a regular file
-        raise CalibkitError(f"{flag} {p}: is {_file_kind(st.st_mode)}, not a regular file; write to a file")
+        raise CalibkitError(f"{flag} {p}: is {file_kind(st.st_mode)}, not a regular file; write to a file")
     if kind == "dir" and st is not None and not stat.S_ISDIR(st.st_mode):
         raise CalibkitError(f"{flag} {p}: exists and is not a folder")
     for src in inputs:
@@ -109,21 +110,6 @@ def _inside(src, folder) -> bool:
     import os
     a, d = os.path.realpath(src), os.path.realpath(folder)
     return a != d and os.path.commonpath([a, d]) == d
-
-
-def _file_kind(mode) -> str:
-    import stat
-    return ("a character device" if stat.S_ISCHR(mode) else "a block device" if stat.S_ISBLK(mode)
-            else "a pipe (FIFO)" if stat.S_ISFIFO(mode) else "a socket" if stat.S_ISSOCK(mode)
-            else "not a regular file")
-
-
-def _os_reason(e: OSError) -> str:
-    """An OSError as a few words: 'a symlink loop', 'permission denied', ..."""
-    import errno
-    return {errno.ELOOP: "a symlink loop", errno.ENAMETOOLONG: "the name is too long",
-            errno.EACCES: "permission denied", errno.ENOTDIR: "a part of the path is not a folder"}.get(
-        e.errno, e.strerror or e.__class__.__name__)
 
 
 NAME_MAX = 255  # the longest file name (one path component) Linux's file systems take, bytes
@@ -201,7 +187,7 @@ RANGES = {
     "ceiling --sigma-height": (0.0, 2.0, "m", False, False),
     "ceiling --baseline": (0.0, 2.0, "m", True, False),
     "laser --baseline": (0.0, 2.0, "m", True, False),
-    "laser --band": (0.0, 500.0, "px", True, False),
+    "laser --band": (1.0, 500.0, "px", False, False),  # narrower than a pixel is no strip to search
     "laser --tilt": (-45.0, 45.0, "deg", False, False),
     "export --fov": (0.0, 360.0, "deg", True, False),
     "slam experiment --runs": (1, 1000, "", False, False),
@@ -209,14 +195,42 @@ RANGES = {
     "synth --blur": (0.0, 10.0, "px", False, False),
     "synth --views": (3, 500, "", False, False),
     "synth --n": (1, 10000, "", False, False),
+    "synth --steps": (1, 100000, "", False, False),
+    "synth --photo-every": (1, 100000, "", False, False),
+    "synth --table-photo": (0, 100000, "", False, False),
+    "synth --square": (0.0, 10.0, "m", True, True),
+    "synth --marker": (0.0, 10.0, "m", True, True),
+    "synth --spacing": (0.0, 2.0, "", True, True),
+    "detect --square": (0.0, 10.0, "m", True, True),
+    "calibrate --square": (0.0, 10.0, "m", True, True),
+    "calibrate --max-frames": (3, 10000, "", False, False),
+    "capture-plan --next": (0, 100, "", False, False),
+    "--workers": (1, 256, "", False, False),
+    "--seed": (0, None, "", False, False),  # numpy's generators take a seed >= 0
 }
-HARD_HIGH = {"export --fov", "laser --tilt"}  # limits of geometry, never lifted
+# limits of geometry or of the libraries, never lifted
+HARD_HIGH = {"export --fov", "laser --tilt", "synth --square", "synth --marker", "synth --spacing",
+             "detect --square", "calibrate --square", "--seed"}
+
+
+def check_numbers(a, command):
+    """Every numeric flag of the parsed arguments `a` of `command` ("synth session", "laser", ...)
+    against its plausible range in RANGES, before any work: the one check of every int and float
+    flag (argparse's int/float parse them; NaN and infinity never pass). A key without a command
+    ("--seed") holds for every command with that flag."""
+    for key in RANGES:
+        cmd, _, flag = key.rpartition(" ")
+        value = getattr(a, flag.lstrip("-").replace("-", "_"), None)
+        if value is None or isinstance(value, (bool, str, list)):
+            continue
+        if not cmd or command == cmd or command.startswith(cmd + " "):
+            check_flag(cmd, flag, value)
 
 
 def check_flag(command, flag, value):
     """check_range with the range RANGES[f"{command} {flag}"]."""
-    lo, hi, unit, lo_open, hi_open = RANGES[f"{command} {flag}"]
-    key = f"{command} {flag}"
+    key = f"{command} {flag}".strip()
+    lo, hi, unit, lo_open, hi_open = RANGES[key]
     override = None if key in HARD_HIGH else ("CALIBKIT_ALLOW_IMPLAUSIBLE=1", implausible_allowed())
     return check_range(value, flag, lo, hi, lo_open=lo_open, hi_open=hi_open, unit=unit, override=override)
 

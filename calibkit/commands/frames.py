@@ -22,7 +22,8 @@ def wanted(a) -> bool:
 def prepare(a, command, progress):
     """Choose the frames of a.session into a session folder; returns (folder, frames.json document)."""
     from pathlib import Path
-    from ..boards import board_from_toml
+    import os
+    from ..boards import board_from_toml, read_toml, toml_table
     from ..errors import CalibkitError
     from ..frames import frames_session, parse_every, read_frame_decisions
     from ..frames.select import MAX_FRAMES
@@ -36,12 +37,8 @@ def prepare(a, command, progress):
     size, square = board_args(a)
     toml = src / "session.toml" if src.is_dir() else None
     meta = {}
-    if toml is not None and toml.is_file():
-        import tomllib
-        try:
-            meta = tomllib.loads(toml.read_text()).get("board", {})
-        except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
-            raise CalibkitError(f"{toml}: not valid TOML ({e})") from None
+    if toml is not None and os.path.lexists(toml):
+        meta = toml_table(read_toml(toml, "session.toml"), "board", str(toml))
     board = board_from_toml(meta, str(src), size, square)
     folder, _ = frames_session(src, board, out, every=every, max_frames=a.max_frames or MAX_FRAMES,
                                progress=progress, command=command)

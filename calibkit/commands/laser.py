@@ -11,7 +11,7 @@ def register(sub):
     la.add_argument("args", nargs="+", metavar="IMAGE... | calibrate SHOTS")
     la.add_argument("--model", required=True)
     la.add_argument("--baseline", type=float, default=0.22, metavar="METRES")
-    la.add_argument("--tilt", type=float, default=0.0, metavar="DEG", help="the laser's known tilt")
+    la.add_argument("--tilt", type=float, default=None, metavar="DEG", help="the laser's known tilt (default 0)")
     la.add_argument("--rig", metavar="RIG.json", help="a rig from `calibkit laser calibrate` (replaces --tilt)")
     la.add_argument("--band", type=float, metavar="PX", help="search this far either side of the laser's curve")
     la.add_argument("--fit", default="direction", choices=["direction", "tilt", "line"], help="(calibrate)")
@@ -26,13 +26,24 @@ def run(a):
     from .common import check_flag, check_output
     for flag, v in (("--baseline", a.baseline), ("--tilt", a.tilt), ("--band", a.band)):
         check_flag("laser", flag, v)
+    if a.rig and a.tilt is not None:
+        raise CalibkitError(f"--tilt {a.tilt:g} with --rig {a.rig}: the rig holds the laser's direction; give one")
+    a.tilt = 0.0 if a.tilt is None else a.tilt
     if a.args[0] == "calibrate":
+        import os
+        from ..ceiling.rigfit import read_shots
         if not a.output or len(a.args) < 2:
             raise CalibkitError("laser calibrate needs shots (SHOTS.csv or IMAGE=HEIGHT ...) and -o RIG.json")
         shots = a.args[1] if len(a.args) == 2 and "=" not in a.args[1] else a.args[1:]
-        inputs = [a.model, a.rig] + ([shots] if isinstance(shots, str) else [s.split("=")[0] for s in shots])
+        pairs, seen = read_shots(shots), {}
+        for img, _ in pairs:  # the same photo twice would count its dot twice in the fit
+            key = os.path.realpath(img)
+            if key in seen:
+                raise CalibkitError(f"shot {img}: the same image as shot {seen[key]}; each shot counts once")
+            seen[key] = img
+        inputs = [a.model, a.rig] + ([shots] if isinstance(shots, str) else []) + [img for img, _ in pairs]
         check_output(a.output, inputs=inputs)
-        return run_calibrate(shots, a.model, a.baseline, a.output, fit=a.fit, as_json=a.json)
+        return run_calibrate(pairs, a.model, a.baseline, a.output, fit=a.fit, as_json=a.json)
     from .batch import is_batch
     if is_batch(a.args):
         return run_batch_heights(a)

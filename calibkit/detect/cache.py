@@ -13,8 +13,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from ..atomic import writable_dir as _writable_dir, write_json
+from ..atomic import read_user_json, writable_dir as _writable_dir, write_json
 from ..boards import Board, Session
+from ..errors import CalibkitError
 from .corners import DETECTOR_VERSION, ImageCorners
 
 def _user_cache_file(session: Session) -> Path:
@@ -47,8 +48,8 @@ def _cache_header(board: Board) -> dict:
 def _load_cache(path: Path, board: Board) -> list:
     """The cached entries; [] when missing, corrupt or for another detector/board."""
     try:
-        doc = json.loads(path.read_text())
-    except (OSError, ValueError):
+        doc = read_user_json(path, "corner cache")
+    except CalibkitError:  # missing, damaged, too deep, not a file: detected again
         return []
     if not isinstance(doc, dict) or any(doc.get(k) != v for k, v in _cache_header(board).items()):
         return []
@@ -72,8 +73,10 @@ def _from_entry(name: str, e: dict, n_corners: int) -> ImageCorners | None:
             [(np.nan, np.nan) if c is None else c for c in e["corners"]], np.float64).reshape(n_corners, 2)
         size = None if e["image_size"] is None else tuple(int(v) for v in e["image_size"])
         dropped = tuple({"corner": int(d["corner"]), "reason": str(d["reason"])} for d in e["dropped"])
+        if e["status"] == "found" and (corners is None or size is None or not np.isfinite(corners).any()):
+            return None  # says found but holds no corners (or no image size): detected again
         return ImageCorners(name, e["status"], corners, size, e["detector"], e["reason"], dropped)
-    except (KeyError, TypeError, ValueError):
+    except (KeyError, TypeError, ValueError, AttributeError):
         return None
 
 
@@ -99,8 +102,8 @@ def load_rectified(session: Session, board: Board) -> dict:
     a key covers the image's bytes, the first model and the search's settings."""
     path = rectified_cache_path(session)
     try:
-        doc = json.loads(path.read_text())
-    except (OSError, ValueError):
+        doc = read_user_json(path, "corner cache")
+    except CalibkitError:
         return {}
     if not isinstance(doc, dict) or any(doc.get(k) != v for k, v in _cache_header(board).items()):
         return {}

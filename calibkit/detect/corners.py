@@ -12,6 +12,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from ..atomic import MAX_IMAGE_BYTES, read_user_bytes
+from ..errors import CalibkitError
 from ..boards import Board
 from .decode import _as_gray_u8, _decode, cv2_error_text
 from .grid import MAX_GRID_FRACTION, grid_residuals, mark_off_grid  # noqa: F401  (public here since detect-2)
@@ -181,9 +183,9 @@ def detect_image(path, board: Board, *, image=None) -> ImageCorners:
     name = Path(path).name
     if image is None:
         try:
-            data = Path(path).read_bytes()
-        except OSError as e:
-            return ImageCorners(name, "unreadable", None, None, None, f"cannot read: {e.strerror or e}")
+            data = read_user_bytes(path, "image", MAX_IMAGE_BYTES)
+        except CalibkitError as e:
+            return ImageCorners(name, "unreadable", None, None, None, f"cannot read: {e}")
         gray, why = _decode(data)
         if gray is None:
             return ImageCorners(name, "unreadable", None, None, None, why)

@@ -8,6 +8,8 @@ import types
 from concurrent.futures import ThreadPoolExecutor, as_completed
 from pathlib import Path
 
+from ..atomic import MAX_IMAGE_BYTES, read_user_bytes
+from ..errors import CalibkitError
 from ..boards import Board, Session
 from .cache import _cache_header, _from_entry, _load_cache, _save_cache, _to_entry, cache_path
 from .corners import ImageCorners, _result
@@ -37,9 +39,9 @@ def _image_name(session: Session, p: Path) -> str:
 def _detect_file(p: Path, name: str, board: Board, cached: dict):
     """-> (ImageCorners, sha256 | None, from_cache)."""
     try:
-        data = Path(p).read_bytes()
-    except OSError as e:
-        return ImageCorners(name, "unreadable", None, None, None, f"cannot read: {e.strerror or e}"), None, False
+        data = read_user_bytes(p, "image", MAX_IMAGE_BYTES)
+    except CalibkitError as e:
+        return ImageCorners(name, "unreadable", None, None, None, f"cannot read: {e}"), None, False
     sha = hashlib.sha256(data).hexdigest()
     if sha in cached:
         hit = _from_entry(name, cached[sha], board.n_corners)

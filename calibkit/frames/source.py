@@ -8,6 +8,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from ..atomic import MAX_IMAGE_BYTES, read_user_bytes
 from ..boards import IMAGE_SUFFIXES, session_images
 from ..errors import CalibkitError
 
@@ -24,6 +25,10 @@ class Every:
         return f"{self.value:g}s" if self.unit == "s" else f"{int(self.value)}f"
 
 
+MAX_EVERY_S = 86400.0     # the longest --every step: a day of video
+MAX_EVERY_FRAMES = 10 ** 7  # a day at 115 fps
+
+
 def parse_every(text) -> Every:
     """'0.25s', '0.25' (seconds), '250ms' or '5f' (every 5th frame) -> Every; CalibkitError otherwise."""
     m = re.fullmatch(r"\s*([0-9]*\.?[0-9]+(?:[eE][-+]?[0-9]+)?)\s*(s|ms|f)?\s*", str(text))
@@ -36,6 +41,9 @@ def parse_every(text) -> Every:
         raise CalibkitError(f"--every {text!r}: a frame step is a whole number >= 1")
     if v <= 0:
         raise CalibkitError(f"--every {text!r}: the step must be > 0")
+    if v > (MAX_EVERY_FRAMES if unit == "f" else MAX_EVERY_S):
+        raise CalibkitError(f"--every {text!r}: a step of at most {MAX_EVERY_S:g} s (a day) or "
+                            f"{MAX_EVERY_FRAMES:g} frames")
     return Every(v, unit)
 
 
@@ -88,7 +96,7 @@ def frame_source(path, every: Every):
 
 def _folder_frames(files, step):
     for k, f in enumerate(files):
-        data = np.fromfile(f, np.uint8)
+        data = np.frombuffer(read_user_bytes(f, "image", MAX_IMAGE_BYTES), np.uint8)
         img = cv2.imdecode(data, cv2.IMREAD_GRAYSCALE) if data.size else None
         if img is None:
             raise CalibkitError(f"{f}: not an image OpenCV can read")

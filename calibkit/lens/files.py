@@ -22,7 +22,7 @@ import numpy as np
 from .. import atomic
 from ..errors import CalibkitError
 from . import derived, names, trusted
-from .model import CameraModel, make_model
+from .model import CameraModel, image_size_problem, make_model
 
 FORMAT = "calibkit-camera-model"
 VERSION = 1
@@ -193,7 +193,7 @@ def model_from_dict(doc: dict, where="model") -> CameraModel:
     if not isinstance(doc, dict) or doc.get("format") != FORMAT:
         raise CalibkitError(f"{where}: not a calibkit model file (format is not {FORMAT!r})")
     ver = _require(doc, "version", where)
-    if ver != VERSION:
+    if isinstance(ver, bool) or ver != VERSION:
         raise CalibkitError(f"{where}: model file version {ver!r} unknown (this calibkit reads version {VERSION})")
     lensmodel = _require(doc, "lensmodel", where)
     try:
@@ -205,8 +205,10 @@ def model_from_dict(doc: dict, where="model") -> CameraModel:
     n = names.n_params(order)
     params = _finite_list(_require(doc, "params", where), n, "params", where)
     size = _require(doc, "image_size", where)
-    if (not isinstance(size, list) or len(size) != 2 or not all(_number(v) and v == int(v) and v >= 1 for v in size)):
-        raise CalibkitError(f"{where}: field 'image_size' must be [width, height], two positive integers, not {size!r}")
+    why = image_size_problem(size) if isinstance(size, list) else "not a list"
+    if why:
+        raise CalibkitError(f"{where}: field 'image_size' must be [width, height], two positive integers: "
+                            f"{why}")
     size = (int(size[0]), int(size[1]))
     stdev = doc.get("params_stdev")
     if stdev is not None:
@@ -343,8 +345,9 @@ def from_ocamcalib_text(text: str, where="calib_results.txt") -> CameraModel:
     row, col = ctr
     c, d, e = aff
     h, w = size
-    if h != int(h) or w != int(w) or h < 1 or w < 1:
-        raise CalibkitError(f"{where}: image size {h:g} x {w:g} (height, width) is not two positive integers")
+    why = image_size_problem((w, h))
+    if why:
+        raise CalibkitError(f"{where}: image size {h:g} x {w:g} (height, width) is not two positive integers: {why}")
     prov = {"imported_from": "OCamCalib calib_results.txt", "source": where,
             "centre_convention": "0-based (row, column), as OCamCalib v3.0 writes it"}
     if old_writer:  # calibkit < 0.2 added one to the centre: undo it
@@ -364,18 +367,9 @@ def save_ocamcalib(m: CameraModel, path) -> Path:
 def load_model(path) -> CameraModel:
     """Read a calibkit JSON or an OCamCalib calib_results.txt, told apart by content."""
     path = Path(path)
-    try:
-        text = path.read_text()
-    except FileNotFoundError:
-        raise CalibkitError(f"{path}: no such model file") from None
-    except (OSError, UnicodeDecodeError) as e:
-        raise CalibkitError(f"{path}: cannot read model file ({e.__class__.__name__})") from None
+    text = atomic.read_user_text(path, "model file")  # a regular file of sane size; a BOM is dropped
     if text.lstrip().startswith("{"):
-        try:
-            doc = json.loads(text)
-        except json.JSONDecodeError as e:
-            raise CalibkitError(f"{path}: not valid JSON ({e.msg} at line {e.lineno})") from None
-        return model_from_dict(doc, str(path))
+        return model_from_dict(atomic.loads_user_json(text, str(path), "calibkit model file"), str(path))
     if "ocam_model" in text or text.lstrip().startswith("#polynomial"):
         return from_ocamcalib_text(text, str(path))
     raise CalibkitError(f"{path}: neither a calibkit model (JSON) nor an OCamCalib calib_results.txt")

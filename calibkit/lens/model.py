@@ -22,6 +22,29 @@ from . import derived, names
 from .derived import FAST_PATH_TARGET_PX, affine_gain, image_rho, monotonic_limit  # noqa: F401 (API)
 
 
+# The largest image side calibkit takes, px: OpenCV's remap (and warpAffine, warpPerspective)
+# assert that every side of the source and destination is below SHRT_MAX (32767).
+MAX_IMAGE_SIDE = 32766
+
+
+def image_size_problem(size):
+    """None when `size` is (w, h), two integers 1..MAX_IMAGE_SIDE (a bool is not one), else
+    what is wrong, in words. The one check of every image size calibkit hands to OpenCV
+    (a model file's, undistort's --size, a decoded image's)."""
+    try:
+        w, h = size
+    except (TypeError, ValueError):
+        return "not two numbers (width, height)"
+    for v in (w, h):
+        if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)):
+            return f"{v!r} is not a number of pixels"
+        if not math.isfinite(v) or v != int(v) or v < 1:
+            return f"{v!r} is not a positive integer"
+        if v > MAX_IMAGE_SIDE:
+            return f"a side of {int(v)} px, beyond the {MAX_IMAGE_SIDE} px that OpenCV's remap takes"
+    return None
+
+
 @dataclass(frozen=True, eq=False)
 class CameraModel:
     """An immutable calibrated camera.
@@ -143,9 +166,10 @@ def make_model(lensmodel, params, image_size, stdev=None, provenance=None) -> Ca
     if params.shape != (names.n_params(order),):
         raise ValueError(f"{lensmodel} takes {names.n_params(order)} parameters, got {params.shape}")
     derived.check_params(params, order)
+    why = image_size_problem(image_size)
+    if why:
+        raise ValueError(f"image size {tuple(image_size)!r}: {why}")
     w, h = (int(v) for v in image_size)
-    if w <= 0 or h <= 0:
-        raise ValueError(f"image size {image_size} is not positive")
     rho_max, theta_max = derived.valid_region(params, order, (w, h))
     inverse, err = derived.fit_inverse(params, order, rho_max, theta_max)
     return CameraModel(lensmodel, params, (w, h), rho_max, theta_max, inverse, err,

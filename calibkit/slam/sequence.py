@@ -71,12 +71,14 @@ folder, an unknown robot model, a wheelbase or period that is not positive: one
 import csv
 import json
 import math
-import tomllib
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
+from ..atomic import os_reason, read_user_text
+from ..boards import read_toml, toml_table
 from ..errors import CalibkitError
 
 ODOMETRY_COLUMNS = ("step", "t_s", "v_mps", "steer_rad", "image")
@@ -184,10 +186,12 @@ def _number(text, where, name, *, integer=False):
 
 def _read_csv(path, columns):
     """The rows of a CSV file as (line number, dict) after checking its header."""
-    if not path.is_file():
+    import io
+    if not os.path.lexists(path):
         raise CalibkitError(f"{path}: file not found")
+    text = read_user_text(path, "CSV file")  # a regular file of sane size; a BOM is dropped
     try:
-        with open(path, newline="", encoding="utf-8") as f:
+        with io.StringIO(text, newline="") as f:
             reader = csv.DictReader(f)
             header = reader.fieldnames
             if not header:
@@ -238,14 +242,7 @@ def _toml_number(tab, key, where, *, default=None, positive=False, nonneg=False)
 
 
 def _table(doc, name, where, required=True):
-    t = doc.get(name)
-    if t is None:
-        if required:
-            raise CalibkitError(f"{where}: missing [{name}]")
-        return None
-    if not isinstance(t, dict):
-        raise CalibkitError(f"{where}: {name} must be a table [{name}]")
-    return t
+    return toml_table(doc, name, where, required) or None
 
 
 def _file_in(folder, tab, key, where):
@@ -266,10 +263,7 @@ def read_config(folder):
     path = folder / "sequence.toml"
     if not path.is_file():
         raise CalibkitError(f"{path}: file not found (a sequence folder needs sequence.toml)")
-    try:
-        doc = tomllib.loads(path.read_text(encoding="utf-8"))
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
-        raise CalibkitError(f"{path}: not valid TOML ({e})") from None
+    doc = read_toml(path, "sequence.toml")
     rt = _table(doc, "robot", path)
     w = f"{path} [robot]"
     model = rt.get("model")
@@ -335,7 +329,11 @@ def _image_in(folder, name, where):
         raise CalibkitError(f"{where}: image {name!r} is an absolute path (it must be relative to the "
                             "sequence folder)")
     p = folder / name
-    real, root = p.resolve(), folder.resolve()
+    try:
+        real, root = p.resolve(), folder.resolve()
+    except (OSError, RuntimeError) as e:  # RuntimeError: Python 3.12's resolve() on a symlink loop
+        why = os_reason(e) if isinstance(e, OSError) else "a symlink loop"
+        raise CalibkitError(f"{where}: image {name!r}: {why} ({p})") from None
     if not real.is_relative_to(root):
         raise CalibkitError(f"{where}: image {name!r} resolves to {real}, outside the sequence folder {root}")
     if not p.is_file():
@@ -365,6 +363,7 @@ def _read_odometry(folder, odo, robot):
     """odometry.csv's rows checked (module docstring): (lines, steps, t, v, steer, images)."""
     rows = _read_csv(odo, ODOMETRY_COLUMNS)
     lines, steps, t, v, a, images = [], [], [], [], [], []
+    seen = {}
     for line, row in rows:
         where = f"{odo} row {line}"
         lines.append(line)
@@ -375,6 +374,12 @@ def _read_odometry(folder, odo, robot):
         _check_limits(where, robot, v[-1], a[-1], t[-1], t[-2] if len(t) > 1 else None)
         name = row["image"].strip()
         images.append(_image_in(folder, name, where) if name else None)
+        if name:  # one photo is taken at one step: a second row naming it is a copy-paste slip
+            key = os.path.normpath(name)
+            if key in seen:
+                raise CalibkitError(f"{where}: image {name!r} is the photo of row {seen[key]} too (each photo "
+                                    "is taken at one step)")
+            seen[key] = line
     _check_steps(odo, lines, steps)
     if len(t) == 1 and robot.ts_s is None:
         raise CalibkitError(f"{odo}: one row and no [robot] ts_s in sequence.toml: the step's period is unknown")
