@@ -140,10 +140,26 @@ def _pair(b, key, where, least):
     return int(v[0]), int(v[1])
 
 
+def dictionary_name(kind: str, text):
+    """The one spelling of a dictionary, for session.toml, --dict and --dictionary alike:
+    '5x5_100', 'DICT_5X5_100' -> '5x5_100'; '36h11', 'tag36h11', 'DICT_APRILTAG_36h11' -> '36h11'.
+    A name it does not know is returned as given (make_board then refuses it)."""
+    if text is None or not isinstance(text, str):
+        return text
+    t = text.strip().lower()
+    t = t[5:] if t.startswith("dict_") else t
+    if kind == "aprilgrid":
+        t = t[9:] if t.startswith("apriltag_") else t
+        t = t[3:] if t.startswith("tag") else t
+        return {f.lower(): f for f in APRILTAG_FAMILIES}.get(t, text)
+    return t if t in ARUCO_DICTIONARIES else text
+
+
 def make_board(kind, size, square_m, marker_m=None, dictionary=None, spacing_ratio=None, where="board") -> Board:
     """A validated Board. `size`: checkerboard inner corners, ChArUco squares, AprilGrid tags (columns, rows)."""
     if kind not in KINDS:
         raise CalibkitError(f"{where}: board kind {kind!r} is not one of {', '.join(KINDS)}")
+    dictionary = dictionary_name(kind, dictionary)
     cols, rows = int(size[0]), int(size[1])
     if kind == "checkerboard":
         return Board(cols, rows, float(square_m))

@@ -28,7 +28,7 @@ from decimal import Decimal, InvalidOperation
 from pathlib import Path
 
 from . import atomic
-from .boards import APRILTAG_FAMILIES, ARUCO_DICTIONARIES, KINDS, Board, board_toml_items, make_board, parse_board_size
+from .boards import KINDS, Board, board_toml_items, make_board, parse_board_size
 from .errors import CalibkitError
 
 # paper sizes, metres, portrait (width, height): ISO 216 and ANSI
@@ -92,19 +92,6 @@ def paper_name(paper) -> str:
 
 # ---- the board from the command's words ----------------------------------------------------
 
-def _dictionary_name(kind: str, text):
-    """'5x5_100', 'DICT_5X5_100' -> '5x5_100'; '36h11', 'tag36h11', 'DICT_APRILTAG_36h11' -> '36h11'."""
-    if text is None:
-        return None
-    t = str(text).strip().lower()
-    t = t[5:] if t.startswith("dict_") else t
-    if kind == "aprilgrid":
-        t = t[9:] if t.startswith("apriltag_") else t
-        t = t[3:] if t.startswith("tag") else t
-        return {f.lower(): f for f in APRILTAG_FAMILIES}.get(t, str(text))
-    return t if t in ARUCO_DICTIONARIES else str(text)
-
-
 def parse_board_spec(text) -> tuple:
     """'9x6' (checkerboard inner corners), 'charuco:11x8' (squares), 'aprilgrid:6x6' (tags)
     -> (kind, (cols, rows)) in the kind's own units (make_board's `size`)."""
@@ -159,7 +146,7 @@ def board_from_args(board_text, square=None, marker=None, dictionary=None, spaci
                                 f"e.g. 0.3)") from None
         if not math.isfinite(ratio):
             raise CalibkitError(f"--spacing {spacing!r} is not a finite number")
-    return make_board(kind, size, side_m, marker_m, _dictionary_name(kind, dictionary), ratio, where="pattern")
+    return make_board(kind, size, side_m, marker_m, dictionary, ratio, where="pattern")
 
 
 # ---- layout -----------------------------------------------------------------------

@@ -684,3 +684,59 @@ def test_laser_tilt_with_a_rig_and_a_shot_given_twice(tmp_path, out, capsys):
     assert_refused(capsys, ["laser", IMG, "--model", MODEL, "--rig", rig, "--tilt", "2"], "--tilt 2", "--rig")
     assert_refused(capsys, ["laser", "calibrate", f"{IMG}={H}", f"{IMG}=2.5", "--model", MODEL, "-o", out / "r.json"],
                    "the same image", "counts once", folder=out)
+
+
+# ---- issue 22: silently wrong results --------------------------------------------------------------
+
+def test_a_fast_path_outside_its_contract_is_refitted_on_reading(tmp_path, capsys):
+    from calibkit.lens import derived
+    from calibkit.lens.files import load_model
+    m = load_model(MODEL)
+    d = json.loads(MODEL.read_text())
+    cut = np.array(d["inverse"]["coefficients"][:3])
+    d["inverse"]["coefficients"] = cut.tolist()
+    d["inverse"]["max_error_px"] = derived.inverse_error_px(m.params, m.order, m.rho_max, m.theta_max, cut)
+    assert d["inverse"]["max_error_px"] > 0.01  # honest about itself, but far outside the 0.01 px contract
+    p = tmp_path / "cut.json"
+    p.write_text(json.dumps(d))
+    code, outp, err = cli(capsys, "info", p, "--json")
+    doc = json.loads(outp)
+    assert code == 0 and doc["inverse"]["max_error_px"] < 0.01 and "inverse_refitted" in doc["provenance"], err
+    q = np.random.default_rng(1).uniform([0, 0], [639, 479], (200, 2))
+    v = m.cam2world(q)
+    ok = np.isfinite(v).all(axis=1)
+    np.testing.assert_allclose(load_model(p).world2cam(v[ok]), q[ok], atol=0.01)
+
+
+def test_a_calib_results_whose_fast_path_cannot_hold_is_refused(tmp_path, out, capsys):
+    p = tmp_path / "calib_results.txt"
+    assert cli(capsys, "export", MODEL, "--to", "ocamcalib", "-o", p)[0] == 0
+    t = p.read_text().splitlines()
+    i = next(i for i, ln in enumerate(t) if ln.startswith("#center")) + 2
+    t[i] = "5000 5000"
+    p.write_text("\n".join(t) + "\n")
+    for args in (["info", p], ["undistort", IMG, "--model", p, "-o", out / "u.png"]):
+        assert_refused(capsys, args, str(p), "fast path", "0.01 px contract", "centre (5000.0, 5000.0)", folder=out)
+
+
+@pytest.mark.slow
+def test_a_board_size_no_image_shows_is_refused_before_the_full_detection(tmp_path, out, capsys, monkeypatch):
+    from calibkit.detect import session as detect_session
+    s, _ = _small_session(tmp_path, duplicate=False)
+    monkeypatch.setattr(detect_session, "_result", lambda *a: pytest.fail("the full detection ran"))
+    for cmd in (["detect", s], ["calibrate", s, "-o", out / "m.json"]):
+        assert_refused(capsys, [*cmd, "--board", "9x5"], "board 9x5 matches no image", "9x6 would match", folder=out)
+
+
+@pytest.mark.slow
+def test_a_calibration_on_a_smaller_board_than_the_printed_one_is_refused(tmp_path, out, capsys, monkeypatch):
+    # 4x3 of the rendered 9x6 board: the detector "finds" parts of it with wrong corner numbers,
+    # the calibration is several px RMS (0.3 px with 9x6), and no model may be written
+    import calibkit.detect.board_size as bs
+    monkeypatch.setattr(bs, "wrong_board_size", lambda *a, **k: None)  # past the quick check, to the rule
+    s, _ = _small_session(tmp_path, duplicate=False)
+    line = assert_refused(capsys, ["calibrate", s, "--board", "4x3", "-o", out / "m.json", "--json"],
+                          "board 4x3 looks wrong", "calibrate with --board 9x6", "nothing written", folder=out)
+    assert not (out / "m.json").exists() and float(line.split("RMS is ")[1].split(" px")[0]) > 1.0
+    code, _, err = cli(capsys, "calibrate", s, "-o", out / "m.json")  # the right board passes the rule
+    assert code == 0 and (out / "m.json").exists(), err

@@ -11,6 +11,14 @@ from ..errors import CalibkitError
 from .pipeline import MIN_VIEWS, Calibration, solve
 
 
+# A calibration that cannot be right is refused, nothing written (README, "A calibration that
+# cannot be right"): above BOARD_CHECK_RMS_PX the board size is checked against what the images
+# show, and a checkerboard the images show at another size is refused, naming it; above
+# MAX_RMS_PX any board is refused. Corners found to a tenth of a pixel on a lens the model can
+# follow give 0.1-0.5 px; a model that cannot follow the lens (order 3 on 190 degrees) about 1.
+BOARD_CHECK_RMS_PX = 1.0
+MAX_RMS_PX = 5.0
+
 # The rectified search covers the off-axis angles the first-pass corners span, widened
 # by this much each way (rad): a missed board is often just beyond them, at the rim.
 RECTIFIED_MARGIN = np.radians(15.0)
@@ -70,6 +78,7 @@ def calibrate(session, *, board=None, square_m=None, order=4, warp=True, robust=
     run = lambda q, names, k: solve(q, names, s.board, size, order=k, warp=warp, robust=robust,  # noqa: E731
                                     provenance=prov, log=log)
     cal = run(q, names, first_order)
+    check_plausible(cal, s)  # before the rectified search: a wrong board costs minutes there
     second = False
     if rectified:
         again = redetect_missed(cal, results, s, log=log, use_cache=use_cache)
@@ -84,6 +93,8 @@ def calibrate(session, *, board=None, square_m=None, order=4, warp=True, robust=
     elif second:
         (log or (lambda m: None))(f"second pass: calibrating {len(names)} views")
         cal = run(q, names, order)
+    if second or selection is not None:
+        check_plausible(cal, s)
     cal.rejected = rejected + cal.rejected
     cal.detections = {r.image: detection_summary(r) for r in results}
     st = cal.stats()
@@ -100,6 +111,35 @@ def calibrate(session, *, board=None, square_m=None, order=4, warp=True, robust=
         cal.model = cal.model.with_provenance(order_selection=selection)
     cal.order_selection = selection
     return cal
+
+
+def check_plausible(cal, s):
+    """Refuse (CalibkitError) a calibration that cannot be right: RMS above BOARD_CHECK_RMS_PX
+    with a checkerboard the images show at another size (the size that fits is named: a board
+    given smaller than it is "finds" parts of it with wrong corner numbers), or RMS above
+    MAX_RMS_PX whatever the board."""
+    rms = cal.stats()["rms_px"]
+    if not rms > BOARD_CHECK_RMS_PX:
+        return
+    b = s.board
+    if not b.self_identifying:
+        from ..detect import matching_board_sizes
+        names = set(cal.images)
+        used = [p for p in s.images if p.name in names] or list(s.images)
+        norm = (max(b.cols, b.rows), min(b.cols, b.rows))
+        for p in used[:3]:
+            sizes = matching_board_sizes(p)
+            if sizes and norm not in sizes:
+                other = ", ".join(f"{c}x{r}" for c, r in sizes)
+                raise CalibkitError(f"board {b.cols}x{b.rows} looks wrong for {s.path}: the calibration's RMS is "
+                                    f"{rms:.2f} px (above {BOARD_CHECK_RMS_PX:g} px) and {p.name} shows a {other} "
+                                    f"board; calibrate with --board {sizes[0][0]}x{sizes[0][1]} (nothing written)")
+            if sizes:
+                break
+    if rms > MAX_RMS_PX:
+        raise CalibkitError(f"{s.path}: the calibration's RMS is {rms:.1f} px, above the {MAX_RMS_PX:g} px that no "
+                            f"right calibration reaches: check the board ({b.spec()}: its size, kind and dictionary) "
+                            "against the printed one (nothing written)")
 
 
 def _no_board(s, readable) -> CalibkitError:

@@ -7,6 +7,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from ..atomic import MAX_IMAGE_BYTES, read_user_bytes
+from ..errors import CalibkitError
 from .corners import CLASSIC_FLAGS
 from .decode import _as_gray_u8, _decode
 
@@ -15,6 +17,61 @@ DEFAULT_SIZE_CANDIDATES = tuple((c, r) for c in range(3, 13) for r in range(3, c
 
 def _fits_in(small, big) -> bool:
     return small[0] <= big[0] and small[1] <= big[1]
+
+
+def _small_gray(path, max_side):
+    """The image (a path or an array) as 8-bit grey, downscaled to `max_side` px; None when unreadable."""
+    if isinstance(path, np.ndarray):
+        gray = _as_gray_u8(path)
+    else:
+        try:
+            gray, _ = _decode(read_user_bytes(path, "image", MAX_IMAGE_BYTES))
+        except CalibkitError:
+            gray = None
+        if gray is None:
+            return None
+    scale = max_side / max(gray.shape)
+    if scale < 1:
+        gray = cv2.resize(gray, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
+    return gray
+
+
+def quick_finds(path, size, *, max_side=640):
+    """True when OpenCV's quick check (CALIB_CB_FAST_CHECK on the image downscaled to
+    `max_side` px) finds a board of `size` inner corners, False when not, None when the image
+    is unreadable. Tens of milliseconds where a full detection of a size the image does not
+    show takes about a second."""
+    gray = _small_gray(path, max_side)
+    if gray is None:
+        return None
+    try:
+        return bool(cv2.findChessboardCorners(gray, tuple(size), flags=CLASSIC_FLAGS | cv2.CALIB_CB_FAST_CHECK)[0])
+    except cv2.error:
+        return False
+
+
+def wrong_board_size(paths, size, *, ask=3):
+    """The sizes the images show when `size` is not among them, judged quickly: None when any
+    image passes the quick check for `size`, or when no size at all is found, or one found fits
+    inside `size` (the quick check misses some foreshortened boards, and then finds a part of
+    them: only a full detection can tell); else the maximal sizes found in the first `ask`
+    readable images (matching_board_sizes), most corners first. A part of the board (9x5 of a
+    9x6) is not a match: the full detection would spend seconds per image to find nothing, or
+    a wrong grid."""
+    readable = []
+    for p in paths:
+        got = quick_finds(p, size)
+        if got:
+            return None
+        if got is not None:
+            readable.append(p)
+    norm = (max(size), min(size))
+    for p in readable[:ask]:
+        sizes = matching_board_sizes(p)
+        if sizes:
+            # a size inside the asked one may be the quick check missing a foreshortened board
+            return None if any(_fits_in(f, norm) for f in sizes) else sizes
+    return None
 
 
 def matching_board_sizes(path, candidates=DEFAULT_SIZE_CANDIDATES, *, max_side=640) -> list[tuple]:
@@ -31,18 +88,9 @@ def matching_board_sizes(path, candidates=DEFAULT_SIZE_CANDIDATES, *, max_side=6
     `detect_image` finds (1 of the 15 real images), so ask several images.
     Unreadable image: []. About 1 s on a 1032x778 image, 2 cores.
     """
-    if isinstance(path, np.ndarray):
-        gray = _as_gray_u8(path)
-    else:
-        try:
-            gray, _ = _decode(Path(path).read_bytes())
-        except OSError:
-            gray = None
-        if gray is None:
-            return []
-    scale = max_side / max(gray.shape)
-    if scale < 1:
-        gray = cv2.resize(gray, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
+    gray = _small_gray(path, max_side)
+    if gray is None:
+        return []
     queue = sorted({(max(c, r), min(c, r)) for c, r in candidates if min(c, r) >= 2},
                    key=lambda s: (-s[0] * s[1], -s[0]))
     flags = CLASSIC_FLAGS | cv2.CALIB_CB_FAST_CHECK

@@ -68,13 +68,24 @@ def detect_session(session: Session, *, workers=None, progress=True, use_cache=T
     Returns
     -------
     One ImageCorners per image, in `session.images` order; never raises for
-    a bad image (status "unreadable").
+    a bad image (status "unreadable"). Raises CalibkitError before the full detection when
+    the board size is plainly wrong (`board_size.wrong_board_size`: the quick check finds it
+    in no image, and finds another size).
     """
     board = session.board
     images = list(session.images)
     path = cache_path(session) if use_cache else None
     old = _load_cache(path, board) if use_cache else []
     cached = {e["sha256"]: e for e in old}
+    if not board.self_identifying and not cached:
+        # a wrong --board costs a second or more per image to find nothing: when OpenCV's quick
+        # check finds it in no image and finds another size, say so before the full detection
+        from .board_size import wrong_board_size
+        sizes = wrong_board_size(images, board.pattern_size)
+        if sizes:
+            raise CalibkitError(f"board {board.cols}x{board.rows} matches no image in {session.path} (OpenCV's quick "
+                                f"check, all {len(images)} image(s)); {', '.join(f'{c}x{r}' for c, r in sizes)} "
+                                "would match")
     results = [None] * len(images)
     n = max(1, min(workers or os.cpu_count() or 1, len(images) or 1))
     with ThreadPoolExecutor(max_workers=n) as pool, _bar(progress, len(images), session.name) as bar:

@@ -246,11 +246,31 @@ def model_from_dict(doc: dict, where="model") -> CameraModel:
     if abs(actual - err) > INVERSE_ERROR_SLACK_PX + 1e-3 * err:
         raise CalibkitError(f"{where}: field 'inverse.max_error_px' says {err:.3g} px but the stored inverse is "
                             f"{actual:.3g} px off the params' exact projection: the inverse does not belong to "
-                            "these params (remove 'inverse' and 'field_of_view' and re-export, or recalibrate)")
+                            "these params (the file was edited or damaged: calibrate again, or export it again "
+                            "from the model it came from)")
+    if err > FAST_PATH_CONTRACT_PX:  # honest about itself but outside the contract: fitted again, or refused
+        coef, err = derived.fit_inverse(params, order, rho_max, theta_max)
+        provenance = {**provenance, "inverse_refitted": f"on reading: the file's inverse was {actual:.3g} px off "
+                                                        "the exact projection"}
     m = CameraModel(lensmodel, params, size, rho_max, theta_max, coef, err, stdev, dict(provenance))
+    check_fast_path(m, where)
     if doc.get("trusted_region") is not None:  # files before it have none: the region is unknown, not invented
         m = m.with_trusted(trusted_from_dict(doc["trusted_region"], m, where))
     return m
+
+
+FAST_PATH_CONTRACT_PX = 0.01  # README, "The OCam model": the fast path's worst error, px
+
+
+def check_fast_path(m: CameraModel, where):
+    """Refuse a model whose fast path (the inverse polynomial world2cam uses) is beyond the
+    contract even fitted again: undistort, laser and ceiling would be that far off."""
+    if not m.fast_error_px <= FAST_PATH_CONTRACT_PX:
+        cx, cy = (float(v) for v in m.center)
+        w, h = m.image_size
+        raise CalibkitError(f"{where}: its fast path (inverse polynomial) is {m.fast_error_px:.3g} px off the exact "
+                            f"projection over the valid region, beyond the {FAST_PATH_CONTRACT_PX:g} px contract "
+                            f"(centre ({cx:.1f}, {cy:.1f}) px in a {w}x{h} image)")
 
 
 def model_text(m: CameraModel) -> str:
@@ -355,9 +375,11 @@ def from_ocamcalib_text(text: str, where="calib_results.txt") -> CameraModel:
         prov["centre_convention"] = "1-based (written by calibkit < 0.2), converted to 0-based"
     params = np.concatenate([[g[0]], g[2:], [col, row, c, d, e]])
     try:
-        return make_model(names.lensmodel_name(order), params, (int(w), int(h)), provenance=prov)
+        m = make_model(names.lensmodel_name(order), params, (int(w), int(h)), provenance=prov)
     except ValueError as e:
         raise CalibkitError(f"{where}: {e}") from None
+    check_fast_path(m, where)
+    return m
 
 
 def save_ocamcalib(m: CameraModel, path) -> Path:

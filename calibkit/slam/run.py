@@ -74,18 +74,29 @@ def _measure_state(model, rig, prior, yaw_offset_rad, rng):
     return {**_laser_state(model, rig), "prior": prior, "yaw": yaw_offset_rad, "rng": rng}
 
 
+def _naming(path, fn, *args, **kw):
+    """fn(...), a CalibkitError about the photo said with the photo's path in front."""
+    try:
+        return fn(*args, **kw)
+    except CalibkitError as e:
+        if str(path) in str(e):
+            raise
+        raise CalibkitError(f"{path}: {e}") from None
+
+
 def _dot(st, path):
     from ..ceiling.laser import find_dot
     from ..images import read_image
     from .photo import HEIGHTS_M
-    return find_dot(read_image(path), st["model"], st["rig"], heights=HEIGHTS_M)
+    return _naming(path, lambda: find_dot(read_image(path), st["model"], st["rig"], heights=HEIGHTS_M))
 
 
 def _measure(st, item):
     from ..images import read_image
     from .photo import measure_photo
     path, dot = item
-    return measure_photo(read_image(path), st["model"], st["rig"], st["prior"], st["yaw"], rng=st["rng"], dot=dot)
+    return _naming(path, lambda: measure_photo(read_image(path), st["model"], st["rig"], st["prior"], st["yaw"],
+                                               rng=st["rng"], dot=dot))
 
 
 def _photo_map(fn, items, setup, setup_args, desc, progress, workers, pool):
