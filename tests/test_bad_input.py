@@ -740,3 +740,53 @@ def test_a_calibration_on_a_smaller_board_than_the_printed_one_is_refused(tmp_pa
     assert not (out / "m.json").exists() and float(line.split("RMS is ")[1].split(" px")[0]) > 1.0
     code, _, err = cli(capsys, "calibrate", s, "-o", out / "m.json")  # the right board passes the rule
     assert code == 0 and (out / "m.json").exists(), err
+
+
+# ---- issue 22: messages that mislead ---------------------------------------------------------------
+
+def test_export_to_a_name_ending_in_a_slash(out, capsys):
+    assert_refused(capsys, ["export", MODEL, "--to", "calibkit", "-o", f"{out / 'newdir'}/"], "names a folder",
+                   folder=out)
+    assert not (out / "newdir").exists()
+
+
+def test_a_stale_model_inverse_message_names_no_impossible_fix(tmp_path, capsys):
+    d = json.loads(MODEL.read_text())
+    d["inverse"]["coefficients"][1] += 1e-3
+    p = tmp_path / "m.json"
+    p.write_text(json.dumps(d))
+    line = assert_refused(capsys, ["info", p], "does not belong to these params")
+    assert "remove" not in line and "overwrite=True" not in line
+
+
+def test_a_non_empty_folder_names_the_flag_the_command_has(tmp_path, capsys):
+    (tmp_path / "s").mkdir()
+    (tmp_path / "s" / "mine.txt").write_text("mine")
+    line = assert_refused(capsys, ["synth", "session", tmp_path / "s", "--views", "3"], "--overwrite replaces it")
+    assert "overwrite=True" not in line
+
+
+def test_slam_run_names_the_photo(tmp_path, capsys):
+    from tests.test_sequence import _write_seq
+    folder = _write_seq(tmp_path / "q")  # 4x4 photos, a 640x480 model
+    assert_refused(capsys, ["slam", "run", folder, "--model", MODEL, "--quiet"], str(folder / "images" / "0000.png"),
+                   "640x480")
+
+
+def test_a_bom_in_odometry_csv_is_read(tmp_path):
+    from calibkit.slam.sequence import read_sequence
+    from tests.test_sequence import _write_seq
+    folder = _write_seq(tmp_path / "q")
+    odo = folder / "odometry.csv"
+    odo.write_bytes(b"\xef\xbb\xbf" + odo.read_bytes())
+    assert read_sequence(folder).n_steps == 4
+
+
+def test_one_dictionary_spelling_for_pattern_and_session_toml(tmp_path, out, capsys):
+    assert cli(capsys, "pattern", "--board", "charuco:5x4", "--square", "30mm", "--marker", "22mm",
+               "--dict", "DICT_5X5_100", "-o", out / "p.pdf")[0] == 0
+    from calibkit.boards import read_session
+    s = _session_with_toml(tmp_path, '[board]\nkind = "charuco"\nsquares = [5, 4]\nsquare_m = 0.03\n'
+                                     'marker_m = 0.022\ndictionary = "DICT_5X5_100"\n')
+    assert read_session(s).board.dictionary == "5x5_100"
+    assert 'dictionary = "5x5_100"' in (out / "p.session.toml").read_text()

@@ -66,6 +66,8 @@ def check_output(path, *, inputs=(), kind="file", flag="-o"):
     if not p:
         raise CalibkitError(f"{flag}: an empty path")
     check_output_name(p, flag)
+    if kind == "file" and p.endswith(("/", os.sep)):  # `-o newdir/` means a folder, not a file named newdir
+        raise CalibkitError(f"{flag} {p}: names a folder (it ends in /); give a file name")
     try:
         st = os.stat(p)  # through symlinks: what a write would replace or write into
     except FileNotFoundError:
