@@ -790,3 +790,26 @@ def test_one_dictionary_spelling_for_pattern_and_session_toml(tmp_path, out, cap
                                      'marker_m = 0.022\ndictionary = "DICT_5X5_100"\n')
     assert read_session(s).board.dictionary == "5x5_100"
     assert 'dictionary = "5x5_100"' in (out / "p.session.toml").read_text()
+
+
+@pytest.mark.parametrize("which", ["itself", "a copy"])
+def test_cross_validating_a_session_against_its_own_photos_is_refused(tmp_path, capsys, which):
+    s, first = _small_session(tmp_path, duplicate=False)
+    other = s
+    if which == "a copy":
+        other = tmp_path / "copy"
+        shutil.copytree(s, other)
+    assert_refused(capsys, ["crosscheck", s, "--cross-validate", other], "--cross-validate", "4 of its 4 image(s)",
+                   "independent photos")
+
+
+@pytest.mark.slow
+def test_capture_plan_of_a_model_whose_session_lost_images_warns(tmp_path, out, capsys):
+    s, first = _small_session(tmp_path, duplicate=False)
+    m = out / "m.json"
+    assert cli(capsys, "calibrate", s, "-o", m, "--json")[0] == 0
+    (s / "images" / first).unlink()
+    code, outp, err = cli(capsys, "capture-plan", m, "--next", "0", "--json")
+    assert code == 0, err
+    warn = [ln for ln in err.splitlines() if ln.startswith("calibkit: warning:")]
+    assert len(warn) == 1 and "from 4 image(s)" in warn[0] and "now gives 3" in warn[0]

@@ -249,4 +249,10 @@ def recalibrate_model_session(model, session, *, progress, log, command):
     log(f"calibrating the model's session {session} again")
     cal = calibrate(session, board=board.size, square_m=board.square_m, order=model.order,
                     warp=prov.get("board_warp_m") is not None, progress=progress, log=log, command=command)
+    used = prov.get("images_used")
+    if isinstance(used, int) and not isinstance(used, bool) and used != len(cal.images):
+        # the session changed since the file was made: what follows describes today's calibration
+        eprint(f"calibkit: warning: the model file was calibrated from {used} image(s) of {session}, which now "
+               f"gives {len(cal.images)}: the figures are those of calibrating its images as they are now, not "
+               "the file's calibration")
     return cal, board

@@ -95,6 +95,27 @@ def _split_halves(n, seed):
     return a, b
 
 
+def _check_independent(session_a, session_b):
+    """CalibkitError when the two sessions share a photo by content (the same folder, a copy, a
+    few images copied across): a difference of two calibrations on the same photos measures
+    nothing, and reads as perfect repeatability."""
+    import hashlib
+    from ..atomic import MAX_IMAGE_BYTES, read_user_bytes
+    from ..boards import read_session
+
+    def digests(path):
+        return {hashlib.sha256(read_user_bytes(p, "image", MAX_IMAGE_BYTES)).hexdigest(): p
+                for p in read_session(path).images}
+
+    a, b = digests(session_a), digests(session_b)
+    shared = [k for k in b if k in a]
+    if shared:
+        k = shared[0]
+        raise CalibkitError(f"--cross-validate {session_b}: {len(shared)} of its {len(b)} image(s) are photos of "
+                            f"{session_a} (identical content, e.g. {b[k]} = {a[k]}); cross-validation needs "
+                            "independent photos")
+
+
 def cross_validate(session_a, session_b=None, *, seed=0, order=4, log=None, grid=GRID, threshold_px=None) -> dict:
     """Calibrate twice on independent data and difference the two models.
 
@@ -112,6 +133,7 @@ def cross_validate(session_a, session_b=None, *, seed=0, order=4, log=None, grid
     from ..detect import detect_session
     say = log or (lambda s: None)
     if session_b is not None:
+        _check_independent(session_a, session_b)
         say(f"calibrating {session_a}")
         cal_a = calibrate(session_a, order=order)
         say(f"calibrating {session_b}")
