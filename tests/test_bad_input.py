@@ -813,3 +813,34 @@ def test_capture_plan_of_a_model_whose_session_lost_images_warns(tmp_path, out, 
     assert code == 0, err
     warn = [ln for ln in err.splitlines() if ln.startswith("calibkit: warning:")]
     assert len(warn) == 1 and "from 4 image(s)" in warn[0] and "now gives 3" in warn[0]
+
+
+def _jpeg_with_orientation(png, out, orientation=3):
+    """`png` as a JPEG whose EXIF says Orientation = `orientation` (3: turned 180 degrees)."""
+    import struct
+    ok, enc = cv2.imencode(".jpg", cv2.imread(str(png)), [cv2.IMWRITE_JPEG_QUALITY, 95])
+    ifd = struct.pack("<H", 1) + struct.pack("<HHIHH", 0x0112, 3, 1, orientation, 0) + struct.pack("<I", 0)
+    body = b"Exif\x00\x00" + b"II*\x00" + struct.pack("<I", 8) + ifd
+    b = enc.tobytes()
+    out.write_bytes(b[:2] + b"\xff\xe1" + struct.pack(">H", len(body) + 2) + body + b[2:])
+
+
+@pytest.mark.slow
+def test_exif_orientation_is_ignored_on_the_frames_path_as_on_the_session_path(tmp_path, capsys):
+    s = tmp_path / "S"
+    fr = tmp_path / "fr"
+    (s / "images").mkdir(parents=True)
+    fr.mkdir()
+    shutil.copy(SYNTH / "session.toml", s / "session.toml")
+    for p in sorted((SYNTH / "images").iterdir())[:4]:
+        _jpeg_with_orientation(p, s / "images" / (p.stem + ".jpg"))
+        shutil.copy(s / "images" / (p.stem + ".jpg"), fr / (p.stem + ".jpg"))
+    gray = cv2.imread(str(fr / "view_00.jpg"), cv2.IMREAD_GRAYSCALE)  # OpenCV's default turns it
+    raw = cv2.imread(str(fr / "view_00.jpg"), cv2.IMREAD_GRAYSCALE | cv2.IMREAD_IGNORE_ORIENTATION)
+    assert np.abs(gray.astype(int) - raw.astype(int)).mean() > 10
+    code, a, err = cli(capsys, "calibrate", s, "-o", tmp_path / "s.json", "--json")
+    assert code == 0, err
+    code, b, err = cli(capsys, "calibrate", fr, "--every", "1f", "--board", "9x6", "--square", "0.04",
+                       "--frames", tmp_path / "fr.frames", "-o", tmp_path / "f.json", "--json")
+    assert code == 0, err
+    np.testing.assert_allclose(json.loads(b)["center"], json.loads(a)["center"], atol=0.05)
