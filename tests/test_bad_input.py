@@ -844,3 +844,45 @@ def test_exif_orientation_is_ignored_on_the_frames_path_as_on_the_session_path(t
                        "--frames", tmp_path / "fr.frames", "-o", tmp_path / "f.json", "--json")
     assert code == 0, err
     np.testing.assert_allclose(json.loads(b)["center"], json.loads(a)["center"], atol=0.05)
+
+
+def _kb_both_ways(model, yaml_path):
+    """Worst pixel error of the OpenCV fisheye YAML over its stated field of view, both ways with
+    OpenCV's own functions: projectPoints of calibkit's rays, and undistortPoints of calibkit's
+    pixels (its rays projected by calibkit)."""
+    fs = cv2.FileStorage(str(yaml_path), cv2.FILE_STORAGE_READ)
+    K, D, fov = fs.getNode("K").mat(), fs.getNode("D").mat(), fs.getNode("fov_deg").real()
+    th = np.radians(np.linspace(1.0, fov / 2, 40))[:, None]
+    phi = np.linspace(0, 2 * np.pi, 24, endpoint=False)[None, :]
+    v = np.stack([np.sin(th) * np.cos(phi), np.sin(th) * np.sin(phi), np.cos(th) + 0 * phi], -1).reshape(-1, 3)
+    q = model.world2cam(v, exact=True)
+    ok = np.isfinite(q).all(axis=1) & (q >= 0).all(axis=1) & (q < np.array(model.image_size) - 1).all(axis=1)
+    v, q = v[ok], q[ok]
+    fwd = cv2.fisheye.projectPoints(v.reshape(-1, 1, 3), np.zeros(3), np.zeros(3), K, D)[0].reshape(-1, 2)
+    crit = (cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS, 100, 1e-15)
+    u = cv2.fisheye.undistortPoints(q.reshape(-1, 1, 2), K, D, criteria=crit).reshape(-1, 2)
+    back = model.world2cam(np.column_stack([u, np.ones(len(u))]), exact=True)
+    return fov, float(np.max(np.linalg.norm(fwd - q, axis=1))), float(np.max(np.linalg.norm(back - q, axis=1)))
+
+
+def test_the_opencv_fisheye_export_holds_both_ways_over_its_stated_range(tmp_path, capsys):
+    # a stereographic lens (g = f - rho^2 / 4f): Kannala-Brandt's theta_d = 2 tan(theta / 2) reaches
+    # pi/2 at 76.3 deg, where cv2.fisheye.undistortPoints clamps it; projectPoints holds to 89.5 deg
+    from calibkit.lens import make_model, save_model
+    m = make_model("ocam4", np.array([250.0, -1e-3, 0.0, 0.0, 399.5, 299.5, 1.0, 0.0, 0.0]), (800, 600))
+    save_model(m, tmp_path / "m.json")
+    assert cli(capsys, "export", tmp_path / "m.json", "--to", "opencv-fisheye", "-o", tmp_path / "k.yaml")[0] == 0
+    fov, fwd, inv = _kb_both_ways(m, tmp_path / "k.yaml")
+    assert 150 < fov < 153 and fwd <= 0.1 and inv <= 0.1, (fov, fwd, inv)  # calibkit 0.2: 179 deg, 51 px back
+
+
+@pytest.mark.slow
+@pytest.mark.real
+def test_the_opencv_fisheye_export_of_vmrimage_stops_where_undistortpoints_clamps(tmp_path, capsys):
+    from calibkit.lens.files import load_model
+    from tests.conftest import real_session
+    s = real_session("ocam-vmrimage")
+    assert cli(capsys, "calibrate", s, "-o", tmp_path / "m.json", "--json")[0] == 0
+    assert cli(capsys, "export", tmp_path / "m.json", "--to", "opencv-fisheye", "-o", tmp_path / "k.yaml")[0] == 0
+    fov, fwd, inv = _kb_both_ways(load_model(tmp_path / "m.json"), tmp_path / "k.yaml")
+    assert fov < 160 and fwd <= 0.1 and inv <= 0.1, (fov, fwd, inv)  # calibkit 0.2 said 179 deg; 3.2 deg off at 80

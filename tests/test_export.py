@@ -206,6 +206,15 @@ def test_stated_fit_error_is_what_the_file_gives(exported, lens, target):
     q, v = region.samples(lim, "eval")
     ref = m.world2cam(v) if target == "calibkit" else q
     err = np.linalg.norm(np.asarray(_file_pixels(target, path, v), float).reshape(-1, 2) - ref, axis=1)
+    if target == "opencv-fisheye":  # stated both ways (issue 22): the rays undistortPoints gives, per sample the larger
+        import cv2
+        fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
+        K, D = fs.getNode("K").mat(), fs.getNode("D").mat()
+        crit = (cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS, 100, 1e-15)
+        u = cv2.fisheye.undistortPoints(np.ascontiguousarray(q, float).reshape(-1, 1, 2), K, D, criteria=crit)
+        r = np.column_stack([u.reshape(-1, 2), np.ones(len(q))])
+        back = m.world2cam(r / np.linalg.norm(r, axis=1, keepdims=True), exact=True)
+        err = np.maximum(err, np.linalg.norm(back - q, axis=1))
     assert err.size == fit.samples and np.isfinite(err).all()
     assert np.sqrt(np.mean(err ** 2)) == pytest.approx(fit.rms_px, rel=0, abs=REPRODUCE_PX)
     assert err.max() == pytest.approx(fit.max_px, rel=0, abs=REPRODUCE_PX)

@@ -77,13 +77,30 @@ def _cv2_project(K, D, v):
     return q.reshape(-1, 2)
 
 
+def _cv2_unproject(K, D, q):
+    """Unit rays of pixels q through cv2.fisheye.undistortPoints (iterated to convergence).
+    OpenCV clamps theta_d to pi/2 there: beyond the angle where the fitted theta_d reaches
+    pi/2 its rays are wrong, though projectPoints still holds."""
+    import cv2
+    crit = (cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS, 100, 1e-15)
+    u = cv2.fisheye.undistortPoints(np.ascontiguousarray(q, dtype=np.float64).reshape(-1, 1, 2), K,
+                                    np.asarray(D, float).reshape(4, 1), criteria=crit).reshape(-1, 2)
+    r = np.column_stack([u, np.ones(len(u))])
+    return r / np.linalg.norm(r, axis=1, keepdims=True)
+
+
 def _kb_fit_at(region, theta_lim, tol):
     q, v = region.samples(theta_lim, "fit")
     p = _fit_kb(region.model, q, v)
     K, D = _kb_K_D(p)
     K, D = _yaml_roundtrip(K, D)  # the numbers as the file holds them
     qe, ve = region.samples(theta_lim, "eval")
+    # both directions with OpenCV's own functions: projectPoints of the rays, and the rays
+    # undistortPoints gives for the pixels, projected by calibkit's exact model
     e = errors(_cv2_project(K, D, ve), qe)
+    back = region.model.world2cam(_cv2_unproject(K, D, qe), exact=True)
+    e_inv = np.where(np.isfinite(back).all(axis=1), errors(back, qe), np.inf)
+    e = np.maximum(e, e_inv)
     rms, mx = rms_max(e)
     # theta_d(theta) must increase over the region, or cv2.fisheye.undistortPoints cannot invert it
     t = np.linspace(0, theta_lim, 2001)
@@ -116,8 +133,10 @@ def fit_opencv_fisheye(model, fov_deg=None, tol_px=TOL_PX, region=None):
     fov_deg None: the largest such region (up to 179 deg: OpenCV's fisheye model divides by
     z) where the worst error stays <= tol_px, found by bisection; else the requested region.
     The OCam affine's c is fx != fy; its d, e (a stretch not along the image axes) cannot be
-    represented and stay in the error. The error is measured with cv2.fisheye.projectPoints on
-    K, D exactly as the YAML holds them. Returns (K (3, 3), D (4,), ExportFit); when nothing
+    represented and stay in the error. The error is measured both ways with OpenCV's own
+    functions on K, D exactly as the YAML holds them: cv2.fisheye.projectPoints of calibkit's
+    rays, and the rays cv2.fisheye.undistortPoints gives for calibkit's pixels (which OpenCV
+    clamps at theta_d = pi/2); per sample the larger. Returns (K (3, 3), D (4,), ExportFit); when nothing
     passes, the fit over the requested (or smallest searched) region, ok False.
     """
     region = region or Region(model)
