@@ -16,6 +16,7 @@ Board frame: origin at corner 0, x along a row of corners, y along a column,
 z = x cross y, metres; `board_points` gives every corner's position.
 """
 
+import os
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
@@ -139,10 +140,26 @@ def _pair(b, key, where, least):
     return int(v[0]), int(v[1])
 
 
+def dictionary_name(kind: str, text):
+    """The one spelling of a dictionary, for session.toml, --dict and --dictionary alike:
+    '5x5_100', 'DICT_5X5_100' -> '5x5_100'; '36h11', 'tag36h11', 'DICT_APRILTAG_36h11' -> '36h11'.
+    A name it does not know is returned as given (make_board then refuses it)."""
+    if text is None or not isinstance(text, str):
+        return text
+    t = text.strip().lower()
+    t = t[5:] if t.startswith("dict_") else t
+    if kind == "aprilgrid":
+        t = t[9:] if t.startswith("apriltag_") else t
+        t = t[3:] if t.startswith("tag") else t
+        return {f.lower(): f for f in APRILTAG_FAMILIES}.get(t, text)
+    return t if t in ARUCO_DICTIONARIES else text
+
+
 def make_board(kind, size, square_m, marker_m=None, dictionary=None, spacing_ratio=None, where="board") -> Board:
     """A validated Board. `size`: checkerboard inner corners, ChArUco squares, AprilGrid tags (columns, rows)."""
     if kind not in KINDS:
         raise CalibkitError(f"{where}: board kind {kind!r} is not one of {', '.join(KINDS)}")
+    dictionary = dictionary_name(kind, dictionary)
     cols, rows = int(size[0]), int(size[1])
     if kind == "checkerboard":
         return Board(cols, rows, float(square_m))
@@ -255,22 +272,43 @@ def session_images(path) -> tuple:
                           key=_natural_key)
 
 
+def read_toml(path, what="TOML file") -> dict:
+    """The document of a user's TOML file (atomic.read_user_text: a regular file of sane size,
+    a BOM dropped); CalibkitError naming it when it is not valid TOML."""
+    from .atomic import read_user_text
+    try:
+        return tomllib.loads(read_user_text(path, what))
+    except tomllib.TOMLDecodeError as e:
+        raise CalibkitError(f"{path}: not valid TOML ({e})") from None
+
+
+def toml_table(doc, name, where, required=False) -> dict | None:
+    """Table [name] of a TOML document: {} (or CalibkitError when `required`) when absent,
+    CalibkitError when it is a value of another type (`board = 5`). The one check of a TOML
+    table's type, for session.toml and sequence.toml."""
+    t = doc.get(name)
+    if t is None:
+        if required:
+            raise CalibkitError(f"{where}: missing [{name}]")
+        return {}
+    if not isinstance(t, dict):
+        raise CalibkitError(f"{where}: {name} = {t!r} must be a table [{name}]")
+    return t
+
+
 def read_session(path, board_size=None, square_m=None) -> Session:
     """Read a session folder; `board_size` ((cols, rows)) and `square_m` override the file."""
     path = Path(path)
     if not path.is_dir():
         raise CalibkitError(f"session {path}: no such folder")
     toml_path = path / "session.toml"
-    meta = {}
-    if toml_path.exists():
-        try:
-            meta = tomllib.loads(toml_path.read_text())
-        except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
-            raise CalibkitError(f"{toml_path}: not valid TOML ({e})") from None
-    board = board_from_toml(meta.get("board", {}), str(toml_path) if toml_path.exists() else str(path),
-                            board_size, square_m)
+    meta = read_toml(toml_path, "session.toml") if os.path.lexists(toml_path) else {}
+    where = str(toml_path) if toml_path.exists() else str(path)
+    board = board_from_toml(toml_table(meta, "board", where), where, board_size, square_m)
     img_dir, images = session_images(path)
     if not images:
         raise CalibkitError(f"{img_dir}: no images ({', '.join(IMAGE_SUFFIXES)})")
-    name = meta.get("camera", {}).get("name", path.resolve().name)
+    name = toml_table(meta, "camera", where).get("name", path.resolve().name)
+    if not isinstance(name, str):
+        raise CalibkitError(f"{where}: [camera] name = {name!r} must be a string")
     return Session(path, board, tuple(images), name, meta)

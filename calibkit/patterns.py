@@ -28,7 +28,7 @@ from decimal import Decimal, InvalidOperation
 from pathlib import Path
 
 from . import atomic
-from .boards import APRILTAG_FAMILIES, ARUCO_DICTIONARIES, KINDS, Board, board_toml_items, make_board, parse_board_size
+from .boards import KINDS, Board, board_toml_items, make_board, parse_board_size
 from .errors import CalibkitError
 
 # paper sizes, metres, portrait (width, height): ISO 216 and ANSI
@@ -92,19 +92,6 @@ def paper_name(paper) -> str:
 
 # ---- the board from the command's words ----------------------------------------------------
 
-def _dictionary_name(kind: str, text):
-    """'5x5_100', 'DICT_5X5_100' -> '5x5_100'; '36h11', 'tag36h11', 'DICT_APRILTAG_36h11' -> '36h11'."""
-    if text is None:
-        return None
-    t = str(text).strip().lower()
-    t = t[5:] if t.startswith("dict_") else t
-    if kind == "aprilgrid":
-        t = t[9:] if t.startswith("apriltag_") else t
-        t = t[3:] if t.startswith("tag") else t
-        return {f.lower(): f for f in APRILTAG_FAMILIES}.get(t, str(text))
-    return t if t in ARUCO_DICTIONARIES else str(text)
-
-
 def parse_board_spec(text) -> tuple:
     """'9x6' (checkerboard inner corners), 'charuco:11x8' (squares), 'aprilgrid:6x6' (tags)
     -> (kind, (cols, rows)) in the kind's own units (make_board's `size`)."""
@@ -159,7 +146,7 @@ def board_from_args(board_text, square=None, marker=None, dictionary=None, spaci
                                 f"e.g. 0.3)") from None
         if not math.isfinite(ratio):
             raise CalibkitError(f"--spacing {spacing!r} is not a finite number")
-    return make_board(kind, size, side_m, marker_m, _dictionary_name(kind, dictionary), ratio, where="pattern")
+    return make_board(kind, size, side_m, marker_m, dictionary, ratio, where="pattern")
 
 
 # ---- layout -----------------------------------------------------------------------
@@ -545,19 +532,39 @@ def _stem(out_path) -> Path:
     return p
 
 
+def pattern_paths(out_path) -> tuple:
+    """(NAME.pdf, NAME.svg, NAME.session.toml): the three files a pattern `out_path` writes."""
+    stem = _stem(out_path)
+    return tuple(stem.with_name(stem.name + ext) for ext in (".pdf", ".svg", ".session.toml"))
+
+
+# What the first bytes of each file calibkit pattern writes begin with (or hold)
+_PATTERN_MARKS = {".pdf": b"calibkit pattern", ".svg": b'<rect id="paper"', ".toml": b"# session.toml for the board in"}
+
+
+def written_by_pattern(path) -> bool:
+    """True when the file at `path` is one `calibkit pattern` wrote (so another pattern may replace it)."""
+    path = Path(path)
+    try:
+        with open(path, "rb") as f:
+            head = f.read(1 << 16)
+    except OSError:
+        return False
+    mark = _PATTERN_MARKS.get(path.suffix.lower())
+    return mark is not None and mark in head
+
+
 def write_pattern(board: Board, paper, out_path, lay: Layout | None = None) -> list:
     """Write NAME.pdf, NAME.svg and NAME.session.toml (atomically) for `out_path` NAME[.pdf].
     `paper` None: the smallest ISO A paper that holds the board. Refuses (CalibkitError,
     nothing written) a board that does not fit the paper."""
-    stem = _stem(out_path)
+    pdf_path, svg_path, toml_path = pattern_paths(out_path)
     lay = layout(board, paper) if lay is None else lay  # raises before anything is written
     svg = pattern_svg(board, lay=lay)
     pdf = pattern_pdf(board, lay=lay)
-    pdf_path = stem.with_name(stem.name + ".pdf")
     paths = [atomic.write_bytes(pdf_path, pdf),
-             atomic.write_text(stem.with_name(stem.name + ".svg"), svg),
-             atomic.write_text(stem.with_name(stem.name + ".session.toml"),
-                               session_toml_snippet(board, pdf_path.name, lay.paper))]
+             atomic.write_text(svg_path, svg),
+             atomic.write_text(toml_path, session_toml_snippet(board, pdf_path.name, lay.paper))]
     return paths
 
 

@@ -60,16 +60,35 @@ def check_output(path, *, inputs=(), kind="file", flag="-o"):
     from ..errors import CalibkitError
     if path is None:
         return path
+    import stat
+    from ..atomic import file_kind, os_reason
     p = os.fspath(path)
     if not p:
         raise CalibkitError(f"{flag}: an empty path")
-    if kind == "file" and os.path.isdir(p):
+    check_output_name(p, flag)
+    if kind == "file" and p.endswith(("/", os.sep)):  # `-o newdir/` means a folder, not a file named newdir
+        raise CalibkitError(f"{flag} {p}: names a folder (it ends in /); give a file name")
+    try:
+        st = os.stat(p)  # through symlinks: what a write would replace or write into
+    except FileNotFoundError:
+        st = None  # a new file (or a dangling symlink, which the atomic rename replaces)
+    except OSError as e:
+        raise CalibkitError(f"{flag} {p}: {os_reason(e)}") from None
+    if kind == "file" and st is not None and stat.S_ISDIR(st.st_mode):
         raise CalibkitError(f"{flag} {p}: is an existing folder, not a file name")
-    if kind == "dir" and os.path.exists(p) and not os.path.isdir(p):
+    if kind == "file" and st is not None and not stat.S_ISREG(st.st_mode):
+        # the atomic rename would replace a device, a pipe or a socket (or the symlink to one,
+        # as /dev/stdout is) with a regular file
+        raise CalibkitError(f"{flag} {p}: is {file_kind(st.st_mode)}, not a regular file; write to a file")
+    if kind == "dir" and st is not None and not stat.S_ISDIR(st.st_mode):
         raise CalibkitError(f"{flag} {p}: exists and is not a folder")
     for src in inputs:
         if src is not None and _same_file(p, src):
             raise CalibkitError(f"{flag} {p}: is the input {src}; write the output elsewhere")
+        if src is not None and kind == "dir" and _inside(src, p):
+            # a folder output is replaced as a whole: it must not hold what the command reads
+            raise CalibkitError(f"{flag} {p}: holds the input {src}, which writing it would delete; "
+                                "write the output elsewhere")
     parent = os.path.dirname(os.path.abspath(p))
     if kind == "dir" and os.path.isdir(p):
         if not _writable_dir(p):
@@ -86,6 +105,52 @@ def check_output(path, *, inputs=(), kind="file", flag="-o"):
     if not _writable_dir(parent):
         raise CalibkitError(f"{flag} {p}: the folder {parent} is not writable")
     return path
+
+
+def _inside(src, folder) -> bool:
+    """True when `src` lies inside `folder` (after symlinks)."""
+    import os
+    a, d = os.path.realpath(src), os.path.realpath(folder)
+    return a != d and os.path.commonpath([a, d]) == d
+
+
+NAME_MAX = 255  # the longest file name (one path component) Linux's file systems take, bytes
+
+
+def check_output_name(p, flag="-o"):
+    """Refuse an output path with a component longer than NAME_MAX bytes or a NUL (CalibkitError)."""
+    import os
+    from ..errors import CalibkitError
+    if "\0" in p:
+        raise CalibkitError(f"{flag} {p!r}: a path with a NUL character")
+    for part in p.split(os.sep):
+        if len(os.fsencode(part)) > NAME_MAX:
+            raise CalibkitError(f"{flag} {p[:80]}...: a file name of {len(os.fsencode(part))} bytes, longer than "
+                                f"the {NAME_MAX} a file system takes")
+
+
+def check_replace(out, overwrite, mark=None, flag="--overwrite"):
+    """Refuse, before any work, a non-empty folder `out` that the command would replace without
+    `overwrite` (unless it holds `mark`, an earlier output's own file), naming the flag that would."""
+    import os
+    from ..errors import CalibkitError
+    if (out is not None and os.path.isdir(out) and os.listdir(out) and not overwrite
+            and not (mark and os.path.exists(os.path.join(out, mark)))):
+        raise CalibkitError(f"{out}: folder exists and is not empty ({flag} replaces it)")
+
+
+def session_inputs(session) -> list:
+    """Every file a command reads from a session folder: its session.toml and its images
+    (boards.session_images). Outputs are checked against all of them (check_output)."""
+    from pathlib import Path
+    path = Path(session)
+    if not path.is_dir():
+        return [path]
+    from ..boards import session_images
+    try:
+        return [path / "session.toml", *session_images(path)[1]]
+    except OSError:
+        return [path / "session.toml"]
 
 
 def check_range(value, flag, lo=None, hi=None, *, lo_open=False, hi_open=False, unit="", override=None):
@@ -126,7 +191,7 @@ RANGES = {
     "laser --baseline": (0.0, 2.0, "m", True, False),
     "slam run --height": (0.1, 20.0, "m", False, False),
     "slam run --sigma-height": (0.0, 2.0, "m", True, False),  # a zero sigma is never right: a tape is +-5 mm
-    "laser --band": (0.0, 500.0, "px", True, False),
+    "laser --band": (1.0, 500.0, "px", False, False),  # narrower than a pixel is no strip to search
     "laser --tilt": (-45.0, 45.0, "deg", False, False),
     "export --fov": (0.0, 360.0, "deg", True, False),
     "slam experiment --runs": (1, 1000, "", False, False),
@@ -134,14 +199,42 @@ RANGES = {
     "synth --blur": (0.0, 10.0, "px", False, False),
     "synth --views": (3, 500, "", False, False),
     "synth --n": (1, 10000, "", False, False),
+    "synth --steps": (1, 100000, "", False, False),
+    "synth --photo-every": (1, 100000, "", False, False),
+    "synth --table-photo": (0, 100000, "", False, False),
+    "synth --square": (0.0, 10.0, "m", True, True),
+    "synth --marker": (0.0, 10.0, "m", True, True),
+    "synth --spacing": (0.0, 2.0, "", True, True),
+    "detect --square": (0.0, 10.0, "m", True, True),
+    "calibrate --square": (0.0, 10.0, "m", True, True),
+    "calibrate --max-frames": (3, 10000, "", False, False),
+    "capture-plan --next": (0, 100, "", False, False),
+    "--workers": (1, 256, "", False, False),
+    "--seed": (0, None, "", False, False),  # numpy's generators take a seed >= 0
 }
-HARD_HIGH = {"export --fov", "laser --tilt"}  # limits of geometry, never lifted
+# limits of geometry or of the libraries, never lifted
+HARD_HIGH = {"export --fov", "laser --tilt", "synth --square", "synth --marker", "synth --spacing",
+             "detect --square", "calibrate --square", "--seed"}
+
+
+def check_numbers(a, command):
+    """Every numeric flag of the parsed arguments `a` of `command` ("synth session", "laser", ...)
+    against its plausible range in RANGES, before any work: the one check of every int and float
+    flag (argparse's int/float parse them; NaN and infinity never pass). A key without a command
+    ("--seed") holds for every command with that flag."""
+    for key in RANGES:
+        cmd, _, flag = key.rpartition(" ")
+        value = getattr(a, flag.lstrip("-").replace("-", "_"), None)
+        if value is None or isinstance(value, (bool, str, list)):
+            continue
+        if not cmd or command == cmd or command.startswith(cmd + " "):
+            check_flag(cmd, flag, value)
 
 
 def check_flag(command, flag, value):
     """check_range with the range RANGES[f"{command} {flag}"]."""
-    lo, hi, unit, lo_open, hi_open = RANGES[f"{command} {flag}"]
-    key = f"{command} {flag}"
+    key = f"{command} {flag}".strip()
+    lo, hi, unit, lo_open, hi_open = RANGES[key]
     override = None if key in HARD_HIGH else ("CALIBKIT_ALLOW_IMPLAUSIBLE=1", implausible_allowed())
     return check_range(value, flag, lo, hi, lo_open=lo_open, hi_open=hi_open, unit=unit, override=override)
 
@@ -158,4 +251,10 @@ def recalibrate_model_session(model, session, *, progress, log, command):
     log(f"calibrating the model's session {session} again")
     cal = calibrate(session, board=board.size, square_m=board.square_m, order=model.order,
                     warp=prov.get("board_warp_m") is not None, progress=progress, log=log, command=command)
+    used = prov.get("images_used")
+    if isinstance(used, int) and not isinstance(used, bool) and used != len(cal.images):
+        # the session changed since the file was made: what follows describes today's calibration
+        eprint(f"calibkit: warning: the model file was calibrated from {used} image(s) of {session}, which now "
+               f"gives {len(cal.images)}: the figures are those of calibrating its images as they are now, not "
+               "the file's calibration")
     return cal, board
