@@ -50,9 +50,18 @@ def _terminated(signum, frame):
     raise _Terminated()
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse with the one-line error of every other bad input (`calibkit COMMAND --help`
+    shows the usage); its subcommands' parsers are of this class too."""
+
+    def error(self, message):
+        sys.stderr.write(f"calibkit: error: {self.prog[len('calibkit '):] or 'calibkit'}: {message} "
+                         f"(see {self.prog} --help)\n")
+        sys.exit(2)
+
+
 def _parser():
-    p = argparse.ArgumentParser(prog="calibkit", description=__doc__,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = _Parser(prog="calibkit", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for name in FAMILIES:
         importlib.import_module(f"calibkit.commands.{name}").register(sub)

@@ -886,3 +886,13 @@ def test_the_opencv_fisheye_export_of_vmrimage_stops_where_undistortpoints_clamp
     assert cli(capsys, "export", tmp_path / "m.json", "--to", "opencv-fisheye", "-o", tmp_path / "k.yaml")[0] == 0
     fov, fwd, inv = _kb_both_ways(load_model(tmp_path / "m.json"), tmp_path / "k.yaml")
     assert fov < 160 and fwd <= 0.1 and inv <= 0.1, (fov, fwd, inv)  # calibkit 0.2 said 179 deg; 3.2 deg off at 80
+
+
+def test_a_flag_argparse_refuses_is_one_line(capsys):
+    """A value of the wrong type, an unknown command or a missing argument: exit 2, one line."""
+    from calibkit.cli import main
+    for argv in (["synth", "session", "out", "--seed", "abc"], ["nope"], ["calibrate"]):
+        with pytest.raises(SystemExit) as e:
+            main(argv)
+        err = capsys.readouterr().err
+        assert e.value.code == 2 and err.startswith("calibkit: error:") and len(err.strip().splitlines()) == 1, err
