@@ -33,7 +33,7 @@ def run(a):
     a.tilt = 0.0 if a.tilt is None else a.tilt
     if a.args[0] == "calibrate":
         import os
-        from ..ceiling.rigfit import read_shots
+        from ..laser.rigfit import read_shots
         if not a.output or len(a.args) < 2:
             raise CalibkitError("laser calibrate needs shots (SHOTS.csv or IMAGE=HEIGHT ...) and -o RIG.json")
         shots = a.args[1] if len(a.args) == 2 and "=" not in a.args[1] else a.args[1:]

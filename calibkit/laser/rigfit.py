@@ -149,27 +149,28 @@ def calibrate_rig(shots, model, baseline_m=0.22, fit="direction", heights=HEIGHT
 
 
 def _read_shots_csv(path):
+    from ..atomic import read_user_text
     path = Path(path)
-    if not path.is_file():
+    if not path.exists():
         raise CalibkitError(f"{path}: no such shots file (CSV: image,height_m per line)")
+    text = read_user_text(path, "shots file")  # a regular file of sane size; a BOM is dropped
     out, first = [], True
-    with open(path, newline="") as fh:
-        for n, row in enumerate(csv.reader(fh), 1):
-            if not row or not "".join(row).strip() or row[0].lstrip().startswith("#"):
-                continue
-            if len(row) < 2:
-                raise CalibkitError(f"{path}:{n}: need image,height_m")
-            img, h = row[0].strip(), row[1].strip()
-            try:
-                hv = float(h)
-            except ValueError:
-                if first:
-                    first = False
-                    continue  # a header line
-                raise CalibkitError(f"{path}:{n}: height {h!r} is not a number") from None
-            first = False
-            p = Path(img)
-            out.append((p if p.is_absolute() else path.parent / p, hv))
+    for n, row in enumerate(csv.reader(text.splitlines()), 1):
+        if not row or not "".join(row).strip() or row[0].lstrip().startswith("#"):
+            continue
+        if len(row) < 2:
+            raise CalibkitError(f"{path}:{n}: need image,height_m")
+        img, h = row[0].strip(), row[1].strip()
+        try:
+            hv = float(h)
+        except ValueError:
+            if first:
+                first = False
+                continue  # a header line
+            raise CalibkitError(f"{path}:{n}: height {h!r} is not a number") from None
+        first = False
+        p = Path(img)
+        out.append((p if p.is_absolute() else path.parent / p, hv))
     if not out:
         raise CalibkitError(f"{path}: no shots (lines image,height_m)")
     return out
