@@ -27,9 +27,10 @@ calibrate-bundled: $(STAMP)
 test: $(STAMP)
 	$(VENV)/bin/python -m pytest -q
 
-# every test but those marked slow (pyproject.toml's markers): a check while working
+# every test but those marked slow (pyproject.toml's markers), on two pytest-xdist workers:
+# a check while working
 test-quick: $(STAMP)
-	$(VENV)/bin/python -m pytest -q -m "not slow"
+	$(VENV)/bin/python -m pytest -q -m "not slow" -n 2
 
 bench: $(STAMP)
 	for b in bench_core bench_cli bench_detect bench_from_images ocamcalib_agreement bench_undistort bench_crosscheck ground_truth bench_laser bench_ceiling bench_slam; do $(VENV)/bin/python benchmarks/$$b.py || exit 1; done

@@ -447,6 +447,7 @@ def _near(a, b):
     return (a & near_b).sum() / max(int(a.sum()), 1)
 
 
+@pytest.mark.slow
 def test_canny_agrees_with_skimages(batch, model):
     """calibkit.ceiling.canny (cv2.Canny) finds skimage.feature.canny's edges (same sigma,
     quantiles and mask) within one pixel, both ways, on the batch's rendered rooms; its flat
@@ -475,6 +476,7 @@ def test_canny_agrees_with_skimages(batch, model):
     assert np.all(fractions.mean(axis=0) >= 0.96), fractions.mean(axis=0)
 
 
+@pytest.mark.slow
 def test_ransac_great_circle_is_skimages(batch, model):
     """calibkit.ceiling.greatcircle.ransac_great_circle is skimage.measure.ransac with
     GreatCircleModel trial for trial: the same inliers and normal, and the generator left in

@@ -73,6 +73,7 @@ def test_too_few_views_and_corrupt_files(tmp_path):
     assert not (tmp_path / "m.json").exists()
 
 
+@pytest.mark.slow
 def test_degenerate_views(tmp_path):
     # four photos of one pose: the same view with a different grey level in one corner
     # pixel each, so that they are not identical files (those are used once, see test_bad_input)

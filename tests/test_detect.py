@@ -278,6 +278,7 @@ def test_too_few_good_corners_make_the_view_not_found(synth, monkeypatch):
     assert f"only {ASYM.n_corners - len(moves)} of {ASYM.n_corners} corners passed" in r.reason
 
 
+@pytest.mark.slow
 def test_dropped_corners_survive_the_cache(tmp_path, synth, monkeypatch):
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
     sess = tmp_path / "s"
@@ -354,6 +355,7 @@ def _count_detector_calls(monkeypatch):
     return calls
 
 
+@pytest.mark.slow
 def test_session_cache_hits_and_redetects_only_changed_images(tmp_path, synth, monkeypatch):
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
     session = read_session(_make_session(tmp_path / "s", synth))
@@ -383,6 +385,7 @@ def test_session_cache_hits_and_redetects_only_changed_images(tmp_path, synth, m
     assert len(calls) >= 3  # a.png (8x6 may be found inside 9x6), b.png twice
 
 
+@pytest.mark.slow
 def test_cache_is_deterministic(tmp_path, synth, monkeypatch):
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
     session = read_session(_make_session(tmp_path / "s", synth))

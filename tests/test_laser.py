@@ -150,6 +150,7 @@ def test_bundled_rooms():
     assert found == 7
 
 
+@pytest.mark.slow
 def test_random_rooms_lamps_glints_window(model):
     """Seeded random rooms, heights 2.2-3.2 m, lamps, red glints, a bright window in half:
     every dot whose colour can be seen is found (0.5 px, 4 sigma), no wrong dot anywhere."""
@@ -408,6 +409,7 @@ def test_a_dot_drowned_in_glow_is_not_discernible(model):
     assert not r.ok and "saturated" in r.reason
 
 
+@pytest.mark.slow
 def test_large_image_is_searched_decimated():
     """A 4x upscaled 1280 x 960 render (5120 x 3840) with the model scaled to match gives the
     original's dot and height (within its sigma): the search runs decimated, the pixels and
@@ -436,6 +438,7 @@ def test_large_image_is_searched_decimated():
     assert peak < 2e9 - 2 * big.nbytes
 
 
+@pytest.mark.slow
 def test_cmd_laser_off_and_photos_together(model, tmp_path, capsys):
     """`laser IMAGE --off OFF`: the laser-off photo differenced (a laser-coloured glint where the
     dot would be cancels; the dot stays); several photos: a lone dot no other photo confirms is

@@ -114,6 +114,7 @@ def test_slam_run_bad_input(tmp_path, capsys):
     assert err.startswith("calibkit: error:") and len(err.strip().splitlines()) == 1
 
 
+@pytest.mark.slow
 def test_slam_run_with_a_measured_height(seq_dir, ekf_run, capsys):
     """`slam run --height H [--sigma-height S]`: the height measured once is every photo's
     prior (the run does not need a dot); the map is as good as with the laser's; bad values
