@@ -155,13 +155,16 @@ def check_plausible(cal, s):
         used = [p for p in s.images if p.name in names] or list(s.images)
         norm = (max(b.cols, b.rows), min(b.cols, b.rows))
         for p in used[:3]:
-            sizes = matching_board_sizes(p)
-            if sizes and norm not in sizes:
+            # a size inside the asked one is the quick check finding a part of a foreshortened
+            # board (opencv-omnidir's 6x9 shows as 5x3): only a size beyond it says the board is other
+            found = matching_board_sizes(p)
+            sizes = [f for f in found if not (f[0] <= norm[0] and f[1] <= norm[1])]
+            if sizes:
                 other = ", ".join(f"{c}x{r}" for c, r in sizes)
                 raise CalibkitError(f"board {b.cols}x{b.rows} looks wrong for {s.path}: the calibration's RMS is "
                                     f"{rms:.2f} px (above {BOARD_CHECK_RMS_PX:g} px) and {p.name} shows a {other} "
                                     f"board; calibrate with --board {sizes[0][0]}x{sizes[0][1]} (nothing written)")
-            if sizes:
+            if found:
                 break
     if rms > MAX_RMS_PX:
         raise CalibkitError(f"{s.path}: the calibration's RMS is {rms:.1f} px, above the {MAX_RMS_PX:g} px that no "
