@@ -13,7 +13,7 @@ import pytest
 
 from calibkit.laser.find import find_dot
 from calibkit.synth.appearance import CLASSES, draw_appearance, jpeg_roundtrip, motion_kernel
-from calibkit.synth.room import CameraPose, Laser, Room, random_scene, render_room, upward_fisheye_model
+from calibkit.synth.room import CameraPose, Lamp, Laser, Room, random_scene, render_room, upward_fisheye_model
 
 # sha256 of two renders made with the code at the start of branch issue11-laser (b44076b)
 DEFAULT_HASHES = ("07639872261e324bd00b39954d56462b62e6225cf78fe0ffa22cfc1a7588e1fd",
@@ -153,3 +153,22 @@ def test_clip_low_and_small_red_classes_render_what_they_say(model):
         r = find_dot(img, model)
         assert r.ok and np.hypot(*(np.array(r.dot_px) - tr["laser"]["dot_px"])) < 1.0, (cls, r.reason)
         assert abs(r.height_m - tr["ceiling_height_m"]) < 4 * r.sigma_m, (cls, r.height_m, r.sigma_m)
+
+
+@pytest.mark.parametrize("lamp_m,wall_m", [(0.4, 0.3), (0.35, 0.2)])
+def test_small_red_jpeg_dot_beside_a_lamp_is_centred_on_its_red(model, lamp_m, wall_m):
+    """A small red dot through JPEG 4:2:0 with a lamp 0.35-0.4 m to one side and the wall's edge 0.2-0.3 m to the
+    other: the glow and the edge bend the background away from a plane, so the channels' light never falls to the
+    ceiling's within the window. Its footprint is where its red excess ends, and its centre is the luma where the
+    chroma is red: found at the truth (it was centred 1.4 px towards the lamp, or refused as off its curve)."""
+    cx = 5.0 - 0.22 - wall_m
+    room = Room(5.0, 6.0, 3.0, lamps=(Lamp(cx + 0.22 - lamp_m, 3.0, 0.25, 0.25, 4.0),))
+    rng = np.random.default_rng(1)
+    img, tr = render_room(model, room, CameraPose(cx, 3.0, 0.3, 0.0), laser=Laser(), rng=rng,
+                          appearance=draw_appearance("small-red-jpeg", rng), noise_sigma=1.5)
+    assert tr["laser"]["discernible"]
+    r = find_dot(img, model)
+    assert r.ok, r.reason
+    assert np.hypot(*(np.array(r.dot_px) - tr["laser"]["dot_px"])) < 0.5, r.dot_px
+    assert r.candidates[0].features["kind"] == "red"
+    assert abs(r.height_m - tr["ceiling_height_m"]) < 4 * r.sigma_m, (r.height_m, r.sigma_m)

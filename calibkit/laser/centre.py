@@ -35,6 +35,10 @@ CENTROID_FLOOR_PX = 0.02  # systematic floor of the centre's error, px (see cent
 ASYM_GAIN = 0.3  # px of systematic error of the centre per unit of asymmetry (see centre_sigma_px)
 JPEG_BLOCKINESS = 0.3  # jpeg_blockiness above this: the image went through JPEG
 JPEG_FLOOR_PX = 0.05  # the centre's error from JPEG at quality 70-95, px per axis (RMS 0.04-0.06 on rendered rooms)
+# ... of a spot with no clipped core: all its luma is quantised (a clipped plateau's edge is where the clip is,
+# exactly), and a small dot's light sits in a few high-frequency DCT terms, the ones quantised coarsest: RMS 0.08
+# (x) and 0.07 (y) px over 38 small red dots (sigma 0.76-1.6 px) through JPEG 4:2:0 at quality 70-90
+JPEG_UNCLIPPED_FLOOR_PX = 0.08
 
 
 def refine_centre(ctx):
@@ -274,7 +278,7 @@ def jpeg_blockiness(roi, off):
     return float((dx[:, bx].mean() + dy[by].mean()) / max(inner, 1e-6) - 1.0)
 
 
-def centre_sigma_px(noise_px, asymmetry, jpeg=False):
+def centre_sigma_px(noise_px, asymmetry, jpeg=False, clipped=True):
     """The centre's 1-sigma pixel uncertainty (per axis): its noise (:func:`centroid_noise`),
     a floor CENTROID_FLOOR_PX and a systematic part ASYM_GAIN x the blob's measured
     asymmetry, in quadrature. The two constants were set on rendered rooms (other seeds
@@ -282,8 +286,8 @@ def centre_sigma_px(noise_px, asymmetry, jpeg=False):
     that error / sigma has an RMS of about 0.7 there and stays below 2. jpeg : the image
     went through JPEG (:func:`jpeg_blockiness` above JPEG_BLOCKINESS): its quantisation
     error, smooth within a block and so missed by the noise draws and the symmetric fit's
-    residual, adds JPEG_FLOOR_PX."""
-    jp = JPEG_FLOOR_PX if jpeg else 0.0
+    residual, adds JPEG_FLOOR_PX (JPEG_UNCLIPPED_FLOOR_PX for a spot with no clipped core, clipped False)."""
+    jp = (JPEG_FLOOR_PX if clipped else JPEG_UNCLIPPED_FLOOR_PX) if jpeg else 0.0
     return float(math.sqrt(noise_px ** 2 + CENTROID_FLOOR_PX ** 2 + (ASYM_GAIN * (asymmetry or 0.0)) ** 2 + jp ** 2))
 
 

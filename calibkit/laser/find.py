@@ -242,7 +242,7 @@ def find_dot(image_bgr, model, rig: LaserRig | None = None, *, band_px=None, hei
     else:
         noise_px = centroid_noise(cen1, sigma_n)
         fit_px = cen1.get("fit_sigma")
-        sigma_px = centre_sigma_px(noise_px, 0.0, jpeg=blocky > JPEG_BLOCKINESS)
+        sigma_px = centre_sigma_px(noise_px, 0.0, jpeg=blocky > JPEG_BLOCKINESS, clipped=c1.features["clipped_px"] > 0)
     if not math.isfinite(sigma_px):  # the centre is lost under the image's own noise in half the draws
         return fail(f"the spot at ({c1.px[0]:.1f}, {c1.px[1]:.1f}) has the laser's colour on its curve, but its "
                     "centre is not stable under the image's noise: no height to trust", shown)

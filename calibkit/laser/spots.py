@@ -149,7 +149,21 @@ def _axis_ratio(mask):
     return float(math.sqrt(max(ev[0], 0.0) / ev[1]))
 
 
-def measure(roi, x0, y0, sigma_n, clip=None, jpeg=False):
+def _red_footprint(exc, rr, rmax, sigma_n):
+    """The footprint's radius from the red excess's radial profile (the first ring below FOOT_SNR
+    noise sigmas of a ring's mean of the excess, and below FOOT_FRAC of its peak), or None when the
+    excess does not peak at the spot (a glint, a white core)."""
+    pe, n = _radial(exc, rr, rmax)
+    peak = float(pe[:2].max())
+    # the excess R - max(G, B) of two noisy channels: its noise sigma ~ sqrt(2) sigma_n per pixel
+    lim = np.maximum(FOOT_SNR * math.sqrt(2.0) * sigma_n / np.sqrt(np.maximum(n, 1)), FOOT_FRAC * peak)
+    if peak <= lim[0]:
+        return None
+    below = np.nonzero(pe < lim)[0]
+    return int(below[0]) if len(below) else None
+
+
+def measure(roi, x0, y0, sigma_n, clip=None, jpeg=False, _foot=None):
     """Measure the spot at region pixel (x0, y0) (rounded): a dict of features and the centre
     context for calibkit.laser.centre (or None when nothing rises above the background).
 
@@ -191,6 +205,8 @@ def measure(roi, x0, y0, sigma_n, clip=None, jpeg=False):
     below = np.nonzero(prof < lim)[0]
     foot = int(below[0]) if len(below) else rmax - RING_PX - 1
     foot = max(1, min(foot, rmax - RING_PX - 1))
+    if _foot is not None:
+        foot = _foot
     ring_all = (rr >= foot + 1) & (rr <= foot + 1 + RING_PX)
     ring = ring_all & ~any_clip
     if ring.sum() < 8:
@@ -242,6 +258,20 @@ def measure(roi, x0, y0, sigma_n, clip=None, jpeg=False):
         f["kind"] = "white"
     else:
         f["kind"] = "red" if f["redness"] >= MIN_REDNESS else "bright"
+    if _foot is None and not white.any():
+        # A spot with no clipped core: where its light ends is where its red excess ends. The laser adds red;
+        # a lamp's glow, a wall's edge and the ceiling's shading beside it are broadband (they raise or lower R,
+        # G and B alike) and leave R - max(G, B) flat, but they bend the channels' background away from any
+        # plane, so the channels' profile can stay above FOOT_FRAC of a faint spot's peak out to the window's
+        # edge: the footprint then takes in the glow, and the centre's window (sig_w, foot + 1) with it (a dot
+        # 18 px beside a wall's edge and a lamp was centred 7.7 px towards the lamp). A spot whose excess ends
+        # sooner is measured again on that footprint. A glint adds no excess (no red footprint: unchanged); a
+        # JPEG dot's excess is smeared over its 2 x 2 chroma blocks, so its red footprint holds them
+        exc0 = (win - _plane(win, outer, xx, yy))
+        exc0 = exc0[:, :, 2] - np.maximum(exc0[:, :, 0], exc0[:, :, 1])
+        fe = _red_footprint(exc0, rr, rmax, sigma_n)
+        if fe is not None and max(fe, 1) < foot:
+            return measure(roi, x0, y0, sigma_n, clip=clip, jpeg=jpeg, _foot=max(fe, 1))
     # the centre. A clipped core: the centre of its clipped plateau (calibkit.laser.centre.core_centre; the
     # halo, often lopsided in real photos, only confirms the colour). Else the centroid of the red excess (the
     # beam's colour), or in a JPEG file of the luma change (4:2:0 keeps the chroma at half resolution, aligned
@@ -256,9 +286,16 @@ def measure(roi, x0, y0, sigma_n, clip=None, jpeg=False):
         ctx = None
     else:
         if jpeg:
+            # the luma change, where the chroma says the light is red: 4:2:0 keeps the luma whole but the chroma
+            # at half resolution, so the chroma tells which 2 x 2 blocks the red light fell on (the red region:
+            # the smoothed excess over 3 of its noise sigmas, the part at the spot) and the luma where in them.
+            # Outside it the luma change is a lamp's glow, an edge, the shading: light, but not the laser's
             dy = d @ np.array([0.114, 0.587, 0.299], np.float32)
             sgn = 1.0 if float(dy[inside].sum()) >= 0 else -1.0
-            sig_in = np.clip(128.0 + sgn * dy, 0, 249).astype(np.float32)[:, :, None]
+            # (grown by 2 px: a block-aligned region cuts a dot's luma unevenly; its chroma block reaches 1 px
+            # past the luma's pixel, the 1 px smoothing one more)
+            near = ndimage.binary_dilation(red, iterations=2)
+            sig_in = np.clip(128.0 + sgn * np.where(near, dy, 0.0), 0, 249).astype(np.float32)[:, :, None]
         else:
             sig_in = np.clip(0.5 * (exc + 255.0), 0, 249).astype(np.float32)[:, :, None]
         sig_w = foot + 1.0
