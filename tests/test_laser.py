@@ -509,3 +509,40 @@ def test_core_centre_lopsidedness_makes_its_sigma_honest():
         s = _white_sigma({"core_noise_px": noise, "core_lopsided_px": lop})
         assert lop > 0.1 and abs(c[0] - axis[0]) > 0.15  # lopsided: the plateau's centre is off by more than the floor
         assert abs(c[0] - axis[0]) <= 3 * s, (off, c, lop, s)
+
+
+def test_agreement_the_spot_most_photos_see():
+    """Two ambiguous photos whose glint lands on the same pixel (a glint's path may come back) and four that see
+    the dot: each ambiguous photo takes the spot the most photos see; two photos alone with the same two spots
+    are left ambiguous (one against one)."""
+    dot, glint = [342.3, 237.8], [350.4, 237.8]
+    d = [(None, [dot, glint], True), (None, [dot, [350.5, 237.8]], True)] + [(dot, [dot], False)] * 4
+    act = agreement(d)
+    assert act[0][0] == "settle" and act[0][1] == dot and act[0][2] == 5
+    assert act[1][0] == "settle" and act[1][1] == dot
+    assert agreement(d[:2]) == [None, None]
+
+
+@pytest.mark.slow
+def test_moving_white_glint_along_the_dots_row(tmp_path):
+    """A sequence with a white glint on the dot's image row, 6-30 px from it on alternating sides, moving from
+    photo to photo (render_sequence's glint_row_px): every photo whose beam meets the ceiling gives the dot at the
+    truth (a glint 8 px away sits in the dot's red halo and is credible alone: the photos together settle it),
+    no glint is taken."""
+    from calibkit.synth.sequence import render_sequence
+    from calibkit.lens.files import load_model
+    rng = np.random.default_rng(3)
+    offs = [float(s * rng.uniform(6.0, 30.0)) for s in np.resize([1.0, -1.0], 10)]
+    seq = render_sequence(tmp_path / "glint", seed=3, photo_every=15, progress=False, glint_row_px=offs)
+    truth = json.loads((seq / "truth.json").read_text())
+    model = load_model(seq / "model.json")
+    recs = truth["photos"]
+    assert all(abs(g["px"][0] - r["laser"]["dot_px"][0] - o) < 0.05 and abs(g["px"][1] - r["laser"]["dot_px"][1])
+               < 0.05 for r, o in zip(recs, offs) for g in r["glints"])
+    rs = find_dots([cv2.imread(str(seq / r["image"])) for r in recs], model)
+    for r, res in zip(recs, rs):
+        if r["laser_hit"]["surface"] == "ceiling":
+            assert res.ok, (r["photo"], res.reason)
+            assert np.hypot(*(np.array(res.dot_px) - r["laser"]["dot_px"])) < 1.0, (r["photo"], res.dot_px)
+        if res.ok:  # no glint taken, on the ceiling or under the table
+            assert all(np.hypot(*(np.array(res.dot_px) - g["px"])) > 3.0 for g in r["glints"]), (r["photo"], res.dot_px)

@@ -304,8 +304,11 @@ def agreement(dots):
                                      "a glint or the beam on something below the ceiling")
         elif amb:
             backed = [(support(k, np.asarray(c, float)), c) for c in cands]
-            backed = [(n, c) for n, c in backed if n >= 1]
-            if len(backed) == 1:
+            backed = sorted(((n, c) for n, c in backed if n >= 1), key=lambda t: -t[0])
+            # the dot is at its pixel in every photo whose beam meets the ceiling; a glint moves with the robot and
+            # meets another photo's spot only where its path happens to bring it back: the spot more than twice as
+            # many other photos see as any other is the dot (one photo against one: nothing separates them)
+            if len(backed) == 1 or (len(backed) > 1 and backed[0][0] > 2 * backed[1][0]):
                 out[k] = ("settle", [float(v) for v in backed[0][1]], backed[0][0])
     return out
 

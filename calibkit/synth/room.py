@@ -196,7 +196,9 @@ def room_truth(model, room, pose, laser=None, glints=()) -> dict:
         gpx = _project(model, pose.world_to_cam(G))
         gocc = occluded(room, pose.t_world_cam, G)
         g_truth = [{"world_xyz_m": G[i], "gain": float(glints[i][3]) if len(glints[i]) > 3 else 1.0, "px": gpx[i],
-                    "visible": bool(_in_image(model, gpx[i:i + 1])[0] and not gocc[i])} for i in range(len(G))]
+                    "visible": bool(_in_image(model, gpx[i:i + 1])[0] and not gocc[i]),
+                    **({"bgr": [float(v) for v in glints[i][4]]} if len(glints[i]) > 4 else {})}
+                   for i in range(len(G))]
     return jsonable({
         "ceiling_height_m": room.height_m - pose.z_m,
         "room": {"width_m": room.width_m, "length_m": room.length_m, "height_m": room.height_m},
@@ -235,7 +237,8 @@ def render_room(model: CameraModel, room: Room, pose: CameraPose, *, laser=None,
 
     laser : a :class:`Laser` (None: Laser(), 0.22 m, no tilt). glints : world points
     (x, y, z) or (x, y, z, gain): small red spots (reflections, indicator LEDs) drawn
-    where visible. exposure multiplies the radiance; noise_sigma : Gaussian noise, grey
+    where visible; (x, y, z, gain, (b, g, r)): drawn in that colour (per unit gain,
+    linear) instead, a white glint say. exposure multiplies the radiance; noise_sigma : Gaussian noise, grey
     levels; vignetting : gain 1 - vignetting (theta/theta_max)^2; bloom scales the glow
     of saturated areas; blur_px : optical blur sigma; rng : np.random.Generator.
     appearance : None (today's development, calibkit.synth.sensor.develop) or an
@@ -340,7 +343,7 @@ def _draw_spots(img, room, laser, truth, appearance=None):
     for g in truth["glints"]:
         if g["visible"]:
             for im in (img, dotless) if dotless is not None else (img,):
-                blob(im, g["px"], GLINT_SIGMA_PX, g["gain"] * GLINT_BGR)
+                blob(im, g["px"], GLINT_SIGMA_PX, g["gain"] * np.asarray(g.get("bgr", GLINT_BGR), np.float32))
     return dotless
 
 

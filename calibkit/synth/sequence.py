@@ -56,7 +56,7 @@ from ..slam import scenario as thesis
 from ..slam.motion import tricycle
 from ..slam.sequence import CameraConfig, RobotConfig, sequence_files
 from .appearance import draw_appearance
-from .room import FRAMES_DOC, render_room
+from .room import FRAMES_DOC, render_room, room_truth
 from .scene import Box, CameraPose, Frame, Lamp, Laser, Room, Window
 
 TRUTH_FORMAT = "calibkit-synthetic-sequence-truth"
@@ -66,6 +66,10 @@ TABLE_Z_M = (0.71, 0.74)  # underside, top (above the floor)
 TABLE_LEG_M = 0.04
 TABLE_BGR = (0.50, 0.58, 0.66)  # light wood (BGR, linear)
 TABLE_CLEARANCE_M = 0.07  # photos off (and the one on) the footprint, the path off the legs, by this
+# a lamp's specular glint on a glossy ceiling: broadband (the lamp's white), linear radiance per unit gain, its
+# gain drawn so that it clips in every channel (the ceiling's white is ~0.6 of the raw white)
+WHITE_GLINT_BGR = (1.0, 1.0, 1.0)
+WHITE_GLINT_GAIN = (2.0, 4.0)
 
 
 def _table_boxes(cx, cy):
@@ -174,8 +178,19 @@ def _with_table(room, poses, photo_steps, table_photo, yaw_offset_rad, baseline_
     return room, info
 
 
+def _row_glint(model, room, pose, laser, offset_px, gain):
+    """A white glint (x, y, z, gain, bgr) on the ceiling at the pixel offset_px along the laser dot's image row
+    (x + offset_px, the dot's y) of this pose."""
+    q = np.asarray(room_truth(model, room, pose, laser)["laser"]["dot_px"], float) + np.array([offset_px, 0.0])
+    ray = np.asarray(model.cam2world(q[None]), float).reshape(-1, 3)[0]
+    if not (np.all(np.isfinite(ray)) and ray[2] > 0):
+        raise CalibkitError(f"glint_row_px {offset_px:g}: the pixel ({q[0]:.1f}, {q[1]:.1f}) sees no ceiling")
+    p_cam = ray * ((room.height_m - pose.z_m) / ray[2])  # a level camera: the ceiling is z = H in its frame
+    return (*pose.cam_to_world(p_cam[None])[0], gain, WHITE_GLINT_BGR)
+
+
 def _render_photos(tmp, model, room, poses, photo_steps, s_photos, laser, camera_z_m, yaw_offset_rad, table_info,
-                   steps, progress, desc, appearance=None):
+                   steps, progress, desc, appearance=None, glint_row_px=None):
     """Render and write the photos into tmp/images; returns (the N image names, None where no
     photo, and the per-photo truth records)."""
     digits = max(4, len(str(steps - 1)))
@@ -190,6 +205,9 @@ def _render_photos(tmp, model, room, poses, photo_steps, s_photos, laser, camera
                   "vignetting": float(rng.uniform(0.2, 0.4))}
         if appearance is not None:  # drawn after the default draws: without it the photos are as before
             render["appearance"] = draw_appearance(appearance, rng)
+        if glint_row_px is not None:  # drawn last, as the appearance: without it the photos are as before
+            render["glints"] = (_row_glint(model, room, pose, laser, float(glint_row_px[i]),
+                                           float(rng.uniform(*WHITE_GLINT_GAIN))),)
         img, truth = render_room(model, room, pose, laser=laser, rng=rng, **render)
         name = f"images/{k:0{digits}d}.png"
         ok, buf = cv2.imencode(".png", img)
@@ -224,7 +242,8 @@ def render_sequence(out_dir, model=None, *, seed=0, steps=thesis.STEPS, photo_ev
                     wheelbase_m=thesis.WHEELBASE_M, steer_deg=thesis.STEER_DEG, v_mps=thesis.V_MPS,
                     ts_s=thesis.TS_S, sigma_v_mps=0.01, sigma_steer_rad=math.radians(1.5),
                     actuation_sigma=(0.005, math.radians(0.5)), baseline_m=thesis.LASER_BASELINE_M,
-                    yaw_offset_rad=0.0, table=True, table_photo=None, command=None, appearance=None) -> Path:
+                    yaw_offset_rad=0.0, table=True, table_photo=None, command=None, appearance=None,
+                    glint_row_px=None) -> Path:
     """Render a SLAM sequence folder (module docstring; format: calibkit.slam.sequence)
     into out_dir and return its path. model=None: upward_fisheye_model().
 
@@ -236,7 +255,10 @@ def render_sequence(out_dir, model=None, *, seed=0, steps=thesis.STEPS, photo_ev
     x from the robot's forward; table : place the table over one photo (table_photo:
     its index, None: chosen). command : the provenance written as truth.json's
     ``command`` (None: the Python call). appearance : None (today's development) or an
-    appearance class (calibkit.synth.appearance.CLASSES) each photo draws its camera from. Deterministic per seed. A non-empty out_dir is
+    appearance class (calibkit.synth.appearance.CLASSES) each photo draws its camera from.
+    glint_row_px : None, or one offset (px) per photo: a white glint (WHITE_GLINT_BGR, its gain drawn
+    from WHITE_GLINT_GAIN) on the ceiling at that offset along the laser dot's image row (recorded
+    in the photo's truth ``glints``). Deterministic per seed. A non-empty out_dir is
     refused unless overwrite=True.
     """
     out = Path(out_dir)
@@ -260,11 +282,13 @@ def render_sequence(out_dir, model=None, *, seed=0, steps=thesis.STEPS, photo_ev
 
     if appearance is not None:
         draw_appearance(appearance, np.random.default_rng(0))  # an unknown class fails before any work
+    if glint_row_px is not None and len(glint_row_px) != len(photo_steps):
+        raise CalibkitError(f"glint_row_px: {len(glint_row_px)} offsets for {len(photo_steps)} photos")
     with atomic.building_dir(out, overwrite) as tmp:
         (tmp / "images").mkdir()
         images, records = _render_photos(tmp, model, room, poses, photo_steps, s_photos, Laser(baseline_m=baseline_m),
                                          camera_z_m, yaw_offset_rad, table_info, steps, progress, f"render {out.name}",
-                                         appearance)
+                                         appearance, glint_row_px)
         robot = RobotConfig("tricycle", float(wheelbase_m), float(ts_s), float(sigma_v_mps), float(sigma_steer_rad))
         camera = CameraConfig(float(baseline_m), float(yaw_offset_rad))
         t_s = np.arange(steps) * ts_s
