@@ -524,11 +524,11 @@ def test_agreement_the_spot_most_photos_see():
 
 
 @pytest.mark.slow
-def test_moving_white_glint_along_the_dots_row(tmp_path):
+def test_moving_white_glint_along_the_dots_row(tmp_path, capsys):
     """A sequence with a white glint on the dot's image row, 6-30 px from it on alternating sides, moving from
     photo to photo (render_sequence's glint_row_px): every photo whose beam meets the ceiling gives the dot at the
     truth (a glint 8 px away sits in the dot's red halo and is credible alone: the photos together settle it),
-    no glint is taken."""
+    no glint is taken, and `slam run` uses every ceiling photo."""
     from calibkit.synth.sequence import render_sequence
     from calibkit.lens.files import load_model
     rng = np.random.default_rng(3)
@@ -546,3 +546,9 @@ def test_moving_white_glint_along_the_dots_row(tmp_path):
             assert np.hypot(*(np.array(res.dot_px) - r["laser"]["dot_px"])) < 1.0, (r["photo"], res.dot_px)
         if res.ok:  # no glint taken, on the ceiling or under the table
             assert all(np.hypot(*(np.array(res.dot_px) - g["px"])) > 3.0 for g in r["glints"]), (r["photo"], res.dot_px)
+    # slam run settles its ambiguous photos the same way (it failed there with an internal error) and uses every
+    # ceiling photo; the ceiling from the laser within 3 sigma of a ceiling's flatness floor (1 cm)
+    assert main(["slam", "run", str(seq), "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["photos_used"] == sum(r["laser_hit"]["surface"] == "ceiling" for r in recs)
+    assert abs(doc["ceiling_height_m"] - truth["ceiling_height_above_camera_m"]) < 0.03

@@ -103,7 +103,7 @@ def laser_pass(seq, model, rig, progress=False, workers=2, pool="auto"):
     kept as measured: the height gate judges it (a table top is rejected, not ignored)."""
     from ..images import read_image
     from ..laser.find import find_dot, settle
-    from .photo import ceiling_height
+    from .photo import HEIGHTS_M, ceiling_height
     steps = [int(k) for k in seq.photo_steps]
     found = _photo_map(_dot, [seq.images[k] for k in steps], _laser_state, (model, rig), "laser", progress,
                        workers, pool)
