@@ -150,17 +150,19 @@ def _axis_ratio(mask):
 
 
 def _red_footprint(exc, rr, rmax, sigma_n):
-    """The footprint's radius from the red excess's radial profile (the first ring below FOOT_SNR
-    noise sigmas of a ring's mean of the excess, and below FOOT_FRAC of its peak), or None when the
-    excess does not peak at the spot (a glint, a white core)."""
+    """The footprint's radius from the red excess's radial profile (the first ring beyond the excess's
+    strongest ring below FOOT_SNR noise sigmas of a ring's mean of the excess, and below FOOT_FRAC of
+    that peak), or None when no excess is seen (a glint). The strongest ring need not be the centre: a
+    core where G and B rise towards their clip too looks whiter than its red rim."""
     pe, n = _radial(exc, rr, rmax)
-    peak = float(pe[:2].max())
+    k = int(np.argmax(pe))
+    peak = float(pe[k])
     # the excess R - max(G, B) of two noisy channels: its noise sigma ~ sqrt(2) sigma_n per pixel
     lim = np.maximum(FOOT_SNR * math.sqrt(2.0) * sigma_n / np.sqrt(np.maximum(n, 1)), FOOT_FRAC * peak)
-    if peak <= lim[0]:
+    if peak <= lim[k]:
         return None
-    below = np.nonzero(pe < lim)[0]
-    return int(below[0]) if len(below) else None
+    below = np.nonzero(pe[k:] < lim[k:])[0]
+    return k + int(below[0]) if len(below) else None
 
 
 def measure(roi, x0, y0, sigma_n, clip=None, jpeg=False, _foot=None):
