@@ -242,7 +242,7 @@ def find_dot(image_bgr, model, rig: LaserRig | None = None, *, band_px=None, hei
     else:
         noise_px = centroid_noise(cen1, sigma_n)
         fit_px = cen1.get("fit_sigma")
-        sigma_px = centre_sigma_px(noise_px, 0.0, jpeg=blocky > JPEG_BLOCKINESS)
+        sigma_px = centre_sigma_px(noise_px, 0.0, jpeg=blocky > JPEG_BLOCKINESS, clipped=c1.features["clipped_px"] > 0)
     if not math.isfinite(sigma_px):  # the centre is lost under the image's own noise in half the draws
         return fail(f"the spot at ({c1.px[0]:.1f}, {c1.px[1]:.1f}) has the laser's colour on its curve, but its "
                     "centre is not stable under the image's noise: no height to trust", shown)
@@ -304,8 +304,11 @@ def agreement(dots):
                                      "a glint or the beam on something below the ceiling")
         elif amb:
             backed = [(support(k, np.asarray(c, float)), c) for c in cands]
-            backed = [(n, c) for n, c in backed if n >= 1]
-            if len(backed) == 1:
+            backed = sorted(((n, c) for n, c in backed if n >= 1), key=lambda t: -t[0])
+            # the dot is at its pixel in every photo whose beam meets the ceiling; a glint moves with the robot and
+            # meets another photo's spot only where its path happens to bring it back: the spot more than twice as
+            # many other photos see as any other is the dot (one photo against one: nothing separates them)
+            if len(backed) == 1 or (len(backed) > 1 and backed[0][0] > 2 * backed[1][0]):
                 out[k] = ("settle", [float(v) for v in backed[0][1]], backed[0][0])
     return out
 
