@@ -734,7 +734,8 @@ def test_a_calibration_on_a_smaller_board_than_the_printed_one_is_refused(tmp_pa
     # the calibration is several px RMS (0.3 px with 9x6), and no model may be written
     import calibkit.detect.board_size as bs
     monkeypatch.setattr(bs, "wrong_board_size", lambda *a, **k: None)  # past the quick check, to the rule
-    s, _ = _small_session(tmp_path, duplicate=False)
+    # 8 views: the per-corner checks drop most of the false 4x3 grids, and the rule needs 3 left
+    s, _ = _small_session(tmp_path, n=8, duplicate=False)
     line = assert_refused(capsys, ["calibrate", s, "--board", "4x3", "-o", out / "m.json", "--json"],
                           "board 4x3 looks wrong", "calibrate with --board 9x6", "nothing written", folder=out)
     assert not (out / "m.json").exists() and float(line.split("RMS is ")[1].split(" px")[0]) > 1.0
