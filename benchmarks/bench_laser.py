@@ -21,7 +21,7 @@ dot, how far the height is from the truth, and how honest the predicted sigma is
 Per-image time is find_dot's own CPU time (time.process_time; the image in memory; the
 first call, which loads jax's compiled programs, is reported apart).
 
-4. 1280x720 (the issue-13 goal's size): default rooms and impostors through the same lens
+4. 1280x720 (the per-photo goal's size): default rooms and impostors through the same lens
    fitted to 1280x720 (calibkit.lens.presets.upward_fisheye_model), the same table row.
 
 5. Shared photo sets (--shared, default ../shared/rooms: laser-b and laser-real from a second renderer and
@@ -30,7 +30,7 @@ first call, which loads jax's compiled programs, is reported apart).
    alone in a new process and per photo in a batch (--only-shared: just this part).
 
 Each of parts 1-4 runs per appearance class (calibkit.synth.appearance: white-core, red, dim,
-jpeg, motion-blur, awb, clip-low, small-red, small-red-jpeg; 'default' is today's development), and
+jpeg, motion-blur, awb, clip-low, small-red, small-red-jpeg; 'default' is the renderer's default development), and
 the table prints found / discernible / wrong, the height error and the impostors per
 class.
 
@@ -67,7 +67,7 @@ def red_saturated(img, dot_px):
 
 def render(model, rng, room, pose, laser, glints, cls=None):
     """One render; cls : an appearance class (calibkit.synth.appearance.CLASSES), drawn
-    from rng after the scene, or None (today's development)."""
+    from rng after the scene, or None (the renderer's default development)."""
     from calibkit.synth.appearance import draw_appearance
     from calibkit.synth.room import render_room
     app = None if cls is None else draw_appearance(cls, rng)
@@ -286,7 +286,7 @@ def main():
     ap.add_argument("--n", type=int, default=15, help="rooms per appearance class (default 15)")
     ap.add_argument("--seed", type=int, default=2027)
     ap.add_argument("--classes", default=",".join(["default", *CLASSES]),
-                    help="comma-separated appearance classes; 'default' is today's development (no appearance)")
+                    help="comma-separated appearance classes; 'default' is the renderer's default development (no appearance)")
     ap.add_argument("--no-tilt", action="store_true", help="skip the tilt calibration part")
     ap.add_argument("--n720", type=int, default=15, help="default rooms at 1280x720 (0: none)")
     ap.add_argument("--shared", default=str(ROOT.parent / "shared" / "rooms"),

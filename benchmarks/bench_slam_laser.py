@@ -1,6 +1,6 @@
 """`calibkit slam run` per laser appearance class, and on a sequence with a moving white glint.
 
-1. Per appearance class (calibkit.synth.appearance.CLASSES, and 'default', today's development): a short
+1. Per appearance class (calibkit.synth.appearance.CLASSES, and 'default', the renderer's default development): a short
    sequence (calibkit.synth.sequence.render_sequence: the thesis's room and circle, the table over one photo,
    --steps steps, a photo every --every, seeded), run as a user runs it, `calibkit slam run SEQ --json`, and
    again with the true ceiling height given, `--height H` (H from truth.json). Printed: photos used / taken,

@@ -435,7 +435,7 @@ def test_slam_report_into_a_foreign_folder_is_refused_before_the_run(out, capsys
     assert_refused(capsys, [*args, "--report", out / "adir"], "not empty", folder=out / "adir")
 
 
-# ---- issue 22: outputs that would overwrite an input, or what is not a file -----------------------
+# ---- outputs that would overwrite an input, or what is not a file -----------------------
 
 @pytest.mark.parametrize("which", ["-o image", "--ocamcalib session.toml", "--ocamcalib image"])
 def test_calibrate_never_writes_over_the_sessions_own_files(tmp_path, out, capsys, which):
@@ -506,7 +506,7 @@ def test_a_report_after_a_killed_one_through_the_cli(out, capsys):
 
 
 
-# ---- issue 22: internal errors and hangs on bad input --------------------------------------------
+# ---- internal errors and hangs on bad input --------------------------------------------
 
 @pytest.mark.parametrize("args", [["synth", "session", "{t}/s", "--views", "3"], ["synth", "room", "{t}/r", "--n", "1"],
                                   ["synth", "sequence", "{t}/q"], ["slam", "experiment", "--runs", "1"],
@@ -686,7 +686,7 @@ def test_laser_tilt_with_a_rig_and_a_shot_given_twice(tmp_path, out, capsys):
                    "the same image", "counts once", folder=out)
 
 
-# ---- issue 22: silently wrong results --------------------------------------------------------------
+# ---- silently wrong results --------------------------------------------------------------
 
 def test_a_fast_path_outside_its_contract_is_refitted_on_reading(tmp_path, capsys):
     from calibkit.lens import derived
@@ -743,7 +743,7 @@ def test_a_calibration_on_a_smaller_board_than_the_printed_one_is_refused(tmp_pa
     assert code == 0 and (out / "m.json").exists(), err
 
 
-# ---- issue 22: messages that mislead ---------------------------------------------------------------
+# ---- messages that mislead ---------------------------------------------------------------
 
 def test_export_to_a_name_ending_in_a_slash(out, capsys):
     assert_refused(capsys, ["export", MODEL, "--to", "calibkit", "-o", f"{out / 'newdir'}/"], "names a folder",

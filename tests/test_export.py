@@ -206,7 +206,7 @@ def test_stated_fit_error_is_what_the_file_gives(exported, lens, target):
     q, v = region.samples(lim, "eval")
     ref = m.world2cam(v) if target == "calibkit" else q
     err = np.linalg.norm(np.asarray(_file_pixels(target, path, v), float).reshape(-1, 2) - ref, axis=1)
-    if target == "opencv-fisheye":  # stated both ways (issue 22): the rays undistortPoints gives, per sample the larger
+    if target == "opencv-fisheye":  # stated both ways: the rays undistortPoints gives, per sample the larger
         import cv2
         fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
         K, D = fs.getNode("K").mat(), fs.getNode("D").mat()

@@ -15,7 +15,7 @@ from calibkit.laser.find import find_dot
 from calibkit.synth.appearance import CLASSES, draw_appearance, jpeg_roundtrip, motion_kernel
 from calibkit.synth.room import CameraPose, Lamp, Laser, Room, random_scene, render_room, upward_fisheye_model
 
-# sha256 of two renders made with the code at the start of branch issue11-laser (b44076b)
+# sha256 of two renders made with the code at b44076b
 DEFAULT_HASHES = ("07639872261e324bd00b39954d56462b62e6225cf78fe0ffa22cfc1a7588e1fd",
                   "ef8d8b58b6e4148cae4526c8e57aba38cc665d1a2cecd265a5f4641d890d637c")
 

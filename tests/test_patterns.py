@@ -291,7 +291,7 @@ def test_shipped_patterns_are_current(name, board, paper):
     np.testing.assert_allclose(box, [0, 0, W * PT_PER_MM, H * PT_PER_MM], atol=1e-6)
 
 
-# ---- ChArUco and AprilGrid (issue 14) -----------------------------------------------------------
+# ---- ChArUco and AprilGrid -----------------------------------------------------------
 
 def _truth_px(lay, board, mm_per_px):
     """(N, 2) pixels where corner k of the board must be, from the board's geometry alone."""

@@ -141,7 +141,7 @@ class _Serial:
         return f
 
 
-# Images used by the code before issue 11 (f99afba) and found by OpenCV's bare classic detector
+# Images used by the code at f99afba and found by OpenCV's bare classic detector
 BEFORE = {"ocam-fisheye1": 15, "ocam-miniomni": 13, "ocam-ladybug": 9, "ocam-vmrimage": 10}
 CLASSIC = {"ocam-fisheye1": 15, "ocam-miniomni": 10, "ocam-ladybug": 9, "ocam-vmrimage": 10}
 

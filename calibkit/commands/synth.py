@@ -38,7 +38,7 @@ def register(sub):
     sr.add_argument("--seed", type=int, default=0)
     sr.add_argument("--appearance", metavar="CLASS", default=None,
                     help="camera appearance class each image draws from: white-core, red, dim, jpeg, motion-blur, "
-                         "awb, clip-low, small-red, small-red-jpeg (default: today's development)")
+                         "awb, clip-low, small-red, small-red-jpeg (default: the renderer's default development)")
     sr.add_argument("--overwrite", action="store_true")
     sr.set_defaults(run=run_room)
     sq = ss.add_parser("sequence", help="a SLAM sequence: the 2017 thesis's circle in its 4 m x 10 m room, "

@@ -241,7 +241,7 @@ def render_room(model: CameraModel, room: Room, pose: CameraPose, *, laser=None,
     linear) instead, a white glint say. exposure multiplies the radiance; noise_sigma : Gaussian noise, grey
     levels; vignetting : gain 1 - vignetting (theta/theta_max)^2; bloom scales the glow
     of saturated areas; blur_px : optical blur sigma; rng : np.random.Generator.
-    appearance : None (today's development, calibkit.synth.sensor.develop) or an
+    appearance : None (the renderer's default development, calibkit.synth.sensor.develop) or an
     :class:`calibkit.synth.appearance.Appearance`: the camera pipeline (sensor response
     and saturation, white balance, colour correction, gamma, JPEG, motion blur) and the
     beam's power and colour; then the truth also holds ``appearance`` (its class and
@@ -371,7 +371,7 @@ def render_room_set(out_dir, model=None, *, n=12, seed=0, heights=(2.2, 3.2), pr
     laser off; exposure 0.75-1.3, noise 1-2.5 grey levels, vignetting 0.2-0.45.
     command : the provenance written as truth.json's ``command`` (the command line that
     made it); None writes the Python call (or command) that makes the set again.
-    appearance : None (today's development) or the name of an appearance class
+    appearance : None (the renderer's default development) or the name of an appearance class
     (calibkit.synth.appearance.CLASSES): each image draws its own camera appearance
     from it (recorded in its truth's ``appearance``).
     Built in a temporary sibling folder renamed into place at the end (an interrupted

@@ -254,7 +254,7 @@ def render_sequence(out_dir, model=None, *, seed=0, steps=thesis.STEPS, photo_ev
     (v, steer) noise of the true controls against the commanded; yaw_offset_rad : camera
     x from the robot's forward; table : place the table over one photo (table_photo:
     its index, None: chosen). command : the provenance written as truth.json's
-    ``command`` (None: the Python call). appearance : None (today's development) or an
+    ``command`` (None: the Python call). appearance : None (the renderer's default development) or an
     appearance class (calibkit.synth.appearance.CLASSES) each photo draws its camera from.
     glint_row_px : None, or one offset (px) per photo: a white glint (WHITE_GLINT_BGR, its gain drawn
     from WHITE_GLINT_GAIN) on the ceiling at that offset along the laser dot's image row (recorded
