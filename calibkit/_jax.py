@@ -7,9 +7,9 @@ import jax
 
 jax.config.update("jax_enable_x64", True)
 jax.config.update("jax_platforms", "cpu")
-_cache = os.environ.get("CALIBKIT_JAX_CACHE",
-                        os.path.join(os.environ.get("XDG_CACHE_HOME", os.path.expanduser("~/.cache")),
-                                     "calibkit", "jax"))
+from .xdg import cache_dir  # noqa: E402
+
+_cache = os.environ.get("CALIBKIT_JAX_CACHE", str(cache_dir("jax")))
 if _cache != "off":
     jax.config.update("jax_compilation_cache_dir", _cache)
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.2)

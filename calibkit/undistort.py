@@ -244,8 +244,8 @@ def table_key(model, geom: OutputGeometry) -> str:
 
 
 def default_cache_dir() -> Path:
-    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
-    return Path(base) / "calibkit" / "remap"
+    from .xdg import cache_dir
+    return cache_dir("remap")
 
 
 _memory: "OrderedDict[str, tuple]" = OrderedDict()

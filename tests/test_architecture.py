@@ -17,7 +17,7 @@ ROOT = Path(__file__).resolve().parents[1] / "calibkit"
 
 # The data flow, first to last. A top-level module or package of calibkit belongs to one layer.
 LAYERS = [
-    {"errors", "_jax", "atomic", "jsonable", "errorstats", "poses", "pool"},  # infrastructure, no calibkit domain
+    {"errors", "_jax", "atomic", "jsonable", "errorstats", "poses", "pool", "xdg"},  # infrastructure, no domain
     {"lens"},                                                          # the lens model: math and files
     {"boards", "targets", "images", "detect", "frames"},               # sessions, targets, corners, video frames
     {"calibration"},
@@ -156,3 +156,4 @@ def test_command_modules_import_only_the_standard_library_at_top():
             if isinstance(node, ast.ImportFrom) and node.level:
                 target = (node.module or "").split(".")[0]
                 assert target in ("common", "commands", ""), f"{m} imports .{node.module} at module level"
+

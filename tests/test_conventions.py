@@ -51,3 +51,16 @@ def test_room_truth_pixel_is_where_the_image_shows_the_dot():
     w = diff * near
     c = np.array([np.sum(w * xx), np.sum(w * yy)]) / np.sum(w)
     assert np.linalg.norm(c - [x0, y0]) < 0.05, (c, (x0, y0))
+
+
+def test_every_cache_lives_where_xdg_says(tmp_path, monkeypatch):
+    """The corner, remap and jax caches share one rule: $XDG_CACHE_HOME when absolute, else
+    ~/.cache (a relative XDG_CACHE_HOME is ignored, as the XDG spec says)."""
+    from pathlib import Path
+
+    from calibkit.undistort import default_cache_dir
+    from calibkit.xdg import cache_dir
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+    assert default_cache_dir() == tmp_path / "calibkit" / "remap" and cache_dir("jax") == tmp_path / "calibkit" / "jax"
+    monkeypatch.setenv("XDG_CACHE_HOME", "relative/dir")
+    assert default_cache_dir() == Path.home() / ".cache" / "calibkit" / "remap"

@@ -7,7 +7,6 @@ $XDG_CACHE_HOME/calibkit/corners/<sha256 of the resolved session path>.json.
 
 import hashlib
 import json
-import os
 from pathlib import Path
 
 import cv2
@@ -19,10 +18,9 @@ from ..errors import CalibkitError
 from .corners import DETECTOR_VERSION, ImageCorners
 
 def _user_cache_file(session: Session) -> Path:
-    xdg = os.environ.get("XDG_CACHE_HOME", "")
-    base = Path(xdg) if xdg and os.path.isabs(xdg) else Path.home() / ".cache"
+    from ..xdg import cache_dir
     key = hashlib.sha256(str(Path(session.path).resolve()).encode()).hexdigest()
-    return base / "calibkit" / "corners" / f"{key}.json"
+    return cache_dir("corners") / f"{key}.json"
 
 
 def cache_path(session: Session) -> Path:
