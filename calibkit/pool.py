@@ -32,10 +32,14 @@ def one_cv2_thread():
 
 def progress(iterable=None, **kw):
     """A tqdm bar that starts no monitor thread, so that workers can still be forked beside it
-    (:func:`fork_safe`); kw as tqdm's."""
+    (:func:`fork_safe`); kw as tqdm's. tqdm starts its monitor when a bar is made, so its
+    class setting is lifted for this bar only and the caller's is left as it was."""
     from tqdm import tqdm
-    tqdm.monitor_interval = 0
-    return tqdm(iterable, **kw)
+    before, tqdm.monitor_interval = tqdm.monitor_interval, 0
+    try:
+        return tqdm(iterable, **kw)
+    finally:
+        tqdm.monitor_interval = before
 
 
 def _init(setup, args):

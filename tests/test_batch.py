@@ -198,3 +198,17 @@ def test_forked_workers_after_opencvs_thread_pool_ran(tmp_path):
             pytest.fail("the forked workers hung")
     assert rc == 0, out.read_text()[-2000:]
     assert len(lines(out.read_text())) == 3
+
+
+def test_a_progress_bar_leaves_tqdm_and_forking_as_they_were():
+    import threading
+
+    from tqdm import tqdm
+
+    from calibkit.pool import progress
+    before, threads = tqdm.monitor_interval, set(threading.enumerate())
+    bar = progress(range(3), disable=False)
+    list(bar)
+    assert set(threading.enumerate()) <= threads  # no monitor thread: workers may still fork
+    bar.close()
+    assert tqdm.monitor_interval == before  # the caller's setting, not calibkit's
