@@ -9,18 +9,12 @@ the caller (a tape) or from the laser stage (calibkit.laser).
 The public names below are imported lazily so that importing the package stays cheap.
 """
 
+from ..lazy import lazy_api
+
 _API = {
     "calibkit.ceiling.roomfit": ("Corner", "Line"),
     "calibkit.ceiling.greatcircle": ("GreatCircleModel",),
     "calibkit.ceiling.draw": ("draw_debug",),
     "calibkit.ceiling.corners": ("CeilingResult", "find_ceiling", "ceiling_from_files"),
 }
-_WHERE = {name: mod for mod, names in _API.items() for name in names}
-__all__ = sorted(_WHERE)
-
-
-def __getattr__(name):
-    if name in _WHERE:
-        import importlib
-        return getattr(importlib.import_module(_WHERE[name]), name)
-    raise AttributeError(f"module 'calibkit.ceiling' has no attribute {name!r}")
+__all__, __getattr__ = lazy_api(__name__, _API)

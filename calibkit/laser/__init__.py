@@ -11,6 +11,8 @@ calibration from shots at known heights).
 The public names below are imported lazily so that importing the package stays cheap.
 """
 
+from ..lazy import lazy_api
+
 _API = {
     "calibkit.laser.rig": ("LaserRig", "load_rig", "save_rig"),
     "calibkit.laser.dot": ("DotResult", "Candidate"),
@@ -19,12 +21,4 @@ _API = {
     "calibkit.laser.find": ("find_dot", "find_dots", "agreement", "result_doc", "height_from_files"),
     "calibkit.laser.rigfit": ("calibrate_rig", "read_shots", "calibrate_from_files"),
 }
-_WHERE = {name: mod for mod, names in _API.items() for name in names}
-__all__ = sorted(_WHERE)
-
-
-def __getattr__(name):
-    if name in _WHERE:
-        import importlib
-        return getattr(importlib.import_module(_WHERE[name]), name)
-    raise AttributeError(f"module 'calibkit.laser' has no attribute {name!r}")
+__all__, __getattr__ = lazy_api(__name__, _API)
