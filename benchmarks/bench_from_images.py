@@ -25,41 +25,40 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 SHARED = ROOT.parent / "shared" / "sessions"
 
-OPENCV_CHECKERBOARD = r"""
+# What an OpenCV user runs, in a new process: argv = kind folder ...; every image decoded once.
+OPENCV = r"""
 import sys, glob, cv2, numpy as np
-cols, rows, folder = int(sys.argv[1]), int(sys.argv[2]), sys.argv[3]
-P = np.zeros((cols * rows, 1, 3)); P[:, 0, :2] = np.mgrid[0:cols, 0:rows].T.reshape(-1, 2)
-obj, img, size = [], [], None
-for f in sorted(glob.glob(folder + "/*")):
-    g = cv2.imread(f, cv2.IMREAD_GRAYSCALE)
-    if g is None:
-        continue
-    size = g.shape[::-1]
-    ok, c = cv2.findChessboardCorners(g, (cols, rows), flags=cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE)
-    if ok:
-        c = cv2.cornerSubPix(g, c, (5, 5), (-1, -1), (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 30, 1e-3))
-        obj.append(P.copy()); img.append(c.reshape(-1, 1, 2).astype(np.float64))
-flags = cv2.fisheye.CALIB_RECOMPUTE_EXTRINSIC | cv2.fisheye.CALIB_FIX_SKEW
-rms, K, D, _, _ = cv2.fisheye.calibrate(obj, img, size, np.eye(3), np.zeros((4, 1)), flags=flags)
-print(len(obj), rms)
-"""
+kind, folder = sys.argv[1], sys.argv[2]
+if kind == "checkerboard":
+    cols, rows = int(sys.argv[3]), int(sys.argv[4])
+    P = np.zeros((cols * rows, 1, 3)); P[:, 0, :2] = np.mgrid[0:cols, 0:rows].T.reshape(-1, 2)
+    crit = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 30, 1e-3)
 
-OPENCV_CHARUCO = r"""
-import sys, glob, json, cv2, numpy as np
-sq_x, sq_y, sq, mk, dname, folder = int(sys.argv[1]), int(sys.argv[2]), float(sys.argv[3]), float(sys.argv[4]), sys.argv[5], sys.argv[6]
-board = cv2.aruco.CharucoBoard((sq_x, sq_y), sq, mk, cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, dname)))
-det = cv2.aruco.CharucoDetector(board)
+    def points(g):
+        ok, c = cv2.findChessboardCorners(g, (cols, rows), flags=cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE)
+        return (P.copy(), cv2.cornerSubPix(g, c, (5, 5), (-1, -1), crit).astype(np.float64)) if ok else None
+else:
+    sq_x, sq_y, sq, mk, dname = int(sys.argv[3]), int(sys.argv[4]), float(sys.argv[5]), float(sys.argv[6]), sys.argv[7]
+    board = cv2.aruco.CharucoBoard((sq_x, sq_y), sq, mk, cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, dname)))
+    det = cv2.aruco.CharucoDetector(board)
+
+    def points(g):
+        cc, ci, _, _ = det.detectBoard(g)
+        return board.matchImagePoints(cc, ci) if ci is not None and len(ci) >= 6 else None
 obj, img, size = [], [], None
 for f in sorted(glob.glob(folder + "/*")):
     g = cv2.imread(f, cv2.IMREAD_GRAYSCALE)
     if g is None:
         continue
     size = g.shape[::-1]
-    cc, ci, _, _ = det.detectBoard(g)
-    if ci is not None and len(ci) >= 6:
-        o, i = board.matchImagePoints(cc, ci)
-        obj.append(o); img.append(i)
-rms, K, D, _, _ = cv2.calibrateCamera(obj, img, size, None, None)
+    got = points(g)
+    if got is not None:
+        obj.append(got[0]); img.append(got[1])
+if kind == "checkerboard":
+    flags = cv2.fisheye.CALIB_RECOMPUTE_EXTRINSIC | cv2.fisheye.CALIB_FIX_SKEW
+    rms = cv2.fisheye.calibrate(obj, img, size, np.eye(3), np.zeros((4, 1)), flags=flags)[0]
+else:
+    rms = cv2.calibrateCamera(obj, img, size, None, None)[0]
 print(len(obj), rms)
 """
 
@@ -100,13 +99,13 @@ def main():
         if (SHARED / "ocam-fisheye1").is_dir():
             s = SHARED / "ocam-fisheye1"
             compare("checkerboard: ocam-fisheye1 (15)", s,
-                    [OPENCV_CHECKERBOARD, "8", "6", str(s / "images")], a.runs, tmp)
+                    [OPENCV, "checkerboard", str(s / "images"), "8", "6"], a.runs, tmp)
         from calibkit.boards import make_board
         from calibkit.synth import render_session
         board = make_board("charuco", (7, 5), 0.05, 0.037, "4x4_50")
         s = render_session(tmp / "charuco", board=board, views=5, seed=2, progress=False)
         compare("ChArUco: rendered 7x5 (5)", s,
-                [OPENCV_CHARUCO, "7", "5", "0.05", "0.037", "DICT_4X4_50", str(s / "images")], a.runs, tmp)
+                [OPENCV, "charuco", str(s / "images"), "7", "5", "0.05", "0.037", "DICT_4X4_50"], a.runs, tmp)
 
 
 if __name__ == "__main__":
