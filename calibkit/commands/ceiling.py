@@ -75,10 +75,8 @@ def run(a):
     import math
     from pathlib import Path
     from ..ceiling.corners import ceiling_from_files
-    from .common import check_flag, check_output, print_json
+    from .common import check_output, print_json
     from .batch import is_batch
-    for flag, v in (("--height", a.height), ("--sigma-height", a.sigma_height), ("--baseline", a.baseline)):
-        check_flag("ceiling", flag, v)
     if is_batch(a.images):
         return run_batch_ceiling(a)
     a.image = a.images[0]

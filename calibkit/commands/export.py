@@ -1,6 +1,6 @@
 """calibkit export MODEL --to T -o FILE: a model for another tool."""
 
-from .common import check_flag, check_output, print_json
+from .common import check_output, print_json
 
 
 def register(sub):
@@ -19,7 +19,6 @@ def run(a):
     import time
     from ..export import export_model
     from ..lens.files import load_model
-    check_flag("export", "--fov", a.fov)
     check_output(a.output, inputs=(a.model,))
     t0 = time.perf_counter()
     model = load_model(a.model)

@@ -25,9 +25,7 @@ def register(sub):
 
 def run(a):
     from ..errors import CalibkitError
-    from .common import check_flag, check_output
-    for flag, v in (("--baseline", a.baseline), ("--tilt", a.tilt), ("--band", a.band)):
-        check_flag("laser", flag, v)
+    from .common import check_output
     if a.rig and a.tilt is not None:
         raise CalibkitError(f"--tilt {a.tilt:g} with --rig {a.rig}: the rig holds the laser's direction; give one")
     a.tilt = 0.0 if a.tilt is None else a.tilt

@@ -1,6 +1,6 @@
 """calibkit slam experiment | run SEQUENCE: ceilmark SLAM, simulated or over photos."""
 
-from .common import check_flag, check_output, eprint
+from .common import check_output, eprint
 
 
 def register(sub):
@@ -39,7 +39,6 @@ def run_experiment(a):
     from pathlib import Path
     from ..jsonable import dumps
     from ..slam.experiment import experiment_doc, false_in_map, format_table, run_experiment as run
-    check_flag("slam experiment", "--runs", a.runs)
     check_output(a.report, kind="dir", flag="--report")
     if a.report is not None:
         from ..slam.figures import check_report_target
@@ -72,12 +71,7 @@ def run_sequence(a):
     from ..slam.run import model_path_for, run_sequence as run, to_doc, write_run_report
     from ..slam.sequence import read_sequence
     from .common import print_json
-    if a.height is not None:
-        check_flag("slam run", "--height", a.height)
-    check_flag("slam run", "--sigma-height", a.sigma_height)
     check_output(a.report, inputs=(a.sequence,), kind="dir", flag="--report")
-    from .batch import check_workers
-    check_workers(a.workers)
     if a.report:
         from ..slam.run import check_run_report_target
         check_run_report_target(a.report)

@@ -1,6 +1,6 @@
 """calibkit synth session|room|sequence OUT: rendered data with ground truth."""
 
-from .common import check_flag, check_replace, command_line
+from .common import check_replace, command_line
 
 
 def register(sub):
@@ -71,14 +71,9 @@ def run_session(a):
     from ..boards import make_board, parse_board_size
     from ..errors import CalibkitError
     from ..synth import default_true_model, render_session
-    check_flag("synth", "--noise", a.noise)
-    check_flag("synth", "--blur", a.blur)
-    check_flag("synth", "--views", a.views)
     check_replace(a.out, a.overwrite)
     size, square = SESSION_DEFAULTS[a.kind]
     square = a.square if a.square is not None else square
-    if not 0 < square < 10:
-        raise CalibkitError(f"synth: --square {square!r} is not a length in (0, 10) metres")
     for flag, value, kinds in (("--marker", a.marker, ("charuco",)), ("--spacing", a.spacing, ("aprilgrid",)),
                                ("--dictionary", a.dictionary, ("charuco", "aprilgrid"))):
         if value is not None and a.kind not in kinds:
@@ -96,7 +91,6 @@ def run_session(a):
 def run_room(a):
     """Render a room set (default model: the 170-degree upward fisheye)."""
     from ..synth.room import render_room_set
-    check_flag("synth", "--n", a.n)
     check_replace(a.out, a.overwrite)
     path = render_room_set(a.out, _model(a.model), n=a.n, seed=a.seed, overwrite=a.overwrite,
                            command=command_line(), appearance=a.appearance)
