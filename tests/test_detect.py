@@ -230,8 +230,8 @@ def _runaway(moves):
     corners by the given vectors (px)."""
     real = detect.corners.refine_corners
 
-    def refine(gray, corners, board):
-        out, _ = real(gray, corners, board)
+    def refine(gray, corners, board, smooth=None):
+        out, _ = real(gray, corners, board, smooth)
         start = np.asarray(corners, np.float64).reshape(-1, 2)
         for k, v in moves.items():
             out[k] = start[k] + v

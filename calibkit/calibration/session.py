@@ -151,6 +151,7 @@ def check_plausible(cal, s):
     b = s.board
     if not b.self_identifying:
         from ..detect import matching_board_sizes
+        from ..detect.board_size import fits_in
         names = set(cal.images)
         used = [p for p in s.images if p.name in names] or list(s.images)
         norm = (max(b.cols, b.rows), min(b.cols, b.rows))
@@ -158,7 +159,7 @@ def check_plausible(cal, s):
             # a size inside the asked one is the quick check finding a part of a foreshortened
             # board (opencv-omnidir's 6x9 shows as 5x3): only a size beyond it says the board is other
             found = matching_board_sizes(p)
-            sizes = [f for f in found if not (f[0] <= norm[0] and f[1] <= norm[1])]
+            sizes = [f for f in found if not fits_in(f, norm)]
             if sizes:
                 other = ", ".join(f"{c}x{r}" for c, r in sizes)
                 raise CalibkitError(f"board {b.cols}x{b.rows} looks wrong for {s.path}: the calibration's RMS is "

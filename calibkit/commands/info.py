@@ -1,6 +1,5 @@
 """calibkit info MODEL: print a model file (calibkit JSON or OCamCalib calib_results.txt)."""
 
-import math
 
 from .common import print_json
 
@@ -29,7 +28,7 @@ def fov_line(m) -> str:
     if r is None:
         return ("  field of view: trusted unknown (the file has no trusted region: made before calibkit stored one, "
                 f"or imported); {extra}")
-    if not any(math.isfinite(float(v)) for v in r.theta_hi):
+    if r.fov_deg == 0:
         return (f"  field of view: no direction trusted (the model's error or uncertainty exceeds "
                 f"{r.threshold_px:g} px everywhere; see the warnings); {extra}")
     cone = (f"trusted in every direction within {r.cone_deg:.1f} deg" if r.cone_deg > 0

@@ -110,10 +110,11 @@ def _row(status, d, seconds, w):
             f"{d['confidence']:10.2f}  {1000 * seconds:6.0f}")
 
 
-def _together(results, st):
+def _together(results, setup):
     """The batch's photos of one level ceiling together (calibkit.laser.find.agreement): a dot
     no other photo confirms is reported as unconfirmed, no height; an ambiguous photo takes
-    the spot the other photos see (found again near it, in this process)."""
+    the spot the other photos see (found again near it, in this process, with setup(): the
+    batch's set-up, made only when a photo needs it)."""
     from ..laser.find import agreement, height_from_files
     docs = [d if s in ("ok", "none") else None for s, d, _ in results]
     dots = [(d["dot_px"] if d and d["ok"] else None,
@@ -129,6 +130,7 @@ def _together(results, st):
                  "confidence": 0.0, "sigma_px": None, "sigma_parts": None, "miss_m": None}
             out[k] = ("none", d, sec)
         else:
+            st = setup()
             r, d2 = height_from_files(d["image"], st["model_path"], band_px=st["band_px"], model=st["model"],
                                       rig=st["rig"], near_px=act[1])
             if r.ok:
@@ -144,9 +146,10 @@ def run_batch_heights(a) -> int:
     from .batch import expand_images, run_batch
     paths = expand_images(a.args)
     args = (a.model, a.rig, a.baseline, a.tilt, a.band)
-    st = _setup(*args)
+    from functools import cache
+    setup = cache(lambda: _setup(*args))
     return run_batch(paths, _work, _setup, args, row=_row, header=_header, as_json=a.json, workers=a.workers,
-                     pool=a.pool, quiet=a.quiet, desc="laser", together=lambda res: _together(res, st))
+                     pool=a.pool, quiet=a.quiet, desc="laser", together=lambda res: _together(res, setup))
 
 
 def run_calibrate(shots, model_path, baseline_m, out_path, fit="direction", as_json=False) -> int:

@@ -15,7 +15,8 @@ from .decode import _as_gray_u8, _decode
 DEFAULT_SIZE_CANDIDATES = tuple((c, r) for c in range(3, 13) for r in range(3, c + 1))
 
 
-def _fits_in(small, big) -> bool:
+def fits_in(small, big) -> bool:
+    """Whether the board size small (cols, rows) lies within big: it can be a part of it."""
     return small[0] <= big[0] and small[1] <= big[1]
 
 
@@ -70,7 +71,7 @@ def wrong_board_size(paths, size, *, ask=3):
         sizes = matching_board_sizes(p)
         if sizes:
             # a size inside the asked one may be the quick check missing a foreshortened board
-            return None if any(_fits_in(f, norm) for f in sizes) else sizes
+            return None if any(fits_in(f, norm) for f in sizes) else sizes
     return None
 
 
@@ -110,7 +111,7 @@ def matching_board_sizes(path, candidates=DEFAULT_SIZE_CANDIDATES, *, max_side=6
         while queue or running:
             while queue and len(running) < n:
                 size = queue.pop(0)
-                if not any(_fits_in(size, h) for h in hits):
+                if not any(fits_in(size, h) for h in hits):
                     running[pool.submit(found, size)] = size
             if running:
                 done, _ = wait(running, return_when=FIRST_COMPLETED)
@@ -118,5 +119,5 @@ def matching_board_sizes(path, candidates=DEFAULT_SIZE_CANDIDATES, *, max_side=6
                     size = running.pop(fut)
                     if fut.result():
                         hits.append(size)
-    maximal = [h for h in hits if not any(h != o and _fits_in(h, o) for o in hits)]
+    maximal = [h for h in hits if not any(h != o and fits_in(h, o) for o in hits)]
     return sorted(maximal, key=lambda s: (-s[0] * s[1], -s[0]))

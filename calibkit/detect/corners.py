@@ -19,7 +19,7 @@ from .decode import _as_gray_u8, _decode, cv2_error_text
 from .grid import MAX_GRID_FRACTION, grid_residuals, mark_off_grid  # noqa: F401  (public here since detect-2)
 from .order import canonical_permutation
 from .refine import (MAX_MOVE_FRACTION, MAX_SADDLE_OFFSET_PX, SADDLE_BELOW_PX, local_square_px, refine_corners,
-                     saddle_points)
+                     saddle_points, smoothed)
 
 # Bump whenever a change can alter any detected corner: it invalidates caches.
 # detect-2: a doubtful corner is dropped (NaN, with its reason), not its whole view.
@@ -57,7 +57,7 @@ class ImageCorners:
         return 0 if self.corners is None else int(np.isfinite(self.corners[:, 0]).sum())
 
 
-def corner_checks(gray: np.ndarray, start: np.ndarray, refined: np.ndarray, board: Board) -> dict:
+def corner_checks(gray: np.ndarray, start: np.ndarray, refined: np.ndarray, board: Board, smooth=None) -> dict:
     """{input index: reason} of refined corners that fail a per-corner check.
 
     A corner fails when the refinement found no corner (NaN: no saddle in a small
@@ -92,7 +92,7 @@ def corner_checks(gray: np.ndarray, start: np.ndarray, refined: np.ndarray, boar
                                f"in a {size[k]:.1f} px square)")
     mark_off_grid(refined, board, size, bad)
     live = np.flatnonzero(np.isfinite(refined).all(axis=1))
-    off = np.linalg.norm(saddle_points(gray, refined[live]) - refined[live], axis=1)
+    off = np.linalg.norm(saddle_points(gray, refined[live], smooth) - refined[live], axis=1)
     for k, d in zip(live[~(off <= MAX_SADDLE_OFFSET_PX)], off[~(off <= MAX_SADDLE_OFFSET_PX)]):
         bad.setdefault(int(k), "no X-junction where it was refined (slid along an edge): "
                        + (f"the nearest saddle point is {d:.1f} px away" if np.isfinite(d) else "no saddle point near it")
@@ -112,8 +112,9 @@ def finish_corners(gray: np.ndarray, raw, board: Board):
     as note) when fewer than MIN_GOOD_FRACTION of the corners pass.
     """
     start = np.asarray(raw, np.float64).reshape(-1, 2)
-    refined, _ = refine_corners(gray, start, board)
-    bad = corner_checks(gray, start, refined, board)
+    smooth = smoothed(gray)  # the saddle fits' image, once for the refinement and the checks
+    refined, _ = refine_corners(gray, start, board, smooth)
+    bad = corner_checks(gray, start, refined, board, smooth)
     good = board.n_corners - len(bad)
     if good < MIN_GOOD_FRACTION * board.n_corners:
         k = next(iter(sorted(bad)))

@@ -95,7 +95,12 @@ def _subpix(gray: np.ndarray, corners: np.ndarray, half: np.ndarray) -> np.ndarr
     return out
 
 
-def saddle_points(gray, corners) -> np.ndarray:
+def smoothed(gray) -> np.ndarray:
+    """(H, W) float64: the image `saddle_points` fits, smoothed with a Gaussian of SADDLE_SIGMA px."""
+    return cv2.GaussianBlur(_as_gray_u8(gray).astype(np.float64), (0, 0), SADDLE_SIGMA)
+
+
+def saddle_points(gray, corners, smooth=None) -> np.ndarray:
     """(N, 2) saddle point of the smoothed image near each corner, px; NaN where none.
 
     The image is smoothed with a Gaussian of SADDLE_SIGMA px; around the pixel
@@ -105,7 +110,7 @@ def saddle_points(gray, corners) -> np.ndarray:
     same pixel. NaN when f has no saddle (4 a c >= b^2), the point leaves the
     patch or the image, or it does not settle.
     """
-    g = cv2.GaussianBlur(_as_gray_u8(gray).astype(np.float64), (0, 0), SADDLE_SIGMA)
+    g = smoothed(gray) if smooth is None else smooth  # smooth: `smoothed(gray)`, made once by the caller
     r = SADDLE_RADIUS
     yy, xx = (a.ravel() for a in np.mgrid[-r:r + 1, -r:r + 1].astype(np.float64))
     fit = np.linalg.pinv(np.stack([xx * xx, xx * yy, yy * yy, xx, yy, np.ones_like(xx)], 1))
@@ -134,7 +139,7 @@ def saddle_points(gray, corners) -> np.ndarray:
     return out
 
 
-def refine_corners(gray, corners, board: Board) -> tuple[np.ndarray, np.ndarray]:
+def refine_corners(gray, corners, board: Board, smooth=None) -> tuple[np.ndarray, np.ndarray]:
     """Sub-pixel corners with a window sized per corner from its local square.
 
     Two cornerSubPix passes; half-window = WINDOW_FRACTION x `local_square_px`
@@ -166,5 +171,5 @@ def refine_corners(gray, corners, board: Board) -> tuple[np.ndarray, np.ndarray]
     small = local_square_px(start, board) < SADDLE_BELOW_PX
     if small.any():
         out = out.copy()
-        out[small] = saddle_points(gray, start[small])
+        out[small] = saddle_points(gray, start[small], smooth)
     return out, np.linalg.norm(out - start, axis=1)

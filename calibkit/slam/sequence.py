@@ -69,7 +69,6 @@ folder, an unknown robot model, a wheelbase or period that is not positive: one
 """
 
 import csv
-import json
 import math
 import os
 from dataclasses import dataclass, field
@@ -77,7 +76,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..atomic import os_reason, read_user_text
+from ..atomic import os_reason, read_user_json, read_user_text
 from ..boards import read_toml, toml_table
 from ..errors import CalibkitError
 
@@ -207,8 +206,6 @@ def _read_csv(path, columns):
                 if None in row or any(row.get(c) is None for c in columns):
                     raise CalibkitError(f"{path} row {reader.line_num}: expected {len(header)} fields")
                 rows.append((reader.line_num, row))
-    except UnicodeDecodeError:
-        raise CalibkitError(f"{path}: not UTF-8 text") from None
     except csv.Error as e:
         raise CalibkitError(f"{path}: not a CSV file ({e})") from None
     if not rows:
@@ -241,10 +238,6 @@ def _toml_number(tab, key, where, *, default=None, positive=False, nonneg=False)
     return float(v)
 
 
-def _table(doc, name, where, required=True):
-    return toml_table(doc, name, where, required) or None
-
-
 def _file_in(folder, tab, key, where):
     v = tab.get(key)
     if v is None:
@@ -264,7 +257,7 @@ def read_config(folder):
     if not path.is_file():
         raise CalibkitError(f"{path}: file not found (a sequence folder needs sequence.toml)")
     doc = read_toml(path, "sequence.toml")
-    rt = _table(doc, "robot", path)
+    rt = toml_table(doc, "robot", path, True)
     w = f"{path} [robot]"
     model = rt.get("model")
     if model not in ROBOT_MODELS:
@@ -278,12 +271,12 @@ def read_config(folder):
                         _toml_number(rt, "sigma_steer_rad", w, nonneg=True),
                         _toml_number(rt, "max_speed_mps", w, default=MAX_SPEED_MPS, positive=True), max_steer,
                         _toml_number(rt, "max_dt_s", w, default=MAX_DT_S, positive=True))
-    ct = _table(doc, "camera", path)
+    ct = toml_table(doc, "camera", path, True)
     w = f"{path} [camera]"
     baseline = _toml_number(ct, "baseline_m", w, positive=True)
     yaw = _toml_number(ct, "yaw_offset_rad", w, default=0.0)
     camera = CameraConfig(baseline, yaw, _file_in(folder, ct, "model", w))
-    truth = _table(doc, "truth", path, required=False)
+    truth = toml_table(doc, "truth", path) or None
     return robot, camera, truth
 
 
@@ -409,10 +402,7 @@ def _period_warnings(odo, lines, dt, ts_s):
 
 
 def _read_room(path):
-    try:
-        doc = json.loads(path.read_text(encoding="utf-8"))
-    except (json.JSONDecodeError, UnicodeDecodeError) as e:
-        raise CalibkitError(f"{path}: not valid JSON ({e})") from None
+    doc = read_user_json(path, "room file")  # a regular file of sane size, plain JSON numbers
     if not isinstance(doc, dict):
         raise CalibkitError(f"{path}: expected a JSON object")
     for key in ("room", "ceiling_corners_world_m"):
