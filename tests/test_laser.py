@@ -555,3 +555,27 @@ def test_moving_white_glint_along_the_dots_row(tmp_path, capsys):
     doc = json.loads(capsys.readouterr().out)
     assert doc["photos_used"] == sum(r["laser_hit"]["surface"] == "ceiling" for r in recs)
     assert abs(doc["ceiling_height_m"] - truth["ceiling_height_above_camera_m"]) < 0.03
+
+
+@pytest.mark.parametrize("bgr, laser", [
+    ((0.57, 0.42, 1.0), True),    # pink: the added light of real_08 (a real unsaturated dot), redness 0.21
+    ((0.30, 0.04, 1.0), True),    # red with a blue leak: real_07's halo
+    ((0.45, 0.65, 1.0), False),   # a warm-white lamp under a daylight white balance: G between R and B
+    ((1.0, 1.0, 1.0), False),     # a white glint
+    ((0.96, 0.94, 1.0), False),   # nearly white with a hint of pink (real_02's surround): colour cannot tell
+    ((1.0, 0.6, 0.8), False),     # magenta-blue: G below both, but R not dominant
+])
+def test_colour_evidence_red_or_magenta_cast_not_a_lamps(bgr, laser):
+    """A spot's colour is the laser's when its added light is red (R - max(G, B) >= 0.3 of it) or red
+    with a magenta cast (G below both R and B: white balance's B gain on a clipped red), never a lamp's
+    (G between R and B) or white; decided on an unclipped spot of peak R 80 over grey 120, noise 1.5."""
+    from calibkit.laser.spots import measure, verdict
+    rng = np.random.default_rng(5)
+    yy, xx = np.mgrid[0:61, 0:61].astype(float)
+    light = 80.0 * np.exp(-((xx - 30.2) ** 2 + (yy - 29.7) ** 2) / (2 * 2.0 ** 2))
+    img = np.clip(np.rint(120 + light[..., None] * np.array(bgr) + rng.normal(0, 1.5, (61, 61, 3))), 0, 255)
+    f, _ = measure(img.astype(np.uint8), 30, 30, 1.5)
+    why = verdict(f, 0.0, 4.0, 2.5, (0.8, 8.0))
+    assert (why == "") == laser, (f["redness"], f["magenta"], why)
+    if not laser:
+        assert "colour" in why or "glint" in why, why

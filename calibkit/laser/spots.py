@@ -61,6 +61,16 @@ RING_PX = 4  # width of the background annulus just outside the footprint
 # little): redness >= (1 - 0.3) / 1.6 = 0.44. A white lamp's glint gives 0; a warm-white one seen under a
 # daylight white balance (G / R 0.65, B / R 0.45) 0.17. Between the two:
 MIN_REDNESS = 0.3
+# ... or a red with a magenta cast: G below both R and B. A broadband lamp's spectrum is smooth across the three
+# bands, so after white balance its G lies between its R and its B (a white lamp stays within +-0.006 Duv of the
+# Planckian locus, ANSI C78.377: a shift of G of a few per cent of its light). A red laser that clips the raw red
+# channel turns pink in the file: G and B leak alike through their filters and white balance multiplies B by its
+# gain, above G's 1 for any lamp warmer than ~7000 K (every real dot in ../shared/rooms/laser-real: B / R 0.09-0.66,
+# G / R 0.0-0.42). Seen when B - G is at least MAGENTA_FRAC of R (room for JPEG's chroma error and a lamp's few per
+# cent) and RED_SNR noise sigmas of its sum, with R still dominant by MIN_MAGENTA_REDNESS (a pinkish white, R - B
+# a tenth of the light, is no laser's)
+MAGENTA_FRAC = 0.1
+MIN_MAGENTA_REDNESS = 0.1
 RED_SNR = 5.0  # the red excess summed over the footprint, above 5 noise sigmas of that sum: seen, not noise
 MIN_COLOUR_PX = 4  # unclipped footprint pixels needed to see a colour at all (a 2 x 2 JPEG chroma block)
 CLIP_MARGIN = 3  # a channel within 3 levels of the window's own maximum, when that is >= CLIP_LOW, clips
@@ -139,6 +149,15 @@ def _redness(add):
     """(R - max(G, B)) / (|R| + |G| + |B|) of added light add (B, G, R): 1 pure red, 0 white."""
     tot = float(np.abs(add).sum())
     return round(float((add[2] - max(add[0], add[1])) / tot), 3) if tot > 0 else 0.0
+
+
+def _magenta(add, npx, sig_gb):
+    """Added light add (B, G, R) summed over npx pixels is red with a magenta cast (see MAGENTA_FRAC): B - G
+    above MAGENTA_FRAC of R and RED_SNR sigmas of its sum (sig_gb per pixel, four pixels per JPEG chroma block),
+    and R above B by MIN_MAGENTA_REDNESS of the light."""
+    b, g, r = (float(v) for v in add)
+    return bool(r > 0 and b - g >= MAGENTA_FRAC * r and b - g >= RED_SNR * 2.0 * math.sqrt(max(npx, 1)) * sig_gb
+                and _redness(add) >= MIN_MAGENTA_REDNESS)
 
 
 def _axis_ratio(mask):
@@ -244,8 +263,14 @@ def measure(roi, x0, y0, sigma_n, clip=None, jpeg=False, _foot=None):
             continue
         a3 = d[m].sum(axis=0)
         if a3[2] / k >= max(HALO_MIN_RISE, 3.0 * sigma_n / math.sqrt(k)):
-            hr.append(_redness(a3))
-    f["halo_redness"] = max(hr) if hr else f["redness"]
+            hr.append((_redness(a3), a3, k))
+    halo, halo_add, halo_px = max(hr, key=lambda t: t[0]) if hr else (f["redness"], add, npx)
+    f["halo_redness"] = halo
+    # the magenta cast (see MAGENTA_FRAC) of the light the colour is read on: the whole unclipped footprint, and
+    # for a core clipped to white its reddest halo ring; B - G's noise, like the red excess's, from outside the spot
+    gb = d[:, :, 0] - d[:, :, 1]
+    sig_gb = max(robust_sigma(gb[outside]) if outside.sum() > 30 else math.sqrt(2) * sigma_n, 0.5)
+    f["magenta"] = any(_magenta(a, k, sig_gb) for a, k in ((add, npx), (halo_add, halo_px)))
     f["red_gain"] = round(float(add[2] / (math.sqrt(max(npx, 1)) * 2.0 * sig_e)), 1)
     f["red_snr"] = round(red_sum / (2.0 * math.sqrt(max(npx, 1)) * sig_e), 1)
     # the red region: red excess above 3 of its noise sigmas (lightly smoothed), the part at the spot, clipped core
@@ -329,10 +354,13 @@ def verdict(f, dist, band, hq, heights):
         return ("clipped in every channel with no unclipped surround: its colour cannot be seen, "
                 "a glint and the laser look alike")
     red = f["halo_redness"] if f["kind"] == "white" else f["redness"]
-    if red < MIN_REDNESS:
-        what = "a white core without a red surround" if f["kind"] == "white" else "broadband light"
-        return (f"not the laser's colour: {what} (redness of the added light {red:.2f} < "
-                f"{MIN_REDNESS}): a lamp's glint")
+    if red < MIN_REDNESS and not f["magenta"]:
+        if f["kind"] == "white":
+            return (f"a white core without a red surround (redness of the added light {red:.2f} < {MIN_REDNESS}, "
+                    "no magenta cast): a lamp's glint, or a laser that clips its halo too; its colour cannot tell "
+                    "them apart, a laser-off photo (--off) or more photos can")
+        return (f"not the laser's colour: broadband light (redness of the added light {red:.2f} < "
+                f"{MIN_REDNESS}, no magenta cast): a lamp's glint")
     if f["red_gain"] < -3.0:
         return "it darkens the red channel: a dark spot, not light added by a laser"
     if f["red_snr"] < RED_SNR:
