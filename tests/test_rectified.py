@@ -33,8 +33,8 @@ def _rms(a, b):
 def test_remap_tables_and_corner_mapping_agree():
     model = default_true_model()
     cam = rectified.virtual_cameras(model, (np.radians(60), np.radians(60)), 70.0)[1]
-    mx, my = rectified.remap_tables(model, cam)
-    # the table at an integer virtual pixel is that pixel's fisheye position: no half-pixel slip
+    mx, my = rectified.remap_tables(model, cam, step=1)
+    # the exact table at an integer virtual pixel is that pixel's fisheye position: no half-pixel slip
     uv = np.array([[0, 0], [cam.size[0] - 1, 3], [cam.size[0] // 2, cam.size[1] // 2]])
     q = model.world2cam(cam.rays(uv))
     np.testing.assert_allclose(np.column_stack([mx[uv[:, 1], uv[:, 0]], my[uv[:, 1], uv[:, 0]]]), q, atol=1e-3)
@@ -42,6 +42,18 @@ def test_remap_tables_and_corner_mapping_agree():
     c = (np.array(cam.size) - 1) / 2
     d = cam.rays(c[None])[0]
     np.testing.assert_allclose(d / np.linalg.norm(d), cam.R[:, 2], atol=1e-12)
+
+
+def test_interpolated_remap_tables_follow_the_exact_ones():
+    """The tables projected every TABLE_STEP_PX pixels and interpolated: within 0.1 px of the exact ones (a
+    view is only for OpenCV's detectors; its corners are mapped back exactly), unseen pixels only at the rim."""
+    model = default_true_model()
+    cams = rectified.rectified_cameras(model)
+    for cam in cams[::9] + [cams[-1]]:
+        ex, ap = rectified.remap_tables(model, cam, 1), rectified.remap_tables(model, cam)
+        both = (ex[0] >= 0) & (ap[0] >= 0)
+        assert np.hypot(ex[0] - ap[0], ex[1] - ap[1])[both].max() < 0.1
+        assert ((ex[0] >= 0) != (ap[0] >= 0)).mean() < 0.01  # cells the field of view's edge crosses
 
 
 def test_views_tile_the_field_of_view():

@@ -245,7 +245,7 @@ def redetect_missed(cal: Calibration, results, session, log=None, use_cache=True
     import time
     from ..detect.cache import _from_entry, _to_entry, load_rectified, save_rectified
     from ..detect.decode import _decode
-    from ..detect.rectified import detect_rectified, rectified_cameras, rectified_views, sees
+    from ..detect.rectified import TABLE_STEP_PX, detect_rectified, rectified_cameras, rectified_views, sees
     from ..detect.session import _image_name
     t0 = time.perf_counter()
     record = {} if record is None else record
@@ -283,7 +283,7 @@ def redetect_missed(cal: Calibration, results, session, log=None, use_cache=True
     facing = _facing(cal)
     paths = {_image_name(session, p): p for p in session.images}
     cache = load_rectified(session, session.board) if use_cache else {}
-    setting = np.concatenate([cal.model.params, [lo, hi, facing]]).tobytes()
+    setting = np.concatenate([cal.model.params, [lo, hi, facing, TABLE_STEP_PX]]).tobytes()
     out, changed = {}, False
     for r in missed:
         data = Path(paths[r.image]).read_bytes()

@@ -151,6 +151,8 @@ def find_markers(gray, board: Board):
     gray = _as_gray_u8(gray)
     found = {}
     for name, constant in VARIANTS:
+        if len(found) == len(markers):  # every marker decoded: the other variants can add none
+            break
         corners, ids, _ = _detector(board, constant).detectMarkers(_variant(gray, name))
         if ids is None or len(ids) == 0:
             continue

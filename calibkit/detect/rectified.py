@@ -36,6 +36,11 @@ RECT_SB_FLAGS = cv2.CALIB_CB_NORMALIZE_IMAGE | cv2.CALIB_CB_ACCURACY
 # this fraction of the median local square (RMS): a first model extrapolated to the rim
 # may be off by a few px, a corner order slipped by one row or column is off by a square.
 MAX_FIT_FRACTION = 0.25
+# The remap tables are projected exactly every TABLE_STEP_PX virtual pixels and interpolated bilinearly between:
+# the map is smooth (the interpolation error is below 0.07 px over every view of calibkit's 185-degree synthetic
+# lens, tests/test_rectified.py), at an eighth of the projections' cost, and a view only has to show the board to
+# OpenCV's detectors: the corners found are mapped back through the model exactly and refined in the fisheye image
+TABLE_STEP_PX = 8
 
 
 @dataclass(frozen=True)
@@ -102,14 +107,35 @@ def virtual_cameras(model: CameraModel, theta_range, fov_deg: float, step_fracti
     return cams
 
 
-def remap_tables(model: CameraModel, cam: VirtualCamera):
+def remap_tables(model: CameraModel, cam: VirtualCamera, step: int = TABLE_STEP_PX):
     """(map_x, map_y) float32 (H, W) for cv2.remap: each virtual pixel's fisheye pixel,
-    -1 where the model does not see its ray."""
+    -1 where the model does not see its ray. Projected exactly at every step-th virtual pixel
+    (and the last row and column) and interpolated bilinearly between (step 1: every pixel);
+    a pixel with an unseen node among its four is -1."""
     w, h = cam.size
-    u, v = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
-    q = model.world2cam(cam.rays(np.column_stack([u.ravel(), v.ravel()])))
-    q = np.where(np.isfinite(q), q, -1.0).astype(np.float32)
-    return q[:, 0].reshape(h, w), q[:, 1].reshape(h, w)
+    us = np.unique(np.append(np.arange(0, w, step), w - 1)).astype(np.float64)
+    vs = np.unique(np.append(np.arange(0, h, step), h - 1)).astype(np.float64)
+    u, v = np.meshgrid(us, vs)
+    q = model.world2cam(cam.rays(np.column_stack([u.ravel(), v.ravel()]))).reshape(len(vs), len(us), 2)
+    if step == 1:
+        q = np.where(np.isfinite(q), q, -1.0).astype(np.float32)
+        return q[..., 0], q[..., 1]
+    # bilinear = separable: along u between node columns, then along v between node rows; an unseen node (NaN)
+    # spreads NaN to its cells only, which become -1
+    j, a = _cells(us, w)
+    q = q[:, j] * (1 - a)[None, :, None] + q[:, j + 1] * a[None, :, None]
+    i, b = _cells(vs, h)
+    t = q[i] * (1 - b)[:, None, None] + q[i + 1] * b[:, None, None]
+    t = np.where(np.isfinite(t), t, -1.0).astype(np.float32)
+    return t[..., 0], t[..., 1]
+
+
+def _cells(nodes, n):
+    """For pixels 0..n-1: the index k of the node at or left of each (ascending nodes, px) and the fraction
+    (0..1) of the way to node k + 1."""
+    x = np.arange(n, dtype=np.float64)
+    k = np.clip(np.searchsorted(nodes, x, side="right") - 1, 0, len(nodes) - 2)
+    return k, (x - nodes[k]) / (nodes[k + 1] - nodes[k])
 
 
 def _find(view: np.ndarray, board: Board):
@@ -221,11 +247,14 @@ def rectified_markers(gray, board: Board, model: CameraModel, cameras):
     """(marker corners (M, 4, 2) px, ids (M,)) in the fisheye image: those OpenCV decodes in
     the image itself, then those it decodes only in rectified views (mapped back through the
     model; the first view that decodes an id gives its corners)."""
-    from .markers import find_markers
+    from .markers import find_markers, marker_layout
     px, ids = find_markers(gray, board)
     found = {int(i): c for i, c in zip(ids, px)}
     fill = int(np.median(gray))
+    n_markers = len(marker_layout(board)[0])
     for cam, (mx, my) in cameras:
+        if len(found) == n_markers:  # every marker decoded: no view can add one
+            break
         view = cv2.remap(gray, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=fill)
         vpx, vids = find_markers(view, board)
         for i, c in zip(vids, vpx):
