@@ -39,11 +39,11 @@ def real_sessions(folder):
     from calibkit.calibration.session import calibrate
     from calibkit.boards import read_session
     from calibkit.calibration.trusted import calibration_region, coverage_limits
-    from calibkit.report.uncertainty import pixel_grid
+    from calibkit.report.uncertainty import cell_centre_grid
     from tests.uncertainty_jax import projection_sigma as jax_sigma
 
     def jax_map(cal):  # the report's 64 x 48 map computed with jax's jacfwd, as the report did before
-        gx, gy = pixel_grid(cal.model.image_size)
+        gx, gy = cell_centre_grid(cal.model.image_size)
         X, Y = np.meshgrid(gx, gy)
         rays = cal.model.cam2world(np.column_stack([X.ravel(), Y.ravel()]))
         ok = np.all(np.isfinite(rays), axis=1)

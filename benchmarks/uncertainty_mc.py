@@ -146,12 +146,12 @@ def main(argv=None):
     from calibkit.errors import CalibkitError
     from calibkit.calibration.uncertainty import projection_sigma
     from calibkit.crosscheck import covered_region
-    from calibkit.report import pixel_grid
+    from calibkit.report import cell_centre_grid
     from calibkit.synth import default_true_model, noisy_corners
 
     truth = default_true_model()
     board = Board(9, 6, 0.04)
-    gx, gy = pixel_grid(truth.image_size, (86, 65))
+    gx, gy = cell_centre_grid(truth.image_size, (86, 65))
     X, Y = np.meshgrid(gx, gy)
     G = np.column_stack([X.ravel(), Y.ravel()])
     v_true = truth.cam2world(G)

@@ -13,9 +13,9 @@ import math
 import numpy as np
 import pytest
 
-from calibkit.crosscheck import grid_pixels
+from calibkit.crosscheck import corner_to_corner_grid
 from calibkit.lens.presets import upward_fisheye_model
-from calibkit.report.uncertainty import pixel_grid
+from calibkit.report.uncertainty import cell_centre_grid
 from calibkit.synth.room import render_room
 from calibkit.synth.scene import CameraPose, Laser, Room
 
@@ -25,10 +25,10 @@ def test_sampling_grids_are_symmetric_about_the_image_centre(size):
     # The image's centre is ((w - 1) / 2, (h - 1) / 2) when integers are pixel centres;
     # a grid built on pixel corners (0..w) would be shifted by half a pixel.
     w, h = size
-    for gx, gy in (grid_pixels(size, (9, 7)), pixel_grid(size, (8, 6))):
+    for gx, gy in (corner_to_corner_grid(size, (9, 7)), cell_centre_grid(size, (8, 6))):
         assert np.allclose(gx + gx[::-1], w - 1, atol=1e-9) and np.allclose(gy + gy[::-1], h - 1, atol=1e-9)
         assert gx.min() >= -0.5 and gx.max() <= w - 0.5 and gy.min() >= -0.5 and gy.max() <= h - 0.5
-    gx, gy = grid_pixels(size, (9, 7))
+    gx, gy = corner_to_corner_grid(size, (9, 7))
     assert (gx[0], gx[-1], gy[0], gy[-1]) == (0.0, w - 1.0, 0.0, h - 1.0)  # first to last pixel centre
 
 

@@ -35,7 +35,7 @@ def synth_cal(truth):
 
 @pytest.fixture(scope="module")
 def covered(synth_cal, truth):
-    cov = xc.covered_region(synth_cal, *xc.grid_pixels(truth.image_size))
+    cov = xc.covered_region(synth_cal, *xc.corner_to_corner_grid(truth.image_size))
     assert 0.2 < cov.mean() < 0.9  # the corners cover part of the image, not all of it
     return cov
 

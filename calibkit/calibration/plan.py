@@ -26,13 +26,13 @@ import numpy as np
 
 from ..boards import Board, board_points
 from ..errors import CalibkitError
+from ..frames.select import COVERAGE_GRID, cell_index  # the image cells of the coverage table, as frame selection's
 from ..lens import gauge
 from ..lens.model import image_rho
-from ..poses import matrix_of
+from ..poses import matrix_of, rvec_of
 from .residuals import N_WARP, pack, project
 
 PLAN_GRID = (32, 24)           # pixels where the uncertainty is evaluated (x, y)
-CELL_GRID = (8, 6)             # image cells for the coverage table and the candidates' centres
 THETA_BAND = np.radians(10.0)  # off-axis bands of the coverage table
 TILTS_DEG = (0.0, 35.0, 60.0)  # tilts about the image x and y axes, both signs
 DISTANCE_FACTORS = (0.6, 1.0, 1.5)  # x the session's median board distance
@@ -72,7 +72,7 @@ class CapturePlan:
     def to_dict(self) -> dict:
         """JSON-ready: degrees at the edge (*_deg)."""
         return {"rotation": self.rotation, "worst_px": self.worst_px, "worst_at_px": [float(v) for v in self.worst_at_px],
-                "p95_px": self.p95_px, "cells_grid": list(CELL_GRID),
+                "p95_px": self.p95_px, "cells_grid": list(COVERAGE_GRID),
                 "cells_covered": int((self.cells > 0).sum()), "cells_in_lens": int((self.cells >= 0).sum()),
                 "cells": self.cells.tolist(), "bands": self.bands,
                 "tilts_deg": {"min": float(np.degrees(np.min(self.tilts))),
@@ -107,8 +107,8 @@ def map_jacobian(model, grid=PLAN_GRID, covered_rays=None):
     corners' rays: J less the part a small rotation of the camera frame, fitted over them,
     absorbs (uncertainty.compensated_jacobian, as the trusted region's
     rotation_compensated_sigma), the uncertainty a pose estimated with the model sees."""
-    from .uncertainty import compensated_jacobian, pixel_grid, projection_jacobians
-    gx, gy = pixel_grid(model.image_size, grid)
+    from .uncertainty import compensated_jacobian, cell_centre_grid, projection_jacobians
+    gx, gy = cell_centre_grid(model.image_size, grid)
     X, Y = np.meshgrid(gx, gy)
     rays = model.cam2world(np.column_stack([X.ravel(), Y.ravel()]))
     ok = np.all(np.isfinite(rays), axis=1)
@@ -169,19 +169,14 @@ def view_information(model, board: Board, rvecs, tvecs, sigma_px):
     return dI, q, ok
 
 
-def _rvec(R):
-    import cv2
-    return cv2.Rodrigues(np.asarray(R, float))[0].ravel()
-
-
 def candidate_poses(model, board: Board, distances_m):
     """(rvecs (K, 3), tvecs (K, 3), centre_px (K, 2), distance (K,), tilt (K,) rad, axis (K,) str):
-    the board's centre on the ray of each CELL_GRID cell's centre (rows and columns of the
+    the board's centre on the ray of each COVERAGE_GRID cell's centre (rows and columns of the
     board along the image's x and y there), at each distance, facing the camera or tilted by
     TILTS_DEG about the image's x or y axis, both ways."""
     w, h = model.image_size
-    cx = (np.arange(CELL_GRID[0]) + 0.5) * w / CELL_GRID[0] - 0.5
-    cy = (np.arange(CELL_GRID[1]) + 0.5) * h / CELL_GRID[1] - 0.5
+    cx = (np.arange(COVERAGE_GRID[0]) + 0.5) * w / COVERAGE_GRID[0] - 0.5
+    cy = (np.arange(COVERAGE_GRID[1]) + 0.5) * h / COVERAGE_GRID[1] - 0.5
     X, Y = np.meshgrid(cx, cy)
     px = np.column_stack([X.ravel(), Y.ravel()])
     rays = model.cam2world(px)
@@ -204,7 +199,7 @@ def candidate_poses(model, board: Board, distances_m):
             Rt = matrix_of(u * ang) @ Rv
             for d in distances_m:
                 t = d * ez - Rt @ centre_b
-                for lst, v in zip(out, (_rvec(Rt), t, p, d, abs(ang), axis)):
+                for lst, v in zip(out, (rvec_of(Rt), t, p, d, abs(ang), axis)):
                     lst.append(v)
     if not out[0]:
         raise CalibkitError("no image cell's centre is inside the lens's field of view")
@@ -212,15 +207,14 @@ def candidate_poses(model, board: Board, distances_m):
 
 
 def _coverage(cal, model, gx, gy, ok, sigma):
-    """Corners per CELL_GRID cell (-1 where no grid pixel is in the lens), the off-axis bands."""
-    from ..frames.select import cell_index
+    """Corners per COVERAGE_GRID cell (-1 where no grid pixel is in the lens), the off-axis bands."""
     from ..lens.derived import theta_of_pixels
     q = cal.observed[cal.inlier]
-    cells = np.zeros((CELL_GRID[1], CELL_GRID[0]), int)
-    np.add.at(cells, cell_index(q[:, 0], q[:, 1], model.image_size, CELL_GRID), 1)
+    cells = np.zeros((COVERAGE_GRID[1], COVERAGE_GRID[0]), int)
+    np.add.at(cells, cell_index(q[:, 0], q[:, 1], model.image_size, COVERAGE_GRID), 1)
     X, Y = np.meshgrid(gx, gy)
     lens = ok.reshape(X.shape)
-    gcy, gcx = cell_index(X, Y, model.image_size, CELL_GRID)
+    gcy, gcx = cell_index(X, Y, model.image_size, COVERAGE_GRID)
     seen = np.zeros_like(cells, bool)
     seen[gcy[lens], gcx[lens]] = True
     cells[~seen] = -1

@@ -61,8 +61,9 @@ def compensated_jacobian(model, rays, covered_rays):
     return J - K @ M
 
 
-def pixel_grid(image_size, grid=(64, 48)):
-    """Cell centres of a W' x H' grid over the image: grid_x (W',), grid_y (H',), px."""
+def cell_centre_grid(image_size, grid=(64, 48)):
+    """The centres of a W' x H' grid of equal cells over the image: grid_x (W',), grid_y (H',), px
+    (crosscheck.diff.corner_to_corner_grid spans the first to the last pixel centre instead)."""
     w, h = image_size
     nw, nh = int(grid[0]), int(grid[1])
     return (np.arange(nw) + 0.5) * (w / nw) - 0.5, (np.arange(nh) + 0.5) * (h / nh) - 0.5

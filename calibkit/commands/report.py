@@ -72,8 +72,8 @@ def _worst_difference_px(model, reference):
     the reference's rays projected by `model`; NaN when no pixel compares."""
     import numpy as np
     from ..crosscheck import projection_diff_px
-    from ..report import pixel_grid
-    gx, gy = pixel_grid(reference.image_size, (64, 48))
+    from ..report import cell_centre_grid
+    gx, gy = cell_centre_grid(reference.image_size, (64, 48))
     X, Y = np.meshgrid(gx, gy)
     d = projection_diff_px(model, reference, np.column_stack([X.ravel(), Y.ravel()]))
     return float(np.nanmax(d)) if np.isfinite(d).any() else float("nan")

@@ -38,7 +38,7 @@ the whole run in ``run`` (:func:`run_crosscheck`, :func:`cross_validate`). In
 Printing and the report are the command's (``calibkit.commands.crosscheck``).
 """
 
-from .diff import (GRID, THRESHOLD_FLOOR_PX, ProjectionDiff, covered_region, default_threshold, grid_pixels,
+from .diff import (GRID, THRESHOLD_FLOOR_PX, ProjectionDiff, covered_region, default_threshold, corner_to_corner_grid,
                    projection_diff, projection_diff_px)
 from .mrcal_fit import fit_mrcal
 from .mrcal_peers import calibkit_seed, fit_mrcal_opencv8, fit_mrcal_splined, mrcal_callables, splined_lensmodel
@@ -52,7 +52,7 @@ __all__ = [
     "GRID", "MIN_PEER_VIEWS", "MIN_VIEW_FRACTION", "PEERS", "ROUNDTRIP_TOL_PX", "SEED_RMS_RATIO", "THETA_LIMIT_DEG",
     "THRESHOLD_FLOOR_PX", "PeerFit", "ProjectionDiff", "calibkit_seed", "covered_region", "cross_validate",
     "crosscheck_to_json", "cv_error_text", "default_threshold", "fit_mrcal", "fit_mrcal_opencv8",
-    "fit_mrcal_splined", "fit_opencv_fisheye", "fit_opencv_omnidir", "grid_pixels", "kb_callables",
+    "fit_mrcal_splined", "fit_opencv_fisheye", "fit_opencv_omnidir", "corner_to_corner_grid", "kb_callables",
     "mei_callables", "mrcal_callables", "ocam_callables", "projection_diff", "projection_diff_px",
     "run_crosscheck", "splined_lensmodel",
 ]

@@ -72,8 +72,9 @@ def covered_region(cal, grid_x, grid_y) -> np.ndarray:
     return mask[np.ix_(gy, gx)].astype(bool)
 
 
-def grid_pixels(image_size, grid=GRID):
-    """(grid_x (W',), grid_y (H',)): a regular grid from the first to the last pixel centre."""
+def corner_to_corner_grid(image_size, grid=GRID):
+    """(grid_x (W',), grid_y (H',)): a regular grid from the first to the last pixel centre, so the
+    image's edges are sampled (calibration.uncertainty.cell_centre_grid samples cell centres)."""
     w, h = image_size
     return np.linspace(0.0, w - 1.0, int(grid[0])), np.linspace(0.0, h - 1.0, int(grid[1]))
 
@@ -126,7 +127,7 @@ def projection_diff(name, project_a, unproject_a, project_b, unproject_b, image_
     threshold_px : the verdict's tolerance (default THRESHOLD_FLOOR_PX). Covered pixels
     where either model gives NaN count as not agreeing.
     """
-    gx, gy = grid_pixels(image_size, grid)
+    gx, gy = corner_to_corner_grid(image_size, grid)
     cov = covered(gx, gy) if callable(covered) else np.asarray(covered, bool)
     if cov.shape != (len(gy), len(gx)):
         raise ValueError(f"covered mask has shape {cov.shape}, grid is {(len(gy), len(gx))}")

@@ -11,7 +11,7 @@ import numpy as np
 from ..boards import Board
 from ..errors import CalibkitError
 from ..jsonable import jsonable
-from .diff import GRID, covered_region, default_threshold, grid_pixels, projection_diff
+from .diff import GRID, covered_region, default_threshold, corner_to_corner_grid, projection_diff
 from .mrcal_peers import calibkit_seed, fit_mrcal_opencv8, fit_mrcal_splined
 from .opencv_fisheye import fit_opencv_fisheye, fit_opencv_fisheye_as_run
 from .opencv_omnidir import fit_opencv_omnidir
@@ -91,7 +91,7 @@ def run_crosscheck(cal, board: Board, *, peers=PEERS, log=None, progress=False, 
     ref_model = reference if reference is not None else cal.model
     ref_name = "model-file" if reference is not None else ck_name
     rp, ru = ocam_callables(ref_model)
-    covered = covered_region(cal, *grid_pixels(cal.model.image_size, grid))
+    covered = covered_region(cal, *corner_to_corner_grid(cal.model.image_size, grid))
     diffs = []
     if reference is not None:
         cp, cu = ocam_callables(cal.model)
@@ -173,7 +173,7 @@ def cross_validate(session_a, session_b=None, *, seed=0, order=4, log=None, grid
         cal_b = solve(q[ib], [names[i] for i in ib], s.board, size, order=order)
         mode = "halves"
         la, lb = "half A", "half B"
-    gx, gy = grid_pixels(cal_a.model.image_size, grid)
+    gx, gy = corner_to_corner_grid(cal_a.model.image_size, grid)
     cov = covered_region(cal_a, gx, gy) & covered_region(cal_b, gx, gy)
     thr = max(default_threshold(cal_a), default_threshold(cal_b)) if threshold_px is None else float(threshold_px)
     pa, ua = ocam_callables(cal_a.model)

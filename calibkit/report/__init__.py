@@ -16,6 +16,6 @@ maps (H', W').
 """
 
 from .html import DEFAULT_COMMAND, parse_board_spec, write_report
-from .uncertainty import pixel_grid, uncertainty_map
+from .uncertainty import cell_centre_grid, uncertainty_map
 
-__all__ = ["DEFAULT_COMMAND", "parse_board_spec", "pixel_grid", "uncertainty_map", "write_report"]
+__all__ = ["DEFAULT_COMMAND", "parse_board_spec", "cell_centre_grid", "uncertainty_map", "write_report"]

@@ -7,7 +7,7 @@ centre; grid_x (W',) along x, grid_y (H',) along y, maps (H', W').
 
 import numpy as np
 
-from ..calibration.uncertainty import pixel_grid  # noqa: F401 (the report's grid, re-exported)
+from ..calibration.uncertainty import cell_centre_grid  # noqa: F401 (the report's grid, re-exported)
 
 
 def uncertainty_map(cal, grid=(64, 48)):
@@ -21,7 +21,7 @@ def uncertainty_map(cal, grid=(64, 48)):
     """
     from ..calibration.uncertainty import projection_sigma
     m = cal.model
-    gx, gy = pixel_grid(m.image_size, grid)
+    gx, gy = cell_centre_grid(m.image_size, grid)
     X, Y = np.meshgrid(gx, gy)
     px = np.column_stack([X.ravel(), Y.ravel()])
     rays = m.cam2world(px)
