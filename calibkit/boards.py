@@ -16,9 +16,12 @@ Board frame: origin at corner 0, x along a row of corners, y along a column,
 z = x cross y, metres; `board_points` gives every corner's position.
 """
 
+import math
 import os
+import re
 import tomllib
 from dataclasses import dataclass
+from decimal import Decimal, InvalidOperation
 from pathlib import Path
 
 import numpy as np
@@ -114,6 +117,71 @@ def parse_board_size(text: str):
     if cols < 2 or rows < 2:
         raise CalibkitError(f"board size {text!r}: need at least 2x2 inner corners")
     return cols, rows
+
+
+_UNITS = {"mm": Decimal("0.001"), "cm": Decimal("0.01"), "m": Decimal(1), "in": Decimal("0.0254"), "": Decimal(1)}
+
+
+def parse_length(text) -> float:
+    """'30mm', '3cm', '0.03m', '1.5in' or a bare number of metres ('0.03') -> metres."""
+    s = str(text).strip().lower().replace(" ", "")
+    m = re.fullmatch(r"([0-9]*\.?[0-9]+(?:e[-+]?[0-9]+)?)(mm|cm|m|in|)", s)
+    if not m:
+        raise CalibkitError(f"length {text!r} is not a number with a unit, e.g. 30mm, 3cm, 0.03m")
+    try:
+        v = Decimal(m.group(1)) * _UNITS[m.group(2)]
+    except InvalidOperation:
+        raise CalibkitError(f"length {text!r} is not a number") from None
+    metres = float(v)  # via Decimal: '32.5mm' is 0.0325 exactly as written, not 0.032499999...
+    if not math.isfinite(metres) or metres <= 0:
+        raise CalibkitError(f"length {text!r} must be positive")
+    if m.group(2) == "" and metres >= 1:
+        raise CalibkitError(f"length {text!r}: a bare number is metres; did you mean {text}mm?")
+    return metres
+
+
+def parse_board_spec(text) -> tuple:
+    """'9x6' (checkerboard inner corners), 'charuco:11x8' (squares), 'aprilgrid:6x6' (tags)
+    -> (kind, (cols, rows)) in the kind's own units (make_board's `size`)."""
+    t = str(text).strip()
+    kind, sep, size = t.partition(":")
+    if not sep:
+        return "checkerboard", parse_board_size(t)
+    kind = kind.strip().lower()
+    if kind not in KINDS:
+        raise CalibkitError(f"board {t!r}: kind {kind!r} is not one of {', '.join(KINDS)}")
+    if kind == "checkerboard":
+        return kind, parse_board_size(size)
+    unit = "squares" if kind == "charuco" else "tags"
+    try:
+        cols, rows = (int(v) for v in size.lower().split("x"))
+    except ValueError:
+        raise CalibkitError(f"board {t!r}: the size is not COLSxROWS {unit}, e.g. {kind}:"
+                            f"{'11x8' if kind == 'charuco' else '6x6'}") from None
+    return kind, (cols, rows)
+
+
+def board_from_spec(spec) -> Board:
+    """The Board that Board.spec() wrote: '8x6@0.0325m', 'charuco:11x8@0.03m/0.022m/5x5_100',
+    'aprilgrid:6x6@0.04m/0.3/36h11' (sizes in the kind's own units, lengths in metres)."""
+    t = str(spec).strip()
+    head, at, rest = t.partition("@")
+    kind, size = parse_board_spec(head)
+    parts = rest.split("/") if at else []
+    n = {"checkerboard": 1, "charuco": 3, "aprilgrid": 3}[kind]
+    if len(parts) != n:
+        raise CalibkitError(f"board {t!r} is not a board spec such as 8x6@0.0325m, "
+                            "charuco:11x8@0.03m/0.022m/5x5_100 or aprilgrid:6x6@0.04m/0.3/36h11")
+    square = parse_length(parts[0])
+    if kind == "checkerboard":
+        return make_board(kind, size, square, where=f"board {t!r}")
+    if kind == "charuco":
+        return make_board(kind, size, square, marker_m=parse_length(parts[1]), dictionary=parts[2], where=f"board {t!r}")
+    try:
+        spacing = float(parts[1])
+    except ValueError:
+        raise CalibkitError(f"board {t!r}: spacing {parts[1]!r} is not a number") from None
+    return make_board(kind, size, square, dictionary=parts[2], spacing_ratio=spacing, where=f"board {t!r}")
 
 
 # ArUco dictionaries by calibkit's name (OpenCV's cv2.aruco.DICT_<NAME upper>); AprilGrid

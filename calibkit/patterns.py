@@ -24,11 +24,10 @@ import io
 import math
 import re
 from dataclasses import dataclass, field, replace
-from decimal import Decimal, InvalidOperation
 from pathlib import Path
 
 from . import atomic
-from .boards import KINDS, Board, board_toml_items, make_board, parse_board_size
+from .boards import Board, board_toml_items, make_board, parse_board_spec, parse_length
 from .errors import CalibkitError
 
 # paper sizes, metres, portrait (width, height): ISO 216 and ANSI
@@ -43,27 +42,6 @@ SCALE_TICK_MM = 10.0
 PT_PER_MM = 72.0 / 25.4
 MIN_SQUARE_M = 0.002
 _EPS_MM = 1e-9  # geometric comparisons on the page, mm: float round-off, not a tolerance on paper
-
-_UNITS = {"mm": Decimal("0.001"), "cm": Decimal("0.01"), "m": Decimal(1), "in": Decimal("0.0254"), "": Decimal(1)}
-
-
-def parse_length(text) -> float:
-    """'30mm', '3cm', '0.03m', '1.5in' or a bare number of metres ('0.03') -> metres."""
-    s = str(text).strip().lower().replace(" ", "")
-    m = re.fullmatch(r"([0-9]*\.?[0-9]+(?:e[-+]?[0-9]+)?)(mm|cm|m|in|)", s)
-    if not m:
-        raise CalibkitError(f"length {text!r} is not a number with a unit, e.g. 30mm, 3cm, 0.03m")
-    try:
-        v = Decimal(m.group(1)) * _UNITS[m.group(2)]
-    except InvalidOperation:
-        raise CalibkitError(f"length {text!r} is not a number") from None
-    metres = float(v)  # via Decimal: '32.5mm' is 0.0325 exactly as written, not 0.032499999...
-    if not math.isfinite(metres) or metres <= 0:
-        raise CalibkitError(f"length {text!r} must be positive")
-    if m.group(2) == "" and metres >= 1:
-        raise CalibkitError(f"length {text!r}: a bare number is metres; did you mean {text}mm?")
-    return metres
-
 
 def paper_size(paper) -> tuple:
     """A paper name (case-insensitive, PAPER) or (width, height) metres -> (width, height) metres."""
@@ -91,27 +69,6 @@ def paper_name(paper) -> str:
 
 
 # ---- the board from the command's words ----------------------------------------------------
-
-def parse_board_spec(text) -> tuple:
-    """'9x6' (checkerboard inner corners), 'charuco:11x8' (squares), 'aprilgrid:6x6' (tags)
-    -> (kind, (cols, rows)) in the kind's own units (make_board's `size`)."""
-    t = str(text).strip()
-    kind, sep, size = t.partition(":")
-    if not sep:
-        return "checkerboard", parse_board_size(t)
-    kind = kind.strip().lower()
-    if kind not in KINDS:
-        raise CalibkitError(f"board {t!r}: kind {kind!r} is not one of {', '.join(KINDS)}")
-    if kind == "checkerboard":
-        return kind, parse_board_size(size)
-    unit = "squares" if kind == "charuco" else "tags"
-    try:
-        cols, rows = (int(v) for v in size.lower().split("x"))
-    except ValueError:
-        raise CalibkitError(f"board {t!r}: the size is not COLSxROWS {unit}, e.g. {kind}:"
-                            f"{'11x8' if kind == 'charuco' else '6x6'}") from None
-    return kind, (cols, rows)
-
 
 def board_from_args(board_text, square=None, marker=None, dictionary=None, spacing=None, tag=None) -> Board:
     """The Board `calibkit pattern` describes: `board_text` as parse_board_spec reads it, lengths

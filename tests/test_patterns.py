@@ -11,6 +11,7 @@ import cv2
 import numpy as np
 import pytest
 
+from calibkit import boards as B
 from calibkit import patterns as P
 from calibkit.boards import Board, board_from_toml, board_points, make_board
 from calibkit.cli import main
@@ -27,13 +28,13 @@ ROOT = Path(__file__).resolve().parents[1]
                                           ("32.5mm", 0.0325), ("32.5 mm", 0.0325), ("1in", 0.0254),
                                           ("25MM", 0.025)])
 def test_parse_length(text, metres):
-    assert P.parse_length(text) == metres  # exactly: 32.5mm is the float 0.0325, as written
+    assert B.parse_length(text) == metres  # exactly: 32.5mm is the float 0.0325, as written
 
 
 @pytest.mark.parametrize("text", ["", "mm", "30 furlongs", "-3mm", "0mm", "30", "3e400mm", "nan"])
 def test_parse_length_refuses(text):
     with pytest.raises(CalibkitError):
-        P.parse_length(text)
+        B.parse_length(text)
 
 
 def test_paper_sizes():
@@ -179,7 +180,7 @@ def test_pdf_is_the_paper_at_72_over_25_4_pt_per_mm(board, paper, page, tmp_path
 
 
 def test_session_toml_snippet_matches(tmp_path):
-    board = Board(8, 6, P.parse_length("32.5mm"))
+    board = Board(8, 6, B.parse_length("32.5mm"))
     paths = P.write_pattern(board, "A3", tmp_path / "ocam.pdf")
     doc = tomllib.loads(paths[2].read_text())
     assert doc["board"] == {"kind": "checkerboard", "inner_corners": [8, 6], "square_m": 0.0325}
@@ -552,4 +553,20 @@ def test_beyond_a0_names_the_largest_square_that_fits_a0(board):
                                               ("AprilGrid:6x5", "aprilgrid", (6, 5)),
                                               ("checkerboard:7x5", "checkerboard", (7, 5))])
 def test_parse_board_spec(text, kind, size):
-    assert P.parse_board_spec(text) == (kind, size)
+    assert B.parse_board_spec(text) == (kind, size)
+
+
+@pytest.mark.parametrize("board", [
+    Board(8, 6, 0.0325),
+    make_board("charuco", (11, 8), 0.03, 0.022, "DICT_5X5_100"),
+    make_board("aprilgrid", (6, 6), 0.04, dictionary="tag36h11", spacing_ratio=0.25),
+])
+def test_board_spec_has_an_inverse(board):
+    """Board.spec() is read back to the same Board for every kind (a model file's provenance names its board)."""
+    assert B.board_from_spec(board.spec()) == board
+
+
+@pytest.mark.parametrize("text", ["8x6", "8x6@", "charuco:11x8@0.03m", "aprilgrid:6x6@0.04m/x/36h11", "5@0.03m"])
+def test_board_spec_refuses_what_is_not_one(text):
+    with pytest.raises(CalibkitError):
+        B.board_from_spec(text)

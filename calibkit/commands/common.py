@@ -245,9 +245,9 @@ def recalibrate_model_session(model, session, *, progress, log, command):
     commands that need the corners and covariance a model file does not hold (report, capture-plan)."""
     from ..boards import read_session
     from ..calibration.session import calibrate
-    from ..report import parse_board_spec
+    from ..report import board_of
     prov = model.provenance or {}
-    board = parse_board_spec(prov.get("board")) or read_session(session).board
+    board = board_of(prov) or read_session(session).board
     log(f"calibrating the model's session {session} again")
     cal = calibrate(session, board=board.size, square_m=board.square_m, order=model.order,
                     warp=prov.get("board_warp_m") is not None, progress=progress, log=log, command=command)

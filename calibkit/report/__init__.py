@@ -15,7 +15,7 @@ pixel centre; grids are cell centres, grid_x (W',) along x, grid_y (H',) along y
 maps (H', W').
 """
 
-from .html import DEFAULT_COMMAND, parse_board_spec, write_report
+from .html import DEFAULT_COMMAND, board_of, write_report
 from .uncertainty import cell_centre_grid, uncertainty_map
 
-__all__ = ["DEFAULT_COMMAND", "parse_board_spec", "cell_centre_grid", "uncertainty_map", "write_report"]
+__all__ = ["DEFAULT_COMMAND", "board_of", "cell_centre_grid", "uncertainty_map", "write_report"]

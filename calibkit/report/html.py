@@ -51,11 +51,17 @@ def _slug(s):
     return re.sub(r"[^A-Za-z0-9]+", "-", str(s)).strip("-").lower() or "model"
 
 
-def parse_board_spec(spec):
-    """'8x6@0.0325m' (Board.spec) -> Board, or None."""
-    from ..boards import Board
-    m = re.fullmatch(r"\s*(\d+)x(\d+)@([0-9.eE+-]+)m\s*", str(spec or ""))
-    return Board(int(m.group(1)), int(m.group(2)), float(m.group(3))) if m else None
+def board_of(provenance) -> "Board | None":
+    """The board a model file's provenance names (Board.spec), or None when it names none or one
+    this calibkit cannot read."""
+    from ..boards import board_from_spec
+    spec = (provenance or {}).get("board")
+    if not spec:
+        return None
+    try:
+        return board_from_spec(spec)
+    except CalibkitError:
+        return None
 
 
 def _fov_facts(model):
@@ -132,7 +138,7 @@ def _render(d: Path, *, cal, model, board, crosscheck, command, title, notes):
     now = datetime.datetime.now(datetime.timezone.utc).astimezone().isoformat(timespec="seconds")
     prov = model.provenance or {}
     if board is None:
-        board = parse_board_spec(prov.get("board"))
+        board = board_of(prov)
     if command is None:
         command = DEFAULT_COMMAND
     name = title or f"calibkit report: {Path(str(prov.get('session') or 'model')).name}"
