@@ -13,7 +13,7 @@ from calibkit.calibration.pipeline import solve
 from calibkit.calibration.uncertainty import projection_sigma
 from calibkit.detect import detect_image
 from calibkit.detect import markers as M
-from calibkit.detect.cache import _cache_header
+from calibkit.detect.cache import cache_header
 from calibkit.errors import CalibkitError
 from calibkit.synth import default_true_model, render_session, render_view
 from calibkit.synth.session import pose_for_board, printed_side, random_poses, truth_corners
@@ -136,9 +136,9 @@ def test_no_markers_is_not_found_with_the_reason():
 
 
 def test_marker_boards_have_their_own_cache_version():
-    assert _cache_header(BOARDS["charuco"])["detector_version"] == M.MARKER_DETECTOR_VERSION
-    assert _cache_header(Board(9, 6, 0.04))["detector_version"] != M.MARKER_DETECTOR_VERSION
-    assert _cache_header(BOARDS["charuco"])["board"] != _cache_header(BOARDS["aprilgrid"])["board"]
+    assert cache_header(BOARDS["charuco"])["detector_version"] == M.MARKER_DETECTOR_VERSION
+    assert cache_header(Board(9, 6, 0.04))["detector_version"] != M.MARKER_DETECTOR_VERSION
+    assert cache_header(BOARDS["charuco"])["board"] != cache_header(BOARDS["aprilgrid"])["board"]
 
 
 @pytest.mark.parametrize("kind", ["charuco", "aprilgrid"])

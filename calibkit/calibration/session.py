@@ -243,7 +243,7 @@ def redetect_missed(cal: Calibration, results, session, log=None, use_cache=True
     filled with what the pass did (images searched, found views skipped, found, seconds)."""
     import hashlib
     import time
-    from ..detect.cache import _from_entry, _to_entry, load_rectified, save_rectified
+    from ..detect.cache import from_entry, to_entry, load_rectified, save_rectified
     from ..detect.decode import _decode
     from ..detect.rectified import TABLE_STEP_PX, detect_rectified, rectified_cameras, rectified_views, sees
     from ..detect.session import _image_name
@@ -288,11 +288,11 @@ def redetect_missed(cal: Calibration, results, session, log=None, use_cache=True
     for r in missed:
         data = Path(paths[r.image]).read_bytes()
         key = hashlib.sha256(data + setting).hexdigest()
-        got = _from_entry(r.image, cache[key], session.board.n_corners) if key in cache else None
+        got = from_entry(r.image, cache[key], session.board.n_corners) if key in cache else None
         if got is None:
             gray, _ = _decode(data)
             got = detect_rectified(gray, session.board, cal.model, r.image, facing=facing, cameras=views_for(r.image))
-            cache[key], changed = _to_entry(got, key), True
+            cache[key], changed = to_entry(got, key), True
         if r.status == "found":  # a marker board's view: replaced only when the rectified one has more corners
             if got.status == "found" and got.n_used > r.n_used:
                 out[r.image] = got

@@ -36,20 +36,22 @@ def cache_path(session: Session) -> Path:
     return _user_cache_file(session)
 
 
-def _cache_header(board: Board) -> dict:
+def cache_header(board: Board) -> dict:
+    """The fields that make a corner cache valid for board: its format, the detector's version
+    (MARKER_DETECTOR_VERSION for marker boards), OpenCV's version and the board's spec."""
     from .markers import MARKER_DETECTOR_VERSION
     version = MARKER_DETECTOR_VERSION if board.self_identifying else DETECTOR_VERSION
     return {"format": 1, "detector_version": version, "opencv": cv2.__version__,
             "board": board.spec()}
 
 
-def _load_cache(path: Path, board: Board) -> list:
+def load_cache(path: Path, board: Board) -> list:
     """The cached entries; [] when missing, corrupt or for another detector/board."""
     try:
         doc = read_user_json(path, "corner cache")
     except CalibkitError:  # missing, damaged, too deep, not a file: detected again
         return []
-    if not isinstance(doc, dict) or any(doc.get(k) != v for k, v in _cache_header(board).items()):
+    if not isinstance(doc, dict) or any(doc.get(k) != v for k, v in cache_header(board).items()):
         return []
     entries = doc.get("images")
     if not isinstance(entries, list):
@@ -57,15 +59,18 @@ def _load_cache(path: Path, board: Board) -> list:
     return [e for e in entries if isinstance(e, dict) and isinstance(e.get("sha256"), str)]
 
 
-def _to_entry(r: ImageCorners, sha: str) -> dict:
-    """A JSON entry; a dropped (NaN) corner is null."""
+def to_entry(r: ImageCorners, sha: str) -> dict:
+    """One image's corners as a cache entry (JSON), keyed by the image bytes' sha256; a dropped
+    (NaN) corner is null."""
     return {"image": r.image, "sha256": sha, "status": r.status,
             "corners": None if r.corners is None else [c if np.isfinite(c[0]) else None for c in r.corners.tolist()],
             "image_size": None if r.image_size is None else list(r.image_size),
             "detector": r.detector, "reason": r.reason, "dropped": [dict(d) for d in r.dropped]}
 
 
-def _from_entry(name: str, e: dict, n_corners: int) -> ImageCorners | None:
+def from_entry(name: str, e: dict, n_corners: int) -> ImageCorners | None:
+    """The ImageCorners of a cache entry (to_entry's), or None when it is damaged or says found
+    without corners (the image is then detected again)."""
     try:
         corners = None if e["corners"] is None else np.asarray(
             [(np.nan, np.nan) if c is None else c for c in e["corners"]], np.float64).reshape(n_corners, 2)
@@ -78,7 +83,12 @@ def _from_entry(name: str, e: dict, n_corners: int) -> ImageCorners | None:
         return None
 
 
-def _save_cache(path: Path, session: Session, doc: dict) -> None:
+def corners_doc(board: Board, entries) -> dict:
+    """The corner cache's document: cache_header(board) and the entries sorted by image name."""
+    return {**cache_header(board), "images": sorted(entries, key=lambda e: e["image"])}
+
+
+def save_cache(path: Path, session: Session, doc: dict) -> None:
     """Write atomically; a read-only place falls back to the user cache, then gives up."""
     for target in dict.fromkeys([path, _user_cache_file(session)]):
         try:
@@ -103,11 +113,11 @@ def load_rectified(session: Session, board: Board) -> dict:
         doc = read_user_json(path, "corner cache")
     except CalibkitError:
         return {}
-    if not isinstance(doc, dict) or any(doc.get(k) != v for k, v in _cache_header(board).items()):
+    if not isinstance(doc, dict) or any(doc.get(k) != v for k, v in cache_header(board).items()):
         return {}
     found = doc.get("searches")
     return found if isinstance(found, dict) else {}
 
 
 def save_rectified(session: Session, board: Board, searches: dict) -> None:
-    _save_cache(rectified_cache_path(session), session, {**_cache_header(board), "searches": searches})
+    save_cache(rectified_cache_path(session), session, {**cache_header(board), "searches": searches})

@@ -11,7 +11,7 @@ from pathlib import Path
 from ..atomic import MAX_IMAGE_BYTES, read_user_bytes
 from ..errors import CalibkitError
 from ..boards import Board, Session
-from .cache import _cache_header, _from_entry, _load_cache, _save_cache, _to_entry, cache_path
+from .cache import cache_path, corners_doc, from_entry, load_cache, save_cache, to_entry
 from .corners import ImageCorners, _result
 from .decode import _decode
 
@@ -44,7 +44,7 @@ def _detect_file(p: Path, name: str, board: Board, cached: dict):
         return ImageCorners(name, "unreadable", None, None, None, f"cannot read: {e}"), None, False
     sha = hashlib.sha256(data).hexdigest()
     if sha in cached:
-        hit = _from_entry(name, cached[sha], board.n_corners)
+        hit = from_entry(name, cached[sha], board.n_corners)
         if hit is not None:
             return hit, sha, True
     gray, why = _decode(data)
@@ -75,7 +75,7 @@ def detect_session(session: Session, *, workers=None, progress=True, use_cache=T
     board = session.board
     images = list(session.images)
     path = cache_path(session) if use_cache else None
-    old = _load_cache(path, board) if use_cache else []
+    old = load_cache(path, board) if use_cache else []
     cached = {e["sha256"]: e for e in old}
     if not board.self_identifying and not cached:
         # a wrong --board costs a second or more per image to find nothing: when OpenCV's quick
@@ -95,10 +95,9 @@ def detect_session(session: Session, *, workers=None, progress=True, use_cache=T
             results[futures[fut]] = fut.result()
             bar.update()
     if use_cache:
-        entries = sorted((_to_entry(r, sha) for r, sha, _ in results if sha is not None),
-                         key=lambda e: e["image"])
-        if entries != old:
-            _save_cache(path, session, {**_cache_header(board), "images": entries})
+        doc = corners_doc(board, (to_entry(r, sha) for r, sha, _ in results if sha is not None))
+        if doc["images"] != old:
+            save_cache(path, session, doc)
     return _without_duplicates([(r, sha) for r, sha, _ in results])
 
 

@@ -73,7 +73,7 @@ def frames_session(source, board: Board, out_dir, *, every, max_frames=MAX_FRAME
     out_dir is built in a temporary sibling and renamed into place (atomic.building_dir); an
     existing non-empty out_dir is replaced only when overwrite=True or it holds a frames.json
     (an earlier run's output). Raises CalibkitError when no frame shows the board."""
-    from ..detect.cache import _cache_header, _to_entry
+    from ..detect.cache import corners_doc, to_entry
     out = Path(out_dir)
     overwrite = overwrite or (out / FRAMES_FILE).is_file()
     atomic.check_dir_target(out, overwrite)
@@ -98,7 +98,7 @@ def frames_session(source, board: Board, out_dir, *, every, max_frames=MAX_FRAME
         for r, d in chosen:
             name = r["frame"] + ".png"
             (tmp / "images" / name).write_bytes(r["png"])
-            entries.append(_to_entry(replace(r["result"], image=name), hashlib.sha256(r["png"]).hexdigest()))
+            entries.append(to_entry(replace(r["result"], image=name), hashlib.sha256(r["png"]).hexdigest()))
         (tmp / "session.toml").write_text(
             f"# Frames chosen by calibkit from {Path(source).name}; every decision in {FRAMES_FILE}.\n\n"
             f"[camera]\nname = {json.dumps(Path(source).stem)}\n\n" + board_toml(board))
@@ -106,7 +106,7 @@ def frames_session(source, board: Board, out_dir, *, every, max_frames=MAX_FRAME
         # the corner cache as detect_session writes it (detect.cache: SESSION/.calibkit/corners.json)
         (tmp / ".calibkit").mkdir()
         (tmp / ".calibkit" / "corners.json").write_text(
-            json.dumps({**_cache_header(board), "images": sorted(entries, key=lambda e: e["image"])}, indent=2))
+            json.dumps(corners_doc(board, entries), indent=2))
     return out, decisions
 
 
