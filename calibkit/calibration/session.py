@@ -244,7 +244,7 @@ def redetect_missed(cal: Calibration, results, session, log=None, use_cache=True
     import hashlib
     import time
     from ..detect.cache import from_entry, to_entry, load_rectified, save_rectified
-    from ..detect.decode import _decode
+    from ..images import decode_gray
     from ..detect.rectified import TABLE_STEP_PX, detect_rectified, rectified_cameras, rectified_views, sees
     from ..detect.session import _image_name
     t0 = time.perf_counter()
@@ -290,7 +290,7 @@ def redetect_missed(cal: Calibration, results, session, log=None, use_cache=True
         key = hashlib.sha256(data + setting).hexdigest()
         got = from_entry(r.image, cache[key], session.board.n_corners) if key in cache else None
         if got is None:
-            gray, _ = _decode(data)
+            gray, _ = decode_gray(data)
             got = detect_rectified(gray, session.board, cal.model, r.image, facing=facing, cameras=views_for(r.image))
             cache[key], changed = to_entry(got, key), True
         if r.status == "found":  # a marker board's view: replaced only when the rectified one has more corners

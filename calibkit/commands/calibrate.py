@@ -78,7 +78,7 @@ def run_detect(a):
 def _rectified(s, res, model_path):
     """Search the images without a board again, in rectified views through the model."""
     from dataclasses import replace
-    from ..detect.decode import _decode
+    from ..images import decode_gray
     from ..detect.rectified import detect_rectified, rectified_views
     from ..detect.session import _image_name
     from ..lens.files import load_model
@@ -88,7 +88,7 @@ def _rectified(s, res, model_path):
     for r in res:
         if r.status == "not_found" and r.image_size == tuple(model.image_size):
             views = views or rectified_views(model)
-            got = detect_rectified(_decode(paths[r.image].read_bytes())[0], s.board, model, r.image, cameras=views)
+            got = detect_rectified(decode_gray(paths[r.image].read_bytes())[0], s.board, model, r.image, cameras=views)
             r = got if got.status == "found" else replace(r, reason=f"{r.reason}; rectified: {got.reason}")
         out.append(r)
     return out

@@ -12,7 +12,7 @@ checks (`corners.corner_checks`: a doubtful corner becomes NaN with its reason, 
 keeps the others), then `order.canonical_order`; the sector-based detector (findChessboardCornersSB) runs
 only when that fails. `session.detect_session` runs it over a session through the
 corner cache (`cache`); `board_size.matching_board_sizes` says which sizes an image
-shows. Image decoding is in `decode`. Marker boards (`Board.self_identifying`) go to
+shows. Images are decoded by calibkit.images (the one decoder). Marker boards (`Board.self_identifying`) go to
 `markers.detect_marker_corners` instead: markers decoded by cv2.aruco, every corner they
 identify refined and checked, partial views kept (NaN for corners not seen).
 """

@@ -10,7 +10,7 @@ import numpy as np
 from ..atomic import MAX_IMAGE_BYTES, read_user_bytes
 from ..errors import CalibkitError
 from .corners import CLASSIC_FLAGS
-from .decode import _as_gray_u8, _decode
+from ..images import as_gray_u8, decode_gray
 
 DEFAULT_SIZE_CANDIDATES = tuple((c, r) for c in range(3, 13) for r in range(3, c + 1))
 
@@ -23,10 +23,10 @@ def fits_in(small, big) -> bool:
 def _small_gray(path, max_side):
     """The image (a path or an array) as 8-bit grey, downscaled to `max_side` px; None when unreadable."""
     if isinstance(path, np.ndarray):
-        gray = _as_gray_u8(path)
+        gray = as_gray_u8(path)
     else:
         try:
-            gray, _ = _decode(read_user_bytes(path, "image", MAX_IMAGE_BYTES))
+            gray, _ = decode_gray(read_user_bytes(path, "image", MAX_IMAGE_BYTES))
         except CalibkitError:
             gray = None
         if gray is None:

@@ -15,7 +15,7 @@ import numpy as np
 from ..atomic import MAX_IMAGE_BYTES, read_user_bytes
 from ..errors import CalibkitError
 from ..boards import Board
-from .decode import _as_gray_u8, _decode, cv2_error_text
+from ..images import as_gray_u8, cv2_error_text, decode_gray
 from .grid import MAX_GRID_FRACTION, grid_residuals, mark_off_grid  # noqa: F401  (public here since detect-2)
 from .order import canonical_permutation
 from .refine import (MAX_MOVE_FRACTION, MAX_SADDLE_OFFSET_PX, SADDLE_BELOW_PX, local_square_px, refine_corners,
@@ -197,11 +197,11 @@ def detect_image(path, board: Board, *, image=None) -> ImageCorners:
             data = read_user_bytes(path, "image", MAX_IMAGE_BYTES)
         except CalibkitError as e:
             return ImageCorners(name, "unreadable", None, None, None, f"cannot read: {e}")
-        gray, why = _decode(data)
+        gray, why = decode_gray(data)
         if gray is None:
             return ImageCorners(name, "unreadable", None, None, None, why)
     else:
-        gray = _as_gray_u8(image)
+        gray = as_gray_u8(image)
     return _result(name, gray, board)
 
 

@@ -33,7 +33,7 @@ import numpy as np
 
 from ..boards import Board, board_points, grid_coordinates
 from ..targets import _cv_dictionary, charuco_markers
-from .decode import _as_gray_u8
+from ..images import as_gray_u8
 from .grid import mark_off_grid
 
 # Bump whenever a change can alter any detected marker-board corner (the corner cache of
@@ -148,7 +148,7 @@ def find_markers(gray, board: Board):
     gives its corners; two of one id in one variant, and ids outside the board, are left out:
     both would be wrong)."""
     markers, _ = marker_layout(board)
-    gray = _as_gray_u8(gray)
+    gray = as_gray_u8(gray)
     found = {}
     for name, constant in VARIANTS:
         if len(found) == len(markers):  # every marker decoded: the other variants can add none
@@ -210,7 +210,7 @@ def refine_marker_corners(gray, start, scale, board: Board) -> np.ndarray:
     zone. Clamped to [MIN_HALF_WINDOW, MAX_HALF_WINDOW]; NaN rows, and corners outside the
     image, stay as they are (`marker_corner_checks` drops the latter). (An AprilGrid
     has no pull pass: a tag corner's neighbour is only a gap away.)"""
-    gray = _as_gray_u8(gray)
+    gray = as_gray_u8(gray)
     h, w = gray.shape
     out = np.array(start, np.float64)
     sizes = [WINDOW_FRACTION * scale * clear_radius_m(board)]
@@ -304,7 +304,7 @@ def detect_marker_corners(gray, board: Board, marker_px=None, ids=None):
 def _marker_corners(gray, board: Board, marker_px=None, ids=None):
     """detect_marker_corners' (corners, note, dropped) and the corners' local board spacing
     (N,) px (`predict_corners`' scale; None when no marker was found)."""
-    gray = _as_gray_u8(gray)
+    gray = as_gray_u8(gray)
     if marker_px is None:
         marker_px, ids = find_markers(gray, board)
     if len(ids) == 0:

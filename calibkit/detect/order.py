@@ -9,7 +9,7 @@ import cv2
 import numpy as np
 
 from ..boards import Board
-from .decode import _as_gray_u8
+from ..images import as_gray_u8
 
 # Colour test: dark and light squares must differ by this many grey levels.
 _MIN_CONTRAST = 8.0
@@ -90,7 +90,7 @@ def canonical_permutation(gray, corners, board: Board) -> tuple[np.ndarray, str]
     note : "" when unchanged, else e.g. "reordered: mirrored; turned 180
         (first square dark)".
     """
-    gray = _as_gray_u8(gray)
+    gray = as_gray_u8(gray)
     c = np.asarray(corners, np.float64).reshape(-1, 2)
     idx = np.arange(board.n_corners).reshape(board.rows, board.cols)
     mirrored = grid_orientation(c, board) < 0

@@ -21,7 +21,7 @@ import numpy as np
 from ..boards import Board, board_points
 from ..lens.model import CameraModel
 from .corners import CLASSIC_FLAGS, ImageCorners, finish_corners
-from .decode import _as_gray_u8
+from ..images import as_gray_u8
 from .refine import local_square_px
 
 # virtual fields of view (deg) and the step between view axes (fraction of the field of view):
@@ -215,7 +215,7 @@ def detect_rectified(gray, board: Board, model: CameraModel, name: str = "", *, 
     reason of the last refusal. Views are tried in order, 70-degree ones first; the
     first board that passes wins.
     """
-    gray = _as_gray_u8(gray)
+    gray = as_gray_u8(gray)
     size = (int(gray.shape[1]), int(gray.shape[0]))
     if cameras is None:
         cameras = rectified_views(model, theta_range)

@@ -8,7 +8,7 @@ import cv2
 import numpy as np
 
 from ..boards import Board
-from .decode import _as_gray_u8
+from ..images import as_gray_u8
 
 # cornerSubPix half-window (OpenCV's winSize; window = 2 w + 1 px) per corner:
 # w = WINDOW_FRACTION * local square size, clamped. Measured on rendered
@@ -97,7 +97,7 @@ def _subpix(gray: np.ndarray, corners: np.ndarray, half: np.ndarray) -> np.ndarr
 
 def smoothed(gray) -> np.ndarray:
     """(H, W) float64: the image `saddle_points` fits, smoothed with a Gaussian of SADDLE_SIGMA px."""
-    return cv2.GaussianBlur(_as_gray_u8(gray).astype(np.float64), (0, 0), SADDLE_SIGMA)
+    return cv2.GaussianBlur(as_gray_u8(gray).astype(np.float64), (0, 0), SADDLE_SIGMA)
 
 
 def saddle_points(gray, corners, smooth=None) -> np.ndarray:
@@ -161,7 +161,7 @@ def refine_corners(gray, corners, board: Board, smooth=None) -> tuple[np.ndarray
         judge it; `detect_image` rejects moves beyond MAX_MOVE_FRACTION x the
         local square.
     """
-    gray = _as_gray_u8(gray)
+    gray = as_gray_u8(gray)
     start = np.asarray(corners, np.float64).reshape(-1, 2)
     out = start
     for cap in PASS_MAX_HALF_WINDOW:

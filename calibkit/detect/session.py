@@ -13,7 +13,7 @@ from ..errors import CalibkitError
 from ..boards import Board, Session
 from .cache import cache_path, corners_doc, from_entry, load_cache, save_cache, to_entry
 from .corners import ImageCorners, _result
-from .decode import _decode
+from ..images import decode_gray
 
 
 def _bar(progress, total, name):
@@ -47,7 +47,7 @@ def _detect_file(p: Path, name: str, board: Board, cached: dict):
         hit = from_entry(name, cached[sha], board.n_corners)
         if hit is not None:
             return hit, sha, True
-    gray, why = _decode(data)
+    gray, why = decode_gray(data)
     if gray is None:
         return ImageCorners(name, "unreadable", None, None, None, why), sha, False
     return _result(name, gray, board), sha, False

@@ -10,7 +10,7 @@ import numpy as np
 
 from ..atomic import MAX_IMAGE_BYTES, read_user_bytes
 from ..boards import IMAGE_SUFFIXES, session_images
-from ..detect.decode import _decode
+from ..images import decode_gray
 from ..errors import CalibkitError
 
 VIDEO_SUFFIXES = (".mp4", ".avi", ".mov", ".mkv", ".m4v", ".webm", ".mpg", ".mpeg", ".wmv")
@@ -99,7 +99,7 @@ def _folder_frames(files, step):
     for k, f in enumerate(files):
         # the detector's decoder and its policy: the sensor's pixel grid (EXIF orientation
         # ignored, as the session path does), a truncated JPEG refused
-        img, why = _decode(read_user_bytes(f, "image", MAX_IMAGE_BYTES))
+        img, why = decode_gray(read_user_bytes(f, "image", MAX_IMAGE_BYTES))
         if img is None:
             raise CalibkitError(f"{f}: not an image OpenCV can read ({why})")
         yield Frame(f.stem, k * step, None, img)
