@@ -115,7 +115,7 @@ def run_demo(out_dir, *, seed=0, overwrite=False, log=None) -> dict:
 
 def _stage_truth(run, seq):
     """Per photo: the laser's height and the corners against the truth records."""
-    from .slam.photo import _rot
+    from .slam.photo import yaw_matrix
     tj = json.loads((seq.path / "truth.json").read_text())
     recs = {r.get("step", i): r for i, r in enumerate(tj.get("photos", []))}
     heights, corner_err = [], []
@@ -128,7 +128,7 @@ def _stage_truth(run, seq):
             heights.append(p["laser_height_m"] - H)
         if p["corners"] and r.get("corners"):
             T = np.array([c["xyz_m"] for c in r["corners"]], float)[:, :2]
-            T = T @ _rot(seq.camera.yaw_offset_rad).T  # camera to robot frame, as calibkit.slam.photo does
+            T = T @ yaw_matrix(seq.camera.yaw_offset_rad).T  # camera to robot frame, as calibkit.slam.photo does
             for c in p["corners"]:
                 corner_err.append(float(np.min(np.linalg.norm(T - np.array(c["xy_m"]), axis=1))))
     h = np.array(heights)

@@ -30,7 +30,8 @@ class TargetLayout:
         return np.stack([xy[:, 0] + self.origin_m[0], self.origin_m[1] + s * xy[:, 1]], axis=1)
 
 
-def _cv_dictionary(board: Board):
+def cv_dictionary(board: Board):
+    """The OpenCV aruco dictionary of a marker board (ArUco for ChArUco, AprilTag families for AprilGrid)."""
     import cv2
     name = board.dictionary
     const = ("DICT_ARUCO_ORIGINAL" if name == "aruco_original" else
@@ -41,7 +42,7 @@ def _cv_dictionary(board: Board):
 def marker_cells(board: Board, marker_id: int) -> np.ndarray:
     """(c, c) bool, True = black: marker `marker_id` of the board's dictionary with its
     one-cell black border, as OpenCV draws it (row 0 at the top of the printed marker)."""
-    d = _cv_dictionary(board)
+    d = cv_dictionary(board)
     c = d.markerSize + 2
     return d.generateImageMarker(int(marker_id), c) == 0
 
@@ -56,7 +57,7 @@ def _cell_rects(cells: np.ndarray, x0: float, y0: float, side: float) -> list:
 def opencv_charuco_board(board: Board):
     """The same ChArUco board as OpenCV's cv2.aruco.CharucoBoard (non-legacy pattern)."""
     import cv2
-    return cv2.aruco.CharucoBoard(board.squares, board.square_m, board.marker_m, _cv_dictionary(board))
+    return cv2.aruco.CharucoBoard(board.squares, board.square_m, board.marker_m, cv_dictionary(board))
 
 
 def charuco_markers(board: Board) -> list:

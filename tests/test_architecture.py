@@ -157,3 +157,17 @@ def test_command_modules_import_only_the_standard_library_at_top():
                 target = (node.module or "").split(".")[0]
                 assert target in ("common", "commands", ""), f"{m} imports .{node.module} at module level"
 
+
+
+def test_no_private_name_crosses_a_module():
+    """A name another module needs is public, with a docstring: no `from m import _name` between modules
+    (a module's own names, and dunders, aside)."""
+    crossing = []
+    for mod, path in MODULES.items():
+        for node in ast.walk(ast.parse(path.read_text(), str(path))):
+            if not isinstance(node, ast.ImportFrom):
+                continue
+            private = [a.name for a in node.names if a.name.startswith("_") and not a.name.startswith("__")]
+            if private and any(t != mod for t in _resolve(mod, path.name == "__init__.py", node)):
+                crossing.append(f"{mod}: from {'.' * node.level}{node.module or ''} import {', '.join(private)}")
+    assert not crossing, crossing

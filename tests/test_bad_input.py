@@ -331,7 +331,6 @@ def test_scale_model_projects_like_the_original(s):
 
 def test_ceiling_on_a_large_image_is_decimated(tmp_path):
     import resource
-    import time
     from calibkit.ceiling.corners import decimation, find_ceiling
     from calibkit.lens import scale_model
     from calibkit.lens.files import load_model
@@ -339,13 +338,10 @@ def test_ceiling_on_a_large_image_is_decimated(tmp_path):
     big_model = scale_model(m, 12.5)  # 8000 x 6000
     img = cv2.resize(cv2.imread(str(IMG)), big_model.image_size, interpolation=cv2.INTER_CUBIC)
     assert decimation(big_model.image_size) == 8 and decimation((1280, 720)) == 1
-    t0 = time.perf_counter()
+    # searched at an eighth of the size (its speed is benchmarks/bench_cli.py's; a timed test fails on a loaded
+    # machine): the bound on the process's memory shows no full-size work image was made
     small = find_ceiling(cv2.imread(str(IMG)), m, float(H))
-    t_small = time.perf_counter() - t0
-    t0 = time.perf_counter()
     res = find_ceiling(img, big_model, float(H), debug=True)
-    t_big = time.perf_counter() - t0
-    assert t_big < 10 * max(t_small, 0.5)
     assert resource.getrusage(resource.RUSAGE_SELF).ru_maxrss < 2_000_000  # kB: the whole test process
     assert len(res.corners) == len(small.corners) == 4
     for a, b in zip(res.corners, small.corners):
@@ -723,7 +719,7 @@ def test_a_calib_results_whose_fast_path_cannot_hold_is_refused(tmp_path, out, c
 def test_a_board_size_no_image_shows_is_refused_before_the_full_detection(tmp_path, out, capsys, monkeypatch):
     from calibkit.detect import session as detect_session
     s, _ = _small_session(tmp_path, duplicate=False)
-    monkeypatch.setattr(detect_session, "_result", lambda *a: pytest.fail("the full detection ran"))
+    monkeypatch.setattr(detect_session, "image_corners", lambda *a: pytest.fail("the full detection ran"))
     for cmd in (["detect", s], ["calibrate", s, "-o", out / "m.json"]):
         assert_refused(capsys, [*cmd, "--board", "9x5"], "board 9x5 matches no image", "9x6 would match", folder=out)
 

@@ -156,7 +156,7 @@ def test_adaptive_window_beats_fixed_windows(synth):
 
     def fixed(half):
         pts = raw.astype(np.float32).reshape(-1, 1, 2)
-        return cv2.cornerSubPix(img, pts, (half, half), (-1, -1), detect._SUBPIX_CRITERIA).reshape(-1, 2)
+        return cv2.cornerSubPix(img, pts, (half, half), (-1, -1), detect.SUBPIX_CRITERIA).reshape(-1, 2)
 
     e_raw, e_ad = _rms(raw, truth), _rms(adaptive, truth)
     e5, e11 = _rms(fixed(5), truth), _rms(fixed(11), truth)
@@ -287,7 +287,7 @@ def test_dropped_corners_survive_the_cache(tmp_path, synth, monkeypatch):
     cv2.imwrite(str(sess / "images" / "a.png"), synth[0])
     monkeypatch.setattr(detect.corners, "refine_corners", _runaway({3: (0.0, 900.0)}))
     first = detect.detect_session(read_session(sess), progress=False)[0]
-    monkeypatch.setattr(detect.session, "_result", lambda *a: pytest.fail("cache not used"))
+    monkeypatch.setattr(detect.session, "image_corners", lambda *a: pytest.fail("cache not used"))
     again = detect.detect_session(read_session(sess), progress=False)[0]
     assert again.dropped == first.dropped and len(first.dropped) == 1
     np.testing.assert_array_equal(again.corners, first.corners)

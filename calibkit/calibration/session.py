@@ -246,7 +246,7 @@ def redetect_missed(cal: Calibration, results, session, log=None, use_cache=True
     from ..detect.cache import from_entry, to_entry, load_rectified, save_rectified
     from ..images import decode_gray
     from ..detect.rectified import TABLE_STEP_PX, detect_rectified, rectified_cameras, rectified_views, sees
-    from ..detect.session import _image_name
+    from ..detect.session import image_name
     t0 = time.perf_counter()
     record = {} if record is None else record
     same = [r for r in results if r.image_size == tuple(cal.model.image_size)]
@@ -281,7 +281,7 @@ def redetect_missed(cal: Calibration, results, session, log=None, use_cache=True
         return [(cams[k], tables[k]) for k in use]
 
     facing = _facing(cal)
-    paths = {_image_name(session, p): p for p in session.images}
+    paths = {image_name(session, p): p for p in session.images}
     cache = load_rectified(session, session.board) if use_cache else {}
     setting = np.concatenate([cal.model.params, [lo, hi, facing, TABLE_STEP_PX]]).tobytes()
     out, changed = {}, False

@@ -44,7 +44,7 @@ import math
 import numpy as np
 
 from ..lens import trusted
-from .uncertainty import _sigma, compensated_jacobian, projection_sigma  # noqa: F401 (projection_sigma: API)
+from .uncertainty import projected_sigma, compensated_jacobian, projection_sigma  # noqa: F401 (projection_sigma: API)
 
 DEFAULT_THRESHOLD_PX = 1.0
 DEFAULT_SECTORS = 36
@@ -58,7 +58,7 @@ def rotation_compensated_sigma(model, cov_intrinsics, rays, covered_rays):
     (the boards' in the fit, a user's extrinsics) absorbs is removed, as in mrcal's
     projection_uncertainty. J_res = J - K (Kc^T Kc)^-1 Kc^T Jc (benchmarks/uncertainty_mc.py:
     it predicts the rotation-aligned error of a known lens, observed/predicted 0.88-1.01)."""
-    return _sigma(compensated_jacobian(model, rays, covered_rays), cov_intrinsics)
+    return projected_sigma(compensated_jacobian(model, rays, covered_rays), cov_intrinsics)
 
 
 def corner_spacing(model, observed, inlier, cols):

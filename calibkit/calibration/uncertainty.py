@@ -77,10 +77,10 @@ def projection_sigma(model, cov_intrinsics, rays):
     J, _ = projection_jacobians(model, rays)
     v = np.asarray(rays, np.float64)
     outside = np.arctan2(np.hypot(v[:, 0], v[:, 1]), v[:, 2]) > model.theta_max  # flagged, not extrapolated
-    return np.where(outside, np.nan, _sigma(J, cov_intrinsics))
+    return np.where(outside, np.nan, projected_sigma(J, cov_intrinsics))
 
 
-def _sigma(J, cov):
+def projected_sigma(J, cov):
     """(N,) sqrt(trace(J C J^T)) of J (N, 2, n): the squared norm of J L, C = L L^T. L comes
     from the eigen-decomposition of the correlation matrix (C scaled by its standard
     deviations: the parameters' scales span 1e-11..1e2, which C's own would lose)."""

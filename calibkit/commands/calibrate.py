@@ -80,10 +80,10 @@ def _rectified(s, res, model_path):
     from dataclasses import replace
     from ..images import decode_gray
     from ..detect.rectified import detect_rectified, rectified_views
-    from ..detect.session import _image_name
+    from ..detect.session import image_name
     from ..lens.files import load_model
     model = load_model(model_path)
-    paths = {_image_name(s, p): p for p in s.images}
+    paths = {image_name(s, p): p for p in s.images}
     views, out = None, []
     for r in res:
         if r.status == "not_found" and r.image_size == tuple(model.image_size):

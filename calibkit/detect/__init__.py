@@ -22,7 +22,7 @@ from .cache import cache_path
 from .corners import (CLASSIC_FLAGS, DETECTOR_VERSION, MIN_GOOD_FRACTION, SB_FLAGS, ImageCorners, corner_checks,
                       detect_image, finish_corners)
 from .order import canonical_order, canonical_permutation, grid_orientation
-from .refine import (_SUBPIX_CRITERIA, MAX_MOVE_FRACTION, MIN_HALF_WINDOW, PASS_MAX_HALF_WINDOW, WINDOW_FRACTION,
+from .refine import (SUBPIX_CRITERIA, MAX_MOVE_FRACTION, MIN_HALF_WINDOW, PASS_MAX_HALF_WINDOW, WINDOW_FRACTION,
                      local_square_px, refine_corners)
 from .markers import MARKER_DETECTOR_VERSION, detect_marker_corners, find_markers
 from .session import detect_session

@@ -202,9 +202,10 @@ def detect_image(path, board: Board, *, image=None) -> ImageCorners:
             return ImageCorners(name, "unreadable", None, None, None, why)
     else:
         gray = as_gray_u8(image)
-    return _result(name, gray, board)
+    return image_corners(name, gray, board)
 
 
-def _result(name: str, gray: np.ndarray, board: Board) -> ImageCorners:
+def image_corners(name: str, gray: np.ndarray, board: Board) -> ImageCorners:
+    """The board's corners in one decoded (H, W) uint8 image, reported under name (detect_image's result)."""
     status, corners, detector, reason, dropped = _detect_gray(gray, board)
     return ImageCorners(name, status, corners, (int(gray.shape[1]), int(gray.shape[0])), detector, reason, dropped)

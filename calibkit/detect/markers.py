@@ -32,9 +32,10 @@ import cv2
 import numpy as np
 
 from ..boards import Board, board_points, grid_coordinates
-from ..targets import _cv_dictionary, charuco_markers
 from ..images import as_gray_u8
+from ..targets import charuco_markers, cv_dictionary
 from .grid import mark_off_grid
+from .refine import SUBPIX_CRITERIA
 
 # Bump whenever a change can alter any detected marker-board corner (the corner cache of
 # marker boards is keyed by it; checkerboards keep corners.DETECTOR_VERSION).
@@ -67,8 +68,6 @@ MAX_MOVE_FRACTION = 0.5
 # above 30 px).
 MIN_CLEAR_PX = 1.5
 MAX_DISAGREE_FRACTION = 0.5  # two markers' predictions of one corner, of the smallest spacing
-_SUBPIX_CRITERIA = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 100, 1e-3)
-
 
 def clear_radius_m(board: Board) -> float:
     """Board distance (m, Chebyshev: a square window) from a corner to the nearest feature
@@ -77,7 +76,7 @@ def clear_radius_m(board: Board) -> float:
     gap square's far side, whichever is nearer."""
     if board.kind == "charuco":
         return 0.5 * (board.square_m - board.marker_m)
-    cells = _cv_dictionary(board).markerSize + 2
+    cells = cv_dictionary(board).markerSize + 2
     return min(board.square_m / cells, board.spacing_ratio * board.square_m)
 
 
@@ -139,7 +138,7 @@ def _detector(board: Board, constant: float):
     # OpenCV's own sub-pixel step on the marker corners: the homographies predict from them
     params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
     params.adaptiveThreshConstant = float(constant)
-    return cv2.aruco.ArucoDetector(_cv_dictionary(board), params)
+    return cv2.aruco.ArucoDetector(cv_dictionary(board), params)
 
 
 def find_markers(gray, board: Board):
@@ -223,7 +222,7 @@ def refine_marker_corners(gray, start, scale, board: Board) -> np.ndarray:
         for w_ in np.unique(half[ok]):
             sel = ok & (half == w_)
             pts = np.ascontiguousarray(out[sel], np.float32).reshape(-1, 1, 2)
-            out[sel] = cv2.cornerSubPix(gray, pts, (int(w_), int(w_)), (-1, -1), _SUBPIX_CRITERIA).reshape(-1, 2)
+            out[sel] = cv2.cornerSubPix(gray, pts, (int(w_), int(w_)), (-1, -1), SUBPIX_CRITERIA).reshape(-1, 2)
     return out
 
 
@@ -298,10 +297,10 @@ def detect_marker_corners(gray, board: Board, marker_px=None, ids=None):
     the view does not count (`spans_two_dimensions`). dropped: ({"corner", "reason"}, ...)
     of identified corners that failed a check, NaN in corners.
     """
-    return _marker_corners(gray, board, marker_px, ids)[:3]
+    return refined_marker_corners(gray, board, marker_px, ids)[:3]
 
 
-def _marker_corners(gray, board: Board, marker_px=None, ids=None):
+def refined_marker_corners(gray, board: Board, marker_px=None, ids=None):
     """detect_marker_corners' (corners, note, dropped) and the corners' local board spacing
     (N,) px (`predict_corners`' scale; None when no marker was found)."""
     gray = as_gray_u8(gray)

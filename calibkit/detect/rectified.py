@@ -272,10 +272,10 @@ def _detect_rectified_markers(gray, board, model, name, cameras, facing):
     views (`rectified_markers`), their corners refined and checked in the image
     (as `markers.detect_marker_corners`), accepted when they fit one board pose under the model
     to MAX_FIT_FRACTION of their median corner spacing."""
-    from .markers import _marker_corners, min_spacing_m
+    from .markers import refined_marker_corners, min_spacing_m
     size = (int(gray.shape[1]), int(gray.shape[0]))
     px, ids = rectified_markers(gray, board, model, cameras)
-    corners, note, dropped, scale = _marker_corners(gray, board, px, ids)
+    corners, note, dropped, scale = refined_marker_corners(gray, board, px, ids)
     if corners is None:
         return ImageCorners(name, "not_found", None, size, None, f"{len(cameras)} rectified views: {note}")
     ok = np.isfinite(corners[:, 0])

@@ -40,7 +40,9 @@ SADDLE_ITERATIONS = 5
 # px, worst 1.9 px over 4300 corners of ocam-* and opencv-omnidir); a point on an edge has no
 # saddle, or one farther away.
 MAX_SADDLE_OFFSET_PX = 2.5
-_SUBPIX_CRITERIA = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 100, 1e-3)
+# cornerSubPix's stop: 100 iterations or a step below 1e-3 px (far below the corners' 0.05-0.3 px noise);
+# marker corners use it too
+SUBPIX_CRITERIA = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 100, 1e-3)
 
 
 def _cell_sizes(corners: np.ndarray, board: Board) -> np.ndarray:
@@ -91,7 +93,7 @@ def _subpix(gray: np.ndarray, corners: np.ndarray, half: np.ndarray) -> np.ndarr
     for w in np.unique(half):
         sel = half == w
         pts = np.ascontiguousarray(corners[sel], np.float32).reshape(-1, 1, 2)
-        out[sel] = cv2.cornerSubPix(gray, pts, (int(w), int(w)), (-1, -1), _SUBPIX_CRITERIA).reshape(-1, 2)
+        out[sel] = cv2.cornerSubPix(gray, pts, (int(w), int(w)), (-1, -1), SUBPIX_CRITERIA).reshape(-1, 2)
     return out
 
 

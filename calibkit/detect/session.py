@@ -12,7 +12,7 @@ from ..atomic import MAX_IMAGE_BYTES, read_user_bytes
 from ..errors import CalibkitError
 from ..boards import Board, Session
 from .cache import cache_path, corners_doc, from_entry, load_cache, save_cache, to_entry
-from .corners import ImageCorners, _result
+from .corners import ImageCorners, image_corners
 from ..images import decode_gray
 
 
@@ -27,7 +27,8 @@ def _bar(progress, total, name):
     return tqdm(total=total, desc=f"corners {name}", unit="img", file=sys.stderr)
 
 
-def _image_name(session: Session, p: Path) -> str:
+def image_name(session: Session, p: Path) -> str:
+    """An image's name in the session: its path relative to the images folder (or the session's)."""
     folder = Path(session.path) / "images"
     folder = folder if folder.is_dir() else Path(session.path)
     try:
@@ -50,7 +51,7 @@ def _detect_file(p: Path, name: str, board: Board, cached: dict):
     gray, why = decode_gray(data)
     if gray is None:
         return ImageCorners(name, "unreadable", None, None, None, why), sha, False
-    return _result(name, gray, board), sha, False
+    return image_corners(name, gray, board), sha, False
 
 
 def detect_session(session: Session, *, workers=None, progress=True, use_cache=True) -> list[ImageCorners]:
@@ -89,7 +90,7 @@ def detect_session(session: Session, *, workers=None, progress=True, use_cache=T
     results = [None] * len(images)
     n = max(1, min(workers or os.cpu_count() or 1, len(images) or 1))
     with ThreadPoolExecutor(max_workers=n) as pool, _bar(progress, len(images), session.name) as bar:
-        futures = {pool.submit(_detect_file, p, _image_name(session, p), board, cached): i
+        futures = {pool.submit(_detect_file, p, image_name(session, p), board, cached): i
                    for i, p in enumerate(images)}
         for fut in as_completed(futures):
             results[futures[fut]] = fut.result()

@@ -15,7 +15,7 @@ import numpy as np
 
 from ..errors import CalibkitError
 from ..lens.files import calibkit_version, now_iso
-from ..lens.model import _exact_rho
+from ..lens import derived
 from .fit import MIN_FOV_DEG, TOL_PX, ExportFit, errors, holds_to, rad2fov, rms_max, source_name, trusted_statement
 from .sampling import Region, in_image, pixels, theta
 
@@ -257,7 +257,7 @@ def _region_contour(model, theta_lim, n=120):
     c = model.center
     o = model.order
     A = np.array([[1.0, model.params[o + 4]], [model.params[o + 3], model.params[o + 2]]])
-    rho = float(_exact_rho(model.params, o, np.array([min(theta_lim, model.theta_max)]), model.rho_max)[0])
+    rho = float(derived.exact_rho(np.asarray(model.params, np.float64), o, np.array([min(theta_lim, model.theta_max)]), model.rho_max)[0])
     corners = np.array([[-0.5, -0.5], [w - 0.5, -0.5], [w - 0.5, h - 0.5], [-0.5, h - 0.5]])
     ang = np.sort(np.concatenate([np.linspace(-np.pi, np.pi, n, endpoint=False),
                                   np.arctan2(corners[:, 1] - c[1], corners[:, 0] - c[0])]))

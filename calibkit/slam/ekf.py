@@ -27,7 +27,8 @@ def motion_jacobians(name):
     return jax.jit(lambda p, u, ts, g: (f(p, u, ts, g), jax.jacfwd(f, 0)(p, u, ts, g), jax.jacfwd(f, 1)(p, u, ts, g)))
 
 
-def _sym(P):
+def symmetrised(P):
+    """(P + P^T) / 2: a covariance kept symmetric against round-off in the updates."""
     return 0.5 * (P + P.T)
 
 
@@ -47,7 +48,7 @@ def predict(x, P, u, Qu, motion, ts_s, geometry, Qx=None):
     P[:3, 3:] = F @ P[:3, 3:]
     P[3:, :3] = P[:3, 3:].T
     P[:3, :3] = F @ P[:3, :3] @ F.T + G @ Qu @ G.T + (0 if Qx is None else Qx)
-    return x, _sym(P)
+    return x, symmetrised(P)
 
 
 def observation_jacobian(x, slots, obs):
@@ -83,7 +84,7 @@ def kalman_update(x, P, nu, PHt, S):
     Kt = cho_solve(c, PHt.T)  # K^T = S^-1 (P H^T)^T
     x = x + Kt.T @ nu
     x[2] = float(wrap(x[2]))
-    P = _sym(P - PHt @ Kt)
+    P = symmetrised(P - PHt @ Kt)
     return x, P, float(nu @ cho_solve(c, nu))
 
 
@@ -97,7 +98,7 @@ def update(x, P, z, R, slots, obs):
     cols = landmark_cols(slots)
     nu = observe.residual(z, h, observe.MODELS[obs][2]).ravel()
     PHt = P[:, cols] @ Hc.T
-    S = _sym(Hc @ PHt[cols] + block_diag(R))
+    S = symmetrised(Hc @ PHt[cols] + block_diag(R))
     x, P, nis = kalman_update(x, P, nu, PHt, S)
     return x, P, nis, 2 * len(slots)
 
@@ -114,4 +115,4 @@ def augment(x, P, z, R, obs):
     Pn[n:, :n] = Pl
     Pn[:n, n:] = Pl.T
     Pn[n:, n:] = Gx @ P[:3, :3] @ Gx.T + Gz @ R @ Gz.T
-    return np.concatenate([x, lm]), _sym(Pn)
+    return np.concatenate([x, lm]), symmetrised(Pn)

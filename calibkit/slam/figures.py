@@ -17,17 +17,19 @@ RESULT_JSON = "slam-experiment.json"
 CHI2_2DOF_95 = 5.991  # chi2.ppf(0.95, 2): the 95 % ellipse
 
 
-def _plt():
+def pyplot():
+    """matplotlib.pyplot on the Agg backend (files, no display)."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     return plt
 
 
-def _png(fig) -> bytes:
+def png_bytes(fig) -> bytes:
+    """A matplotlib figure as PNG bytes (90 dpi, tight), the figure closed."""
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=90, bbox_inches="tight")
-    _plt().close(fig)
+    pyplot().close(fig)
     return buf.getvalue()
 
 
@@ -51,7 +53,7 @@ def draw_map(ax, lm):
 
 def trajectory_figure(case) -> bytes:
     """True vs estimated trajectory of run 0, the landmarks with their 95 % ellipses."""
-    plt = _plt()
+    plt = pyplot()
     r, true = case["_run0"], case["_true0"]
     fig, ax = plt.subplots(figsize=(5, 8))
     ax.plot([0, ROOM_M[0], ROOM_M[0], 0, 0], [0, 0, ROOM_M[1], ROOM_M[1], 0], color="0.7", lw=1)
@@ -63,12 +65,12 @@ def trajectory_figure(case) -> bytes:
     draw_map(ax, r["landmarks"])
     ax.set_title(case["case"] + " (run 0)")
     ax.legend(fontsize=7, loc="center")
-    return _png(fig)
+    return png_bytes(fig)
 
 
 def map_det_figure(cases) -> bytes:
     """log10 det(P_map) per step, the mean over runs, one line per SLAM case."""
-    plt = _plt()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(7, 3.5))
     for c in cases:
         if c["filter"] is None:
@@ -80,13 +82,13 @@ def map_det_figure(cases) -> bytes:
     ax.set_xlabel("step")
     ax.set_ylabel("log10 det(P_map)")
     ax.legend(fontsize=7)
-    return _png(fig)
+    return png_bytes(fig)
 
 
 def consistency_figure(case) -> bytes:
     """Per-step ANEES and per-photo ANIS with their 95 % bounds for an average over the runs."""
     from scipy.stats import chi2
-    plt = _plt()
+    plt = pyplot()
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(10, 3.2))
     an = case["_anees_steps"]
     lo, hi = case["_nees_bounds"]
@@ -109,7 +111,7 @@ def consistency_figure(case) -> bytes:
         a2.set_xlabel("step")
     else:
         a2.set_axis_off()
-    return _png(fig)
+    return png_bytes(fig)
 
 
 def check_report_target(out_dir) -> Path:

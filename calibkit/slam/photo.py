@@ -194,14 +194,15 @@ def ceiling_height(heights_m, sigmas_m):
     return HeightEstimate(float(est[0]), float(max(est[1], CEILING_FLATNESS_M)), members, outliers)
 
 
-def _rot(a):
+def yaw_matrix(a):
+    """(2, 2) rotation by a rad about the vertical axis, in the floor plane."""
     c, s = math.cos(a), math.sin(a)
     return np.array([[c, -s], [s, c]])
 
 
 def to_robot(corner, yaw_offset_rad=0.0) -> PhotoCorner:
     """A calibkit.ceiling.corners.Corner (camera frame) as a PhotoCorner (robot frame)."""
-    Rz = _rot(yaw_offset_rad)
+    Rz = yaw_matrix(yaw_offset_rad)
     xy = Rz @ np.asarray(corner.xyz_m[:2], float)
     cov = Rz @ np.asarray(corner.cov_m2, float)[:2, :2] @ Rz.T
     cov = 0.5 * (cov + cov.T)

@@ -258,8 +258,8 @@ def to_doc(run, seq, model_path=None) -> dict:
 def trajectory_figure(run, seq) -> bytes:
     """Plan view: true, estimated and dead-reckoned paths, the map's landmarks with 95 %
     ellipses (x10), the true corners and room, the photos (rejected ones marked)."""
-    from .figures import _plt, _png, draw_map
-    plt = _plt()
+    from .figures import pyplot, png_bytes, draw_map
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(5.2, 8))
     room = seq.truth_room
     if room is not None and "ceiling_corners_world_m" in room:
@@ -275,13 +275,13 @@ def trajectory_figure(run, seq) -> bytes:
         ax.plot(*P[p["step"], :2], "rx" if bad else "C0.", ms=7 if bad else 4)
     draw_map(ax, run["landmarks"])
     ax.legend(fontsize=7, loc="center")
-    return _png(fig)
+    return png_bytes(fig)
 
 
 def error_figure(run, seq) -> bytes:
     """Position and heading error per step with the filter's own 2-sigma."""
-    from .figures import _plt, _png
-    plt = _plt()
+    from .figures import pyplot, png_bytes
+    plt = pyplot()
     C = np.asarray(run["pose_cov"])
     e = metrics.pose_error(run["poses"], seq.truth_poses)
     k = np.arange(len(e))
@@ -298,7 +298,7 @@ def error_figure(run, seq) -> bytes:
             ax.axvline(p["step"], color="r" if p["status"] in ("rejected", "no_height") else "0.85", lw=0.6, zorder=0)
     axs[0].legend(fontsize=7)
     axs[2].set_xlabel("step")
-    return _png(fig)
+    return png_bytes(fig)
 
 
 def check_run_report_target(out_dir):

@@ -29,7 +29,7 @@ import numpy as np
 from .._jax import jax, jnp
 from ..errors import CalibkitError
 from . import observe
-from .ekf import _sym, block_diag, kalman_update, landmark_cols
+from .ekf import symmetrised, block_diag, kalman_update, landmark_cols
 from .motion import MODELS as MOTIONS, wrap
 
 ALPHA, BETA = 1.0, 2.0
@@ -117,7 +117,7 @@ def predict(x, P, u, Qu, motion, ts_s, geometry, Qx=None):
     P[3:, :3] = C[3:]
     P[:3, 3:] = C[3:].T
     P[:3, :3] = Pyy + (0 if Qx is None else Qx)
-    return x, _sym(P)
+    return x, symmetrised(P)
 
 
 def update(x, P, z, R, slots, obs):
@@ -130,7 +130,7 @@ def update(x, P, z, R, slots, obs):
     zhat, Pzz, Caz = (np.asarray(v) for v in _update_ut(obs, len(slots))(jnp.asarray(x[cols]), jnp.asarray(Pa)))
     nu = observe.residual(np.asarray(z, float).ravel(), zhat, observe.MODELS[obs][2] * len(slots))
     PHt = _regress(P, cols, Pa, Caz)
-    x, P, nis = kalman_update(x, P, nu, PHt, _sym(Pzz + block_diag(R)))
+    x, P, nis = kalman_update(x, P, nu, PHt, symmetrised(Pzz + block_diag(R)))
     return x, P, nis, 2 * len(slots)
 
 
@@ -148,4 +148,4 @@ def augment(x, P, z, R, obs):
     Pn[n:, :n] = Pl
     Pn[:n, n:] = Pl.T
     Pn[n:, n:] = Pll
-    return np.concatenate([x, lm]), _sym(Pn)
+    return np.concatenate([x, lm]), symmetrised(Pn)

@@ -80,7 +80,7 @@ def _sheet_box(board: Board, margin_squares: float):
     return -m - ox, w + m - ox, ys[0], ys[1]
 
 
-def _board_centre(board: Board) -> np.ndarray:
+def board_centre(board: Board) -> np.ndarray:
     """(3,) the middle of the corner grid, board frame, metres."""
     P = board_points(board)
     return 0.5 * (P.min(axis=0) + P.max(axis=0))
@@ -118,7 +118,7 @@ def _candidate_poses(model, board, k, rng, distance, max_tilt_deg):
     R = _rot_about(axis, tilt) @ R_view @ R_roll
     if printed_side(board) > 0:  # the printed +z side towards the camera: turn 180 degrees about board x
         R = R @ np.diag([1.0, -1.0, -1.0])
-    t = d[:, None] * ray - R @ _board_centre(board)
+    t = d[:, None] * ray - R @ board_centre(board)
     return R, t, px, d
 
 
@@ -390,7 +390,7 @@ def pose_for_board(rvec, tvec, board_from: Board, board_to: Board):
     R = Rotation.from_rotvec(np.asarray(rvec, np.float64)).as_matrix()
     flip = np.diag([1.0, -1.0, -1.0]) if printed_side(board_from) != printed_side(board_to) else np.eye(3)
     R2 = R @ flip
-    t2 = R @ _board_centre(board_from) + np.asarray(tvec, np.float64) - R2 @ _board_centre(board_to)
+    t2 = R @ board_centre(board_from) + np.asarray(tvec, np.float64) - R2 @ board_centre(board_to)
     return Rotation.from_matrix(R2).as_rotvec(), t2
 
 

@@ -24,7 +24,7 @@ from .. import atomic
 from ..boards import Board, board_points, board_table
 from ..errors import CalibkitError
 from ..lens.files import CONVENTIONS, model_to_dict, save_model
-from .session import MARGIN_SQUARES, _board_centre, random_poses, render_view
+from .session import MARGIN_SQUARES, board_centre, random_poses, render_view
 
 CODECS = {".mp4": "mp4v", ".avi": "MJPG"}  # what the opencv wheel writes (no H.264 encoder in it)
 BLUR_SUBFRAMES = 9
@@ -63,7 +63,7 @@ def board_path(model, board, seconds, keyframes, rng):
 
 
 def _centre_px(model, board, rvec, tvec):
-    p = Rotation.from_rotvec(rvec).apply(_board_centre(board)) + tvec
+    p = Rotation.from_rotvec(rvec).apply(board_centre(board)) + tvec
     return model.world2cam(p[None], exact=True)[0]
 
 
