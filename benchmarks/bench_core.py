@@ -5,8 +5,8 @@
    against mrcal's LENSMODEL_OPENCV8 fit on the same corners; then the solve's stages
    beside the code they replaced (CPU seconds, best of 5): the centre search (grid +
    vectorised pattern search) against the grid + Nelder-Mead search on the same cost,
-   one centre at a time; lens.derived.exact_rho (bracketed Newton) against the bisection
-   (derived._bisect_rho) on a solve's 720 corners and on make_model's 20001-point grid;
+   one centre at a time; lens.ocam_np.exact_rho (bracketed Newton) against the bisection
+   (ocam_np._bisect_rho) on a solve's 720 corners and on make_model's 20001-point grid;
    and make_model;
 2. world2cam (fast and exact) and cam2world throughput on 1M points against
    OpenCV's cv2.fisheye.projectPoints / undistortPoints on the same points.
@@ -88,7 +88,7 @@ def nelder_mead_center(P, q, image_size, order, span=0.2, grid=5):
 def bench_stages(q, board, size, cal):
     from calibkit.boards import board_points
     from calibkit.calibration.center import find_center
-    from calibkit.lens import derived
+    from calibkit.lens import ocam_np
     from calibkit.lens.model import make_model
     P = board_points(board)
     m = cal.model
@@ -101,10 +101,10 @@ def bench_stages(q, board, size, cal):
     th = np.linspace(0.0, m.theta_max, 20001)
     th_c = np.random.default_rng(0).uniform(0.0, m.theta_max, q.shape[0] * q.shape[1])
     for label, t in (("a solve's corners", th_c), ("make_model's grid", th)):
-        t_new = cpu_best(lambda: derived.exact_rho(m.params, m.order, t, m.rho_max))
-        t_old = cpu_best(lambda: derived._bisect_rho(m.params, m.order, t, m.rho_max))
-        diff = np.max(np.abs(derived.exact_rho(m.params, m.order, t, m.rho_max)
-                             - derived._bisect_rho(m.params, m.order, t, m.rho_max)))
+        t_new = cpu_best(lambda: ocam_np.exact_rho(m.params, m.order, t, m.rho_max))
+        t_old = cpu_best(lambda: ocam_np._bisect_rho(m.params, m.order, t, m.rho_max))
+        diff = np.max(np.abs(ocam_np.exact_rho(m.params, m.order, t, m.rho_max)
+                             - ocam_np._bisect_rho(m.params, m.order, t, m.rho_max)))
         print(f"exact_rho on {label} ({t.size}): Newton {t_new * 1000:.2f} ms CPU, bisection {t_old * 1000:.2f} ms,"
               f" ratio {t_new / t_old:.2f}; largest difference {diff:.1e} px")
     t_mm = cpu_best(lambda: make_model(m.lensmodel, m.params, m.image_size))

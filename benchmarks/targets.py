@@ -67,7 +67,7 @@ def band_rays(model, lo_deg, hi_deg, n_theta=4, n_az=36):
 
 def evaluate(name, session, truth_model, cal, seconds, n_whole):
     from calibkit.calibration.uncertainty import projection_sigma
-    from calibkit.lens.derived import theta_of_pixels
+    from calibkit.lens.ocam_np import theta_of_pixels
     doc = json.loads((session / "truth.json").read_text())
     truth = {v["image"]: np.array([[np.nan, np.nan] if c is None else c for c in v["corners_px"]])
              for v in doc["views"]}  # null: outside the image

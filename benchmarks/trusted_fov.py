@@ -83,23 +83,23 @@ def accuracy(label, cal, truth, cols):
     """The error-vs-truth table of one calibration, inside and outside its region."""
     from scipy.spatial.transform import Rotation
     from calibkit.calibration.trusted import calibration_region, projection_sigma, rotation_compensated_sigma
-    from calibkit.lens import derived, trusted
+    from calibkit.lens import ocam_np, trusted
     m = cal.model
     r = m.trusted if m.trusted is not None else calibration_region(cal, cols)
     w, h = m.image_size
     xs, ys = np.arange(0, w, 4.0), np.arange(0, h, 4.0)
     q = np.stack(np.meshgrid(xs, ys), -1).reshape(-1, 2)
-    v, ok = derived.cam2world(truth.params, truth.order, q, truth.rho_max)
+    v, ok = ocam_np.cam2world(truth.params, truth.order, q, truth.rho_max)
     q, v = q[ok], v[ok]
     # the rotation a pose estimated with the model absorbs: truth's rays onto the model's at the corners
     qc = cal.observed[cal.inlier]
-    vm, okm = derived.cam2world(m.params, m.order, qc, m.rho_max)
-    vt, okt = derived.cam2world(truth.params, truth.order, qc, truth.rho_max)
+    vm, okm = ocam_np.cam2world(m.params, m.order, qc, m.rho_max)
+    vt, okt = ocam_np.cam2world(truth.params, truth.order, qc, truth.rho_max)
     R, _ = Rotation.align_vectors(vm[okm & okt], vt[okm & okt])
     covered = vm[okm]
     out = {}
     for name, rays in (("aligned", R.apply(v)), ("fixed", v)):
-        p, ok = derived.world2cam(m.params, m.order, rays, m.rho_max, m.theta_max)
+        p, ok = ocam_np.world2cam(m.params, m.order, rays, m.rho_max, m.theta_max)
         out[name] = (ok, np.where(ok, np.linalg.norm(np.nan_to_num(p) - q, axis=1), np.nan), p)
     ok = out["aligned"][0] & out["fixed"][0]
     q, v = q[ok], v[ok]
@@ -167,7 +167,7 @@ def synthetic_undercovered(truth, label, max_theta_deg=65.0, views=10, noise_px=
     from calibkit.boards import Board, board_points
     from calibkit.calibration.pipeline import solve
     from calibkit.calibration.session import observed_theta_max
-    from calibkit.lens import derived
+    from calibkit.lens import ocam_np
     from calibkit.poses import matrix_of
     from calibkit.synth.session import random_poses
     board = Board(9, 6, 0.04)
@@ -178,7 +178,7 @@ def synthetic_undercovered(truth, label, max_theta_deg=65.0, views=10, noise_px=
         pc = P @ matrix_of(rv).T + t
         th = np.arctan2(np.hypot(pc[:, 0], pc[:, 1]), pc[:, 2])
         if th.max() <= math.radians(max_theta_deg):
-            kept.append(derived.world2cam(truth.params, truth.order, pc, truth.rho_max, truth.theta_max)[0])
+            kept.append(ocam_np.world2cam(truth.params, truth.order, pc, truth.rho_max, truth.theta_max)[0])
         if len(kept) == views:
             break
     q = np.stack(kept) + rng.normal(0.0, noise_px, (len(kept), P.shape[0], 2))

@@ -689,13 +689,13 @@ def test_laser_tilt_with_a_rig_and_a_shot_given_twice(tmp_path, out, capsys):
 # ---- silently wrong results --------------------------------------------------------------
 
 def test_a_fast_path_outside_its_contract_is_refitted_on_reading(tmp_path, capsys):
-    from calibkit.lens import derived
+    from calibkit.lens import ocam_np
     from calibkit.lens.files import load_model
     m = load_model(MODEL)
     d = json.loads(MODEL.read_text())
     cut = np.array(d["inverse"]["coefficients"][:3])
     d["inverse"]["coefficients"] = cut.tolist()
-    d["inverse"]["max_error_px"] = derived.inverse_error_px(m.params, m.order, m.rho_max, m.theta_max, cut)
+    d["inverse"]["max_error_px"] = ocam_np.inverse_error_px(m.params, m.order, m.rho_max, m.theta_max, cut)
     assert d["inverse"]["max_error_px"] > 0.01  # honest about itself, but far outside the 0.01 px contract
     p = tmp_path / "cut.json"
     p.write_text(json.dumps(d))

@@ -411,7 +411,7 @@ def test_the_lens_centre_sigma_enters_the_covariance(model):
 
 
 def test_the_numpy_cam2world_agrees_with_the_models_jax_projection(model):
-    from calibkit.lens.derived import cam2world as cam2world_np
+    from calibkit.lens.ocam_np import cam2world as cam2world_np
     rng = np.random.default_rng(3)
     w, h = model.image_size
     q = np.concatenate([rng.uniform([-0.5, -0.5], [w - 0.5, h - 0.5], (500, 2)), [[-0.5, -0.5], model.center]])

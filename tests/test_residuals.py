@@ -14,7 +14,7 @@ from calibkit.calibration import refine
 
 from . import refine_jax
 from calibkit.calibration import residuals as res
-from calibkit.lens import derived, gauge
+from calibkit.lens import gauge, ocam_np
 from calibkit.poses import rvec_of
 
 BOARD = Board(9, 6, 0.04)
@@ -25,7 +25,7 @@ HIGHER = [2e-8, -3e-11, 2e-14, -1e-17]  # a3..a6: small, theta(rho) stays increa
 def lens(order):
     """A 240-degree lens (g crosses zero at rho = 289 px) with a stretched, sheared affine."""
     params = np.array([250.0, -3e-3, *HIGHER[:order - 2], 320.2, 240.7, 1.02, 0.01, 0.01])
-    rho_max, theta_max = derived.valid_region(params, order, SIZE)
+    rho_max, theta_max = ocam_np.valid_region(params, order, SIZE)
     return params, rho_max, theta_max
 
 

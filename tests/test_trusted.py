@@ -17,7 +17,7 @@ from calibkit.calibration import trusted as ct
 from calibkit.calibration import uncertainty as cu
 from calibkit.calibration.pipeline import solve
 from calibkit.errors import CalibkitError
-from calibkit.lens import derived, trusted
+from calibkit.lens import ocam_np, trusted
 from calibkit.lens.files import load_model, model_from_dict, model_text, save_model, to_ocamcalib_text
 from calibkit.lens.files import from_ocamcalib_text
 from calibkit.lens.model import make_model, scale_model
@@ -41,7 +41,7 @@ def _undercovered(truth, seed=7, views=10):
     for rv, t in random_poses(truth, BOARD, 120, rng, distance=(0.25, 0.8)):
         pc = P @ matrix_of(rv).T + t
         if np.arctan2(np.hypot(pc[:, 0], pc[:, 1]), pc[:, 2]).max() <= math.radians(MAX_THETA_DEG):
-            kept.append(derived.world2cam(truth.params, truth.order, pc, truth.rho_max, truth.theta_max)[0])
+            kept.append(ocam_np.world2cam(truth.params, truth.order, pc, truth.rho_max, truth.theta_max)[0])
         if len(kept) == views:
             break
     q = np.stack(kept) + rng.normal(0.0, NOISE_PX, (len(kept), P.shape[0], 2))
@@ -75,13 +75,13 @@ def _aligned_errors(truth, cal, step=6.0):
     m = cal.model
     w, h = m.image_size
     q = np.stack(np.meshgrid(np.arange(0, w, step), np.arange(0, h, step)), -1).reshape(-1, 2)
-    vt, ok = derived.cam2world(truth.params, truth.order, q, truth.rho_max)
+    vt, ok = ocam_np.cam2world(truth.params, truth.order, q, truth.rho_max)
     q, vt = q[ok], vt[ok]
     qc = cal.observed[cal.inlier]
-    R, _ = Rotation.align_vectors(derived.cam2world(m.params, m.order, qc, m.rho_max)[0],
-                                  derived.cam2world(truth.params, truth.order, qc, truth.rho_max)[0])
+    R, _ = Rotation.align_vectors(ocam_np.cam2world(m.params, m.order, qc, m.rho_max)[0],
+                                  ocam_np.cam2world(truth.params, truth.order, qc, truth.rho_max)[0])
     v = R.apply(vt)
-    p, ok = derived.world2cam(m.params, m.order, v, m.rho_max, m.theta_max)
+    p, ok = ocam_np.world2cam(m.params, m.order, v, m.rho_max, m.theta_max)
     return v[ok], p[ok], np.linalg.norm(p[ok] - q[ok], axis=1)
 
 
@@ -90,7 +90,7 @@ def _aligned_errors(truth, cal, step=6.0):
 def test_region_follows_the_corners_coverage(known):
     truth, cal, r = known
     m = cal.model
-    v, _ = derived.cam2world(m.params, m.order, cal.observed[cal.inlier], m.rho_max)
+    v, _ = ocam_np.cam2world(m.params, m.order, cal.observed[cal.inlier], m.rho_max)
     th, phi = trusted.ray_angles(v)
     k = trusted.sector_of(phi, r.n_sectors)
     # no sector reaches beyond its farthest corner plus the margin (float rounding only)
@@ -136,7 +136,7 @@ def test_coverage_catches_model_error_the_uncertainty_cannot():
     th, phi = trusted.ray_angles(v)
     far = ~inside & (th > r.theta_hi[trusted.sector_of(phi, r.n_sectors)] + math.radians(20))
     sig = ct.rotation_compensated_sigma(cal.model, cal.cov_intrinsics, v[far],
-                                        derived.cam2world(cal.model.params, 4, cal.observed[cal.inlier],
+                                        ocam_np.cam2world(cal.model.params, 4, cal.observed[cal.inlier],
                                                           cal.model.rho_max)[0])
     rms_in, rms_far = np.sqrt(np.mean(err[inside] ** 2)), np.sqrt(np.mean(err[far] ** 2))
     # measured: 0.57 px inside, 22.6 px beyond 20 deg, where 1 sigma is 1.5 px
@@ -151,7 +151,7 @@ def test_numpy_sigma_is_the_jax_one(known):
     from .uncertainty_jax import projection_sigma
     _, cal, _ = known
     m = cal.model
-    rays = derived.cam2world(m.params, m.order, np.array([[100.0, 80.0], [516.0, 390.0], [900.0, 700.0],
+    rays = ocam_np.cam2world(m.params, m.order, np.array([[100.0, 80.0], [516.0, 390.0], [900.0, 700.0],
                                                          [50.0, 390.0]]), m.rho_max)[0]
     a = cu.projection_sigma(m, cal.cov_intrinsics, rays)
     b = projection_sigma(m, cal.cov_intrinsics, rays)
@@ -162,13 +162,13 @@ def test_rotation_jacobian_against_finite_differences():
     from scipy.spatial.transform import Rotation
     m = default_true_model()
     q = np.random.default_rng(3).uniform([0, 0], [1031, 777], (40, 2))
-    v = derived.cam2world(m.params, m.order, q, m.rho_max)[0]
+    v = ocam_np.cam2world(m.params, m.order, q, m.rho_max)[0]
     _, K = cu.projection_jacobians(m, v)
     h = 1e-6
     for k in range(3):
         w = np.zeros(3)
         w[k] = h
-        f = [derived.world2cam(m.params, m.order, Rotation.from_rotvec(s * w).apply(v), m.rho_max, m.theta_max)[0]
+        f = [ocam_np.world2cam(m.params, m.order, Rotation.from_rotvec(s * w).apply(v), m.rho_max, m.theta_max)[0]
              for s in (1, -1)]
         # central difference: truncation ~h^2 x third derivative (~1e3 px/rad^3), rounding ~1e-10/h
         np.testing.assert_allclose(K[:, :, k], (f[0] - f[1]) / (2 * h), atol=1e-5)
@@ -179,7 +179,7 @@ def test_compensation_removes_only_a_rotation(known):
     (an orthogonal projection): never larger in total."""
     _, cal, _ = known
     m = cal.model
-    vc = derived.cam2world(m.params, m.order, cal.observed[cal.inlier], m.rho_max)[0]
+    vc = ocam_np.cam2world(m.params, m.order, cal.observed[cal.inlier], m.rho_max)[0]
     fixed = cu.projection_sigma(m, cal.cov_intrinsics, vc)
     comp = ct.rotation_compensated_sigma(m, cal.cov_intrinsics, vc, vc)
     assert np.sum(comp ** 2) <= np.sum(fixed ** 2) * (1 + 1e-9)

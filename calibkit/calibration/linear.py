@@ -11,7 +11,7 @@ Inputs throughout: board points P (N, 3) with z = 0 (metres) and pixels q
 
 import numpy as np
 
-from ..lens.derived import horner
+from ..lens.ocam_np import horner
 
 
 def _centred(q, centers):

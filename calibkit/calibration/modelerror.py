@@ -26,7 +26,7 @@ import math
 
 import numpy as np
 
-from ..lens import derived, trusted
+from ..lens import ocam_np, trusted
 
 # sectors with fewer neighbour pairs than this get no estimate of their own: the split's
 # relative sampling error is about 1 / sqrt(pairs) per component, 25 % at 16 pairs
@@ -67,7 +67,7 @@ def _pair_data(model, observed, predicted, inlier, cols):
     ctr = np.asarray(model.params[model.order:model.order + 2])
     rel = qa - ctr
     ua = rel / np.maximum(np.linalg.norm(rel, axis=-1, keepdims=True), 1e-12)
-    v, _ = derived.cam2world(model.params, model.order, qa, model.rho_max)
+    v, _ = ocam_np.cam2world(model.params, model.order, qa, model.rho_max)
     phi = trusted.ray_angles(v)[1]
     return ra, rb, ua, phi
 

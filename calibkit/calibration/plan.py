@@ -214,7 +214,7 @@ def candidate_poses(model, board: Board, distances_m):
 def _coverage(cal, model, gx, gy, ok, sigma):
     """Corners per CELL_GRID cell (-1 where no grid pixel is in the lens), the off-axis bands."""
     from ..frames.select import cell_index
-    from ..lens.derived import theta_of_pixels
+    from ..lens.ocam_np import theta_of_pixels
     q = cal.observed[cal.inlier]
     cells = np.zeros((CELL_GRID[1], CELL_GRID[0]), int)
     np.add.at(cells, cell_index(q[:, 0], q[:, 1], model.image_size, CELL_GRID), 1)

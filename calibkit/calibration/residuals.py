@@ -8,7 +8,7 @@ with the gauge d = e (calibkit.lens.gauge). A corner's camera-frame point is
 p = R(rvec) P_w + t, P_w the board point bowed by the warp (mrcal's model,
 :func:`warped_board`); its pixel is the exact world2cam of lens.ocam: the
 off-axis angle theta = atan2(|p_xy|, p_z), the root rho of theta(rho) = theta
-(lens.derived.exact_rho, then one Newton step, as ocam.world2cam takes), the
+(lens.ocam_np.exact_rho, then one Newton step, as ocam.world2cam takes), the
 sensor point s = rho p_xy / |p_xy| and q = A s + (cx, cy), A = [[1, e], [e, c]].
 
 The Jacobian is exact: d rho comes from the implicit function theorem at the root,
@@ -21,7 +21,7 @@ jax.jacfwd of the jax reference (tests/refine_jax.py).
 
 import numpy as np
 
-from ..lens import derived
+from ..lens import ocam_np
 from ..lens.gauge import full_params, n_intrinsics
 
 N_WARP = 2
@@ -67,10 +67,10 @@ def rodrigues(rvecs):
 
 def _rho_and_partials(params, order, theta, rho_bracket):
     """rho (M,) of each theta (M,), with d rho / d theta (M,) and d rho / d (a0, a2..aN) (M, N)."""
-    r0 = derived.exact_rho(params, order, theta, rho_bracket)
+    r0 = ocam_np.exact_rho(params, order, theta, rho_bracket)
     coef = np.concatenate([[params[0], 0.0], params[1:order]])
-    g = derived.horner(coef, r0)
-    dg = derived.horner(np.polynomial.polynomial.polyder(coef), r0)
+    g = ocam_np.horner(coef, r0)
+    dg = ocam_np.horner(np.polynomial.polynomial.polyder(coef), r0)
     den = r0 * r0 + g * g
     dth_drho = (g - r0 * dg) / den
     rho = r0 - (np.arctan2(r0, g) - theta) / dth_drho  # the Newton step ocam.world2cam ends with
@@ -99,7 +99,7 @@ def project(x, P, extent, order, n_views, rho_bracket, jacobian=False):
     safe = np.where(n > 0, n, 1.0)
     az = np.where((n > 0)[:, None], pf[:, :2] / safe[:, None], 0.0)
     rho, drho_dth, drho_da = _rho_and_partials(params, order, theta, rho_bracket)
-    A, ctr = derived.affine(params, order)
+    A, ctr = ocam_np.affine(params, order)
     s = az * rho[:, None]
     q = (s @ A.T + ctr).reshape(n_views, -1, 2)
     if not jacobian:

@@ -308,6 +308,6 @@ def redetect_missed(cal: Calibration, results, session, log=None, use_cache=True
 def observed_theta_max(cal: Calibration) -> float:
     """Largest off-axis angle (rad) among the observed corners: the model is
     extrapolated beyond it."""
-    from ..lens.derived import theta_of_pixels
+    from ..lens.ocam_np import theta_of_pixels
     m = cal.model
     return float(np.nanmax(theta_of_pixels(m.params, m.order, cal.observed[cal.inlier], m.rho_max)))

@@ -66,8 +66,8 @@ def corner_spacing(model, observed, inlier, cols):
     columns of a board of `cols` inner corners per row) over every view: observed (V, N, 2) px."""
     V, N, _ = observed.shape
     q = np.where(inlier[..., None], observed, np.nan).reshape(-1, 2)
-    from ..lens import derived
-    v = derived.cam2world(model.params, model.order, np.nan_to_num(q, nan=0.0), model.rho_max)[0]
+    from ..lens import ocam_np
+    v = ocam_np.cam2world(model.params, model.order, np.nan_to_num(q, nan=0.0), model.rho_max)[0]
     v[~np.isfinite(q).all(axis=1)] = np.nan
     v = v.reshape(V, N, 3)
     k = np.arange(N)
@@ -83,9 +83,9 @@ def corner_spacing(model, observed, inlier, cols):
 def coverage_limits(model, observed, inlier, margin, n_sectors):
     """(theta_lo (n,), theta_hi (n,)) rad: the corners' coverage per azimuth sector widened
     by margin (rad), clipped to [0, model.theta_max]; NaN for a sector with no corner."""
-    from ..lens import derived
+    from ..lens import ocam_np
     q = observed[inlier]
-    v, ok = derived.cam2world(model.params, model.order, q, model.rho_max)
+    v, ok = ocam_np.cam2world(model.params, model.order, q, model.rho_max)
     theta, phi = trusted.ray_angles(v[ok])
     k = trusted.sector_of(phi, n_sectors)
     hi = np.full(n_sectors, np.nan)
@@ -165,8 +165,8 @@ def trusted_region(model, cov_intrinsics, observed, inlier, cols, threshold_px=D
     else:
         covered = None
         if compensate_rotation:
-            from ..lens import derived
-            covered, ok = derived.cam2world(model.params, model.order, observed[inlier], model.rho_max)
+            from ..lens import ocam_np
+            covered, ok = ocam_np.cam2world(model.params, model.order, observed[inlier], model.rho_max)
             covered = covered[ok]
         lo, hi = uncertainty_limits(model, cov_intrinsics, lo, hi, threshold_px, covered)
         kind = ("after the camera rotation the corners fix" if compensate_rotation

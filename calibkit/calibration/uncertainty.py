@@ -20,7 +20,7 @@ def projection_jacobians(model, rays):
     derivative of the pixel in the intrinsics (a0, a2..aN, cx, cy, c, e; d = e), K in a small
     rotation w of the ray (v -> v + w x v), px per rad. The same root and partials as the
     refinement's Jacobian (calibration.residuals), in numpy."""
-    from ..lens import derived
+    from ..lens import ocam_np
     order = model.order
     ni = n_intrinsics(order)
     v = np.asarray(rays, np.float64)
@@ -29,7 +29,7 @@ def projection_jacobians(model, rays):
     safe = np.where(n > 0, n, 1.0)
     az = np.where((n > 0)[:, None], v[:, :2] / safe[:, None], 0.0)
     rho, drho_dth, drho_da = residuals._rho_and_partials(model.params, order, theta, model.rho_max)
-    A, _ = derived.affine(model.params, order)
+    A, _ = ocam_np.affine(model.params, order)
     s = az * rho[:, None]
     J = np.zeros((len(v), 2, ni))
     J[:, :, :order] = (az @ A.T)[:, :, None] * drho_da[:, None, :]

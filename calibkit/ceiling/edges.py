@@ -20,7 +20,7 @@ import numpy as np
 from scipy.special import ndtr
 
 from ..errors import CalibkitError
-from ..lens.derived import cam2world as cam2world_np
+from ..lens.ocam_np import cam2world as cam2world_np
 from .canny import canny, mask_parts
 
 MIN_RAY_Z = 0.05           # rays closer than ~3 deg to the horizon are not used

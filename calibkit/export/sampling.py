@@ -11,18 +11,18 @@ import math
 import numpy as np
 
 from ..errors import CalibkitError
-from ..lens import derived, trusted
+from ..lens import ocam_np, trusted
 
 
 def rays(model, q):
     """(N, 3) calibkit rays of (N, 2) pixels and the (N,) mask of valid ones (numpy: the
     region grids are made once per export, and jax's start-up would cost more than they do)."""
-    return derived.cam2world(model.params, model.order, np.asarray(q, float).reshape(-1, 2), model.rho_max)
+    return ocam_np.cam2world(model.params, model.order, np.asarray(q, float).reshape(-1, 2), model.rho_max)
 
 
 def pixels(model, v):
     """(N, 2) calibkit pixels (exact inverse) of (N, 3) rays and the (N,) mask of valid ones."""
-    return derived.world2cam(model.params, model.order, np.asarray(v, float).reshape(-1, 3), model.rho_max,
+    return ocam_np.world2cam(model.params, model.order, np.asarray(v, float).reshape(-1, 3), model.rho_max,
                              model.theta_max)
 
 

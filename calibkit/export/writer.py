@@ -6,7 +6,7 @@ import json
 
 from .. import atomic
 from ..errors import CalibkitError
-from ..lens import derived
+from ..lens import ocam_np
 from ..lens.files import model_from_dict, model_text
 from .fit import TOL_PX, ExportFit, check_coefficients, check_fit_region, check_region, errors, rad2fov, refusal, rms_max
 from .mrcal_model import DEFAULT_CANDIDATES, fit_mrcal_model, mrcal_note
@@ -22,7 +22,7 @@ def _calibkit_fit(model, text, region, tol) -> ExportFit:
     both), over the whole region."""
     back = model_from_dict(json.loads(text), "export")
     q, v = region.samples(region.theta_max, "eval")
-    fast = [derived.world2cam(m.params, m.order, v, m.rho_max, m.theta_max, m.inverse)[0] for m in (back, model)]
+    fast = [ocam_np.world2cam(m.params, m.order, v, m.rho_max, m.theta_max, m.inverse)[0] for m in (back, model)]
     e = errors(*fast)  # the fast path in numpy: jax's start-up would cost 50 times this check
     rms, mx = rms_max(e)
     return ExportFit("calibkit", model.lensmodel, rad2fov(region.theta_max), rms, mx, mx <= tol,

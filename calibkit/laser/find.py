@@ -30,7 +30,7 @@ import numpy as np
 
 from ..errors import CalibkitError
 from ..images import read_image
-from ..lens import derived
+from ..lens import ocam_np as derived
 from ..lens.files import load_model
 from ..lens.model import decimate, decimation_factor, full_px
 from .centre import JPEG_BLOCKINESS, SAT, centre_sigma_px, centroid_noise, jpeg_blockiness, refine_centre

@@ -26,7 +26,7 @@ sigma_theta: at 2.7 m and b = 0.22 m, 1 mrad is 3.3 cm, and on the 170-degree
 import math
 import numpy as np
 
-from ..lens import derived, gauge
+from ..lens import gauge, ocam_np
 from .rig import LaserRig
 
 
@@ -86,7 +86,7 @@ def _ray_tangent(params, order, q):
     S[:, 5 + order] = -Ainv @ [s[1], s[0]]  # dA / de = [[0, 1], [1, 0]] (d = e)
     rho = math.hypot(s[0], s[1])
     coef = np.concatenate([[params[0], 0.0], params[1:order]])
-    g, dg = derived.horner(coef, rho), derived.horner(np.polynomial.polynomial.polyder(coef), rho)
+    g, dg = ocam_np.horner(coef, rho), ocam_np.horner(np.polynomial.polynomial.polyder(coef), rho)
     G = dg * (s @ S) / rho if rho > 0 else np.zeros(S.shape[1])
     G[2] += 1.0                                          # a0
     G[3:2 + order] += rho ** np.arange(2, order + 1)     # a2..aN

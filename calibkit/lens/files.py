@@ -21,7 +21,7 @@ import numpy as np
 
 from .. import atomic
 from ..errors import CalibkitError
-from . import derived, names, trusted
+from . import names, ocam_np, trusted
 from .model import CameraModel, image_size_problem, make_model
 
 FORMAT = "calibkit-camera-model"
@@ -219,8 +219,8 @@ def model_from_dict(doc: dict, where="model") -> CameraModel:
                                 "a standard deviation is >= 0")
     provenance = _object(doc, "provenance", where)
     try:
-        derived.check_params(params, order)
-        rho_max, theta_max = derived.valid_region(params, order, size)
+        ocam_np.check_params(params, order)
+        rho_max, theta_max = ocam_np.valid_region(params, order, size)
     except ValueError as e:
         raise CalibkitError(f"{where}: {e}") from None
     fov = _require(doc, "field_of_view", where)
@@ -242,14 +242,14 @@ def model_from_dict(doc: dict, where="model") -> CameraModel:
         raise CalibkitError(f"{where}: field 'inverse.coefficients' must be a list of numbers")
     coef = _finite_list(coef, len(coef), "inverse.coefficients", where)
     err = _finite(_require(inv, "max_error_px", where, "inverse."), "inverse.max_error_px", where)
-    actual = derived.inverse_error_px(params, order, rho_max, theta_max, coef)
+    actual = ocam_np.inverse_error_px(params, order, rho_max, theta_max, coef)
     if abs(actual - err) > INVERSE_ERROR_SLACK_PX + 1e-3 * err:
         raise CalibkitError(f"{where}: field 'inverse.max_error_px' says {err:.3g} px but the stored inverse is "
                             f"{actual:.3g} px off the params' exact projection: the inverse does not belong to "
                             "these params (the file was edited or damaged: calibrate again, or export it again "
                             "from the model it came from)")
     if err > FAST_PATH_CONTRACT_PX:  # honest about itself but outside the contract: fitted again, or refused
-        coef, err = derived.fit_inverse(params, order, rho_max, theta_max)
+        coef, err = ocam_np.fit_inverse(params, order, rho_max, theta_max)
         provenance = {**provenance, "inverse_refitted": f"on reading: the file's inverse was {actual:.3g} px off "
                                                         "the exact projection"}
     m = CameraModel(lensmodel, params, size, rho_max, theta_max, coef, err, stdev, dict(provenance))
@@ -292,8 +292,8 @@ def _ocam_invpol(m: CameraModel, target_px=OCAM_INVPOL_TARGET_PX):
     The degree grows until the worst pixel error (the radial error times the affine's
     largest gain) over [0, theta_max] is below ``target_px``."""
     th = np.linspace(0.0, m.theta_max, 4001)
-    rho = derived.exact_rho(m.params, m.order, th, m.rho_max)
-    gain = derived.affine_gain(m.params, m.order)
+    rho = ocam_np.exact_rho(m.params, m.order, th, m.rho_max)
+    gain = ocam_np.affine_gain(m.params, m.order)
     best = None
     for deg in range(4, 31):
         c = np.polynomial.polynomial.polyfit(th - math.pi / 2, rho, deg)

@@ -1,7 +1,7 @@
 """The CameraModel value: a lens model name, its parameters, the image size,
 and what is derived from them once (the valid field of view and the fast inverse).
 
-Projection is numpy (lens.derived, the same arithmetic as the jax functions of lens.ocam
+Projection is numpy (lens.ocam_np, the same arithmetic as the jax functions of lens.ocam
 that the calibration differentiates): no command that only reads, checks, prints or applies
 a model loads jax. On a few thousand points numpy is the faster, and at every size it needs
 no start-up or compilation (measured, 1280x720 model: 10,000 points 1.0-2.6 ms against jax's
@@ -18,8 +18,8 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from . import derived, names
-from .derived import FAST_PATH_TARGET_PX, affine_gain, image_rho, monotonic_limit  # noqa: F401 (API)
+from . import names, ocam_np
+from .ocam_np import FAST_PATH_TARGET_PX, affine_gain, image_rho, monotonic_limit  # noqa: F401 (API)
 
 
 # The largest image side calibkit takes, px: OpenCV's remap (and warpAffine, warpPerspective)
@@ -111,7 +111,7 @@ class CameraModel:
         with_mask adds the (N,) valid mask; with_trusted adds, last, the (N,) mask of
         pixels in the trusted region (lens.trusted; CalibkitError when the model has none)."""
         q = _as_points(px, 2)
-        v, ok = derived.cam2world(np.asarray(self.params, np.float64), self.order, q, self.rho_max)
+        v, ok = ocam_np.cam2world(np.asarray(self.params, np.float64), self.order, q, self.rho_max)
         return self._with_masks(v, ok, with_mask, with_trusted, v, q)
 
     def world2cam(self, points, exact=False, with_mask=False, with_trusted=False):
@@ -123,7 +123,7 @@ class CameraModel:
         CalibkitError when the model has none).
         """
         p = _as_points(points, 3)
-        q, ok = derived.world2cam(np.asarray(self.params, np.float64), self.order, p, self.rho_max, self.theta_max,
+        q, ok = ocam_np.world2cam(np.asarray(self.params, np.float64), self.order, p, self.rho_max, self.theta_max,
                                   None if exact else np.asarray(self.inverse, np.float64))
         return self._with_masks(q, ok, with_mask, with_trusted, p, q)
 
@@ -152,12 +152,12 @@ def _as_points(x, dim):
 
 
 def _exact_rho(params, order, theta, rho_max):
-    """rho (px) of each theta (rad) by the exact root (numpy; lens.derived)."""
-    return derived.exact_rho(np.asarray(params, np.float64), order, theta, rho_max)
+    """rho (px) of each theta (rad) by the exact root (numpy; lens.ocam_np)."""
+    return ocam_np.exact_rho(np.asarray(params, np.float64), order, theta, rho_max)
 
 
 def fit_inverse(params, order, rho_max, theta_max, target_px=FAST_PATH_TARGET_PX):
-    return derived.fit_inverse(np.asarray(params, np.float64), order, rho_max, theta_max, target_px)
+    return ocam_np.fit_inverse(np.asarray(params, np.float64), order, rho_max, theta_max, target_px)
 
 
 def make_model(lensmodel, params, image_size, stdev=None, provenance=None) -> CameraModel:
@@ -170,13 +170,13 @@ def make_model(lensmodel, params, image_size, stdev=None, provenance=None) -> Ca
     params = np.asarray(params, dtype=np.float64).copy()
     if params.shape != (names.n_params(order),):
         raise ValueError(f"{lensmodel} takes {names.n_params(order)} parameters, got {params.shape}")
-    derived.check_params(params, order)
+    ocam_np.check_params(params, order)
     why = image_size_problem(image_size)
     if why:
         raise ValueError(f"image size {tuple(image_size)!r}: {why}")
     w, h = (int(v) for v in image_size)
-    rho_max, theta_max = derived.valid_region(params, order, (w, h))
-    inverse, err = derived.fit_inverse(params, order, rho_max, theta_max)
+    rho_max, theta_max = ocam_np.valid_region(params, order, (w, h))
+    inverse, err = ocam_np.fit_inverse(params, order, rho_max, theta_max)
     return CameraModel(lensmodel, params, (w, h), rho_max, theta_max, inverse, err,
                        None if stdev is None else np.asarray(stdev, dtype=np.float64),
                        dict(provenance or {}))

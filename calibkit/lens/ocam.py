@@ -16,7 +16,7 @@ theta, the angle of a ray from the optical axis, is atan2(rho, g(rho)); it
 passes 90 degrees where g changes sign, so fields of view beyond 180 degrees work.
 Every function is vectorised over N points, jit-able and differentiable in
 params and points: these are what the calibration differentiates. A CameraModel
-projects with their numpy twins (calibkit.lens.derived, which also holds the
+projects with their numpy twins (calibkit.lens.ocam_np, which also holds the
 Chebyshev fast path), so applying a model never loads jax.
 """
 

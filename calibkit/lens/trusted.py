@@ -1,6 +1,6 @@
 """The trusted region of a camera model: the directions where its projection is supported
 by the calibration's observations (calibration.trusted computes it), as opposed to the
-valid region (lens.derived.valid_region), where the polynomial is merely defined.
+valid region (lens.ocam_np.valid_region), where the polynomial is merely defined.
 
 Representation (angular, authoritative). A ray v (camera frame: x right, y down,
 z forward) has the off-axis angle theta = atan2(|v_xy|, v_z) and the azimuth
@@ -28,7 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import derived
+from . import ocam_np
 
 POLYGON_POINTS_PER_SECTOR = 4
 
@@ -126,7 +126,7 @@ def boundary_polygon(model, theta_per_sector, per_sector=POLYGON_POINTS_PER_SECT
     phi = (k + frac) * (2 * np.pi / n)
     t = th[k]
     v = np.stack([np.sin(t) * np.cos(phi), np.sin(t) * np.sin(phi), np.cos(t)], axis=1)
-    q, _ = derived.world2cam(model.params, model.order, v, model.rho_max, model.theta_max)
+    q, _ = ocam_np.world2cam(model.params, model.order, v, model.rho_max, model.theta_max)
     q = np.where(np.isfinite(q), q, np.asarray(model.center)[None])
     w, h = model.image_size
     q = np.column_stack([np.clip(q[:, 0], -0.5, w - 0.5), np.clip(q[:, 1], -0.5, h - 0.5)])

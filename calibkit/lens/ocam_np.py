@@ -1,7 +1,9 @@
-"""What an OCam model's parameters and image size determine, in numpy (no jax):
-the valid region (rho_max, theta_max), the exact inverse rho(theta), the fast
-Chebyshev inverse and its measured worst error. make_model derives them; a
-model file's stored copies are checked against them on load (lens.files).
+"""The OCam model in numpy (no jax): the projections both ways, the exact inverse rho(theta)
+and the fast Chebyshev one with its measured worst error, the valid region (rho_max,
+theta_max) and the checks of a parameter vector. CameraModel projects through these;
+make_model derives a model's valid region and fast inverse with them, and a model file's
+stored copies are checked against them on load (lens.files). The same arithmetic as
+lens.ocam's jax functions, which the tests differentiate against.
 
 params : (N + 5,) as names.params_info(N); rho px on the sensor; theta rad off axis.
 """
