@@ -21,7 +21,8 @@ import numpy as np
 
 from calibkit._jax import jax, jnp
 from calibkit.lens import ocam
-from calibkit.lens.gauge import full_params, n_intrinsics
+from calibkit.lens.gauge import full_params
+from calibkit.lens.layout import n_intrinsics
 from calibkit.poses import transform
 
 N_WARP = 2

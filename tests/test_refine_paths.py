@@ -7,7 +7,7 @@ import pytest
 
 from calibkit.calibration import refine
 from calibkit.calibration import residuals as res
-from calibkit.lens import gauge
+from calibkit.lens import layout
 
 from .test_residuals import problem
 
@@ -15,7 +15,7 @@ from .test_residuals import problem
 def test_lazy_jacobian_is_the_eager_one():
     order = 4
     x, P, extent, rb = problem(order, seed=5)
-    V = (len(x) - gauge.n_intrinsics(order) - res.N_WARP) // 6
+    V = (len(x) - layout.n_intrinsics(order) - res.N_WARP) // 6
     q = res.project(x, P, extent, order, V, rb) + np.random.default_rng(0).normal(0, 0.3, (V, P.shape[0], 2))
     w = np.sqrt(np.random.default_rng(1).uniform(0.2, 1.0, q.shape[:2]))
     r, Jg, Jp = res.residuals(x, P, q, w, order, V, extent, rb, jacobian=True)
@@ -31,13 +31,13 @@ def test_decrement_stop_ends_at_the_same_minimum(order, monkeypatch):
     the parameters' distance from the minimum by sqrt(2 RTOL loss) / sigma ~ sqrt(RTOL m)
     standard deviations (m residuals); the test allows 10 times that."""
     x, P, extent, rb = problem(order, seed=7)
-    V = (len(x) - gauge.n_intrinsics(order) - res.N_WARP) // 6
+    V = (len(x) - layout.n_intrinsics(order) - res.N_WARP) // 6
     q = res.project(x, P, extent, order, V, rb) + np.random.default_rng(1).normal(0, 0.1, (V, P.shape[0], 2))
     w = np.ones(q.shape[:2])
     x0 = x.copy()
     x0[0] *= 1.02
     x0[order:order + 2] += [3.0, -2.0]
-    x0[gauge.n_intrinsics(order):-2] += 0.01
+    x0[layout.n_intrinsics(order):-2] += 0.01
     free = np.ones(x.size, bool)
     fast, it_fast = refine.solve(x0, P, q, w, order, free, extent, rb)
     monkeypatch.setattr(refine, "RTOL", 0.0)

@@ -14,7 +14,7 @@ from calibkit.calibration import refine
 
 from . import refine_jax
 from calibkit.calibration import residuals as res
-from calibkit.lens import gauge, ocam_np
+from calibkit.lens import gauge, layout, ocam_np
 from calibkit.poses import rvec_of
 
 BOARD = Board(9, 6, 0.04)
@@ -65,7 +65,7 @@ def problem(order, seed=3):
 def test_residuals_and_jacobian_match_jax(order):
     from calibkit._jax import jax, jnp
     x, P, extent, rb = problem(order)
-    V = (len(x) - gauge.n_intrinsics(order) - res.N_WARP) // 6
+    V = (len(x) - layout.n_intrinsics(order) - res.N_WARP) // 6
     rng = np.random.default_rng(order)
     q = res.project(x, P, extent, order, V, rb) + rng.normal(0, 0.5, (V, P.shape[0], 2))
     sqrt_w = np.sqrt(rng.uniform(0.0, 1.0, q.shape[:2]))
@@ -86,7 +86,7 @@ def test_jacobian_matches_finite_differences():
     """Independent of jax: central differences on the numpy residuals, each step moving a pixel by ~1e-4 px."""
     order = 4
     x, P, extent, rb = problem(order, seed=5)
-    V = (len(x) - gauge.n_intrinsics(order) - res.N_WARP) // 6
+    V = (len(x) - layout.n_intrinsics(order) - res.N_WARP) // 6
     q = res.project(x, P, extent, order, V, rb)
     w = np.ones(q.shape[:2])
     _, Jg, Jp = res.residuals(x, P, q, w, order, V, extent, rb, jacobian=True)
@@ -102,7 +102,7 @@ def test_jacobian_matches_finite_differences():
 def test_lm_and_covariance_match_jaxopt():
     order = 4
     x, P, extent, rb = problem(order, seed=7)
-    V = (len(x) - gauge.n_intrinsics(order) - res.N_WARP) // 6
+    V = (len(x) - layout.n_intrinsics(order) - res.N_WARP) // 6
     rng = np.random.default_rng(1)
     q = res.project(x, P, extent, order, V, rb) + rng.normal(0, 0.1, (V, P.shape[0], 2))
     q[1, 4] = np.nan  # an unobserved corner
@@ -110,7 +110,7 @@ def test_lm_and_covariance_match_jaxopt():
     x0 = x.copy()
     x0[0] *= 1.02
     x0[order:order + 2] += [3.0, -2.0]
-    x0[gauge.n_intrinsics(order):-2] += 0.01
+    x0[layout.n_intrinsics(order):-2] += 0.01
     for free in (np.ones(x.size, bool), np.arange(x.size) < x.size - res.N_WARP):
         xn, _ = refine.solve(x0, P, q, w, order, free, extent, rb)
         xj, _ = refine_jax.solve(x0, P, q, w, order, free, extent, rb)

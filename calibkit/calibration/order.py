@@ -16,7 +16,7 @@ import numpy as np
 
 from ..errors import CalibkitError
 from ..errorstats import error_stats
-from ..lens import gauge, names
+from ..lens import gauge, layout
 from . import refine
 from .pipeline import MIN_VIEWS, solve
 
@@ -42,7 +42,7 @@ def heldout_errors(train, q_test, P, board, rvecs0, tvecs0):
     warp = np.zeros(refine.N_WARP) if train.warp_m is None else np.asarray(train.warp_m)
     x0 = refine.pack(xi, rvecs0, tvecs0, warp)
     free = np.zeros(x0.size, bool)
-    ni = gauge.n_intrinsics(order)
+    ni = layout.n_intrinsics(order)
     free[ni:ni + 6 * len(q_test)] = True
     extent = np.ptp(P[:, :2], axis=0)  # the corner grid's span (AprilGrid: tags and gaps), m
     rho_bracket = 1.05 * m.rho_max
@@ -74,7 +74,7 @@ def select_order(q, images, board, image_size, *, orders=ORDERS, folds=FOLDS, se
             full = solve(q, images, board, image_size, order=order, warp=warp, robust=robust,
                          provenance=provenance)
         except CalibkitError as e:
-            rows.append({"order": order, "params": names.n_params(order), "failed": str(e)})
+            rows.append({"order": order, "params": layout.n_params(order), "failed": str(e)})
             continue
         idx = {name: i for i, name in enumerate(full.images)}
         errs = []
@@ -94,7 +94,7 @@ def select_order(q, images, board, image_size, *, orders=ORDERS, folds=FOLDS, se
         st_in = full.stats()
         held = error_stats(np.concatenate([e.ravel() for e in errs])) if errs else error_stats([])
         fits[order] = full
-        rows.append({"order": order, "params": names.n_params(order), "rms_px": st_in["rms_px"],
+        rows.append({"order": order, "params": layout.n_params(order), "rms_px": st_in["rms_px"],
                      "rms_all_px": st_in["rms_all_px"], "outliers": st_in["outliers"],
                      "heldout_rms_px": held["rms_all_px"], "heldout_median_px": held["median_px"],
                      "center_px": [float(v) for v in full.model.center]})

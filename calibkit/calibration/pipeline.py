@@ -10,7 +10,7 @@ import numpy as np
 from ..boards import Board, board_points
 from ..errors import CalibkitError
 from ..errorstats import error_stats, robust_sigma
-from ..lens import gauge, names
+from ..lens import gauge, layout
 from ..lens.model import CameraModel, image_rho, make_model
 from ..poses import rvec_of
 from . import refine
@@ -90,7 +90,7 @@ class Calibration:
         if me is not None and me["systematic_px"] > DEFAULT_THRESHOLD_PX:
             top = me.get("highest_order_systematic_px")
             if top is not None and top > DEFAULT_THRESHOLD_PX:
-                why = (f"at order {max(names.ORDERS)} it is still {top:.2f} px, so no polynomial order removes it: "
+                why = (f"at order {max(layout.ORDERS)} it is still {top:.2f} px, so no polynomial order removes it: "
                        "the lens is outside what the OCam model (radially symmetric about one centre) can "
                        "express, as a decentred catadioptric camera (a mirror off the camera's axis) is")
             else:
@@ -109,7 +109,7 @@ class Calibration:
         if top is not None and top > DEFAULT_THRESHOLD_PX:
             return "; the model error below, which no order removes, is their likely cause"
         if not rows:
-            higher = f", which --order {order + 1} would keep" if order < max(names.ORDERS) else ""
+            higher = f", which --order {order + 1} would keep" if order < max(layout.ORDERS) else ""
             return (f"; above {100 * OUTLIER_WARN_FRACTION:.0f}% this is model error{higher}, or bad corners, which "
                     "every order rejects: --order auto tells which")
         chosen = next(r for r in rows if r["chosen"])
@@ -201,7 +201,7 @@ def solve(corners, images, board: Board, image_size, order=4, warp=True, robust=
     """
     t0 = time.perf_counter()
     say = log or (lambda s: None)
-    if order not in names.ORDERS:
+    if order not in layout.ORDERS:
         raise CalibkitError(f"order {order} unsupported (2..6)")
     q = np.asarray(corners, dtype=np.float64)
     images = list(images)
@@ -212,7 +212,7 @@ def solve(corners, images, board: Board, image_size, order=4, warp=True, robust=
     extent = np.ptp(P[:, :2], axis=0)  # the corner grid's span (AprilGrid: tags and gaps), m
     say("centre search and linear initialisation")
     x, rho_bracket, gross = _linear_start(P, q, image_size, order, images)
-    ni = gauge.n_intrinsics(order)
+    ni = layout.n_intrinsics(order)
     iters = 0
 
     def lm(x, weights, free, q):
@@ -264,7 +264,7 @@ def solve(corners, images, board: Board, image_size, order=4, warp=True, robust=
     xi, poses, w = refine.unpack(x, order, q.shape[0])
     params = np.asarray(gauge.full_params(xi, order))
     try:
-        model = make_model(names.lensmodel_name(order), params, image_size, stdev=stdev, provenance=provenance)
+        model = make_model(layout.lensmodel_name(order), params, image_size, stdev=stdev, provenance=provenance)
     except ValueError as err:
         raise CalibkitError(f"the refinement ended on an invalid lens ({err}); try a lower --order") from None
     return Calibration(model=model, images=images, rvecs=poses[:, :3], tvecs=poses[:, 3:],

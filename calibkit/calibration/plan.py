@@ -26,7 +26,7 @@ import numpy as np
 
 from ..boards import Board, board_points
 from ..errors import CalibkitError
-from ..lens import gauge
+from ..lens import gauge, layout
 from ..lens.model import image_rho
 from ..poses import matrix_of
 from .residuals import N_WARP, pack, project
@@ -160,7 +160,7 @@ def view_information(model, board: Board, rvecs, tvecs, sigma_px):
         side = np.minimum(np.linalg.norm(np.diff(g, axis=1), axis=-1).min(axis=(1, 2)),
                           np.linalg.norm(np.diff(g, axis=2), axis=-1).min(axis=(1, 2)))
         ok &= side >= MIN_SQUARE_PX
-    ni = gauge.n_intrinsics(order)
+    ni = layout.n_intrinsics(order)
     A = Jg[..., :ni].reshape(K, -1, ni)
     B = Jp.reshape(K, -1, 6)
     A, B = np.nan_to_num(A), np.nan_to_num(B)

@@ -21,7 +21,7 @@ sooner once the iterates only trade rounding (RTOL).
 
 import numpy as np
 
-from ..lens.gauge import n_intrinsics
+from ..lens.layout import n_intrinsics
 
 from .residuals import N_WARP, join, pack, project, residuals, split, unpack, warped_board  # noqa: F401 (the API)
 

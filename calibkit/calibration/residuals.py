@@ -22,7 +22,8 @@ jax.jacfwd of the jax reference (tests/refine_jax.py).
 import numpy as np
 
 from ..lens import ocam_np
-from ..lens.gauge import full_params, n_intrinsics
+from ..lens.gauge import full_params
+from ..lens.layout import n_intrinsics
 
 N_WARP = 2
 

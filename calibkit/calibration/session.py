@@ -124,7 +124,7 @@ def _model_error_at_highest_order(cal, q, names, run):
     in cal.model_error["highest_order_systematic_px"]: the measurement that tells a polynomial
     too low (it falls) from a lens outside the model's form (it stays). Costs one more solve,
     only then."""
-    from ..lens.names import ORDERS
+    from ..lens.layout import ORDERS
     from .trusted import DEFAULT_THRESHOLD_PX
     me = cal.model_error
     if me is None or me["systematic_px"] <= DEFAULT_THRESHOLD_PX:

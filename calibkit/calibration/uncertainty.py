@@ -11,7 +11,7 @@ imports jax. tests/uncertainty_jax.py is the jax reference it is tested against.
 
 import numpy as np
 
-from ..lens.gauge import n_intrinsics
+from ..lens.layout import n_intrinsics
 from . import residuals
 
 

@@ -21,7 +21,7 @@ import numpy as np
 
 from .. import atomic
 from ..errors import CalibkitError
-from . import names, ocam_np, trusted
+from . import layout, ocam_np, trusted
 from .model import CameraModel, image_size_problem, make_model
 
 FORMAT = "calibkit-camera-model"
@@ -197,12 +197,12 @@ def model_from_dict(doc: dict, where="model") -> CameraModel:
         raise CalibkitError(f"{where}: model file version {ver!r} unknown (this calibkit reads version {VERSION})")
     lensmodel = _require(doc, "lensmodel", where)
     try:
-        order = names.order_of(lensmodel)
+        order = layout.order_of(lensmodel)
     except ValueError as e:
         raise CalibkitError(f"{where}: {e}") from None
     if "order" in doc and doc["order"] != order:
         raise CalibkitError(f"{where}: field 'order' is {doc['order']!r} but lensmodel {lensmodel!r} has order {order}")
-    n = names.n_params(order)
+    n = layout.n_params(order)
     params = _finite_list(_require(doc, "params", where), n, "params", where)
     size = _require(doc, "image_size", where)
     why = image_size_problem(size) if isinstance(size, list) else "not a list"
@@ -215,7 +215,7 @@ def model_from_dict(doc: dict, where="model") -> CameraModel:
         stdev = _finite_list(stdev, n, "params_stdev", where)
         if np.any(stdev < 0):
             k = int(np.argmax(stdev < 0))
-            raise CalibkitError(f"{where}: field 'params_stdev' has {stdev[k]:g} for {names.params_info(order)[k]}: "
+            raise CalibkitError(f"{where}: field 'params_stdev' has {stdev[k]:g} for {layout.params_info(order)[k]}: "
                                 "a standard deviation is >= 0")
     provenance = _object(doc, "provenance", where)
     try:
@@ -307,10 +307,9 @@ def _ocam_invpol(m: CameraModel, target_px=OCAM_INVPOL_TARGET_PX):
 
 def to_ocamcalib_text(m: CameraModel) -> str:
     """calib_results.txt as OCamCalib v3.0 writes it: 0-based (row, column) centre."""
-    o = m.order
-    g = np.concatenate([[m.params[0], 0.0], m.params[1:o]])
-    ss = 0.0 - g  # not -g: no "-0" for the fixed a1
-    cx, cy, c, d, e = m.params[o:o + 5]
+    ss = 0.0 - layout.poly_coefficients(m.params, m.order)  # not -g: no "-0" for the fixed a1
+    cx, cy = layout.centre(m.params, m.order)
+    c, d, e = layout.cde(m.params, m.order)
     invpol, _ = _ocam_invpol(m)
     w, h = m.image_size
     f = lambda a: " ".join(f"{v:.15e}" for v in a)  # noqa: E731
@@ -357,7 +356,7 @@ def from_ocamcalib_text(text: str, where="calib_results.txt") -> CameraModel:
         raise CalibkitError(f"{where}: malformed OCamCalib file (line lengths do not match the format)")
     ss = np.array(ss_line[1:])
     order = n - 1
-    if order not in names.ORDERS:
+    if order not in layout.ORDERS:
         raise CalibkitError(f"{where}: polynomial order {order} unsupported (2..6)")
     if abs(ss[1]) > 1e-9 * max(1.0, abs(ss[0])):
         raise CalibkitError(f"{where}: ss[1] = {ss[1]:g}; the OCam model needs a1 = 0")
@@ -373,9 +372,9 @@ def from_ocamcalib_text(text: str, where="calib_results.txt") -> CameraModel:
     if old_writer:  # calibkit < 0.2 added one to the centre: undo it
         row, col = row - 1, col - 1
         prov["centre_convention"] = "1-based (written by calibkit < 0.2), converted to 0-based"
-    params = np.concatenate([[g[0]], g[2:], [col, row, c, d, e]])
+    params = layout.pack(layout.poly_of_coefficients(g), (col, row), (c, d, e))
     try:
-        m = make_model(names.lensmodel_name(order), params, (int(w), int(h)), provenance=prov)
+        m = make_model(layout.lensmodel_name(order), params, (int(w), int(h)), provenance=prov)
     except ValueError as e:
         raise CalibkitError(f"{where}: {e}") from None
     check_fast_path(m, where)

@@ -18,7 +18,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from . import names, ocam_np
+from . import layout, ocam_np
 from .ocam_np import FAST_PATH_TARGET_PX, affine_gain, image_rho, monotonic_limit  # noqa: F401 (API)
 
 
@@ -49,7 +49,7 @@ def image_size_problem(size):
 class CameraModel:
     """An immutable calibrated camera.
 
-    lensmodel : 'ocamN'.  params : (n,) as ``ocam.params_info(N)``.
+    lensmodel : 'ocamN'.  params : (n,) as ``layout.params_info(N)``.
     image_size : (width, height) px.  rho_max : sensor radius (px) bounding the
     valid region.  theta_max : half field of view, rad.  inverse : Chebyshev
     coefficients of rho(theta) on [0, theta_max].  fast_error_px : measured worst
@@ -72,11 +72,11 @@ class CameraModel:
 
     @property
     def order(self) -> int:
-        return names.order_of(self.lensmodel)
+        return layout.order_of(self.lensmodel)
 
     @property
     def params_info(self) -> list:
-        return names.params_info(self.order)
+        return layout.params_info(self.order)
 
     @property
     def fov_deg(self) -> float:
@@ -85,12 +85,12 @@ class CameraModel:
     @property
     def center(self) -> np.ndarray:
         """Distortion centre (cx, cy), px."""
-        return np.asarray(self.params[self.order:self.order + 2])
+        return np.asarray(layout.centre(self.params, self.order))
 
     @property
     def center_sigma(self) -> np.ndarray | None:
         """The centre's standard deviations (cx, cy), px; None without parameter stdevs."""
-        return None if self.stdev is None else np.asarray(self.stdev[self.order:self.order + 2])
+        return None if self.stdev is None else np.asarray(layout.centre(self.stdev, self.order))
 
     @property
     def trusted_fov_deg(self) -> float | None:
@@ -166,10 +166,10 @@ def make_model(lensmodel, params, image_size, stdev=None, provenance=None) -> Ca
     Raises ValueError when the parameters give no valid lens (a0 <= 0, a
     singular affine, or theta(rho) not increasing from the centre).
     """
-    order = names.order_of(lensmodel)
+    order = layout.order_of(lensmodel)
     params = np.asarray(params, dtype=np.float64).copy()
-    if params.shape != (names.n_params(order),):
-        raise ValueError(f"{lensmodel} takes {names.n_params(order)} parameters, got {params.shape}")
+    if params.shape != (layout.n_params(order),):
+        raise ValueError(f"{lensmodel} takes {layout.n_params(order)} parameters, got {params.shape}")
     ocam_np.check_params(params, order)
     why = image_size_problem(image_size)
     if why:
@@ -194,10 +194,10 @@ def scale_model(model: CameraModel, s: float, image_size=None) -> CameraModel:
     if not (np.isfinite(s) and s > 0):
         raise ValueError(f"scale {s!r} is not > 0")
     order = model.order
-    powers = np.array([0] + list(range(2, order + 1)), dtype=np.float64)
-    factor = np.concatenate([s ** (1.0 - powers), [s, s], [1.0, 1.0, 1.0]])
+    powers = np.array(layout.poly_exponents(order), dtype=np.float64)
+    factor = layout.pack(s ** (1.0 - powers), (s, s), (1.0, 1.0, 1.0))
     p = np.asarray(model.params, dtype=np.float64) * factor
-    p[order:order + 2] += 0.5 * s - 0.5
+    p[layout.params_index(order).centre] += 0.5 * s - 0.5
     w, h = model.image_size
     size = (max(1, round(w * s)), max(1, round(h * s))) if image_size is None else tuple(image_size)
     stdev = None if model.stdev is None else np.asarray(model.stdev) * factor

@@ -1,7 +1,7 @@
 """Scaramuzza's omnidirectional (OCam) lens model as pure jax functions.
 
 A model is a name, ``ocamN`` (N = polynomial order, 2..6), plus a flat vector
-``params`` laid out as :func:`params_info` says::
+``params`` laid out as lens.layout says (and only lens.layout indexes it)::
 
     a0, a2, ..., aN, cx, cy, c, d, e
 
@@ -22,12 +22,7 @@ Chebyshev fast path), so applying a model never loads jax.
 
 from .._jax import jax, jnp
 
-from .names import ORDERS, lensmodel_name, n_params, order_of, params_info  # noqa: F401 (the layout, re-exported)
-
-
-def poly_coefficients(params, order):
-    """(order+1,) ascending coefficients of g, with the fixed a1 = 0 in place."""
-    return jnp.concatenate([params[:1], jnp.zeros(1, params.dtype), params[1:order]])
+from . import layout
 
 
 def _horner(coef, x):
@@ -39,7 +34,7 @@ def _horner(coef, x):
 
 def g_of_rho(params, order, rho):
     """g(rho), the ray's z for a sensor radius rho (px); (N,) -> (N,)."""
-    return _horner(poly_coefficients(params, order), rho)
+    return _horner(layout.poly_coefficients(params, order, jnp), rho)
 
 
 def theta_of_rho(params, order, rho):
@@ -48,8 +43,8 @@ def theta_of_rho(params, order, rho):
 
 
 def _affine(params, order):
-    cx, cy, c, d, e = (params[order + k] for k in range(5))
-    return jnp.array([[1.0, e], [d, c]]), jnp.stack([cx, cy])
+    c, d, e = layout.cde(params, order)
+    return jnp.array([[1.0, e], [d, c]]), layout.centre(params, order)
 
 
 def pixel_to_sensor(params, order, q):

@@ -5,10 +5,12 @@ make_model derives a model's valid region and fast inverse with them, and a mode
 stored copies are checked against them on load (lens.files). The same arithmetic as
 lens.ocam's jax functions, which the tests differentiate against.
 
-params : (N + 5,) as names.params_info(N); rho px on the sensor; theta rad off axis.
+params : (N + 5,) as layout.params_info(N); rho px on the sensor; theta rad off axis.
 """
 
 import numpy as np
+
+from . import layout
 
 FAST_PATH_TARGET_PX = 1e-3  # we fit the inverse to this; the contract is < 0.01 px
 MAX_INVERSE_DEGREE = 48
@@ -27,7 +29,7 @@ def horner(coef, x):
 
 def g_of_rho(params, order, rho):
     """g(rho) = a0 + a2 rho^2 + ... + aN rho^N."""
-    return horner(np.concatenate([[params[0], 0.0], params[1:order]]), rho)
+    return horner(layout.poly_coefficients(params, order), rho)
 
 
 def theta_of_rho(params, order, rho):
@@ -37,7 +39,7 @@ def theta_of_rho(params, order, rho):
 
 
 def _dtheta_drho(params, order, rho):
-    coef = np.concatenate([[params[0], 0.0], params[1:order]])
+    coef = layout.poly_coefficients(params, order)
     g = horner(coef, rho)
     dg = horner(np.polynomial.polynomial.polyder(coef), rho)
     return (g - rho * dg) / (rho * rho + g * g)
@@ -45,8 +47,29 @@ def _dtheta_drho(params, order, rho):
 
 def affine(params, order):
     """A (2, 2) and the centre (2,): pixel q = A s + centre for a sensor point s."""
-    cx, cy, c, d, e = params[order:order + 5]
-    return np.array([[1.0, e], [d, c]]), np.array([cx, cy])
+    c, d, e = layout.cde(params, order)
+    return np.array([[1.0, e], [d, c]]), np.array(layout.centre(params, order), np.float64)
+
+
+def affine_inverse(params, order):
+    """A^-1 (2, 2): the sensor point s = A^-1 (q - centre) of a pixel q."""
+    c, d, e = layout.cde(params, order)
+    return np.array([[c, -e], [-d, 1.0]]) / (c - d * e)
+
+
+def pixel_to_sensor(params, order, q):
+    """(N, 2) pixels -> (N, 2) sensor points A^-1 (q - centre), the affine inverted in closed
+    form (LAPACK's solve spawns threads on many rows)."""
+    c, d, e = layout.cde(params, order)
+    u = np.asarray(q, np.float64) - layout.centre(params, order)
+    det = c - d * e
+    return np.stack([(c * u[:, 0] - e * u[:, 1]) / det, (u[:, 1] - d * u[:, 0]) / det], axis=1)
+
+
+def sensor_to_pixel(params, order, s):
+    """(N, 2) sensor points -> (N, 2) pixels A s + centre."""
+    A, ctr = affine(params, order)
+    return s @ A.T + ctr
 
 
 def theta_of_pixels(params, order, q, rho_max=np.inf):
@@ -89,7 +112,7 @@ def exact_rho(params, order, theta, rho_max, iters_bisect=34, iters_newton=3):
     in a few steps. A table that does not increase (a lens folding back inside rho_max)
     falls back to bisection over the whole range, then Newton (iters_bisect, iters_newton)."""
     theta = np.asarray(theta, dtype=np.float64)
-    coef = np.concatenate([[params[0], 0.0], params[1:order]])
+    coef = layout.poly_coefficients(params, order)
     dcoef = np.polynomial.polynomial.polyder(coef)
     rk = np.linspace(0.0, rho_max, EXACT_TABLE + 1)
     tk = np.arctan2(rk, horner(coef, rk))
@@ -176,9 +199,9 @@ def check_params(params, order):
     """ValueError naming what makes ``params`` no lens: non-finite, a0 <= 0, a singular affine."""
     if not np.all(np.isfinite(params)):
         raise ValueError("parameters contain NaN or infinity")
-    if params[0] <= 0:
-        raise ValueError(f"a0 = {params[0]:g}: must be > 0 (z forward; OCamCalib's ss[0] is -a0)")
-    c, d, e = params[order + 2:order + 5]
+    if layout.a0(params) <= 0:
+        raise ValueError(f"a0 = {layout.a0(params):g}: must be > 0 (z forward; OCamCalib's ss[0] is -a0)")
+    c, d, e = layout.cde(params, order)
     if abs(c - d * e) < AFFINE_SINGULAR:
         raise ValueError(f"affine c={c:g} d={d:g} e={e:g} is singular (|c - d e| < {AFFINE_SINGULAR:g})")
 
@@ -198,11 +221,8 @@ def valid_region(params, order, image_size):
 
 def cam2world(params, order, q, rho_max=np.inf):
     """(N, 2) pixels -> ((N, 3) unit rays, (N,) valid), NaN rays beyond rho_max: lens.ocam.cam2world
-    in closed form (the affine inverted by hand: LAPACK's solve spawns threads on many rows)."""
-    cx, cy, c, d, e = params[order:order + 5]
-    u = np.asarray(q, np.float64) - (cx, cy)
-    det = c - d * e
-    s = np.stack([(c * u[:, 0] - e * u[:, 1]) / det, (u[:, 1] - d * u[:, 0]) / det], axis=1)
+    in closed form."""
+    s = pixel_to_sensor(params, order, q)
     rho = np.linalg.norm(s, axis=-1)
     v = np.concatenate([s, g_of_rho(params, order, rho)[:, None]], axis=-1)
     v /= np.linalg.norm(v, axis=-1, keepdims=True)
@@ -220,20 +240,28 @@ def world2cam(params, order, p, rho_max, theta_max, inverse=None):
     order): the same bits as np.linalg.norm and np.polynomial.chebyshev.chebval, a third less
     time on an image-sized grid (the undistort and rectified-view remap tables)."""
     p = np.asarray(p, np.float64)
+    theta, az, r2 = off_axis(p)
+    z = p[:, 2]
+    valid = (theta <= theta_max * (1 + 1e-12)) & (np.sqrt(r2 + z * z) > 0)
+    if inverse is None:
+        rho = exact_rho(params, order, np.where(valid, theta, 0.0), rho_max)
+    else:
+        rho = chebval_inplace(2.0 * theta / theta_max - 1.0, inverse)
+    q = sensor_to_pixel(params, order, az * rho[:, None])
+    return np.where(valid[:, None], q, np.nan), valid
+
+
+def off_axis(p):
+    """Off-axis angle theta (N,) rad, unit azimuth (N, 2) (0 on the axis) and squared distance
+    from the axis (N,) of points p (N, 3) in the camera frame. The norm written out gives
+    np.linalg.norm's bits in less time."""
     x, y, z = p[:, 0], p[:, 1], p[:, 2]
     r2 = x * x + y * y
     norm = np.sqrt(r2)
     theta = np.arctan2(norm, z)
     pos = norm > 0
     az = np.where(pos[:, None], p[:, :2] / np.where(pos, norm, 1.0)[:, None], 0.0)
-    valid = (theta <= theta_max * (1 + 1e-12)) & (np.sqrt(r2 + z * z) > 0)
-    if inverse is None:
-        rho = exact_rho(params, order, np.where(valid, theta, 0.0), rho_max)
-    else:
-        rho = chebval_inplace(2.0 * theta / theta_max - 1.0, inverse)
-    A, ctr = affine(params, order)
-    q = (az * rho[:, None]) @ A.T + ctr
-    return np.where(valid[:, None], q, np.nan), valid
+    return theta, az, r2
 
 
 def chebval_inplace(x, c):

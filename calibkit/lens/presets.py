@@ -13,6 +13,7 @@ import math
 import numpy as np
 
 from ..errors import CalibkitError
+from . import layout
 from .model import CameraModel, image_rho, make_model
 
 # ---- the 190-degree checkerboard fisheye ------------------------------------------------
@@ -65,7 +66,7 @@ def _upward_centre(size):
 
 def _fit_upward_polynomial(size, fov_deg, centre):
     """(a0, a2, a3, a4) of the equidistant fit described at UPWARD_PARAMS, 5 significant digits."""
-    rho_c = image_rho(np.array([1.0, 0.0, 0.0, 0.0, *centre, 1.0, 0.0, 0.0]), 4, size)
+    rho_c = image_rho(layout.pack((1.0, 0.0, 0.0, 0.0), centre, (1.0, 0.0, 0.0)), 4, size)
     f = rho_c / (0.5 * math.radians(fov_deg))
     rho = np.linspace(0.0, rho_c, 2001)[1:]
     g = rho / np.tan(rho / f)
@@ -97,7 +98,7 @@ def upward_fisheye_model(size=UPWARD_SIZE, fov_deg=UPWARD_FOV_DEG) -> CameraMode
         params = UPWARD_PARAMS
     else:
         centre = _upward_centre(size)
-        params = (*_fit_upward_polynomial(size, fov_deg, centre), *centre, 1.0, 0.0, 0.0)
+        params = layout.pack(_fit_upward_polynomial(size, fov_deg, centre), centre, (1.0, 0.0, 0.0))
     return make_model("ocam4", params, size,
                       provenance={"source": "calibkit.synth.upward_fisheye_model",
                                   "note": f"synthetic truth: equidistant {fov_deg:g} deg across the image diagonal, "
