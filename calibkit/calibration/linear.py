@@ -11,6 +11,7 @@ Inputs throughout: board points P (N, 3) with z = 0 (metres) and pixels q
 
 import numpy as np
 
+from ..lens import layout
 from ..lens.ocam_np import horner
 
 
@@ -58,7 +59,7 @@ def _poly_system(u, v, ok, X, Y, r1, r2, t1, t2, order):
     """Per view the rows of g(rho) (r_i . p + t_i) - w t3 = w (r3 . p), w in (u, v):
     design (..., 2N, order) for (a0, a2..aN), t3 column (..., 2N), rhs (..., 2N)."""
     rho = np.hypot(u, v)
-    powers = np.stack([np.ones_like(rho)] + [rho**k for k in range(2, order + 1)], axis=-1)
+    powers = np.stack([rho ** k for k in layout.poly_exponents(order)], axis=-1)
     C = r1[..., 0, None] * X + r2[..., 0, None] * Y + t1[..., None]
     A = r1[..., 1, None] * X + r2[..., 1, None] * Y + t2[..., None]
     D = r1[..., 2, None] * X + r2[..., 2, None] * Y
@@ -128,7 +129,8 @@ def linear_init_batch(P, q, centers, order):
     t1, t2 = (np.take_along_axis(a, pick[..., 0], axis=-1)[..., 0] for a in (t1, t2))
     design, t3col, rhs = _poly_system(u, v, ok, X, Y, r1, r2, t1, t2, order)  # (K, V, 2N, order) ...
     sol = _lstsq_views(design, t3col, rhs)
-    poly, t3 = sol[:, :order], sol[:, order:]
+    n = layout.n_poly(order)  # the polynomial's unknowns come first, then each view's t3
+    poly, t3 = sol[:, :n], sol[:, n:]
     U, _, Vt = np.linalg.svd(np.stack([r1, r2, np.cross(r1, r2)], axis=-1))
     R = U @ Vt  # the nearest rotations; det = +1 since r3 = r1 x r2
     return poly, R, np.stack([t1, t2, t3], axis=-1), poly[:, 0] > 0
@@ -150,7 +152,7 @@ def ray_error_views(P, q, centers, poly, R, tvecs):
     R, tvecs), and the number of observed corners per view (V,)."""
     u, v, ok = _centred(q, np.asarray(centers, np.float64).reshape(-1, 2))
     rho = np.hypot(u, v)
-    coef = np.concatenate([poly[:, :1], np.zeros((len(poly), 1)), poly[:, 1:]], axis=1)  # a0, a1 = 0, a2..aN
+    coef = layout.coefficients(poly)
     g = horner(coef.T[:, :, None, None], rho)  # (K, V, N)
     ray = np.stack([u, v, g], -1)
     pc = np.einsum("kvij,nj->kvni", R, P) + tvecs[:, :, None, :]

@@ -64,8 +64,7 @@ def _pair_data(model, observed, predicted, inlier, cols):
     res = predicted - observed
     ok = inlier[:, a] & inlier[:, b]
     ra, rb, qa = res[:, a][ok], res[:, b][ok], observed[:, a][ok]
-    ctr = np.asarray(model.params[model.order:model.order + 2])
-    rel = qa - ctr
+    rel = qa - model.center
     ua = rel / np.maximum(np.linalg.norm(rel, axis=-1, keepdims=True), 1e-12)
     v, _ = ocam_np.cam2world(model.params, model.order, qa, model.rho_max)
     phi = trusted.ray_angles(v)[1]

@@ -125,7 +125,7 @@ class Calibration:
     def _centre_warnings(self) -> list:
         out = []
         m = self.model
-        a0 = float(m.params[0])
+        a0 = float(layout.a0(m.params))
         sig = m.center_sigma
         advice = "more views, with the board near the image's edges and corners and tilted"
         if sig is not None and a0 > 0 and np.all(np.isfinite(sig)):

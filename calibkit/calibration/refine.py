@@ -21,8 +21,6 @@ sooner once the iterates only trade rounding (RTOL).
 
 import numpy as np
 
-from ..lens.layout import n_intrinsics
-
 from .residuals import N_WARP, join, pack, project, residuals, split, unpack, warped_board  # noqa: F401 (the API)
 
 XTOL = 1e-10
@@ -180,8 +178,8 @@ def covariance(x, P, q, weights, order, free, extent, rho_bracket):
     Vi = np.linalg.pinv(ne.Vb)
     T = Vi @ np.swapaxes(ne.W, 1, 2)  # (V, 6, G)
     Sp = np.linalg.pinv(ne.U - np.einsum("vij,vjk->ik", ne.W, T))
-    gi = np.r_[np.arange(n_intrinsics(order)), n_intrinsics(order) + 6 * V + np.arange(N_WARP)]
-    pi = n_intrinsics(order) + np.arange(6 * V)
+    gi, pi = split(np.arange(col.size), order, V)  # positions in x of the global unknowns and the poses
+    pi = pi.ravel()
     cov = np.zeros((col.size, col.size))
     cov[np.ix_(gi, gi)] = Sp
     cross = -np.einsum("gh,vih->gvi", Sp, T).reshape(len(gi), 6 * V)

@@ -21,7 +21,7 @@ jax.jacfwd of the jax reference (tests/refine_jax.py).
 
 import numpy as np
 
-from ..lens import ocam_np
+from ..lens import layout, ocam_np
 from ..lens.gauge import full_params
 from ..lens.layout import n_intrinsics
 
@@ -69,13 +69,13 @@ def rodrigues(rvecs):
 def _rho_and_partials(params, order, theta, rho_bracket):
     """rho (M,) of each theta (M,), with d rho / d theta (M,) and d rho / d (a0, a2..aN) (M, N)."""
     r0 = ocam_np.exact_rho(params, order, theta, rho_bracket)
-    coef = np.concatenate([[params[0], 0.0], params[1:order]])
+    coef = layout.poly_coefficients(params, order)
     g = ocam_np.horner(coef, r0)
     dg = ocam_np.horner(np.polynomial.polynomial.polyder(coef), r0)
     den = r0 * r0 + g * g
     dth_drho = (g - r0 * dg) / den
     rho = r0 - (np.arctan2(r0, g) - theta) / dth_drho  # the Newton step ocam.world2cam ends with
-    powers = np.stack([np.ones_like(r0)] + [r0 ** k for k in range(2, order + 1)], axis=-1)
+    powers = np.stack([r0 ** k for k in layout.poly_exponents(order)], axis=-1)
     dth_da = (-r0 / den)[:, None] * powers  # d atan2(rho, g) / d g  times  d g / d a_k
     return rho, 1.0 / dth_drho, -dth_da / dth_drho[:, None]
 
@@ -122,14 +122,7 @@ def _jacobian(x, order, n_views, P, B, R, dR, pf, n, az, s, rho, drho_dth, drho_
     ds_dp[:, :, :2] += rho[:, None, None] * daz
     dq_dp = (A @ ds_dp).reshape(V, N, 2, 3)
     Jg = np.zeros((V, N, 2, ni + N_WARP))
-    # intrinsics: the polynomial through rho, then the centre and the affine (d = e)
-    Jg[..., :order] = ((az @ A.T)[:, :, None] * drho_da[:, None, :]).reshape(V, N, 2, order)
-    Jg[..., 0, order] = 1.0
-    Jg[..., 1, order + 1] = 1.0
-    sv = s.reshape(V, N, 2)
-    Jg[..., 1, order + 2] = sv[..., 1]  # d qy / d c
-    Jg[..., 0, order + 3] = sv[..., 1]  # d qx / d e
-    Jg[..., 1, order + 3] = sv[..., 0]  # d qy / d d, d = e
+    intrinsic_columns(Jg.reshape(V * N, 2, -1), az, s, drho_da, A, order)
     # the warp moves each board point along z: d p / d warp = R[:, :, 2] B
     Jg[..., ni:] = (dq_dp @ R[:, None, :, 2, None]) * B[None, :, None, :]
     # each view's pose: d p / d rvec_k = (d R / d rvec_k) P_w, d p / d t = I
@@ -139,6 +132,20 @@ def _jacobian(x, order, n_views, P, B, R, dR, pf, n, az, s, rho, drho_dth, drho_
     dp_dr = np.swapaxes((Pb @ np.swapaxes(dR.reshape(V, 9, 3), 1, 2)).reshape(V, N, 3, 3), 2, 3)
     Jp = np.concatenate([dq_dp @ dp_dr, dq_dp], axis=-1)
     return Jg, Jp
+
+
+def intrinsic_columns(J, az, s, drho_da, A, order):
+    """Fill J (M, 2, >= N + 4)'s columns of the intrinsics (layout.intrinsics_index) with d q / d xi
+    of M projections: the polynomial through rho, then the centre and the affine (d = e).
+    az (M, 2) unit azimuths, s (M, 2) sensor points, drho_da (M, N), A (2, 2) the affine."""
+    ix = layout.intrinsics_index(order)
+    J[:, :, ix.poly] = (az @ A.T)[:, :, None] * drho_da[:, None, :]
+    J[:, 0, ix.cx] = 1.0
+    J[:, 1, ix.cy] = 1.0
+    J[:, 1, ix.c] = s[:, 1]  # qy = d sx + c sy
+    J[:, 0, ix.e] = s[:, 1]  # qx = sx + e sy
+    J[:, 1, ix.e] = s[:, 0]  # and qy's d, which is e
+    return J
 
 
 def split(x, order, n_views):

@@ -31,13 +31,7 @@ def projection_jacobians(model, rays):
     rho, drho_dth, drho_da = residuals._rho_and_partials(model.params, order, theta, model.rho_max)
     A, _ = ocam_np.affine(model.params, order)
     s = az * rho[:, None]
-    J = np.zeros((len(v), 2, ni))
-    J[:, :, :order] = (az @ A.T)[:, :, None] * drho_da[:, None, :]
-    J[:, 0, order] = 1.0          # cx
-    J[:, 1, order + 1] = 1.0      # cy
-    J[:, 1, order + 2] = s[:, 1]  # c
-    J[:, 0, order + 3] = s[:, 1]  # e (qx = sx + e sy)
-    J[:, 1, order + 3] = s[:, 0]  # d = e (qy = d sx + c sy)
+    J = residuals.intrinsic_columns(np.zeros((len(v), 2, ni)), az, s, drho_da, A, order)
     r2 = np.maximum(np.sum(v * v, axis=1), 1e-300)
     dth_dp = np.column_stack([v[:, 2] * az[:, 0], v[:, 2] * az[:, 1], -n]) / r2[:, None]
     daz = (np.eye(2)[None] - az[:, :, None] * az[:, None, :]) / safe[:, None, None]
