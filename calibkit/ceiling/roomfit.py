@@ -33,7 +33,7 @@ import numpy as np
 from scipy.optimize import least_squares
 
 from ..errorstats import robust_sigma
-from ..lens import gauge
+from ..lens import gauge, layout
 from .greatcircle import circle_residuals_px
 from .walls import wrap_angle
 
@@ -196,7 +196,7 @@ def centre_covariance(model, phi, ks, x):
     sd = gauge.centre_stdev(model.stdev, model.order)
     if sd is None:
         return np.zeros((len(x), len(x)))
-    a0 = float(model.params[0])
+    a0 = float(layout.a0(model.params))
     sig = sd / a0  # rad, about camera y and x
     J = np.zeros((len(x), 2))
     for j, k in enumerate(ks):

@@ -18,6 +18,7 @@ import time
 import numpy as np
 
 from ..boards import Board
+from ..lens import layout
 from .mrcal_fit import fit_mrcal
 from .peer import (MIN_PEER_VIEWS, THETA_LIMIT_DEG, PeerFit, corners_used, ocam_callables, off_axis_deg, roundtrip_checked,
                    select_views, unit)
@@ -31,7 +32,7 @@ def _opencv8_seed(cal):
     m = cal.model
     q = cal.observed[cal.inlier]
     v = m.cam2world(q)
-    f = float(m.params[0])
+    f = float(layout.a0(m.params))
     c = m.center
     ok = np.all(np.isfinite(v), axis=1) & (v[:, 2] > 0.05)
     q, v = q[ok], v[ok]

@@ -13,6 +13,7 @@ import time
 import numpy as np
 
 from ..boards import Board
+from ..lens import layout
 from .peer import (MIN_PEER_VIEWS, THETA_LIMIT_DEG, PeerFit, corners_used, cv_error_text, off_axis_deg, opencv_board,
                    opencv_obj_img, peer_stats, roundtrip_checked, select_views, unit)
 
@@ -196,7 +197,7 @@ def fit_opencv_fisheye(cal, board: Board, theta_limit_deg=THETA_LIMIT_DEG, board
     usable = np.isfinite(q[..., 0]) & np.isfinite(theta) & (theta < theta_limit_deg)
     views, dropped, withheld = select_views(
         cal, usable, f">= {theta_limit_deg:g} deg off-axis, where OpenCV's KB cannot project")
-    a0, c = float(cal.model.params[0]), cal.model.center
+    a0, c = float(layout.a0(cal.model.params)), cal.model.center
     K0 = np.array([[a0, 0.0, c[0]], [0.0, a0, c[1]], [0.0, 0.0, 1.0]]) if seeded else None
     attempt = _Attempts(P, q, usable, tuple(int(v) for v in cal.model.image_size), K0, max_attempts)
     max_theta = {i: float(np.max(theta[i][usable[i]])) for i in views}

@@ -15,7 +15,7 @@ import numpy as np
 
 from ..errors import CalibkitError
 from ..lens.files import calibkit_version, now_iso
-from ..lens.model import _exact_rho
+from ..lens import layout, ocam_np
 from .fit import MIN_FOV_DEG, TOL_PX, ExportFit, errors, holds_to, rad2fov, rms_max, source_name, trusted_statement
 from .sampling import Region, in_image, pixels, theta
 
@@ -90,6 +90,12 @@ def _splined_config(u, nx):
     return f"{SPLINED}_order=3_Nx={nx}_Ny={ny}_fov_x_deg={fov}"
 
 
+def _core(model):
+    """mrcal's core (fx, fy, cx, cy) closest to the OCam model at its centre: f = a0."""
+    a0 = layout.a0(model.params)
+    return np.array([a0, a0, *model.center])
+
+
 def _fit_splined_once(model, q, v, lensmodel):
     """Knots of a splined model by linear least squares (the core fixed at the OCam centre
     and a0, as mrcal-convert-lensmodel fixes it: the spline makes the core redundant), with a
@@ -99,8 +105,7 @@ def _fit_splined_once(model, q, v, lensmodel):
     import scipy.sparse.linalg as spl
     nx, ny, _ = _parse_splined(lensmodel)
     kx, ky = (np.asarray(k) for k in mrcal.knots_for_splined_models(lensmodel))
-    o = model.order
-    core = np.array([model.params[0], model.params[0], model.params[o], model.params[o + 1]])
+    core = _core(model)
     u = _stereographic_u(v)
     B = _spline_design(u, kx, ky, nx, ny)
     # (q - c) / f - u = du  at each sample, in u units (one row per pixel coordinate)
@@ -118,9 +123,8 @@ def _fit_core_model(model, q, v, lensmodel):
     its exact gradients as the Jacobian."""
     import mrcal
     from scipy.optimize import least_squares
-    o = model.order
     n = mrcal.lensmodel_num_params(lensmodel)
-    x0 = np.concatenate([[model.params[0], model.params[0], model.params[o], model.params[o + 1]], np.zeros(n - 4)])
+    x0 = np.concatenate([_core(model), np.zeros(n - 4)])
     v = np.ascontiguousarray(v)
 
     def fun(x):
@@ -255,9 +259,9 @@ def _region_contour(model, theta_lim, n=120):
     (rho = rho(theta_lim) through the affine), star-shaped about the centre."""
     w, h = model.image_size
     c = model.center
-    o = model.order
-    A = np.array([[1.0, model.params[o + 4]], [model.params[o + 3], model.params[o + 2]]])
-    rho = float(_exact_rho(model.params, o, np.array([min(theta_lim, model.theta_max)]), model.rho_max)[0])
+    A, _ = ocam_np.affine(model.params, model.order)
+    rho = float(ocam_np.exact_rho(np.asarray(model.params, np.float64), model.order,
+                                  np.array([min(theta_lim, model.theta_max)]), model.rho_max)[0])
     corners = np.array([[-0.5, -0.5], [w - 0.5, -0.5], [w - 0.5, h - 0.5], [-0.5, h - 0.5]])
     ang = np.sort(np.concatenate([np.linspace(-np.pi, np.pi, n, endpoint=False),
                                   np.arctan2(corners[:, 1] - c[1], corners[:, 0] - c[0])]))

@@ -5,6 +5,7 @@ world2cam uses, evaluated on the numbers exactly as the file holds them.
 
 import numpy as np
 
+from ..lens import ocam_np
 from ..lens.files import to_ocamcalib_text
 from .fit import ExportFit, errors, rad2fov, rms_max
 
@@ -15,13 +16,9 @@ def ocamcalib_fit(model, text, region, tol) -> ExportFit:
     rows = [ln for ln in text.splitlines() if ln.strip() and not ln.lstrip().startswith("#")]
     inv = np.array([float(t) for t in rows[1].split()[1:]])
     q, v = region.samples(region.theta_max, "eval")
-    o = model.order
-    A = np.array([[1.0, model.params[o + 4]], [model.params[o + 3], model.params[o + 2]]])
-    nxy = np.linalg.norm(v[:, :2], axis=1)
-    th = np.arctan2(nxy, v[:, 2])
+    th, az, _ = ocam_np.off_axis(np.asarray(v, np.float64))
     rho = np.polynomial.polynomial.polyval(th - np.pi / 2, inv)   # OCamCalib: theta' = atan(z_ocam / |xy|)
-    s = rho[:, None] * np.where(nxy[:, None] > 0, v[:, :2] / np.maximum(nxy, 1e-300)[:, None], 0.0)
-    e = errors(s @ A.T + model.center, q)
+    e = errors(ocam_np.sensor_to_pixel(model.params, model.order, rho[:, None] * az), q)
     rms, mx = rms_max(e)
     return ExportFit("ocamcalib", model.lensmodel, rad2fov(region.theta_max), rms, mx, mx <= tol,
                      f"direct polynomial exact (15 digits); error is OCamCalib's world2cam with invpol "

@@ -11,6 +11,7 @@ import math
 import numpy as np
 
 from ..errors import CalibkitError
+from ..lens import layout, ocam_np
 from ..lens.files import CONVENTIONS, calibkit_version, now_iso
 from .fit import (MIN_FOV_DEG, SEARCH_GUARD, TOL_PX, ExportFit, errors, join, largest_passing, rad2fov,
                   rms_max, source_name, trusted_statement)
@@ -37,15 +38,15 @@ def _kb_project(p, v):
 
 def _fit_kb(model, q, v):
     from scipy.optimize import least_squares
-    o = model.order
     th = theta(v)
-    rho = np.linalg.norm(np.linalg.solve(np.array([[1.0, model.params[o + 4]], [model.params[o + 3], model.params[o + 2]]]),
-                                         (q - model.center).T).T, axis=1)
+    A, ctr = ocam_np.affine(model.params, model.order)
+    rho = np.linalg.norm(np.linalg.solve(A, (q - ctr).T).T, axis=1)
     # linear start: rho = f (theta + k1 theta^3 + ...) with fx = fy = f
     M = np.stack([th ** (2 * i + 1) for i in range(5)], 1)
     c = np.linalg.lstsq(M, rho, rcond=None)[0]
     f = c[0]
-    p0 = np.array([f, f * model.params[o + 2], model.params[o], model.params[o + 1], *(c[1:] / f)])
+    aspect, _, _ = layout.cde(model.params, model.order)
+    p0 = np.array([f, f * aspect, *model.center, *(c[1:] / f)])
 
     def fun(p):
         return (_kb_project(p, v)[0] - q).reshape(-1)
@@ -175,8 +176,7 @@ def fit_opencv_fisheye(model, fov_deg=None, tol_px=TOL_PX, region=None):
         nxt = min(wider, key=lambda f: f.fov_deg) if wider else None
         limits.append(f"the largest region within {tol_px:g} px less a {100 * (1 - SEARCH_GUARD):.0f} % guard band" +
                       (f" (at {nxt.fov_deg:.2f} deg the max is {nxt.max_px:.4f} px)" if nxt else ""))
-    o = model.order
-    d, e = model.params[o + 3], model.params[o + 4]
+    _, d, e = layout.cde(model.params, model.order)
     aff = f"; OCam's d={d:.3g}, e={e:.3g} are not representable by K (skew 0)" if abs(d) + abs(e) > 0 else ""
     fit.note = join(fit.note, f"region limited by {limits[0]}{aff}")
     return K, D, fit

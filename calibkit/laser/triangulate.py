@@ -26,7 +26,7 @@ sigma_theta: at 2.7 m and b = 0.22 m, 1 mrad is 3.3 cm, and on the 170-degree
 import math
 import numpy as np
 
-from ..lens import gauge, ocam_np
+from ..lens import gauge, layout, ocam_np
 from .rig import LaserRig
 
 
@@ -76,20 +76,20 @@ def _ray_tangent(params, order, q):
     """The unnormalised ray u = (sx, sy, g(rho)) of pixel q (2,) (lens.ocam.cam2world before its
     normalisation, s = A^-1 (q - centre)) and its tangent U (3, 2 + N + 4) in the pixel and the
     optimised intrinsics (a0, a2..aN, cx, cy, c, e; d moves with e, calibkit's gauge)."""
-    cx, cy, c, d, e = params[order:order + 5]
-    Ainv = np.array([[c, -e], [-d, 1.0]]) / (c - d * e)
-    s = Ainv @ (np.asarray(q, float) - (cx, cy))
-    S = np.zeros((2, 2 + order + 4))  # ds / d(q, xi)
+    ix = layout.intrinsics_index(order)
+    Ainv = ocam_np.affine_inverse(params, order)
+    s = Ainv @ (np.asarray(q, float) - layout.centre(params, order))
+    S = np.zeros((2, 2 + ix.size))  # ds / d(q, xi)
     S[:, 0:2] = Ainv
-    S[:, 2 + order:4 + order] = -Ainv
-    S[:, 4 + order] = -Ainv @ [0.0, s[1]]   # dA / dc = [[0, 0], [0, 1]]
-    S[:, 5 + order] = -Ainv @ [s[1], s[0]]  # dA / de = [[0, 1], [1, 0]] (d = e)
+    Sxi = S[:, 2:]
+    Sxi[:, ix.centre] = -Ainv
+    Sxi[:, ix.c] = -Ainv @ [0.0, s[1]]   # dA / dc = [[0, 0], [0, 1]]
+    Sxi[:, ix.e] = -Ainv @ [s[1], s[0]]  # dA / de = [[0, 1], [1, 0]] (d = e)
     rho = math.hypot(s[0], s[1])
-    coef = np.concatenate([[params[0], 0.0], params[1:order]])
+    coef = layout.poly_coefficients(params, order)
     g, dg = ocam_np.horner(coef, rho), ocam_np.horner(np.polynomial.polynomial.polyder(coef), rho)
     G = dg * (s @ S) / rho if rho > 0 else np.zeros(S.shape[1])
-    G[2] += 1.0                                          # a0
-    G[3:2 + order] += rho ** np.arange(2, order + 1)     # a2..aN
+    G[2:][ix.poly] += rho ** np.array(layout.poly_exponents(order))  # d g / d (a0, a2..aN)
     return np.append(s, g), np.vstack([S, G])
 
 

@@ -151,11 +151,6 @@ def _as_points(x, dim):
     return a
 
 
-def _exact_rho(params, order, theta, rho_max):
-    """rho (px) of each theta (rad) by the exact root (numpy; lens.ocam_np)."""
-    return ocam_np.exact_rho(np.asarray(params, np.float64), order, theta, rho_max)
-
-
 def fit_inverse(params, order, rho_max, theta_max, target_px=FAST_PATH_TARGET_PX):
     return ocam_np.fit_inverse(np.asarray(params, np.float64), order, rho_max, theta_max, target_px)
 

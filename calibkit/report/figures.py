@@ -181,9 +181,9 @@ def rho_theta(model, path, rho_observed=None, theta_obs=None) -> Path:
     """theta(rho) of the model beside the ideal fisheye projections with f = a0, and
     their difference from the model; the observed range shaded."""
     from .._jax import jnp
-    from ..lens import ocam
+    from ..lens import layout, ocam
     from ..lens.model import image_rho
-    f = float(model.params[0])
+    f = float(layout.a0(model.params))
     rho_img = image_rho(model.params, model.order, model.image_size)
     rho = np.linspace(0.0, rho_img, 600)
     th = np.degrees(np.unwrap(np.asarray(ocam.theta_of_rho(jnp.asarray(model.params), model.order, jnp.asarray(rho)))))

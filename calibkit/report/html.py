@@ -16,6 +16,7 @@ import numpy as np
 
 from ..crosscheck import covered_region
 from ..errors import CalibkitError
+from ..lens import layout
 from . import figures
 from . import frames as report_frames
 from .folder import INDEX, MODEL_FILE, check_target, make_tmp, swap_into_place, write_manifest
@@ -166,7 +167,7 @@ def _render(d: Path, *, cal, model, board, crosscheck, command, title, notes):
     body["rho-theta"] = (
         "<p>The model's off-axis angle θ against the sensor radius ρ (the distance from the distortion centre "
         "after the affine correction), beside the three ideal fisheye projections with the same focal length "
-        f"at the centre, f = a0 = {model.params[0]:.2f} px. "
+        f"at the centre, f = a0 = {layout.a0(model.params):.2f} px. "
         + ("The shaded band is the range of ρ where corners were observed; outside it the polynomial is "
            "extrapolated. " if theta_obs is not None else "")
         + "The right panel shows which ideal projection the lens is closest to, and where it departs.</p>"
