@@ -5,7 +5,9 @@
 - dependencies point one way along the data flow (README, "Layout"): a module
   imports only from its own layer or the layers before it;
 - only the command layer (calibkit/commands/, calibkit/cli.py) prints or reads
-  sys.argv: the library returns values and raises CalibkitError.
+  sys.argv: the library returns values and raises CalibkitError;
+- the lens parameters' layout has one owner, calibkit.lens.layout: no module outside
+  calibkit/lens/ indexes a parameter vector by position.
 """
 
 import ast
@@ -157,3 +159,82 @@ def test_command_modules_import_only_the_standard_library_at_top():
                 target = (node.module or "").split(".")[0]
                 assert target in ("common", "commands", ""), f"{m} imports .{node.module} at module level"
 
+
+
+# What indexing a parameter vector by position looks like: subscripting a model's vectors
+# (x.params, x.stdev) or a name that holds one, or subscripting anything with the polynomial
+# order inside arithmetic, a slice or one of several indices (p[order + 2], p[o:o + 5],
+# J[..., 0, order]), where o may be any name bound to x.order. A bare x[order] is a dict key
+# or a permutation (an argsort), not a position.
+LAYOUT_VECTORS = {"params", "stdev", "xi"}
+
+
+def _order_names(tree) -> set:
+    names = {"order"}
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Assign) and isinstance(node.value, ast.Attribute) and node.value.attr == "order":
+            names |= {t.id for t in node.targets if isinstance(t, ast.Name)}
+    return names
+
+
+def _mentions_order(node, names) -> bool:
+    return any((isinstance(n, ast.Name) and n.id in names) or (isinstance(n, ast.Attribute) and n.attr == "order")
+               for n in ast.walk(node))
+
+
+def _positional(index, names) -> bool:
+    if isinstance(index, (ast.BinOp, ast.Slice)):
+        return _mentions_order(index, names)
+    if isinstance(index, ast.Tuple):
+        return any(_positional(e, names) or _mentions_order(e, names) for e in index.elts)
+    return False
+
+
+def layout_subscripts(source: str) -> list:
+    """'line N: expr' of each subscript in source that indexes a parameter vector by position."""
+    tree = ast.parse(source)
+    names = _order_names(tree)
+    hits = []
+    for node in ast.walk(tree):
+        if not isinstance(node, ast.Subscript):
+            continue
+        v, index = node.value, node.slice
+        vector = ((isinstance(v, ast.Attribute) and v.attr in ("params", "stdev"))
+                  or (isinstance(v, ast.Name) and v.id in LAYOUT_VECTORS))
+        by_name = isinstance(index, ast.Constant) and isinstance(index.value, str)
+        if (vector and not by_name) or _positional(index, names):
+            hits.append(f"line {node.lineno}: {ast.unparse(node)}")
+    return hits
+
+
+@pytest.mark.parametrize("snippet", [
+    "q = s @ A.T + model.params[o:o + 2]",
+    "o = model.order\nc = model.params[o + 2]",
+    "o = m.order\ne = A[o + 4]",
+    "J[..., 0, order] = 1.0",
+    "J[:, :, :order] = 0.0",
+    "S[:, 2 + order:4 + order] = 0.0",
+    "a0 = float(params[0])",
+    "sd = model.stdev[3]",
+    "c = xi[-2]",
+])
+def test_layout_check_finds_positional_indexing(snippet):
+    assert layout_subscripts(snippet), snippet
+
+
+@pytest.mark.parametrize("snippet", [
+    "flat = flat[order]",              # an argsort permutation
+    "fits[order] = full",              # a dict keyed by the order
+    "row = doc['params']",
+    "x = p[:, 2] + q[0]",
+    "ks = [rho ** k for k in range(2, order + 1)]",
+])
+def test_layout_check_lets_other_indexing_pass(snippet):
+    assert not layout_subscripts(snippet), snippet
+
+
+@pytest.mark.parametrize("mod", [m for m in MODULES if _top(m) != "lens"])
+def test_only_lens_indexes_the_parameter_layout(mod):
+    hits = layout_subscripts(MODULES[mod].read_text())
+    assert not hits, (f"{MODULES[mod]} indexes the lens parameters by position: " + "; ".join(hits)
+                      + " (use calibkit.lens.layout's accessors and Index)")

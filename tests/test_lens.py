@@ -11,7 +11,7 @@ import pytest
 
 from calibkit._jax import jax, jnp
 from calibkit.errors import CalibkitError
-from calibkit.lens import load_model, make_model, ocam, save_model, save_ocamcalib
+from calibkit.lens import gauge, layout, load_model, make_model, ocam, ocam_np, save_model, save_ocamcalib
 from calibkit.lens.files import from_ocamcalib_text, model_to_dict, to_ocamcalib_text
 
 
@@ -94,6 +94,46 @@ def test_gradients_match_finite_differences(lens):
         Jfd = _fd_jacobian(lambda v: f(jnp.asarray(v)), x, h)
         scale = np.max(np.abs(Jfd), axis=0) + 1e-12
         assert np.max(np.abs(J - Jfd) / scale) < 1e-5
+
+
+@pytest.mark.parametrize("order", layout.ORDERS)
+def test_layout_positions_are_the_named_parameters(order):
+    names, xi_names = layout.params_info(order), layout.intrinsics_info(order)
+    p = np.arange(layout.n_params(order), dtype=float) + 10.0  # each number tells where it came from
+    i, j = layout.params_index(order), layout.intrinsics_index(order)
+    assert len(names) == i.size and len(xi_names) == j.size == i.size - 1 and j.d is None
+    for ix, info in ((i, names), (j, xi_names)):
+        assert info[ix.poly] == ["a0"] + [f"a{k}" for k in range(2, order + 1)]
+        assert [info[ix.cx], info[ix.cy], info[ix.c], info[ix.e]] == ["cx", "cy", "c", "e"]
+        assert info[ix.centre] == ["cx", "cy"]
+    assert names[i.d] == "d"
+    assert layout.a0(p) == p[names.index("a0")]
+    assert list(layout.centre(p, order)) == [p[names.index(n)] for n in ("cx", "cy")]
+    assert list(layout.cde(p, order)) == [p[names.index(n)] for n in ("c", "d", "e")]
+    coef = layout.poly_coefficients(p, order)
+    assert len(coef) == order + 1 and coef[1] == 0.0 and list(layout.poly_of_coefficients(coef)) == list(layout.poly(p, order))
+    r = 1.7  # each coefficient multiplies its power of rho
+    g = sum(a * r ** k for a, k in zip(layout.poly(p, order), layout.poly_exponents(order)))
+    assert g == pytest.approx(np.polynomial.polynomial.polyval(r, coef), rel=1e-15)
+    assert np.array_equal(layout.pack(layout.poly(p, order), layout.centre(p, order), layout.cde(p, order)), p)
+    # the gauge by name: d is e, every other intrinsic is its parameter
+    xi = gauge.reduced_params(p, order)
+    assert [xi[xi_names.index(n)] for n in xi_names] == [p[names.index(n)] for n in xi_names]
+    full = gauge.full_params(xi, order)
+    assert full[i.d] == full[i.e] == p[i.e] and np.array_equal(np.delete(full, i.d), np.delete(p, i.d))
+
+
+def test_jax_and_numpy_models_agree(lens):
+    # lens.ocam (what the calibration differentiates) and lens.ocam_np (what a CameraModel
+    # projects with) read the parameters through the one layout: any disagreement is a bug
+    q = pixel_grid(lens, 20)
+    prm = np.asarray(lens.params)
+    v_np, ok_np = ocam_np.cam2world(prm, lens.order, q, lens.rho_max)
+    v_jx, ok_jx = ocam.cam2world(jnp.asarray(prm), lens.order, jnp.asarray(q), lens.rho_max)
+    assert np.array_equal(ok_np, np.asarray(ok_jx)) and np.max(np.abs(v_np - np.asarray(v_jx))) < 1e-14
+    q_np, _ = ocam_np.world2cam(prm, lens.order, v_np, lens.rho_max, lens.theta_max)
+    q_jx, _ = ocam.world2cam(jnp.asarray(prm), lens.order, jnp.asarray(v_np), lens.rho_max, lens.theta_max)
+    assert np.max(np.abs(q_np - np.asarray(q_jx))) < 1e-9
 
 
 def test_inputs_are_not_mutated(lens):
