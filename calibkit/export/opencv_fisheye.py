@@ -40,6 +40,7 @@ def _fit_kb(model, q, v):
     from scipy.optimize import least_squares
     th = theta(v)
     A, ctr = ocam_np.affine(model.params, model.order)
+    # solve: pixel_to_sensor rounds otherwise, and the fit from that start moves K and D by 1e-10
     rho = np.linalg.norm(np.linalg.solve(A, (q - ctr).T).T, axis=1)
     # linear start: rho = f (theta + k1 theta^3 + ...) with fx = fy = f
     M = np.stack([th ** (2 * i + 1) for i in range(5)], 1)

@@ -2,8 +2,9 @@
 and the fast Chebyshev one with its measured worst error, the valid region (rho_max,
 theta_max) and the checks of a parameter vector. CameraModel projects through these;
 make_model derives a model's valid region and fast inverse with them, and a model file's
-stored copies are checked against them on load (lens.files). The same arithmetic as
-lens.ocam's jax functions, which the tests differentiate against.
+stored copies are checked against them on load (lens.files). The arithmetic of lens.ocam's
+jax functions, which the calibration's tests differentiate (tests/test_lens.py holds the two
+to agree).
 
 params : (N + 5,) as layout.params_info(N); rho px on the sensor; theta rad off axis.
 """
@@ -86,6 +87,8 @@ def image_rho(params, order, image_size) -> float:
     w, h = image_size
     corners = np.array([[-0.5, -0.5], [w - 0.5, -0.5], [-0.5, h - 0.5], [w - 0.5, h - 0.5]])
     A, ctr = affine(params, order)
+    # solve, not pixel_to_sensor: the two round differently, and every stored valid
+    # region and fast inverse carries these (an OCamCalib invpol fit moves by 1e-5 with them)
     s = np.linalg.solve(A, (corners - ctr).T).T
     return float(np.max(np.linalg.norm(s, axis=1)))
 
