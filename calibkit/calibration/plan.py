@@ -27,7 +27,7 @@ import numpy as np
 from ..boards import Board, board_points
 from ..errors import CalibkitError
 from ..frames.select import COVERAGE_GRID, cell_index  # the image cells of the coverage table, as frame selection's
-from ..lens import gauge
+from ..lens import gauge, layout
 from ..lens.model import image_rho
 from ..poses import matrix_of, rvec_of
 from .residuals import N_WARP, pack, project
@@ -160,7 +160,7 @@ def view_information(model, board: Board, rvecs, tvecs, sigma_px):
         side = np.minimum(np.linalg.norm(np.diff(g, axis=1), axis=-1).min(axis=(1, 2)),
                           np.linalg.norm(np.diff(g, axis=2), axis=-1).min(axis=(1, 2)))
         ok &= side >= MIN_SQUARE_PX
-    ni = gauge.n_intrinsics(order)
+    ni = layout.n_intrinsics(order)
     A = Jg[..., :ni].reshape(K, -1, ni)
     B = Jp.reshape(K, -1, 6)
     A, B = np.nan_to_num(A), np.nan_to_num(B)
@@ -208,7 +208,7 @@ def candidate_poses(model, board: Board, distances_m):
 
 def _coverage(cal, model, gx, gy, ok, sigma):
     """Corners per COVERAGE_GRID cell (-1 where no grid pixel is in the lens), the off-axis bands."""
-    from ..lens.derived import theta_of_pixels
+    from ..lens.ocam_np import theta_of_pixels
     q = cal.observed[cal.inlier]
     cells = np.zeros((COVERAGE_GRID[1], COVERAGE_GRID[0]), int)
     np.add.at(cells, cell_index(q[:, 0], q[:, 1], model.image_size, COVERAGE_GRID), 1)

@@ -124,7 +124,7 @@ def _model_error_at_highest_order(cal, q, names, run):
     in cal.model_error["highest_order_systematic_px"]: the measurement that tells a polynomial
     too low (it falls) from a lens outside the model's form (it stays). Costs one more solve,
     only then."""
-    from ..lens.names import ORDERS
+    from ..lens.layout import ORDERS
     from .trusted import DEFAULT_THRESHOLD_PX
     me = cal.model_error
     if me is None or me["systematic_px"] <= DEFAULT_THRESHOLD_PX:
@@ -308,6 +308,6 @@ def redetect_missed(cal: Calibration, results, session, log=None, use_cache=True
 def observed_theta_max(cal: Calibration) -> float:
     """Largest off-axis angle (rad) among the observed corners: the model is
     extrapolated beyond it."""
-    from ..lens.derived import theta_of_pixels
+    from ..lens.ocam_np import theta_of_pixels
     m = cal.model
     return float(np.nanmax(theta_of_pixels(m.params, m.order, cal.observed[cal.inlier], m.rho_max)))

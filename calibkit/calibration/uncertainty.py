@@ -11,7 +11,7 @@ imports jax. tests/uncertainty_jax.py is the jax reference it is tested against.
 
 import numpy as np
 
-from ..lens.gauge import n_intrinsics
+from ..lens.layout import n_intrinsics
 from . import residuals
 
 
@@ -20,7 +20,7 @@ def projection_jacobians(model, rays):
     derivative of the pixel in the intrinsics (a0, a2..aN, cx, cy, c, e; d = e), K in a small
     rotation w of the ray (v -> v + w x v), px per rad. The same root and partials as the
     refinement's Jacobian (calibration.residuals), in numpy."""
-    from ..lens import derived
+    from ..lens import ocam_np
     order = model.order
     ni = n_intrinsics(order)
     v = np.asarray(rays, np.float64)
@@ -29,15 +29,9 @@ def projection_jacobians(model, rays):
     safe = np.where(n > 0, n, 1.0)
     az = np.where((n > 0)[:, None], v[:, :2] / safe[:, None], 0.0)
     rho, drho_dth, drho_da = residuals._rho_and_partials(model.params, order, theta, model.rho_max)
-    A, _ = derived.affine(model.params, order)
+    A, _ = ocam_np.affine(model.params, order)
     s = az * rho[:, None]
-    J = np.zeros((len(v), 2, ni))
-    J[:, :, :order] = (az @ A.T)[:, :, None] * drho_da[:, None, :]
-    J[:, 0, order] = 1.0          # cx
-    J[:, 1, order + 1] = 1.0      # cy
-    J[:, 1, order + 2] = s[:, 1]  # c
-    J[:, 0, order + 3] = s[:, 1]  # e (qx = sx + e sy)
-    J[:, 1, order + 3] = s[:, 0]  # d = e (qy = d sx + c sy)
+    J = residuals.intrinsic_columns(np.zeros((len(v), 2, ni)), az, s, drho_da, A, order)
     r2 = np.maximum(np.sum(v * v, axis=1), 1e-300)
     dth_dp = np.column_stack([v[:, 2] * az[:, 0], v[:, 2] * az[:, 1], -n]) / r2[:, None]
     daz = (np.eye(2)[None] - az[:, :, None] * az[:, None, :]) / safe[:, None, None]

@@ -30,7 +30,7 @@ import numpy as np
 
 from ..errors import CalibkitError
 from ..images import read_image
-from ..lens import derived
+from ..lens import ocam_np
 from ..lens.files import load_model
 from ..lens.model import decimate, decimation_factor, full_px
 from .centre import JPEG_BLOCKINESS, SAT, centre_sigma_px, centroid_noise, jpeg_blockiness, refine_centre
@@ -81,7 +81,7 @@ def _region(img, qc):
 
 def _rays(model, q):
     """Unit rays (N, 3) of pixels q (N, 2) (NaN beyond the valid region): numpy, no jax call on a few points."""
-    return derived.cam2world(np.asarray(model.params), model.order, np.asarray(q, float).reshape(-1, 2),
+    return ocam_np.cam2world(np.asarray(model.params), model.order, np.asarray(q, float).reshape(-1, 2),
                              model.rho_max)[0]
 
 

@@ -21,7 +21,7 @@ import numpy as np
 
 from .. import atomic
 from ..errors import CalibkitError
-from . import derived, names, trusted
+from . import layout, ocam_np, trusted
 from .model import CameraModel, image_size_problem, make_model
 
 FORMAT = "calibkit-camera-model"
@@ -197,12 +197,12 @@ def model_from_dict(doc: dict, where="model") -> CameraModel:
         raise CalibkitError(f"{where}: model file version {ver!r} unknown (this calibkit reads version {VERSION})")
     lensmodel = _require(doc, "lensmodel", where)
     try:
-        order = names.order_of(lensmodel)
+        order = layout.order_of(lensmodel)
     except ValueError as e:
         raise CalibkitError(f"{where}: {e}") from None
     if "order" in doc and doc["order"] != order:
         raise CalibkitError(f"{where}: field 'order' is {doc['order']!r} but lensmodel {lensmodel!r} has order {order}")
-    n = names.n_params(order)
+    n = layout.n_params(order)
     params = _finite_list(_require(doc, "params", where), n, "params", where)
     size = _require(doc, "image_size", where)
     why = image_size_problem(size) if isinstance(size, list) else "not a list"
@@ -215,12 +215,12 @@ def model_from_dict(doc: dict, where="model") -> CameraModel:
         stdev = _finite_list(stdev, n, "params_stdev", where)
         if np.any(stdev < 0):
             k = int(np.argmax(stdev < 0))
-            raise CalibkitError(f"{where}: field 'params_stdev' has {stdev[k]:g} for {names.params_info(order)[k]}: "
+            raise CalibkitError(f"{where}: field 'params_stdev' has {stdev[k]:g} for {layout.params_info(order)[k]}: "
                                 "a standard deviation is >= 0")
     provenance = _object(doc, "provenance", where)
     try:
-        derived.check_params(params, order)
-        rho_max, theta_max = derived.valid_region(params, order, size)
+        ocam_np.check_params(params, order)
+        rho_max, theta_max = ocam_np.valid_region(params, order, size)
     except ValueError as e:
         raise CalibkitError(f"{where}: {e}") from None
     fov = _require(doc, "field_of_view", where)
@@ -242,14 +242,14 @@ def model_from_dict(doc: dict, where="model") -> CameraModel:
         raise CalibkitError(f"{where}: field 'inverse.coefficients' must be a list of numbers")
     coef = _finite_list(coef, len(coef), "inverse.coefficients", where)
     err = _finite(_require(inv, "max_error_px", where, "inverse."), "inverse.max_error_px", where)
-    actual = derived.inverse_error_px(params, order, rho_max, theta_max, coef)
+    actual = ocam_np.inverse_error_px(params, order, rho_max, theta_max, coef)
     if abs(actual - err) > INVERSE_ERROR_SLACK_PX + 1e-3 * err:
         raise CalibkitError(f"{where}: field 'inverse.max_error_px' says {err:.3g} px but the stored inverse is "
                             f"{actual:.3g} px off the params' exact projection: the inverse does not belong to "
                             "these params (the file was edited or damaged: calibrate again, or export it again "
                             "from the model it came from)")
     if err > FAST_PATH_CONTRACT_PX:  # honest about itself but outside the contract: fitted again, or refused
-        coef, err = derived.fit_inverse(params, order, rho_max, theta_max)
+        coef, err = ocam_np.fit_inverse(params, order, rho_max, theta_max)
         provenance = {**provenance, "inverse_refitted": f"on reading: the file's inverse was {actual:.3g} px off "
                                                         "the exact projection"}
     m = CameraModel(lensmodel, params, size, rho_max, theta_max, coef, err, stdev, dict(provenance))
@@ -292,8 +292,8 @@ def _ocam_invpol(m: CameraModel, target_px=OCAM_INVPOL_TARGET_PX):
     The degree grows until the worst pixel error (the radial error times the affine's
     largest gain) over [0, theta_max] is below ``target_px``."""
     th = np.linspace(0.0, m.theta_max, 4001)
-    rho = derived.exact_rho(m.params, m.order, th, m.rho_max)
-    gain = derived.affine_gain(m.params, m.order)
+    rho = ocam_np.exact_rho(m.params, m.order, th, m.rho_max)
+    gain = ocam_np.affine_gain(m.params, m.order)
     best = None
     for deg in range(4, 31):
         c = np.polynomial.polynomial.polyfit(th - math.pi / 2, rho, deg)
@@ -307,10 +307,9 @@ def _ocam_invpol(m: CameraModel, target_px=OCAM_INVPOL_TARGET_PX):
 
 def to_ocamcalib_text(m: CameraModel) -> str:
     """calib_results.txt as OCamCalib v3.0 writes it: 0-based (row, column) centre."""
-    o = m.order
-    g = np.concatenate([[m.params[0], 0.0], m.params[1:o]])
-    ss = 0.0 - g  # not -g: no "-0" for the fixed a1
-    cx, cy, c, d, e = m.params[o:o + 5]
+    ss = 0.0 - layout.poly_coefficients(m.params, m.order)  # not -g: no "-0" for the fixed a1
+    cx, cy = layout.centre(m.params, m.order)
+    c, d, e = layout.cde(m.params, m.order)
     invpol, _ = _ocam_invpol(m)
     w, h = m.image_size
     f = lambda a: " ".join(f"{v:.15e}" for v in a)  # noqa: E731
@@ -357,7 +356,7 @@ def from_ocamcalib_text(text: str, where="calib_results.txt") -> CameraModel:
         raise CalibkitError(f"{where}: malformed OCamCalib file (line lengths do not match the format)")
     ss = np.array(ss_line[1:])
     order = n - 1
-    if order not in names.ORDERS:
+    if order not in layout.ORDERS:
         raise CalibkitError(f"{where}: polynomial order {order} unsupported (2..6)")
     if abs(ss[1]) > 1e-9 * max(1.0, abs(ss[0])):
         raise CalibkitError(f"{where}: ss[1] = {ss[1]:g}; the OCam model needs a1 = 0")
@@ -373,9 +372,9 @@ def from_ocamcalib_text(text: str, where="calib_results.txt") -> CameraModel:
     if old_writer:  # calibkit < 0.2 added one to the centre: undo it
         row, col = row - 1, col - 1
         prov["centre_convention"] = "1-based (written by calibkit < 0.2), converted to 0-based"
-    params = np.concatenate([[g[0]], g[2:], [col, row, c, d, e]])
+    params = layout.pack(layout.poly_of_coefficients(g), (col, row), (c, d, e))
     try:
-        m = make_model(names.lensmodel_name(order), params, (int(w), int(h)), provenance=prov)
+        m = make_model(layout.lensmodel_name(order), params, (int(w), int(h)), provenance=prov)
     except ValueError as e:
         raise CalibkitError(f"{where}: {e}") from None
     check_fast_path(m, where)

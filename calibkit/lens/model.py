@@ -1,7 +1,7 @@
 """The CameraModel value: a lens model name, its parameters, the image size,
 and what is derived from them once (the valid field of view and the fast inverse).
 
-Projection is numpy (lens.derived, the same arithmetic as the jax functions of lens.ocam
+Projection is numpy (lens.ocam_np, the same arithmetic as the jax functions of lens.ocam
 that the calibration differentiates): no command that only reads, checks, prints or applies
 a model loads jax. On a few thousand points numpy is the faster, and at every size it needs
 no start-up or compilation (measured, 1280x720 model: 10,000 points 1.0-2.6 ms against jax's
@@ -18,8 +18,8 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from . import derived, names
-from .derived import FAST_PATH_TARGET_PX, affine_gain, image_rho, monotonic_limit  # noqa: F401 (API)
+from . import layout, ocam_np
+from .ocam_np import FAST_PATH_TARGET_PX, affine_gain, image_rho, monotonic_limit  # noqa: F401 (API)
 
 
 # The largest image side calibkit takes, px: OpenCV's remap (and warpAffine, warpPerspective)
@@ -49,7 +49,7 @@ def image_size_problem(size):
 class CameraModel:
     """An immutable calibrated camera.
 
-    lensmodel : 'ocamN'.  params : (n,) as ``ocam.params_info(N)``.
+    lensmodel : 'ocamN'.  params : (n,) as ``layout.params_info(N)``.
     image_size : (width, height) px.  rho_max : sensor radius (px) bounding the
     valid region.  theta_max : half field of view, rad.  inverse : Chebyshev
     coefficients of rho(theta) on [0, theta_max].  fast_error_px : measured worst
@@ -72,11 +72,11 @@ class CameraModel:
 
     @property
     def order(self) -> int:
-        return names.order_of(self.lensmodel)
+        return layout.order_of(self.lensmodel)
 
     @property
     def params_info(self) -> list:
-        return names.params_info(self.order)
+        return layout.params_info(self.order)
 
     @property
     def fov_deg(self) -> float:
@@ -85,12 +85,12 @@ class CameraModel:
     @property
     def center(self) -> np.ndarray:
         """Distortion centre (cx, cy), px."""
-        return np.asarray(self.params[self.order:self.order + 2])
+        return np.asarray(layout.centre(self.params, self.order))
 
     @property
     def center_sigma(self) -> np.ndarray | None:
         """The centre's standard deviations (cx, cy), px; None without parameter stdevs."""
-        return None if self.stdev is None else np.asarray(self.stdev[self.order:self.order + 2])
+        return None if self.stdev is None else np.asarray(layout.centre(self.stdev, self.order))
 
     @property
     def trusted_fov_deg(self) -> float | None:
@@ -111,7 +111,7 @@ class CameraModel:
         with_mask adds the (N,) valid mask; with_trusted adds, last, the (N,) mask of
         pixels in the trusted region (lens.trusted; CalibkitError when the model has none)."""
         q = _as_points(px, 2)
-        v, ok = derived.cam2world(np.asarray(self.params, np.float64), self.order, q, self.rho_max)
+        v, ok = ocam_np.cam2world(np.asarray(self.params, np.float64), self.order, q, self.rho_max)
         return self._with_masks(v, ok, with_mask, with_trusted, v, q)
 
     def world2cam(self, points, exact=False, with_mask=False, with_trusted=False):
@@ -123,7 +123,7 @@ class CameraModel:
         CalibkitError when the model has none).
         """
         p = _as_points(points, 3)
-        q, ok = derived.world2cam(np.asarray(self.params, np.float64), self.order, p, self.rho_max, self.theta_max,
+        q, ok = ocam_np.world2cam(np.asarray(self.params, np.float64), self.order, p, self.rho_max, self.theta_max,
                                   None if exact else np.asarray(self.inverse, np.float64))
         return self._with_masks(q, ok, with_mask, with_trusted, p, q)
 
@@ -152,7 +152,7 @@ def _as_points(x, dim):
 
 
 def fit_inverse(params, order, rho_max, theta_max, target_px=FAST_PATH_TARGET_PX):
-    return derived.fit_inverse(np.asarray(params, np.float64), order, rho_max, theta_max, target_px)
+    return ocam_np.fit_inverse(np.asarray(params, np.float64), order, rho_max, theta_max, target_px)
 
 
 def make_model(lensmodel, params, image_size, stdev=None, provenance=None) -> CameraModel:
@@ -161,17 +161,17 @@ def make_model(lensmodel, params, image_size, stdev=None, provenance=None) -> Ca
     Raises ValueError when the parameters give no valid lens (a0 <= 0, a
     singular affine, or theta(rho) not increasing from the centre).
     """
-    order = names.order_of(lensmodel)
+    order = layout.order_of(lensmodel)
     params = np.asarray(params, dtype=np.float64).copy()
-    if params.shape != (names.n_params(order),):
-        raise ValueError(f"{lensmodel} takes {names.n_params(order)} parameters, got {params.shape}")
-    derived.check_params(params, order)
+    if params.shape != (layout.n_params(order),):
+        raise ValueError(f"{lensmodel} takes {layout.n_params(order)} parameters, got {params.shape}")
+    ocam_np.check_params(params, order)
     why = image_size_problem(image_size)
     if why:
         raise ValueError(f"image size {tuple(image_size)!r}: {why}")
     w, h = (int(v) for v in image_size)
-    rho_max, theta_max = derived.valid_region(params, order, (w, h))
-    inverse, err = derived.fit_inverse(params, order, rho_max, theta_max)
+    rho_max, theta_max = ocam_np.valid_region(params, order, (w, h))
+    inverse, err = ocam_np.fit_inverse(params, order, rho_max, theta_max)
     return CameraModel(lensmodel, params, (w, h), rho_max, theta_max, inverse, err,
                        None if stdev is None else np.asarray(stdev, dtype=np.float64),
                        dict(provenance or {}))
@@ -189,10 +189,10 @@ def scale_model(model: CameraModel, s: float, image_size=None) -> CameraModel:
     if not (np.isfinite(s) and s > 0):
         raise ValueError(f"scale {s!r} is not > 0")
     order = model.order
-    powers = np.array([0] + list(range(2, order + 1)), dtype=np.float64)
-    factor = np.concatenate([s ** (1.0 - powers), [s, s], [1.0, 1.0, 1.0]])
+    powers = np.array(layout.poly_exponents(order), dtype=np.float64)
+    factor = layout.pack(s ** (1.0 - powers), (s, s), (1.0, 1.0, 1.0))
     p = np.asarray(model.params, dtype=np.float64) * factor
-    p[order:order + 2] += 0.5 * s - 0.5
+    p[layout.params_index(order).centre] += 0.5 * s - 0.5
     w, h = model.image_size
     size = (max(1, round(w * s)), max(1, round(h * s))) if image_size is None else tuple(image_size)
     stdev = None if model.stdev is None else np.asarray(model.stdev) * factor
