@@ -142,7 +142,7 @@ def _stage_truth(run, seq):
 
 
 def _page(s, docs):
-    from .report.page import CSS, escape as _e, img as _img, num as _num, table as _table
+    from .htmlpage import CSS, escape as _e, img as _img, num as _num, table as _table
     c, st = s["calibration"], s["stages"]
     rows = [["calibration", f"RMS {_num(c['rms_px'])} px on {c['images_used']}/{c['images_total']} views",
              f"calibrated vs true lens: RMS {_num(c['vs_truth_rms_px'])} px, worst {_num(c['vs_truth_worst_px'])} px; "

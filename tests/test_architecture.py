@@ -7,10 +7,16 @@
 - only the command layer (calibkit/commands/, calibkit/cli.py) prints or reads
   sys.argv: the library returns values and raises CalibkitError;
 - the lens parameters' layout has one owner, calibkit.lens.layout: no module outside
-  calibkit/lens/ indexes a parameter vector by position.
+  calibkit/lens/ indexes a parameter vector by position;
+- within a layer, one package imports another only along a declared edge (SIDEWAYS);
+- modules are imported by name: a dynamic import (importlib, __import__) only in the facade,
+  whose string tables of module names count as its imports;
+- a command module imports only the standard library (and its own package) at its top;
+- jax is loaded at a module's top only by the modules made of jax (JAX_AT_TOP).
 """
 
 import ast
+import sys
 from pathlib import Path
 
 import pytest
@@ -19,14 +25,15 @@ ROOT = Path(__file__).resolve().parents[1] / "calibkit"
 
 # The data flow, first to last. A top-level module or package of calibkit belongs to one layer.
 LAYERS = [
-    {"errors", "_jax", "atomic", "jsonable", "errorstats", "poses", "pool", "xdg", "lazy"},  # infrastructure
+    {"errors", "_jax", "atomic", "jsonable", "errorstats", "poses", "pool", "xdg", "lazy", "htmlpage"},  # infrastructure
     {"lens"},                                                          # the lens model: math and files
     {"boards", "targets", "images", "detect", "frames"},               # sessions, targets, corners, video frames
     {"calibration"},
-    {"crosscheck", "export", "undistort", "report", "patterns"},       # consumers of a calibration
+    {"crosscheck", "export", "undistort", "patterns"},                 # consumers of a calibration
     {"laser"},                                                         # the laser's ceiling height
     {"ceiling"},                                                       # ceiling corners (height from laser or tape)
     {"slam"},
+    {"report"},                                                        # calibration reports: no stage uses them
     {"synth", "demo"},                                                 # renderers and the end-to-end demo
     {"commands", "cli", "__init__"},                                   # the command layer and the facade
 ]
@@ -70,6 +77,9 @@ def _imports(mod: str) -> set:
             found.update(_resolve(mod, path.name == "__init__.py", node))
         elif isinstance(node, ast.Import):
             found.update(a.name for a in node.names if a.name.startswith("calibkit"))
+    # the facade's tables name modules as strings (calibkit.__init__, lazy_api's packages): imports too
+    found.update(n.value for n in ast.walk(tree) if isinstance(n, ast.Constant) and isinstance(n.value, str)
+                 and "." in n.value and n.value in MODULES)
     # importing a.b.c also runs a and a.b: only the named module counts as the edge
     return {m for m in found if m in MODULES and m != mod}
 
@@ -118,6 +128,60 @@ def test_no_import_cycle():
     assert not cycles, f"import cycles: {cycles}"
 
 
+# Imports between two packages of one layer, each for a reason: the base's own plumbing, a session's
+# boards and targets under the detector, frames (video) detected as images are, the facade's commands
+SIDEWAYS = {("_jax", "xdg"), ("atomic", "errors"), ("poses", "_jax"), ("targets", "boards"), ("detect", "boards"),
+            ("detect", "images"), ("detect", "targets"), ("frames", "boards"), ("frames", "detect"),
+            ("frames", "images"), ("demo", "synth"), ("cli", "commands"), ("cli", "__init__"), ("commands", "__init__")}
+INFRASTRUCTURE = LAYERS[0]
+
+
+def test_sideways_imports_are_declared():
+    found = {(_top(m), _top(d)) for m, deps in GRAPH.items() for d in deps
+             if _top(m) != _top(d) and LAYER_OF[_top(m)] == LAYER_OF[_top(d)]}
+    undeclared = sorted(found - SIDEWAYS)
+    assert not undeclared, f"imports across one layer not in SIDEWAYS: {undeclared}"
+
+
+# the facade imports by name on purpose: cli.py (a command module when its command runs), calibkit/__init__.py
+# and lazy.py (names on first use); elsewhere a dynamic import hides an edge from this test
+DYNAMIC_IMPORTERS = {"calibkit", "calibkit.cli", "calibkit.lazy"}
+
+
+def test_modules_are_imported_by_name():
+    bad = []
+    for m, path in MODULES.items():
+        if m in DYNAMIC_IMPORTERS:
+            continue
+        for node in ast.walk(ast.parse(path.read_text())):
+            f = node.func if isinstance(node, ast.Call) else None
+            if (isinstance(f, ast.Attribute) and f.attr == "import_module") or (isinstance(f, ast.Name) and f.id in (
+                    "__import__", "import_module")):
+                bad.append(f"{m} line {node.lineno}")
+    assert not bad, f"dynamic imports outside the facade: {bad}"
+
+
+# the modules made of jax, which load it at their top; any other module imports calibkit._jax (or jax) inside
+# the function that needs it, so that importing it (the lens model, a command's parser) never loads jax
+JAX_AT_TOP = {"calibkit._jax", "calibkit.lens.ocam", "calibkit.slam.observe", "calibkit.slam.ukf",
+              "calibkit.slam.experiment", "calibkit.slam.motion", "calibkit.slam.ekf", "calibkit.synth.sequence",
+              "calibkit.synth.session", "calibkit.synth.sensor"}
+
+
+def test_jax_is_loaded_at_the_top_only_where_the_module_is_jax():
+    bad = []
+    for m, path in MODULES.items():
+        if m in JAX_AT_TOP:
+            continue
+        for node in ast.parse(path.read_text()).body:
+            names = ([a.name for a in node.names] if isinstance(node, ast.Import) else
+                     [node.module or ""] if isinstance(node, ast.ImportFrom) and not node.level else [])
+            rel = node.module or "" if isinstance(node, ast.ImportFrom) and node.level else ""
+            if any(n.split(".")[0] in ("jax", "jaxopt") for n in names) or rel.split(".")[-1] == "_jax":
+                bad.append(f"{m} line {node.lineno}")
+    assert not bad, f"jax loaded at a module's top: {bad}"
+
+
 def test_dependencies_point_one_way():
     wrong = []
     for m, deps in GRAPH.items():
@@ -138,9 +202,16 @@ def test_library_never_prints_or_reads_argv(mod):
     for node in ast.walk(tree):
         if isinstance(node, ast.Call) and isinstance(node.func, ast.Name) and node.func.id == "print":
             bad.append(f"line {node.lineno}: print()")
-        if (isinstance(node, ast.Attribute) and node.attr == "argv" and isinstance(node.value, ast.Name)
-                and node.value.id == "sys"):
-            bad.append(f"line {node.lineno}: sys.argv")
+        if (isinstance(node, ast.Attribute) and node.attr in ("argv", "exit")
+                and isinstance(node.value, ast.Name) and node.value.id == "sys"):
+            bad.append(f"line {node.lineno}: sys.{node.attr}")
+        # sys.stdout.write / sys.stderr.write (a progress bar may draw on stderr: tqdm(file=sys.stderr))
+        if (isinstance(node, ast.Attribute) and node.attr in ("write", "writelines")
+                and isinstance(node.value, ast.Attribute) and node.value.attr in ("stdout", "stderr")
+                and isinstance(node.value.value, ast.Name) and node.value.value.id == "sys"):
+            bad.append(f"line {node.lineno}: sys.{node.value.attr}.{node.attr}")
+        if isinstance(node, ast.Call) and isinstance(node.func, ast.Name) and node.func.id in ("exit", "quit"):
+            bad.append(f"line {node.lineno}: {node.func.id}()")
     assert not bad, f"{MODULES[mod]}: " + "; ".join(bad)
 
 
@@ -153,7 +224,8 @@ def test_command_modules_import_only_the_standard_library_at_top():
         for node in tree.body:
             names = ([a.name for a in node.names] if isinstance(node, ast.Import)
                      else [node.module or ""] if isinstance(node, ast.ImportFrom) and not node.level else [])
-            heavy = [n for n in names if n.split(".")[0] in ("jax", "numpy", "cv2", "matplotlib", "scipy", "mrcal")]
+            # the standard library only (any third-party package, calibkit's library by its absolute name too)
+            heavy = [n for n in names if n.split(".")[0] not in sys.stdlib_module_names]
             assert not heavy, f"{m} imports {heavy} at module level"
             if isinstance(node, ast.ImportFrom) and node.level:
                 target = (node.module or "").split(".")[0]

@@ -15,7 +15,7 @@ from calibkit.lens import gauge, layout, load_model, make_model, ocam, ocam_np, 
 from calibkit.lens.files import from_ocamcalib_text, model_to_dict, to_ocamcalib_text
 
 
-def cell_centre_grid(m, n=60, inset=0.0):
+def lens_pixels(m, n=60, inset=0.0):
     """(n*n, 2) pixels over the image, `inset` (a fraction) in from its edges."""
     w, h = m.image_size
     x, y = np.meshgrid(np.linspace(-0.5 + inset * w, w - 0.5 - inset * w, n),
@@ -24,7 +24,7 @@ def cell_centre_grid(m, n=60, inset=0.0):
 
 
 def test_round_trip_exact_and_fast(lens):
-    q = cell_centre_grid(lens)
+    q = lens_pixels(lens)
     rays, ok = lens.cam2world(q, with_mask=True)
     assert ok.all(), "every pixel of the image lies in the valid region of these lenses"
     assert np.allclose(np.linalg.norm(rays, axis=1), 1.0)
@@ -80,7 +80,7 @@ def test_gradients_match_finite_differences(lens):
     o = lens.order
     prm = np.asarray(lens.params)
     rng = np.random.default_rng(7)
-    q = cell_centre_grid(lens, 5, inset=0.02)  # inside: finite differences must not cross the FOV edge
+    q = lens_pixels(lens, 5, inset=0.02)  # inside: finite differences must not cross the FOV edge
     p = lens.cam2world(q) * rng.uniform(0.5, 2.0, (len(q), 1))
     w2c = jax.jit(lambda pr, pts: ocam.world2cam(pr, o, pts.reshape(-1, 3), lens.rho_max, lens.theta_max)[0].ravel())
     c2w = jax.jit(lambda pr: ocam.cam2world(pr, o, jnp.asarray(q))[0].ravel())
@@ -126,7 +126,7 @@ def test_layout_positions_are_the_named_parameters(order):
 def test_jax_and_numpy_models_agree(lens):
     # lens.ocam (what the calibration differentiates) and lens.ocam_np (what a CameraModel
     # projects with) read the parameters through the one layout: any disagreement is a bug
-    q = pixel_grid(lens, 20)
+    q = lens_pixels(lens, 20)
     prm = np.asarray(lens.params)
     v_np, ok_np = ocam_np.cam2world(prm, lens.order, q, lens.rho_max)
     v_jx, ok_jx = ocam.cam2world(jnp.asarray(prm), lens.order, jnp.asarray(q), lens.rho_max)
@@ -137,7 +137,7 @@ def test_jax_and_numpy_models_agree(lens):
 
 
 def test_inputs_are_not_mutated(lens):
-    q = cell_centre_grid(lens, 4)
+    q = lens_pixels(lens, 4)
     q0 = q.copy()
     rays = lens.cam2world(q)
     r0 = rays.copy()
@@ -160,7 +160,7 @@ def test_json_round_trip(lens, tmp_path):
     m = load_model(path)
     assert m.lensmodel == lens.lensmodel and m.image_size == lens.image_size
     assert np.array_equal(m.params, lens.params) and np.array_equal(m.inverse, lens.inverse)
-    q = cell_centre_grid(lens, 9)
+    q = lens_pixels(lens, 9)
     assert np.allclose(m.world2cam(lens.cam2world(q)), q, atol=0.01)
 
 
@@ -202,7 +202,7 @@ def test_load_model_tells_formats_apart(lens, tmp_path):
     a = save_model(lens, tmp_path / "a.whatever")
     b = save_ocamcalib(lens, tmp_path / "calib_results.txt")
     ma, mb = load_model(a), load_model(b)
-    q = cell_centre_grid(lens, 7)
+    q = lens_pixels(lens, 7)
     assert np.allclose(ma.cam2world(q), mb.cam2world(q), atol=1e-12)
     (tmp_path / "junk.txt").write_text("hello\n")
     with pytest.raises(CalibkitError, match="neither"):

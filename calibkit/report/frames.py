@@ -8,7 +8,7 @@ Pixels (x = column, y = row), 0-based; angles in degrees on the page.
 import numpy as np
 
 from . import figures
-from .page import escape, img, num, table
+from ..htmlpage import escape, img, num, table
 
 STATUS_COLOURS = {"chosen": "#2ca02c", "blurred": "#d62728", "duplicate": "#ff7f0e", "no_board": "0.6",
                   "not_needed": "#9467bd"}

@@ -20,7 +20,7 @@ from ..lens import layout
 from . import figures
 from . import frames as report_frames
 from .folder import INDEX, MODEL_FILE, check_target, make_tmp, swap_into_place, write_manifest
-from .page import document, escape, img, num, table
+from ..htmlpage import document, escape, img, num, table
 from .uncertainty import uncertainty_map
 
 DEFAULT_COMMAND = "calibkit.report.write_report (Python API)"  # the provenance when none is given

@@ -10,7 +10,7 @@ import numpy as np
 
 from .. import atomic
 from ..errors import CalibkitError
-from ..report.page import CSS, escape as _e, img as _img, num as _num, table as _table
+from ..htmlpage import CSS, escape as _e, img as _img, num as _num, table as _table
 from .scenario import ROOM_M, THESIS, false_ceilmark, room_corners
 
 RESULT_JSON = "slam-experiment.json"

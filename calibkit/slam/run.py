@@ -315,7 +315,7 @@ def write_run_report(out_dir, run, seq, doc, title="SLAM on an image sequence"):
     """out_dir/index.html with the figures and tables of one run, slam-run.json beside it;
     built beside the target and renamed (replaces a previous run report only)."""
     from .. import atomic
-    from ..report.page import CSS, escape as _e, img as _img, num as _num, table as _table
+    from ..htmlpage import CSS, escape as _e, img as _img, num as _num, table as _table
     from pathlib import Path
     out = check_run_report_target(out_dir)
     with atomic.building_dir(out, overwrite=(out / "slam-run.json").exists()) as d:
