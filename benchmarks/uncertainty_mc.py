@@ -84,7 +84,7 @@ def jacobians(model, rays):
     from calibkit._jax import jax, jnp
     from calibkit.lens import gauge
     from calibkit.lens import ocam
-    from calibkit.poses import rotation_matrix
+    from tests.poses_jax import rotation_matrix
     order = model.order
     xi = jnp.asarray(gauge.reduced_params(model.params, order))
     v = jnp.asarray(rays)

@@ -23,7 +23,7 @@ from calibkit._jax import jax, jnp
 from calibkit.lens import ocam
 from calibkit.lens.gauge import full_params
 from calibkit.lens.layout import n_intrinsics
-from calibkit.poses import transform
+from .poses_jax import transform
 
 N_WARP = 2
 

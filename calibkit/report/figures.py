@@ -180,13 +180,12 @@ def coverage(model, path, observed=None, images=None, theta_obs=None, title=None
 def rho_theta(model, path, rho_observed=None, theta_obs=None) -> Path:
     """theta(rho) of the model beside the ideal fisheye projections with f = a0, and
     their difference from the model; the observed range shaded."""
-    from .._jax import jnp
-    from ..lens import layout, ocam
+    from ..lens import layout, ocam_np
     from ..lens.model import image_rho
     f = float(layout.a0(model.params))
     rho_img = image_rho(model.params, model.order, model.image_size)
     rho = np.linspace(0.0, rho_img, 600)
-    th = np.degrees(np.unwrap(np.asarray(ocam.theta_of_rho(jnp.asarray(model.params), model.order, jnp.asarray(rho)))))
+    th = np.degrees(np.unwrap(ocam_np.theta_of_rho(np.asarray(model.params, np.float64), model.order, rho)))
     th[rho > model.rho_max * (1 + 1e-9)] = np.nan
     ideal = {
         "equidistant  r = f θ": rho / f,

@@ -164,11 +164,10 @@ def _render(d: Path, *, cal, model, board, crosscheck, command, title, notes):
     body["parameters"] = _parameters_section(model, fov, theta_obs, cal)
     rho_obs = None
     if cal is not None:
-        from .._jax import jnp
-        from ..lens import ocam
+        from ..lens import ocam_np
         q = cal.observed[cal.inlier]
-        rho_obs = np.linalg.norm(np.asarray(ocam.pixel_to_sensor(jnp.asarray(cal.model.params), cal.model.order,
-                                                                  jnp.asarray(q))), axis=1)
+        rho_obs = np.linalg.norm(ocam_np.pixel_to_sensor(np.asarray(cal.model.params, np.float64), cal.model.order,
+                                                         q), axis=1)
     f = fig(figures.rho_theta, "rho_theta.png", model, rho_observed=rho_obs, theta_obs=theta_obs)
     body["rho-theta"] = (
         "<p>The model's off-axis angle θ against the sensor radius ρ (the distance from the distortion centre "
