@@ -1,4 +1,4 @@
-"""Issue 12: every bad input gives exit 2 and one line naming it, checked before any work,
+"""Every bad input gives exit 2 and one line naming it, checked before any work,
 with nothing written and existing outputs untouched. Runs calibkit.cli.main in process
 (the same code path as the `calibkit` command: parse, run, CalibkitError -> exit 2)."""
 
