@@ -11,6 +11,10 @@ can, else threads: per-image work that is numpy on small arrays holds the GIL, s
 gain little (measured, 1280x720 rooms, batch of 64, marginal per image: ceiling 47 ms with
 threads, 33 ms with forked processes; laser 20 and 14 ms). Results do not depend on the pool or the number of
 workers as long as fn(state, item) depends on nothing but its arguments.
+
+:class:`Local` is these workers as a batch's runner, beside calibkit.distribute.Dask (a Dask
+cluster: the `dask` extra): both are entered as context managers and their imap yields each
+result in input order with whether its item was redone after a worker was lost (never, here).
 """
 
 import sys
@@ -113,3 +117,29 @@ def imap(fn, items, setup, setup_args, workers=2, pool="auto"):
     finally:
         cv2.setNumThreads(cv2_threads)
         gc.unfreeze()
+
+
+class Local:
+    """This machine's workers (:func:`imap`) as a batch's runner: ``with Local(2, "auto") as r:
+    for result, redone in r.imap(...)``; nothing is ever redone (a worker that fails fails the
+    batch)."""
+
+    def __init__(self, workers=2, pool="auto"):
+        self.workers, self.pool = int(workers), pool
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        return False
+
+    def describe(self, n) -> str:
+        """The workers a batch of n items used, for its summary line."""
+        used = max(1, min(self.workers, n))
+        return f"{used} {self.pool if used > 1 else 'in-process'} worker{'s' if used > 1 else ''}"
+
+    def imap(self, fn, items, setup, setup_args, lost=None):
+        """(fn(state, item), False) for each item in input order (:func:`imap`); lost is unused."""
+        for r in imap(fn, items, setup, setup_args, self.workers, self.pool):
+            yield r, False
+

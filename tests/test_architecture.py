@@ -17,7 +17,7 @@ ROOT = Path(__file__).resolve().parents[1] / "calibkit"
 
 # The data flow, first to last. A top-level module or package of calibkit belongs to one layer.
 LAYERS = [
-    {"errors", "_jax", "atomic", "jsonable", "errorstats", "poses", "pool", "xdg", "lazy"},  # infrastructure
+    {"errors", "_jax", "atomic", "jsonable", "errorstats", "poses", "pool", "distribute", "xdg", "lazy"},  # infrastructure
     {"lens"},                                                          # the lens model: math and files
     {"boards", "targets", "images", "detect", "frames"},               # sessions, targets, corners, video frames
     {"calibration"},
