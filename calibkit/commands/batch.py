@@ -14,8 +14,15 @@ worker, not per image, and the workers are calibkit.pool's: `--pool thread`, `pr
 `auto` (laser's and ceiling's default: processes forked from this one where that is safe,
 else threads). Results do not depend on the pool or on the number of workers: each image is
 processed alone, seeded as in the single-image form.
+
+`--scheduler local` (a Dask LocalCluster of --workers processes, started for the run) or
+`--scheduler tcp://host:8786` (a running Dask scheduler's workers) runs the same batch on Dask
+(the `dask` extra; calibkit.distribute): the same rows in the same order, the set-up made once
+per Dask worker. An image whose worker was lost is done again on another, and its row says so
+(JSON: "redone": true). With --scheduler the batch form is taken even for one image.
 """
 
+import contextlib
 import os
 import sys
 import time
@@ -25,21 +32,60 @@ EXIT_RULE = ("several images: exit 0 when every image gave a result, 1 when some
              "2 when some were bad input (each reported in its row; the batch goes on), 3 on an internal error")
 
 
-def add_batch_args(p, default_pool, what="images processed at once, several images only"):
-    """--workers, --pool, --quiet on a batch command's parser."""
+def add_batch_args(p, default_pool, what="images processed at once, several images only", scheduler=True):
+    """--workers, --pool, --quiet (and --scheduler, unless scheduler is False) on a batch
+    command's parser."""
     from ..pool import POOLS
     p.add_argument("--workers", type=int, default=2, metavar="N", help=f"{what} (default 2)")
     p.add_argument("--pool", choices=POOLS, default=default_pool,
                    help=f"workers as threads or processes; auto: processes forked from this one where that is "
                         f"safe (Linux), else threads (default {default_pool}, the faster for this command)")
     p.add_argument("--quiet", action="store_true", help="no progress bar (there is none when stderr is not a tty)")
+    if scheduler:
+        p.add_argument("--scheduler", metavar="local|tcp://HOST:PORT",
+                       help="run the batch on Dask (pip install calibkit[dask]): local, a LocalCluster of --workers "
+                            "processes; or a running scheduler's address. An item whose worker is lost is redone, "
+                            "and its row says so")
 
 
-def check_workers(workers):
-    """CalibkitError for --workers below 1, before any work."""
-    if workers < 1:
-        from ..errors import CalibkitError
-        raise CalibkitError(f"--workers {workers}: must be >= 1")
+def check_scheduler(address):
+    """CalibkitError, before any work, for a --scheduler that is neither `local` nor an address."""
+    import re
+    from ..errors import CalibkitError
+    if address != "local" and not re.fullmatch(r"[a-z][a-z0-9+.-]*://\S+", address or ""):
+        raise CalibkitError(f"--scheduler {address!r}: give local or a scheduler's address, such as "
+                            "tcp://host:8786")
+
+
+def scheduled(a) -> bool:
+    """True when --scheduler was given (the batch form, whatever the arguments)."""
+    return getattr(a, "scheduler", None) is not None
+
+
+@contextlib.contextmanager
+def batch_runner(a):
+    """`with batch_runner(a) as r`: where the batch of the parsed arguments `a` runs, the one
+    choice of it: calibkit.pool.Local (--workers, --pool) or, with --scheduler,
+    calibkit.distribute.Dask (`local`: a LocalCluster of --workers processes; an address: that
+    scheduler's workers). Connected on entry (the dask extra missing, or a scheduler that does
+    not answer: CalibkitError naming --scheduler, before any work), closed on exit."""
+    from ..errors import CalibkitError
+    scheduler = getattr(a, "scheduler", None)
+    if scheduler is None:
+        from ..pool import Local
+        runner = Local(a.workers, a.pool)
+    else:
+        check_scheduler(scheduler)
+        from ..distribute import Dask
+        runner = Dask(scheduler, a.workers)
+    try:
+        entered = runner.__enter__()
+    except CalibkitError as e:
+        raise CalibkitError(f"--scheduler {e}") from None
+    try:
+        yield entered
+    finally:
+        runner.__exit__(None, None, None)
 
 
 def is_batch(args) -> bool:
@@ -84,65 +130,81 @@ def expand_images(args) -> list:
 
 # ---- running ----------------------------------------------------------------------------------
 
-def _one(work, state, path):
+REDONE = "redone after a worker was lost"
+
+
+def _one(work, key, state, path):
     """(status, doc, seconds) of one image: status 'ok', 'none' (nothing found), 'bad' (bad
-    input: doc {image, error}) or 'internal'; never raises, so that one image cannot stop the batch."""
+    input: doc {key: path, error}) or 'internal'; never raises, so that one image cannot stop the batch."""
     from ..errors import CalibkitError
     t0 = time.perf_counter()
     try:
         status, doc = work(state, path)
     except CalibkitError as e:
         msg = str(e)
-        status, doc = "bad", {"image": str(path), "error": msg if str(path) in msg else f"{path}: {msg}"}
+        status, doc = "bad", {key: str(path), "error": msg if str(path) in msg else f"{path}: {msg}"}
     except Exception as e:  # a bug: reported in its row, the batch goes on
-        status, doc = "internal", {"image": str(path), "error": f"internal error: {e.__class__.__name__}: {e}"}
+        status, doc = "internal", {key: str(path), "error": f"internal error: {e.__class__.__name__}: {e}"}
     return status, doc, time.perf_counter() - t0
 
 
-def run_batch(paths, work, setup, setup_args, *, row, header, as_json, workers, pool, quiet, desc,
-              together=None) -> int:
+def run_batch(paths, work, setup, setup_args, *, row, header, as_json, runner, quiet, desc,
+              together=None, finish=None, key="image", unit="image") -> int:
     """Process every path with work(state, path) -> (status 'ok' | 'none', JSON doc), where
-    state = setup(*setup_args) is made once per worker; print one JSON line (as_json) or one
-    table row (row(status, doc, seconds, width) -> text, under `header(width)`) per image in
-    input order, then a summary line (table only). together : None, or a function of the
-    list of every image's (status, doc, seconds) returning that list revised by what the
-    images say together (the laser's agreement across photos): then nothing is printed until
-    every image is done. Returns the exit status (EXIT_RULE)."""
+    state = setup(*setup_args) is made once per worker of `runner` (an entered
+    calibkit.pool.runner: batch_runner); print one JSON line (as_json) or one table row
+    (row(status, doc, seconds, width) -> text, under `header(width)`) per path in input order,
+    then a summary line (table only). together : None, or a function of the list of every
+    path's (status, doc, seconds) returning that list revised by what the images say together
+    (the laser's agreement across photos): then nothing is printed until every image is done.
+    finish : None, or a function of (status, doc) returning them, run here on each result in
+    input order before it is printed (calibrate: writes the model a worker made). key, unit:
+    the name of a bad path's field ({key: path, error}) and of the things counted. A path
+    redone after a worker was lost (a Dask scheduler's) says so in its row (JSON: "redone":
+    true). Returns the exit status (EXIT_RULE)."""
     from functools import partial
 
     from .common import print_json
-    from ..pool import imap, progress
-    check_workers(workers)
+    from ..pool import progress
+    n = len(paths)
     width = max(len(str(p)) for p in paths)
-    bar = progress(total=len(paths), desc=desc, unit="image", file=sys.stderr, leave=False,
+    bar = progress(total=n, desc=desc, unit=unit, file=sys.stderr, leave=False,
                    disable=quiet or not sys.stderr.isatty())
     say = (lambda line: bar.write(line, file=sys.stdout)) if not bar.disable else print
     if not as_json:
         say(header(width))
     counts = {"ok": 0, "none": 0, "bad": 0, "internal": 0}
+    redone = 0
+
+    def lost(path, reason):  # an item the scheduler gave up (its workers kept dying): an internal error
+        return "internal", {key: str(path), "error": f"internal error: {reason}"}, 0.0
+
     t0 = time.perf_counter()
     try:
-        results = imap(partial(_one, work), paths, setup, setup_args, workers, pool)
+        results = runner.imap(partial(_one, work, key), paths, setup, setup_args, lost=lost)
         if together is not None:
-            results = together([bar.update(1) or r for r in results])
-        for status, doc, seconds in results:
+            done = [bar.update(1) or r for r in results]
+            results = zip(together([r for r, _ in done]), [again for _, again in done])
+        for (status, doc, seconds), again in results:
+            if finish is not None and status in ("ok", "none"):
+                status, doc = finish(status, doc)
             counts[status] += 1
+            redone += bool(again)
             if as_json:
-                print_json(doc)
+                print_json({**doc, "redone": True} if again else doc)
             else:
-                say(row(status, doc, seconds, width) if status in ("ok", "none")
-                    else f"{str(doc['image']):{width}s}  error: {doc['error']}")
+                text = (row(status, doc, seconds, width) if status in ("ok", "none")
+                        else f"{str(doc[key]):{width}s}  error: {doc['error']}")
+                say(f"{text}  ({REDONE})" if again else text)
             if together is None:
                 bar.update(1)
     finally:
         bar.close()
     wall = time.perf_counter() - t0
     if not as_json:
-        n = len(paths)
-        used = max(1, min(workers, n))
-        print(f"{n} image(s): {counts['ok']} ok, {counts['none']} found nothing, "
-              f"{counts['bad'] + counts['internal']} bad; {wall:.2f} s wall, {1000 * wall / n:.0f} ms per image "
-              f"({used} {pool if used > 1 else 'in-process'} worker{'s' if used > 1 else ''})", flush=True)
+        print(f"{n} {unit}(s): {counts['ok']} ok, {counts['none']} found nothing, "
+              f"{counts['bad'] + counts['internal']} bad; {wall:.2f} s wall, {1000 * wall / n:.0f} ms per {unit} "
+              f"({runner.describe(n)}" + (f"; {redone} {REDONE}" if redone else "") + ")", flush=True)
     if counts["internal"]:
         return 3
     return 2 if counts["bad"] else 1 if counts["none"] else 0

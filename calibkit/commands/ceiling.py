@@ -56,12 +56,13 @@ def run_batch_ceiling(a) -> int:
     """`calibkit ceiling IMAGE... --model M ...`: one table row (or JSON line, run's object) per
     image in input order; see calibkit.commands.batch."""
     from ..errors import CalibkitError
-    from .batch import expand_images, run_batch
+    from .batch import batch_runner, expand_images, run_batch
     if a.debug_image is not None:
-        raise CalibkitError("--debug-image takes one image: run it on the image to look at")
+        raise CalibkitError("--debug-image takes one image (without --scheduler): run it on the image to look at")
     paths = expand_images(a.images)
-    return run_batch(paths, _work, _setup, (a.model, a.height, a.baseline, a.sigma_height), row=_row,
-                     header=_header, as_json=a.json, workers=a.workers, pool=a.pool, quiet=a.quiet, desc="ceiling")
+    with batch_runner(a) as runner:
+        return run_batch(paths, _work, _setup, (a.model, a.height, a.baseline, a.sigma_height), row=_row,
+                         header=_header, as_json=a.json, runner=runner, quiet=a.quiet, desc="ceiling")
 
 
 def run(a):
@@ -76,8 +77,8 @@ def run(a):
     from pathlib import Path
     from ..ceiling.corners import ceiling_from_files
     from .common import check_output, print_json
-    from .batch import is_batch
-    if is_batch(a.images):
+    from .batch import is_batch, scheduled
+    if is_batch(a.images) or scheduled(a):
         return run_batch_ceiling(a)
     a.image = a.images[0]
     check_output(a.debug_image, inputs=(a.image, a.model), flag="--debug-image")

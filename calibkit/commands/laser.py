@@ -31,6 +31,8 @@ def run(a):
     a.tilt = 0.0 if a.tilt is None else a.tilt
     if a.args[0] == "calibrate":
         import os
+        if a.scheduler is not None:
+            raise CalibkitError("--scheduler runs a batch of images; laser calibrate fits one rig here")
         from ..laser.rigfit import read_shots
         if not a.output or len(a.args) < 2:
             raise CalibkitError("laser calibrate needs shots (SHOTS.csv or IMAGE=HEIGHT ...) and -o RIG.json")
@@ -44,10 +46,11 @@ def run(a):
         inputs = [a.model, a.rig] + ([shots] if isinstance(shots, str) else []) + [img for img, _ in pairs]
         check_output(a.output, inputs=inputs)
         return run_calibrate(pairs, a.model, a.baseline, a.output, fit=a.fit, as_json=a.json)
-    from .batch import is_batch
-    if is_batch(a.args):
+    from .batch import is_batch, scheduled
+    if is_batch(a.args) or scheduled(a):
         if a.off:
-            raise CalibkitError("laser --off takes one IMAGE (the laser-on photo of the same pose)")
+            raise CalibkitError("laser --off takes one IMAGE (the laser-on photo of the same pose), without "
+                                "--scheduler")
         return run_batch_heights(a)
     return run_height(a.args[0], a.model, a.baseline, a.tilt, as_json=a.json, rig_path=a.rig, band_px=a.band,
                       off_path=a.off)
@@ -143,13 +146,14 @@ def run_batch_heights(a) -> int:
     """`calibkit laser IMAGE... --model M`: every image's height, one table row (or JSON line,
     run_height's object) per image in input order, the photos' agreement used (:func:`_together`);
     see calibkit.commands.batch."""
-    from .batch import expand_images, run_batch
+    from .batch import batch_runner, expand_images, run_batch
     paths = expand_images(a.args)
     args = (a.model, a.rig, a.baseline, a.tilt, a.band)
     from functools import cache
     setup = cache(lambda: _setup(*args))
-    return run_batch(paths, _work, _setup, args, row=_row, header=_header, as_json=a.json, workers=a.workers,
-                     pool=a.pool, quiet=a.quiet, desc="laser", together=lambda res: _together(res, setup))
+    with batch_runner(a) as runner:
+        return run_batch(paths, _work, _setup, args, row=_row, header=_header, as_json=a.json, runner=runner,
+                         quiet=a.quiet, desc="laser", together=lambda res: _together(res, setup))
 
 
 def run_calibrate(shots, model_path, baseline_m, out_path, fit="direction", as_json=False) -> int:

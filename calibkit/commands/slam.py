@@ -29,7 +29,7 @@ def register(sub):
     sn.add_argument("--report", metavar="DIR")
     sn.add_argument("--json", action="store_true")
     from .batch import add_batch_args
-    add_batch_args(sn, "auto", what="photos measured at once")
+    add_batch_args(sn, "auto", what="photos measured at once", scheduler=False)
     sn.set_defaults(run=run_sequence)
 
 

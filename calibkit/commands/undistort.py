@@ -30,9 +30,9 @@ def run(a):
     import time
     from pathlib import Path
     from ..undistort import undistort_file
-    from .batch import is_batch
+    from .batch import is_batch, scheduled
     from .common import check_output, print_json  # --fov and --size: OutputGeometry checks them
-    if is_batch(a.images):
+    if is_batch(a.images) or scheduled(a):
         return run_batch_undistort(a)
     image = a.images[0]
     check_output(a.output, inputs=(image, a.model))
@@ -77,7 +77,7 @@ def run_batch_undistort(a) -> int:
     first (batch.name_outputs), then one row (or JSON line) per image in input order."""
     from pathlib import Path
     from ..errors import CalibkitError
-    from .batch import expand_images, name_outputs, run_batch
+    from .batch import batch_runner, expand_images, name_outputs, run_batch
     def writable(outs):
         import cv2
         for ext in sorted({Path(o).suffix.lower() for o in outs}):
@@ -86,7 +86,7 @@ def run_batch_undistort(a) -> int:
                                     "(use .png, .jpg, .tif, .bmp)")
 
     paths = expand_images(a.images)
-    outs = name_outputs(paths, a.output, inputs=[a.model], check=writable)
-    return run_batch(paths, _work, _setup, (a.model, a.to, a.fov, a.size, dict(zip(paths, outs))), row=_row,
-                     header=_header, as_json=a.json, workers=a.workers, pool=a.pool, quiet=a.quiet,
-                     desc="undistort")
+    with batch_runner(a) as runner:  # connected before name_outputs makes any folder
+        outs = name_outputs(paths, a.output, inputs=[a.model], check=writable)
+        return run_batch(paths, _work, _setup, (a.model, a.to, a.fov, a.size, dict(zip(paths, outs))), row=_row,
+                         header=_header, as_json=a.json, runner=runner, quiet=a.quiet, desc="undistort")
