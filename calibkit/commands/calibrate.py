@@ -4,8 +4,12 @@ from . import frames
 from .common import board_args, check_output, command_line, eprint, print_json
 
 
-def _session_args(sp):
-    sp.add_argument("session", help="session folder: images/ and session.toml")
+def _session_args(sp, several=False):
+    if several:
+        sp.add_argument("session", nargs="+", metavar="SESSION",
+                        help="session folder: images/ and session.toml; several: one model each (a batch)")
+    else:
+        sp.add_argument("session", help="session folder: images/ and session.toml")
     sp.add_argument("--board", metavar="COLSxROWS", help="inner corners, overrides session.toml (e.g. 8x6)")
     sp.add_argument("--square", type=float, metavar="METRES", help="square edge, metres, overrides session.toml")
     sp.add_argument("--no-cache", action="store_true", help="detect again, ignoring the corner cache")
@@ -40,16 +44,24 @@ def register(sub):
                    help="a model of the lens: images without a board are searched again in rectified views")
     d.set_defaults(run=run_detect)
 
-    c = sub.add_parser("calibrate", help="calibrate the OCam model from a session")
-    _session_args(c)
+    from .batch import EXIT_RULE, add_batch_args
+    c = sub.add_parser("calibrate", help="calibrate the OCam model from a session",
+                       description="calibkit calibrate SESSION [-o MODEL.json]: the OCam model and its error table. "
+                       "Several sessions (S1 S2 ...) are a batch: one model each (-o a folder, or a pattern with "
+                       "{name}, the session folder's name; default ./<name>.model.json), one row or JSON line "
+                       f"per session in input order ({EXIT_RULE.replace('image', 'session')}).")
+    _session_args(c, several=True)
     c.add_argument("--order", type=_order, default=4, metavar="N|auto",
                    help="polynomial order, 2..6 (default 4), or auto: chosen by error on held-out views")
     c.add_argument("--no-warp", action="store_true", help="do not estimate the board's out-of-plane bow")
     c.add_argument("--no-robust", action="store_true", help="plain least squares, no outlier rejection")
     c.add_argument("-o", "--output", metavar="MODEL.json",
-                   help="model file to write (default: ./<session name>.model.json)")
-    c.add_argument("--ocamcalib", metavar="FILE", help="also write OCamCalib's calib_results.txt")
+                   help="model file to write (default: ./<session name>.model.json); several sessions: a folder "
+                        "or a pattern such as models/{name}.json")
+    c.add_argument("--ocamcalib", metavar="FILE", help="also write OCamCalib's calib_results.txt; several sessions: "
+                   "a folder (<name>.calib_results.txt) or a pattern with {name}")
     frames.add_args(c)
+    add_batch_args(c, "auto", what="sessions calibrated at once, several sessions only")
     c.set_defaults(run=run_calibrate)
 
 
@@ -108,7 +120,11 @@ def run_calibrate(a):
     from .. import atomic
     from ..calibration.session import calibrate
     from ..lens.files import model_text, to_ocamcalib_text
+    from .batch import scheduled
     from .common import session_inputs
+    if len(a.session) > 1 or scheduled(a):
+        return run_batch_calibrate(a)
+    a.session = a.session[0]
     board, square = board_args(a)
     video = None
     if frames.wanted(a):  # a video (or a folder with --every): calibrate the frames chosen from it
@@ -138,26 +154,8 @@ def run_calibrate(a):
         texts.append((Path(a.ocamcalib), to_ocamcalib_text(cal.model)))
     for path, text in texts:
         atomic.write_text(path, text)
-    st = cal.stats()
-    m = cal.model
-    from .info import fov_fields, fov_line
-    summary = {
-        **fov_fields(m),
-        "rms_px": st["rms_px"], "rms_all_px": st["rms_all_px"], "mean_px": st["mean_px"],
-        "median_px": st["median_px"], "max_px": st["max_px"],
-        "rms_definition": "root mean square of the per-corner Euclidean error (mrcal's per-coordinate RMS "
-                          "is smaller by sqrt(2))",
-        "images_total": m.provenance["images_total"], "images_used": len(cal.images),
-        "images_rejected": cal.rejected, "outliers": st["outliers"], "outlier_list": cal.outliers,
-        "corners_used": st["corners_used"], "order": m.order, "lensmodel": m.lensmodel,
-        "center": [float(v) for v in m.center], "params": dict(zip(m.params_info, map(float, m.params))),
-        "params_stdev": dict(zip(m.params_info, map(float, m.stdev))),
-        "board_warp_m": m.provenance.get("board_warp_m"), "fov_deg": m.fov_deg,
-        "observed_fov_deg": m.provenance.get("observed_fov_deg"), "fast_path_error_px": m.fast_error_px,
-        "sigma_px": cal.sigma_px, "iterations": cal.iterations, "model_error": cal.model_error,
-        "per_image": cal.per_image(), "model_path": str(out.resolve()), "seconds": cal.seconds,
-        "warnings": cal.warnings(), "order_selection": cal.order_selection, "second_pass": cal.second_pass,
-    }
+    summary = _summary(cal, out)
+    st, m = cal.stats(), cal.model
     if video is not None:
         summary["frames"] = video
     if a.json:
@@ -186,6 +184,7 @@ def run_calibrate(a):
     sd = dict(zip(m.params_info, m.stdev))
     print(f"centre  ({m.center[0]:.2f} +- {sd['cx']:.2f}, {m.center[1]:.2f} +- {sd['cy']:.2f}) px;"
           f" order {m.order}")
+    from .info import fov_line
     print(fov_line(m).strip() + f"; corners reached {summary['observed_fov_deg']:.1f} deg")
     if summary["board_warp_m"] is not None:
         print(f"board   bow {1000 * summary['board_warp_m'][0]:.2f} mm x, {1000 * summary['board_warp_m'][1]:.2f} mm y")
@@ -193,3 +192,146 @@ def run_calibrate(a):
     for w in summary["warnings"]:
         eprint(f"calibkit: warning: {w}")
     return 0
+
+
+def _summary(cal, out):
+    """calibrate --json's object for the calibration `cal` written to `out`."""
+    st = cal.stats()
+    m = cal.model
+    from .info import fov_fields
+    return {
+        **fov_fields(m),
+        "rms_px": st["rms_px"], "rms_all_px": st["rms_all_px"], "mean_px": st["mean_px"],
+        "median_px": st["median_px"], "max_px": st["max_px"],
+        "rms_definition": "root mean square of the per-corner Euclidean error (mrcal's per-coordinate RMS "
+                          "is smaller by sqrt(2))",
+        "images_total": m.provenance["images_total"], "images_used": len(cal.images),
+        "images_rejected": cal.rejected, "outliers": st["outliers"], "outlier_list": cal.outliers,
+        "corners_used": st["corners_used"], "order": m.order, "lensmodel": m.lensmodel,
+        "center": [float(v) for v in m.center], "params": dict(zip(m.params_info, map(float, m.params))),
+        "params_stdev": dict(zip(m.params_info, map(float, m.stdev))),
+        "board_warp_m": m.provenance.get("board_warp_m"), "fov_deg": m.fov_deg,
+        "observed_fov_deg": m.provenance.get("observed_fov_deg"), "fast_path_error_px": m.fast_error_px,
+        "sigma_px": cal.sigma_px, "iterations": cal.iterations, "model_error": cal.model_error,
+        "per_image": cal.per_image(), "model_path": str(out.resolve()), "seconds": cal.seconds,
+        "warnings": cal.warnings(), "order_selection": cal.order_selection, "second_pass": cal.second_pass,
+    }
+
+
+# ---- several sessions: a batch (calibkit.commands.batch) ------------------------------------
+
+def _session_outputs(sessions, out, suffix, flag):
+    """The output of each session for `flag OUT`: OUT with '{name}' is a pattern (the session
+    folder's name); otherwise a folder receiving <name><suffix> (OUT None: the current folder).
+    Every output is checked before any work (common.check_output, against every session's
+    files and the other outputs); the folders are made only then. CalibkitError otherwise."""
+    import os
+    import string
+    from pathlib import Path
+    from ..errors import CalibkitError
+    from .common import check_output, session_inputs
+    names = [Path(s).resolve().name for s in sessions]
+    if out is not None and ("{" in out or "}" in out):
+        try:
+            fields = [(f, sp, c) for _, f, sp, c in string.Formatter().parse(out) if f is not None]
+        except ValueError as e:
+            raise CalibkitError(f"{flag} {out}: a pattern may hold {{name}} only ({e})") from None
+        if any(f != "name" or sp or c for f, sp, c in fields):
+            raise CalibkitError(f"{flag} {out}: a pattern may hold {{name}} only (the session folder's name)")
+        outs = [out.format(name=n) for n in names]
+    else:
+        if out is not None and Path(out).suffix and not os.path.isdir(out):
+            raise CalibkitError(f"{flag} {out}: several sessions need a folder or a pattern such as "
+                                f"{Path(out).parent / ('{name}' + Path(out).suffix)}")
+        if out is not None:
+            check_output(out, kind="dir", flag=flag)
+        outs = [os.path.join(out or ".", n + suffix) for n in names]
+    first = {}
+    for s, o in zip(sessions, outs):
+        key = os.path.abspath(o)
+        if key in first:
+            raise CalibkitError(f"{flag} {out or '(default)'}: {first[key]} and {s} would both be written to {o}")
+        first[key] = s
+    inputs = [p for s in sessions for p in session_inputs(s)]
+    for d in sorted({os.path.dirname(os.path.abspath(o)) for o in outs}):
+        check_output(d, kind="dir", flag=flag)
+    for d in sorted({os.path.dirname(os.path.abspath(o)) for o in outs}):
+        os.makedirs(d, exist_ok=True)
+    for o in outs:
+        check_output(o, inputs=inputs, flag=flag)
+    return outs
+
+
+def _batch_setup(opts):
+    """A batch's set-up: its options (nothing is loaded before a session's own images)."""
+    return opts
+
+
+def _batch_work(st, session):
+    """One session calibrated: ("ok", calibrate --json's object with its session and the texts
+    to write), on a worker; the texts are written where the batch runs (_batch_write)."""
+    from ..calibration.session import calibrate
+    from ..lens.files import model_text, to_ocamcalib_text
+    from pathlib import Path
+    out, ocam = st["outputs"][session]
+    cal = calibrate(session, board=st["board"], square_m=st["square"], order=st["order"], warp=st["warp"],
+                    robust=st["robust"], progress=False, use_cache=st["use_cache"], command=st["command"])
+    texts = [(out, model_text(cal.model))] + ([(ocam, to_ocamcalib_text(cal.model))] if ocam else [])
+    return "ok", {"session": str(session), **_summary(cal, Path(out)), "texts": texts}
+
+
+def _batch_write(status, doc):
+    """Write a session's model (and OCamCalib file) atomically, here: the workers need only read."""
+    from .. import atomic
+    doc = dict(doc)
+    for path, text in doc.pop("texts"):
+        atomic.write_text(path, text)
+    return status, doc
+
+
+def _batch_header(w):
+    w = max(w, len("session"))
+    return f"{'session':{w}s}  images  RMS px  worst px  outliers  order  model"
+
+
+def _batch_row(status, d, seconds, w):
+    w, warn = max(w, len("session")), len(d["warnings"])
+    note = f"  {warn} warning(s) (--json lists them)" if warn else ""
+    return (f"{d['session']:{w}s}  {d['images_used']:3d}/{d['images_total']:<3d}  {d['rms_px']:6.3f}  "
+            f"{d['max_px']:8.3f}  {d['outliers']:8d}  {d['order']:5d}  {d['model_path']}{note}")
+
+
+def run_batch_calibrate(a):
+    """`calibkit calibrate S1 S2 ... [-o DIR|PATTERN] [--ocamcalib DIR|PATTERN]`: every session
+    calibrated (on --workers, or --scheduler), one row (or JSON line: calibrate --json's object
+    with its session) per session in input order; every output checked before any work. A
+    session that cannot be calibrated is its row's error (exit 2); the batch goes on."""
+    import os
+    from ..errors import CalibkitError
+    from .batch import batch_runner, run_batch
+    from .common import check_output
+    from ..frames.source import is_video
+    if any(is_video(s) for s in a.session) or a.every or a.frames or a.max_frames is not None:
+        raise CalibkitError("a video (or --every, --frames, --max-frames) is calibrated alone: several sessions "
+                            "are session folders")
+    seen = {}
+    for s in a.session:
+        key = os.path.realpath(s)
+        if key in seen:
+            raise CalibkitError(f"{s}: the same session as {seen[key]}; each session is calibrated once")
+        seen[key] = s
+    board, square = board_args(a)
+    with batch_runner(a) as runner:  # connected before any folder is made
+        models = _session_outputs(a.session, a.output, ".model.json", "-o")
+        ocams = (_session_outputs(a.session, a.ocamcalib, ".calib_results.txt", "--ocamcalib") if a.ocamcalib
+                 else [None] * len(a.session))
+        for o in ocams:
+            if o is not None:
+                check_output(o, inputs=models, flag="--ocamcalib")
+        opts = {"board": board, "square": square, "order": a.order, "warp": not a.no_warp, "robust": not a.no_robust,
+                "use_cache": not a.no_cache, "command": command_line(),
+                "outputs": {s: (os.path.abspath(m), o and os.path.abspath(o)) for s, m, o in zip(a.session, models, ocams)}}
+        return run_batch(list(a.session), _batch_work, _batch_setup, (opts,), row=_batch_row, header=_batch_header,
+                         as_json=a.json, runner=runner, quiet=a.quiet, desc="calibrate", finish=_batch_write,
+                         key="session", unit="session")
+
