@@ -212,3 +212,42 @@ def test_a_progress_bar_leaves_tqdm_and_forking_as_they_were():
     assert set(threading.enumerate()) <= threads  # no monitor thread: workers may still fork
     bar.close()
     assert tqdm.monitor_interval == before  # the caller's setting, not calibkit's
+
+
+# ---- calibrate S1 S2 ...: several sessions -----------------------------------------------------
+
+SYNTH = Path(__file__).resolve().parents[1] / "sessions" / "synth-fisheye"
+
+
+@pytest.mark.parametrize("case", ["same-name", "model-file", "bad-key", "same-session", "ocam-is-model", "video"])
+def test_calibrate_sessions_outputs_are_checked_before_any_work(case, tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    for d in ("x/s", "y/s", "y/t"):
+        (tmp_path / d).mkdir(parents=True)
+    (tmp_path / "clip.mp4").write_bytes(b"")
+    sessions = {"same-name": ["x/s", "y/s"], "same-session": ["x/s", "x/../x/s"], "video": ["x/s", "clip.mp4"]}
+    out = {"model-file": ["-o", "models.json"], "bad-key": ["-o", "m/{stem}.json"],
+           "ocam-is-model": ["-o", "m/{name}.txt", "--ocamcalib", "m/{name}.txt"]}
+    before = sorted(str(p) for p in tmp_path.rglob("*"))
+    code, _, err = cli(capsys, "calibrate", *sessions.get(case, ["x/s", "y/t"]), *out.get(case, []))
+    want = {"same-name": "would both be written", "model-file": "need a folder or a pattern",
+            "bad-key": "{name} only", "same-session": "the same session", "ocam-is-model": "also a model's output",
+            "video": "calibrated alone"}[case]
+    assert code == 2 and err.startswith("calibkit: error: ") and want in err and len(err.splitlines()) == 1
+    assert sorted(str(p) for p in tmp_path.rglob("*")) == before  # nothing written, no folder made
+
+
+@pytest.mark.slow
+def test_calibrate_sessions_are_a_batch(tmp_path, capsys):
+    for name in ("a", "b"):
+        shutil.copytree(SYNTH, tmp_path / name)
+    code, out, _ = cli(capsys, "calibrate", tmp_path / "a", tmp_path / "b", tmp_path / "missing",
+                       "-o", tmp_path / "m" / "{name}.json", "--ocamcalib", tmp_path / "ocam", "--quiet")
+    rows = out.splitlines()
+    assert code == 2 and rows[0].startswith("session") and len(rows) == 1 + 3 + 1
+    assert rows[1].startswith(str(tmp_path / "a")) and rows[1].endswith(str(tmp_path / "m" / "a.json"))
+    assert "error:" in rows[3] and rows[-1].startswith("3 session(s): 2 ok, 0 found nothing, 1 bad")
+    assert sorted(p.name for p in (tmp_path / "m").iterdir()) == ["a.json", "b.json"]
+    assert sorted(p.name for p in (tmp_path / "ocam").iterdir()) == ["a.calib_results.txt", "b.calib_results.txt"]
+    a = json.loads((tmp_path / "m" / "a.json").read_text())
+    assert a["params"] == json.loads((tmp_path / "m" / "b.json").read_text())["params"]  # one process's numpy

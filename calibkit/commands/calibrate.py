@@ -223,13 +223,12 @@ def _summary(cal, out):
 def _session_outputs(sessions, out, suffix, flag):
     """The output of each session for `flag OUT`: OUT with '{name}' is a pattern (the session
     folder's name); otherwise a folder receiving <name><suffix> (OUT None: the current folder).
-    Every output is checked before any work (common.check_output, against every session's
-    files and the other outputs); the folders are made only then. CalibkitError otherwise."""
+    CalibkitError for a pattern with other fields, a file name, two sessions given one output,
+    or a folder that cannot be made; nothing is made here (_make_outputs)."""
     import os
     import string
     from pathlib import Path
     from ..errors import CalibkitError
-    from .common import check_output, session_inputs
     names = [Path(s).resolve().name for s in sessions]
     if out is not None and ("{" in out or "}" in out):
         try:
@@ -243,8 +242,6 @@ def _session_outputs(sessions, out, suffix, flag):
         if out is not None and Path(out).suffix and not os.path.isdir(out):
             raise CalibkitError(f"{flag} {out}: several sessions need a folder or a pattern such as "
                                 f"{Path(out).parent / ('{name}' + Path(out).suffix)}")
-        if out is not None:
-            check_output(out, kind="dir", flag=flag)
         outs = [os.path.join(out or ".", n + suffix) for n in names]
     first = {}
     for s, o in zip(sessions, outs):
@@ -252,14 +249,28 @@ def _session_outputs(sessions, out, suffix, flag):
         if key in first:
             raise CalibkitError(f"{flag} {out or '(default)'}: {first[key]} and {s} would both be written to {o}")
         first[key] = s
-    inputs = [p for s in sessions for p in session_inputs(s)]
     for d in sorted({os.path.dirname(os.path.abspath(o)) for o in outs}):
         check_output(d, kind="dir", flag=flag)
-    for d in sorted({os.path.dirname(os.path.abspath(o)) for o in outs}):
-        os.makedirs(d, exist_ok=True)
-    for o in outs:
-        check_output(o, inputs=inputs, flag=flag)
     return outs
+
+
+def _make_outputs(groups, inputs):
+    """Check every output of groups [(flag, outputs)] against the inputs and the other groups'
+    outputs (common.check_output), what can be told first, then make their folders and check
+    the rest: a refused output leaves no folder made where the check could tell it first."""
+    import os
+    every = [o for _, outs in groups for o in outs]
+    for flag, outs in groups:
+        others = [*inputs, *(o for o in every if o not in outs)]
+        for o in outs:
+            if os.path.isdir(os.path.dirname(os.path.abspath(o))):
+                check_output(o, inputs=others, flag=flag)
+    for d in sorted({os.path.dirname(os.path.abspath(o)) for o in every}):
+        os.makedirs(d, exist_ok=True)
+    for flag, outs in groups:
+        others = [*inputs, *(o for o in every if o not in outs)]
+        for o in outs:
+            check_output(o, inputs=others, flag=flag)
 
 
 def _batch_setup(opts):
@@ -309,7 +320,7 @@ def run_batch_calibrate(a):
     import os
     from ..errors import CalibkitError
     from .batch import batch_runner, run_batch
-    from .common import check_output
+    from .common import session_inputs
     from ..frames.source import is_video
     if any(is_video(s) for s in a.session) or a.every or a.frames or a.max_frames is not None:
         raise CalibkitError("a video (or --every, --frames, --max-frames) is calibrated alone: several sessions "
@@ -323,11 +334,12 @@ def run_batch_calibrate(a):
     board, square = board_args(a)
     with batch_runner(a) as runner:  # connected before any folder is made
         models = _session_outputs(a.session, a.output, ".model.json", "-o")
-        ocams = (_session_outputs(a.session, a.ocamcalib, ".calib_results.txt", "--ocamcalib") if a.ocamcalib
-                 else [None] * len(a.session))
-        for o in ocams:
-            if o is not None:
-                check_output(o, inputs=models, flag="--ocamcalib")
+        ocams = _session_outputs(a.session, a.ocamcalib, ".calib_results.txt", "--ocamcalib") if a.ocamcalib else []
+        same = sorted({os.path.abspath(o) for o in models} & {os.path.abspath(o) for o in ocams})
+        if same:
+            raise CalibkitError(f"--ocamcalib {a.ocamcalib}: {same[0]} is also a model's output (-o)")
+        _make_outputs([("-o", models), ("--ocamcalib", ocams)], [p for s in a.session for p in session_inputs(s)])
+        ocams = ocams or [None] * len(a.session)
         opts = {"board": board, "square": square, "order": a.order, "warp": not a.no_warp, "robust": not a.no_robust,
                 "use_cache": not a.no_cache, "command": command_line(),
                 "outputs": {s: (os.path.abspath(m), o and os.path.abspath(o)) for s, m, o in zip(a.session, models, ocams)}}
