@@ -24,11 +24,14 @@ OpenCV's fisheye calibration on the same corners (ratio = calibkit / peer).
    write of the image), and the goals: ceiling <= 50 ms and laser <= 15 ms per 1280x720
    image in a batch, undistort <= 5 ms plus read and write, info <= 0.5 s.
    `--consumers` runs this part only.
+6. a batch of ../shared/rooms/laser-b's photos (14, and copied to --n-dask 56) on the local
+   pool and on `--scheduler local` (a Dask LocalCluster), new processes, ratio dask / local
+   (benchmarks/bench_cli_dask.py). `--dask` runs this part only.
 
 Figures only; the benchmark asserts nothing. Timings on a shared machine are
 noisy: compare the rows of one run.
 
-Run: .venv/bin/python benchmarks/bench_cli.py [--consumers] [--n 16]
+Run: .venv/bin/python benchmarks/bench_cli.py [--consumers | --dask] [--n 16] [--n-dask 56] [--runs 3]
 """
 
 import json
@@ -140,12 +143,21 @@ def main():
     import argparse
     ap = argparse.ArgumentParser()
     ap.add_argument("--consumers", action="store_true", help="the consumer commands only (part 5)")
+    ap.add_argument("--dask", action="store_true", help="the local pool against --scheduler local only (part 6)")
     ap.add_argument("--n", type=int, default=16, help="images in a batch")
+    ap.add_argument("--n-dask", type=int, default=56, help="photos in part 6's larger batch")
+    ap.add_argument("--runs", type=int, default=3, help="runs of each batch in part 6 (the median)")
     a = ap.parse_args()
+    from bench_cli_dask import dask_vs_local
+    if a.dask:
+        dask_vs_local(a.runs, a.n_dask)
+        return
     if not a.consumers:
         calibrate_part()
     from bench_cli_consumers import consumers
     consumers(a.n)
+    if not a.consumers:
+        dask_vs_local(a.runs, a.n_dask)
 
 
 def calibrate_part():
