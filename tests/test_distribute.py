@@ -5,9 +5,7 @@ before any work. The cluster is a LocalCluster of 2 worker processes of one thre
 once for the module (about 2 s: its tests are slow)."""
 
 import json
-import os
 import shutil
-import signal
 import sys
 from pathlib import Path
 
@@ -46,31 +44,6 @@ def laser_b():
     return [str(LASER_B / n) for n in PNGS], str(LASER_B / "calib_results.txt")
 
 
-try:
-    from distributed.diagnostics.plugin import WorkerPlugin
-except ImportError:  # without the dask extra: the tests that need it fail, saying so; the rest run
-    WorkerPlugin = object
-
-
-class KillOnce(WorkerPlugin):
-    """A worker plugin: the worker that starts the batch's item `index` kills its own process
-    (SIGKILL, as the kernel's OOM killer does), once: a marker file says it was done."""
-
-    def __init__(self, marker, index, always=False):
-        self.marker, self.index, self.always = marker, index, always
-
-    def transition(self, key, start, finish, **kw):
-        if finish != "executing" or not (isinstance(key, str) and key.startswith("calibkit-")
-                                         and key.endswith(f"-{self.index}")):
-            return
-        try:
-            os.close(os.open(self.marker, os.O_CREAT | os.O_EXCL | os.O_WRONLY))
-        except FileExistsError:
-            if not self.always:
-                return
-        os.kill(os.getpid(), signal.SIGKILL)
-
-
 @pytest.fixture(scope="module")
 def cluster(tmp_path_factory):
     import logging
@@ -100,8 +73,10 @@ def lost_items(client, since):
     return out
 
 
-def with_plugin(client, plugin, name, run):
-    client.register_plugin(plugin, name=name)
+def with_plugin(client, args, name, run):
+    """run() with the worker plugin KillOnce(*args) registered on the cluster's workers."""
+    from .dask_plugins import KillOnce
+    client.register_plugin(KillOnce(*args), name=name)
     try:
         return run()
     finally:
@@ -116,7 +91,7 @@ def test_a_worker_killed_mid_batch_loses_no_result(cluster, tmp_path, capsys):
     code0, out0, _ = cli(capsys, *args, "--workers", 1)
     marker = tmp_path / "killed"
     since = len(cluster.get_events("all"))
-    code, out, err = with_plugin(cluster, KillOnce(str(marker), 3), "kill-once",
+    code, out, err = with_plugin(cluster, (str(marker), 3), "kill-once",
                                  lambda: cli(capsys, *args, "--scheduler", cluster.scheduler.address))
     assert marker.exists(), "no worker was killed"
     docs = lines(out)
@@ -140,7 +115,7 @@ def test_an_image_whose_workers_keep_dying_is_its_row(cluster, tmp_path, capsys)
     photos = photos[:3]
     before = cluster.run_on_scheduler(_allowed_failures, 0)
     try:
-        code, out, err = with_plugin(cluster, KillOnce(str(tmp_path / "killed"), 1, always=True), "kill-always",
+        code, out, err = with_plugin(cluster, (str(tmp_path / "killed"), 1, True), "kill-always",
                                      lambda: cli(capsys, "ceiling", *photos, "--model", model, "--height", 2.8,
                                                  "--json", "--quiet", "--scheduler", cluster.scheduler.address))
     finally:
