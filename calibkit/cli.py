@@ -4,6 +4,7 @@
   calibkit calibrate SESSION [-o MODEL]   calibrate the OCam model, print the error table
   calibkit crosscheck SESSION             fit OpenCV's and mrcal's models to the same corners, compare
   calibkit calibrate VIDEO.mp4 [--every 0.25s]   calibrate from the sharp, novel frames of a video
+  calibkit calibrate S1 S2 ... -o models/        several sessions, one model each (a batch)
   calibkit report SESSION|MODEL --out D   an HTML report with plots
   calibkit capture-plan SESSION|MODEL     the least constrained image regions, where to put the board next
   calibkit export MODEL --to T -o FILE    to calibkit, ocamcalib, mrcal or opencv-fisheye
@@ -18,6 +19,9 @@
   calibkit slam experiment                the 2017 thesis's EKF/UKF SLAM experiment, simulated, Monte Carlo
   calibkit slam run SEQUENCE --model M    laser + ceiling + SLAM over an image sequence
   calibkit demo [--out reports/demo]      everything end to end from a rendered lens, one HTML page
+
+The batch commands (laser, ceiling, undistort, calibrate S1 S2 ...) take --scheduler local or
+--scheduler tcp://HOST:PORT to run on a Dask cluster (pip install calibkit[dask]).
 
 Every command that writes does so atomically; bad input gives one line on
 stderr and exit status 2. `calibkit COMMAND --help` for the options.

@@ -44,12 +44,13 @@ def register(sub):
                    help="a model of the lens: images without a board are searched again in rectified views")
     d.set_defaults(run=run_detect)
 
-    from .batch import EXIT_RULE, add_batch_args
+    from .batch import add_batch_args
     c = sub.add_parser("calibrate", help="calibrate the OCam model from a session",
                        description="calibkit calibrate SESSION [-o MODEL.json]: the OCam model and its error table. "
                        "Several sessions (S1 S2 ...) are a batch: one model each (-o a folder, or a pattern with "
                        "{name}, the session folder's name; default ./<name>.model.json), one row or JSON line "
-                       f"per session in input order ({EXIT_RULE.replace('image', 'session')}).")
+                       "per session in input order (several sessions: exit 0 when every session was calibrated, 2 "
+                       "when some could not be, each reported in its row, the batch going on; 3 on an internal error).")
     _session_args(c, several=True)
     c.add_argument("--order", type=_order, default=4, metavar="N|auto",
                    help="polynomial order, 2..6 (default 4), or auto: chosen by error on held-out views")
