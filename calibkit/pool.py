@@ -142,4 +142,3 @@ class Local:
         """(fn(state, item), False) for each item in input order (:func:`imap`); lost is unused."""
         for r in imap(fn, items, setup, setup_args, self.workers, self.pool):
             yield r, False
-
