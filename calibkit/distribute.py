@@ -69,9 +69,13 @@ class Dask:
             if self.address == "local":
                 import logging
                 # processes of one thread each, as calibkit.pool's; no dashboard (bokeh is not a
-                # dependency); the cluster's own log lines (a worker restarted) only from errors up
+                # dependency), the scheduler's HTTP server (health, metrics) on a free local port,
+                # not 8787 (another cluster's: a warning); the cluster's own log lines (a worker
+                # restarted) only from errors up
                 self.cluster = distributed.LocalCluster(n_workers=self.workers, threads_per_worker=1, processes=True,
-                                                        dashboard_address=None, silence_logs=logging.ERROR)
+                                                        dashboard_address="127.0.0.1:0",
+                                                        scheduler_kwargs={"dashboard": False},
+                                                        silence_logs=logging.ERROR)
                 self.client = distributed.Client(self.cluster, set_as_default=False)
             else:
                 self.client = distributed.Client(self.address, set_as_default=False)

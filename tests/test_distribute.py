@@ -51,8 +51,8 @@ def cluster(tmp_path_factory):
     import distributed
     # the workers' caches (remap tables, corners) where the tests' own go (conftest._private_cache)
     env = {"XDG_CACHE_HOME": str(tmp_path_factory.getbasetemp() / "xdg-cache")}
-    lc = distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None,
-                                  silence_logs=logging.ERROR, env=env)
+    lc = distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address="127.0.0.1:0",
+                                  scheduler_kwargs={"dashboard": False}, silence_logs=logging.ERROR, env=env)
     client = distributed.Client(lc, set_as_default=False)
     try:
         yield client
@@ -149,6 +149,31 @@ def test_undistort_and_ceiling_on_the_cluster_give_the_local_results(cluster, tm
     code, out2, _ = cli(capsys, *args, "--scheduler", address)
     assert code == 0 and [d["image"] for d in lines(out2)] == ROOM_IMAGES[:3]
     assert_agree(strip(lines(out2)), strip(lines(out1)))
+
+
+@pytest.mark.slow
+def test_scheduler_local_starts_and_closes_its_own_cluster(tmp_path, capsys):
+    """--scheduler local: a LocalCluster of --workers processes for the run, nothing on stderr
+    (even with the default dashboard port 8787 taken, as by another cluster), none left after."""
+    import socket
+    import threading
+    held = socket.socket()
+    try:
+        held.bind(("127.0.0.1", 8787))
+        held.listen()
+    except OSError:  # taken already: by another cluster, which is the case tested
+        held.close()
+    base = ["undistort", *ROOM_IMAGES[:2], "--model", ROOM_MODEL, "--quiet"]
+    loops = {t for t in threading.enumerate() if "IO loop" in t.name}  # another test's cluster's
+    try:
+        code, text, err = cli(capsys, *base, "-o", tmp_path / "dask", "--scheduler", "local", "--workers", 1)
+    finally:
+        held.close()
+    assert code == 0 and err == "" and "(dask: 1 worker, 1 thread on a LocalCluster)" in text.splitlines()[-1]
+    code, _, _ = cli(capsys, *base, "-o", tmp_path / "local", "--workers", 1)
+    assert code == 0 and all((tmp_path / "dask" / Path(p).name).read_bytes() == (tmp_path / "local" / Path(p).name)
+                             .read_bytes() for p in ROOM_IMAGES[:2])
+    assert {t for t in threading.enumerate() if "IO loop" in t.name} <= loops  # the command's cluster closed
 
 
 @pytest.mark.slow
