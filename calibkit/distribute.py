@@ -68,14 +68,18 @@ class Dask:
         try:
             if self.address == "local":
                 import logging
+                import dask
                 # processes of one thread each, as calibkit.pool's; no dashboard (bokeh is not a
                 # dependency), the scheduler's HTTP server (health, metrics) on a free local port,
                 # not 8787 (another cluster's: a warning); the cluster's own log lines (a worker
-                # restarted) only from errors up
-                self.cluster = distributed.LocalCluster(n_workers=self.workers, threads_per_worker=1, processes=True,
-                                                        dashboard_address="127.0.0.1:0",
-                                                        scheduler_kwargs={"dashboard": False},
-                                                        silence_logs=logging.ERROR)
+                # restarted) only from errors up. No statistical profiler in the workers: it feeds
+                # the dashboard only, and its thread sampling the task's stack every 10 ms cost
+                # 12-19 % of the CPU of a batch of 56 laser photos (2 workers, 2 cores)
+                with dask.config.set({"distributed.worker.profile.enabled": False}):
+                    self.cluster = distributed.LocalCluster(n_workers=self.workers, threads_per_worker=1,
+                                                            processes=True, dashboard_address="127.0.0.1:0",
+                                                            scheduler_kwargs={"dashboard": False},
+                                                            silence_logs=logging.ERROR)
                 self.client = distributed.Client(self.cluster, set_as_default=False)
             else:
                 self.client = distributed.Client(self.address, set_as_default=False)
