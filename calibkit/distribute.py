@@ -17,8 +17,8 @@ with it (its ``remove-worker`` event: the tasks it was processing, started or wa
 results it held that nobody had fetched), on the client's stream before any of them is done
 again, so an item is known to be redone before its result arrives.
 
-Nothing here is imported without the extra: calibkit.pool imports this module only when a
-scheduler is asked for.
+distributed is imported only on entering a Dask (the command layer makes one only for
+--scheduler): without the extra, that is a CalibkitError, and nothing else needs it.
 """
 
 import collections
@@ -50,8 +50,8 @@ def _task(fn, setup, setup_args, run, item):
 
 
 class Dask:
-    """A Dask scheduler as a batch's runner (calibkit.pool.runner): ``with Dask(address, workers)
-    as d: for result, redone in d.imap(...)``. Connecting (or starting the LocalCluster) is
+    """A Dask scheduler as a batch's runner, as calibkit.pool.Local is this machine's: ``with
+    Dask(address, workers) as d: for result, redone in d.imap(...)``. Connecting (or starting the LocalCluster) is
     done on entry: a scheduler that does not answer raises CalibkitError before any work."""
 
     def __init__(self, address="local", workers=2):
@@ -73,8 +73,9 @@ class Dask:
                 # dependency), the scheduler's HTTP server (health, metrics) on a free local port,
                 # not 8787 (another cluster's: a warning); the cluster's own log lines (a worker
                 # restarted) only from errors up. No statistical profiler in the workers: it feeds
-                # the dashboard only, and its thread sampling the task's stack every 10 ms cost
-                # 12-19 % of the CPU of a batch of 56 laser photos (2 workers, 2 cores)
+                # the dashboard only, and its thread sampling the stacks every 10 ms cost a seventh
+                # of a batch's CPU (56 laser photos, 2 workers on 2 cores, two runs each: 20.0-20.3 s
+                # of user + sys with it, 15.9-17.4 s without)
                 with dask.config.set({"distributed.worker.profile.enabled": False}):
                     self.cluster = distributed.LocalCluster(n_workers=self.workers, threads_per_worker=1,
                                                             processes=True, dashboard_address="127.0.0.1:0",
