@@ -249,6 +249,8 @@ def _trusted_contour(model, theta_lim):
         return None
     from ..lens.trusted import clipped
     r = clipped(model.trusted, model, theta_lim)
+    if r.polygon is None or len(r.polygon) < 4:  # no direction trusted: mrcal's empty region (N == 0) says so
+        return np.zeros((0, 2))
     if r.inner_polygon is None:
         return r.polygon
     return np.concatenate([r.polygon, r.inner_polygon[::-1], r.polygon[:1]])
