@@ -196,7 +196,7 @@ def test_a_marker_boards_model_file_is_calibrated_again_with_its_board(tmp_path)
     """capture-plan MODEL and report MODEL calibrate the model's session again
     (recalibrate_model_session): with its board, to the same model."""
     from calibkit.calibration.session import calibrate
-    from calibkit.commands.common import recalibrate_model_session
+    from calibkit.calibration.session import recalibrate_model_session
     from calibkit.lens.files import load_model, save_model
     from calibkit.synth import default_true_model, render_session
     board = _marker_board("charuco")
@@ -211,7 +211,7 @@ def test_a_marker_boards_model_file_is_calibrated_again_with_its_board(tmp_path)
     assert not whole & set(sp["searched"]) and sp["skipped"] >= len(whole) > 0
     assert set(sp["found"]) <= set(sp["searched"]) and sp["seconds"] >= 0
     save_model(cal.model, tmp_path / "m.json")
-    again, b = recalibrate_model_session(load_model(tmp_path / "m.json"), cal.model.provenance["session"],
+    again, b, note = recalibrate_model_session(load_model(tmp_path / "m.json"), cal.model.provenance["session"],
                                          progress=False, log=lambda *_: None, command="test")
-    assert b == board
+    assert b == board and note is None
     assert np.array_equal(again.model.params, cal.model.params)

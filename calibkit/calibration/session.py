@@ -231,6 +231,29 @@ def _missing_rays(cal: Calibration, r, board):
     return p.reshape(-1, 4, 3)[whole].reshape(-1, 3)
 
 
+def recalibrate_model_session(model, session, *, progress=False, log=None, command=None):
+    """(Calibration, Board, note): the session a model file names (its provenance) calibrated
+    again, with the model's board (in its kind's own units) and order, and its board warp: for
+    what needs the corners and covariance a model file does not hold (the report, the capture
+    plan). note: why the figures are not the file's (the session's images changed), else None."""
+    from ..boards import board_from_spec, read_session
+    prov = model.provenance or {}
+    try:
+        board = board_from_spec(prov["board"]) if prov.get("board") else read_session(session).board
+    except CalibkitError:  # a board spec this calibkit cannot read: the session's own
+        board = read_session(session).board
+    (log or (lambda m: None))(f"calibrating the model's session {session} again")
+    cal = calibrate(session, board=board.size, square_m=board.square_m, order=model.order,
+                    warp=prov.get("board_warp_m") is not None, progress=progress, log=log, command=command)
+    used = prov.get("images_used")
+    note = None
+    if isinstance(used, int) and not isinstance(used, bool) and used != len(cal.images):
+        note = (f"the model file was calibrated from {used} image(s) of {session}, which now gives "
+                f"{len(cal.images)}: the figures are those of calibrating its images as they are now, not the "
+                "file's calibration")
+    return cal, board, note
+
+
 def redetect_missed(cal: Calibration, results, session, log=None, use_cache=True, record=None) -> dict:
     """{image: ImageCorners} for the images with no board found, searched again in rectified
     views through cal.model over the off-axis angles the first pass covers (+- RECTIFIED_MARGIN).

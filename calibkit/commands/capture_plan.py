@@ -30,7 +30,7 @@ def _calibration(target, log, progress, command):
     from ..calibration.session import calibrate
     from ..errors import CalibkitError
     from ..lens.files import load_model
-    from .common import recalibrate_model_session
+    from .common import recalibrate_with_warning
     p = Path(target)
     if p.is_dir():
         return calibrate(p, progress=progress, log=log, command=command), read_session(p).board
@@ -42,7 +42,7 @@ def _calibration(target, log, progress, command):
     if not (session and Path(session).is_dir()):
         why = f"its session {session} is not found here" if session else "it names no session it was calibrated from"
         raise CalibkitError(f"{target}: a plan needs the corners and a model file holds no covariance; {why}")
-    return recalibrate_model_session(model, session, progress=progress, log=log, command=command)
+    return recalibrate_with_warning(model, session, progress=progress, log=log, command=command)
 
 
 def _lines(plan) -> list:

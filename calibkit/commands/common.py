@@ -239,22 +239,10 @@ def check_flag(command, flag, value):
     return check_range(value, flag, lo, hi, lo_open=lo_open, hi_open=hi_open, unit=unit, override=override)
 
 
-def recalibrate_model_session(model, session, *, progress, log, command):
-    """(Calibration, Board): the session a model file names (its provenance) calibrated again,
-    with the model's board (in its kind's own units) and order, and its board warp. For the
-    commands that need the corners and covariance a model file does not hold (report, capture-plan)."""
-    from ..boards import read_session
-    from ..calibration.session import calibrate
-    from ..report import board_of
-    prov = model.provenance or {}
-    board = board_of(prov) or read_session(session).board
-    log(f"calibrating the model's session {session} again")
-    cal = calibrate(session, board=board.size, square_m=board.square_m, order=model.order,
-                    warp=prov.get("board_warp_m") is not None, progress=progress, log=log, command=command)
-    used = prov.get("images_used")
-    if isinstance(used, int) and not isinstance(used, bool) and used != len(cal.images):
-        # the session changed since the file was made: what follows describes today's calibration
-        eprint(f"calibkit: warning: the model file was calibrated from {used} image(s) of {session}, which now "
-               f"gives {len(cal.images)}: the figures are those of calibrating its images as they are now, not "
-               "the file's calibration")
+def recalibrate_with_warning(model, session, *, progress, log, command):
+    """calibration.session.recalibrate_model_session with its note, if any, printed as a warning."""
+    from ..calibration.session import recalibrate_model_session as again
+    cal, board, note = again(model, session, progress=progress, log=log, command=command)
+    if note:
+        eprint(f"calibkit: warning: {note}")
     return cal, board

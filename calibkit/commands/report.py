@@ -82,7 +82,7 @@ def _worst_difference_px(model, reference):
 def _model_report(path, out, crosscheck, command):
     from ..lens.files import load_model
     from ..report import write_report
-    from .common import recalibrate_model_session
+    from .common import recalibrate_with_warning
     model = load_model(path)
     prov = model.provenance or {}
     session = prov.get("session")
@@ -93,7 +93,7 @@ def _model_report(path, out, crosscheck, command):
                  "uncertainty, cross-check)."]
         _say("model-only report: " + why)
         return write_report(out, cal=None, model=model, command=command, notes=notes)
-    cal, board = recalibrate_model_session(model, session, progress=True, log=_say, command=command)
+    cal, board = recalibrate_with_warning(model, session, progress=True, log=_say, command=command)
     d = _worst_difference_px(cal.model, model)
     notes = [f"Model file {path}: the parameter table and the θ(ρ) curve show the file's model. The data pages "
              f"(errors, coverage, poses, uncertainty{', cross-check' if crosscheck else ''}) come from "
