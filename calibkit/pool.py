@@ -35,10 +35,13 @@ def one_cv2_thread():
 
 
 def progress(iterable=None, **kw):
-    """A tqdm bar that starts no monitor thread, so that workers can still be forked beside it
-    (:func:`fork_safe`); kw as tqdm's. tqdm starts its monitor when a bar is made, so its
-    class setting is lifted for this bar only and the caller's is left as it was."""
+    """calibkit's one progress bar: a tqdm bar on stderr (kw as tqdm's) that starts no monitor
+    thread, so that workers can still be forked beside it (:func:`fork_safe`). tqdm starts its
+    monitor when a bar is made, so its class setting is lifted for this bar only and the
+    caller's is left as it was."""
+    import sys
     from tqdm import tqdm
+    kw.setdefault("file", sys.stderr)
     before, tqdm.monitor_interval = tqdm.monitor_interval, 0
     try:
         return tqdm(iterable, **kw)

@@ -73,8 +73,8 @@ def run_crosscheck(cal, board: Board, *, peers=PEERS, log=None, progress=False, 
     fits = []
     it = peers
     if progress:
-        from tqdm import tqdm
-        it = tqdm(peers, desc="cross-check", unit="model", file=sys.stderr)
+        from ..pool import progress
+        it = progress(peers, desc="cross-check", unit="model", file=sys.stderr)
     for p in it:
         say(f"fitting {p}")
         if p == "mrcal-splined":

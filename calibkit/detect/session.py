@@ -23,8 +23,8 @@ def _bar(progress, total, name):
     anyway, for calibkit's own version)."""
     if not progress:
         return contextlib.nullcontext(types.SimpleNamespace(update=lambda n=1: None))
-    from tqdm import tqdm
-    return tqdm(total=total, desc=f"corners {name}", unit="img", file=sys.stderr)
+    from ..pool import progress
+    return progress(total=total, desc=f"corners {name}", unit="img", file=sys.stderr)
 
 
 def image_name(session: Session, p: Path) -> str:

@@ -15,12 +15,12 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-from tqdm import tqdm
 
 from .. import atomic
 from ..boards import Board, board_toml
 from ..detect import detect_image
 from ..errors import CalibkitError
+from ..pool import progress as progress_bar
 from ..jsonable import dumps
 from .select import BLUR_FACTOR, COVERAGE_GRID, DUPLICATE_FRACTION, MAX_FRAMES, SHARP_QUANTILE, select_frames
 from .sharpness import edge_measures
@@ -37,7 +37,7 @@ def scan_frames(source, board: Board, every, *, progress=True):
     the median contrast of the video's boards."""
     frames, total, fps = frame_source(source, every)
     out, size = [], None
-    bar = tqdm(frames, total=total, desc=f"frames {Path(source).name}", unit="frame", file=sys.stderr,
+    bar = progress_bar(frames, total=total, desc=f"frames {Path(source).name}", unit="frame", file=sys.stderr,
                disable=not progress)
     for f in bar:
         fsize = (int(f.gray.shape[1]), int(f.gray.shape[0]))

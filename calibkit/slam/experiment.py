@@ -202,7 +202,7 @@ def _summary(name, filt, n_lm, results, truths):
 
 def run_experiment(runs=15, filters=("ekf", "ukf"), landmarks=(1, 3, 4), seed=0, progress=True):
     """All cases over `runs` seeded runs (the same runs for every case). Returns (cases [dict], settings dict)."""
-    from tqdm import tqdm
+    from ..pool import progress as progress_bar
     runs = int(runs)
     if runs < 1:
         raise CalibkitError(f"runs = {runs}: need at least 1 Monte Carlo run")
@@ -218,7 +218,7 @@ def run_experiment(runs=15, filters=("ekf", "ukf"), landmarks=(1, 3, 4), seed=0,
     cases = [("odometry only", "ekf", 0, False)] + [(f"{f.upper()} SLAM, {n} landmark{'s' * (n > 1)}", f, int(n), True)
                                                      for f in filters for n in landmarks]
     out = []
-    bar = tqdm(total=len(cases) * runs, desc="slam experiment", unit="run", file=sys.stderr, disable=not progress)
+    bar = progress_bar(total=len(cases) * runs, desc="slam experiment", unit="run", file=sys.stderr, disable=not progress)
     for name, f, n, slam in cases:
         res = []
         for d in data:

@@ -140,8 +140,8 @@ def run_sequence(seq, model, *, filter="ekf", observation="range_bearing", progr
     the filter then takes them in step order. height : (mean_m, sigma_m) of the ceiling's
     height measured once (a tape, the laser): the prior of every photo instead of the
     photos' laser heights (each photo's laser height is still gated against it)."""
-    from tqdm import tqdm
 
+    from ..pool import progress as progress_bar
     from .filter import Slam, SlamConfig
     r = seq.robot
     ts = r.ts_s if r.ts_s is not None else float(np.median(seq.dt_s))
@@ -169,7 +169,7 @@ def run_sequence(seq, model, *, filter="ekf", observation="range_bearing", progr
     slam = Slam(cfg, pose0, np.diag(np.square(P0_SIGMA)))
     photos = []
     it = range(seq.n_steps)
-    bar = tqdm(it, desc="slam", unit="step", disable=not progress, leave=False)
+    bar = progress_bar(it, desc="slam", unit="step", disable=not progress, leave=False)
     for k in bar:
         path = seq.images[k]
         if path is not None:

@@ -58,10 +58,10 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-from tqdm import tqdm
 
 from .. import atomic
 from ..errors import CalibkitError
+from ..pool import progress as progress_bar
 from ..jsonable import jsonable
 from ..lens.files import CONVENTIONS, model_to_dict, save_model
 from ..lens.model import CameraModel
@@ -393,7 +393,7 @@ def render_room_set(out_dir, model=None, *, n=12, seed=0, heights=(2.2, 3.2), pr
     with atomic.building_dir(out, overwrite) as tmp:
         (tmp / "images").mkdir()
         records = []
-        for k in tqdm(range(n), desc=f"render {out.name}", unit="image", disable=not progress, file=sys.stderr):
+        for k in progress_bar(range(n), desc=f"render {out.name}", unit="image", disable=not progress, file=sys.stderr):
             rng = np.random.default_rng(seqs[k])
             effects = {"glints": k % 3 == 1, "bright_window": k % 4 == 2, "laser_on": k % 6 != 5}
             room, pose, glints = random_scene(rng, heights=(lo, hi), bright_window=effects["bright_window"],

@@ -44,11 +44,11 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-from tqdm import tqdm
 
 from .._jax import jax, jnp
 from .. import atomic
 from ..errors import CalibkitError
+from ..pool import progress as progress_bar
 from ..jsonable import jsonable
 from ..lens.files import CONVENTIONS, save_model
 from ..lens.presets import upward_fisheye_model
@@ -197,7 +197,7 @@ def _render_photos(tmp, model, room, poses, photo_steps, s_photos, laser, camera
     images = [None] * steps
     records = []
     prng = [np.random.default_rng(s) for s in s_photos.spawn(len(photo_steps))]
-    for i, k in enumerate(tqdm(photo_steps, desc=desc, unit="photo", disable=not progress, file=sys.stderr)):
+    for i, k in enumerate(progress_bar(photo_steps, desc=desc, unit="photo", disable=not progress, file=sys.stderr)):
         rng = prng[i]
         x, y, h = poses[k]
         pose = CameraPose(float(x), float(y), camera_z_m, float(h + yaw_offset_rad))

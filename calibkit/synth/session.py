@@ -26,13 +26,13 @@ from pathlib import Path
 import cv2
 import numpy as np
 from scipy.spatial.transform import Rotation
-from tqdm import tqdm
 
 from .._jax import jax, jnp
 from .. import atomic
 from ..boards import Board, board_points, board_table, board_toml, grid_coordinates
 from ..targets import rasterize, target_layout
 from ..errors import CalibkitError
+from ..pool import progress as progress_bar
 from ..lens.files import CONVENTIONS, model_to_dict, save_model
 from ..lens.model import CameraModel
 from ..lens.presets import DEFAULT_PARAMS, DEFAULT_SIZE, default_true_model, is_default_true_model
@@ -472,7 +472,7 @@ def render_session(out_dir, model=None, *, board=Board(9, 6, 0.04), views=15, se
     with atomic.building_dir(out, overwrite) as tmp:
         (tmp / "images").mkdir()
         records = []
-        for k in tqdm(range(views), desc=f"render {out.name}", unit="view", disable=not progress, file=sys.stderr):
+        for k in progress_bar(range(views), desc=f"render {out.name}", unit="view", disable=not progress, file=sys.stderr):
             rvec, tvec = poses[k]
             img = render_view(model, board, rvec, tvec, supersample=supersample, blur_px=blur_px,
                               noise_sigma=noise_sigma, vignetting=vignetting, margin_squares=MARGIN_SQUARES,

@@ -18,11 +18,11 @@ import cv2
 import numpy as np
 from scipy.interpolate import CubicSpline
 from scipy.spatial.transform import Rotation, RotationSpline
-from tqdm import tqdm
 
 from .. import atomic
 from ..boards import Board, board_points, board_table
 from ..errors import CalibkitError
+from ..pool import progress as progress_bar
 from ..lens.files import CONVENTIONS, model_to_dict, save_model
 from .session import MARGIN_SQUARES, board_centre, random_poses, render_view
 
@@ -98,7 +98,7 @@ def render_video(out, model, *, board=Board(9, 6, 0.04), seconds=12.0, fps=8.0, 
         raise CalibkitError(f"OpenCV cannot write {out.suffix} ({codec}) videos here")
     frames = []
     try:
-        for k in tqdm(range(n), desc=f"render {out.name}", unit="frame", disable=not progress, file=sys.stderr):
+        for k in progress_bar(range(n), desc=f"render {out.name}", unit="frame", disable=not progress, file=sys.stderr):
             t = k / fps
             rvec, tvec = pose(t)
             blur = 0.0
