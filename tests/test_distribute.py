@@ -11,9 +11,9 @@ from pathlib import Path
 
 import pytest
 
-from calibkit.cli import main
 
 from .agree import assert_agree
+from .test_batch import cli, lines
 
 LASER_B = Path(__file__).resolve().parents[2] / "shared" / "rooms" / "laser-b"
 PNGS = ["laser_00.png", "laser_02.png", "laser_06.png", "laser_08.png", "laser_09.png", "laser_10.png"]
@@ -23,14 +23,6 @@ ROOM_IMAGES = sorted(str(p) for p in (ROOMS / "images").glob("*.png"))
 SYNTH = Path(__file__).resolve().parents[1] / "sessions" / "synth-fisheye"
 
 
-def cli(capsys, *args):
-    code = main([str(a) for a in args])
-    out, err = capsys.readouterr()
-    return code, out, err
-
-
-def lines(out):
-    return [json.loads(ln) for ln in out.splitlines() if ln.strip()]
 
 
 def strip(docs, *keys):

@@ -210,6 +210,21 @@ def run_batch(paths, work, setup, setup_args, *, row, header, as_json, runner, q
     return 2 if counts["bad"] else 1 if counts["none"] else 0
 
 
+def distinct_outputs(sources, outs, flag, shown) -> None:
+    """CalibkitError when two sources would be written to one output, or an output's folder
+    cannot be made (check_output); shown: the flag's value as the user gave it. Nothing is made."""
+    from ..errors import CalibkitError
+    from .common import check_output
+    first = {}
+    for src, o in zip(sources, outs):
+        key = os.path.abspath(o)
+        if key in first:
+            raise CalibkitError(f"{flag} {shown}: {first[key]} and {src} would both be written to {o}")
+        first[key] = src
+    for d in sorted({os.path.dirname(os.path.abspath(o)) for o in outs}):
+        check_output(d, kind="dir", flag=flag)
+
+
 def name_outputs(images, out, inputs, flag="-o", check=None) -> list:
     """The output path of each image for `-o OUT`: OUT with '{stem}' or '{name}' is a pattern
     (`out/{stem}.png`: the input's file name without, or with, its suffix); otherwise OUT is a
@@ -237,14 +252,7 @@ def name_outputs(images, out, inputs, flag="-o", check=None) -> list:
                                 f"{Path(out).parent / ('{stem}' + Path(out).suffix)}")
         check_output(out, kind="dir", flag=flag)
         outs = [os.path.join(out, Path(p).name) for p in images]
-    first = {}
-    for img, o in zip(images, outs):
-        key = os.path.abspath(o)
-        if key in first:
-            raise CalibkitError(f"{flag} {out}: {first[key]} and {img} would both be written to {o}")
-        first[key] = img
-    for d in sorted({os.path.dirname(os.path.abspath(o)) for o in outs}):
-        check_output(d, kind="dir", flag=flag)
+    distinct_outputs(images, outs, flag, out)
     if check is not None:
         check(outs)
     srcs = [*images, *inputs]

@@ -244,14 +244,8 @@ def _session_outputs(sessions, out, suffix, flag):
             raise CalibkitError(f"{flag} {out}: several sessions need a folder or a pattern such as "
                                 f"{Path(out).parent / ('{name}' + Path(out).suffix)}")
         outs = [os.path.join(out or ".", n + suffix) for n in names]
-    first = {}
-    for s, o in zip(sessions, outs):
-        key = os.path.abspath(o)
-        if key in first:
-            raise CalibkitError(f"{flag} {out or '(default)'}: {first[key]} and {s} would both be written to {o}")
-        first[key] = s
-    for d in sorted({os.path.dirname(os.path.abspath(o)) for o in outs}):
-        check_output(d, kind="dir", flag=flag)
+    from .batch import distinct_outputs
+    distinct_outputs(sessions, outs, flag, out or "(default)")
     return outs
 
 
