@@ -8,6 +8,8 @@ Public API (one flat namespace, imported lazily so the CLI starts fast)::
     cal = calibkit.calibrate("sessions/synth-fisheye")  # -> Calibration (cal.model, cal.stats())
 """
 
+from typing import TYPE_CHECKING
+
 _API = {
     "load_model": ("calibkit.lens.files", "load_model"),
     "save_model": ("calibkit.lens.files", "save_model"),
@@ -24,6 +26,19 @@ _API = {
 }
 
 __all__ = list(_API)
+
+if TYPE_CHECKING:  # what a type checker and an editor see; at run time each name is imported on first use
+    from .boards import Board, read_session
+    from .calibration.pipeline import Calibration, solve
+    from .calibration.session import calibrate
+    from .detect import detect_session
+    from .errors import CalibkitError
+    from .lens.files import load_model, save_model, save_ocamcalib
+    from .lens.model import CameraModel, make_model
+
+
+def __dir__():
+    return sorted({*globals(), *__all__})
 
 
 def __getattr__(name):

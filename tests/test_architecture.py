@@ -326,3 +326,18 @@ def test_no_private_name_crosses_a_module():
             if private and any(t != mod for t in _resolve(mod, path.name == "__init__.py", node)):
                 crossing.append(f"{mod}: from {'.' * node.level}{node.module or ''} import {', '.join(private)}")
     assert not crossing, crossing
+
+
+def test_the_facade_lists_its_api_and_types_it():
+    """dir(calibkit) holds every public name, each resolves to its module's object, and the
+    type checker's imports (TYPE_CHECKING) name the same objects as the lazy table."""
+    import calibkit
+    import importlib
+    assert set(calibkit.__all__) <= set(dir(calibkit))
+    for name, (mod, attr) in calibkit._API.items():
+        assert getattr(calibkit, name) is getattr(importlib.import_module(mod), attr)
+    tree = ast.parse(MODULES["calibkit"].read_text())
+    typed = {a.asname or a.name for n in ast.walk(tree) if isinstance(n, ast.If) and getattr(n.test, "id", "") ==
+             "TYPE_CHECKING" for s in n.body if isinstance(s, ast.ImportFrom) for a in s.names}
+    assert typed == set(calibkit.__all__)
+    assert (ROOT / "py.typed").is_file()
