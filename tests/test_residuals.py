@@ -160,3 +160,34 @@ def test_a_calibration_imports_neither_jax_nor_scipy(tmp_path):
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
                          env={**__import__("os").environ, "PYTHONPATH": str(root)})
     assert out.stdout.strip() == "[]"
+
+
+def test_a_view_left_out_of_a_bow_term_is_not_bent_by_it():
+    """bow (V, 2): a view whose x (y) term is 0 projects as if that warp term were 0 for it alone,
+    the other views as before; the Jacobian with the mask against central differences."""
+    order = 4
+    x, P, extent, rb = problem(order, seed=5)
+    V = (len(x) - layout.n_intrinsics(order) - res.N_WARP) // 6
+    bow = np.ones((V, 2))
+    bow[1] = 0.0   # place on the board unknown: no bow
+    bow[2, 1] = 0.0  # column known, row not: the x term only
+    q = res.project(x, P, extent, order, V, rb, bow=bow)
+    full = res.project(x, P, extent, order, V, rb)
+    keep = [v for v in range(V) if v not in (1, 2)]
+    assert np.array_equal(q[keep], full[keep])
+    flat, xonly = x.copy(), x.copy()
+    flat[-2:] = 0.0
+    xonly[-1] = 0.0
+    assert np.allclose(q[1], res.project(flat, P, extent, order, V, rb)[1], atol=1e-9)
+    assert np.allclose(q[2], res.project(xonly, P, extent, order, V, rb)[2], atol=1e-9)
+    w = np.ones(q.shape[:2])
+    _, Jg, Jp = res.residuals(x, P, q, w, order, V, extent, rb, jacobian=True, bow=bow)
+    J = res.dense_jacobian(Jg, Jp, order)
+    h = 1e-4 / np.max(np.abs(J), axis=0)
+    fd = np.column_stack([(res.residuals(x + hk, P, q, w, order, V, extent, rb, bow=bow)
+                           - res.residuals(x - hk, P, q, w, order, V, extent, rb, bow=bow)) / (2 * hk.sum())
+                          for hk in np.diag(h)])
+    assert np.max(np.abs(J - fd) / np.max(np.abs(J), axis=0)) < 1e-5
+    # view 1's rows have no warp column, view 2's no y-term column
+    Jw = Jg[..., -2:].reshape(V, -1, 2)
+    assert not Jw[1].any() and not Jw[2, :, 1].any() and Jw[2, :, 0].any()

@@ -31,11 +31,12 @@ def _folds(n_views, k, seed):
     return [np.sort(perm[i::k]) for i in range(k)]
 
 
-def heldout_errors(train, q_test, P, board, rvecs0, tvecs0):
+def heldout_errors(train, q_test, P, board, rvecs0, tvecs0, bow=None):
     """(V_test, N) pixel errors of held-out views under a training calibration.
 
     Each held-out pose starts from (rvecs0, tvecs0) (V_test, 3) and is refined with
-    the intrinsics and the bow fixed; NaN where a corner is unobserved."""
+    the intrinsics and the bow fixed; NaN where a corner is unobserved. bow : (V_test, 2)
+    the bow's terms that bend each held-out view (residuals.view_basis), None: both."""
     m = train.model
     order = m.order
     xi = gauge.reduced_params(m.params, order)
@@ -47,18 +48,18 @@ def heldout_errors(train, q_test, P, board, rvecs0, tvecs0):
     extent = np.ptp(P[:, :2], axis=0)  # the corner grid's span (AprilGrid: tags and gaps), m
     rho_bracket = 1.05 * m.rho_max
     observed = np.isfinite(q_test[..., 0]).astype(float)
-    x, _ = refine.solve(x0, P, q_test, observed, order, free, extent, rho_bracket)
-    pred = refine.project(x, P, extent, order, len(q_test), rho_bracket)
+    x, _ = refine.solve(x0, P, q_test, observed, order, free, extent, rho_bracket, bow=bow)
+    pred = refine.project(x, P, extent, order, len(q_test), rho_bracket, bow=bow)
     return np.linalg.norm(pred - q_test, axis=-1)
 
 
 def select_order(q, images, board, image_size, *, orders=ORDERS, folds=FOLDS, seed=0, warp=True, robust=True,
-                 provenance=None, log=None):
+                 provenance=None, log=None, bow=None):
     """Calibrate at each order, score it on held-out views, pick one.
 
-    q : (V, N, 2) corners px (NaN = unobserved).  Returns (chosen order, the
-    calibration at that order on all views, table rows: order, params,
-    rms_px and rms_all_px in-sample, heldout_rms_px, heldout_median_px, chosen)."""
+    q : (V, N, 2) corners px (NaN = unobserved); bow : (V, 2) or None, as for `pipeline.solve`.
+    Returns (chosen order, the calibration at that order on all views, table rows: order,
+    params, rms_px and rms_all_px in-sample, heldout_rms_px, heldout_median_px, chosen)."""
     from ..boards import board_points
     say = log or (lambda s: None)
     q = np.asarray(q, np.float64)
@@ -67,12 +68,13 @@ def select_order(q, images, board, image_size, *, orders=ORDERS, folds=FOLDS, se
                             f"{q.shape[0]} found")
     k = min(folds, q.shape[0] // MIN_VIEWS) if q.shape[0] >= 2 * MIN_VIEWS else 2
     P = board_points(board)
+    bow = np.ones((q.shape[0], 2)) if bow is None else np.asarray(bow, np.float64)
     rows, fits = [], {}
     for order in orders:
         say(f"order {order}: calibrating on all {q.shape[0]} views, then {k} folds held out")
         try:
             full = solve(q, images, board, image_size, order=order, warp=warp, robust=robust,
-                         provenance=provenance)
+                         provenance=provenance, bow=bow)
         except CalibkitError as e:
             rows.append({"order": order, "params": layout.n_params(order), "failed": str(e)})
             continue
@@ -85,12 +87,12 @@ def select_order(q, images, board, image_size, *, orders=ORDERS, folds=FOLDS, se
                 continue
             try:
                 train = solve(q[train_ids], [images[i] for i in train_ids], board, image_size, order=order,
-                              warp=warp, robust=robust)
+                              warp=warp, robust=robust, bow=bow[train_ids])
             except CalibkitError:
                 errs.append(np.full((len(test), q.shape[1]), np.inf))
                 continue
             j = [idx[images[i]] for i in test]
-            errs.append(heldout_errors(train, q[test], P, board, full.rvecs[j], full.tvecs[j]))
+            errs.append(heldout_errors(train, q[test], P, board, full.rvecs[j], full.tvecs[j], bow[test]))
         st_in = full.stats()
         held = error_stats(np.concatenate([e.ravel() for e in errs])) if errs else error_stats([])
         fits[order] = full

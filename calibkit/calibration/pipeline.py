@@ -62,6 +62,9 @@ class Calibration:
     # calibration.modelerror.residual_split of the inliers: the residual's noise and systematic
     # (model error) parts, px; None without neighbouring inlier corners
     model_error: dict | None = None
+    # (V, 2) which of the bow's two terms bend each view (residuals.view_basis): 0 where a partial
+    # checkerboard view's column (row) numbers on the board are unknown; None: every view, both
+    bow: np.ndarray | None = None
 
     def warnings(self) -> list:
         """What a user should know before trusting the figures, in words.
@@ -192,10 +195,11 @@ def _check_diversity(rvecs, tvecs, images):
 
 
 def solve(corners, images, board: Board, image_size, order=4, warp=True, robust=True,
-          provenance=None, log=None) -> Calibration:
+          provenance=None, log=None, bow=None) -> Calibration:
     """Calibrate an ocam`order` model from corners (V, N, 2) px (NaN = unobserved).
 
     images : V names.  warp : also estimate the board's bow (2 parameters).
+    bow : (V, 2) or None: which of the bow's terms bend each view (residuals.view_basis).
     robust : Huber-weighted refinement, then reject corners beyond 4.3 sigma and
     images whose corners mostly fail. log : optional callable(str) for progress.
     """
@@ -205,6 +209,7 @@ def solve(corners, images, board: Board, image_size, order=4, warp=True, robust=
         raise CalibkitError(f"order {order} unsupported (2..6)")
     q = np.asarray(corners, dtype=np.float64)
     images = list(images)
+    bow = None if bow is None or np.all(bow) else np.asarray(bow, np.float64)
     rejected = []
     if q.shape[0] < MIN_VIEWS:
         raise CalibkitError(f"only {q.shape[0]} usable view(s); calibration needs at least {MIN_VIEWS}")
@@ -217,7 +222,7 @@ def solve(corners, images, board: Board, image_size, order=4, warp=True, robust=
 
     def lm(x, weights, free, q):
         nonlocal iters
-        x, it = refine.solve(x, P, q, weights, order, free, extent, rho_bracket)
+        x, it = refine.solve(x, P, q, weights, order, free, extent, rho_bracket, bow=bow)
         iters += it
         return x
 
@@ -235,12 +240,12 @@ def solve(corners, images, board: Board, image_size, order=4, warp=True, robust=
     inlier = observed
     if robust:
         for _ in range(3):
-            res = _residuals(x, P, q, order, extent, rho_bracket)
+            res = _residuals(x, P, q, order, extent, rho_bracket, bow)
             e = np.linalg.norm(res, axis=-1)
             sigma = _robust_sigma(res[inlier])
             huber = np.where(e <= HUBER_SIGMAS * sigma, 1.0, HUBER_SIGMAS * sigma / np.maximum(e, 1e-12))
             x = lm(x, np.where(inlier, huber, 0.0), free, q)
-        res = _residuals(x, P, q, order, extent, rho_bracket)
+        res = _residuals(x, P, q, order, extent, rho_bracket, bow)
         sigma = _robust_sigma(res[inlier])
         gate = max(OUTLIER_SIGMAS * sigma, OUTLIER_FLOOR_PX)
         inlier = inlier & (np.linalg.norm(res, axis=-1) <= gate)
@@ -251,14 +256,15 @@ def solve(corners, images, board: Board, image_size, order=4, warp=True, robust=
             xi, poses, w = refine.unpack(x, order, q.shape[0])
             x = refine.pack(xi, poses[keep, :3], poses[keep, 3:], w)
             q, inlier, observed, images = q[keep], inlier[keep], observed[keep], [images[i] for i in keep]
+            bow = None if bow is None else bow[keep]
             free = _free(x.size, warp)
         x = lm(x, inlier.astype(float), free, q)
-    res = _residuals(x, P, q, order, extent, rho_bracket)
+    res = _residuals(x, P, q, order, extent, rho_bracket, bow)
     e = np.linalg.norm(res, axis=-1)
     outliers = _outlier_list(e, observed & ~inlier, images)
     say(f"{iters} LM iterations; RMS {np.sqrt(np.nanmean(e[inlier] ** 2)):.3f} px over {int(inlier.sum())} corners"
         "; uncertainty")
-    cov, sigma2 = refine.covariance(x, P, q, inlier.astype(float), order, free, extent, rho_bracket)
+    cov, sigma2 = refine.covariance(x, P, q, inlier.astype(float), order, free, extent, rho_bracket, bow)
     sd = np.sqrt(np.maximum(np.diag(cov)[:ni], 0.0))
     stdev = np.asarray(gauge.full_params(sd, order))
     xi, poses, w = refine.unpack(x, order, q.shape[0])
@@ -271,7 +277,7 @@ def solve(corners, images, board: Board, image_size, order=4, warp=True, robust=
                        warp_m=w if warp else None, observed=q, predicted=q + res,
                        inlier=inlier, outliers=outliers, rejected=rejected, sigma_px=math.sqrt(sigma2),
                        iterations=iters, seconds=time.perf_counter() - t0, cov_intrinsics=cov[:ni, :ni],
-                       model_error=residual_split(model, q, q + res, inlier, board.cols))
+                       model_error=residual_split(model, q, q + res, inlier, board.cols), bow=bow)
 
 
 def _linear_start(P, q, image_size, order, images):
@@ -311,6 +317,6 @@ def _free(n, warp):
     return np.arange(n) < (n if warp else n - refine.N_WARP)
 
 
-def _residuals(x, P, q, order, extent, rho_bracket):
+def _residuals(x, P, q, order, extent, rho_bracket, bow=None):
     """(V, N, 2) model - observed, px; NaN where unobserved."""
-    return refine.project(x, P, extent, order, q.shape[0], rho_bracket) - q
+    return refine.project(x, P, extent, order, q.shape[0], rho_bracket, bow=bow) - q

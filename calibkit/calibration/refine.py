@@ -120,10 +120,11 @@ def levenberg_marquardt(fun, z0, maxiter):
     return (g, p), it
 
 
-def solve(x0, P, q, weights, order, free, extent, rho_bracket, maxiter=100):
+def solve(x0, P, q, weights, order, free, extent, rho_bracket, maxiter=100, bow=None):
     """LM from x0 over the unknowns where free (bool, like x0) is set; returns (x, iterations).
 
-    P (N, 3) board points, m; q (V, N, 2) px, NaN = unobserved; weights (V, N).
+    P (N, 3) board points, m; q (V, N, 2) px, NaN = unobserved; weights (V, N);
+    bow (V, 2) or None: the warp terms that bend each view (residuals.view_basis).
     Columns are scaled to unit norm at x0 so that the damping (mu I) acts evenly
     on coefficients whose sizes differ by 1e12 (a0 vs a4); fixed unknowns get a
     zero scale.
@@ -132,7 +133,7 @@ def solve(x0, P, q, weights, order, free, extent, rho_bracket, maxiter=100):
     qz, sqrt_w = _prepare(q, weights)
     x0 = np.asarray(x0, np.float64)
     args = (P, qz, sqrt_w, order, V, extent, rho_bracket)
-    r0, blocks0 = residuals(x0, *args, jacobian="lazy")
+    r0, blocks0 = residuals(x0, *args, jacobian="lazy", bow=bow)
     Jg, Jp = blocks0()
     col = np.sqrt(join(np.sum(Jg * Jg, axis=(0, 1)), np.sum(Jp * Jp, axis=1), order))
     D = np.where(free & (col > 0), 1.0 / np.where(col > 0, col, 1.0), 0.0)
@@ -146,7 +147,7 @@ def solve(x0, P, q, weights, order, free, extent, rho_bracket, maxiter=100):
         if np.array_equal(last["x"], x):
             r, blocks = last["r"], last["blocks"]
         else:
-            r, blocks = residuals(x, *args, jacobian="lazy")
+            r, blocks = residuals(x, *args, jacobian="lazy", bow=bow)
             last.update(x=x, r=r, blocks=blocks)
         if not jacobian:
             return r
@@ -157,16 +158,18 @@ def solve(x0, P, q, weights, order, free, extent, rho_bracket, maxiter=100):
     return x0 + D * join(zg, zp, order), it
 
 
-def covariance(x, P, q, weights, order, free, extent, rho_bracket):
+def covariance(x, P, q, weights, order, free, extent, rho_bracket, bow=None):
     """Covariance (n_free, n_free) of the free unknowns, sigma^2 (J^T W J)^-1 at the
-    solution, with sigma^2 the observed residual variance per coordinate, and sigma^2.
+    solution, with sigma^2 the observed residual variance per coordinate, and sigma^2
+    (bow as for `solve`).
 
     It measures the sampling error of the parameters under the model; it says
     nothing about model error.
     """
     V = q.shape[0]
     qz, sqrt_w = _prepare(q, weights)
-    r, Jg, Jp = residuals(np.asarray(x, np.float64), P, qz, sqrt_w, order, V, extent, rho_bracket, jacobian=True)
+    r, Jg, Jp = residuals(np.asarray(x, np.float64), P, qz, sqrt_w, order, V, extent, rho_bracket, jacobian=True,
+                          bow=bow)
     Fg, Fp = split(np.asarray(free, float), order, V)
     m = int(np.count_nonzero(sqrt_w)) * 2
     sigma2 = float(r @ r) / max(m - int(np.count_nonzero(free)), 1)

@@ -54,6 +54,17 @@ def warped_board(P, warp, extent):
     return out
 
 
+def view_basis(P, extent, bow, n_views):
+    """(V, N, 2) d z / d warp per view: `warp_basis`, its x (y) term kept only in the views
+    whose corners' board column (row) numbers are known, bow (V, 2) 1 / 0; bow None: every
+    view's. A partial checkerboard view whose place on the board is unknown would bend its
+    corners by a bow that belongs to other board coordinates (`detect.partial`)."""
+    B = warp_basis(P, extent)
+    if bow is None:
+        return np.broadcast_to(B, (n_views,) + B.shape)
+    return B[None] * np.asarray(bow, np.float64)[:, None, :]
+
+
 def rodrigues(rvecs):
     """Rotations (V, 3, 3) of rotation vectors (V, 3) and their derivatives
     (V, 3, 3, 3): [v, k] = d R / d rvec_k (the rotation vector is axis times angle, rad)."""
@@ -80,18 +91,24 @@ def _rho_and_partials(params, order, theta, rho_bracket):
     return rho, 1.0 / dth_drho, -dth_da / dth_drho[:, None]
 
 
-def project(x, P, extent, order, n_views, rho_bracket, jacobian=False):
+def project(x, P, extent, order, n_views, rho_bracket, jacobian=False, bow=None):
     """Predicted pixels (V, N, 2) of the board corners P (N, 3) in every view, and
     with ``jacobian`` their derivative with respect to x in two blocks (_jacobian);
     jacobian="lazy" gives instead a function computing those blocks when called.
 
     extent : (2,) the corner grid's size, metres. rho_bracket : the sensor radius,
     px, that bounds the root of theta(rho) = theta (beyond the image's farthest corner).
+    bow : (V, 2) which of the warp's two terms bend each view (`view_basis`); None: both, every view.
     """
     xi, poses, warp = unpack(np.asarray(x, np.float64), order, n_views)
     params = full_params(xi, order)
-    B = warp_basis(P, extent)
-    Pw = warped_board(P, warp, extent)
+    if bow is None or np.all(bow):
+        B = warp_basis(P, extent)
+        Pw = warped_board(P, warp, extent)
+    else:
+        B = view_basis(P, extent, bow, n_views)  # (V, N, 2)
+        Pw = np.broadcast_to(np.asarray(P, np.float64), B.shape[:2] + (3,)).copy()
+        Pw[..., 2] = B @ np.asarray(warp, np.float64)
     R, dR = rodrigues(poses[:, :3])
     p = Pw @ np.swapaxes(R, 1, 2) + poses[:, None, 3:]  # (V, N, 3): R Pw + t (matmul: einsum is 30x slower here)
     pf = p.reshape(-1, 3)
@@ -123,8 +140,9 @@ def _jacobian(x, order, n_views, P, B, R, dR, pf, n, az, s, rho, drho_dth, drho_
     dq_dp = (A @ ds_dp).reshape(V, N, 2, 3)
     Jg = np.zeros((V, N, 2, ni + N_WARP))
     intrinsic_columns(Jg.reshape(V * N, 2, -1), az, s, drho_da, A, order)
-    # the warp moves each board point along z: d p / d warp = R[:, :, 2] B
-    Jg[..., ni:] = (dq_dp @ R[:, None, :, 2, None]) * B[None, :, None, :]
+    # the warp moves each board point along z: d p / d warp = R[:, :, 2] B (B per view: (V, N, 2))
+    Bv = B[None] if B.ndim == 2 else B
+    Jg[..., ni:] = (dq_dp @ R[:, None, :, 2, None]) * Bv[:, :, None, :]
     # each view's pose: d p / d rvec_k = (d R / d rvec_k) P_w, d p / d t = I
     Pw = pf.reshape(V, N, 3) - x[ni:ni + 6 * V].reshape(V, 6)[:, None, 3:]
     Pb = Pw @ R  # R^T Pw: back in the board frame
@@ -172,13 +190,14 @@ def dense_jacobian(Jg, Jp, order):
     return J.reshape(V * K, -1)
 
 
-def residuals(x, P, q, sqrt_w, order, n_views, extent, rho_bracket, jacobian=False):
+def residuals(x, P, q, sqrt_w, order, n_views, extent, rho_bracket, jacobian=False, bow=None):
     """(V N 2,) (model - observed) * sqrt_w, px, for q (V, N, 2) finite (placeholders
     where sqrt_w = 0); with ``jacobian`` also the Jacobian's blocks, rows per view:
     global (V, 2 N, N + 6) (intrinsics, then warp) and pose (V, 2 N, 6). With
     jacobian="lazy", (r, f): f() gives those blocks from what r's evaluation computed
-    (an LM evaluates each trial point's residuals, and the Jacobian only where it moves)."""
-    out = project(x, P, extent, order, n_views, rho_bracket, jacobian)
+    (an LM evaluates each trial point's residuals, and the Jacobian only where it moves).
+    bow : as for `project`."""
+    out = project(x, P, extent, order, n_views, rho_bracket, jacobian, bow)
     pred, J = out if jacobian else (out, None)
     r = ((pred - q) * sqrt_w[..., None]).ravel()
     if not jacobian:
