@@ -228,7 +228,7 @@ def test_symmetric_board_order_is_positional_and_deterministic(synth_sym):
 def _runaway(moves):
     """A refinement that leaves corners where they are, but moves the given input
     corners by the given vectors (px)."""
-    real = detect.corners.refine_corners
+    real = detect.finish.refine_corners
 
     def refine(gray, corners, board, smooth=None):
         out, _ = real(gray, corners, board, smooth)
@@ -247,7 +247,7 @@ def test_implausible_refinement_drops_that_corner_and_keeps_the_view(synth, monk
     # follows from where it sits: the clean corner nearest the detector's raw corner 7
     ok, raw = cv2.findChessboardCorners(img, ASYM.pattern_size, flags=detect.CLASSIC_FLAGS)
     k = int(np.argmin(np.linalg.norm(clean.corners - raw.reshape(-1, 2)[7], axis=1)))
-    monkeypatch.setattr(detect.corners, "refine_corners", _runaway({7: (1000.0, 0.0)}))
+    monkeypatch.setattr(detect.finish, "refine_corners", _runaway({7: (1000.0, 0.0)}))
     r = detect.detect_image("s.png", ASYM, image=img)
     assert r.status == "found" and r.detector == "classic" and r.image_size == (800, 600)
     assert [d["corner"] for d in r.dropped] == [k] and "refinement moved it 1000.0 px" in r.dropped[0]["reason"]
@@ -272,7 +272,7 @@ def test_corner_collapsed_onto_its_neighbour_is_dropped(synth, monkeypatch):
 def test_too_few_good_corners_make_the_view_not_found(synth, monkeypatch):
     img, _ = synth
     moves = {k: (500.0, 500.0) for k in range(ASYM.n_corners // 2 + 1)}
-    monkeypatch.setattr(detect.corners, "refine_corners", _runaway(moves))
+    monkeypatch.setattr(detect.finish, "refine_corners", _runaway(moves))
     r = detect.detect_image("s.png", ASYM, image=img)
     assert (r.status, r.corners, r.detector) == ("not_found", None, None)
     assert f"only {ASYM.n_corners - len(moves)} of {ASYM.n_corners} corners passed" in r.reason
@@ -285,7 +285,7 @@ def test_dropped_corners_survive_the_cache(tmp_path, synth, monkeypatch):
     (sess / "images").mkdir(parents=True)
     (sess / "session.toml").write_text("[board]\ninner_corners = [9, 6]\nsquare_m = 0.03\n")
     cv2.imwrite(str(sess / "images" / "a.png"), synth[0])
-    monkeypatch.setattr(detect.corners, "refine_corners", _runaway({3: (0.0, 900.0)}))
+    monkeypatch.setattr(detect.finish, "refine_corners", _runaway({3: (0.0, 900.0)}))
     first = detect.detect_session(read_session(sess), progress=False)[0]
     monkeypatch.setattr(detect.session, "image_corners", lambda *a: pytest.fail("cache not used"))
     again = detect.detect_session(read_session(sess), progress=False)[0]
