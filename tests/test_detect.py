@@ -234,7 +234,8 @@ def _runaway(moves):
         out, _ = real(gray, corners, board, smooth)
         start = np.asarray(corners, np.float64).reshape(-1, 2)
         for k, v in moves.items():
-            out[k] = start[k] + v
+            if k < len(start):  # a partial lattice (detect.partial) has fewer corners
+                out[k] = start[k] + v
         return out, np.linalg.norm(out - start, axis=1)
     return refine
 

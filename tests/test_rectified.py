@@ -115,12 +115,12 @@ def test_two_pass_calibration_recovers_a_missed_board(rendered, monkeypatch):
     real = detect.corners._detect_gray
     calls = {"n": 0}
 
-    def blind(gray, board):  # the first pass misses one board; the rectified views are other sizes
+    def blind(gray, board, partial=True):  # the first pass misses one board; the rectified views are other sizes
         if gray.shape == (778, 1032) and calls.setdefault("seen", 0) is not None:
             calls["n"] += 1
             if calls["n"] == 1 + sorted(truth).index(missed):
-                return "not_found", None, None, "classic: no 9x6 board; sb: no 9x6 board", ()
-        return real(gray, board)
+                return "not_found", None, None, "classic: no 9x6 board; sb: no 9x6 board", (), None
+        return real(gray, board, partial)
     monkeypatch.setattr(detect.corners, "_detect_gray", blind)
     monkeypatch.setattr(detect.session, "ThreadPoolExecutor", _Serial)
     cal = calibrate(out, use_cache=False)
@@ -178,10 +178,10 @@ def test_the_rectified_pass_is_cached(rendered, monkeypatch, tmp_path):
     shutil.copytree(out, sess, ignore=shutil.ignore_patterns(".calibkit"))
     real = detect.corners._detect_gray
 
-    def blind(gray, board):
+    def blind(gray, board, partial=True):
         if gray.shape == (778, 1032) and np.array_equal(gray, blind.missed):
-            return "not_found", None, None, "classic: no 9x6 board; sb: no 9x6 board", ()
-        return real(gray, board)
+            return "not_found", None, None, "classic: no 9x6 board; sb: no 9x6 board", (), None
+        return real(gray, board, partial)
     blind.missed = cv2.imread(str(sess / "images" / "view_02.png"), cv2.IMREAD_GRAYSCALE)
     monkeypatch.setattr(detect.corners, "_detect_gray", blind)
     first = calibrate(sess)

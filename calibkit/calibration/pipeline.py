@@ -161,7 +161,8 @@ class Calibration:
 
     def per_image(self) -> list:
         """Per-image figures over inliers, worst first (mean error decides); method and
-        dropped (corners the detection dropped) where `detections` knows the image."""
+        dropped (corners the detection dropped) where `detections` knows the image, and for a
+        partial checkerboard view (method "partial") its lattice (size, places, place_known)."""
         rows = []
         for i, name in enumerate(self.images):
             e = self.errors[i][self.inlier[i]]
@@ -171,6 +172,8 @@ class Calibration:
                          "std_px": float(np.std(e)), "rms_px": float(np.sqrt(np.mean(e * e))),
                          "max_px": float(np.max(e)),
                          "outliers": int(np.sum(~self.inlier[i] & np.isfinite(self.observed[i, :, 0])))})
+            if "lattice" in det:
+                rows[-1]["lattice"] = det["lattice"]
         return sorted(rows, key=lambda r: -r["mean_px"])
 
 

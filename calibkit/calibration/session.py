@@ -24,9 +24,12 @@ MAX_RMS_PX = 5.0
 RECTIFIED_MARGIN = np.radians(15.0)
 
 
-def usable_views(results, board):
-    """Stack the found corners: (V, N, 2), names, rejected [{image, reason}], image size."""
-    found = [r for r in results if r.status == "found"]
+def usable_views(results, board, partial=False):
+    """Stack the found corners: (V, N, 2), names, rejected [{image, reason}], image size.
+    partial : also the views of a part of a checkerboard (detector "partial"); without, they are
+    left out (and not listed as rejected): they join a calibration once `check_partial` has
+    checked them against a model of the whole views."""
+    found = [r for r in results if r.status == "found" and (partial or r.detector != "partial")]
     rejected = [{"image": r.image, "reason": r.status.replace("_", " ") + (f": {r.reason}" if r.reason else "")}
                 for r in results if r.status != "found"]
     sizes = {r.image_size for r in found}
@@ -66,12 +69,17 @@ def calibrate(session, *, board=None, square_m=None, order=4, warp=True, robust=
     readable = [r for r in results if r.status != "unreadable"]
     if not readable:
         raise CalibkitError(f"{s.path}: none of the {len(results)} image(s) could be read")
-    if q is None:
+    parts = sum(r.status == "found" and r.detector == "partial" for r in results)
+    if q is None and not parts:
         raise _no_board(s, readable)
-    if len(names) < MIN_VIEWS:
-        missed = [r for r in readable if r.image not in names]
-        raise CalibkitError(f"only {len(names)} of {len(results)} image(s) show the {s.board.cols}x{s.board.rows} "
-                            f"board; calibration needs at least {MIN_VIEWS}" + _size_hint(s, missed))
+    if q is None or len(names) < MIN_VIEWS:
+        n = 0 if q is None else len(names)
+        missed = [r for r in readable if r.image not in (names or [])]
+        part = (f" (and {parts} more show a part of it: a part is checked against a calibration of whole views, "
+                f"which needs at least {MIN_VIEWS})") if parts else ""
+        raise CalibkitError(f"only {n} of {len(results)} image(s) show the {'whole ' if parts else ''}"
+                            f"{s.board.cols}x{s.board.rows} board{part}; calibration needs at least {MIN_VIEWS}"
+                            + _size_hint(s, missed))
     prov = {"date": now_iso(), "calibkit_version": calibkit_version(),
             "command": command or "calibkit.calibrate (Python API)",
             "session": str(Path(s.path).resolve()), "board": s.board.spec()}
@@ -80,19 +88,24 @@ def calibrate(session, *, board=None, square_m=None, order=4, warp=True, robust=
                                     provenance=prov, log=log)
     cal = run(q, names, first_order)
     check_plausible(cal, s)  # before the rectified search: a wrong board costs minutes there
-    second = False
+    checked = check_partial(cal, results, s)
+    results = [checked.get(r.image, r) for r in results]
+    second = any(r.status == "found" for r in checked.values())
     second_pass = None
     if rectified:
         second_pass = {}
         again = redetect_missed(cal, results, s, log=log, use_cache=use_cache, record=second_pass)
         results = [again.get(r.image, r) for r in results]
-        q, names, rejected, size = usable_views(results, s.board)
-        second = any(r.status == "found" for r in again.values())
+        second = second or any(r.status == "found" for r in again.values())
+    q, names, rejected, size = usable_views(results, s.board, partial=True)
+    bow = bow_terms(results, names, s.board)
+    run = lambda q, names, k: solve(q, names, s.board, size, order=k, warp=warp, robust=robust,  # noqa: E731
+                                    provenance=prov, log=log, bow=bow)
     selection = None
     if order == "auto":
         from .order import select_order
         _, cal, selection = select_order(q, names, s.board, size, warp=warp, robust=robust, provenance=prov,
-                                         log=log)
+                                         log=log, bow=bow)
     elif second:
         (log or (lambda m: None))(f"second pass: calibrating {len(names)} views")
         cal = run(q, names, order)
@@ -100,7 +113,7 @@ def calibrate(session, *, board=None, square_m=None, order=4, warp=True, robust=
     if second or selection is not None:
         check_plausible(cal, s)
     cal.rejected = rejected + cal.rejected
-    cal.detections = {r.image: detection_summary(r) for r in results}
+    cal.detections = {r.image: detection_summary(r, s.board) for r in results}
     st = cal.stats()
     theta_obs = observed_theta_max(cal)
     cal.model = cal.model.with_provenance(
@@ -194,10 +207,19 @@ def _size_hint(s, results) -> str:
     return ""
 
 
-def detection_summary(r) -> dict:
-    """Per image: status, the method that found it, corners used and dropped (with reasons)."""
-    return {"status": r.status, "method": r.detector, "corners_used": r.n_used, "dropped": len(r.dropped),
-            "dropped_corners": [dict(d) for d in r.dropped], "reason": r.reason}
+def detection_summary(r, board=None) -> dict:
+    """Per image: status, the method that found it, corners used and dropped (with reasons);
+    a partial view (method "partial") also its lattice (cols' x rows' inner corners seen) and
+    whether its place on the board is known along board x and y (`detect.partial.bow_known`,
+    given the board)."""
+    out = {"status": r.status, "method": r.detector, "corners_used": r.n_used, "dropped": len(r.dropped),
+           "dropped_corners": [dict(d) for d in r.dropped], "reason": r.reason}
+    if r.lattice:
+        from ..detect.partial import bow_known
+        out["lattice"] = {"size": list(r.lattice["size"]), "places": len(r.lattice["placements"])}
+        if board is not None:
+            out["lattice"]["place_known"] = list(bow_known(r.lattice, board))
+    return out
 
 
 def _facing(cal: Calibration) -> int:
@@ -254,9 +276,91 @@ def recalibrate_model_session(model, session, *, progress=False, log=None, comma
     return cal, board, note
 
 
+def bow_terms(results, names, board) -> np.ndarray:
+    """(V, 2) for the views `names`: 1 where the view's corners' board column (row) numbers are
+    known, so the bow's x (y) term bends it (calibration.residuals.view_basis), 0 where not (a
+    partial view's place on the board, `detect.partial.bow_known`)."""
+    from ..detect.partial import bow_known
+    by = {r.image: r for r in results}
+    return np.array([bow_known(by[n].lattice, board) for n in names], np.float64).reshape(-1, 2)
+
+
+def check_partial(cal: Calibration, results, session) -> dict:
+    """{image: ImageCorners} for the partial checkerboard views (detector "partial"): kept when
+    their corners fit one board pose under the model of the whole views (cal.model) to
+    detect.rectified.MAX_FIT_FRACTION of their median square (RMS) with the board facing as the
+    whole views' boards do, else status "not_found" with the reason. A wrong lattice (a
+    corner order slipped by a row or column) is off by a square; the pose does not depend on
+    where on the board the lattice lies (`detect.partial`). A kept view's places on the board
+    are then narrowed by the board edges its image shows (`detect.rectified.resolve_place`)."""
+    from ..detect.rectified import MAX_FIT_FRACTION, camera_along, pose_fit, resolve_place
+    from ..detect.refine import local_square_px
+    from ..detect.session import image_name
+    from ..images import decode_gray
+    board = session.board
+    paths = {image_name(session, p): p for p in session.images}
+    facing = _facing(cal)
+    out = {}
+    for r in results:
+        if r.status != "found" or r.detector != "partial":
+            continue
+        size = "x".join(str(v) for v in r.lattice["size"])
+        if r.image_size != tuple(cal.model.image_size):
+            out[r.image] = replace(r, status="not_found", corners=None, detector=None,
+                                   reason=f"{r.reason}; partial {size}: image size {r.image_size} differs from "
+                                          f"{tuple(cal.model.image_size)}")
+            continue
+        ok = np.isfinite(r.corners[:, 0])
+        d = np.nanmean(cal.model.cam2world(r.corners[ok]), axis=0)
+        fit = pose_fit(cal.model, camera_along(d), r.corners, board) if np.all(np.isfinite(d)) else None
+        limit = MAX_FIT_FRACTION * float(np.nanmedian(local_square_px(r.corners, board)))
+        if fit is None:
+            why = "no board pose fits its corners under the first model"
+        elif facing and fit[1] != facing:
+            why = "its corner order makes the board face the other way from the whole views' boards"
+        elif not fit[0] <= limit:
+            why = (f"its corners fit one board pose to {fit[0]:.2f} px RMS under the first model (limit "
+                   f"{limit:.2f} px, {MAX_FIT_FRACTION} x the median square)")
+        else:
+            kept = replace(r, reason=f"{r.reason}; fits one board pose under the first model to "
+                                     f"{fit[0]:.2f} px RMS (limit {limit:.2f} px)")
+            gray, _ = decode_gray(Path(paths[r.image]).read_bytes())
+            out[r.image] = kept if gray is None else resolve_place(gray, cal.model, kept, board)
+            continue
+        out[r.image] = replace(r, status="not_found", corners=None, detector=None,
+                               reason=f"{r.reason}; partial {size} refused: {why}")
+    return out
+
+
+def _reaches_beyond(model, r, board) -> bool:
+    """Whether a partial view's board, at every place on it its lattice can have, has a corner
+    the model puts beyond the image (or the lens's view) by more than half its square
+    (`detect.rectified.lattice_projector`): then no detector can find the whole board in it, and
+    the rectified search is not run."""
+    from ..detect.partial import lattice_ab
+    from ..detect.rectified import lattice_projector
+    from ..detect.refine import local_square_px
+    project = lattice_projector(model, r.corners, r.lattice, board)
+    if project is None:
+        return False
+    w, h = model.image_size
+    margin = 0.5 * float(np.nanmedian(local_square_px(r.corners, board)))
+    y, x = np.divmod(np.arange(board.n_corners), board.cols)
+    for p in r.lattice["placements"]:
+        q = project(np.column_stack(lattice_ab(p, r.lattice["size"], x, y)))
+        with np.errstate(invalid="ignore"):
+            beyond = ~np.isfinite(q).all(axis=1) | (q[:, 0] < -margin) | (q[:, 0] > w - 1 + margin) \
+                | (q[:, 1] < -margin) | (q[:, 1] > h - 1 + margin)
+        if not beyond.any():
+            return False
+    return True
+
+
 def redetect_missed(cal: Calibration, results, session, log=None, use_cache=True, record=None) -> dict:
     """{image: ImageCorners} for the images with no board found, searched again in rectified
-    views through cal.model over the off-axis angles the first pass covers (+- RECTIFIED_MARGIN).
+    views through cal.model over the off-axis angles the first pass covers (+- RECTIFIED_MARGIN),
+    and the partial checkerboard views whose whole board may lie in the image (`_reaches_beyond`),
+    replaced when the search finds the whole board.
     Marker boards: also a found view that lacks a corner one of whose markers its first-pass pose
     puts wholly in the image, through the virtual cameras that see those markers only, and
     replaced when the search identifies more corners; other found views are skipped.
@@ -274,6 +378,9 @@ def redetect_missed(cal: Calibration, results, session, log=None, use_cache=True
     record = {} if record is None else record
     same = [r for r in results if r.image_size == tuple(cal.model.image_size)]
     missed = [r for r in same if r.status == "not_found"]
+    # a partial view whose whole board may lie inside the image: a detector may find it in a rectified view
+    missed += [r for r in same if r.status == "found" and r.detector == "partial"
+               and not _reaches_beyond(cal.model, r, session.board)]
     where = {}  # a marker view's missing corners' rays: only the views that see them are rendered
     complete = 0
     if session.board.self_identifying:  # rectified views decode markers the rim hid
@@ -316,7 +423,7 @@ def redetect_missed(cal: Calibration, results, session, log=None, use_cache=True
             gray, _ = decode_gray(data)
             got = detect_rectified(gray, session.board, cal.model, r.image, facing=facing, cameras=views_for(r.image))
             cache[key], changed = to_entry(got, key), True
-        if r.status == "found":  # a marker board's view: replaced only when the rectified one has more corners
+        if r.status == "found":  # a marker board's or a partial view: replaced by a rectified one with more corners
             if got.status == "found" and got.n_used > r.n_used:
                 out[r.image] = got
             continue

@@ -8,9 +8,11 @@ order: corner k sits at board position (k % cols, k // cols), the order of
 
 Pipeline for one image (`corners`): OpenCV's classic detector, then
 `refine.refine_corners` (cornerSubPix with a window sized per corner), the per-corner
-checks (`corners.corner_checks`: a doubtful corner becomes NaN with its reason, the view
+checks (`finish.corner_checks`: a doubtful corner becomes NaN with its reason, the view
 keeps the others), then `order.canonical_order`; the sector-based detector (findChessboardCornersSB) runs
-only when that fails. `session.detect_session` runs it over a session through the
+only when that fails, and when neither finds the whole board, the part of it the sector detector
+can follow (`partial`: detector "partial", its place on the board kept as the places it can have).
+`session.detect_session` runs it over a session through the
 corner cache (`cache`); `board_size.matching_board_sizes` says which sizes an image
 shows. Images are decoded by calibkit.images (the one decoder). Marker boards (`Board.self_identifying`) go to
 `markers.detect_marker_corners` instead: markers decoded by cv2.aruco, every corner they

@@ -65,7 +65,8 @@ def to_entry(r: ImageCorners, sha: str) -> dict:
     return {"image": r.image, "sha256": sha, "status": r.status,
             "corners": None if r.corners is None else [c if np.isfinite(c[0]) else None for c in r.corners.tolist()],
             "image_size": None if r.image_size is None else list(r.image_size),
-            "detector": r.detector, "reason": r.reason, "dropped": [dict(d) for d in r.dropped]}
+            "detector": r.detector, "reason": r.reason, "dropped": [dict(d) for d in r.dropped],
+            "lattice": r.lattice}
 
 
 def from_entry(name: str, e: dict, n_corners: int) -> ImageCorners | None:
@@ -78,7 +79,16 @@ def from_entry(name: str, e: dict, n_corners: int) -> ImageCorners | None:
         dropped = tuple({"corner": int(d["corner"]), "reason": str(d["reason"])} for d in e["dropped"])
         if e["status"] == "found" and (corners is None or size is None or not np.isfinite(corners).any()):
             return None  # says found but holds no corners (or no image size): detected again
-        return ImageCorners(name, e["status"], corners, size, e["detector"], e["reason"], dropped)
+        lattice = e.get("lattice")
+        if e["detector"] == "partial":
+            lattice = {"size": [int(v) for v in lattice["size"]],
+                       "placements": [[int(v) for v in p] for p in lattice["placements"]],
+                       "first_dark": None if lattice["first_dark"] is None else bool(lattice["first_dark"])}
+            if not lattice["placements"]:
+                return None
+        elif lattice is not None:
+            return None
+        return ImageCorners(name, e["status"], corners, size, e["detector"], e["reason"], dropped, lattice)
     except (KeyError, TypeError, ValueError, AttributeError):
         return None
 

@@ -1,5 +1,6 @@
 """Checkerboard corners in one image: OpenCV's classic detector, refined and ordered, with
-the sector-based detector (findChessboardCornersSB) as the fallback.
+the sector-based detector (findChessboardCornersSB) as the fallback, and the part of a board
+it can follow (`partial`) when neither finds the whole board.
 
 Corners are float64 (N, 2) px (x = column, y = row, 0-based, integer = pixel centre) in
 board order: corner k sits at board position (k % cols, k // cols), the order of
@@ -23,7 +24,8 @@ from .grid import MAX_GRID_FRACTION, grid_residuals, mark_off_grid  # noqa: F401
 # detect-2: a doubtful corner is dropped (NaN, with its reason), not its whole view.
 # detect-3: corners in squares below refine.SADDLE_BELOW_PX located by a saddle-point fit.
 # detect-4: a refined corner with no saddle point near it (slid along an edge) is dropped.
-DETECTOR_VERSION = "detect-4"
+# detect-5: a board seen in part is kept (`partial`, detector "partial").
+DETECTOR_VERSION = "detect-5"
 
 CLASSIC_FLAGS = cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE
 SB_FLAGS = cv2.CALIB_CB_NORMALIZE_IMAGE | cv2.CALIB_CB_EXHAUSTIVE | cv2.CALIB_CB_ACCURACY
@@ -38,29 +40,34 @@ class ImageCorners:
     status: str           # "found" | "not_found" | "unreadable" | "duplicate"
     corners: np.ndarray | None   # (N, 2) float64 px, board order, NaN rows dropped, or None
     image_size: tuple | None     # (width, height) or None when unreadable
-    detector: str | None  # "classic" | "sb" | "markers" | "rectified" | None: the method that found it
+    detector: str | None  # "classic" | "sb" | "partial" | "markers" | "rectified" | None: the method that found it
     reason: str = ""      # why not found/unreadable, or notes (e.g. "reordered: mirrored")
     dropped: tuple = ()   # ({"corner": k, "reason": str}, ...) corners set to NaN, board order
+    # detector "partial": {"size": [cols', rows'], "placements": [[k, ox, oy], ...], "first_dark"}, the lattice
+    # seen and the places on the board it can have (`partial.placements`; corners stored at the first); else None
+    lattice: dict | None = None
 
     @property
     def n_used(self) -> int:
         return 0 if self.corners is None else int(np.isfinite(self.corners[:, 0]).sum())
 
 
-def _detect_gray(gray: np.ndarray, board: Board):
-    """-> (status, corners, detector, reason, dropped) for a uint8 grayscale image.
+def _detect_gray(gray: np.ndarray, board: Board, partial: bool = True):
+    """-> (status, corners, detector, reason, dropped, lattice) for a uint8 grayscale image.
 
     Marker boards (ChArUco, AprilGrid): `markers.detect_marker_corners` (detector
     "markers"). Checkerboards: the classic detector first; the sector-based one when the classic finds no
     usable board or dropped corners (the result with fewer dropped corners wins,
-    the classic one on a tie).
+    the classic one on a tie); with partial, when neither finds the whole board, the part of
+    it the sector detector follows (`partial.detect_partial`, detector "partial", lattice its
+    size and places on the board; "sb" when that part is the whole board).
     """
     if board.self_identifying:
         from .markers import detect_marker_corners
         corners, note, dropped = detect_marker_corners(gray, board)
         if corners is None:
-            return "not_found", None, None, note, ()
-        return "found", corners, "markers", note, dropped
+            return "not_found", None, None, note, (), None
+        return "found", corners, "markers", note, dropped, None
     size = f"{board.cols}x{board.rows}"
     notes, best = [], None
     for name, find, flags in (("classic", cv2.findChessboardCorners, CLASSIC_FLAGS),
@@ -80,13 +87,20 @@ def _detect_gray(gray: np.ndarray, board: Board):
             best = (name, corners, dropped, note)
         if best is not None and not best[2]:
             break
+    if best is None and partial:
+        from .partial import detect_partial
+        corners, note, dropped, lattice, whole = detect_partial(gray, board)
+        if corners is not None:
+            name = "sb" if whole else "partial"
+            return "found", corners, name, "; ".join(notes + [note] if note else notes), dropped, lattice
+        notes.append(note)
     if best is None:
-        return "not_found", None, None, "; ".join(notes), ()
+        return "not_found", None, None, "; ".join(notes), (), None
     name, corners, dropped, note = best
-    return "found", corners, name, "; ".join(notes + [note] if note else notes), dropped
+    return "found", corners, name, "; ".join(notes + [note] if note else notes), dropped, None
 
 
-def detect_image(path, board: Board, *, image=None) -> ImageCorners:
+def detect_image(path, board: Board, *, image=None, partial=True) -> ImageCorners:
     """Detect the board's inner corners in one image; never raises for bad files.
 
     Parameters
@@ -95,12 +109,16 @@ def detect_image(path, board: Board, *, image=None) -> ImageCorners:
     board : the board to look for.
     image : optional already loaded image (grayscale or BGR); `path` is then
         not read.
+    partial : when no whole checkerboard is found, keep the part of it that is seen
+        (`partial.detect_partial`, detector "partial"; 0.1-0.2 s more on a 1032x778 image
+        that shows no whole board).
 
     Returns
     -------
     ImageCorners with status "found" (corners (N, 2) px in canonical order,
     see `canonical_order`; a corner failing `corner_checks` is NaN and listed
-    in `dropped` with its reason), "not_found" (no board, or fewer than
+    in `dropped` with its reason; detector "partial": a part of the board, NaN
+    elsewhere, `lattice` its place), "not_found" (no board, or fewer than
     MIN_GOOD_FRACTION of its corners pass the checks) or "unreadable"
     (missing, corrupt or truncated file).
     """
@@ -115,10 +133,12 @@ def detect_image(path, board: Board, *, image=None) -> ImageCorners:
             return ImageCorners(name, "unreadable", None, None, None, why)
     else:
         gray = as_gray_u8(image)
-    return image_corners(name, gray, board)
+    return image_corners(name, gray, board, partial)
 
 
-def image_corners(name: str, gray: np.ndarray, board: Board) -> ImageCorners:
-    """The board's corners in one decoded (H, W) uint8 image, reported under name (detect_image's result)."""
-    status, corners, detector, reason, dropped = _detect_gray(gray, board)
-    return ImageCorners(name, status, corners, (int(gray.shape[1]), int(gray.shape[0])), detector, reason, dropped)
+def image_corners(name: str, gray: np.ndarray, board: Board, partial: bool = True) -> ImageCorners:
+    """The board's corners in one decoded (H, W) uint8 image, reported under name (detect_image's result;
+    partial as there)."""
+    status, corners, detector, reason, dropped, lattice = _detect_gray(gray, board, partial)
+    return ImageCorners(name, status, corners, (int(gray.shape[1]), int(gray.shape[0])), detector, reason, dropped,
+                        lattice)

@@ -12,7 +12,7 @@ from ..boards import Board
 from ..images import as_gray_u8
 
 # Colour test: dark and light squares must differ by this many grey levels.
-_MIN_CONTRAST = 8.0
+MIN_CONTRAST = 8.0
 
 
 def grid_orientation(corners, board: Board) -> float:
@@ -29,7 +29,8 @@ def grid_orientation(corners, board: Board) -> float:
     return 0.5 * float(np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y))
 
 
-def _bilinear(img: np.ndarray, pts: np.ndarray) -> np.ndarray:
+def bilinear(img: np.ndarray, pts: np.ndarray) -> np.ndarray:
+    """(M,) img (H, W) interpolated bilinearly at pts (M, 2) px (x, y), clipped to the image."""
     h, w = img.shape
     x = np.clip(pts[:, 0], 0, w - 1.001)
     y = np.clip(pts[:, 1], 0, h - 1.001)
@@ -44,15 +45,16 @@ def _square_contrast(gray: np.ndarray, corners: np.ndarray, board: Board) -> flo
 
     Squares are those between inner corners, indexed (col, row) by their
     top-left corner; even = (col + row) even, which includes the first
-    square. Positive: the first square is dark.
+    square. Positive: the first square is dark. A square with a NaN corner is skipped.
     """
     g = corners.reshape(board.rows, board.cols, 2)
     centres = 0.25 * (g[:-1, :-1] + g[:-1, 1:] + g[1:, :-1] + g[1:, 1:])
+    r, c = np.indices(centres.shape[:2])
+    known = np.isfinite(centres).all(axis=-1)
     smooth = cv2.blur(gray.astype(np.float32), (3, 3))
-    grey = _bilinear(smooth, centres.reshape(-1, 2)).reshape(centres.shape[:2])
-    r, c = np.indices(grey.shape)
-    odd = (r + c) % 2 == 1
-    if not odd.any():
+    grey = bilinear(smooth, centres[known])
+    odd = (r + c)[known] % 2 == 1
+    if not odd.any() or odd.all():
         return 0.0
     return float(np.median(grey[odd]) - np.median(grey[~odd]))
 
@@ -75,7 +77,7 @@ def canonical_permutation(gray, corners, board: Board) -> tuple[np.ndarray, str]
        cols+1) is dark. The colour is judged over all squares (median of the
        first square's parity class vs the other), not from one sample. When
        the turns cannot differ in colour (cols + rows even: `Board.symmetric`)
-       or the contrast is below _MIN_CONTRAST grey levels:
+       or the contrast is below MIN_CONTRAST grey levels:
     3. pick the turn whose corner 0 has the smallest x + y (then y), i.e.
        the start nearest the image's top-left.
 
@@ -108,7 +110,7 @@ def canonical_permutation(gray, corners, board: Board) -> tuple[np.ndarray, str]
         parity[k] = int(first[:, 0].min() + first[:, 1].min()) % 2
     why = "first square dark"
     if len(set(parity.values())) > 1:
-        if abs(contrast) >= _MIN_CONTRAST:
+        if abs(contrast) >= MIN_CONTRAST:
             dark = 0 if contrast > 0 else 1
             cands = {k: ix for k, ix in cands.items() if parity[k] == dark}
         else:

@@ -67,6 +67,12 @@ def _frame(direction) -> np.ndarray:
     return np.column_stack([x, np.cross(z, x), z])
 
 
+def camera_along(direction) -> "VirtualCamera":
+    """A virtual camera (1 px, focal length 1) looking along direction: the frame a pose fit
+    (`board_pose`) turns rays into, where a board around that direction is in front."""
+    return VirtualCamera(_frame(direction), 1.0, (1, 1))
+
+
 def _local_scale(model: CameraModel, d: np.ndarray) -> float:
     """Largest image scale (px per radian) of the fisheye around direction d, over
     the radial and tangential directions; NaN where the model does not see d."""
@@ -152,13 +158,12 @@ def _find(view: np.ndarray, board: Board):
     return out
 
 
-def pose_fit(model: CameraModel, cam: VirtualCamera, corners: np.ndarray, board: Board):
-    """Fit one board pose to the corners under the model -> (rms_px, facing) or None.
+def board_pose(model: CameraModel, cam: VirtualCamera, corners: np.ndarray, board: Board):
+    """The board pose in the camera frame fitted to the corners under the model -> (R (3, 3),
+    t (3,)), p_cam = R p_board + t, or None.
 
     The rays of the (finite) corners are turned into the virtual camera, where the
-    board is in front, and fitted by a planar PnP (IPPE, then iterative); the board
-    points are projected back through the model. facing: +1 when the board's z axis
-    points away from the camera (n . t > 0), -1 when towards it.
+    board is in front, and fitted by a planar PnP (IPPE, then iterative).
     """
     ok = np.isfinite(corners[:, 0])
     rays = model.cam2world(corners[ok]) @ cam.R  # into the virtual frame
@@ -171,10 +176,23 @@ def pose_fit(model: CameraModel, cam: VirtualCamera, corners: np.ndarray, board:
         return None
     good, rvec, tvec = cv2.solvePnP(P, img, np.eye(3), None, rvec, tvec, useExtrinsicGuess=True,
                                     flags=cv2.SOLVEPNP_ITERATIVE)
-    Rb = cv2.Rodrigues(rvec)[0]
-    p_cam = (P.reshape(-1, 3) @ Rb.T + tvec.ravel()) @ cam.R.T
+    return cam.R @ cv2.Rodrigues(rvec)[0], cam.R @ tvec.ravel()
+
+
+def pose_fit(model: CameraModel, cam: VirtualCamera, corners: np.ndarray, board: Board):
+    """Fit one board pose to the corners under the model (`board_pose`) -> (rms_px, facing) or None.
+
+    The board points are projected back through the model. facing: +1 when the board's z
+    axis points away from the camera (n . t > 0), -1 when towards it.
+    """
+    pose = board_pose(model, cam, corners, board)
+    if pose is None:
+        return None
+    R, t = pose
+    ok = np.isfinite(corners[:, 0])
+    p_cam = board_points(board)[ok] @ R.T + t
     err = np.linalg.norm(model.world2cam(p_cam, exact=True) - corners[ok], axis=1)
-    facing = 1 if Rb[:, 2] @ tvec.ravel() > 0 else -1
+    facing = 1 if R[:, 2] @ t > 0 else -1
     return float(np.sqrt(np.nanmean(err ** 2))) if np.isfinite(err).all() else np.inf, facing
 
 
@@ -280,7 +298,7 @@ def _detect_rectified_markers(gray, board, model, name, cameras, facing):
         return ImageCorners(name, "not_found", None, size, None, f"{len(cameras)} rectified views: {note}")
     ok = np.isfinite(corners[:, 0])
     d = model.cam2world(corners[ok]).mean(axis=0)
-    cam = VirtualCamera(_frame(d), 1.0, (1, 1))
+    cam = camera_along(d)
     fit = pose_fit(model, cam, corners, board)
     limit = MAX_FIT_FRACTION * float(np.nanmedian(scale[ok])) * min_spacing_m(board)
     if fit is None or not fit[0] <= limit or (facing and fit[1] != facing):
@@ -318,3 +336,59 @@ def rectified_views(model: CameraModel, theta_range=None, cameras=None) -> list:
         return []
     with ThreadPoolExecutor(max(1, min(len(cams), os.cpu_count() or 1))) as ex:
         return list(zip(cams, ex.map(lambda cam: remap_tables(model, cam), cams)))
+
+
+def lattice_projector(model, corners, lattice: dict, board: Board):
+    """lattice coordinates (M, 2) -> (M, 2) px through the board pose fitted to a partial view's
+    corners (board order, at its stored placement, `partial`) under the model (`board_pose`, a
+    virtual camera along their mean ray), or None when no pose fits."""
+    from .partial import lattice_board, lattice_corners
+    size = lattice["size"]
+    lc = lattice_corners(corners, lattice, board)
+    ok = np.isfinite(lc[:, 0])
+    d = np.nanmean(model.cam2world(lc[ok]), axis=0)
+    if not np.all(np.isfinite(d)):
+        return None
+    pose = board_pose(model, camera_along(d), lc, lattice_board(size, board))
+    if pose is None:
+        return None
+    R, t = pose
+
+    def project(ab):
+        ab = np.asarray(ab, np.float64).reshape(-1, 2) * board.square_m
+        return model.world2cam(np.column_stack([ab, np.zeros(len(ab))]) @ R.T + t, exact=True)
+    return project
+
+
+def resolve_place(gray, model, r, board: Board):
+    """A partial view (ImageCorners, detector "partial") with its placements narrowed by the
+    board's edges the image shows (`partial.edge_evidence` through its pose under the model,
+    `partial.narrowed`), its corners and dropped list moved to the first one left, and what was seen
+    in its reason. Unchanged when nothing is judged; when the evidence fits no placement (a
+    board size or lattice at odds with the image), the placements stay as they were and the
+    reason says so."""
+    from dataclasses import replace
+    from .partial import board_indices, bow_known, edge_evidence, lattice_corners, narrowed, place
+    project = lattice_projector(model, r.corners, r.lattice, board)
+    if project is None:
+        return r
+    ev = edge_evidence(gray, project, r.lattice["size"], r.lattice["first_dark"])
+    if not ev:
+        return r
+    keep = narrowed(r.lattice, ev, board)
+    seen = ", ".join(f"{k} {v}" for k, v in sorted(ev.items()))
+    if not keep:
+        return replace(r, reason=f"{r.reason}; the board's edges seen ({seen}) fit none of its places: not narrowed")
+    if keep == [list(p) for p in r.lattice["placements"]]:
+        return replace(r, reason=f"{r.reason}; board edges seen: {seen}")
+    size = r.lattice["size"]
+    old = board_indices(r.lattice["placements"][0], size, board)
+    new = board_indices(keep[0], size, board)
+    to_new = dict(zip(old.tolist(), new.tolist()))
+    lattice = {**r.lattice, "placements": keep}
+    known = bow_known(lattice, board)
+    corners = place(lattice_corners(r.corners, r.lattice, board), size, keep[0], board)
+    dropped = tuple({"corner": to_new[d["corner"]], "reason": d["reason"]} for d in r.dropped)
+    where = "its place on the board known" if all(known) else f"its place on the board one of {len(keep)}"
+    return replace(r, corners=corners, dropped=dropped, lattice=lattice,
+                   reason=f"{r.reason}; board edges seen: {seen}: {where}")

@@ -44,7 +44,7 @@ def scan_frames(source, board: Board, every, *, progress=True):
         size = size or fsize
         if fsize != size:
             raise CalibkitError(f"{source}: {f.name} is {fsize[0]}x{fsize[1]}, the first frame {size[0]}x{size[1]}")
-        r = detect_image(f.name + ".png", board, image=f.gray)
+        r = detect_image(f.name + ".png", board, image=f.gray, partial=False)  # frames are chosen among whole boards
         rec = {"frame": f.name, "index": f.index, "time_s": f.time_s, "corners": None, "edge_width_px": None,
                "no_board_reason": r.reason, "png": None, "result": None}
         if r.status == "found":
