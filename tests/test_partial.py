@@ -241,3 +241,36 @@ def test_calibration_with_partial_views(cut_session, tmp_path, seed):
     sig0 = float(np.sqrt(np.mean(projection_sigma(base.model, base.cov_intrinsics, rays) ** 2)))
     assert err <= 2 * sig and sig < sig0, (err, sig, sig0)
     assert err <= max(err0, 2 * sig), (err, err0, sig)
+
+
+@pytest.mark.slow
+def test_a_close_bent_board_is_found_in_its_own_plane(tmp_path):
+    """A whole board 0.17 m away, 65 deg off-axis and 93 deg across (seen through the 190-degree
+    lens): the whole-board detectors miss it, the sector detector follows 12 of its corners; the
+    94 default rectified views (70 and 100 deg) miss it too (measured through the true model, 80 s).
+    The view of the board's own plane through the partial view's pose finds it, every corner kept
+    within 0.5 px of the truth (render noise 2 grey levels, blur 0.7 px): through the true model,
+    and in a calibration whose first model comes from 4 other, whole views."""
+    from calibkit.calibration.session import calibrate
+    from calibkit.detect import rectified
+    from calibkit.synth import default_true_model, random_poses, render_session
+    model = default_true_model()
+    close = (np.array([-0.6487533987268607, 0.645321954040767, 2.3650521615426907]),
+             np.array([-0.05212832408309431, 0.02159207671862052, 0.1547410753735768]))
+    poses = [close] + random_poses(model, BOARD, 4, np.random.default_rng(21))
+    out = render_session(tmp_path / "s", model, board=BOARD, views=5, seed=21, poses=poses, progress=False)
+    truth = _truth(out)["view_00.png"]
+    assert np.isfinite(truth).all()  # the whole board is in the image
+    p = out / "images" / "view_00.png"
+    r = detect_image(p, BOARD)
+    assert r.detector == "partial" and "classic: no 9x6 board" in r.reason and "sb: no 9x6 board" in r.reason
+    got = rectified.detect_board_plane(cv2.imread(str(p), cv2.IMREAD_GRAYSCALE), BOARD, model, r)
+    assert got.status == "found" and got.detector == "rectified", got.reason
+    e = np.linalg.norm(got.corners - truth, axis=1)
+    assert got.n_used >= 50 and np.nanmax(e) < 0.5, (got.n_used, np.nanmax(e))
+    cal = calibrate(out, use_cache=False)
+    d = cal.detections["view_00.png"]
+    assert d["method"] == "rectified" and "board-plane view" in d["reason"], d
+    assert cal.second_pass["found"] == ["view_00.png"] and len(cal.images) == 5
+    e = np.linalg.norm(cal.observed[cal.images.index("view_00.png")] - truth, axis=1)
+    assert d["corners_used"] >= 50 and np.nanmax(e) < 0.5, (d["corners_used"], np.nanmax(e))

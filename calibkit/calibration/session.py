@@ -360,7 +360,8 @@ def redetect_missed(cal: Calibration, results, session, log=None, use_cache=True
     """{image: ImageCorners} for the images with no board found, searched again in rectified
     views through cal.model over the off-axis angles the first pass covers (+- RECTIFIED_MARGIN),
     and the partial checkerboard views whose whole board may lie in the image (`_reaches_beyond`),
-    replaced when the search finds the whole board.
+    replaced when the search finds the whole board: first in a view of the board's own plane
+    through the partial view's pose (`detect.rectified.detect_board_plane`), then as the others.
     Marker boards: also a found view that lacks a corner one of whose markers its first-pass pose
     puts wholly in the image, through the virtual cameras that see those markers only, and
     replaced when the search identifies more corners; other found views are skipped.
@@ -372,7 +373,8 @@ def redetect_missed(cal: Calibration, results, session, log=None, use_cache=True
     import time
     from ..detect.cache import from_entry, to_entry, load_rectified, save_rectified
     from ..images import decode_gray
-    from ..detect.rectified import TABLE_STEP_PX, detect_rectified, rectified_cameras, rectified_views, sees
+    from ..detect.rectified import (TABLE_STEP_PX, detect_board_plane, detect_rectified, rectified_cameras,
+                                    rectified_views, sees)
     from ..detect.session import image_name
     t0 = time.perf_counter()
     record = {} if record is None else record
@@ -417,6 +419,11 @@ def redetect_missed(cal: Calibration, results, session, log=None, use_cache=True
     out, changed = {}, False
     for r in missed:
         data = Path(paths[r.image]).read_bytes()
+        if r.detector == "partial":  # its own plane first: one small view, where the board is a flat grid
+            got = detect_board_plane(decode_gray(data)[0], session.board, cal.model, r, facing)
+            if got.status == "found":
+                out[r.image] = got
+                continue
         key = hashlib.sha256(data + setting).hexdigest()
         got = from_entry(r.image, cache[key], session.board.n_corners) if key in cache else None
         if got is None:

@@ -392,3 +392,61 @@ def resolve_place(gray, model, r, board: Board):
     where = "its place on the board known" if all(known) else f"its place on the board one of {len(keep)}"
     return replace(r, corners=corners, dropped=dropped, lattice=lattice,
                    reason=f"{r.reason}; board edges seen: {seen}: {where}")
+
+
+# The board-plane view of a partial view (`detect_board_plane`): px per board square. OpenCV's
+# detectors want squares of 10 px or more; twice that leaves room for the first model's and the
+# partial pose's errors, which bend the view's grid a little. The corners found are mapped back
+# and refined in the fisheye image, so the view's resolution does not limit their accuracy.
+PLANE_SQUARE_PX = 20
+# ... and how far beyond the board's corner grid it reaches, squares: the outer squares (1) and
+# half of a margin as wide, which the classic detector needs around the outer squares.
+PLANE_MARGIN_SQUARES = 1.5
+
+
+def detect_board_plane(gray, board: Board, model: CameraModel, r, facing: int = 0) -> ImageCorners:
+    """Look for the whole board in a view of its own plane, through the pose a partial view
+    (ImageCorners, detector "partial") fits under the model (`lattice_projector`).
+
+    The view samples the fisheye image on the plane of the lattice's board, in lattice
+    coordinates at PLANE_SQUARE_PX per square, over every place on the board the lattice can
+    have (`partial.lattice_ab`) and PLANE_MARGIN_SQUARES beyond: a board too close and too bent
+    for any perspective view to hold (wider than the 100-degree views) is a flat grid there.
+    OpenCV's detectors (`_find`) run on it; the corners found are mapped back through the same
+    pose and model and finished in the fisheye image (`finish.finish_corners`), and must fit one
+    board pose under the model as the rectified views' boards must (`_check`). Returns
+    ImageCorners with detector "rectified" when found, else "not_found" with the reason."""
+    from .partial import lattice_ab
+    gray = as_gray_u8(gray)
+    size = (int(gray.shape[1]), int(gray.shape[0]))
+    project = lattice_projector(model, r.corners, r.lattice, board)
+    if project is None:
+        return ImageCorners(r.image, "not_found", None, size, None, "board plane: no pose fits the partial view")
+    y, x = np.divmod(np.arange(board.n_corners), board.cols)
+    ab = np.concatenate([np.column_stack(lattice_ab(p, r.lattice["size"], x, y)) for p in r.lattice["placements"]])
+    lo, hi = ab.min(axis=0) - PLANE_MARGIN_SQUARES, ab.max(axis=0) + PLANE_MARGIN_SQUARES
+    w, h = np.ceil((hi - lo) * PLANE_SQUARE_PX).astype(int) + 1
+    u, v = np.meshgrid(np.arange(w), np.arange(h))
+    to_ab = lambda px: lo + np.asarray(px, np.float64).reshape(-1, 2) / PLANE_SQUARE_PX  # noqa: E731
+    q = project(to_ab(np.column_stack([u.ravel(), v.ravel()]))).reshape(h, w, 2)
+    q = np.where(np.isfinite(q), q, -1.0).astype(np.float32)
+    view = cv2.remap(gray, q[..., 0], q[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
+                     borderValue=int(np.median(gray)))
+    cam = camera_along(np.nanmean(model.cam2world(r.corners[np.isfinite(r.corners[:, 0])]), axis=0))
+    why = f"no {board.cols}x{board.rows} board in the board-plane view ({w}x{h} px)"
+    for det, raw in _find(view, board):
+        start = project(to_ab(raw))
+        if not np.isfinite(start).all():
+            why = f"board plane ({det}): a corner maps beyond the lens"
+            continue
+        corners, note, dropped = finish_corners(gray, start, board)
+        if corners is None:
+            why = f"board plane ({det}): {note}"
+            continue
+        refused = _check(model, cam, corners, board, facing)
+        if refused:
+            why = f"board plane ({det}): refused: {refused}"
+            continue
+        note = "; ".join(filter(None, [f"board-plane view of the partial view's pose ({det})", note]))
+        return ImageCorners(r.image, "found", corners, size, "rectified", note, dropped)
+    return ImageCorners(r.image, "not_found", None, size, None, why)
