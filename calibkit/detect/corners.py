@@ -1,5 +1,6 @@
 """Checkerboard corners in one image: OpenCV's classic detector, refined and ordered, with
-the sector-based detector (findChessboardCornersSB) as the fallback.
+the sector-based detector (findChessboardCornersSB) as the fallback, and the part of a board
+it can follow (`partial`) when neither finds the whole board.
 
 Corners are float64 (N, 2) px (x = column, y = row, 0-based, integer = pixel centre) in
 board order: corner k sits at board position (k % cols, k // cols), the order of
@@ -16,30 +17,21 @@ from ..atomic import MAX_IMAGE_BYTES, read_user_bytes
 from ..errors import CalibkitError
 from ..boards import Board
 from ..images import as_gray_u8, cv2_error_text, decode_gray
+from .finish import MIN_GOOD_FRACTION, MIN_NEIGHBOUR_FRACTION, corner_checks, finish_corners  # noqa: F401
 from .grid import MAX_GRID_FRACTION, grid_residuals, mark_off_grid  # noqa: F401  (public here since detect-2)
-from .order import canonical_permutation
-from .refine import (MAX_MOVE_FRACTION, MAX_SADDLE_OFFSET_PX, SADDLE_BELOW_PX, local_square_px, refine_corners,
-                     saddle_points, smoothed)
 
 # Bump whenever a change can alter any detected corner: it invalidates caches.
 # detect-2: a doubtful corner is dropped (NaN, with its reason), not its whole view.
 # detect-3: corners in squares below refine.SADDLE_BELOW_PX located by a saddle-point fit.
 # detect-4: a refined corner with no saddle point near it (slid along an edge) is dropped.
-DETECTOR_VERSION = "detect-4"
+# detect-5: a board seen in part is kept (`partial`, detector "partial").
+DETECTOR_VERSION = "detect-5"
 
 CLASSIC_FLAGS = cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE
 SB_FLAGS = cv2.CALIB_CB_NORMALIZE_IMAGE | cv2.CALIB_CB_EXHAUSTIVE | cv2.CALIB_CB_ACCURACY
 # FILTER_QUADS also finds 15/15 real boards, ~10 % slower; it filters quads
 # by squareness, a risk for rim squares of a fisheye, so it is left off.
 # SB with these flags: 11/15 real boards at ~400 ms each (fallback only).
-
-# A view keeps its board when at least this fraction of the corners pass the
-# per-corner checks (and the rest become NaN, unobserved): half a grid still
-# spans two dimensions of the board, which a pose and the lens need.
-MIN_GOOD_FRACTION = 0.5
-# A refined corner nearer than this fraction of its local square to a grid
-# neighbour has converged onto the neighbour's feature.
-MIN_NEIGHBOUR_FRACTION = 0.5
 
 
 @dataclass(frozen=True)
@@ -48,106 +40,34 @@ class ImageCorners:
     status: str           # "found" | "not_found" | "unreadable" | "duplicate"
     corners: np.ndarray | None   # (N, 2) float64 px, board order, NaN rows dropped, or None
     image_size: tuple | None     # (width, height) or None when unreadable
-    detector: str | None  # "classic" | "sb" | "markers" | "rectified" | None: the method that found it
+    detector: str | None  # "classic" | "sb" | "partial" | "markers" | "rectified" | None: the method that found it
     reason: str = ""      # why not found/unreadable, or notes (e.g. "reordered: mirrored")
     dropped: tuple = ()   # ({"corner": k, "reason": str}, ...) corners set to NaN, board order
+    # detector "partial": {"size": [cols', rows'], "placements": [[k, ox, oy], ...], "first_dark"}, the lattice
+    # seen and the places on the board it can have (`partial.placements`; corners stored at the first); else None
+    lattice: dict | None = None
 
     @property
     def n_used(self) -> int:
         return 0 if self.corners is None else int(np.isfinite(self.corners[:, 0]).sum())
 
 
-def corner_checks(gray: np.ndarray, start: np.ndarray, refined: np.ndarray, board: Board, smooth=None) -> dict:
-    """{input index: reason} of refined corners that fail a per-corner check.
-
-    A corner fails when the refinement found no corner (NaN: no saddle in a small
-    square, `refine.saddle_points`), when it moved it more than MAX_MOVE_FRACTION x its
-    local square (measured on `start`; it landed on another feature), when it left
-    the image, when it ended nearer than MIN_NEIGHBOUR_FRACTION x its square to
-    a grid neighbour (two corners on one feature), when it lies more than
-    MAX_GRID_FRACTION x its square off its neighbours' local grid (`grid_residuals`),
-    or when the image has no saddle point within MAX_SADDLE_OFFSET_PX of it (it slid
-    along an edge: no X-junction there).
-    """
-    h, w = gray.shape[:2]
-    size = local_square_px(start, board)
-    moved = np.linalg.norm(refined - start, axis=1)
-    bad = {}
-    for k in np.flatnonzero(~np.isfinite(refined).all(axis=1)):
-        bad[int(k)] = (f"square {size[k]:.1f} px: no saddle point found (squares below "
-                       f"{SADDLE_BELOW_PX:g} px are located by a saddle-point fit)")
-    for k in np.flatnonzero(moved > MAX_MOVE_FRACTION * size):
-        bad[int(k)] = (f"refinement moved it {moved[k]:.1f} px in a {size[k]:.1f} px square "
-                       f"(limit {MAX_MOVE_FRACTION} x)")
-    g = refined.reshape(board.rows, board.cols, 2)
-    near = np.full((board.rows, board.cols), np.inf)
-    dr = np.linalg.norm(np.diff(g, axis=0), axis=-1)
-    dc = np.linalg.norm(np.diff(g, axis=1), axis=-1)
-    near[:-1] = np.fmin(near[:-1], dr)
-    near[1:] = np.fmin(near[1:], dr)
-    near[:, :-1] = np.fmin(near[:, :-1], dc)
-    near[:, 1:] = np.fmin(near[:, 1:], dc)
-    for k in np.flatnonzero(near.ravel() < MIN_NEIGHBOUR_FRACTION * size):
-        bad.setdefault(int(k), f"refined onto a neighbour's feature ({near.ravel()[k]:.1f} px from it "
-                               f"in a {size[k]:.1f} px square)")
-    mark_off_grid(refined, board, size, bad)
-    live = np.flatnonzero(np.isfinite(refined).all(axis=1))
-    off = np.linalg.norm(saddle_points(gray, refined[live], smooth) - refined[live], axis=1)
-    for k, d in zip(live[~(off <= MAX_SADDLE_OFFSET_PX)], off[~(off <= MAX_SADDLE_OFFSET_PX)]):
-        bad.setdefault(int(k), "no X-junction where it was refined (slid along an edge): "
-                       + (f"the nearest saddle point is {d:.1f} px away" if np.isfinite(d) else "no saddle point near it")
-                       + f" (limit {MAX_SADDLE_OFFSET_PX} px)")
-    out = ~((refined[:, 0] >= 0) & (refined[:, 0] <= w - 1) & (refined[:, 1] >= 0) & (refined[:, 1] <= h - 1))
-    for k in np.flatnonzero(out):
-        bad.setdefault(int(k), "refined outside the image")
-    return bad
-
-
-def finish_corners(gray: np.ndarray, raw, board: Board):
-    """Refine, check and order raw detector corners (any board-grid order).
-
-    Returns (corners | None, note, dropped): corners (N, 2) px in canonical order
-    with the corners failing `corner_checks` NaN; dropped lists them
-    ({"corner": canonical index, "reason"}, ...) by index. None (with the reason
-    as note) when fewer than MIN_GOOD_FRACTION of the corners pass.
-    """
-    start = np.asarray(raw, np.float64).reshape(-1, 2)
-    smooth = smoothed(gray)  # the saddle fits' image, once for the refinement and the checks
-    refined, _ = refine_corners(gray, start, board, smooth)
-    bad = corner_checks(gray, start, refined, board, smooth)
-    good = board.n_corners - len(bad)
-    if good < MIN_GOOD_FRACTION * board.n_corners:
-        k = next(iter(sorted(bad)))
-        return None, (f"only {good} of {board.n_corners} corners passed the per-corner checks "
-                      f"(need {MIN_GOOD_FRACTION:.0%}); e.g. {bad[k]}"), ()
-    # order on the full grid (the dropped corners at their detector positions), then drop them
-    filled = refined.copy()
-    idx = np.fromiter(bad, int, len(bad))
-    filled[idx] = start[idx]
-    perm, note = canonical_permutation(gray, filled, board)
-    corners = refined[perm]
-    inv = np.argsort(perm)
-    dropped = tuple({"corner": int(inv[j]), "reason": bad[j]} for j in sorted(bad, key=lambda j: inv[j]))
-    corners[[d["corner"] for d in dropped]] = np.nan
-    if dropped:
-        note = "; ".join(filter(None, [note, f"{len(dropped)} corner(s) dropped"]))
-    return corners, note, dropped
-
-
-def _detect_gray(gray: np.ndarray, board: Board):
-    """-> (status, corners, detector, reason, dropped) for a uint8 grayscale image.
+def _detect_gray(gray: np.ndarray, board: Board, partial: bool = True):
+    """-> (status, corners, detector, reason, dropped, lattice) for a uint8 grayscale image.
 
     Marker boards (ChArUco, AprilGrid): `markers.detect_marker_corners` (detector
     "markers"). Checkerboards: the classic detector first; the sector-based one when the classic finds no
     usable board or dropped corners (the result with fewer dropped corners wins,
-    the classic one on a tie).
+    the classic one on a tie); with partial, when neither finds the whole board, the part of
+    it the sector detector follows (`partial.detect_partial`, detector "partial", lattice its
+    size and places on the board; "sb" when that part is the whole board).
     """
     if board.self_identifying:
         from .markers import detect_marker_corners
         corners, note, dropped = detect_marker_corners(gray, board)
         if corners is None:
-            return "not_found", None, None, note, ()
-        return "found", corners, "markers", note, dropped
+            return "not_found", None, None, note, (), None
+        return "found", corners, "markers", note, dropped, None
     size = f"{board.cols}x{board.rows}"
     notes, best = [], None
     for name, find, flags in (("classic", cv2.findChessboardCorners, CLASSIC_FLAGS),
@@ -167,13 +87,20 @@ def _detect_gray(gray: np.ndarray, board: Board):
             best = (name, corners, dropped, note)
         if best is not None and not best[2]:
             break
+    if best is None and partial:
+        from .partial import detect_partial
+        corners, note, dropped, lattice, whole = detect_partial(gray, board)
+        if corners is not None:
+            name = "sb" if whole else "partial"
+            return "found", corners, name, "; ".join(notes + [note] if note else notes), dropped, lattice
+        notes.append(note)
     if best is None:
-        return "not_found", None, None, "; ".join(notes), ()
+        return "not_found", None, None, "; ".join(notes), (), None
     name, corners, dropped, note = best
-    return "found", corners, name, "; ".join(notes + [note] if note else notes), dropped
+    return "found", corners, name, "; ".join(notes + [note] if note else notes), dropped, None
 
 
-def detect_image(path, board: Board, *, image=None) -> ImageCorners:
+def detect_image(path, board: Board, *, image=None, partial=True) -> ImageCorners:
     """Detect the board's inner corners in one image; never raises for bad files.
 
     Parameters
@@ -182,12 +109,16 @@ def detect_image(path, board: Board, *, image=None) -> ImageCorners:
     board : the board to look for.
     image : optional already loaded image (grayscale or BGR); `path` is then
         not read.
+    partial : when no whole checkerboard is found, keep the part of it that is seen
+        (`partial.detect_partial`, detector "partial"; 0.1-0.2 s more on a 1032x778 image
+        that shows no whole board).
 
     Returns
     -------
     ImageCorners with status "found" (corners (N, 2) px in canonical order,
     see `canonical_order`; a corner failing `corner_checks` is NaN and listed
-    in `dropped` with its reason), "not_found" (no board, or fewer than
+    in `dropped` with its reason; detector "partial": a part of the board, NaN
+    elsewhere, `lattice` its place), "not_found" (no board, or fewer than
     MIN_GOOD_FRACTION of its corners pass the checks) or "unreadable"
     (missing, corrupt or truncated file).
     """
@@ -202,10 +133,12 @@ def detect_image(path, board: Board, *, image=None) -> ImageCorners:
             return ImageCorners(name, "unreadable", None, None, None, why)
     else:
         gray = as_gray_u8(image)
-    return image_corners(name, gray, board)
+    return image_corners(name, gray, board, partial)
 
 
-def image_corners(name: str, gray: np.ndarray, board: Board) -> ImageCorners:
-    """The board's corners in one decoded (H, W) uint8 image, reported under name (detect_image's result)."""
-    status, corners, detector, reason, dropped = _detect_gray(gray, board)
-    return ImageCorners(name, status, corners, (int(gray.shape[1]), int(gray.shape[0])), detector, reason, dropped)
+def image_corners(name: str, gray: np.ndarray, board: Board, partial: bool = True) -> ImageCorners:
+    """The board's corners in one decoded (H, W) uint8 image, reported under name (detect_image's result;
+    partial as there)."""
+    status, corners, detector, reason, dropped, lattice = _detect_gray(gray, board, partial)
+    return ImageCorners(name, status, corners, (int(gray.shape[1]), int(gray.shape[0])), detector, reason, dropped,
+                        lattice)
