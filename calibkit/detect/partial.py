@@ -263,6 +263,29 @@ def _inside(raw, image_size):
     return raw
 
 
+def _ends_on_every_side(gray, corners, size, first_dark) -> bool:
+    """Whether the image shows the board ending one line beyond every side of the lattice
+    (edge_evidence "end" on all four): then the lattice is a whole board of its own size in view,
+    not a part of a larger one. The lattice's image is taken as the homography of its corners
+    (board to image): one line beyond its edge the squares are sampled at their centres, half a
+    square from their edges, and a side the homography does not predict that well (a strongly
+    bent board) is left unjudged, so only a board whose every edge is seen is refused."""
+    c, r = (int(v) for v in size)
+    a, b = np.meshgrid(np.arange(c, dtype=np.float64), np.arange(r, dtype=np.float64))
+    ok = np.isfinite(corners[:, 0])
+    if ok.sum() < 8:
+        return False
+    H, _ = cv2.findHomography(np.column_stack([a.ravel(), b.ravel()])[ok], corners[ok], 0)
+    if H is None:
+        return False
+
+    def project(ab):
+        p = np.column_stack([ab, np.ones(len(ab))]) @ H.T
+        return p[:, :2] / p[:, 2:3]
+    ev = edge_evidence(gray, project, size, first_dark)
+    return len(ev) == len(SIDES) and set(ev.values()) == {"end"}
+
+
 def detect_partial(gray: np.ndarray, board: Board):
     """-> (corners (N, 2) | None, note, dropped, lattice | None, whole): the part of a plain
     checkerboard the sector detector follows (see the module's docstring).
@@ -315,6 +338,9 @@ def detect_partial(gray: np.ndarray, board: Board):
         return corners, note, dropped, None, True
     got, dropped = _window_inside(got, size, gray.shape[::-1], dropped)
     got, dropped = _verified(gray, got, size, dropped)
+    if _ends_on_every_side(gray, got, size, dark):
+        return None, (f"partial: a whole {size[0]}x{size[1]} board is in view (its edge shows on every side), "
+                      f"not a part of the {board.cols}x{board.rows} board (check the board size)"), (), None, False
     places = placements(size, board, dark)
     idx = board_indices(places[0], size, board)
     corners = place(got, size, places[0], board)
