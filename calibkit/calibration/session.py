@@ -361,7 +361,8 @@ def redetect_missed(cal: Calibration, results, session, log=None, use_cache=True
     views through cal.model over the off-axis angles the first pass covers (+- RECTIFIED_MARGIN),
     and the partial checkerboard views whose whole board may lie in the image (`_reaches_beyond`),
     replaced when the search finds the whole board: first in a view of the board's own plane
-    through the partial view's pose (`detect.rectified.detect_board_plane`), then as the others.
+    through the partial view's pose (`detect.rectified.detect_board_plane`), accepted at once
+    with every corner, else the rectified views too, the one with more corners kept.
     Marker boards: also a found view that lacks a corner one of whose markers its first-pass pose
     puts wholly in the image, through the virtual cameras that see those markers only, and
     replaced when the search identifies more corners; other found views are skipped.
@@ -419,10 +420,11 @@ def redetect_missed(cal: Calibration, results, session, log=None, use_cache=True
     out, changed = {}, False
     for r in missed:
         data = Path(paths[r.image]).read_bytes()
+        plane = None
         if r.detector == "partial":  # its own plane first: one small view, where the board is a flat grid
-            got = detect_board_plane(decode_gray(data)[0], session.board, cal.model, r, facing)
-            if got.status == "found":
-                out[r.image] = got
+            plane = detect_board_plane(decode_gray(data)[0], session.board, cal.model, r, facing)
+            if plane.status == "found" and not plane.dropped:  # every corner: no view can add one
+                out[r.image] = plane
                 continue
         key = hashlib.sha256(data + setting).hexdigest()
         got = from_entry(r.image, cache[key], session.board.n_corners) if key in cache else None
@@ -430,6 +432,8 @@ def redetect_missed(cal: Calibration, results, session, log=None, use_cache=True
             gray, _ = decode_gray(data)
             got = detect_rectified(gray, session.board, cal.model, r.image, facing=facing, cameras=views_for(r.image))
             cache[key], changed = to_entry(got, key), True
+        if plane is not None and plane.status == "found" and not (got.status == "found" and got.n_used > plane.n_used):
+            got = plane  # the board-plane view kept more of the board's corners (or the views found none)
         if r.status == "found":  # a marker board's or a partial view: replaced by a rectified one with more corners
             if got.status == "found" and got.n_used > r.n_used:
                 out[r.image] = got
