@@ -243,22 +243,34 @@ def detect_rectified(gray, board: Board, model: CameraModel, name: str = "", *, 
     fill = int(np.median(gray))
     for i, (cam, (mx, my)) in enumerate(cameras):
         view = cv2.remap(gray, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=fill)
-        for det, raw in _find(view, board):
-            start = model.world2cam(cam.rays(raw), exact=True)
-            if not np.isfinite(start).all():
-                why = f"view {i} ({det}): a corner maps beyond the lens"
-                continue
-            corners, note, dropped = finish_corners(gray, start, board)
-            if corners is None:
-                why = f"view {i} ({det}): {note}"
-                continue
-            refused = _check(model, cam, corners, board, facing)
-            if refused:
-                why = f"view {i} ({det}): refused: {refused}"
-                continue
-            note = "; ".join(filter(None, [f"rectified view {i} ({det}, f {cam.f:.0f} px)", note]))
-            return ImageCorners(name, "found", corners, size, "rectified", note, dropped)
+        got, why = _board_in_view(gray, view, board, model, cam, facing, lambda raw, c=cam: model.world2cam(
+            c.rays(raw), exact=True), f"view {i}", lambda det, c=cam, k=i: f"rectified view {k} ({det}, f {c.f:.0f} px)",
+            why)
+        if got is not None:
+            return ImageCorners(name, "found", got[0], size, "rectified", got[1], got[2])
     return ImageCorners(name, "not_found", None, size, None, why)
+
+
+def _board_in_view(gray, view, board, model, cam, facing, to_image, where, found_note, why):
+    """((corners, note, dropped) or None, why): the first board OpenCV's detectors find in a
+    virtual view that, mapped to the fisheye image (to_image: view px -> image px), refined and
+    checked there (finish_corners), fits one pose under the model (`_check`); why: the last
+    refusal, labelled `where` (the earlier why when nothing is refused)."""
+    for det, raw in _find(view, board):
+        start = to_image(raw)
+        if not np.isfinite(start).all():
+            why = f"{where} ({det}): a corner maps beyond the lens"
+            continue
+        corners, note, dropped = finish_corners(gray, start, board)
+        if corners is None:
+            why = f"{where} ({det}): {note}"
+            continue
+        refused = _check(model, cam, corners, board, facing)
+        if refused:
+            why = f"{where} ({det}): refused: {refused}"
+            continue
+        return (corners, "; ".join(filter(None, [found_note(det), note])), dropped), why
+    return None, why
 
 
 def rectified_markers(gray, board: Board, model: CameraModel, cameras):
@@ -434,19 +446,8 @@ def detect_board_plane(gray, board: Board, model: CameraModel, r, facing: int = 
                      borderValue=int(np.median(gray)))
     cam = camera_along(np.nanmean(model.cam2world(r.corners[np.isfinite(r.corners[:, 0])]), axis=0))
     why = f"no {board.cols}x{board.rows} board in the board-plane view ({w}x{h} px)"
-    for det, raw in _find(view, board):
-        start = project(to_ab(raw))
-        if not np.isfinite(start).all():
-            why = f"board plane ({det}): a corner maps beyond the lens"
-            continue
-        corners, note, dropped = finish_corners(gray, start, board)
-        if corners is None:
-            why = f"board plane ({det}): {note}"
-            continue
-        refused = _check(model, cam, corners, board, facing)
-        if refused:
-            why = f"board plane ({det}): refused: {refused}"
-            continue
-        note = "; ".join(filter(None, [f"board-plane view of the partial view's pose ({det})", note]))
-        return ImageCorners(r.image, "found", corners, size, "rectified", note, dropped)
+    got, why = _board_in_view(gray, view, board, model, cam, facing, lambda raw: project(to_ab(raw)), "board plane",
+                              lambda det: f"board-plane view of the partial view's pose ({det})", why)
+    if got is not None:
+        return ImageCorners(r.image, "found", got[0], size, "rectified", got[1], got[2])
     return ImageCorners(r.image, "not_found", None, size, None, why)
