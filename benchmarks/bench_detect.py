@@ -60,7 +60,7 @@ def methods(cal) -> str:
 
 def real_sessions():
     import calibkit
-    from calibkit.boards import read_session
+    from calibkit.session_folder import read_session
     from calibkit.calibration.session import calibrate
     print(f"calibkit from {Path(calibkit.__file__).parent}")
     print(f"{'session':15s} {'used':>7s} {'classic':>7s} {'rms_all':>8s} {'rms':>7s} {'corners':>8s} "

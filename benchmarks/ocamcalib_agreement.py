@@ -19,7 +19,7 @@ def main():
     m = from_ocamcalib_text(T.V3_FILE)
     o = T._parse(T.V3_FILE)
     q = T._every_pixel(*m.image_size)
-    ours, ok = m.cam2world(q, with_mask=True)
+    ours, ok, _ = m.cam2world_checked(q, trusted=False)
     ref = T._to_ocam_frame(T._c_cam2world(o, q[:, 1], q[:, 0]))
     print(f"a v3.0 calib_results.txt, {m.image_size[0]}x{m.image_size[1]}: cam2world over {ok.sum()} of {len(q)} "
           f"pixels, worst angle to OCamCalib's C cam2world {np.degrees(np.max(T._angle(ours[ok], ref[ok]))) * 3600:.2e} arcsec")
@@ -29,7 +29,7 @@ def main():
         oo = T._parse(text)
         coef, bound = _ocam_invpol(lens)
         q = T._every_pixel(*lens.image_size)
-        rays, ok = lens.cam2world(q, with_mask=True)
+        rays, ok, _ = lens.cam2world_checked(q, trusted=False)
         qc = T._c_world2cam(oo, T._to_ocam_frame(rays[ok]))[:, ::-1]
         err = np.linalg.norm(qc - q[ok], axis=1)
         back = from_ocamcalib_text(text)

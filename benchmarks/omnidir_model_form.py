@@ -14,7 +14,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from calibkit.boards import board_points, read_session
+from calibkit.boards import board_points
+
+from calibkit.session_folder import read_session
 from calibkit.calibration.session import calibrate
 
 S = Path(sys.argv[1] if len(sys.argv) > 1 else Path(__file__).resolve().parents[2] / "shared/sessions/opencv-omnidir")

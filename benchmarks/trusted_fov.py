@@ -37,7 +37,7 @@ BANDS_DEG = [(0.0, 5.0), (5.0, 10.0), (10.0, 20.0), (20.0, 180.0)]
 
 def real_sessions(folder):
     from calibkit.calibration.session import calibrate
-    from calibkit.boards import read_session
+    from calibkit.session_folder import read_session
     from calibkit.calibration.trusted import calibration_region, coverage_limits
     from calibkit.report.uncertainty import cell_centre_grid
     from tests.uncertainty_jax import projection_sigma as jax_sigma
@@ -137,7 +137,7 @@ def accuracy(label, cal, truth, cols):
 
 
 def synthetic_rendered():
-    from calibkit.boards import read_session
+    from calibkit.session_folder import read_session
     from calibkit.calibration.session import calibrate
     from calibkit.lens.files import load_model
     d = ROOT / "sessions" / "synth-fisheye"

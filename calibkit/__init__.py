@@ -19,7 +19,7 @@ _API = {
     "calibrate": ("calibkit.calibration.session", "calibrate"),
     "solve": ("calibkit.calibration.pipeline", "solve"),
     "Calibration": ("calibkit.calibration.pipeline", "Calibration"),
-    "read_session": ("calibkit.boards", "read_session"),
+    "read_session": ("calibkit.session_folder", "read_session"),
     "Board": ("calibkit.boards", "Board"),
     "detect_session": ("calibkit.detect", "detect_session"),
     "CalibkitError": ("calibkit.errors", "CalibkitError"),
@@ -28,13 +28,14 @@ _API = {
 __all__ = list(_API)
 
 if TYPE_CHECKING:  # what a type checker and an editor see; at run time each name is imported on first use
-    from .boards import Board, read_session
+    from .boards import Board
     from .calibration.pipeline import Calibration, solve
     from .calibration.session import calibrate
     from .detect import detect_session
     from .errors import CalibkitError
     from .lens.files import load_model, save_model, save_ocamcalib
     from .lens.model import CameraModel, make_model
+    from .session_folder import read_session
 
 
 def __dir__():

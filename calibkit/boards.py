@@ -1,4 +1,4 @@
-"""Calibration targets and the session folder (`images/` + `session.toml`).
+"""Calibration targets: the board kinds, their grammar and their session.toml table.
 
 Three kinds of target, all seen by calibkit as a grid of corners, `cols` x `rows`,
 numbered row-major (corner k at grid position (k % cols, k // cols)):
@@ -17,18 +17,14 @@ z = x cross y, metres; `board_points` gives every corner's position.
 """
 
 import math
-import os
 import re
-import tomllib
 from dataclasses import dataclass
 from decimal import Decimal, InvalidOperation
-from pathlib import Path
 
 import numpy as np
 
 from .errors import CalibkitError
 
-IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".pgm", ".ppm")
 KINDS = ("checkerboard", "charuco", "aprilgrid")
 
 
@@ -261,26 +257,52 @@ def make_board(kind, size, square_m, marker_m=None, dictionary=None, spacing_rat
     return Board(2 * cols, 2 * rows, float(square_m), "aprilgrid", None, dictionary, spacing_ratio)
 
 
-def board_from_toml(b: dict, where: str, board_size=None, square_m=None) -> Board:
-    """The [board] table of session.toml as a Board; `board_size` ((cols, rows), in the kind's
-    own units) and `square_m` override the file.
+def board_size_for(board, kind: str, where: str):
+    """(cols, rows) in the units of a board of `kind` (inner corners, squares, tags) that the
+    user's `board` gives: None, a (cols, rows) pair, or the one board grammar's text
+    '[KIND:]COLSxROWS' (`parse_board_spec`: '8x6', 'charuco:11x8', 'aprilgrid:6x4'); None for
+    None. CalibkitError when the text names another kind than `kind`: a size alone cannot make
+    a board of another kind (its markers are in session.toml)."""
+    if board is None:
+        return None
+    if isinstance(board, str):
+        named, size = parse_board_spec(board)
+        if ":" in board and named != kind:
+            raise CalibkitError(f"--board {board}: {where} describes a {kind} board, not a {named} one; "
+                                f"give its size alone, or the {named} board in session.toml's [board] table")
+        return size
+    try:
+        cols, rows = (int(v) for v in board)
+    except (TypeError, ValueError):
+        raise CalibkitError(f"board {board!r} is not a size: give '[KIND:]COLSxROWS' or (cols, rows)") from None
+    return cols, rows
+
+
+def board_from_toml(b: dict, where: str, board=None, square_m=None) -> Board:
+    """The [board] table of session.toml as a Board; `board` (a size in the kind's own units:
+    (cols, rows) or '[KIND:]COLSxROWS', `board_size_for`) and `square_m` override the file.
+    Without a table, a kind named in `board` is the board's kind.
 
     checkerboard: inner_corners = [cols, rows], square_m.
     charuco: squares = [cols, rows], square_m, marker_m, dictionary (default "5x5_100").
     aprilgrid: tags = [cols, rows], tag_m, spacing_ratio (default 0.3), dictionary (default "36h11").
     """
-    kind = b.get("kind", "checkerboard")
+    named = parse_board_spec(board)[0] if isinstance(board, str) and ":" in board else None
+    kind = b.get("kind", named or "checkerboard")
     if kind not in KINDS:
         raise CalibkitError(f"{where}: board kind {kind!r} is not one of {', '.join(KINDS)}")
+    board_size = board_size_for(board, kind, where)
     key, least, skey = {"checkerboard": ("inner_corners", 2, "square_m"), "charuco": ("squares", 3, "square_m"),
                         "aprilgrid": ("tags", 2, "tag_m")}[kind]
     if board_size is None:
         if b.get(key) is None:
-            raise CalibkitError(f"{where}: no board size: give --board COLSxROWS or [board] {key} in session.toml")
+            raise CalibkitError(f"{where}: no board size: give --board [KIND:]COLSxROWS or [board] {key} in "
+                                "session.toml")
         board_size = _pair(b, key, where, least)
     if square_m is None:
         if b.get(skey) is None:
-            raise CalibkitError(f"{where}: no square size: give --square METRES or [board] {skey} in session.toml")
+            raise CalibkitError(f"{where}: no square size: give --square LENGTH (30mm, 0.03) or [board] {skey} in "
+                                "session.toml")
         square_m = b.get(skey)
     if isinstance(square_m, bool) or not isinstance(square_m, (int, float)) or not (0 < square_m < 10):
         raise CalibkitError(f"square size {square_m!r} m is not a length in (0, 10) metres")
@@ -315,68 +337,3 @@ def board_toml_items(board: Board) -> list:
 def board_toml(board: Board) -> str:
     """The [board] table of session.toml for any board kind; board_from_toml reads it back."""
     return "\n".join(["[board]"] + [f"{k} = {v}" for k, v in board_toml_items(board)]) + "\n"
-
-
-@dataclass(frozen=True)
-class Session:
-    path: Path
-    board: Board
-    images: tuple  # Paths, sorted by natural order
-    name: str
-    meta: dict
-
-
-def _natural_key(p: Path):
-    import re
-    return [int(t) if t.isdigit() else t.lower() for t in re.split(r"(\d+)", p.name)]
-
-
-def session_images(path) -> tuple:
-    """(folder, [image files in natural order]) of a session folder: its images/ when it has
-    one, else the folder itself."""
-    path = Path(path)
-    folder = path / "images" if (path / "images").is_dir() else path
-    return folder, sorted((p for p in folder.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES),
-                          key=_natural_key)
-
-
-def read_toml(path, what="TOML file") -> dict:
-    """The document of a user's TOML file (atomic.read_user_text: a regular file of sane size,
-    a BOM dropped); CalibkitError naming it when it is not valid TOML."""
-    from .atomic import read_user_text
-    try:
-        return tomllib.loads(read_user_text(path, what))
-    except tomllib.TOMLDecodeError as e:
-        raise CalibkitError(f"{path}: not valid TOML ({e})") from None
-
-
-def toml_table(doc, name, where, required=False) -> dict | None:
-    """Table [name] of a TOML document: {} (or CalibkitError when `required`) when absent,
-    CalibkitError when it is a value of another type (`board = 5`). The one check of a TOML
-    table's type, for session.toml and sequence.toml."""
-    t = doc.get(name)
-    if t is None:
-        if required:
-            raise CalibkitError(f"{where}: missing [{name}]")
-        return {}
-    if not isinstance(t, dict):
-        raise CalibkitError(f"{where}: {name} = {t!r} must be a table [{name}]")
-    return t
-
-
-def read_session(path, board_size=None, square_m=None) -> Session:
-    """Read a session folder; `board_size` ((cols, rows)) and `square_m` override the file."""
-    path = Path(path)
-    if not path.is_dir():
-        raise CalibkitError(f"session {path}: no such folder")
-    toml_path = path / "session.toml"
-    meta = read_toml(toml_path, "session.toml") if os.path.lexists(toml_path) else {}
-    where = str(toml_path) if toml_path.exists() else str(path)
-    board = board_from_toml(toml_table(meta, "board", where), where, board_size, square_m)
-    img_dir, images = session_images(path)
-    if not images:
-        raise CalibkitError(f"{img_dir}: no images ({', '.join(IMAGE_SUFFIXES)})")
-    name = toml_table(meta, "camera", where).get("name", path.resolve().name)
-    if not isinstance(name, str):
-        raise CalibkitError(f"{where}: [camera] name = {name!r} must be a string")
-    return Session(path, board, tuple(images), name, meta)

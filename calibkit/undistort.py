@@ -220,7 +220,7 @@ def remap_table(model, geom: OutputGeometry):
     n = rays.shape[0]
     out = np.empty((n, 2), dtype=np.float64)
     for i in range(0, n, _CHUNK):
-        q, ok = model.world2cam(rays[i:i + _CHUNK], with_mask=True)
+        q, ok, _ = model.world2cam_checked(rays[i:i + _CHUNK], trusted=False)
         out[i:i + _CHUNK] = np.where(ok[:, None] & np.all(np.isfinite(q), axis=1, keepdims=True), q, -1.0)
     w, h = geom.size
     mx = np.ascontiguousarray(out[:, 0].reshape(h, w), dtype=np.float32)

@@ -26,9 +26,9 @@ ROOT = Path(__file__).resolve().parents[1] / "calibkit"
 # The data flow, first to last. A top-level module or package of calibkit belongs to one layer.
 LAYERS = [
     {"errors", "_jax", "atomic", "jsonable", "errorstats", "poses", "pool", "distribute", "xdg", "lazy",
-     "htmlpage"},  # infrastructure
+     "htmlpage", "provenance"},  # infrastructure
     {"lens"},                                                          # the lens model: math and files
-    {"boards", "targets", "images", "detect", "frames"},               # sessions, targets, corners, video frames
+    {"boards", "session_folder", "targets", "images", "detect", "frames"},  # targets, sessions, corners, frames
     {"calibration"},
     {"crosscheck", "export", "undistort", "patterns"},                 # consumers of a calibration
     {"laser"},                                                         # the laser's ceiling height
@@ -129,11 +129,12 @@ def test_no_import_cycle():
     assert not cycles, f"import cycles: {cycles}"
 
 
-# Imports between two packages of one layer, each for a reason: a session's boards and targets under the
-# detector, frames (video) detected as images are, the facade's commands (the infrastructure's modules, the
+# Imports between two packages of one layer, each for a reason: the boards under the session folder, a
+# session's boards and targets under the detector, frames (video) detected as images are, the facade's commands (the infrastructure's modules, the
 # base every layer stands on, import each other freely)
-SIDEWAYS = {("targets", "boards"), ("detect", "boards"),
-            ("detect", "images"), ("detect", "targets"), ("frames", "boards"), ("frames", "detect"),
+SIDEWAYS = {("targets", "boards"), ("session_folder", "boards"), ("detect", "boards"), ("detect", "session_folder"),
+            ("detect", "images"), ("detect", "targets"), ("frames", "boards"), ("frames", "session_folder"),
+            ("frames", "detect"),
             ("frames", "images"), ("demo", "synth"), ("cli", "commands"), ("cli", "__init__"), ("commands", "__init__")}
 INFRASTRUCTURE = LAYERS[0]
 

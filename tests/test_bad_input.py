@@ -270,7 +270,7 @@ def test_implausible_height_with_the_override(capsys, monkeypatch):
 
 
 def test_square_m_true_is_not_one_metre(tmp_path):
-    from calibkit.boards import read_session
+    from calibkit.session_folder import read_session
     from calibkit.errors import CalibkitError
     s = tmp_path / "s"
     (s / "images").mkdir(parents=True)
@@ -540,7 +540,7 @@ def test_session_toml_of_the_wrong_type(tmp_path, capsys, toml, words):
 
 
 def test_a_bom_in_session_toml_is_read_as_text(tmp_path, capsys):
-    from calibkit.boards import read_session
+    from calibkit.session_folder import read_session
     s = _session_with_toml(tmp_path, "\ufeff[board]\ninner_corners = [9, 6]\nsquare_m = 0.04\n")
     assert read_session(s).board.cols == 9
 
@@ -782,7 +782,7 @@ def test_a_bom_in_odometry_csv_is_read(tmp_path):
 def test_one_dictionary_spelling_for_pattern_and_session_toml(tmp_path, out, capsys):
     assert cli(capsys, "pattern", "--board", "charuco:5x4", "--square", "30mm", "--marker", "22mm",
                "--dict", "DICT_5X5_100", "-o", out / "p.pdf")[0] == 0
-    from calibkit.boards import read_session
+    from calibkit.session_folder import read_session
     s = _session_with_toml(tmp_path, '[board]\nkind = "charuco"\nsquares = [5, 4]\nsquare_m = 0.03\n'
                                      'marker_m = 0.022\ndictionary = "DICT_5X5_100"\n')
     assert read_session(s).board.dictionary == "5x5_100"

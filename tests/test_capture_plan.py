@@ -183,7 +183,8 @@ def test_a_boards_own_size_reads_back_as_the_board(tmp_path, kind):
     """Board.size is the --board / session.toml size of its kind (inner corners, squares,
     tags): a session read with it as the override has the same board. (Passing the inner
     corner grid read a ChArUco board as one square smaller, an AprilGrid as twice the tags.)"""
-    from calibkit.boards import board_toml, read_session
+    from calibkit.boards import board_toml
+    from calibkit.session_folder import read_session
     board = Board(9, 6, 0.04) if kind == "checkerboard" else _marker_board(kind)
     (tmp_path / "images").mkdir()
     (tmp_path / "images" / "a.png").write_bytes(b"")

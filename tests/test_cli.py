@@ -63,7 +63,8 @@ def test_missing_session(tmp_path):
 def test_wrong_board_size_says_which_would_match(tmp_path):
     s = make_session(tmp_path, bundled_images()[:4], board="[10, 7]")
     out = tmp_path / "m.json"
-    assert_one_line_error(run("calibrate", s, "-o", out), "10x7 matches no image", "9x6")
+    # a 10x7 board would show its 9x6 parts too (detect.partial): the error names the size the images show whole
+    assert_one_line_error(run("calibrate", s, "-o", out), "shows the whole 10x7 board", "--board 9x6")
     assert not out.exists()
 
 
@@ -147,6 +148,6 @@ def test_too_few_views_of_a_board_name_the_size_the_others_show(tmp_path):
     odd = render_session(tmp_path / "odd", board=Board(10, 7, 0.03), views=1, seed=1, progress=False)
     s = make_session(tmp_path, bundled_images()[:3] + sorted((odd / "images").glob("*.png")), board="[10, 7]")
     out = tmp_path / "m.json"
-    assert_one_line_error(run("calibrate", s, "-o", out), "only 1 of 4 image(s) show the 10x7 board",
+    assert_one_line_error(run("calibrate", s, "-o", out), "only 1 of 4 image(s) show the whole 10x7 board",
                           "9x6 would match (in img00.png)")
     assert not out.exists()

@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 
 from calibkit import detect
-from calibkit.boards import Board, read_session
+from calibkit.boards import Board
+from calibkit.session_folder import read_session
 
 from .agree import assert_agree
 
@@ -381,7 +382,7 @@ def test_session_cache_hits_and_redetects_only_changed_images(tmp_path, synth, m
     assert len(calls) == 2  # classic then SB, on b.png only
 
     calls.clear()
-    other = read_session(session.path, board_size=(8, 6))  # another board: a miss
+    other = read_session(session.path, board=(8, 6))  # another board: a miss
     detect.detect_session(other, progress=False)
     assert len(calls) >= 3  # a.png (8x6 may be found inside 9x6), b.png twice
 

@@ -50,7 +50,7 @@ def _check_grid(model, step=7.0, offset=2.1):
     xs = np.append(np.arange(-0.5 + offset, w - 0.5, step), w - 0.5)
     ys = np.append(np.arange(-0.5 + offset, h - 0.5, step), h - 0.5)
     q = np.stack(np.meshgrid(xs, ys), -1).reshape(-1, 2)
-    v, ok = model.cam2world(q, with_mask=True)
+    v, ok, _ = model.cam2world_checked(q, trusted=False)
     q, v = q[ok], v[ok]
     return q, v, np.arctan2(np.linalg.norm(v[:, :2], axis=1), v[:, 2])
 

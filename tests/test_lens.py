@@ -25,11 +25,11 @@ def lens_pixels(m, n=60, inset=0.0):
 
 def test_round_trip_exact_and_fast(lens):
     q = lens_pixels(lens)
-    rays, ok = lens.cam2world(q, with_mask=True)
+    rays, ok, _ = lens.cam2world_checked(q, trusted=False)
     assert ok.all(), "every pixel of the image lies in the valid region of these lenses"
     assert np.allclose(np.linalg.norm(rays, axis=1), 1.0)
     for depth in (0.05, 1.0, 40.0):  # projection must not depend on the distance
-        qe, oke = lens.world2cam(rays * depth, exact=True, with_mask=True)
+        qe, oke, _ = lens.world2cam_checked(rays * depth, exact=True, trusted=False)
         assert oke.all()
         assert np.max(np.linalg.norm(qe - q, axis=1)) < 1e-6
     qf = lens.world2cam(rays)
@@ -44,16 +44,16 @@ def test_field_of_view_is_measured_and_flagged(lens):
     inside = np.stack([np.sin(th - 1e-3) * np.cos(az), np.sin(th - 1e-3) * np.sin(az), np.full(7, np.cos(th - 1e-3))], 1)
     outside = np.stack([np.sin(th + 1e-3) * np.cos(az), np.sin(th + 1e-3) * np.sin(az), np.full(7, np.cos(th + 1e-3))], 1)
     for exact in (True, False):
-        qi, oki = lens.world2cam(inside, exact=exact, with_mask=True)
-        qo, oko = lens.world2cam(outside, exact=exact, with_mask=True)
+        qi, oki, _ = lens.world2cam_checked(inside, exact=exact, trusted=False)
+        qo, oko, _ = lens.world2cam_checked(outside, exact=exact, trusted=False)
         assert oki.all() and np.isfinite(qi).all()
         assert not oko.any() and np.isnan(qo).all()
     # the origin has no direction; straight behind a lens narrower than 360 degrees neither
-    q0, ok0 = lens.world2cam(np.array([[0.0, 0, 0], [0, 0, -1.0]]), with_mask=True)
+    q0, ok0, _ = lens.world2cam_checked(np.array([[0.0, 0, 0], [0, 0, -1.0]]), trusted=False)
     assert not ok0.any() and np.isnan(q0).all()
     # a pixel beyond the valid radius gives no ray
     far = lens.center + 3 * lens.rho_max * np.array([1.0, 0.0])
-    v, ok = lens.cam2world(far[None], with_mask=True)
+    v, ok, _ = lens.cam2world_checked(far[None], trusted=False)
     assert not ok[0] and np.isnan(v).all()
 
 
@@ -61,7 +61,7 @@ def test_beyond_180_degrees():
     m = make_model("ocam4", np.array([250.0, -3e-3, 0, 0, 320.2, 240.7, 1, 0, 0]), (640, 480))
     assert m.fov_deg > 200
     behind = np.array([[1.0, 0.2, -0.3], [-0.4, -1.0, -0.2]])  # z < 0: behind the lens plane
-    q, ok = m.world2cam(behind, exact=True, with_mask=True)
+    q, ok, _ = m.world2cam_checked(behind, exact=True, trusted=False)
     assert ok.all()
     back = m.cam2world(q)
     assert np.allclose(back, behind / np.linalg.norm(behind, axis=1, keepdims=True), atol=1e-9)

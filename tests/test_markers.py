@@ -8,7 +8,9 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from calibkit.boards import Board, board_points, make_board, read_session
+from calibkit.boards import Board, board_points, make_board
+
+from calibkit.session_folder import read_session
 from calibkit.calibration.pipeline import solve
 from calibkit.calibration.uncertainty import projection_sigma
 from calibkit.detect import detect_image
@@ -188,7 +190,13 @@ def test_synth_cli_refuses_flags_of_another_kind(tmp_path, capsys):
     from calibkit import cli
     rc = cli.main(["synth", "session", str(tmp_path / "x"), "--kind", "aprilgrid", "--marker", "0.03"])
     assert rc == 2
-    assert "--marker is for --kind charuco" in capsys.readouterr().err
+    assert "--marker is for charuco boards" in capsys.readouterr().err
+    # the one board grammar: the kind in --board; --kind is its older spelling, and the two must agree
+    rc = cli.main(["synth", "session", str(tmp_path / "y"), "--board", "aprilgrid:6x4", "--marker", "30mm"])
+    assert rc == 2 and "--marker is for charuco boards, not aprilgrid" in capsys.readouterr().err
+    rc = cli.main(["synth", "session", str(tmp_path / "z"), "--board", "charuco:10x7", "--kind", "aprilgrid"])
+    assert rc == 2 and "is a charuco board, --kind says aprilgrid" in capsys.readouterr().err
+    assert not any((tmp_path / n).exists() for n in "xyz")
     with pytest.raises(CalibkitError):
         make_board("charuco", (10, 7), 0.04, 0.05)
 

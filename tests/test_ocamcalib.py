@@ -97,7 +97,7 @@ def test_cam2world_agrees_with_ocamcalibs_c_code_on_every_pixel():
     o = _parse(V3_FILE)
     assert m.image_size == (int(o["width"]), int(o["height"]))
     q = _every_pixel(*m.image_size)
-    ours, ok = m.cam2world(q, with_mask=True)
+    ours, ok, _ = m.cam2world_checked(q, trusted=False)
     ref = _to_ocam_frame(_c_cam2world(o, q[:, 1], q[:, 0]))  # C's (row, col) is calibkit's (y, x)
     assert ok.mean() > 0.9  # the valid region covers the image but for its far corners
     assert np.max(_angle(ours[ok], ref[ok])) < 1e-3 * ARCSEC
@@ -128,7 +128,7 @@ def test_exported_file_through_the_c_world2cam_reproduces_calibkit(order):
     o = _parse(text)
     rng = np.random.default_rng(9)
     q = rng.uniform([0, 0], np.array(m.image_size) - 1, (20000, 2))
-    rays, ok = m.cam2world(q, with_mask=True)
+    rays, ok, _ = m.cam2world_checked(q, trusted=False)
     q_ours = m.world2cam(rays[ok] * 2.5, exact=True)
     rc = _c_world2cam(o, _to_ocam_frame(rays[ok] * 2.5))
     q_c = rc[:, ::-1]  # (row, col) -> (x, y)
@@ -162,7 +162,7 @@ def test_matlab_convention_is_one_based_and_the_file_is_not():
     matlab = dict(o, xc=o["xc"] + 1, yc=o["yc"] + 1)  # ocam_model.xc, .yc in MATLAB
     q = _every_pixel(*m.image_size)[::97]
     ref = _to_ocam_frame(_c_cam2world(matlab, q[:, 1] + 1, q[:, 0] + 1))  # the formula is the same in MATLAB
-    ours, ok = m.cam2world(q, with_mask=True)
+    ours, ok, _ = m.cam2world_checked(q, trusted=False)
     assert np.max(_angle(ours[ok], ref[ok])) < 1e-3 * ARCSEC
     # the relation pins a one-pixel shift: reading the file 1-based would be wrong by ~0.2 deg here
     wrong = _to_ocam_frame(_c_cam2world(o, q[:, 1] + 1, q[:, 0] + 1))

@@ -185,7 +185,7 @@ def test_session_toml_snippet_matches(tmp_path):
     doc = tomllib.loads(paths[2].read_text())
     assert doc["board"] == {"kind": "checkerboard", "inner_corners": [8, 6], "square_m": 0.0325}
     # and it is a session.toml calibkit reads: with an image folder it is a session
-    from calibkit.boards import read_session
+    from calibkit.session_folder import read_session
     sess = tmp_path / "sess"
     (sess / "images").mkdir(parents=True)
     (sess / "images" / "a.png").write_bytes(b"")
@@ -491,7 +491,7 @@ def test_cmd_session_toml_reads_back_as_the_same_board(args, board, tmp_path, ca
     text = (tmp_path / "p.session.toml").read_text()
     assert board_from_toml(tomllib.loads(text)["board"], "p.session.toml") == board
     # and with an image folder it is a session calibkit reads
-    from calibkit.boards import read_session
+    from calibkit.session_folder import read_session
     sess = tmp_path / "sess"
     (sess / "images").mkdir(parents=True)
     (sess / "images" / "a.png").write_bytes(b"")

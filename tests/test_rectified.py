@@ -8,8 +8,9 @@ import numpy as np
 import pytest
 
 from calibkit import detect
-from calibkit.boards import Board, read_session
-from calibkit.detect import rectified
+from calibkit.boards import Board
+from calibkit.session_folder import read_session
+from calibkit.detect import rectified, second_pass
 from calibkit.synth import default_true_model, render_session
 
 from .conftest import real_session
@@ -189,10 +190,50 @@ def test_the_rectified_pass_is_cached(rendered, monkeypatch, tmp_path):
 
     def searched_again(*a, **k):
         raise AssertionError("the rectified search ran again")
-    monkeypatch.setattr(detect.rectified, "detect_rectified", searched_again)
+    monkeypatch.setattr(second_pass, "detect_rectified", searched_again)
     second = calibrate(sess)
     assert second.detections["view_02.png"] == first.detections["view_02.png"]
     assert np.array_equal(second.model.params, first.model.params)
+
+
+def _blind_to(monkeypatch, image):
+    """The first pass misses the board in `image` (an image file); every other image as it is."""
+    real = detect.corners._detect_gray
+    missed = cv2.imread(str(image), cv2.IMREAD_GRAYSCALE)
+
+    def blind(gray, board, partial=True):
+        if gray.shape == missed.shape and np.array_equal(gray, missed):
+            return "not_found", None, None, "classic: no 9x6 board; sb: no 9x6 board", (), None
+        return real(gray, board, partial)
+    monkeypatch.setattr(detect.corners, "_detect_gray", blind)
+
+
+@pytest.mark.slow
+def test_detect_with_a_model_runs_the_second_pass(rendered, monkeypatch, tmp_path, capsys):
+    # `detect --model` and calibrate's second pass are one function (detect.second_pass.search_missed):
+    # through the true model, the board the first pass missed is found, at the truth
+    from calibkit.cli import main
+    from calibkit.detect.second_pass import search_missed
+    from calibkit.lens.files import save_model
+    out, truth = rendered
+    _blind_to(monkeypatch, out / "images" / "view_02.png")
+    model_path = save_model(default_true_model(), tmp_path / "true.json")
+    runs = {}
+    for extra in ((), ("--model", model_path)):
+        assert main(["detect", str(out), "--json", "--no-cache", *map(str, extra)]) == 0
+        doc = json.loads(capsys.readouterr().out)
+        runs[bool(extra)] = {d["image"]: d for d in doc["images"]}
+    assert runs[False]["view_02.png"]["status"] == "not_found"
+    assert runs[True]["view_02.png"]["status"] == "found" and runs[True]["view_02.png"]["detector"] == "rectified"
+    others = {k: v for k, v in runs[True].items() if k != "view_02.png"}
+    assert others == {k: v for k, v in runs[False].items() if k != "view_02.png"}  # the found views as they were
+    s = read_session(out)
+    first = detect.detect_session(s, progress=False, use_cache=False)
+    record = {}
+    got = search_missed(default_true_model(), first, s, use_cache=False, record=record)
+    assert set(got) == {"view_02.png"} and record["searched"] == ["view_02.png"]
+    rms, worst = _rms(got["view_02.png"].corners, truth["view_02.png"])
+    assert rms < 0.1 and worst < 0.4  # the bounds of the two-pass calibration above: the same pass
 
 
 def test_views_beyond_the_field_of_view_warn_nothing():

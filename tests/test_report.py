@@ -121,7 +121,7 @@ def _standin_crosscheck(n_diffs=2):
 
 @pytest.mark.slow
 def test_report_has_every_section_and_figure(cal, tmp_path):
-    from calibkit.lens.files import calibkit_version
+    from calibkit.provenance import calibkit_version
     from calibkit.report import write_report
     index = write_report(tmp_path / "r", cal=cal, board=BOARD, command=COMMAND)
     assert index == (tmp_path / "r" / "index.html").absolute() and index.is_file()

@@ -8,7 +8,9 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from calibkit.boards import Board, board_points, read_session
+from calibkit.boards import Board, board_points
+
+from calibkit.session_folder import read_session
 from calibkit.errors import CalibkitError
 from calibkit.lens import load_model
 from calibkit.synth import default_true_model, random_poses, render_session, render_view

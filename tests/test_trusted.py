@@ -221,25 +221,33 @@ def test_masks_of_world2cam_and_cam2world():
     v = np.stack([np.sin(th) * np.cos(phi), np.sin(th) * np.sin(phi), np.cos(th)], 1)
     want = np.array([True, True, False, False, True, False, False])
     for exact in (True, False):
-        q, ok, tr = m.world2cam(v, exact=exact, with_mask=True, with_trusted=True)
+        q, ok, tr = m.world2cam_checked(v, exact=exact)
         np.testing.assert_array_equal(tr, want)
         assert not ok[-1] and np.all(np.isnan(q[-1]))  # beyond the lens's field of view: flagged as before
-    q, tr = m.world2cam(v[:5], with_trusted=True)
+    q, _, tr = m.world2cam_checked(v[:5])
     np.testing.assert_array_equal(tr, want[:5])
-    v2, ok2, tr2 = m.cam2world(q, with_mask=True, with_trusted=True)
+    v2, ok2, tr2 = m.cam2world_checked(q)
     np.testing.assert_array_equal(tr2, want[:5])
+    np.testing.assert_array_equal(m.world2cam(v[:5]), q)  # the plain call: the checked call's values
+    with pytest.warns(DeprecationWarning, match="world2cam_checked"):  # the older flags still read the same
+        old_q, old_ok, old_tr = m.world2cam(v, exact=True, with_mask=True, with_trusted=True)
+    np.testing.assert_array_equal(old_tr, want)
+    with pytest.warns(DeprecationWarning):
+        np.testing.assert_array_equal(m.cam2world(q, with_trusted=True)[1], want[:5])
     # a point in the region that projects outside the image is not trusted
     wide = m.with_trusted(trusted.make_region(m, np.zeros(12), np.full(12, m.theta_max), 1.0, 0.0, "all"))
     d = np.array([[math.sin(2.3), 0.0, math.cos(2.3)]])  # 132 deg along x: beyond the image's side
-    _, ok, tr = wide.world2cam(d, exact=True, with_mask=True, with_trusted=True)
+    _, ok, tr = wide.world2cam_checked(d, exact=True)
     assert ok[0] and not tr[0]
 
 
 def test_a_model_without_region_refuses_the_mask():
     m = default_true_model()
     assert m.trusted is None and m.trusted_fov_deg is None
-    with pytest.raises(CalibkitError, match="no trusted region"):
-        m.world2cam(np.array([[0.0, 0.0, 1.0]]), with_trusted=True)
+    got = m.world2cam_checked(np.array([[0.0, 0.0, 1.0]]))
+    assert got.trusted is None and got.valid.all() and got.values.shape == (1, 2)  # no mask it cannot know
+    with pytest.warns(DeprecationWarning), pytest.raises(CalibkitError, match="no trusted region"):
+        m.world2cam(np.array([[0.0, 0.0, 1.0]]), with_trusted=True)  # the older flag asked for it: refused
     assert m.world2cam(np.array([[0.0, 0.0, 1.0]])).shape == (1, 2)  # the plain call is unchanged
 
 
@@ -249,8 +257,8 @@ def test_scaled_model_keeps_the_region():
     s = scale_model(m, 0.5)
     np.testing.assert_array_equal(s.trusted.theta_hi, m.trusted.theta_hi)
     q = np.array([[300.0, 200.0], [700.0, 380.0], [520.0, 100.0], [10.0, 10.0]])
-    _, _, t_full = m.cam2world(q, with_mask=True, with_trusted=True)
-    _, _, t_half = s.cam2world((q + 0.5) * 0.5 - 0.5, with_mask=True, with_trusted=True)
+    t_full = m.cam2world_checked(q).trusted
+    t_half = s.cam2world_checked((q + 0.5) * 0.5 - 0.5).trusted
     np.testing.assert_array_equal(t_full, t_half)
 
 
@@ -372,7 +380,7 @@ def test_blind_centre_mask():
     m = m.with_trusted(_region(m, lo=math.radians(10)))
     th = np.radians([5.0, 15.0])
     v = np.stack([np.sin(th), np.zeros(2), np.cos(th)], 1)
-    np.testing.assert_array_equal(m.world2cam(v, with_trusted=True)[1], [False, True])
+    np.testing.assert_array_equal(m.world2cam_checked(v).trusted, [False, True])
 
 
 @pytest.mark.real

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..boards import read_session
+from ..session_folder import read_session
 from ..errors import CalibkitError
 from .pipeline import MIN_VIEWS, Calibration, solve
 
@@ -55,14 +55,16 @@ def calibrate(session, *, board=None, square_m=None, order=4, warp=True, robust=
     perspective views through that first model (`detect.rectified`), and when that
     finds boards, everything is calibrated again.
 
-    board : (cols, rows) inner corners, overriding session.toml; square_m likewise.
+    board : overrides session.toml's board, as `session_folder.read_session` takes it: a Board,
+    or its size in the kind's own units, (cols, rows) or '[KIND:]COLSxROWS' (8x6 inner corners,
+    charuco:11x8 squares, aprilgrid:6x4 tags); square_m (metres) overrides its square.
     order : 2..6, or "auto": chosen by error on held-out views (calibration.order; the
     first pass then uses the default order 4).
     Returns a Calibration whose ``rejected`` lists every image not used and why, and
     whose ``detections`` gives per image the method that found it and its dropped corners.
     """
     from ..detect import detect_session
-    from ..lens.files import calibkit_version, now_iso
+    from ..provenance import calibkit_version, now_iso
     s = read_session(session, board, square_m)
     results = detect_session(s, progress=progress, use_cache=use_cache)
     q, names, rejected, size = usable_views(results, s.board)
@@ -70,14 +72,13 @@ def calibrate(session, *, board=None, square_m=None, order=4, warp=True, robust=
     if not readable:
         raise CalibkitError(f"{s.path}: none of the {len(results)} image(s) could be read")
     parts = sum(r.status == "found" and r.detector == "partial" for r in results)
-    if q is None and not parts:
-        raise _no_board(s, readable)
-    if q is None or len(names) < MIN_VIEWS:
-        n = 0 if q is None else len(names)
-        missed = [r for r in readable if r.image not in (names or [])]
+    if q is None:
+        raise _no_board(s, readable, parts)
+    if len(names) < MIN_VIEWS:
+        missed = [r for r in readable if r.image not in names]
         part = (f" (and {parts} more show a part of it: a part is checked against a calibration of whole views, "
                 f"which needs at least {MIN_VIEWS})") if parts else ""
-        raise CalibkitError(f"only {n} of {len(results)} image(s) show the {'whole ' if parts else ''}"
+        raise CalibkitError(f"only {len(names)} of {len(results)} image(s) show the {'whole ' if parts else ''}"
                             f"{s.board.cols}x{s.board.rows} board{part}; calibration needs at least {MIN_VIEWS}"
                             + _size_hint(s, missed))
     prov = {"date": now_iso(), "calibkit_version": calibkit_version(),
@@ -186,25 +187,47 @@ def check_plausible(cal, s):
                             "against the printed one (nothing written)")
 
 
-def _no_board(s, readable) -> CalibkitError:
-    """The error for a board size that matches no image, naming the sizes that would."""
+def _no_board(s, readable, parts=0) -> CalibkitError:
+    """The error for a board size that matches no image, naming the sizes that would; parts:
+    how many images show a part of it. A size inside the board's is no evidence against it
+    then: a board cut by every view shows such parts, and so does a smaller board seen whole."""
     if s.board.self_identifying:
         why = next((r.reason for r in readable if r.reason), "")
         return CalibkitError(f"no image in {s.path} shows enough of the {s.board.spec()} board"
                              + (f" (e.g. {readable[0].image}: {why})" if why else ""))
-    hint = _size_hint(s, readable) or "; no other board size matched either"
-    return CalibkitError(f"board {s.board.cols}x{s.board.rows} matches no image in {s.path}{hint}")
+    size = f"{s.board.cols}x{s.board.rows}"
+    sizes, where = _matching_sizes(s, readable)
+    hint = f"; {', '.join(f'{c}x{r}' for c, r in sizes)} would match (in {where})" if sizes else ""
+    if not parts:
+        return CalibkitError(f"board {size} matches no image in {s.path}"
+                             + (hint or "; no other board size matched either"))
+    from ..detect.board_size import fits_in
+    norm = (max(s.board.cols, s.board.rows), min(s.board.cols, s.board.rows))
+    if any(not fits_in(f, norm) for f in sizes):
+        return CalibkitError(f"board {size} matches no image in {s.path}{hint}")
+    part = ", ".join(f"{c}x{r}" for c, r in sizes)
+    return CalibkitError(f"no image in {s.path} shows the whole {size} board; {parts} image(s) show a part of it"
+                         + (f" ({part} at most, in {where}: if that is the board, calibrate with --board "
+                            f"{sizes[0][0]}x{sizes[0][1]})" if sizes else "")
+                         + f", and a part is checked only against a calibration of at least {MIN_VIEWS} whole views")
+
+
+def _matching_sizes(s, results):
+    """(sizes, image): the board sizes the first of a few of these images (detection results)
+    shows (`detect.matching_board_sizes`), ([], None) when none does."""
+    from ..detect import matching_board_sizes
+    for r in results[:3]:  # a strongly distorted board can escape the quick check in one image: ask a few
+        sizes = matching_board_sizes(next(p for p in s.images if p.name == r.image))
+        if sizes:
+            return sizes, r.image
+    return [], None
 
 
 def _size_hint(s, results) -> str:
     """'; 8x6 would match (in a.jpg)': the board sizes the first of a few of these images
     (detection results) shows, or '' when none does."""
-    from ..detect import matching_board_sizes
-    for r in results[:3]:  # a strongly distorted board can escape the quick check in one image: ask a few
-        sizes = matching_board_sizes(next(p for p in s.images if p.name == r.image))
-        if sizes:
-            return f"; {', '.join(f'{c}x{r}' for c, r in sizes)} would match (in {r.image})"
-    return ""
+    sizes, where = _matching_sizes(s, results)
+    return f"; {', '.join(f'{c}x{r}' for c, r in sizes)} would match (in {where})" if sizes else ""
 
 
 def detection_summary(r, board=None) -> dict:
@@ -258,7 +281,8 @@ def recalibrate_model_session(model, session, *, progress=False, log=None, comma
     again, with the model's board (in its kind's own units) and order, and its board warp: for
     what needs the corners and covariance a model file does not hold (the report, the capture
     plan). note: why the figures are not the file's (the session's images changed), else None."""
-    from ..boards import board_from_spec, read_session
+    from ..boards import board_from_spec
+    from ..session_folder import read_session
     prov = model.provenance or {}
     try:
         board = board_from_spec(prov["board"]) if prov.get("board") else read_session(session).board
@@ -332,118 +356,21 @@ def check_partial(cal: Calibration, results, session) -> dict:
     return out
 
 
-def _reaches_beyond(model, r, board) -> bool:
-    """Whether a partial view's board, at every place on it its lattice can have, has a corner
-    the model puts beyond the image (or the lens's view) by more than half its square
-    (`detect.rectified.lattice_projector`): then no detector can find the whole board in it, and
-    the rectified search is not run."""
-    from ..detect.partial import lattice_ab
-    from ..detect.rectified import lattice_projector
-    from ..detect.refine import local_square_px
-    project = lattice_projector(model, r.corners, r.lattice, board)
-    if project is None:
-        return False
-    w, h = model.image_size
-    margin = 0.5 * float(np.nanmedian(local_square_px(r.corners, board)))
-    y, x = np.divmod(np.arange(board.n_corners), board.cols)
-    for p in r.lattice["placements"]:
-        q = project(np.column_stack(lattice_ab(p, r.lattice["size"], x, y)))
-        with np.errstate(invalid="ignore"):
-            beyond = ~np.isfinite(q).all(axis=1) | (q[:, 0] < -margin) | (q[:, 0] > w - 1 + margin) \
-                | (q[:, 1] < -margin) | (q[:, 1] > h - 1 + margin)
-        if not beyond.any():
-            return False
-    return True
-
-
 def redetect_missed(cal: Calibration, results, session, log=None, use_cache=True, record=None) -> dict:
-    """{image: ImageCorners} for the images with no board found, searched again in rectified
-    views through cal.model over the off-axis angles the first pass covers (+- RECTIFIED_MARGIN),
-    and the partial checkerboard views whose whole board may lie in the image (`_reaches_beyond`),
-    replaced when the search finds the whole board: first in a view of the board's own plane
-    through the partial view's pose (`detect.rectified.detect_board_plane`), accepted at once
-    with every corner, else the rectified views too, the one with more corners kept.
-    Marker boards: also a found view that lacks a corner one of whose markers its first-pass pose
-    puts wholly in the image, through the virtual cameras that see those markers only, and
-    replaced when the search identifies more corners; other found views are skipped.
-
-    Cached (detect.cache.load_rectified) per image bytes, first model and search range: the
-    first model is the same whenever the first pass's corners are. record : an optional dict
-    filled with what the pass did (images searched, found views skipped, found, seconds)."""
-    import hashlib
-    import time
-    from ..detect.cache import from_entry, to_entry, load_rectified, save_rectified
-    from ..images import decode_gray
-    from ..detect.rectified import (TABLE_STEP_PX, detect_board_plane, detect_rectified, rectified_cameras,
-                                    rectified_views, sees)
-    from ..detect.session import image_name
-    t0 = time.perf_counter()
-    record = {} if record is None else record
+    """`detect.second_pass.search_missed` through the first model, cal.model: over the off-axis
+    angles the first pass's inlier corners cover (+- RECTIFIED_MARGIN), the boards facing as
+    most of the first pass's do, and, on a marker board, each found view's missing markers as
+    its first-pass pose puts them (`_missing_rays`)."""
+    from ..detect.second_pass import search_missed
     same = [r for r in results if r.image_size == tuple(cal.model.image_size)]
-    missed = [r for r in same if r.status == "not_found"]
-    # a partial view whose whole board may lie inside the image: a detector may find it in a rectified view
-    missed += [r for r in same if r.status == "found" and r.detector == "partial"
-               and not _reaches_beyond(cal.model, r, session.board)]
-    where = {}  # a marker view's missing corners' rays: only the views that see them are rendered
-    complete = 0
-    if session.board.self_identifying:  # rectified views decode markers the rim hid
-        for r in same:
-            if r.status == "found":
-                where[r.image] = _missing_rays(cal, r, session.board)
-        partial = [r for r in same if r.status == "found" and (where[r.image] is None or len(where[r.image]))]
-        complete = sum(r.status == "found" for r in same) - len(partial)
-        missed += partial
-    record.update(searched=[r.image for r in missed], skipped=complete, found=[], seconds=0.0)
-    if not missed:
-        return {}
+    where = ({r.image: _missing_rays(cal, r, session.board) for r in same if r.status == "found"}
+             if session.board.self_identifying else None)
     rays = cal.model.cam2world(cal.observed[cal.inlier])
     theta = np.arccos(np.clip(rays[:, 2], -1, 1))
     lo = max(0.0, float(np.nanmin(theta)) - RECTIFIED_MARGIN)
     hi = min(float(cal.model.theta_max), float(np.nanmax(theta)) + RECTIFIED_MARGIN)
-    (log or (lambda m: None))(f"rectified search in {len(missed)} image(s)"
-                              f"{'' if session.board.self_identifying else ' without a board'}, "
-                              f"{np.degrees(lo):.0f}..{np.degrees(hi):.0f} deg off-axis")
-    cams = rectified_cameras(cal.model, (lo, hi))
-    tables = {}  # a camera's remap tables, built when an image first needs it: they cost seconds
-
-    def views_for(image):
-        rays = where.get(image)
-        use = [k for k, c in enumerate(cams) if rays is None or sees(c, rays)]
-        new = [k for k in use if k not in tables]
-        tables.update(zip(new, (t for _, t in rectified_views(cal.model, cameras=[cams[k] for k in new]))))
-        return [(cams[k], tables[k]) for k in use]
-
-    facing = _facing(cal)
-    paths = {image_name(session, p): p for p in session.images}
-    cache = load_rectified(session, session.board) if use_cache else {}
-    setting = np.concatenate([cal.model.params, [lo, hi, facing, TABLE_STEP_PX]]).tobytes()
-    out, changed = {}, False
-    for r in missed:
-        data = Path(paths[r.image]).read_bytes()
-        plane = None
-        if r.detector == "partial":  # its own plane first: one small view, where the board is a flat grid
-            plane = detect_board_plane(decode_gray(data)[0], session.board, cal.model, r, facing)
-            if plane.status == "found" and not plane.dropped:  # every corner: no view can add one
-                out[r.image] = plane
-                continue
-        key = hashlib.sha256(data + setting).hexdigest()
-        got = from_entry(r.image, cache[key], session.board.n_corners) if key in cache else None
-        if got is None:
-            gray, _ = decode_gray(data)
-            got = detect_rectified(gray, session.board, cal.model, r.image, facing=facing, cameras=views_for(r.image))
-            cache[key], changed = to_entry(got, key), True
-        if plane is not None and plane.status == "found" and not (got.status == "found" and got.n_used > plane.n_used):
-            got = plane  # the board-plane view kept more of the board's corners (or the views found none)
-        if r.status == "found":  # a marker board's or a partial view: replaced by a rectified one with more corners
-            if got.status == "found" and got.n_used > r.n_used:
-                out[r.image] = got
-            continue
-        out[r.image] = got if got.status == "found" else replace(r, reason=f"{r.reason}; rectified: {got.reason}")
-    if use_cache and changed:
-        save_rectified(session, session.board, cache)
-    record.update(found=sorted(k for k, v in out.items() if v.status == "found" and v.detector == "rectified"),
-                  seconds=time.perf_counter() - t0)
-    return out
+    return search_missed(cal.model, results, session, theta_range=(lo, hi), facing=_facing(cal),
+                         missing_rays=where, log=log, use_cache=use_cache, record=record)
 
 
 def observed_theta_max(cal: Calibration) -> float:

@@ -102,7 +102,7 @@ def expand_images(args) -> list:
     a path is kept as given (a missing one becomes its row's error). A path named twice is
     processed once. CalibkitError for a folder without images or a glob matching nothing."""
     import glob
-    from ..boards import IMAGE_SUFFIXES
+    from ..session_folder import IMAGE_SUFFIXES
     from ..errors import CalibkitError
     out = []
     for a in args:
@@ -246,7 +246,7 @@ def name_outputs(images, out, inputs, flag="-o", check=None) -> list:
             raise CalibkitError(f"{flag} {out}: a pattern may hold {{stem}} and {{name}} only, not {bad[0]}")
         outs = [out.format(stem=Path(p).stem, name=Path(p).name) for p in images]
     else:
-        from ..boards import IMAGE_SUFFIXES
+        from ..session_folder import IMAGE_SUFFIXES
         if Path(out).suffix.lower() in IMAGE_SUFFIXES and not os.path.isdir(out):
             raise CalibkitError(f"{flag} {out}: several images need a folder or a pattern such as "
                                 f"{Path(out).parent / ('{stem}' + Path(out).suffix)}")

@@ -1,7 +1,7 @@
 """calibkit detect SESSION, calibrate SESSION: corners, then the OCam model and its error table."""
 
 from . import frames
-from .common import board_args, check_output, command_line, eprint, print_json
+from .common import add_board_args, board_args, check_output, command_line, eprint, print_json
 
 
 def _session_args(sp, several=False):
@@ -10,8 +10,7 @@ def _session_args(sp, several=False):
                         help="session folder: images/ and session.toml; several: one model each (a batch)")
     else:
         sp.add_argument("session", help="session folder: images/ and session.toml")
-    sp.add_argument("--board", metavar="COLSxROWS", help="inner corners, overrides session.toml (e.g. 8x6)")
-    sp.add_argument("--square", type=float, metavar="METRES", help="square edge, metres, overrides session.toml")
+    add_board_args(sp)
     sp.add_argument("--no-cache", action="store_true", help="detect again, ignoring the corner cache")
     sp.add_argument("--json", action="store_true", help="one JSON object on stdout")
 
@@ -41,7 +40,8 @@ def register(sub):
     d = sub.add_parser("detect", help="detect checkerboard corners in a session")
     _session_args(d)
     d.add_argument("--model", metavar="MODEL.json",
-                   help="a model of the lens: images without a board are searched again in rectified views")
+                   help="a model of the lens: the images without a board, and the partial views whose whole board may be "
+                        "in the image, are searched again in rectified views (calibrate's second pass)")
     d.set_defaults(run=run_detect)
 
     from .batch import add_batch_args
@@ -67,13 +67,16 @@ def register(sub):
 
 
 def run_detect(a):
-    from ..boards import read_session
+    from ..session_folder import read_session
     from ..calibration.session import detection_summary
     from ..detect import detect_session
     s = read_session(a.session, *board_args(a))
     res = detect_session(s, progress=not a.json, use_cache=not a.no_cache)
-    if a.model:
-        res = _rectified(s, res, a.model)
+    if a.model:  # the rectified second pass calibrate runs, through the given model over its field of view
+        from ..detect.second_pass import search_missed
+        from ..lens.files import load_model
+        again = search_missed(load_model(a.model), res, s, use_cache=not a.no_cache)
+        res = [again.get(r.image, r) for r in res]
     found = sum(r.status == "found" for r in res)
     if a.json:
         print_json({"session": str(s.path), "board": s.board.spec(), "images_total": len(res),
@@ -86,25 +89,6 @@ def run_detect(a):
         shown = s.board.spec() if s.board.self_identifying else f"{s.board.cols}x{s.board.rows}"
         print(f"{found}/{len(res)} images show the {shown} board")
     return 0 if found else 1
-
-
-def _rectified(s, res, model_path):
-    """Search the images without a board again, in rectified views through the model."""
-    from dataclasses import replace
-    from ..images import decode_gray
-    from ..detect.rectified import detect_rectified, rectified_views
-    from ..detect.session import image_name
-    from ..lens.files import load_model
-    model = load_model(model_path)
-    paths = {image_name(s, p): p for p in s.images}
-    views, out = None, []
-    for r in res:
-        if r.status == "not_found" and r.image_size == tuple(model.image_size):
-            views = views or rectified_views(model)
-            got = detect_rectified(decode_gray(paths[r.image].read_bytes())[0], s.board, model, r.image, cameras=views)
-            r = got if got.status == "found" else replace(r, reason=f"{r.reason}; rectified: {got.reason}")
-        out.append(r)
-    return out
 
 
 def _table(cal):

@@ -26,7 +26,7 @@ def register(sub):
 
 
 def _calibration(target, log, progress, command):
-    from ..boards import read_session
+    from ..session_folder import read_session
     from ..calibration.session import calibrate
     from ..errors import CalibkitError
     from ..lens.files import load_model

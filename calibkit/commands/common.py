@@ -28,9 +28,33 @@ def command_line() -> str:
 
 
 def board_args(a):
-    """(cols, rows) or None, and the square in metres or None, from --board/--square."""
-    from ..boards import parse_board_size
-    return (parse_board_size(a.board) if a.board else None), a.square
+    """--board as given ('[KIND:]COLSxROWS', checked here, before any work) or None, and --square
+    in metres or None: what read_session and board_from_toml take as `board` and `square_m`."""
+    from ..boards import parse_board_spec
+    if a.board:
+        parse_board_spec(a.board)
+    return a.board or None, a.square
+
+
+def add_board_args(sp, what="overrides session.toml"):
+    """--board and --square in the one board grammar every command takes (`calibkit pattern`'s):
+    the size in the kind's own units, a kind before it optional; a length with its unit."""
+    sp.add_argument("--board", metavar="[KIND:]COLSxROWS",
+                    help=f"the board's size, {what}: checkerboard inner corners (8x6), ChArUco squares "
+                         "(charuco:11x8, as OpenCV counts them), AprilGrid tags (aprilgrid:6x4)")
+    sp.add_argument("--square", type=length, metavar="LENGTH",
+                    help=f"square edge (AprilGrid: tag edge), {what}: 30mm, 3cm, 0.03m or 0.03 (metres)")
+
+
+def length(text) -> float:
+    """argparse type: a length with its unit, or a bare number of metres (boards.parse_length)."""
+    import argparse
+    from ..boards import parse_length
+    from ..errors import CalibkitError
+    try:
+        return parse_length(text)
+    except CalibkitError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
 
 
 # ---- checks made before any work ------------------------------------------------------------
@@ -141,12 +165,12 @@ def check_replace(out, overwrite, mark=None, flag="--overwrite"):
 
 def session_inputs(session) -> list:
     """Every file a command reads from a session folder: its session.toml and its images
-    (boards.session_images). Outputs are checked against all of them (check_output)."""
+    (session_folder.session_images). Outputs are checked against all of them (check_output)."""
     from pathlib import Path
     path = Path(session)
     if not path.is_dir():
         return [path]
-    from ..boards import session_images
+    from ..session_folder import session_images
     try:
         return [path / "session.toml", *session_images(path)[1]]
     except OSError:

@@ -51,7 +51,7 @@ def run(a):
 
 
 def _crosscheck(a, log, run_crosscheck):
-    from ..boards import read_session
+    from ..session_folder import read_session
     from ..calibration.session import calibrate
     from ..errors import CalibkitError
     from ..lens.files import load_model

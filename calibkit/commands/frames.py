@@ -23,7 +23,8 @@ def prepare(a, command, progress):
     """Choose the frames of a.session into a session folder; returns (folder, frames.json document)."""
     from pathlib import Path
     import os
-    from ..boards import board_from_toml, read_toml, toml_table
+    from ..boards import board_from_toml
+    from ..session_folder import read_toml, toml_table
     from ..errors import CalibkitError
     from ..frames import frames_session, parse_every, read_frame_decisions
     from ..frames.select import MAX_FRAMES

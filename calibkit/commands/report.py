@@ -57,7 +57,7 @@ def _crosscheck(cal, board, wanted):
 
 
 def _session_report(path, out, crosscheck, command):
-    from ..boards import read_session
+    from ..session_folder import read_session
     from ..calibration.session import calibrate
     from ..report import write_report
     board = read_session(path).board

@@ -1,6 +1,6 @@
 """calibkit synth session|room|sequence OUT: rendered data with ground truth."""
 
-from .common import check_replace, command_line
+from .common import check_replace, command_line, length
 
 
 def register(sub):
@@ -12,14 +12,14 @@ def register(sub):
     sp.add_argument("--model", help="true model (default: calibkit's built-in 190-degree fisheye)")
     sp.add_argument("--views", type=int, default=15)
     sp.add_argument("--seed", type=int, default=0)
-    sp.add_argument("--kind", choices=("checkerboard", "charuco", "aprilgrid"), default="checkerboard",
-                    help="target kind (default checkerboard)")
-    sp.add_argument("--board", default=None, metavar="COLSxROWS",
-                    help="checkerboard: inner corners (default 9x6); charuco: squares (default 10x7); "
-                         "aprilgrid: tags (default 6x4)")
-    sp.add_argument("--square", type=float, default=None, metavar="METRES",
-                    help="square side (aprilgrid: tag side); default 0.04 (aprilgrid 0.045)")
-    sp.add_argument("--marker", type=float, default=None, metavar="METRES",
+    sp.add_argument("--board", default=None, metavar="[KIND:]COLSxROWS",
+                    help="the board, as every command takes it: checkerboard inner corners (default 9x6), "
+                         "charuco:COLSxROWS squares (default 10x7), aprilgrid:COLSxROWS tags (default 6x4)")
+    sp.add_argument("--kind", choices=("checkerboard", "charuco", "aprilgrid"), default=None,
+                    help="the target kind alone, at its default size (the older spelling of --board KIND:...)")
+    sp.add_argument("--square", type=length, default=None, metavar="LENGTH",
+                    help="square side (aprilgrid: tag side), 40mm or 0.04 (metres); default 40mm (aprilgrid 45mm)")
+    sp.add_argument("--marker", type=length, default=None, metavar="LENGTH",
                     help="charuco: marker side (default 0.75 x the square)")
     sp.add_argument("--dictionary", default=None,
                     help="charuco: ArUco dictionary (default 5x5_100); aprilgrid: AprilTag family (default 36h11)")
@@ -68,18 +68,24 @@ SESSION_DEFAULTS = {"checkerboard": ("9x6", 0.04), "charuco": ("10x7", 0.04), "a
 
 
 def run_session(a):
-    from ..boards import make_board, parse_board_size
+    from ..boards import make_board, parse_board_spec
     from ..errors import CalibkitError
     from ..synth import default_true_model, render_session
     check_replace(a.out, a.overwrite)
+    named, given = parse_board_spec(a.board) if a.board else (None, None)
+    if a.board and ":" not in a.board:
+        named = None  # a bare size is the --kind's (checkerboard by default)
+    if named and a.kind and named != a.kind:
+        raise CalibkitError(f"synth: --board {a.board} is a {named} board, --kind says {a.kind}: give one of them")
+    a.kind = named or a.kind or "checkerboard"
     size, square = SESSION_DEFAULTS[a.kind]
     square = a.square if a.square is not None else square
     for flag, value, kinds in (("--marker", a.marker, ("charuco",)), ("--spacing", a.spacing, ("aprilgrid",)),
                                ("--dictionary", a.dictionary, ("charuco", "aprilgrid"))):
         if value is not None and a.kind not in kinds:
-            raise CalibkitError(f"synth: {flag} is for --kind {' or '.join(kinds)}, not {a.kind}")
+            raise CalibkitError(f"synth: {flag} is for {' or '.join(kinds)} boards, not {a.kind}")
     marker = (0.75 * square if a.marker is None else a.marker) if a.kind == "charuco" else None
-    board = make_board(a.kind, parse_board_size(a.board or size), square, marker, a.dictionary, a.spacing,
+    board = make_board(a.kind, given or parse_board_spec(size)[1], square, marker, a.dictionary, a.spacing,
                        where="synth")
     model = _model(a.model) if a.model else default_true_model()
     out = render_session(a.out, model, board=board, views=a.views, seed=a.seed,

@@ -120,7 +120,7 @@ def _check_independent(session_a, session_b):
     nothing, and reads as perfect repeatability."""
     import hashlib
     from ..atomic import MAX_IMAGE_BYTES, read_user_bytes
-    from ..boards import read_session
+    from ..session_folder import read_session
 
     def digests(path):
         return {hashlib.sha256(read_user_bytes(p, "image", MAX_IMAGE_BYTES)).hexdigest(): p
@@ -146,7 +146,7 @@ def cross_validate(session_a, session_b=None, *, seed=0, order=4, log=None, grid
     changes between the two sets of photos.
     Returns {"mode", "a": stats, "b": stats, "diff": ProjectionDiff, "threshold_px"}.
     """
-    from ..boards import read_session
+    from ..session_folder import read_session
     from ..calibration.pipeline import solve
     from ..calibration.session import calibrate, usable_views
     from ..detect import detect_session

@@ -16,7 +16,9 @@ can follow (`partial`: detector "partial", its place on the board kept as the pl
 corner cache (`cache`); `board_size.matching_board_sizes` says which sizes an image
 shows. Images are decoded by calibkit.images (the one decoder). Marker boards (`Board.self_identifying`) go to
 `markers.detect_marker_corners` instead: markers decoded by cv2.aruco, every corner they
-identify refined and checked, partial views kept (NaN for corners not seen).
+identify refined and checked, partial views kept (NaN for corners not seen). Through a model
+of the lens, `second_pass.search_missed` searches again, in rectified views, the images where
+the first pass found no board or only part of it (calibrate's second pass, `detect --model`).
 """
 
 from .board_size import DEFAULT_SIZE_CANDIDATES, matching_board_sizes

@@ -13,7 +13,8 @@ import cv2
 import numpy as np
 
 from ..atomic import read_user_json, writable_dir as _writable_dir, write_json
-from ..boards import Board, Session
+from ..boards import Board
+from ..session_folder import Session
 from ..errors import CalibkitError
 from .corners import DETECTOR_VERSION, ImageCorners
 

@@ -10,7 +10,8 @@ from pathlib import Path
 
 from ..atomic import MAX_IMAGE_BYTES, read_user_bytes
 from ..errors import CalibkitError
-from ..boards import Board, Session
+from ..boards import Board
+from ..session_folder import Session
 from .cache import cache_path, corners_doc, from_entry, load_cache, save_cache, to_entry
 from .corners import ImageCorners, image_corners
 from ..images import decode_gray
@@ -59,7 +60,7 @@ def detect_session(session: Session, *, workers=None, progress=True, use_cache=T
 
     Parameters
     ----------
-    session : from `boards.read_session`.
+    session : from `session_folder.read_session`.
     workers : threads (OpenCV releases the GIL); default os.cpu_count().
     progress : tqdm bar on stderr.
     use_cache : read and write the cache at `cache_path(session)`; entries

@@ -14,7 +14,7 @@ import re
 import numpy as np
 
 from ..errors import CalibkitError
-from ..lens.files import calibkit_version, now_iso
+from ..provenance import calibkit_version, now_iso
 from ..lens import layout, ocam_np
 from .fit import MIN_FOV_DEG, TOL_PX, ExportFit, errors, holds_to, rad2fov, rms_max, source_name, trusted_statement
 from .sampling import Region, in_image, pixels, theta

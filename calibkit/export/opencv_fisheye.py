@@ -12,7 +12,8 @@ import numpy as np
 
 from ..errors import CalibkitError
 from ..lens import layout, ocam_np
-from ..lens.files import CONVENTIONS, calibkit_version, now_iso
+from ..lens.files import CONVENTIONS
+from ..provenance import calibkit_version, now_iso
 from .fit import (MIN_FOV_DEG, SEARCH_GUARD, TOL_PX, ExportFit, errors, join, largest_passing, rad2fov,
                   rms_max, source_name, trusted_statement)
 from .sampling import Region, theta

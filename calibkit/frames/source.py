@@ -9,7 +9,7 @@ import cv2
 import numpy as np
 
 from ..atomic import MAX_IMAGE_BYTES, read_user_bytes
-from ..boards import IMAGE_SUFFIXES, session_images
+from ..session_folder import IMAGE_SUFFIXES, session_images
 from ..images import decode_gray
 from ..errors import CalibkitError
 

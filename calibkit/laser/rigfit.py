@@ -20,7 +20,8 @@ from scipy.optimize import least_squares
 
 from ..errors import CalibkitError
 from ..images import read_image
-from ..lens.files import load_model, now_iso
+from ..lens.files import load_model
+from ..provenance import now_iso
 from .curve import HEIGHTS_M, px_per_rad
 from .find import find_dot
 from .rig import LaserRig, save_rig

@@ -12,7 +12,6 @@ calibkit before 0.2 wrote the centre 1-based under a header of its own
 is converted (minus one) with a note in the provenance.
 """
 
-import datetime
 import json
 import math
 from pathlib import Path
@@ -39,14 +38,6 @@ OCAM_HEADERS = (
 # calibkit < 0.2 wrote this centre header over a 1-based centre (MATLAB's xc, yc)
 OLD_CALIBKIT_CENTRE_HEADER = '#center: "row" and "column" coordinates (x and y) of the center of the distortion'
 OCAM_INVPOL_TARGET_PX = 1e-3  # the inverse polynomial's worst pixel error we fit to; OCamCalib's C world2cam uses it
-
-
-def calibkit_version() -> str:
-    from importlib.metadata import PackageNotFoundError, version
-    try:
-        return version("calibkit")
-    except PackageNotFoundError:
-        return "0+unknown"
 
 
 def model_to_dict(m: CameraModel) -> dict:
@@ -394,7 +385,3 @@ def load_model(path) -> CameraModel:
     if "ocam_model" in text or text.lstrip().startswith("#polynomial"):
         return from_ocamcalib_text(text, str(path))
     raise CalibkitError(f"{path}: neither a calibkit model (JSON) nor an OCamCalib calib_results.txt")
-
-
-def now_iso() -> str:
-    return datetime.datetime.now(datetime.timezone.utc).replace(microsecond=0).isoformat()

@@ -15,6 +15,7 @@ frame x right, y down, z forward.
 
 import math
 from dataclasses import dataclass, field, replace
+from typing import NamedTuple
 
 import numpy as np
 
@@ -97,42 +98,44 @@ class CameraModel:
         """Twice the largest trusted off-axis angle, deg (lens.trusted); None when unknown."""
         return None if self.trusted is None else self.trusted.fov_deg
 
-    def _trusted_mask(self, v, q):
-        from ..errors import CalibkitError
-        from . import trusted
-        if self.trusted is None:
-            raise CalibkitError("this model has no trusted region (a model file made before calibkit stored one, "
-                                "or an imported file): recalibrate to know where it is supported by observations")
-        return trusted.trusted_pixels(self.trusted, v, q, self.image_size)
-
-    def cam2world(self, px, with_mask=False, with_trusted=False):
+    def cam2world(self, px, with_mask=None, with_trusted=None):
         """(N, 2) pixels -> (N, 3) unit rays; NaN rows beyond the valid region.
+        The masks: `cam2world_checked`. with_mask / with_trusted: the older spelling of it,
+        a tuple whose length follows the flags (DeprecationWarning)."""
+        got = self.cam2world_checked(px, trusted=bool(with_trusted))
+        return got.values if with_mask is None and with_trusted is None else _old_tuple(got, with_mask, with_trusted)
 
-        with_mask adds the (N,) valid mask; with_trusted adds, last, the (N,) mask of
-        pixels in the trusted region (lens.trusted; CalibkitError when the model has none)."""
-        q = _as_points(px, 2)
-        v, ok = ocam_np.cam2world(np.asarray(self.params, np.float64), self.order, q, self.rho_max)
-        return self._with_masks(v, ok, with_mask, with_trusted, v, q)
-
-    def world2cam(self, points, exact=False, with_mask=False, with_trusted=False):
+    def world2cam(self, points, exact=False, with_mask=None, with_trusted=None):
         """(N, 3) points in the camera frame -> (N, 2) pixels; NaN rows outside the field of view.
 
         exact=False uses the fitted inverse (error <= fast_error_px); exact=True root-finds.
-        with_mask adds the (N,) valid mask (inside the field of view); with_trusted adds, last,
-        the (N,) mask of points in the trusted region and the image (lens.trusted;
-        CalibkitError when the model has none).
+        The masks: `world2cam_checked`. with_mask / with_trusted: the older spelling of it,
+        a tuple whose length follows the flags (DeprecationWarning).
         """
+        got = self.world2cam_checked(points, exact, trusted=bool(with_trusted))
+        return got.values if with_mask is None and with_trusted is None else _old_tuple(got, with_mask, with_trusted)
+
+    def cam2world_checked(self, px, trusted=True) -> "Checked":
+        """`cam2world` with its masks: Checked(rays (N, 3), valid (N,), trusted (N,) or None).
+        trusted=False leaves the trusted mask out (None)."""
+        q = _as_points(px, 2)
+        v, ok = ocam_np.cam2world(np.asarray(self.params, np.float64), self.order, q, self.rho_max)
+        return Checked(v, ok, self._trusted(ok, v, q) if trusted else None)
+
+    def world2cam_checked(self, points, exact=False, trusted=True) -> "Checked":
+        """`world2cam` with its masks: Checked(pixels (N, 2), valid (N,), trusted (N,) or None).
+        trusted=False leaves the trusted mask out (None)."""
         p = _as_points(points, 3)
         q, ok = ocam_np.world2cam(np.asarray(self.params, np.float64), self.order, p, self.rho_max, self.theta_max,
                                   None if exact else np.asarray(self.inverse, np.float64))
-        return self._with_masks(q, ok, with_mask, with_trusted, p, q)
+        return Checked(q, ok, self._trusted(ok, p, q) if trusted else None)
 
-    def _with_masks(self, out, ok, with_mask, with_trusted, v, q):
-        """out alone, or (out, ok if with_mask, trusted if with_trusted), for rays v and pixels q."""
-        if not (with_mask or with_trusted):
-            return out
-        return ((out,) + ((ok,) if with_mask else ())
-                + ((ok & self._trusted_mask(v, q),) if with_trusted else ()))
+    def _trusted(self, ok, v, q):
+        """The trusted mask of rays (or points) v and their pixels q, or None without a region."""
+        if self.trusted is None:
+            return None
+        from . import trusted
+        return ok & trusted.trusted_pixels(self.trusted, v, q, self.image_size)
 
     def with_provenance(self, **kw):
         return replace(self, provenance={**self.provenance, **kw})
@@ -140,6 +143,30 @@ class CameraModel:
     def with_trusted(self, region):
         """The same model carrying the trusted region `region` (lens.trusted.TrustedRegion or None)."""
         return replace(self, trusted=region)
+
+
+class Checked(NamedTuple):
+    """A projection and its masks. values : (N, 2) pixels or (N, 3) unit rays, NaN rows where
+    not valid. valid : (N,) inside the field of view (the valid region). trusted : (N,) valid
+    and inside the trusted region and the image (lens.trusted), or None when the model has no
+    trusted region (a model file that predates it, an imported one: recalibrate to know it)."""
+    values: np.ndarray
+    valid: np.ndarray
+    trusted: "np.ndarray | None"
+
+
+def _old_tuple(got: Checked, with_mask, with_trusted):
+    """The older flags' tuple: (values, valid if with_mask, trusted if with_trusted)."""
+    import warnings
+    from ..errors import CalibkitError
+    warnings.warn("world2cam/cam2world(with_mask=, with_trusted=) are world2cam_checked/cam2world_checked, "
+                  "which always return (values, valid, trusted)", DeprecationWarning, stacklevel=3)
+    if with_trusted and got.trusted is None:
+        raise CalibkitError("this model has no trusted region (a model file made before calibkit stored one, "
+                            "or an imported file): recalibrate to know where it is supported by observations")
+    if not (with_mask or with_trusted):
+        return got.values
+    return (got.values,) + ((got.valid,) if with_mask else ()) + ((got.trusted,) if with_trusted else ())
 
 
 def _as_points(x, dim):

@@ -134,7 +134,8 @@ def write_report(out_dir, *, cal, board=None, crosscheck=None, command=None, tit
 
 
 def _render(d: Path, *, cal, model, board, crosscheck, command, title, notes):
-    from ..lens.files import calibkit_version, save_model
+    from ..lens.files import save_model
+    from ..provenance import calibkit_version
     version = calibkit_version()
     now = datetime.datetime.now(datetime.timezone.utc).astimezone().isoformat(timespec="seconds")
     prov = model.provenance or {}

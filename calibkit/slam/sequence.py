@@ -77,7 +77,7 @@ from pathlib import Path
 import numpy as np
 
 from ..atomic import os_reason, read_user_json, read_user_text
-from ..boards import read_toml, toml_table
+from ..session_folder import read_toml, toml_table
 from ..errors import CalibkitError
 
 ODOMETRY_COLUMNS = ("step", "t_s", "v_mps", "steer_rad", "image")

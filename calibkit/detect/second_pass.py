@@ -1,0 +1,124 @@
+"""The rectified second pass: a session's images searched again through a model of the lens.
+
+`search_missed` is the one pass, for `calibrate` (through its first model, over the off-axis
+angles its corners cover) and for `detect --model` (through a model file, over its field of
+view). It searches the images with no board, the partial checkerboard views whose whole board
+may lie in the image, and, given the rays of a marker view's missing corners, the marker views
+that may gain a corner; it returns their new results. Pixels: (x = column, y = row), 0-based.
+"""
+
+import hashlib
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from ..images import decode_gray
+from .cache import from_entry, load_rectified, save_rectified, to_entry
+from .partial import lattice_ab
+from .rectified import (TABLE_STEP_PX, detect_board_plane, detect_rectified, lattice_projector,
+                        rectified_cameras, rectified_views, sees)
+from .refine import local_square_px
+from .session import image_name
+
+
+def _reaches_beyond(model, r, board) -> bool:
+    """Whether a partial view's board, at every place on it its lattice can have, has a corner
+    the model puts beyond the image (or the lens's view) by more than half its square
+    (`rectified.lattice_projector`): then no detector can find the whole board in it, and the
+    rectified search is not run."""
+    project = lattice_projector(model, r.corners, r.lattice, board)
+    if project is None:
+        return False
+    w, h = model.image_size
+    margin = 0.5 * float(np.nanmedian(local_square_px(r.corners, board)))
+    y, x = np.divmod(np.arange(board.n_corners), board.cols)
+    for p in r.lattice["placements"]:
+        q = project(np.column_stack(lattice_ab(p, r.lattice["size"], x, y)))
+        with np.errstate(invalid="ignore"):
+            beyond = ~np.isfinite(q).all(axis=1) | (q[:, 0] < -margin) | (q[:, 0] > w - 1 + margin) \
+                | (q[:, 1] < -margin) | (q[:, 1] > h - 1 + margin)
+        if not beyond.any():
+            return False
+    return True
+
+
+def search_missed(model, results, session, *, theta_range=None, facing=0, missing_rays=None, log=None,
+                  use_cache=True, record=None) -> dict:
+    """{image: ImageCorners} for the images of `session` that `results` (the first pass) found no
+    board in, searched again in rectified views through `model` over theta_range (rad, off-axis;
+    default the model's field of view), and the partial checkerboard views whose whole board may
+    lie in the image (`_reaches_beyond`), replaced when the search finds the whole board: first
+    in a view of the board's own plane through the partial view's pose
+    (`rectified.detect_board_plane`), accepted at once with every corner, else the rectified
+    views too, the one with more corners kept.
+
+    facing : +1 / -1, the side the boards show (`rectified.pose_fit`), 0 unknown.
+    missing_rays : marker boards, {image: (M, 3) camera-frame points of the markers that could
+        add a corner to a found view, or None to search the view whole}: such a view is searched
+        through the virtual cameras that see those points only, and replaced when the search
+        identifies more corners; a found view not in it (or with no points) is skipped.
+    Cached (cache.load_rectified) per image bytes, model and search range. record : an optional
+    dict filled with what the pass did (searched, skipped found views, found, seconds)."""
+    t0 = time.perf_counter()
+    record = {} if record is None else record
+    board = session.board
+    same = [r for r in results if r.image_size == tuple(model.image_size)]
+    missed = [r for r in same if r.status == "not_found"]
+    missed += [r for r in same if r.status == "found" and r.detector == "partial"
+               and not _reaches_beyond(model, r, board)]
+    where = dict(missing_rays or {})
+    complete = 0
+    if board.self_identifying:  # rectified views decode markers the rim hid
+        partial = [r for r in same if r.status == "found" and r.image in where
+                   and (where[r.image] is None or len(where[r.image]))]
+        complete = sum(r.status == "found" for r in same) - len(partial)
+        missed += partial
+    record.update(searched=[r.image for r in missed], skipped=complete, found=[], seconds=0.0)
+    if not missed:
+        return {}
+    lo, hi = (0.0, float(model.theta_max)) if theta_range is None else (float(t) for t in theta_range)
+    (log or (lambda m: None))(f"rectified search in {len(missed)} image(s)"
+                              f"{'' if board.self_identifying else ' without a board'}, "
+                              f"{np.degrees(lo):.0f}..{np.degrees(hi):.0f} deg off-axis")
+    cams = rectified_cameras(model, (lo, hi))
+    tables = {}  # a camera's remap tables, built when an image first needs it: they cost seconds
+
+    def views_for(image):
+        rays = where.get(image)
+        use = [k for k, c in enumerate(cams) if rays is None or sees(c, rays)]
+        new = [k for k in use if k not in tables]
+        tables.update(zip(new, (t for _, t in rectified_views(model, cameras=[cams[k] for k in new]))))
+        return [(cams[k], tables[k]) for k in use]
+
+    paths = {image_name(session, p): p for p in session.images}
+    cache = load_rectified(session, board) if use_cache else {}
+    setting = np.concatenate([model.params, [lo, hi, facing, TABLE_STEP_PX]]).tobytes()
+    out, changed = {}, False
+    for r in missed:
+        data = Path(paths[r.image]).read_bytes()
+        plane = None
+        if r.detector == "partial":  # its own plane first: one small view, where the board is a flat grid
+            plane = detect_board_plane(decode_gray(data)[0], board, model, r, facing)
+            if plane.status == "found" and not plane.dropped:  # every corner: no view can add one
+                out[r.image] = plane
+                continue
+        key = hashlib.sha256(data + setting).hexdigest()
+        got = from_entry(r.image, cache[key], board.n_corners) if key in cache else None
+        if got is None:
+            gray, _ = decode_gray(data)
+            got = detect_rectified(gray, board, model, r.image, facing=facing, cameras=views_for(r.image))
+            cache[key], changed = to_entry(got, key), True
+        if plane is not None and plane.status == "found" and not (got.status == "found" and got.n_used > plane.n_used):
+            got = plane  # the board-plane view kept more of the board's corners (or the views found none)
+        if r.status == "found":  # a marker board's or a partial view: replaced by a rectified one with more corners
+            if got.status == "found" and got.n_used > r.n_used:
+                out[r.image] = got
+            continue
+        out[r.image] = got if got.status == "found" else replace(r, reason=f"{r.reason}; rectified: {got.reason}")
+    if use_cache and changed:
+        save_rectified(session, board, cache)
+    record.update(found=sorted(k for k, v in out.items() if v.status == "found" and v.detector == "rectified"),
+                  seconds=time.perf_counter() - t0)
+    return out
