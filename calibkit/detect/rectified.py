@@ -337,6 +337,16 @@ def sees(cam: VirtualCamera, rays) -> bool:
     return bool(np.any(np.all((q >= 0) & (q <= np.asarray(cam.size) - 1), axis=1)))
 
 
+def holds(cam: VirtualCamera, rays) -> bool:
+    """Whether every one of rays (N, 3), camera frame, falls inside cam's image: a view that can
+    show a whole board whose corners lie along them."""
+    v = np.asarray(rays, np.float64).reshape(-1, 3) @ cam.R
+    if not (len(v) and np.isfinite(v).all() and (v[:, 2] > 0).all()):
+        return False
+    q = v[:, :2] / v[:, 2:] * cam.f + (np.asarray(cam.size, np.float64) - 1) / 2
+    return bool(np.all((q >= 0) & (q <= np.asarray(cam.size) - 1)))
+
+
 def rectified_views(model: CameraModel, theta_range=None, cameras=None) -> list:
     """[(VirtualCamera, remap tables)] for `detect_rectified`: of cameras, default
     `rectified_cameras(model, theta_range)`. The tables are built on a thread per core

@@ -17,25 +17,32 @@ import numpy as np
 from ..images import decode_gray
 from .cache import from_entry, load_rectified, save_rectified, to_entry
 from .partial import lattice_ab
-from .rectified import (TABLE_STEP_PX, detect_board_plane, detect_rectified, lattice_projector,
+from .rectified import (TABLE_STEP_PX, detect_board_plane, detect_rectified, holds, lattice_projector,
                         rectified_cameras, rectified_views, sees)
 from .refine import local_square_px
 from .session import image_name
 
 
-def _reaches_beyond(model, r, board) -> bool:
-    """Whether a partial view's board, at every place on it its lattice can have, has a corner
-    the model puts beyond the image (or the lens's view) by more than half its square
-    (`rectified.lattice_projector`): then no detector can find the whole board in it, and the
-    rectified search is not run."""
+def _board_at_places(model, r, board) -> list | None:
+    """[(N, 2) px] the whole board's corners at each place on the board a partial view's lattice
+    can have, through the board pose its corners fit under the model (`rectified.lattice_projector`;
+    NaN rows beyond the lens's view), or None when no pose fits."""
     project = lattice_projector(model, r.corners, r.lattice, board)
     if project is None:
+        return None
+    y, x = np.divmod(np.arange(board.n_corners), board.cols)
+    return [project(np.column_stack(lattice_ab(p, r.lattice["size"], x, y))) for p in r.lattice["placements"]]
+
+
+def _reaches_beyond(model, r, board, places) -> bool:
+    """Whether a partial view's board, at every place on it its lattice can have (`places`, from
+    `_board_at_places`), has a corner beyond the image (or the lens's view) by more than half its
+    square: then no detector can find the whole board in it, and the rectified search is not run."""
+    if places is None:
         return False
     w, h = model.image_size
     margin = 0.5 * float(np.nanmedian(local_square_px(r.corners, board)))
-    y, x = np.divmod(np.arange(board.n_corners), board.cols)
-    for p in r.lattice["placements"]:
-        q = project(np.column_stack(lattice_ab(p, r.lattice["size"], x, y)))
+    for q in places:
         with np.errstate(invalid="ignore"):
             beyond = ~np.isfinite(q).all(axis=1) | (q[:, 0] < -margin) | (q[:, 0] > w - 1 + margin) \
                 | (q[:, 1] < -margin) | (q[:, 1] > h - 1 + margin)
@@ -52,7 +59,8 @@ def search_missed(model, results, session, *, theta_range=None, facing=0, missin
     lie in the image (`_reaches_beyond`), replaced when the search finds the whole board: first
     in a view of the board's own plane through the partial view's pose
     (`rectified.detect_board_plane`), accepted at once with every corner, else the rectified
-    views too, the one with more corners kept.
+    views that hold the whole board at one of its places (`rectified.holds`) too, the one with
+    more corners kept.
 
     facing : +1 / -1, the side the boards show (`rectified.pose_fit`), 0 unknown.
     missing_rays : marker boards, {image: (M, 3) camera-frame points of the markers that could
@@ -66,8 +74,9 @@ def search_missed(model, results, session, *, theta_range=None, facing=0, missin
     board = session.board
     same = [r for r in results if r.image_size == tuple(model.image_size)]
     missed = [r for r in same if r.status == "not_found"]
-    missed += [r for r in same if r.status == "found" and r.detector == "partial"
-               and not _reaches_beyond(model, r, board)]
+    # a partial view: where its whole board would be, at each place its lattice can have
+    places = {r.image: _board_at_places(model, r, board) for r in same if r.status == "found" and r.detector == "partial"}
+    missed += [r for r in same if r.image in places and not _reaches_beyond(model, r, board, places[r.image])]
     where = dict(missing_rays or {})
     complete = 0
     if board.self_identifying:  # rectified views decode markers the rim hid
@@ -86,8 +95,12 @@ def search_missed(model, results, session, *, theta_range=None, facing=0, missin
     tables = {}  # a camera's remap tables, built when an image first needs it: they cost seconds
 
     def views_for(image):
+        """The cameras that can add to `image`: for a marker view, those that see a missing marker;
+        for a partial view, those that hold its whole board at one of its places; else all."""
         rays = where.get(image)
-        use = [k for k, c in enumerate(cams) if rays is None or sees(c, rays)]
+        whole = [model.cam2world(q) for q in places[image]] if places.get(image) is not None else None
+        use = [k for k, c in enumerate(cams) if (rays is None or sees(c, rays))
+               and (whole is None or any(holds(c, v) for v in whole))]
         new = [k for k in use if k not in tables]
         tables.update(zip(new, (t for _, t in rectified_views(model, cameras=[cams[k] for k in new]))))
         return [(cams[k], tables[k]) for k in use]
