@@ -307,6 +307,16 @@ def test_matching_board_sizes_finds_the_board():
     assert detect.matching_board_sizes(img, candidates=[(10, 7), (10, 6), (9, 7)]) == []
 
 
+@pytest.mark.slow
+def test_matching_board_sizes_of_a_file_follow_the_file(tmp_path):
+    # a file is answered from memory the second time, and anew once it changes
+    f = tmp_path / "b.png"
+    for cols, rows in ((9, 6), (7, 5)):
+        img, _ = render_board(cols, rows, pose=(20, 10, 10, 5, -0.1, 0), ss=2)
+        cv2.imwrite(str(f), img)
+        assert detect.matching_board_sizes(f) == detect.matching_board_sizes(f) == [(cols, rows)]
+
+
 # ------------------------------------------------------------ bad input
 
 def test_bad_files_are_unreadable_not_exceptions(tmp_path, synth):

@@ -212,25 +212,26 @@ def _blind_to(monkeypatch, image):
 def test_detect_with_a_model_runs_the_second_pass(rendered, monkeypatch, tmp_path, capsys):
     # `detect --model` and calibrate's second pass are one function (detect.second_pass.search_missed):
     # through the true model, the board the first pass missed is found, at the truth
+    from calibkit.calibration.session import detection_summary
     from calibkit.cli import main
-    from calibkit.detect.second_pass import search_missed
     from calibkit.lens.files import save_model
     out, truth = rendered
     _blind_to(monkeypatch, out / "images" / "view_02.png")
     model_path = save_model(default_true_model(), tmp_path / "true.json")
-    runs = {}
-    for extra in ((), ("--model", model_path)):
-        assert main(["detect", str(out), "--json", "--no-cache", *map(str, extra)]) == 0
-        doc = json.loads(capsys.readouterr().out)
-        runs[bool(extra)] = {d["image"]: d for d in doc["images"]}
-    assert runs[False]["view_02.png"]["status"] == "not_found"
-    assert runs[True]["view_02.png"]["status"] == "found" and runs[True]["view_02.png"]["detector"] == "rectified"
-    others = {k: v for k, v in runs[True].items() if k != "view_02.png"}
-    assert others == {k: v for k, v in runs[False].items() if k != "view_02.png"}  # the found views as they were
+    assert main(["detect", str(out), "--json", "--model", str(model_path)]) == 0
+    doc = {d["image"]: d for d in json.loads(capsys.readouterr().out)["images"]}
     s = read_session(out)
-    first = detect.detect_session(s, progress=False, use_cache=False)
-    record = {}
-    got = search_missed(default_true_model(), first, s, use_cache=False, record=record)
+    first = detect.detect_session(s, progress=False)  # the command's first pass, from the corner cache
+    assert {r.image: r.status for r in first}["view_02.png"] == "not_found"
+    assert doc["view_02.png"]["status"] == "found" and doc["view_02.png"]["detector"] == "rectified"
+    assert all(doc[r.image] == {"image": r.image, **detection_summary(r), "detector": r.detector}
+               for r in first if r.image != "view_02.png")  # the found views as they were
+
+    def searched_again(*a, **k):
+        raise AssertionError("the rectified search ran again")
+    monkeypatch.setattr(second_pass, "detect_rectified", searched_again)
+    record = {}  # the library's pass with the command's settings: the command's search, read back
+    got = second_pass.search_missed(default_true_model(), first, s, record=record)
     assert set(got) == {"view_02.png"} and record["searched"] == ["view_02.png"]
     rms, worst = _rms(got["view_02.png"].corners, truth["view_02.png"])
     assert rms < 0.1 and worst < 0.4  # the bounds of the two-pass calibration above: the same pass

@@ -1,5 +1,6 @@
 """Which board sizes an image shows: for messages like "board size 9x7 matches no image; 8x6 would"."""
 
+import functools
 import os
 from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
 from pathlib import Path
@@ -87,8 +88,26 @@ def matching_board_sizes(path, candidates=DEFAULT_SIZE_CANDIDATES, *, max_side=6
 
     FAST_CHECK rejects some strongly foreshortened fisheye boards that
     `detect_image` finds (1 of the 15 real images), so ask several images.
-    Unreadable image: []. About 1 s on a 1032x778 image, 2 cores.
+    Unreadable image: []. About 1 s on a 1032x778 image, 2 cores; a file asked again in the
+    same process (the quick check before detection, then the error after it) is answered from
+    memory while its size and modification time are the same.
     """
+    if isinstance(path, np.ndarray):
+        return _matching_sizes(path, tuple(candidates), max_side)
+    try:
+        st = os.stat(path)
+    except OSError:
+        return []
+    return list(_matching_sizes_of_file(str(Path(path).resolve()), st.st_mtime_ns, st.st_size, tuple(candidates),
+                                        max_side))
+
+
+@functools.lru_cache(maxsize=64)
+def _matching_sizes_of_file(path, mtime_ns, nbytes, candidates, max_side) -> tuple:
+    return tuple(_matching_sizes(path, candidates, max_side))
+
+
+def _matching_sizes(path, candidates, max_side) -> list:
     gray = _small_gray(path, max_side)
     if gray is None:
         return []
