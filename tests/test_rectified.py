@@ -68,6 +68,18 @@ def test_views_tile_the_field_of_view():
     assert np.degrees(np.arccos(np.clip(v @ dirs.T, -1, 1)).min(axis=1)).max() < 20.0
 
 
+def test_a_view_holds_rays_all_inside_it_and_sees_any():
+    cam = rectified.virtual_cameras(default_true_model(), (0.0, 0.0), 70.0)[0]  # 70 degrees across, on axis
+    deg = np.radians
+    ray = lambda th, ph=0.0: [np.sin(deg(th)) * np.cos(deg(ph)), np.sin(deg(th)) * np.sin(deg(ph)), np.cos(deg(th))]  # noqa: E731
+    inside = np.array([ray(5), ray(20, 90), ray(33, 180)])  # its half-width along x and y is 35 degrees
+    assert rectified.holds(cam, inside) and rectified.sees(cam, inside)
+    one_out = np.vstack([inside, [ray(50)]])
+    assert not rectified.holds(cam, one_out) and rectified.sees(cam, one_out)
+    assert not rectified.holds(cam, np.vstack([inside, [[np.nan] * 3]]))  # beyond the lens: no view holds it
+    assert not rectified.holds(cam, [ray(170)]) and not rectified.holds(cam, np.zeros((0, 3)))
+
+
 @pytest.mark.slow
 def test_rectified_finds_the_board_at_the_truth_in_board_order(rendered, monkeypatch):
     out, truth = rendered
