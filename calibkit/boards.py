@@ -118,10 +118,13 @@ def parse_board_size(text: str):
 _UNITS = {"mm": Decimal("0.001"), "cm": Decimal("0.01"), "m": Decimal(1), "in": Decimal("0.0254"), "": Decimal(1)}
 
 
-def parse_length(text) -> float:
-    """'30mm', '3cm', '0.03m', '1.5in' or a bare number of metres ('0.03') -> metres."""
+def parse_length(text, *, board=True) -> float:
+    """'30mm', '3cm', '0.03m', '1.5in' or a bare number of metres ('0.03') -> metres.
+    board : a board's length (a square, a marker): positive, and a bare number of 1 or more is
+    refused as a likely millimetre figure; else any length of zero or more (a height, a
+    baseline, a sigma: their commands check the range)."""
     s = str(text).strip().lower().replace(" ", "")
-    m = re.fullmatch(r"([0-9]*\.?[0-9]+(?:e[-+]?[0-9]+)?)(mm|cm|m|in|)", s)
+    m = re.fullmatch(r"([-+]?[0-9]*\.?[0-9]+(?:e[-+]?[0-9]+)?)(mm|cm|m|in|)", s)  # a sign: "must be positive"
     if not m:
         raise CalibkitError(f"length {text!r} is not a number with a unit, e.g. 30mm, 3cm, 0.03m")
     try:
@@ -129,9 +132,9 @@ def parse_length(text) -> float:
     except InvalidOperation:
         raise CalibkitError(f"length {text!r} is not a number") from None
     metres = float(v)  # via Decimal: '32.5mm' is 0.0325 exactly as written, not 0.032499999...
-    if not math.isfinite(metres) or metres <= 0:
+    if not math.isfinite(metres) or (board and metres <= 0):
         raise CalibkitError(f"length {text!r} must be positive")
-    if m.group(2) == "" and metres >= 1:
+    if board and m.group(2) == "" and metres >= 1:
         raise CalibkitError(f"length {text!r}: a bare number is metres; did you mean {text}mm?")
     return metres
 

@@ -21,7 +21,10 @@ H = str(json.loads((ROOMS / "truth.json").read_text())["heights_m"][0])
 
 
 def cli(capsys, *args):
-    code = main([str(a) for a in args])
+    try:
+        code = main([str(a) for a in args])
+    except SystemExit as e:  # argparse's refusal of a flag's value: the exit code, its one line on stderr
+        code = e.code
     out, err = capsys.readouterr()
     return code, out, err
 
@@ -267,6 +270,18 @@ def test_implausible_height_with_the_override(capsys, monkeypatch):
     code, out, err = cli(capsys, "ceiling", IMG, "--model", MODEL, "--height", "25", "--json")
     assert code in (0, 1) and json.loads(out)["height_m"] == 25.0, err
     assert_refused(capsys, ["ceiling", IMG, "--model", MODEL, "--height", "0.01"], "--height")  # low stays
+
+
+@pytest.mark.slow
+def test_heights_and_baselines_take_units(capsys):
+    # the one length grammar: '260cm' is 2.6 m, as every length flag reads it; a bare number is metres
+    runs = {}
+    for height in (H, f"{float(H) * 100:.10g}cm", f"{H}m"):
+        code, out, err = cli(capsys, "ceiling", IMG, "--model", MODEL, "--height", height, "--json")
+        assert code in (0, 1), err
+        runs[height] = {k: v for k, v in json.loads(out).items() if k != "seconds"}
+    assert len({json.dumps(r, sort_keys=True) for r in runs.values()}) == 1  # the same run, whatever the spelling
+    assert runs[H]["height_m"] == float(H)
 
 
 def test_square_m_true_is_not_one_metre(tmp_path):

@@ -1,5 +1,7 @@
 """calibkit ceiling IMAGE --model M: ceiling corners, the room's size, the camera in the room."""
 
+from .common import metres
+
 
 def register(sub):
     from .batch import EXIT_RULE, add_batch_args
@@ -10,9 +12,9 @@ def register(sub):
     ce.add_argument("images", nargs="+", metavar="IMAGE")
     ce.add_argument("--model", required=True)
     hb = ce.add_mutually_exclusive_group(required=True)
-    hb.add_argument("--height", type=float, metavar="METRES", help="ceiling height above the camera")
-    hb.add_argument("--baseline", type=float, metavar="METRES", help="measure the height with the laser dot")
-    ce.add_argument("--sigma-height", type=float, default=0.0, metavar="METRES", help="1-sigma of --height")
+    hb.add_argument("--height", type=metres, metavar="LENGTH", help="ceiling height above the camera, 2.6m or 2.6 (metres)")
+    hb.add_argument("--baseline", type=metres, metavar="LENGTH", help="measure the height with the laser dot")
+    ce.add_argument("--sigma-height", type=metres, default=0.0, metavar="LENGTH", help="1-sigma of --height")
     ce.add_argument("--debug-image", metavar="OUT.png", help="one image only: also draw what was found")
     ce.add_argument("--json", action="store_true", help="one JSON object (several images: one JSON line each)")
     add_batch_args(ce, "auto")

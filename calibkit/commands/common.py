@@ -47,13 +47,30 @@ def add_board_args(sp, what="overrides session.toml"):
 
 
 def length(text) -> float:
-    """argparse type: a length with its unit, or a bare number of metres (boards.parse_length)."""
+    """argparse type: a board's length with its unit, or a bare number of metres (boards.parse_length)."""
+    return _parsed_length(text, board=True)
+
+
+def metres(text) -> float:
+    """argparse type: a height, baseline or sigma with its unit ('2.6m', '22cm'), or a bare number
+    of metres ('2.6'); its range is the command's (check_numbers)."""
+    return _parsed_length(text, board=False)
+
+
+def _parsed_length(text, board):
     import argparse
     from ..boards import parse_length
     from ..errors import CalibkitError
+    import math
     try:
-        return parse_length(text)
+        return parse_length(text, board=board)
     except CalibkitError as e:
+        try:
+            v = float(text)
+        except ValueError:
+            v = 0.0
+        if not math.isfinite(v):  # nan, inf: check_numbers refuses them, naming the flag's range
+            return v
         raise argparse.ArgumentTypeError(str(e)) from None
 
 

@@ -1,5 +1,7 @@
 """calibkit laser IMAGE --model M: the ceiling height from the laser dot; laser calibrate: the rig."""
 
+from .common import metres
+
 
 def register(sub):
     from .batch import EXIT_RULE, add_batch_args
@@ -10,7 +12,8 @@ def register(sub):
                         "--baseline 0.22 -o RIG.json: fit the laser's direction from shots at known heights.")
     la.add_argument("args", nargs="+", metavar="IMAGE... | calibrate SHOTS")
     la.add_argument("--model", required=True)
-    la.add_argument("--baseline", type=float, default=0.22, metavar="METRES")
+    la.add_argument("--baseline", type=metres, default=0.22, metavar="LENGTH",
+                    help="the laser's offset from the camera centre along +x, 22cm or 0.22 (metres; default 0.22)")
     la.add_argument("--tilt", type=float, default=None, metavar="DEG", help="the laser's known tilt (default 0)")
     la.add_argument("--rig", metavar="RIG.json", help="a rig from `calibkit laser calibrate` (replaces --tilt)")
     la.add_argument("--band", type=float, metavar="PX", help="search this far either side of the laser's curve")

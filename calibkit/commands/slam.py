@@ -1,6 +1,6 @@
 """calibkit slam experiment | run SEQUENCE: ceilmark SLAM, simulated or over photos."""
 
-from .common import check_output, eprint
+from .common import check_output, eprint, metres
 
 
 def register(sub):
@@ -21,10 +21,10 @@ def register(sub):
     sn.add_argument("sequence")
     sn.add_argument("--model", help="lens model (default: the one sequence.toml names)")
     sn.add_argument("--filter", choices=["ekf", "ukf"], default="ekf")
-    sn.add_argument("--height", type=float, metavar="METRES",
+    sn.add_argument("--height", type=metres, metavar="LENGTH",
                     help="the ceiling's height above the camera, measured once (a tape, the laser): used for every "
                          "photo instead of the photos' laser heights")
-    sn.add_argument("--sigma-height", type=float, default=0.01, metavar="METRES",
+    sn.add_argument("--sigma-height", type=metres, default=0.01, metavar="LENGTH",
                     help="1-sigma of --height (default 0.01 m: a tape measure over a room's ceiling)")
     sn.add_argument("--report", metavar="DIR")
     sn.add_argument("--json", action="store_true")
