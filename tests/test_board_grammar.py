@@ -82,3 +82,17 @@ def test_synth_takes_the_kind_in_board(tmp_path, capsys):
                  "--views", "3"]) == 0
     capsys.readouterr()
     assert read_session(out).board == make_board("charuco", (6, 5), 0.05, 0.035)
+
+
+@pytest.mark.parametrize("text, board, metres", [("2.6", False, 2.6), ("260cm", False, 2.6), ("2600mm", False, 2.6),
+                                                  ("0", False, 0.0), ("-1", False, -1.0), ("22cm", True, 0.22)])
+def test_a_length_of_any_flag(text, board, metres):
+    from calibkit.boards import parse_length
+    assert parse_length(text, board=board) == pytest.approx(metres, rel=1e-15)
+
+
+@pytest.mark.parametrize("text", ["2.6", "-1", "0"])
+def test_a_board_length_is_positive_and_not_a_millimetre_figure(text):
+    from calibkit.boards import parse_length
+    with pytest.raises(CalibkitError):
+        parse_length(text)
