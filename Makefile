@@ -24,8 +24,9 @@ calibrate-bundled: $(STAMP)
 	$(VENV)/bin/calibkit calibrate sessions/synth-fisheye -o reports/synth-fisheye/model.json
 	$(VENV)/bin/calibkit report sessions/synth-fisheye --out reports/synth-fisheye
 
+# every test, on two pytest-xdist workers (the machine's two cores: 9 min 46 s against 12 min 21 s serial)
 test: $(STAMP)
-	$(VENV)/bin/python -m pytest -q
+	$(VENV)/bin/python -m pytest -q -n 2
 
 # every test but those marked slow (pyproject.toml's markers), on two pytest-xdist workers:
 # a check while working

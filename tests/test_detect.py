@@ -307,13 +307,12 @@ def test_matching_board_sizes_finds_the_board():
     assert detect.matching_board_sizes(img, candidates=[(10, 7), (10, 6), (9, 7)]) == []
 
 
-@pytest.mark.slow
 def test_matching_board_sizes_of_a_file_follow_the_file(tmp_path):
     # a file is answered from memory the second time, and anew once it changes
     f = tmp_path / "b.png"
-    for cols, rows in ((9, 6), (7, 5)):
-        img, _ = render_board(cols, rows, pose=(20, 10, 10, 5, -0.1, 0), ss=2)
-        cv2.imwrite(str(f), img)
+    for cols, rows in ((9, 6), (7, 5)):  # a flat printed board, 40 px squares, a white margin round it
+        y, x = np.mgrid[0:(rows + 1) * 40, 0:(cols + 1) * 40] // 40
+        cv2.imwrite(str(f), np.pad(((x + y) % 2 * 255).astype(np.uint8), 60, constant_values=255))
         assert detect.matching_board_sizes(f) == detect.matching_board_sizes(f) == [(cols, rows)]
 
 
