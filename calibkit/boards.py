@@ -260,41 +260,39 @@ def make_board(kind, size, square_m, marker_m=None, dictionary=None, spacing_rat
     return Board(2 * cols, 2 * rows, float(square_m), "aprilgrid", None, dictionary, spacing_ratio)
 
 
-def board_size_for(board, kind: str, where: str):
-    """(cols, rows) in the units of a board of `kind` (inner corners, squares, tags) that the
-    user's `board` gives: None, a (cols, rows) pair, or the one board grammar's text
-    '[KIND:]COLSxROWS' (`parse_board_spec`: '8x6', 'charuco:11x8', 'aprilgrid:6x4'); None for
-    None. CalibkitError when the text names another kind than `kind`: a size alone cannot make
-    a board of another kind (its markers are in session.toml)."""
+def parse_board_override(board) -> tuple:
+    """(kind or None, (cols, rows) or None) of a user's `board`: None, a (cols, rows) pair, or the
+    one board grammar's text '[KIND:]COLSxROWS' (`parse_board_spec`: '8x6', 'charuco:11x8',
+    'aprilgrid:6x4'), the size in the kind's own units; the kind is None unless the text names one."""
     if board is None:
-        return None
+        return None, None
     if isinstance(board, str):
-        named, size = parse_board_spec(board)
-        if ":" in board and named != kind:
-            raise CalibkitError(f"--board {board}: {where} describes a {kind} board, not a {named} one; "
-                                f"give its size alone, or the {named} board in session.toml's [board] table")
-        return size
+        kind, size = parse_board_spec(board)
+        return (kind if ":" in board else None), size
     try:
         cols, rows = (int(v) for v in board)
     except (TypeError, ValueError):
         raise CalibkitError(f"board {board!r} is not a size: give '[KIND:]COLSxROWS' or (cols, rows)") from None
-    return cols, rows
+    return None, (cols, rows)
 
 
 def board_from_toml(b: dict, where: str, board=None, square_m=None) -> Board:
     """The [board] table of session.toml as a Board; `board` (a size in the kind's own units:
-    (cols, rows) or '[KIND:]COLSxROWS', `board_size_for`) and `square_m` override the file.
-    Without a table, a kind named in `board` is the board's kind.
+    (cols, rows) or '[KIND:]COLSxROWS', `parse_board_override`) and `square_m` override the file.
+    Without a table, a kind named in `board` is the board's kind; another kind than the table's
+    is refused (a size alone cannot make a board of another kind: its markers are in the table).
 
     checkerboard: inner_corners = [cols, rows], square_m.
     charuco: squares = [cols, rows], square_m, marker_m, dictionary (default "5x5_100").
     aprilgrid: tags = [cols, rows], tag_m, spacing_ratio (default 0.3), dictionary (default "36h11").
     """
-    named = parse_board_spec(board)[0] if isinstance(board, str) and ":" in board else None
+    named, board_size = parse_board_override(board)
     kind = b.get("kind", named or "checkerboard")
     if kind not in KINDS:
         raise CalibkitError(f"{where}: board kind {kind!r} is not one of {', '.join(KINDS)}")
-    board_size = board_size_for(board, kind, where)
+    if named and named != kind:
+        raise CalibkitError(f"--board {board}: {where} describes a {kind} board, not a {named} one; "
+                            f"give its size alone, or the {named} board in session.toml's [board] table")
     key, least, skey = {"checkerboard": ("inner_corners", 2, "square_m"), "charuco": ("squares", 3, "square_m"),
                         "aprilgrid": ("tags", 2, "tag_m")}[kind]
     if board_size is None:

@@ -65,7 +65,7 @@ def toml_table(doc, name, where, required=False) -> dict | None:
 def read_session(path, board=None, square_m=None, *, board_size=None) -> Session:
     """Read a session folder. `board` overrides session.toml's board: a Board (used as it is),
     or its size in the kind's own units, (cols, rows) or '[KIND:]COLSxROWS'
-    (`boards.board_size_for`); `square_m` (metres) overrides its square.
+    (`boards.parse_board_override`); `square_m` (metres) overrides its square.
     board_size : the older name of a size `board`, kept working (DeprecationWarning)."""
     if board_size is not None:
         import warnings

@@ -197,7 +197,7 @@ def _no_board(s, readable, parts=0) -> CalibkitError:
                              + (f" (e.g. {readable[0].image}: {why})" if why else ""))
     size = f"{s.board.cols}x{s.board.rows}"
     sizes, where = _matching_sizes(s, readable)
-    hint = f"; {', '.join(f'{c}x{r}' for c, r in sizes)} would match (in {where})" if sizes else ""
+    hint = _hint(sizes, where)
     if not parts:
         return CalibkitError(f"board {size} matches no image in {s.path}"
                              + (hint or "; no other board size matched either"))
@@ -226,7 +226,10 @@ def _matching_sizes(s, results):
 def _size_hint(s, results) -> str:
     """'; 8x6 would match (in a.jpg)': the board sizes the first of a few of these images
     (detection results) shows, or '' when none does."""
-    sizes, where = _matching_sizes(s, results)
+    return _hint(*_matching_sizes(s, results))
+
+
+def _hint(sizes, where) -> str:
     return f"; {', '.join(f'{c}x{r}' for c, r in sizes)} would match (in {where})" if sizes else ""
 
 

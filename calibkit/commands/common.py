@@ -61,16 +61,11 @@ def _parsed_length(text, board):
     import argparse
     from ..boards import parse_length
     from ..errors import CalibkitError
-    import math
     try:
         return parse_length(text, board=board)
     except CalibkitError as e:
-        try:
-            v = float(text)
-        except ValueError:
-            v = 0.0
-        if not math.isfinite(v):  # nan, inf: check_numbers refuses them, naming the flag's range
-            return v
+        if str(text).strip().lower().lstrip("+-") in ("nan", "inf", "infinity"):
+            return float(text)  # check_numbers refuses it, naming the flag's range
         raise argparse.ArgumentTypeError(str(e)) from None
 
 

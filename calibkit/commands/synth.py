@@ -68,13 +68,11 @@ SESSION_DEFAULTS = {"checkerboard": ("9x6", 0.04), "charuco": ("10x7", 0.04), "a
 
 
 def run_session(a):
-    from ..boards import make_board, parse_board_spec
+    from ..boards import make_board, parse_board_override, parse_board_spec
     from ..errors import CalibkitError
     from ..synth import default_true_model, render_session
     check_replace(a.out, a.overwrite)
-    named, given = parse_board_spec(a.board) if a.board else (None, None)
-    if a.board and ":" not in a.board:
-        named = None  # a bare size is the --kind's (checkerboard by default)
+    named, given = parse_board_override(a.board)  # a bare size is the --kind's (checkerboard by default)
     if named and a.kind and named != a.kind:
         raise CalibkitError(f"synth: --board {a.board} is a {named} board, --kind says {a.kind}: give one of them")
     a.kind = named or a.kind or "checkerboard"

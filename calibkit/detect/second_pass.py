@@ -111,16 +111,17 @@ def search_missed(model, results, session, *, theta_range=None, facing=0, missin
     out, changed = {}, False
     for r in missed:
         data = Path(paths[r.image]).read_bytes()
-        plane = None
+        gray = plane = None
         if r.detector == "partial":  # its own plane first: one small view, where the board is a flat grid
-            plane = detect_board_plane(decode_gray(data)[0], board, model, r, facing)
+            gray = decode_gray(data)[0]
+            plane = detect_board_plane(gray, board, model, r, facing)
             if plane.status == "found" and not plane.dropped:  # every corner: no view can add one
                 out[r.image] = plane
                 continue
         key = hashlib.sha256(data + setting).hexdigest()
         got = from_entry(r.image, cache[key], board.n_corners) if key in cache else None
         if got is None:
-            gray, _ = decode_gray(data)
+            gray = decode_gray(data)[0] if gray is None else gray  # decoded once per image
             got = detect_rectified(gray, board, model, r.image, facing=facing, cameras=views_for(r.image))
             cache[key], changed = to_entry(got, key), True
         if plane is not None and plane.status == "found" and not (got.status == "found" and got.n_used > plane.n_used):
