@@ -149,5 +149,6 @@ def test_opencv_omnidir_is_flagged_and_not_trusted(tmp_path):
     # measured 1.41 px systematic beside 0.72 px of corner noise
     assert me["systematic_px"] > ct.DEFAULT_THRESHOLD_PX
     assert me["highest_order_systematic_px"] > ct.DEFAULT_THRESHOLD_PX
-    assert any("cannot follow this lens" in w and "no polynomial order removes it" in w for w in js["warnings"])
+    assert any("cannot follow this lens" in w and "no polynomial order removes it" in w
+               and "`calibkit crosscheck` fits models that can" in w for w in js["warnings"])  # where to turn
     assert js["trusted_fov_deg"] == 0.0

@@ -264,3 +264,39 @@ def test_views_beyond_the_field_of_view_warn_nothing():
         assert np.isfinite(model.world2cam(d[None])).all() and np.isnan(rectified._local_scale(model, d))
         cams = rectified.virtual_cameras(model, (edge - 0.3, edge + 0.2), 70.0)
     assert cams
+
+
+@pytest.mark.slow
+def test_the_second_pass_on_threads_gives_what_it_gives_on_one(rendered, monkeypatch):
+    """Images are searched a thread each (OpenCV releases the GIL): the results, and their order,
+    are those of one thread, to the bit."""
+    out, truth = rendered
+    s = read_session(out)
+    missed = ["view_01.png", "view_02.png"]
+    real = detect.corners._detect_gray
+    blinded = [cv2.imread(str(out / "images" / m), cv2.IMREAD_GRAYSCALE) for m in missed]
+
+    def blind(gray, board, partial=True):
+        if any(gray.shape == b.shape and np.array_equal(gray, b) for b in blinded):
+            return "not_found", None, None, "classic: no 9x6 board; sb: no 9x6 board", (), None
+        return real(gray, board, partial)
+    monkeypatch.setattr(detect.corners, "_detect_gray", blind)
+    first = detect.detect_session(s, progress=False, use_cache=False)
+    model = default_true_model()
+    rays = [model.cam2world(truth[m]) for m in missed]
+    every = second_pass.rectified_cameras
+    monkeypatch.setattr(second_pass, "rectified_cameras", lambda *a: [  # the views that hold a board, for time
+        c for c in every(*a) if any(rectified.holds(c, r) for r in rays)])
+    runs = []
+    for cores in (1, 2):
+        monkeypatch.setattr(second_pass.os, "cpu_count", lambda c=cores: c)
+        record = {}
+        runs.append((second_pass.search_missed(model, first, s, use_cache=False, record=record),
+                     record))
+    (one, rec1), (two, rec2) = runs
+    assert list(one) == list(two) == [r.image for r in first if r.image in missed]
+    assert rec1["found"] == rec2["found"] == sorted(missed)  # both boards found, the test means something
+    for m in missed:
+        a, b = one[m], two[m]
+        assert (a.status, a.detector, a.reason, a.dropped) == (b.status, b.detector, b.reason, b.dropped)
+        assert np.array_equal(a.corners, b.corners, equal_nan=True)

@@ -95,7 +95,9 @@ class Calibration:
             if top is not None and top > DEFAULT_THRESHOLD_PX:
                 why = (f"at order {max(layout.ORDERS)} it is still {top:.2f} px, so no polynomial order removes it: "
                        "the lens is outside what the OCam model (radially symmetric about one centre) can "
-                       "express, as a decentred catadioptric camera (a mirror off the camera's axis) is")
+                       "express, as a decentred catadioptric camera (a mirror off the camera's axis) is; "
+                       "`calibkit crosscheck` fits models that can (OpenCV's Mei with its decentring terms, "
+                       "mrcal's splined one) to the same corners")
             else:
                 why = "a higher order may remove it (--order auto)"
             out.append(f"the model cannot follow this lens: neighbouring corners share {me['systematic_px']:.2f} px "

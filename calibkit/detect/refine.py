@@ -97,9 +97,55 @@ def _subpix(gray: np.ndarray, corners: np.ndarray, half: np.ndarray) -> np.ndarr
     return out
 
 
-def smoothed(gray) -> np.ndarray:
-    """(H, W) float64: the image `saddle_points` fits, smoothed with a Gaussian of SADDLE_SIGMA px."""
-    return cv2.GaussianBlur(as_gray_u8(gray).astype(np.float64), (0, 0), SADDLE_SIGMA)
+# The Gaussian's kernel side, px: OpenCV's own choice for a float64 image (2 round(4 sigma) + 1), given
+# explicitly so that a tile of `Smoothed` knows the margin its values need.
+SADDLE_KSIZE = 2 * int(round(4 * SADDLE_SIGMA)) + 1
+
+
+class Smoothed:
+    """The image `saddle_points` fits: float64, smoothed with a Gaussian of SADDLE_SIGMA px, made in
+    TILE x TILE tiles as patches are asked for (``smooth[y0:y1, x0:x1]``, ``smooth.shape``). A board
+    covers a part of its image, and the whole image's blur cost 16 ms a 1032x778 image, a fifth of
+    finishing its corners. A tile is blurred from the image with a margin of the kernel's radius, so
+    its values are the whole image's bit for bit (OpenCV's border rule applies at the image's own
+    edges only)."""
+
+    TILE = 32
+
+    def __init__(self, gray):
+        self.image = as_gray_u8(gray)
+        self.shape = self.image.shape
+        self._tiles = {}
+
+    def _tile(self, ty, tx):
+        t = self._tiles.get((ty, tx))
+        if t is None:
+            h, w = self.shape
+            m, T = SADDLE_KSIZE // 2, self.TILE
+            y0, x0 = max(0, ty * T - m), max(0, tx * T - m)
+            y1, x1 = min(h, (ty + 1) * T + m), min(w, (tx + 1) * T + m)
+            b = cv2.GaussianBlur(self.image[y0:y1, x0:x1].astype(np.float64), (SADDLE_KSIZE, SADDLE_KSIZE),
+                                 SADDLE_SIGMA)
+            t = self._tiles[(ty, tx)] = b[ty * T - y0:min(h, (ty + 1) * T) - y0, tx * T - x0:min(w, (tx + 1) * T) - x0]
+        return t
+
+    def __getitem__(self, index):
+        """The smoothed values of rows ys, columns xs: two slices with steps of 1 inside the image."""
+        ys, xs = index
+        T = self.TILE
+        out = np.empty((ys.stop - ys.start, xs.stop - xs.start))
+        for ty in range(ys.start // T, (ys.stop - 1) // T + 1):
+            for tx in range(xs.start // T, (xs.stop - 1) // T + 1):
+                a, b = max(ys.start, ty * T), min(ys.stop, (ty + 1) * T)
+                c, d = max(xs.start, tx * T), min(xs.stop, (tx + 1) * T)
+                out[a - ys.start:b - ys.start, c - xs.start:d - xs.start] = self._tile(ty, tx)[a - ty * T:b - ty * T,
+                                                                                             c - tx * T:d - tx * T]
+        return out
+
+
+def smoothed(gray) -> Smoothed:
+    """The image `saddle_points` fits (`Smoothed`), made once by a caller that fits several times."""
+    return Smoothed(gray)
 
 
 def saddle_points(gray, corners, smooth=None) -> np.ndarray:

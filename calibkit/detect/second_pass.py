@@ -8,7 +8,9 @@ that may gain a corner; it returns their new results. Pixels: (x = column, y = r
 """
 
 import hashlib
+import os
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import replace
 from pathlib import Path
 
@@ -108,21 +110,39 @@ def search_missed(model, results, session, *, theta_range=None, facing=0, missin
     paths = {image_name(session, p): p for p in session.images}
     cache = load_rectified(session, board) if use_cache else {}
     setting = np.concatenate([model.params, [lo, hi, facing, TABLE_STEP_PX]]).tobytes()
-    out, changed = {}, False
-    for r in missed:
+
+    def plane_or_cached(r):
+        """(board-plane result or None, cache key or None, cached result or None, the decoded image when a
+        partial view's plane needed it) of one image: key None when the plane held every corner."""
         data = Path(paths[r.image]).read_bytes()
         gray = plane = None
         if r.detector == "partial":  # its own plane first: one small view, where the board is a flat grid
             gray = decode_gray(data)[0]
             plane = detect_board_plane(gray, board, model, r, facing)
             if plane.status == "found" and not plane.dropped:  # every corner: no view can add one
-                out[r.image] = plane
-                continue
+                return plane, None, None, None
         key = hashlib.sha256(data + setting).hexdigest()
-        got = from_entry(r.image, cache[key], board.n_corners) if key in cache else None
+        return plane, key, (from_entry(r.image, cache[key], board.n_corners) if key in cache else None), gray
+
+    def search(job):
+        r, gray = job  # an image is decoded once: here unless its plane was searched
+        gray = decode_gray(Path(paths[r.image]).read_bytes())[0] if gray is None else gray
+        return detect_rectified(gray, board, model, r.image, facing=facing, cameras=views[r.image])
+
+    # OpenCV's detectors release the GIL: an image a thread, a thread per core, results in the images' order
+    with ThreadPoolExecutor(max(1, min(len(missed), os.cpu_count() or 1))) as ex:
+        first = list(ex.map(plane_or_cached, missed))
+        todo = [(r, f[3]) for r, f in zip(missed, first) if f[1] is not None and f[2] is None]
+        views = {r.image: views_for(r.image) for r, _ in todo}  # tables built once each, before the threads share them
+        first = [f[:3] for f in first]
+        fresh = dict(zip([r.image for r, _ in todo], ex.map(search, todo)))
+    out, changed = {}, False
+    for r, (plane, key, got) in zip(missed, first):
+        if key is None:  # the board plane held every corner
+            out[r.image] = plane
+            continue
         if got is None:
-            gray = decode_gray(data)[0] if gray is None else gray  # decoded once per image
-            got = detect_rectified(gray, board, model, r.image, facing=facing, cameras=views_for(r.image))
+            got = fresh[r.image]
             cache[key], changed = to_entry(got, key), True
         if plane is not None and plane.status == "found" and not (got.status == "found" and got.n_used > plane.n_used):
             got = plane  # the board-plane view kept more of the board's corners (or the views found none)
