@@ -23,9 +23,9 @@ def grid_residuals(corners: np.ndarray, board: Board, reach: int = 1) -> np.ndar
     projective, so a corner off its neighbours' grid sits on the wrong feature. NaN
     where fewer than 5 neighbours are known (4 would fit any point exactly).
 
-    Every corner's homography at once (`_homographies`, the normalised DLT): the loop over
-    corners through cv2.findHomography cost 22 ms a 54-corner board, a third of the
-    detection's time.
+    Every corner's homography at once (`_homographies`: the least-squares one, as
+    cv2.findHomography fits it): the loop over corners through cv2.findHomography cost 22 ms
+    a 54-corner board, a third of the detection's time.
     """
     c = np.asarray(corners, np.float64).reshape(-1, 2)
     rc = np.indices((board.rows, board.cols)).reshape(2, -1).T  # (N, 2) row, col
@@ -52,9 +52,11 @@ def grid_residuals(corners: np.ndarray, board: Board, reach: int = 1) -> np.ndar
 
 def _homographies(src, dst, use):
     """(K, 3, 3) homographies taking src (K, M, 2) to dst (K, M, 2) over the points where use
-    (K, M): the DLT on Hartley-normalised points (centroid at 0, mean distance sqrt 2), the
-    singular vector of each stacked system's smallest singular value; NaN where it is
-    degenerate."""
+    (K, M), each the least-squares one in the image (the sum of squared distances in dst), as
+    cv2.findHomography's method 0 fits it: the DLT on Hartley-normalised points (centroid at 0,
+    mean distance sqrt 2; the singular vector of the stacked system's smallest singular value),
+    then up to REFINE_ITERATIONS Gauss-Newton steps on the distances (normalising both point
+    sets scales every distance alike, so the minimum is the same). NaN where degenerate."""
     w = use.astype(np.float64)
     n = w.sum(axis=1)
 
