@@ -17,11 +17,18 @@ cluster: the `dask` extra): both are entered as context managers and their imap 
 result in input order with whether its item was redone after a worker was lost (never, here).
 """
 
+import os
 import sys
 
 POOLS = ("auto", "thread", "process")
 
 _STATE = None  # a process worker's set-up: inherited when forked, made by _init when spawned
+
+
+def thread_count(n_items: int, workers=None) -> int:
+    """Threads for n_items independent pieces of work: workers (default one per core), no more
+    than the items, at least one."""
+    return max(1, min(workers or os.cpu_count() or 1, n_items))
 
 
 def one_cv2_thread():

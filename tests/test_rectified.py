@@ -289,7 +289,7 @@ def test_the_second_pass_on_threads_gives_what_it_gives_on_one(rendered, monkeyp
         c for c in every(*a) if any(rectified.holds(c, r) for r in rays)])
     runs = []
     for cores in (1, 2):
-        monkeypatch.setattr(second_pass.os, "cpu_count", lambda c=cores: c)
+        monkeypatch.setattr("calibkit.pool.os.cpu_count", lambda c=cores: c)
         record = {}
         runs.append((second_pass.search_missed(model, first, s, use_cache=False, record=record),
                      record))

@@ -12,7 +12,7 @@ from ..boards import Board
 from .grid import mark_off_grid
 from .order import canonical_permutation
 from .refine import (MAX_MOVE_FRACTION, MAX_SADDLE_OFFSET_PX, SADDLE_BELOW_PX, local_square_px, refine_corners,
-                     saddle_points, smoothed)
+                     saddle_points, Smoothed)
 
 # A view keeps its board when at least this fraction of the corners pass the
 # per-corner checks (and the rest become NaN, unobserved): half a grid still
@@ -78,7 +78,7 @@ def finish_corners(gray: np.ndarray, raw, board: Board):
     as note) when fewer than MIN_GOOD_FRACTION of the corners pass.
     """
     start = np.asarray(raw, np.float64).reshape(-1, 2)
-    smooth = smoothed(gray)  # the saddle fits' image, once for the refinement and the checks
+    smooth = Smoothed(gray)  # the saddle fits' image, once for the refinement and the checks
     refined, _ = refine_corners(gray, start, board, smooth)
     bad = corner_checks(gray, start, refined, board, smooth)
     good = board.n_corners - len(bad)

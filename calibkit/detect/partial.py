@@ -190,8 +190,8 @@ def _colour_trimmed(gray, raw):
     foreshortened edge of the board. The outer line beside the most such squares goes first,
     until none is left or those left are all inside (then `lattice_colour` refuses the lattice)."""
     from .finish import corner_checks
-    from .refine import refine_corners, smoothed
-    smooth = smoothed(gray)
+    from .refine import Smoothed, refine_corners
+    smooth = Smoothed(gray)
     while min(raw.shape[:2]) >= 2:
         size = (raw.shape[1], raw.shape[0])
         grid, start = Board(size[0], size[1], 1.0), raw.reshape(-1, 2)

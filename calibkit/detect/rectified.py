@@ -359,12 +359,12 @@ def rectified_views(model: CameraModel, theta_range=None, cameras=None) -> list:
     """[(VirtualCamera, remap tables)] for `detect_rectified`: of cameras, default
     `rectified_cameras(model, theta_range)`. The tables are built on a thread per core
     (numpy's array loops release the GIL; each view's tables are its own)."""
-    import os
     from concurrent.futures import ThreadPoolExecutor
+    from ..pool import thread_count
     cams = rectified_cameras(model, theta_range) if cameras is None else list(cameras)
     if not cams:
         return []
-    with ThreadPoolExecutor(max(1, min(len(cams), os.cpu_count() or 1))) as ex:
+    with ThreadPoolExecutor(thread_count(len(cams))) as ex:
         return list(zip(cams, ex.map(lambda cam: remap_tables(model, cam), cams)))
 
 

@@ -143,11 +143,6 @@ class Smoothed:
         return out
 
 
-def smoothed(gray) -> Smoothed:
-    """The image `saddle_points` fits (`Smoothed`), made once by a caller that fits several times."""
-    return Smoothed(gray)
-
-
 def saddle_points(gray, corners, smooth=None) -> np.ndarray:
     """(N, 2) saddle point of the smoothed image near each corner, px; NaN where none.
 
@@ -158,7 +153,7 @@ def saddle_points(gray, corners, smooth=None) -> np.ndarray:
     same pixel. NaN when f has no saddle (4 a c >= b^2), the point leaves the
     patch or the image, or it does not settle.
     """
-    g = smoothed(gray) if smooth is None else smooth  # smooth: `smoothed(gray)`, made once by the caller
+    g = Smoothed(gray) if smooth is None else smooth  # smooth: `Smoothed(gray)`, made once by a caller that fits twice
     r = SADDLE_RADIUS
     yy, xx = (a.ravel() for a in np.mgrid[-r:r + 1, -r:r + 1].astype(np.float64))
     fit = np.linalg.pinv(np.stack([xx * xx, xx * yy, yy * yy, xx, yy, np.ones_like(xx)], 1))

@@ -8,7 +8,6 @@ that may gain a corner; it returns their new results. Pixels: (x = column, y = r
 """
 
 import hashlib
-import os
 import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import replace
@@ -17,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from ..images import decode_gray
+from ..pool import thread_count
 from .cache import from_entry, load_rectified, save_rectified, to_entry
 from .partial import lattice_ab
 from .rectified import (TABLE_STEP_PX, detect_board_plane, detect_rectified, holds, lattice_projector,
@@ -130,14 +130,13 @@ def search_missed(model, results, session, *, theta_range=None, facing=0, missin
         return detect_rectified(gray, board, model, r.image, facing=facing, cameras=views[r.image])
 
     # OpenCV's detectors release the GIL: an image a thread, a thread per core, results in the images' order
-    with ThreadPoolExecutor(max(1, min(len(missed), os.cpu_count() or 1))) as ex:
+    with ThreadPoolExecutor(thread_count(len(missed))) as ex:
         first = list(ex.map(plane_or_cached, missed))
         todo = [(r, f[3]) for r, f in zip(missed, first) if f[1] is not None and f[2] is None]
         views = {r.image: views_for(r.image) for r, _ in todo}  # tables built once each, before the threads share them
-        first = [f[:3] for f in first]
         fresh = dict(zip([r.image for r, _ in todo], ex.map(search, todo)))
     out, changed = {}, False
-    for r, (plane, key, got) in zip(missed, first):
+    for r, (plane, key, got, _) in zip(missed, first):
         if key is None:  # the board plane held every corner
             out[r.image] = plane
             continue

@@ -2,7 +2,6 @@
 
 import contextlib
 import hashlib
-import os
 import sys
 import types
 from concurrent.futures import ThreadPoolExecutor, as_completed
@@ -15,6 +14,7 @@ from ..session_folder import Session
 from .cache import cache_path, corners_doc, from_entry, load_cache, save_cache, to_entry
 from .corners import ImageCorners, image_corners
 from ..images import decode_gray
+from ..pool import thread_count
 
 
 def _bar(progress, total, name):
@@ -89,8 +89,7 @@ def detect_session(session: Session, *, workers=None, progress=True, use_cache=T
                                 f"check, all {len(images)} image(s)); {', '.join(f'{c}x{r}' for c, r in sizes)} "
                                 "would match")
     results = [None] * len(images)
-    n = max(1, min(workers or os.cpu_count() or 1, len(images) or 1))
-    with ThreadPoolExecutor(max_workers=n) as pool, _bar(progress, len(images), session.name) as bar:
+    with ThreadPoolExecutor(max_workers=thread_count(len(images), workers)) as pool, _bar(progress, len(images), session.name) as bar:
         futures = {pool.submit(_detect_file, p, image_name(session, p), board, cached): i
                    for i, p in enumerate(images)}
         for fut in as_completed(futures):
