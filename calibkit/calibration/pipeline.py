@@ -96,8 +96,10 @@ class Calibration:
                 why = (f"at order {max(layout.ORDERS)} it is still {top:.2f} px, so no polynomial order removes it: "
                        "the lens is outside what the OCam model (radially symmetric about one centre) can "
                        "express, as a decentred catadioptric camera (a mirror off the camera's axis) is; "
-                       "`calibkit crosscheck` fits models that can (OpenCV's Mei with its decentring terms, "
-                       "mrcal's splined one) to the same corners")
+                       f"calibrate with --field {field_advice(self.model.image_size, int(self.inlier.sum()))} "
+                       "(a smooth sensor field "
+                       "added to the OCam model) to follow it, and `calibkit crosscheck` fits models that can "
+                       "(OpenCV's Mei with its decentring terms, mrcal's splined one) to the same corners")
             else:
                 why = "a higher order may remove it (--order auto)"
             out.append(f"the model cannot follow this lens: neighbouring corners share {me['systematic_px']:.2f} px "
@@ -177,6 +179,16 @@ class Calibration:
             if "lattice" in det:
                 rows[-1]["lattice"] = det["lattice"]
         return sorted(rows, key=lambda r: -r["mean_px"])
+
+
+def field_advice(image_size, n_corners) -> str:
+    """The --field shape the model-error warning suggests: as many coefficients across as the
+    cross-check gives mrcal's splined model knots (crosscheck.mrcal_peers.splined_lensmodel:
+    sqrt(corners / 3), 8..24), and down the image enough for the same knot spacing (a cubic's
+    nx coefficients span nx - 3 intervals), as that model's Ny is chosen."""
+    w, h = image_size
+    nx = int(np.clip(round(math.sqrt(n_corners / 3.0)), 8, 24))
+    return f"{nx}x{max(4, min(64, math.ceil((nx - 3) * h / w) + 3))}"
 
 
 def _robust_sigma(r):
@@ -266,7 +278,7 @@ def solve(corners, images, board: Board, image_size, order=4, warp=True, robust=
         x = lm(x, inlier.astype(float), free, q)
     res = _residuals(x, P, q, order, extent, rho_bracket, bow)
     e = np.linalg.norm(res, axis=-1)
-    outliers = _outlier_list(e, observed & ~inlier, images)
+    outliers = outlier_list(e, observed & ~inlier, images)
     say(f"{iters} LM iterations; RMS {np.sqrt(np.nanmean(e[inlier] ** 2)):.3f} px over {int(inlier.sum())} corners"
         "; uncertainty")
     cov, sigma2 = refine.covariance(x, P, q, inlier.astype(float), order, free, extent, rho_bracket, bow)
@@ -302,7 +314,7 @@ def _linear_start(P, q, image_size, order, images):
     return x, rho_bracket, gross
 
 
-def _outlier_list(e, rejected, images):
+def outlier_list(e, rejected, images):
     """[{image, corner, error_px, reason}] of the corners the gate rejected ((V, N) mask)."""
     return [{"image": images[i], "corner": int(j), "error_px": float(e[i, j]),
              "reason": f"error {e[i, j]:.2f} px > {OUTLIER_SIGMAS:.1f} sigma and > {OUTLIER_FLOOR_PX} px"}

@@ -256,6 +256,9 @@ def capture_plan(cal, board: Board, *, n_next=3, grid=PLAN_GRID, rotation="fixed
     the current corners fix, map_jacobian; the new views' corners do not enter that fit)."""
     if cal.cov_intrinsics is None:
         raise CalibkitError("the calibration has no covariance: nothing to plan with")
+    if cal.model.field_shape is not None:  # a new view's information is the OCam refinement's (residuals)
+        raise CalibkitError(f"a {cal.model.lensmodel} model is not planned: the plan predicts what a view adds to "
+                            "the OCam parameters; plan with the calibration without --field")
     model = cal.model
     gx, gy, ok, J = map_jacobian(model, grid, _covered(cal, rotation))
     C = np.asarray(cal.cov_intrinsics, float)

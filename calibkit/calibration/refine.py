@@ -81,9 +81,10 @@ class Normal:
         return dg, dp
 
 
-def levenberg_marquardt(fun, z0, maxiter):
+def levenberg_marquardt(fun, z0, maxiter, normal=Normal):
     """Minimise |r(z)|^2 / 2 from z0 = (g (G,), p (V, 6)); fun(g, p) -> (r (m,), Jg, Jp)
     as residuals.residuals gives them, fun(g, p, False) -> r. Returns ((g, p), iterations).
+    normal : the normal equations' class (Normal, or one whose products suit a larger G).
 
     Madsen-Nielsen damping (mu scaled by max(1/3, 1 - (2 rho - 1)^3) on a good
     step, by a doubling factor on a bad one); stops when |J^T r|_inf <= GTOL or
@@ -92,7 +93,7 @@ def levenberg_marquardt(fun, z0, maxiter):
     """
     g, p = (np.array(a, np.float64) for a in z0)
     r, *J = fun(g, p)
-    ne = Normal(r, *J)
+    ne = normal(r, *J)
     mu, nu = DAMPING * ne.max_diagonal(), 2.0
     loss = 0.5 * float(r @ r)
     dec = ne.decrement()  # changes only with ne: once per accepted step
@@ -107,7 +108,7 @@ def levenberg_marquardt(fun, z0, maxiter):
         if gain > 0.0:
             g, p = g + dg, p + dp
             r, *J = fun(g, p)
-            ne, loss = Normal(r, *J), 0.5 * float(r @ r)
+            ne, loss = normal(r, *J), 0.5 * float(r @ r)
             dec = ne.decrement()
             mu *= max(1.0 / 3.0, 1.0 - (2.0 * gain - 1.0) ** 3)
             nu = 2.0

@@ -47,7 +47,7 @@ def usable_views(results, board, partial=False):
 
 
 def calibrate(session, *, board=None, square_m=None, order=4, warp=True, robust=True,
-              progress=False, use_cache=True, log=None, command=None, rectified=True) -> Calibration:
+              progress=False, use_cache=True, log=None, command=None, rectified=True, field=None) -> Calibration:
     """Calibrate the session folder `session` (``images/`` + ``session.toml``).
 
     Two passes: the views the detectors find in the images are calibrated; then, with
@@ -60,6 +60,8 @@ def calibrate(session, *, board=None, square_m=None, order=4, warp=True, robust=
     charuco:11x8 squares, aprilgrid:6x4 tags); square_m (metres) overrides its square.
     order : 2..6, or "auto": chosen by error on held-out views (calibration.order; the
     first pass then uses the default order 4).
+    field : (nx, ny) or None: the final OCam calibration refined with a sensor field of nx by ny
+    coefficients (calibration.fieldfit, lens.field), for a lens the OCam model cannot follow.
     Returns a Calibration whose ``rejected`` lists every image not used and why, and
     whose ``detections`` gives per image the method that found it and its dropped corners.
     """
@@ -113,6 +115,9 @@ def calibrate(session, *, board=None, square_m=None, order=4, warp=True, robust=
     _model_error_at_highest_order(cal, q, names, run)
     if second or selection is not None:
         check_plausible(cal, s)
+    if field is not None:
+        from .fieldfit import refine_with_field
+        cal = refine_with_field(cal, s.board, field, log=log)
     cal.rejected = rejected + cal.rejected
     cal.detections = {r.image: detection_summary(r, s.board) for r in results}
     st = cal.stats()
@@ -281,7 +286,7 @@ def _missing_rays(cal: Calibration, r, board):
 
 def recalibrate_model_session(model, session, *, progress=False, log=None, command=None):
     """(Calibration, Board, note): the session a model file names (its provenance) calibrated
-    again, with the model's board (in its kind's own units) and order, and its board warp: for
+    again, with the model's board (in its kind's own units), order, sensor field and board warp: for
     what needs the corners and covariance a model file does not hold (the report, the capture
     plan). note: why the figures are not the file's (the session's images changed), else None."""
     from ..boards import board_from_spec
@@ -293,7 +298,8 @@ def recalibrate_model_session(model, session, *, progress=False, log=None, comma
         board = read_session(session).board
     (log or (lambda m: None))(f"calibrating the model's session {session} again")
     cal = calibrate(session, board=board.size, square_m=board.square_m, order=model.order,
-                    warp=prov.get("board_warp_m") is not None, progress=progress, log=log, command=command)
+                    warp=prov.get("board_warp_m") is not None, progress=progress, log=log, command=command,
+                    field=model.field_shape)
     used = prov.get("images_used")
     note = None
     if isinstance(used, int) and not isinstance(used, bool) and used != len(cal.images):

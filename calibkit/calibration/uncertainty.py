@@ -11,13 +11,15 @@ imports jax. tests/uncertainty_jax.py is the jax reference it is tested against.
 
 import numpy as np
 
+from ..lens import field, layout
 from ..lens.layout import n_intrinsics
 from . import residuals
 
 
 def projection_jacobians(model, rays):
     """(J (N, 2, n), K (N, 2, 3)) of the exact world2cam at rays (N, 3) (camera frame): J the
-    derivative of the pixel in the intrinsics (a0, a2..aN, cx, cy, c, e; d = e), K in a small
+    derivative of the pixel in the intrinsics (a0, a2..aN, cx, cy, c, e; d = e, then a sensor
+    field's fx, fy coefficients: calibration.fieldfit's order), K in a small
     rotation w of the ray (v -> v + w x v), px per rad. The same root and partials as the
     refinement's Jacobian (calibration.residuals), in numpy."""
     from ..lens import ocam_np
@@ -41,6 +43,14 @@ def projection_jacobians(model, rays):
     cross = np.zeros((len(v), 3, 3))  # d (w x v) / d w = -[v]x
     cross[:, 0, 1], cross[:, 0, 2], cross[:, 1, 2] = v[:, 2], -v[:, 1], v[:, 0]
     cross[:, 1, 0], cross[:, 2, 0], cross[:, 2, 1] = -v[:, 2], v[:, 1], -v[:, 0]
+    fb = layout.field_block(model.params, order)
+    if len(fb):  # q = q0 + f(q0): the OCam partials through I + df/dq0, then the field's own columns
+        q0 = s @ A.T + layout.centre(model.params, order)
+        G = field.gradient(fb, q0) + np.eye(2)
+        D = field.design(fb, q0).toarray()
+        Jf = np.zeros((len(v), 2, 2 * D.shape[1]))
+        Jf[:, 0, :D.shape[1]], Jf[:, 1, D.shape[1]:] = D, D
+        J, dq_dp = np.concatenate([G @ J, Jf], axis=-1), G @ dq_dp
     return J, np.einsum("mij,mjk->mik", dq_dp, cross)
 
 
@@ -83,4 +93,6 @@ def projected_sigma(J, cov):
     ds = np.where(d > 0, d, 1.0)
     w, U = np.linalg.eigh(C / ds[:, None] / ds[None, :])
     L = (d[:, None] * U) * np.sqrt(np.maximum(w, 0.0))
-    return np.sqrt(np.sum((J @ L) ** 2, axis=(1, 2)))
+    # one matrix product over every row: a field model's n (hundreds) made the per-ray products 2.4 s
+    JL = (np.reshape(J, (-1, J.shape[-1])) @ L).reshape(J.shape[0], -1)
+    return np.sqrt(np.sum(JL * JL, axis=1))

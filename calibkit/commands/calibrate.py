@@ -24,6 +24,16 @@ def _order(text):
     raise argparse.ArgumentTypeError(f"{text!r}: an order 2..6 or 'auto'")
 
 
+def field_shape_arg(text):
+    import argparse
+    from ..lens import field
+    nx, _, ny = str(text).lower().partition("x")
+    if nx.isdigit() and ny.isdigit() and all(field.MIN_KNOTS <= int(v) <= field.MAX_KNOTS for v in (nx, ny)):
+        return int(nx), int(ny)
+    raise argparse.ArgumentTypeError(f"{text!r}: NXxNY, the sensor field's coefficients across and down the image, "
+                                     f"each {field.MIN_KNOTS}..{field.MAX_KNOTS} (e.g. 16x12)")
+
+
 def _order_table(rows):
     out = ["order  params  RMS px  RMS all px  outliers  held-out RMS px  held-out median px"]
     for r in rows:
@@ -54,6 +64,10 @@ def register(sub):
     _session_args(c, several=True)
     c.add_argument("--order", type=_order, default=4, metavar="N|auto",
                    help="polynomial order, 2..6 (default 4), or auto: chosen by error on held-out views")
+    c.add_argument("--field", type=field_shape_arg, metavar="NXxNY",
+                   help="add a smooth sensor field (a cubic B-spline of NX by NY coefficients over the image) to the "
+                        "OCam model, for a lens it cannot follow alone (a decentred catadioptric camera); the model "
+                        "is ocamN-fieldNXxNY, which OCamCalib's format cannot hold")
     c.add_argument("--no-warp", action="store_true", help="do not estimate the board's out-of-plane bow")
     c.add_argument("--no-robust", action="store_true", help="plain least squares, no outlier rejection")
     c.add_argument("-o", "--output", metavar="MODEL.json",
@@ -64,6 +78,14 @@ def register(sub):
     frames.add_args(c)
     add_batch_args(c, "auto", what="sessions calibrated at once, several sessions only")
     c.set_defaults(run=run_calibrate)
+
+
+def _check_field_export(a):
+    """--ocamcalib with --field is refused before any work: OCamCalib's file has no sensor field."""
+    from ..errors import CalibkitError
+    if a.field is not None and a.ocamcalib:
+        raise CalibkitError("--ocamcalib with --field: OCamCalib's calib_results.txt holds no sensor field; "
+                            "leave one out (`calibkit export` writes mrcal's and OpenCV's formats from the model)")
 
 
 def run_detect(a):
@@ -107,6 +129,7 @@ def run_calibrate(a):
     from ..lens.files import model_text, to_ocamcalib_text
     from .batch import scheduled
     from .common import session_inputs
+    _check_field_export(a)
     if len(a.session) > 1 or scheduled(a):
         return run_batch_calibrate(a)
     a.session = a.session[0]
@@ -131,7 +154,7 @@ def run_calibrate(a):
     log = (lambda s: None) if a.json else (lambda s: eprint(f"calibkit: {s}"))
     cal = calibrate(a.session, board=board, square_m=square, order=a.order, warp=not a.no_warp,
                     robust=not a.no_robust, progress=not a.json, use_cache=not a.no_cache, log=log,
-                    command=command_line())
+                    command=command_line(), field=a.field)
     if video is not None:
         cal.model = cal.model.with_provenance(frames={k: video[k] for k in ("source", "every", "counts")})
     texts = [(out, model_text(cal.model))]
@@ -168,7 +191,7 @@ def run_calibrate(a):
           + "".join(f"\n  rejected {r['image']}: {r['reason']}" for r in cal.rejected))
     sd = dict(zip(m.params_info, m.stdev))
     print(f"centre  ({m.center[0]:.2f} +- {sd['cx']:.2f}, {m.center[1]:.2f} +- {sd['cy']:.2f}) px;"
-          f" order {m.order}")
+          f" order {m.order}" + ("" if m.field_shape is None else f", {m.lensmodel}"))
     from .info import fov_line
     print(fov_line(m).strip() + f"; corners reached {summary['observed_fov_deg']:.1f} deg")
     if summary["board_warp_m"] is not None:
@@ -265,7 +288,8 @@ def _batch_work(st, session):
     from pathlib import Path
     out, ocam = st["outputs"][session]
     cal = calibrate(session, board=st["board"], square_m=st["square"], order=st["order"], warp=st["warp"],
-                    robust=st["robust"], progress=False, use_cache=st["use_cache"], command=st["command"])
+                    robust=st["robust"], progress=False, use_cache=st["use_cache"], command=st["command"],
+                    field=st["field"])
     texts = [(out, model_text(cal.model))] + ([(ocam, to_ocamcalib_text(cal.model))] if ocam else [])
     return "ok", {"session": str(session), **_summary(cal, Path(out)), "texts": texts}
 
@@ -319,7 +343,8 @@ def run_batch_calibrate(a):
             raise CalibkitError(f"--ocamcalib {a.ocamcalib}: {same[0]} is also a model's output (-o)")
         _make_outputs([("-o", models), ("--ocamcalib", ocams)], [p for s in a.session for p in session_inputs(s)])
         ocams = ocams or [None] * len(a.session)
-        opts = {"board": board, "square": square, "order": a.order, "warp": not a.no_warp, "robust": not a.no_robust,
+        opts = {"board": board, "square": square, "order": a.order, "field": a.field, "warp": not a.no_warp,
+                "robust": not a.no_robust,
                 "use_cache": not a.no_cache, "command": command_line(),
                 "outputs": {s: (os.path.abspath(m), o and os.path.abspath(o)) for s, m, o in zip(a.session, models, ocams)}}
         return run_batch(list(a.session), _batch_work, _batch_setup, (opts,), row=_batch_row, header=_batch_header,

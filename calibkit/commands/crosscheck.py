@@ -1,6 +1,6 @@
 """calibkit crosscheck SESSION: OpenCV's and mrcal's models on the same corners, compared.
 
-    calibkit crosscheck SESSION [--model M] [--report DIR] [--json] [--order N]
+    calibkit crosscheck SESSION [--model M] [--report DIR] [--json] [--order N] [--field NXxNY]
                         [--cross-validate halves|SESSION_B] [--seed S]
 
 The session is always calibrated (the peers are fitted to calibkit's corners and
@@ -24,7 +24,9 @@ def register(sub):
     x.add_argument("session")
     x.add_argument("--model", help="compare this model file too (calibkit JSON or calib_results.txt)")
     x.add_argument("--report", metavar="DIR", help="also write the HTML report there")
+    from .calibrate import field_shape_arg
     x.add_argument("--order", type=int, default=4, choices=range(2, 7), metavar="N")
+    x.add_argument("--field", type=field_shape_arg, metavar="NXxNY", help="calibrate with a sensor field (calibrate --field)")
     x.add_argument("--cross-validate", metavar="halves|SESSION_B",
                    help="instead of the peer fits: calibrate two random halves (or a second session) and difference them")
     x.add_argument("--seed", type=int, default=0, help="seed of the random halves")
@@ -40,7 +42,7 @@ def run(a):
     check_output(a.report, inputs=(a.session, a.model), kind="dir", flag="--report")
     if a.cross_validate is not None:
         other = None if str(a.cross_validate) == "halves" else a.cross_validate
-        res = cross_validate(a.session, other, seed=a.seed, order=a.order, log=log)
+        res = cross_validate(a.session, other, seed=a.seed, order=a.order, log=log, field=a.field)
     else:
         res = _crosscheck(a, log, run_crosscheck)
     if a.json:
@@ -58,7 +60,7 @@ def _crosscheck(a, log, run_crosscheck):
     s = read_session(a.session)
     ref = load_model(a.model) if a.model is not None else None
     log(f"calibrating {s.path}")
-    cal = calibrate(a.session, order=a.order, progress=not a.json, log=None)
+    cal = calibrate(a.session, order=a.order, progress=not a.json, log=None, field=a.field)
     if ref is not None and tuple(ref.image_size) != tuple(cal.model.image_size):
         raise CalibkitError(f"{a.model}: image size {tuple(ref.image_size)} differs from the session's "
                             f"{tuple(cal.model.image_size)}")

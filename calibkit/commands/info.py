@@ -38,6 +38,7 @@ def fov_line(m) -> str:
 
 
 def run(a):
+    from ..lens import field, layout
     from ..lens.files import load_model, model_to_dict
     m = load_model(a.model)
     if a.json:
@@ -46,8 +47,11 @@ def run(a):
     sd = m.stdev if m.stdev is not None else [float("nan")] * len(m.params)
     print(f"{m.lensmodel}  image {m.image_size[0]}x{m.image_size[1]}  fast-path error {m.fast_error_px:.2g} px")
     print(fov_line(m))
-    for name, v, s in zip(m.params_info, m.params, sd):
+    # a sensor field's coefficients are summed up in a line, not listed (zip stops at the OCam part)
+    for name, v, s in zip(layout.params_info(m.order), layout.ocam_part(m.params, m.order), sd):
         print(f"  {name:3s} {v: .9g}" + ("" if s != s else f"  +- {s:.3g}"))
+    if m.field_shape is not None:
+        print(f"  {field.describe(layout.field_block(m.params, m.order), m.image_size)}")
     cx, cy = (float(v) for v in m.center)
     print(f"  centre  calibkit (x, y) = ({cx:.6f}, {cy:.6f}), 0-based, integer = pixel centre")
     print(f"          calib_results.txt (row, column) = ({cy:.6f}, {cx:.6f}), 0-based (C convention)")

@@ -135,11 +135,13 @@ def _check_independent(session_a, session_b):
                             "independent photos")
 
 
-def cross_validate(session_a, session_b=None, *, seed=0, order=4, log=None, grid=GRID, threshold_px=None) -> dict:
+def cross_validate(session_a, session_b=None, *, seed=0, order=4, log=None, grid=GRID, threshold_px=None,
+                   field=None) -> dict:
     """Calibrate twice on independent data and difference the two models.
 
     Two sessions of the same camera, or (session_b None) two seeded random halves of
-    session_a's usable views. Both are calibrated by calibkit (ocam`order`); the diff
+    session_a's usable views. Both are calibrated by calibkit (ocam`order`, with a sensor field
+    of shape `field` (nx, ny) when given: calibration.fieldfit); the diff
     is fitted and summarised over the region covered by BOTH (the intersection of the
     two covered regions): where both calibrations are supported by data. This is the
     honest repeatability of the calibration: its sampling error plus anything that
@@ -154,9 +156,9 @@ def cross_validate(session_a, session_b=None, *, seed=0, order=4, log=None, grid
     if session_b is not None:
         _check_independent(session_a, session_b)
         say(f"calibrating {session_a}")
-        cal_a = calibrate(session_a, order=order)
+        cal_a = calibrate(session_a, order=order, field=field)
         say(f"calibrating {session_b}")
-        cal_b = calibrate(session_b, order=order)
+        cal_b = calibrate(session_b, order=order, field=field)
         mode = "sessions"
         la, lb = str(session_a), str(session_b)
         if tuple(cal_a.model.image_size) != tuple(cal_b.model.image_size):
@@ -171,6 +173,9 @@ def cross_validate(session_a, session_b=None, *, seed=0, order=4, log=None, grid
         say(f"calibrating half A ({len(ia)} views) and half B ({len(ib)} views), seed {seed}")
         cal_a = solve(q[ia], [names[i] for i in ia], s.board, size, order=order)
         cal_b = solve(q[ib], [names[i] for i in ib], s.board, size, order=order)
+        if field is not None:
+            from ..calibration.fieldfit import refine_with_field
+            cal_a, cal_b = (refine_with_field(c, s.board, field) for c in (cal_a, cal_b))
         mode = "halves"
         la, lb = "half A", "half B"
     gx, gy = corner_to_corner_grid(cal_a.model.image_size, grid)

@@ -26,7 +26,7 @@ sigma_theta: at 2.7 m and b = 0.22 m, 1 mrad is 3.3 cm, and on the 170-degree
 import math
 import numpy as np
 
-from ..lens import gauge, layout, ocam_np
+from ..lens import field, gauge, layout, ocam_np
 from .rig import LaserRig
 
 
@@ -74,13 +74,20 @@ def _unit(x, X):
 
 def _ray_tangent(params, order, q):
     """The unnormalised ray u = (sx, sy, g(rho)) of pixel q (2,) (lens.ocam.cam2world before its
-    normalisation, s = A^-1 (q - centre)) and its tangent U (3, 2 + N + 4) in the pixel and the
-    optimised intrinsics (a0, a2..aN, cx, cy, c, e; d moves with e, calibkit's gauge)."""
+    normalisation, s = A^-1 (q0 - centre), q0 the pixel without the sensor field) and its tangent
+    U (3, 2 + N + 4) in the pixel and the optimised intrinsics (a0, a2..aN, cx, cy, c, e; d moves
+    with e, calibkit's gauge; a sensor field's coefficients are held fixed)."""
     ix = layout.intrinsics_index(order)
     Ainv = ocam_np.affine_inverse(params, order)
-    s = Ainv @ (np.asarray(q, float) - layout.centre(params, order))
+    q0 = np.asarray(q, float)
+    dq0 = np.eye(2)
+    fb = layout.field_block(params, order)
+    if len(fb):  # a sensor field (lens.field): q = q0 + f(q0), so d q0 / d q = (I + df/dq0)^-1
+        q0 = field.inverse(fb, q0[None])[0]
+        dq0 = np.linalg.inv(np.eye(2) + field.gradient(fb, q0[None])[0])
+    s = Ainv @ (q0 - layout.centre(params, order))
     S = np.zeros((2, 2 + ix.size))  # ds / d(q, xi)
-    S[:, 0:2] = Ainv
+    S[:, 0:2] = Ainv @ dq0
     Sxi = S[:, 2:]
     Sxi[:, ix.centre] = -Ainv
     Sxi[:, ix.c] = -Ainv @ [0.0, s[1]]   # dA / dc = [[0, 0], [0, 1]]

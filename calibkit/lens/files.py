@@ -193,7 +193,7 @@ def model_from_dict(doc: dict, where="model") -> CameraModel:
         raise CalibkitError(f"{where}: {e}") from None
     if "order" in doc and doc["order"] != order:
         raise CalibkitError(f"{where}: field 'order' is {doc['order']!r} but lensmodel {lensmodel!r} has order {order}")
-    n = layout.n_params(order)
+    n = layout.n_model_params(lensmodel)
     params = _finite_list(_require(doc, "params", where), n, "params", where)
     size = _require(doc, "image_size", where)
     why = image_size_problem(size) if isinstance(size, list) else "not a list"
@@ -206,7 +206,7 @@ def model_from_dict(doc: dict, where="model") -> CameraModel:
         stdev = _finite_list(stdev, n, "params_stdev", where)
         if np.any(stdev < 0):
             k = int(np.argmax(stdev < 0))
-            raise CalibkitError(f"{where}: field 'params_stdev' has {stdev[k]:g} for {layout.params_info(order)[k]}: "
+            raise CalibkitError(f"{where}: field 'params_stdev' has {stdev[k]:g} for {layout.model_params_info(lensmodel)[k]}: "
                                 "a standard deviation is >= 0")
     provenance = _object(doc, "provenance", where)
     try:
@@ -297,7 +297,11 @@ def _ocam_invpol(m: CameraModel, target_px=OCAM_INVPOL_TARGET_PX):
 
 
 def to_ocamcalib_text(m: CameraModel) -> str:
-    """calib_results.txt as OCamCalib v3.0 writes it: 0-based (row, column) centre."""
+    """calib_results.txt as OCamCalib v3.0 writes it: 0-based (row, column) centre. CalibkitError
+    for a model with a sensor field (lens.field), which the format cannot hold."""
+    if m.field_shape is not None:
+        raise CalibkitError(f"a {m.lensmodel} model has a sensor field, which OCamCalib's calib_results.txt cannot "
+                            "hold: export it to mrcal's or OpenCV's format instead")
     ss = 0.0 - layout.poly_coefficients(m.params, m.order)  # not -g: no "-0" for the fixed a1
     cx, cy = layout.centre(m.params, m.order)
     c, d, e = layout.cde(m.params, m.order)

@@ -24,16 +24,64 @@ import numpy as np
 ORDERS = range(2, 7)
 
 
-def lensmodel_name(order: int) -> str:
-    return f"ocam{int(order)}"
+FIELD_TAG = "-field"
+
+
+def lensmodel_name(order: int, field_shape=None) -> str:
+    """'ocam4', or with a sensor field of nx by ny coefficients (lens.field) 'ocam4-field16x12'."""
+    name = f"ocam{int(order)}"
+    return name if field_shape is None else f"{name}{FIELD_TAG}{int(field_shape[0])}x{int(field_shape[1])}"
+
+
+def _parse(lensmodel):
+    """(order, field shape or None) of a lens model name; ValueError for anything else."""
+    known = "ocam2 .. ocam6, each optionally with a sensor field: ocam4-field16x12"
+    if not isinstance(lensmodel, str) or not lensmodel.startswith("ocam"):
+        raise ValueError(f"unknown lens model {lensmodel!r} (known: {known})")
+    head, _, tail = lensmodel[4:].partition(FIELD_TAG)
+    shape = tail.split("x") if tail else None
+    if (not head.isdigit() or int(head) not in ORDERS
+            or (FIELD_TAG in lensmodel and (len(shape or ()) != 2 or not all(v.isdigit() for v in shape)))):
+        raise ValueError(f"unknown lens model {lensmodel!r} (known: {known})")
+    return int(head), None if shape is None else (int(shape[0]), int(shape[1]))
 
 
 def order_of(lensmodel: str) -> int:
-    """'ocam4' -> 4; ValueError for anything else."""
-    if (not isinstance(lensmodel, str) or not lensmodel.startswith("ocam") or not lensmodel[4:].isdigit()
-            or int(lensmodel[4:]) not in ORDERS):
-        raise ValueError(f"unknown lens model {lensmodel!r} (known: ocam2 .. ocam6)")
-    return int(lensmodel[4:])
+    """'ocam4' (or 'ocam4-field16x12') -> 4; ValueError for anything else."""
+    return _parse(lensmodel)[0]
+
+
+def field_shape(lensmodel: str):
+    """(nx, ny) of a field model's sensor field (lens.field), None without one."""
+    return _parse(lensmodel)[1]
+
+
+def n_model_params(lensmodel: str) -> int:
+    """Length of a model's params: the OCam ones, then its sensor field's block."""
+    from . import field
+    order, shape = _parse(lensmodel)
+    return n_params(order) + (0 if shape is None else field.size(*shape))
+
+
+def model_params_info(lensmodel: str) -> list:
+    """Names of a model's params: :func:`params_info`, then a field block's (lens.field)."""
+    order, shape = _parse(lensmodel)
+    names = params_info(order)
+    if shape is None:
+        return names
+    nx, ny = shape
+    return (names + ["field_nx", "field_ny", "field_x_lo", "field_y_lo", "field_x_hi", "field_y_hi"]
+            + [f"f{c}[{i},{j}]" for c in "xy" for i in range(nx) for j in range(ny)])
+
+
+def ocam_part(params, order: int):
+    """The OCam model's own params (N + 5,): a field model's (lens.field) without its block."""
+    return params[:n_params(order)]
+
+
+def field_block(params, order: int):
+    """The sensor field's numbers at the end of params (lens.field): empty without a field."""
+    return params[n_params(order):]
 
 
 def params_info(order: int) -> list:

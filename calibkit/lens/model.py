@@ -19,7 +19,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from . import layout, ocam_np
+from . import field as sensor_field, layout, ocam_np
 from .ocam_np import FAST_PATH_TARGET_PX, affine_gain, image_rho, monotonic_limit  # noqa: F401 (API)
 
 
@@ -50,7 +50,8 @@ def image_size_problem(size):
 class CameraModel:
     """An immutable calibrated camera.
 
-    lensmodel : 'ocamN'.  params : (n,) as ``layout.params_info(N)``.
+    lensmodel : 'ocamN', or 'ocamN-fieldNXxNY' with a sensor field (lens.field).
+    params : (n,) as ``layout.model_params_info(lensmodel)``.
     image_size : (width, height) px.  rho_max : sensor radius (px) bounding the
     valid region.  theta_max : half field of view, rad.  inverse : Chebyshev
     coefficients of rho(theta) on [0, theta_max].  fast_error_px : measured worst
@@ -77,7 +78,12 @@ class CameraModel:
 
     @property
     def params_info(self) -> list:
-        return layout.params_info(self.order)
+        return layout.model_params_info(self.lensmodel)
+
+    @property
+    def field_shape(self):
+        """(nx, ny) of the sensor field (lens.field), None without one."""
+        return layout.field_shape(self.lensmodel)
 
     @property
     def fov_deg(self) -> float:
@@ -190,8 +196,9 @@ def make_model(lensmodel, params, image_size, stdev=None, provenance=None) -> Ca
     """
     order = layout.order_of(lensmodel)
     params = np.asarray(params, dtype=np.float64).copy()
-    if params.shape != (layout.n_params(order),):
-        raise ValueError(f"{lensmodel} takes {layout.n_params(order)} parameters, got {params.shape}")
+    n = layout.n_model_params(lensmodel)
+    if params.shape != (n,):
+        raise ValueError(f"{lensmodel} takes {n} parameters, got {params.shape}")
     ocam_np.check_params(params, order)
     why = image_size_problem(image_size)
     if why:
@@ -218,11 +225,19 @@ def scale_model(model: CameraModel, s: float, image_size=None) -> CameraModel:
     order = model.order
     powers = np.array(layout.poly_exponents(order), dtype=np.float64)
     factor = layout.pack(s ** (1.0 - powers), (s, s), (1.0, 1.0, 1.0))
-    p = np.asarray(model.params, dtype=np.float64) * factor
+    n = layout.n_params(order)
+    p = np.asarray(model.params, dtype=np.float64).copy()
+    p[:n] *= factor
     p[layout.params_index(order).centre] += 0.5 * s - 0.5
+    if len(p) > n:  # the sensor field lives in pixels: its span maps as the centre, its values scale by s
+        p[n:] = sensor_field.scaled(p[n:], s)
     w, h = model.image_size
     size = (max(1, round(w * s)), max(1, round(h * s))) if image_size is None else tuple(image_size)
-    stdev = None if model.stdev is None else np.asarray(model.stdev) * factor
+    stdev = None
+    if model.stdev is not None:  # a stdev scales as its parameter; the field header's are 0 and stay
+        stdev = np.asarray(model.stdev, dtype=np.float64).copy()
+        stdev[:n] *= factor
+        stdev[n + sensor_field.HEADER:] *= s
     out = make_model(model.lensmodel, p, size, stdev, {**model.provenance, "scaled_by": s})
     if model.trusted is not None:
         from .trusted import rescaled

@@ -47,6 +47,14 @@ def _affine(params, order):
     return jnp.array([[1.0, e], [d, c]]), layout.centre(params, order)
 
 
+def _no_field(params, order):
+    """The jax functions are the OCam model's alone: a sensor field's params (lens.field) are refused,
+    not silently ignored (shapes are static, so this holds under jit)."""
+    if params.shape[-1] != layout.n_params(order):
+        raise ValueError(f"lens.ocam projects ocam{order} without a sensor field ({layout.n_params(order)} params), "
+                         f"got {params.shape[-1]}: use lens.ocam_np")
+
+
 def pixel_to_sensor(params, order, q):
     """(N, 2) pixels -> (N, 2) sensor points (x', y'): A^-1 (q - centre)."""
     A, ctr = _affine(params, order)
@@ -65,6 +73,7 @@ def cam2world(params, order, q, rho_max=jnp.inf):
     False (ray NaN) where the pixel lies beyond ``rho_max``, the sensor radius
     up to which the model is valid (monotonic, inside the image).
     """
+    _no_field(params, order)
     s = pixel_to_sensor(params, order, q)
     rho = jnp.linalg.norm(s, axis=-1)
     v = jnp.concatenate([s, g_of_rho(params, order, rho)[:, None]], axis=-1)
@@ -121,6 +130,7 @@ def world2cam(params, order, p, rho_max, theta_max):
     (N,): False, q NaN, for a point beyond the field of view (theta > theta_max,
     which may exceed pi/2) or at the origin.
     """
+    _no_field(params, order)
     theta, az, _ = _angles(p)
     sg = jax.lax.stop_gradient
     r0 = _solve_rho(sg(params), order, sg(theta), rho_max)

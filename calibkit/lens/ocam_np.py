@@ -6,12 +6,14 @@ stored copies are checked against them on load (lens.files). The arithmetic of l
 jax functions, which the calibration's tests differentiate (tests/test_lens.py holds the two
 to agree).
 
-params : (N + 5,) as layout.params_info(N); rho px on the sensor; theta rad off axis.
+params : (N + 5,) as layout.params_info(N), then a sensor field's block where the model has one
+(lens.field: pixels move by f after the affine; every function here takes it); rho px on the
+sensor; theta rad off axis.
 """
 
 import numpy as np
 
-from . import layout
+from . import field, layout
 
 FAST_PATH_TARGET_PX = 1e-3  # we fit the inverse to this; the contract is < 0.01 px
 MAX_INVERSE_DEGREE = 48
@@ -58,26 +60,34 @@ def affine_inverse(params, order):
     return np.array([[c, -e], [-d, 1.0]]) / (c - d * e)
 
 
+def field_free(params, order, q):
+    """(N, 2) pixels with the model's sensor field undone (lens.field.inverse); q itself without one."""
+    fb = layout.field_block(params, order)
+    return field.inverse(fb, q) if len(fb) else q
+
+
 def pixel_to_sensor(params, order, q):
-    """(N, 2) pixels -> (N, 2) sensor points A^-1 (q - centre), the affine inverted in closed
-    form (LAPACK's solve spawns threads on many rows)."""
+    """(N, 2) pixels -> (N, 2) sensor points A^-1 (q0 - centre), q0 the pixel without the sensor
+    field, the affine inverted in closed form (LAPACK's solve spawns threads on many rows)."""
     c, d, e = layout.cde(params, order)
-    u = np.asarray(q, np.float64) - layout.centre(params, order)
+    u = np.asarray(field_free(params, order, q), np.float64) - layout.centre(params, order)
     det = c - d * e
     return np.stack([(c * u[:, 0] - e * u[:, 1]) / det, (u[:, 1] - d * u[:, 0]) / det], axis=1)
 
 
 def sensor_to_pixel(params, order, s):
-    """(N, 2) sensor points -> (N, 2) pixels A s + centre."""
+    """(N, 2) sensor points -> (N, 2) pixels A s + centre, moved by the sensor field if any."""
     A, ctr = affine(params, order)
-    return s @ A.T + ctr
+    q = s @ A.T + ctr
+    fb = layout.field_block(params, order)
+    return field.forward(fb, q) if len(fb) else q
 
 
 def theta_of_pixels(params, order, q, rho_max=np.inf):
     """(N,) off-axis angle, rad, of the rays of pixels q (N, 2); NaN beyond rho_max
     (as CameraModel.cam2world's rays)."""
     A, ctr = affine(params, order)
-    s = np.linalg.solve(A, (np.asarray(q, np.float64) - ctr).T).T
+    s = np.linalg.solve(A, (np.asarray(field_free(params, order, q), np.float64) - ctr).T).T
     rho = np.linalg.norm(s, axis=-1)
     return np.where(rho <= rho_max * (1 + 1e-12), theta_of_rho(params, order, rho), np.nan)
 
@@ -89,7 +99,7 @@ def image_rho(params, order, image_size) -> float:
     A, ctr = affine(params, order)
     # solve, not pixel_to_sensor: the two round differently, and every stored valid
     # region and fast inverse carries these (an OCamCalib invpol fit moves by 1e-5 with them)
-    s = np.linalg.solve(A, (corners - ctr).T).T
+    s = np.linalg.solve(A, (field_free(params, order, corners) - ctr).T).T
     return float(np.max(np.linalg.norm(s, axis=1)))
 
 
@@ -207,13 +217,35 @@ def check_params(params, order):
     c, d, e = layout.cde(params, order)
     if abs(c - d * e) < AFFINE_SINGULAR:
         raise ValueError(f"affine c={c:g} d={d:g} e={e:g} is singular (|c - d e| < {AFFINE_SINGULAR:g})")
+    fb = layout.field_block(params, order)
+    if len(fb):
+        field.check(fb)
+
+
+# A field model's valid region also ends where d theta / d rho falls below this fraction of its
+# value at the centre (1 / a0): a pixel there spans ten times the angle a central one does, the
+# polynomial is folding back, and rho(theta)'s near-vertical tangent is beyond what the fast
+# path's Chebyshev series holds to 0.01 px (measured on opencv-omnidir's 16x12 field model:
+# 3.0 px to the monotonic limit, 7e-4 px to 10 %). The field models are newer than every plain
+# model file, whose stored region keeps the monotonic rule alone.
+FIELD_SLOPE_FLOOR = 0.1
+
+
+def slope_limit(params, order, rho_hi, floor, n=4096) -> float:
+    """Largest rho <= rho_hi with d theta / d rho >= floor / a0 on [0, rho]."""
+    rho = np.linspace(0.0, rho_hi, n + 1)
+    low = np.nonzero(_dtheta_drho(params, order, rho) * layout.a0(params) < floor)[0]
+    return float(rho_hi if low.size == 0 else rho[max(low[0] - 1, 0)])
 
 
 def valid_region(params, order, image_size):
     """(rho_max px, theta_max rad): out to the farthest image corner, or to where
-    theta(rho) stops increasing. ValueError when that leaves no lens."""
+    theta(rho) stops increasing (a field model: FIELD_SLOPE_FLOOR). ValueError when that
+    leaves no lens."""
     rho_img = image_rho(params, order, image_size)
     rho_max = monotonic_limit(params, order, rho_img)
+    if len(layout.field_block(params, order)):
+        rho_max = slope_limit(params, order, rho_max, FIELD_SLOPE_FLOOR)
     if rho_max <= 0.05 * rho_img:
         raise ValueError("theta(rho) is not increasing away from the centre: not a valid lens")
     return rho_max, float(theta_of_rho(params, order, rho_max))

@@ -409,7 +409,8 @@ def _crosscheck_section(cc, cal, fig):
 def _parameters_section(model, fov, theta_obs, cal):
     sd = model.stdev if model.stdev is not None else [float("nan")] * len(model.params)
     rows = []
-    for name, v, s in zip(model.params_info, model.params, sd):
+    # a sensor field's coefficients: one line below, not 2 nx ny rows (zip stops at the OCam part)
+    for name, v, s in zip(layout.params_info(model.order), layout.ocam_part(model.params, model.order), sd):
         rel = abs(s / v) if np.isfinite(s) and v != 0 else float("nan")
         rows.append((name, f"{v:.9g}", "—" if not np.isfinite(s) else f"± {s:.3g}",
                      "—" if not np.isfinite(rel) else f"{100 * rel:.2g}%"))
@@ -417,6 +418,9 @@ def _parameters_section(model, fov, theta_obs, cal):
            "centre 0-based (x = column, y = row). Standard deviations are σ² (JᵀJ)⁻¹ at the solution "
            "(sampling error only; d is tied to e in the fit, so they share one figure).</p>",
            table(["parameter", "value", "1σ", "relative"], rows, num_cols=(1, 2, 3), table_id="params-table")]
+    if model.field_shape is not None:
+        from ..lens import field
+        out.append(f"<p>{escape(field.describe(layout.field_block(model.params, model.order), model.image_size))}.</p>")
     if model.stdev is None:
         out.append('<p class="note">This model file carries no standard deviations.</p>')
     facts = [("field of view, trusted", _trusted_text(model.trusted)),
