@@ -117,6 +117,9 @@ class Calibration:
             return "; the model error below, which no order removes, is their likely cause"
         if not rows:
             higher = f", which --order {order + 1} would keep" if order < max(layout.ORDERS) else ""
+            if self.model.field_shape is not None:  # the field, not the polynomial, is what bends most
+                nx, ny = self.model.field_shape
+                higher = f", which a denser --field than {nx}x{ny} would keep"
             return (f"; above {100 * OUTLIER_WARN_FRACTION:.0f}% this is model error{higher}, or bad corners, which "
                     "every order rejects: --order auto tells which")
         chosen = next(r for r in rows if r["chosen"])
