@@ -288,3 +288,17 @@ def test_the_projection_jacobian_covers_the_field():
     w = np.array([0.0, 0.0, 1e-6])  # a roll about the axis: v -> v + w x v
     fd = (m.world2cam(v + np.cross(w, v), exact=True) - m.world2cam(v - np.cross(w, v), exact=True)) / 2e-6
     assert np.allclose(K[:, :, 2], fd, atol=1e-4)
+
+
+@pytest.mark.slow
+def test_corners_beyond_the_polynomials_reach_are_named(decentred):
+    """A corner whose ray lies beyond the polynomial's valid region has no projection: the field fit
+    leaves it out, and the calibration says how many and that a higher order, not the field, reaches
+    them. On the decentred lens every corner is inside (the count is 0, and no such warning)."""
+    from dataclasses import replace
+    _, fit = decentred
+    assert fit.beyond_valid == 0
+    assert not any("beyond the order" in w for w in fit.warnings())
+    w = replace(fit, beyond_valid=5).warnings()
+    assert any(w_.startswith("5 corner(s) lie beyond the order-4 polynomial's valid region") and "higher --order" in w_
+               for w_ in w)

@@ -19,6 +19,14 @@ corner does: a coefficient far from every corner (the blind centre of a catadiop
 image's corners) goes to 0, and the field does not trade what the OCam part already holds (a
 shift is also the centre, a linear field also the affine) beyond what the corners ask for. At
 RIDGE = 1e-3 a 1 px coefficient costs what a 0.03 px residual does, far below any detector's noise.
+The OCam part is refined with the field (holding it at the OCam stage's values, as mrcal holds a
+splined model's core, measured worse: opencv-omnidir 0.208 px against 0.180 at 18x15, the
+decentred render 0.315 against 0.255).
+
+A corner whose off-axis angle lies beyond the valid region of the OCam part has no projection
+(world2cam's root is held at the region's edge) and is left out of each fit; `beyond_valid` counts
+them, and the calibration warns: the polynomial carries the radial profile and no field reaches
+past it (a higher --order does).
 
 Outliers: corners the OCam model could not follow are judged again by the model that can. The
 fit starts from every observed corner, Huber-weighted (HUBER_ROUNDS, as the OCam stage's robust
@@ -37,6 +45,7 @@ from ..errors import CalibkitError
 from ..errorstats import robust_sigma
 from ..lens import field, gauge, layout
 from ..lens.model import image_rho, make_model
+from ..poses import matrix_of
 from . import refine, residuals
 
 RIDGE = 1e-3
@@ -117,6 +126,21 @@ class _Problem:
         Jg[:, 1, self.ni + self.K:self.ni + 2 * self.K] = D
         Jp = Gm @ Jp0.reshape(M, 2, 6)
         return q, Jg.reshape(self.V, self.N, 2, -1), Jp.reshape(self.V, self.N, 2, 6)
+
+    def inside(self, g, p):
+        """(V, N) bool: the corners whose off-axis angle lies inside the valid region of the OCam
+        part of g (lens.ocam_np.valid_region). Beyond it world2cam's root is held at the region's
+        edge: such a corner has no projection to fit, and its Jacobian would be the clamp's."""
+        from ..lens import ocam_np
+        from .residuals import warped_board
+        try:
+            _, theta_max = ocam_np.valid_region(layout.ocam_part(self.params(g), self.order), self.order, self.size)
+        except ValueError:
+            return np.zeros(self.q.shape[:2], bool)
+        Pw = warped_board(self.P, g[self.ni + 2 * self.K:], self.extent)
+        R = np.stack([matrix_of(r) for r in p[:, :3]])
+        X = Pw[None] @ np.swapaxes(R, 1, 2) + p[:, None, 3:]
+        return np.arctan2(np.hypot(X[..., 0], X[..., 1]), X[..., 2]) <= theta_max
 
     def residuals(self, g, p, sqrt_w, jacobian=True):
         """r (V + R, 2N) flattened: weighted pixel residuals, then the ridge rows (R extra views),
@@ -202,6 +226,7 @@ def refine_with_field(cal, board, shape, log=None):
 
     def fit(weights, label):
         nonlocal g, p, iters
+        weights = np.where(pb.inside(g, p), weights, 0.0)
         say(f"sensor field {nx}x{ny}: fitting {int(np.count_nonzero(weights))} corners ({label})")
         g, p, it = pb.fit(g, p, weights, fixed_warp)
         iters += it
@@ -219,11 +244,12 @@ def refine_with_field(cal, board, shape, log=None):
     for k in range(MAX_GATE_ROUNDS):
         sigma = robust_sigma(res[inlier], center=0.0)  # first over every corner, then over the kept ones
         gate = max(OUTLIER_SIGMAS * sigma, OUTLIER_FLOOR_PX)
-        new = observed & (e <= gate)
+        new = observed & pb.inside(g, p) & (e <= gate)
         if k > 0 and np.array_equal(new, inlier):
             break
         inlier = new
         res, e = fit(inlier.astype(float), "inliers")
+    beyond = int(np.count_nonzero(observed & ~pb.inside(g, p)))
     cov, sd, sigma2 = pb.covariance(g, p, inlier, fixed_warp)
     params = pb.params(g)
     stdev = np.concatenate([np.asarray(gauge.full_params(sd[:pb.ni], pb.order)), np.zeros(field.HEADER),
@@ -240,5 +266,5 @@ def refine_with_field(cal, board, shape, log=None):
     return replace(cal, model=model, rvecs=p[:, :3], tvecs=p[:, 3:], warp_m=None if fixed_warp else warp,
                    predicted=res + q, inlier=inlier, outliers=outlier_list(e, observed & ~inlier, cal.images),
                    sigma_px=math.sqrt(sigma2), iterations=cal.iterations + iters, cov_intrinsics=cov,
-                   seconds=cal.seconds + time.perf_counter() - t0,
+                   seconds=cal.seconds + time.perf_counter() - t0, beyond_valid=beyond,
                    model_error=residual_split(model, q, res + q, inlier, board.cols))

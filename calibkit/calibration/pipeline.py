@@ -65,6 +65,9 @@ class Calibration:
     # (V, 2) which of the bow's two terms bend each view (residuals.view_basis): 0 where a partial
     # checkerboard view's column (row) numbers on the board are unknown; None: every view, both
     bow: np.ndarray | None = None
+    # corners whose rays lie beyond the valid region of the model's polynomial (calibration.fieldfit
+    # leaves them out: no field reaches past the radial profile the polynomial carries)
+    beyond_valid: int = 0
 
     def warnings(self) -> list:
         """What a user should know before trusting the figures, in words.
@@ -84,6 +87,13 @@ class Calibration:
         out = [f"{r['image']} is {r['reason'][len('duplicate: '):]}" for r in self.rejected
                if r["reason"].startswith("duplicate: ")]
         out += self._centre_warnings()
+        if self.beyond_valid:
+            m = self.model
+            higher = ("calibrate with a higher --order (the polynomial carries the radial profile; the field only "
+                      "bends it)" if m.order < max(layout.ORDERS) else "no order reaches them")
+            out.append(f"{self.beyond_valid} corner(s) lie beyond the order-{m.order} polynomial's valid region "
+                       f"({math.degrees(m.theta_max):.1f} deg off axis), where the model projects nothing, and were "
+                       f"left out of the fit: {higher}")
         if total and st["outliers"] > OUTLIER_WARN_FRACTION * total:
             head = (f"{st['outliers']} of {total} corners ({100 * st['outliers'] / total:.1f}%) were rejected as "
                     f"outliers: the RMS over all corners is {st['rms_all_px']:.3f} px against {st['rms_px']:.3f} px "
