@@ -45,7 +45,6 @@ from ..errors import CalibkitError
 from ..errorstats import robust_sigma
 from ..lens import field, gauge, layout
 from ..lens.model import image_rho, make_model
-from ..poses import matrix_of
 from . import refine, residuals
 
 RIDGE = 1e-3
@@ -132,14 +131,11 @@ class _Problem:
         part of g (lens.ocam_np.valid_region). Beyond it world2cam's root is held at the region's
         edge: such a corner has no projection to fit, and its Jacobian would be the clamp's."""
         from ..lens import ocam_np
-        from .residuals import warped_board
         try:
             _, theta_max = ocam_np.valid_region(layout.ocam_part(self.params(g), self.order), self.order, self.size)
         except ValueError:
             return np.zeros(self.q.shape[:2], bool)
-        Pw = warped_board(self.P, g[self.ni + 2 * self.K:], self.extent)
-        R = np.stack([matrix_of(r) for r in p[:, :3]])
-        X = Pw[None] @ np.swapaxes(R, 1, 2) + p[:, None, 3:]
+        X = residuals.camera_points(p, g[self.ni + 2 * self.K:], self.P, self.extent, self.bow)[0]
         return np.arctan2(np.hypot(X[..., 0], X[..., 1]), X[..., 2]) <= theta_max
 
     def residuals(self, g, p, sqrt_w, jacobian=True):
@@ -224,12 +220,15 @@ def refine_with_field(cal, board, shape, log=None):
     observed = np.isfinite(q[..., 0])
     g, p, iters = pb.g0, pb.p0, 0
 
+    inside = pb.inside(g, p)  # the corners inside the valid region at (g, p): updated with each fit
+
     def fit(weights, label):
-        nonlocal g, p, iters
-        weights = np.where(pb.inside(g, p), weights, 0.0)
+        nonlocal g, p, iters, inside
+        weights = np.where(inside, weights, 0.0)
         say(f"sensor field {nx}x{ny}: fitting {int(np.count_nonzero(weights))} corners ({label})")
         g, p, it = pb.fit(g, p, weights, fixed_warp)
         iters += it
+        inside = pb.inside(g, p)
         res = pb.predict(g, p) - q
         return res, np.linalg.norm(res, axis=-1)
 
@@ -244,12 +243,12 @@ def refine_with_field(cal, board, shape, log=None):
     for k in range(MAX_GATE_ROUNDS):
         sigma = robust_sigma(res[inlier], center=0.0)  # first over every corner, then over the kept ones
         gate = max(OUTLIER_SIGMAS * sigma, OUTLIER_FLOOR_PX)
-        new = observed & pb.inside(g, p) & (e <= gate)
+        new = observed & inside & (e <= gate)
         if k > 0 and np.array_equal(new, inlier):
             break
         inlier = new
         res, e = fit(inlier.astype(float), "inliers")
-    beyond = int(np.count_nonzero(observed & ~pb.inside(g, p)))
+    beyond = int(np.count_nonzero(observed & ~inside))
     cov, sd, sigma2 = pb.covariance(g, p, inlier, fixed_warp)
     params = pb.params(g)
     stdev = np.concatenate([np.asarray(gauge.full_params(sd[:pb.ni], pb.order)), np.zeros(field.HEADER),

@@ -196,11 +196,12 @@ class Calibration:
 
 def field_advice(image_size, n_corners) -> str:
     """The --field shape the model-error warning suggests: as many coefficients across as the
-    cross-check gives mrcal's splined model knots (crosscheck.mrcal_peers.splined_lensmodel:
-    sqrt(corners / 3), 8..24), and down the image enough for the same knot spacing (a cubic's
-    nx coefficients span nx - 3 intervals), as that model's Ny is chosen."""
+    cross-check gives mrcal's splined model knots (lens.field.knots_across), and down the image
+    enough for the same knot spacing (a cubic's nx coefficients span nx - 3 intervals), as that
+    model's Ny is chosen."""
+    from ..lens.field import knots_across
     w, h = image_size
-    nx = int(np.clip(round(math.sqrt(n_corners / 3.0)), 8, 24))
+    nx = knots_across(n_corners)
     return f"{nx}x{max(4, min(64, math.ceil((nx - 3) * h / w) + 3))}"
 
 

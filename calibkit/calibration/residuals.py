@@ -65,6 +65,22 @@ def view_basis(P, extent, bow, n_views):
     return B[None] * np.asarray(bow, np.float64)[:, None, :]
 
 
+def camera_points(poses, warp, P, extent, bow=None):
+    """The board corners in each view's camera frame, p (V, N, 3) = R(rvec) P_w + t, with the
+    pieces the Jacobian reuses: B (N, 2) or (V, N, 2) d z / d warp (`view_basis`), R (V, 3, 3)
+    and dR (V, 3, 3, 3) (`rodrigues`). poses (V, 6) = (rvec, tvec); warp (2,); bow as `project`."""
+    if bow is None or np.all(bow):
+        B = warp_basis(P, extent)
+        Pw = warped_board(P, warp, extent)
+    else:
+        B = view_basis(P, extent, bow, len(poses))  # (V, N, 2)
+        Pw = np.broadcast_to(np.asarray(P, np.float64), B.shape[:2] + (3,)).copy()
+        Pw[..., 2] = B @ np.asarray(warp, np.float64)
+    R, dR = rodrigues(poses[:, :3])
+    p = Pw @ np.swapaxes(R, 1, 2) + poses[:, None, 3:]  # (V, N, 3): R Pw + t (matmul: einsum is 30x slower here)
+    return p, B, R, dR
+
+
 def rodrigues(rvecs):
     """Rotations (V, 3, 3) of rotation vectors (V, 3) and their derivatives
     (V, 3, 3, 3): [v, k] = d R / d rvec_k (the rotation vector is axis times angle, rad)."""
@@ -102,15 +118,7 @@ def project(x, P, extent, order, n_views, rho_bracket, jacobian=False, bow=None)
     """
     xi, poses, warp = unpack(np.asarray(x, np.float64), order, n_views)
     params = full_params(xi, order)
-    if bow is None or np.all(bow):
-        B = warp_basis(P, extent)
-        Pw = warped_board(P, warp, extent)
-    else:
-        B = view_basis(P, extent, bow, n_views)  # (V, N, 2)
-        Pw = np.broadcast_to(np.asarray(P, np.float64), B.shape[:2] + (3,)).copy()
-        Pw[..., 2] = B @ np.asarray(warp, np.float64)
-    R, dR = rodrigues(poses[:, :3])
-    p = Pw @ np.swapaxes(R, 1, 2) + poses[:, None, 3:]  # (V, N, 3): R Pw + t (matmul: einsum is 30x slower here)
+    p, B, R, dR = camera_points(poses, warp, P, extent, bow)
     pf = p.reshape(-1, 3)
     n = np.hypot(pf[:, 0], pf[:, 1])
     theta = np.arctan2(n, pf[:, 2])

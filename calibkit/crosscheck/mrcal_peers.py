@@ -166,10 +166,8 @@ def splined_lensmodel(cal, nx=None):
 
     order 3 (cubic, as mrcal recommends); fov_x_deg = twice the larger off-axis angle of
     the left/right image edge (mrcal's knots are symmetric about the core), rounded up to
-    5 deg and capped at 340; Nx = sqrt(inlier corners / 3), clipped to 8..24 (15 for the
-    ~720 corners of a 15-view 8x6 session: denser knots lower the RMS further but the
-    spline then follows the noise and its projection wanders between the corners);
-    Ny = enough knots, same spacing, to reach the top and bottom image edges.
+    5 deg and capped at 340; Nx = lens.field.knots_across(inlier corners), sqrt(n / 3) in
+    8..24; Ny = enough knots, same spacing, to reach the top and bottom image edges.
     Returns the lensmodel string.
     """
     th = _horizontal_theta(cal)
@@ -177,8 +175,8 @@ def splined_lensmodel(cal, nx=None):
     u_max = 2 * math.tan(math.radians(fov_x) / 4)
     uy_need = 2 * math.tan(min(max(th[2], th[3]), math.radians(170)) / 2)
     if nx is None:
-        n_corners = int(np.count_nonzero(cal.inlier))
-        nx = int(np.clip(round(math.sqrt(n_corners / 3.0)), 8, 24))
+        from ..lens.field import knots_across
+        nx = knots_across(int(np.count_nonzero(cal.inlier)))
     nx = max(int(nx), 4)
     spacing = 2 * u_max / (nx - 3)
     ny = max(4, int(math.ceil(2 * uy_need / spacing)) + 3)

@@ -19,6 +19,7 @@ projection that takes (params, order) takes the field with them::
 fx and fy in NdBSpline's (nx, ny) order, raveled; px. Pure numpy and scipy, no jax.
 """
 
+import math
 from functools import lru_cache
 
 import numpy as np
@@ -31,6 +32,14 @@ NEWTON_STEPS = 10
 INVERSE_TOL_PX = 1e-10
 MIN_KNOTS = DEGREE + 1  # a cubic B-spline needs 4 coefficients per axis
 MAX_KNOTS = 64
+
+
+def knots_across(n_corners: int) -> int:
+    """How many spline coefficients (knots) across the image a calibration of n_corners inlier
+    corners supports: sqrt(n / 3), 8..24 (15 for the ~720 corners of a 15-view 8x6 session: denser
+    knots lower the RMS further but the spline then follows the noise and its projection wanders
+    between the corners). The --field advice and the cross-check's mrcal splined model use it."""
+    return int(np.clip(round(math.sqrt(n_corners / 3.0)), 8, 24))
 
 
 def size(nx: int, ny: int) -> int:
