@@ -112,7 +112,8 @@ def calibrate(session, *, board=None, square_m=None, order=4, warp=True, robust=
     elif second:
         (log or (lambda m: None))(f"second pass: calibrating {len(names)} views")
         cal = run(q, names, order)
-    _model_error_at_highest_order(cal, q, names, run)
+    if field is None:  # with a field its own residual split replaces the OCam one this refines
+        _model_error_at_highest_order(cal, q, names, run)
     if second or selection is not None:
         check_plausible(cal, s)
     if field is not None:
