@@ -585,3 +585,26 @@ def test_a_corner_slid_along_an_edge_is_dropped():
             slid = c.copy()
             slid[k] += frac * along
             assert "X-junction" in corner_checks(img, c, slid, board).get(k, ""), (k, frac)
+
+
+def test_square_contrast_over_the_centres_box_equals_the_whole_images_blur():
+    """The contrast read through a blur of the squares' box only is the one read through the
+    whole image's blur, boards at the image's edges and beyond them included: the blurred values
+    are the same (integer sums), the bilinear weights of the shifted points differ by rounding
+    (1e-9 grey levels is far below the MIN_CONTRAST the sign is judged against)."""
+    import cv2
+    from calibkit.boards import Board
+    from calibkit.detect.order import _square_contrast, bilinear
+    rng = np.random.default_rng(4)
+    g = rng.integers(0, 256, (120, 160)).astype(np.uint8)
+    board = Board(5, 4, 0.03)
+    smooth = cv2.blur(g.astype(np.float32), (3, 3))
+    for _ in range(200):
+        origin, step = rng.uniform(-20, 170, 2), rng.uniform(3, 30, 2)
+        c = np.array([origin + step * (i, j) for j in range(4) for i in range(5)])
+        cg = c.reshape(4, 5, 2)
+        centres = 0.25 * (cg[:-1, :-1] + cg[:-1, 1:] + cg[1:, :-1] + cg[1:, 1:])
+        r, k = np.indices(centres.shape[:2])
+        grey = bilinear(smooth, centres.reshape(-1, 2))
+        odd = ((r + k) % 2 == 1).ravel()
+        assert abs(_square_contrast(g, c, board) - float(np.median(grey[odd]) - np.median(grey[~odd]))) < 1e-9

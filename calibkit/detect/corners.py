@@ -25,7 +25,9 @@ from .grid import MAX_GRID_FRACTION, grid_residuals, mark_off_grid  # noqa: F401
 # detect-3: corners in squares below refine.SADDLE_BELOW_PX located by a saddle-point fit.
 # detect-4: a refined corner with no saddle point near it (slid along an edge) is dropped.
 # detect-5: a board seen in part is kept (`partial`, detector "partial").
-DETECTOR_VERSION = "detect-5"
+# detect-6: no saddle point on a patch flat to rounding (refine.SADDLE_DET_FLOOR): a corner refined
+#   into a clipped highlight no longer passes the X-junction check.
+DETECTOR_VERSION = "detect-6"
 
 CLASSIC_FLAGS = cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE
 SB_FLAGS = cv2.CALIB_CB_NORMALIZE_IMAGE | cv2.CALIB_CB_EXHAUSTIVE | cv2.CALIB_CB_ACCURACY

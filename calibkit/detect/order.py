@@ -51,8 +51,17 @@ def _square_contrast(gray: np.ndarray, corners: np.ndarray, board: Board) -> flo
     centres = 0.25 * (g[:-1, :-1] + g[:-1, 1:] + g[1:, :-1] + g[1:, 1:])
     r, c = np.indices(centres.shape[:2])
     known = np.isfinite(centres).all(axis=-1)
+    pts = centres[known]
+    # the blur over the centres' box only (a 1032x778 image's whole blur was 4 ms, a sixth of ordering
+    # it), with the 2 px the 3 x 3 box and the bilinear read beyond a centre: the same blurred values, since
+    # a box of 9 grey levels sums exactly in float32 wherever its rows start
+    h, w = gray.shape[:2]
+    if len(pts):
+        x0, y0 = (max(0, int(np.floor(v)) - 2) for v in np.clip(pts.min(axis=0), 0, (w - 1, h - 1)))
+        x1, y1 = (min(n, int(np.floor(v)) + 4) for v, n in zip(np.clip(pts.max(axis=0), 0, (w - 1, h - 1)), (w, h)))
+        gray, pts = gray[y0:y1, x0:x1], pts - (x0, y0)
     smooth = cv2.blur(gray.astype(np.float32), (3, 3))
-    grey = bilinear(smooth, centres[known])
+    grey = bilinear(smooth, pts)
     odd = (r + c)[known] % 2 == 1
     if not odd.any() or odd.all():
         return 0.0

@@ -33,6 +33,10 @@ SADDLE_BELOW_PX = 11.0
 SADDLE_SIGMA = 2.0
 SADDLE_RADIUS = 2
 SADDLE_ITERATIONS = 5
+# A patch flat to rounding (a clipped highlight, a uniform margin) fits coefficients of 1e-13 grey
+# levels, whose Hessian's determinant has either sign: a saddle needs -det above this floor
+# (levels^2 / px^4). A real one's is above 1e-3 even at 1 grey level of contrast across the patch.
+SADDLE_DET_FLOOR = 1e-12
 # A cornerSubPix window that reaches a straight edge (the board's border, a cut square, a dark
 # margin) can pull a corner along that edge by up to half a square, where the move and grid
 # checks still pass it. A corner is an X-junction: the saddle point of the smoothed image
@@ -116,6 +120,9 @@ class Smoothed:
         self.image = as_gray_u8(gray)
         self.shape = self.image.shape
         self._tiles = {}
+        # every tile made is also written here, for `at`'s one gather; untouched pages are never
+        # allocated by the system, so its size costs nothing
+        self._dense = np.empty(self.shape)
 
     def _tile(self, ty, tx):
         t = self._tiles.get((ty, tx))
@@ -127,6 +134,7 @@ class Smoothed:
             b = cv2.GaussianBlur(self.image[y0:y1, x0:x1].astype(np.float64), (SADDLE_KSIZE, SADDLE_KSIZE),
                                  SADDLE_SIGMA)
             t = self._tiles[(ty, tx)] = b[ty * T - y0:min(h, (ty + 1) * T) - y0, tx * T - x0:min(w, (tx + 1) * T) - x0]
+            self._dense[ty * T:ty * T + t.shape[0], tx * T:tx * T + t.shape[1]] = t
         return t
 
     def __getitem__(self, index):
@@ -142,6 +150,14 @@ class Smoothed:
                                                                                              c - tx * T:d - tx * T]
         return out
 
+    def at(self, ys, xs):
+        """The smoothed values at integer pixels (ys, xs) (arrays of one shape, inside the image):
+        the tiles that hold them made first, then one gather."""
+        T = self.TILE
+        for ty, tx in set(zip((ys // T).ravel().tolist(), (xs // T).ravel().tolist())):
+            self._tile(ty, tx)
+        return self._dense[ys, xs]
+
 
 def saddle_points(gray, corners, smooth=None) -> np.ndarray:
     """(N, 2) saddle point of the smoothed image near each corner, px; NaN where none.
@@ -150,8 +166,11 @@ def saddle_points(gray, corners, smooth=None) -> np.ndarray:
     nearest the corner, f = a x^2 + b xy + c y^2 + d x + e y + g is fitted (least
     squares) to the (2 SADDLE_RADIUS + 1)^2 patch and the corner moved to the
     stationary point of f, up to SADDLE_ITERATIONS times until it stays in the
-    same pixel. NaN when f has no saddle (4 a c >= b^2), the point leaves the
-    patch or the image, or it does not settle.
+    same pixel. NaN when f has no saddle (b^2 - 4 a c at most SADDLE_DET_FLOOR), the
+    point leaves the patch or the image, or it does not settle.
+
+    Every corner's step at once: a loop over corners cost 22 ms a 48-corner board (a third
+    of finishing it) in Python overhead alone.
     """
     g = Smoothed(gray) if smooth is None else smooth  # smooth: `Smoothed(gray)`, made once by a caller that fits twice
     r = SADDLE_RADIUS
@@ -160,26 +179,34 @@ def saddle_points(gray, corners, smooth=None) -> np.ndarray:
     h, w = g.shape
     pts = np.asarray(corners, np.float64).reshape(-1, 2)
     out = np.full_like(pts, np.nan)
-    for k, p in enumerate(pts):
-        if not np.all(np.isfinite(p)):
-            continue
-        cx, cy = int(round(p[0])), int(round(p[1]))
-        for _ in range(SADDLE_ITERATIONS):
-            if cx - r < 0 or cy - r < 0 or cx + r >= w or cy + r >= h:
-                break
-            a, b, c, d, e, _g = fit @ g[cy - r:cy + r + 1, cx - r:cx + r + 1].ravel()
-            hess = np.array([[2 * a, b], [b, 2 * c]])
-            if np.linalg.det(hess) >= 0:
-                break  # no saddle: an edge, a blob or a flat patch
-            o = np.linalg.solve(hess, [-d, -e])
-            if np.abs(o).max() > r:
-                break
-            step = np.round(o).astype(int)
-            if not step.any():
-                out[k] = (cx + o[0], cy + o[1])
-                break
-            cx, cy = cx + int(step[0]), cy + int(step[1])
+    live = np.flatnonzero(np.isfinite(pts).all(axis=1))
+    cx, cy = np.rint(pts[live, 0]).astype(int), np.rint(pts[live, 1]).astype(int)
+    for _ in range(SADDLE_ITERATIONS):
+        inside = (cx - r >= 0) & (cy - r >= 0) & (cx + r < w) & (cy + r < h)
+        live, cx, cy = live[inside], cx[inside], cy[inside]
+        if not len(live):
+            break
+        a, b, c, d, e, _g = fit @ _patches(g, cx, cy, r).T
+        det = 4 * a * c - b * b  # of the Hessian [[2a, b], [b, 2c]]
+        with np.errstate(invalid="ignore", divide="ignore"):
+            ox, oy = (b * e - 2 * c * d) / det, (b * d - 2 * a * e) / det  # the stationary point
+        ok = (det < -SADDLE_DET_FLOOR) & (np.maximum(np.abs(ox), np.abs(oy)) <= r)  # a saddle, inside the patch
+        sx, sy = np.rint(np.where(ok, ox, 0)).astype(int), np.rint(np.where(ok, oy, 0)).astype(int)
+        done = ok & (sx == 0) & (sy == 0)
+        out[live[done]] = np.column_stack([cx[done] + ox[done], cy[done] + oy[done]])
+        go = ok & ~done
+        live, cx, cy = live[go], cx[go] + sx[go], cy[go] + sy[go]
     return out
+
+
+def _patches(g, cx, cy, r) -> np.ndarray:
+    """(K, (2 r + 1)^2) values of g (a `Smoothed` or an array) around the pixels (cx, cy), each
+    patch row by row, as g[cy - r:cy + r + 1, cx - r:cx + r + 1].ravel() reads it."""
+    dy, dx = (a.ravel() for a in np.mgrid[-r:r + 1, -r:r + 1])
+    ys, xs = cy[:, None] + dy, cx[:, None] + dx
+    if isinstance(g, Smoothed):
+        return g.at(ys, xs)
+    return np.asarray(g, np.float64)[ys, xs]
 
 
 def refine_corners(gray, corners, board: Board, smooth=None) -> tuple[np.ndarray, np.ndarray]:
