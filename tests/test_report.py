@@ -243,3 +243,10 @@ def test_model_only_report(tmp_path, capsys):
     assert main(["report", str(tmp_path / "missing"), "--out", str(tmp_path / "rep2")]) == 2  # bad input
     assert "no such session folder or model file" in capsys.readouterr().err
     assert not (tmp_path / "rep2").exists()
+
+
+def test_calibkit_version_is_the_one_importlib_metadata_reads():
+    """The version read from the dist-info folder's name is the installed distribution's."""
+    from importlib.metadata import version
+    from calibkit.provenance import calibkit_version
+    assert calibkit_version() == version("calibkit")
