@@ -9,6 +9,9 @@ Sessions: ../shared/sessions/ocam-fisheye1 (when present) and a ChArUco session 
 through calibkit's default lens. The second pass's share of calibkit's time is printed from
 its --json (second_pass.seconds).
 
+calibkit runs as `python -m calibkit.cli` from this tree (PYTHONPATH = the tree), so a worktree without its own
+.venv measures its own code.
+
 usage: .venv/bin/python benchmarks/bench_from_images.py [--runs 3]
 """
 
@@ -63,9 +66,9 @@ print(len(obj), rms)
 """
 
 
-def wall(cmd, env):
+def wall(cmd, env, cwd=None):
     t = time.perf_counter()
-    r = subprocess.run(cmd, capture_output=True, text=True, env=env)
+    r = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=cwd)
     dt = time.perf_counter() - t
     if r.returncode not in (0, 1):
         raise SystemExit(f"{cmd[:3]}... failed: {r.stderr.strip()[-300:]}")
@@ -74,19 +77,21 @@ def wall(cmd, env):
 
 def compare(label, session, opencv_cmd, runs, tmp):
     env = {**os.environ, "XDG_CACHE_HOME": str(tmp / "xdg")}
+    ck_env = {**env, "PYTHONPATH": str(ROOT)}
     ck, cv, second = [], [], []
     for k in range(runs):
         out = tmp / f"{label}-{k}.json"
-        dt, stdout = wall([str(ROOT / ".venv/bin/calibkit"), "calibrate", str(session), "--no-cache", "--json",
-                           "-o", str(out)], env)
+        dt, stdout = wall([sys.executable, "-m", "calibkit.cli", "calibrate", str(session), "--no-cache", "--json",
+                           "-o", str(out)], ck_env, cwd=ROOT)
         doc = json.loads(stdout)
         ck.append(dt)
         second.append((doc.get("second_pass") or {}).get("seconds", 0.0))
         dt, _ = wall([sys.executable, "-c", opencv_cmd[0], *opencv_cmd[1:]], env)
         cv.append(dt)
     a, b = statistics.median(ck), statistics.median(cv)
-    print(f"{label:34s} calibkit {a:6.2f} s (second pass {statistics.median(second):5.2f} s, "
-          f"{doc['images_used']} views, RMS {doc['rms_px']:.3f} px)   OpenCV {b:6.2f} s   ratio {a / b:5.2f}")
+    print(f"{label:34s} calibkit {a:6.2f} s [{min(ck):.2f}-{max(ck):.2f}] (second pass {statistics.median(second):5.2f} s, "
+          f"{doc['images_used']} views, RMS {doc['rms_px']:.3f} px)   OpenCV {b:6.2f} s [{min(cv):.2f}-{max(cv):.2f}]   "
+          f"ratio {a / b:5.2f}")
 
 
 def main():

@@ -132,27 +132,40 @@ def _variant(gray, name):
     return gray
 
 
-@lru_cache(maxsize=16)
-def _detector(board: Board, constant: float):
+@lru_cache(maxsize=64)
+def _detector(board: Board, constant: float, perimeter_px: tuple | None = None):
     params = cv2.aruco.DetectorParameters()
     # OpenCV's own sub-pixel step on the marker corners: the homographies predict from them
     params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
     params.adaptiveThreshConstant = float(constant)
+    if perimeter_px is not None:  # (min px, max px, the image's longer side): the rates that give them there
+        lo, hi, side = perimeter_px
+        params.minMarkerPerimeterRate = (lo + 0.5) / side
+        params.maxMarkerPerimeterRate = (hi + 0.5) / side
     return cv2.aruco.ArucoDetector(cv_dictionary(board), params)
 
 
-def find_markers(gray, board: Board):
+def find_markers(gray, board: Board, frame_px=None):
     """(corners (M, 4, 2) px, ids (M,)) of the board's markers OpenCV decodes in the image,
     sorted by id: the union over VARIANTS of the image (the first variant that decodes an id
     gives its corners; two of one id in one variant, and ids outside the board, are left out:
-    both would be wrong)."""
+    both would be wrong).
+
+    frame_px : when the image is a crop of a larger one, that one's longer side (px): OpenCV's
+    marker-perimeter limits are rates of the image's longer side, and a crop keeps the whole
+    image's limits in pixels (the markers it decodes are those the whole image gives there)."""
     markers, _ = marker_layout(board)
     gray = as_gray_u8(gray)
+    side = max(gray.shape[:2])
+    limits = None
+    if frame_px is not None and int(frame_px) != side:
+        p = cv2.aruco.DetectorParameters()  # OpenCV: int(rate x the longer side), px
+        limits = (int(p.minMarkerPerimeterRate * int(frame_px)), int(p.maxMarkerPerimeterRate * int(frame_px)), side)
     found = {}
     for name, constant in VARIANTS:
         if len(found) == len(markers):  # every marker decoded: the other variants can add none
             break
-        corners, ids, _ = _detector(board, constant).detectMarkers(_variant(gray, name))
+        corners, ids, _ = _detector(board, constant, limits).detectMarkers(_variant(gray, name))
         if ids is None or len(ids) == 0:
             continue
         ids = ids.ravel().astype(int)

@@ -13,7 +13,7 @@ Pixels (x = column, y = row), 0-based, integer = pixel centre; a virtual camera'
 frame is x right, y down, z forward, p_cam = R p_virtual.
 """
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import cv2
 import numpy as np
@@ -42,6 +42,14 @@ MAX_FIT_FRACTION = 0.25
 # OpenCV's detectors: the corners found are mapped back through the model exactly and refined in the fisheye image
 TABLE_STEP_PX = 8
 TABLE_BLOCK_ROWS = 64
+# A marker view's crop (`marker_crop`): a virtual view is rendered only around the markers that could add a corner,
+# as the first-pass pose and the first model predict them. A predicted marker counts when its four corners lie within
+# CROP_SLACK of its own side beyond the view (the predictions were 0.05-0.15 of the side off on rendered ChArUco views
+# of the 185-degree lens: 1.6-3.5 px on 21-36 px markers), and the crop reaches that far plus DETECTOR_REACH_PX beyond
+# it: half OpenCV's largest adaptive-threshold window (adaptiveThreshWinSizeMax 23) and its minDistanceToBorder (3),
+# so the marker's pixels are thresholded as in the whole view and it is not refused for touching the crop's edge.
+CROP_SLACK = 0.5
+DETECTOR_REACH_PX = 23 // 2 + 1 + 3
 
 
 @dataclass(frozen=True)
@@ -49,6 +57,7 @@ class VirtualCamera:
     R: np.ndarray      # (3, 3): p_cam = R p_virtual (columns: the virtual x, y, z axes)
     f: float           # focal length, px
     size: tuple        # (width, height) px
+    roi: tuple | None = None  # (x0, y0, x1, y1) virtual px, end exclusive: the part of the view rendered; None: all
 
     def rays(self, q) -> np.ndarray:
         """(N, 2) virtual pixels -> (N, 3) rays in the camera frame (not normalised)."""
@@ -56,6 +65,11 @@ class VirtualCamera:
         c = (np.asarray(self.size, np.float64) - 1) / 2
         v = np.column_stack([(q - c) / self.f, np.ones(len(q))])
         return v @ self.R.T
+
+    def view_rays(self, q) -> np.ndarray:
+        """`rays` of (N, 2) pixels of the rendered image (the roi's when cropped)."""
+        q = np.asarray(q, np.float64).reshape(-1, 2)
+        return self.rays(q if self.roi is None else q + np.asarray(self.roi[:2], np.float64))
 
 
 def _frame(direction) -> np.ndarray:
@@ -118,10 +132,13 @@ def remap_tables(model: CameraModel, cam: VirtualCamera, step: int = TABLE_STEP_
     """(map_x, map_y) float32 (H, W) for cv2.remap: each virtual pixel's fisheye pixel,
     -1 where the model does not see its ray. Projected exactly at every step-th virtual pixel
     (and the last row and column) and interpolated bilinearly between (step 1: every pixel);
-    a pixel with an unseen node among its four is -1."""
+    a pixel with an unseen node among its four is -1. A cropped camera (cam.roi) gets the tables
+    of its roi only, (y1 - y0, x1 - x0): the whole view's tables there, value for value (its
+    nodes are the whole view's)."""
     w, h = cam.size
-    us = np.unique(np.append(np.arange(0, w, step), w - 1)).astype(np.float64)
-    vs = np.unique(np.append(np.arange(0, h, step), h - 1)).astype(np.float64)
+    x0, y0, x1, y1 = (0, 0, w, h) if cam.roi is None else cam.roi
+    us, vs = (_nodes(n, a, b, step) for n, a, b in ((w, x0, x1), (h, y0, y1)))
+    w, h = x1 - x0, y1 - y0
     u, v = np.meshgrid(us, vs)
     q = model.world2cam(cam.rays(np.column_stack([u.ravel(), v.ravel()]))).reshape(len(vs), len(us), 2)
     if step == 1:
@@ -130,9 +147,9 @@ def remap_tables(model: CameraModel, cam: VirtualCamera, step: int = TABLE_STEP_
     # bilinear = separable: along u between node columns, then along v between node rows; an unseen node (NaN)
     # spreads NaN to its cells only, which become -1. The rows go in blocks of TABLE_BLOCK_ROWS, a coordinate at
     # a time: the same arithmetic as on the whole table at once, with its temporaries in the cache (2.3x quicker)
-    j, a = _cells(us, w)
+    j, a = _cells(us, x0, x1)
     q = q[:, j] * (1 - a)[None, :, None] + q[:, j + 1] * a[None, :, None]  # (node rows, w, 2)
-    i, b = _cells(vs, h)
+    i, b = _cells(vs, y0, y1)
     out = np.empty((2, h, w), np.float32)
     for c in range(2):
         qc = np.ascontiguousarray(q[..., c])
@@ -144,10 +161,18 @@ def remap_tables(model: CameraModel, cam: VirtualCamera, step: int = TABLE_STEP_
     return out[0], out[1]
 
 
-def _cells(nodes, n):
-    """For pixels 0..n-1: the index k of the node at or left of each (ascending nodes, px) and the fraction
+def _nodes(n, a, b, step):
+    """The table nodes (px, float) of a view n px across that bracket its pixels a..b-1: every step-th pixel
+    and the last one."""
+    nodes = np.unique(np.append(np.arange(0, n, step), n - 1)).astype(np.float64)
+    i = max(0, int(np.searchsorted(nodes, a, side="right")) - 1)  # each pixel's cell as in the whole view's
+    return nodes[i:max(i + 2, int(np.searchsorted(nodes, b - 1, side="right")) + 1)]
+
+
+def _cells(nodes, a, b):
+    """For pixels a..b-1: the index k of the node at or left of each (ascending nodes, px) and the fraction
     (0..1) of the way to node k + 1."""
-    x = np.arange(n, dtype=np.float64)
+    x = np.arange(a, b, dtype=np.float64)
     k = np.clip(np.searchsorted(nodes, x, side="right") - 1, 0, len(nodes) - 2)
     return k, (x - nodes[k]) / (nodes[k + 1] - nodes[k])
 
@@ -252,7 +277,7 @@ def detect_rectified(gray, board: Board, model: CameraModel, name: str = "", *, 
     for i, (cam, (mx, my)) in enumerate(cameras):
         view = cv2.remap(gray, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=fill)
         got, why = _board_in_view(gray, view, board, model, cam, facing, lambda raw, c=cam: model.world2cam(
-            c.rays(raw), exact=True), f"view {i}", lambda det, c=cam, k=i: f"rectified view {k} ({det}, f {c.f:.0f} px)",
+            c.view_rays(raw), exact=True), f"view {i}", lambda det, c=cam, k=i: f"rectified view {k} ({det}, f {c.f:.0f} px)",
             why)
         if got is not None:
             return ImageCorners(name, "found", got[0], size, "rectified", got[1], got[2])
@@ -284,7 +309,8 @@ def _board_in_view(gray, view, board, model, cam, facing, to_image, where, found
 def rectified_markers(gray, board: Board, model: CameraModel, cameras):
     """(marker corners (M, 4, 2) px, ids (M,)) in the fisheye image: those OpenCV decodes in
     the image itself, then those it decodes only in rectified views (mapped back through the
-    model; the first view that decodes an id gives its corners)."""
+    model; the first view that decodes an id gives its corners). A cropped view (`marker_crop`)
+    is rendered and searched over its roi only, with OpenCV's marker-size limits of the whole view."""
     from .markers import find_markers, marker_layout
     px, ids = find_markers(gray, board)
     found = {int(i): c for i, c in zip(ids, px)}
@@ -294,11 +320,11 @@ def rectified_markers(gray, board: Board, model: CameraModel, cameras):
         if len(found) == n_markers:  # every marker decoded: no view can add one
             break
         view = cv2.remap(gray, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=fill)
-        vpx, vids = find_markers(view, board)
+        vpx, vids = find_markers(view, board, frame_px=max(cam.size))
         for i, c in zip(vids, vpx):
             if int(i) in found:
                 continue
-            q = model.world2cam(cam.rays(c), exact=True)
+            q = model.world2cam(cam.view_rays(c), exact=True)
             if np.isfinite(q).all():
                 found[int(i)] = q
     keys = sorted(found)
@@ -343,6 +369,32 @@ def sees(cam: VirtualCamera, rays) -> bool:
     v = v[v[:, 2] > 0]
     q = v[:, :2] / v[:, 2:] * cam.f + (np.asarray(cam.size, np.float64) - 1) / 2
     return bool(np.any(np.all((q >= 0) & (q <= np.asarray(cam.size) - 1), axis=1)))
+
+
+def marker_crop(cam: VirtualCamera, points):
+    """cam cropped (VirtualCamera.roi) to the part of its view that can show one of the markers whose
+    corners are at points ((4 M, 3) camera frame, 4 a marker, OpenCV's order), or None when none can be
+    decoded in it: a marker counts when its four corners' virtual pixels lie within CROP_SLACK of its side
+    (px, its longest edge there) beyond the view (a marker cut by the view's edge decodes in no view);
+    the crop spans the bounding box of those that count, CROP_SLACK side + DETECTOR_REACH_PX wider on
+    each side, within the view."""
+    v = np.asarray(points, np.float64).reshape(-1, 4, 3) @ cam.R
+    w, h = cam.size
+    front = (v[..., 2] > 1e-9).all(axis=1)
+    v = v[front]
+    if not len(v):
+        return None
+    q = v[..., :2] / v[..., 2:] * cam.f + (np.asarray(cam.size, np.float64) - 1) / 2
+    side = np.linalg.norm(q - np.roll(q, 1, axis=1), axis=2).max(axis=1)
+    lo, hi, slack = q.min(axis=1), q.max(axis=1), CROP_SLACK * side[:, None]
+    keep = ((lo >= -slack) & (hi <= np.array([w - 1, h - 1]) + slack)).all(axis=1)
+    if not keep.any():
+        return None
+    reach = slack[keep] + DETECTOR_REACH_PX
+    (x0, y0), (x1, y1) = (lo[keep] - reach).min(axis=0), (hi[keep] + reach).max(axis=0)
+    x0, y0 = max(0, int(np.floor(x0))), max(0, int(np.floor(y0)))
+    x1, y1 = min(w, int(np.ceil(x1)) + 1), min(h, int(np.ceil(y1)) + 1)
+    return replace(cam, roi=(x0, y0, x1, y1)) if x1 - x0 > 1 and y1 - y0 > 1 else None
 
 
 def holds(cam: VirtualCamera, rays) -> bool:

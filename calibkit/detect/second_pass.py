@@ -19,8 +19,8 @@ from ..images import decode_gray
 from ..pool import thread_count
 from .cache import from_entry, load_rectified, save_rectified, to_entry
 from .partial import lattice_ab
-from .rectified import (TABLE_STEP_PX, detect_board_plane, detect_rectified, holds, lattice_projector,
-                        rectified_cameras, rectified_views, sees)
+from .rectified import (CROP_SLACK, DETECTOR_REACH_PX, TABLE_STEP_PX, detect_board_plane, detect_rectified, holds,
+                        lattice_projector, marker_crop, rectified_cameras, rectified_views, remap_tables, sees)
 from .refine import local_square_px
 from .session import image_name
 
@@ -68,9 +68,12 @@ def search_missed(model, results, session, *, theta_range=None, facing=0, missin
     missing_rays : marker boards, {image: (M, 3) camera-frame points of the markers that could
         add a corner to a found view, or None to search the view whole}: such a view is searched
         through the virtual cameras that see those points only, and replaced when the search
-        identifies more corners; a found view not in it (or with no points) is skipped.
+        identifies more corners; a found view not in it (or with no points) is skipped. Of each
+        such view only the part that can show one of those markers is rendered
+        (`rectified.marker_crop`), for that image alone.
     Cached (cache.load_rectified) per image bytes, model and search range. record : an optional
-    dict filled with what the pass did (searched, skipped found views, found, seconds)."""
+    dict filled with what the pass did (searched, skipped found views, found, seconds; views and
+    megapixels: the virtual views rendered, crops counted at their own size)."""
     t0 = time.perf_counter()
     record = {} if record is None else record
     board = session.board
@@ -86,7 +89,8 @@ def search_missed(model, results, session, *, theta_range=None, facing=0, missin
                    and (where[r.image] is None or len(where[r.image]))]
         complete = sum(r.status == "found" for r in same) - len(partial)
         missed += partial
-    record.update(searched=[r.image for r in missed], skipped=complete, found=[], seconds=0.0)
+    record.update(searched=[r.image for r in missed], skipped=complete, found=[], seconds=0.0, views=0,
+                  megapixels=0.0)
     if not missed:
         return {}
     lo, hi = (0.0, float(model.theta_max)) if theta_range is None else (float(t) for t in theta_range)
@@ -97,9 +101,13 @@ def search_missed(model, results, session, *, theta_range=None, facing=0, missin
     tables = {}  # a camera's remap tables, built when an image first needs it: they cost seconds
 
     def views_for(image):
-        """The cameras that can add to `image`: for a marker view, those that see a missing marker;
-        for a partial view, those that hold its whole board at one of its places; else all."""
+        """The cameras that can add to `image`: for a marker view, those that see a missing marker,
+        cropped to where those markers can be (tables None: built for this image when searched); for
+        a partial view, those that hold its whole board at one of its places; else all."""
         rays = where.get(image)
+        if rays is not None and board.self_identifying:
+            crops = (marker_crop(c, rays) for c in cams if sees(c, rays))
+            return [(c, None) for c in crops if c is not None]
         whole = [model.cam2world(q) for q in places[image]] if places.get(image) is not None else None
         use = [k for k, c in enumerate(cams) if (rays is None or sees(c, rays))
                and (whole is None or any(holds(c, v) for v in whole))]
@@ -109,7 +117,7 @@ def search_missed(model, results, session, *, theta_range=None, facing=0, missin
 
     paths = {image_name(session, p): p for p in session.images}
     cache = load_rectified(session, board) if use_cache else {}
-    setting = np.concatenate([model.params, [lo, hi, facing, TABLE_STEP_PX]]).tobytes()
+    setting = np.concatenate([model.params, [lo, hi, facing, TABLE_STEP_PX, CROP_SLACK, DETECTOR_REACH_PX]]).tobytes()
 
     def plane_or_cached(r):
         """(board-plane result or None, cache key or None, cached result or None, the decoded image when a
@@ -127,7 +135,8 @@ def search_missed(model, results, session, *, theta_range=None, facing=0, missin
     def search(job):
         r, gray = job  # an image is decoded once: here unless its plane was searched
         gray = decode_gray(Path(paths[r.image]).read_bytes())[0] if gray is None else gray
-        return detect_rectified(gray, board, model, r.image, facing=facing, cameras=views[r.image])
+        cameras = [(c, remap_tables(model, c) if t is None else t) for c, t in views[r.image]]
+        return detect_rectified(gray, board, model, r.image, facing=facing, cameras=cameras)
 
     # OpenCV's detectors release the GIL: an image a thread, a thread per core, results in the images' order
     with ThreadPoolExecutor(thread_count(len(missed))) as ex:
@@ -135,6 +144,9 @@ def search_missed(model, results, session, *, theta_range=None, facing=0, missin
         todo = [(r, f[3]) for r, f in zip(missed, first) if f[1] is not None and f[2] is None]
         views = {r.image: views_for(r.image) for r, _ in todo}  # tables built once each, before the threads share them
         fresh = dict(zip([r.image for r, _ in todo], ex.map(search, todo)))
+    shown = [c for r, _ in todo for c, _ in views[r.image]]
+    record.update(views=len(shown), megapixels=sum(float(np.prod(c.size if c.roi is None else
+                                                                 np.subtract(c.roi[2:], c.roi[:2]))) for c in shown) / 1e6)
     out, changed = {}, False
     for r, (plane, key, got, _) in zip(missed, first):
         if key is None:  # the board plane held every corner
