@@ -26,6 +26,7 @@ Corners are (N, 2) float64 px (x = column, y = row, 0-based, integer = pixel cen
 board order (boards.board_points), NaN for corners not identified or dropped.
 """
 
+import hashlib
 from functools import lru_cache
 
 import cv2
@@ -153,9 +154,30 @@ def find_markers(gray, board: Board, frame_px=None):
 
     frame_px : when the image is a crop of a larger one, that one's longer side (px): OpenCV's
     marker-perimeter limits are rates of the image's longer side, and a crop keeps the whole
-    image's limits in pixels (the markers it decodes are those the whole image gives there)."""
-    markers, _ = marker_layout(board)
+    image's limits in pixels (the markers it decodes are those the whole image gives there).
+    A whole image's markers are memoised by its pixels (FOUND_MEMO images): the rectified second
+    pass starts from those the first pass decoded."""
     gray = as_gray_u8(gray)
+    if frame_px is not None:
+        return _find_markers(gray, board, frame_px)
+    # a whole image: the second pass asks again for the markers of the images the first pass searched
+    key = (board, gray.shape, hashlib.blake2b(np.ascontiguousarray(gray).data, digest_size=16).digest())
+    if key not in _FOUND:
+        _FOUND[key] = _find_markers(gray, board)
+        while len(_FOUND) > FOUND_MEMO:
+            _FOUND.pop(next(iter(_FOUND)))
+    px, ids = _FOUND[key]
+    return px.copy(), ids.copy()
+
+
+# whole images' markers kept (find_markers), the latest first-pass session's images and more
+FOUND_MEMO = 256
+_FOUND = {}
+
+
+def _find_markers(gray, board: Board, frame_px=None):
+    """`find_markers` on a uint8 image, not memoised."""
+    markers, _ = marker_layout(board)
     side = max(gray.shape[:2])
     limits = None
     if frame_px is not None and int(frame_px) != side:

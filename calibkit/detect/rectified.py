@@ -91,13 +91,23 @@ def camera_along(direction) -> "VirtualCamera":
 def _local_scale(model: CameraModel, d: np.ndarray) -> float:
     """Largest image scale (px per radian) of the fisheye around direction d, over
     the radial and tangential directions; NaN where the model does not see d."""
-    frame = _frame(d)
+    return float(_local_scales(model, [d])[0])
+
+
+def _local_scales(model: CameraModel, ds) -> np.ndarray:
+    """`_local_scale` of each direction of ds (K, 3), the model's projections made at once."""
     eps = 2e-3
-    pts = np.array([d, d + eps * frame[:, 0], d + eps * frame[:, 1]])
-    q = model.world2cam(pts)
-    steps = np.linalg.norm(q[1:] - q[0], axis=1)
-    steps = steps[np.isfinite(steps)]  # a neighbour beyond the field of view has no pixel
-    return float(steps.max() / eps) if steps.size else np.nan
+    pts = []
+    for d in ds:
+        frame = _frame(d)
+        pts += [d, d + eps * frame[:, 0], d + eps * frame[:, 1]]
+    if not pts:
+        return np.zeros(0)
+    q = model.world2cam(np.array(pts)).reshape(-1, 3, 2)
+    steps = np.linalg.norm(q[:, 1:] - q[:, :1], axis=2)  # a neighbour beyond the field of view has no pixel: NaN
+    with np.errstate(invalid="ignore"):
+        best = np.fmax(steps[:, 0], steps[:, 1])
+    return best / eps
 
 
 def virtual_cameras(model: CameraModel, theta_range, fov_deg: float, step_fraction: float = 1 / 3) -> list:
@@ -114,17 +124,18 @@ def virtual_cameras(model: CameraModel, theta_range, fov_deg: float, step_fracti
     step = fov * step_fraction
     lo, hi = theta_range
     n_rings = max(1, int(np.ceil((hi - lo) / step)) + 1)
-    cams = []
+    ds = []
     for th in np.linspace(lo, hi, n_rings):
         n_az = 1 if np.sin(th) < 1e-6 else max(1, int(np.ceil(2 * np.pi * np.sin(th) / step)))
         for phi in np.arange(n_az) * 2 * np.pi / n_az:
-            d = np.array([np.sin(th) * np.cos(phi), np.sin(th) * np.sin(phi), np.cos(th)])
-            scale = _local_scale(model, d)
-            if not np.isfinite(scale):
-                continue
-            f = min(scale, MAX_SIDE_PX / (2 * np.tan(fov / 2)))
-            side = int(np.ceil(2 * f * np.tan(fov / 2)))
-            cams.append(VirtualCamera(_frame(d), float(f), (side, side)))
+            ds.append(np.array([np.sin(th) * np.cos(phi), np.sin(th) * np.sin(phi), np.cos(th)]))
+    cams = []
+    for d, scale in zip(ds, _local_scales(model, ds)):
+        if not np.isfinite(scale):
+            continue
+        f = min(scale, MAX_SIDE_PX / (2 * np.tan(fov / 2)))
+        side = int(np.ceil(2 * f * np.tan(fov / 2)))
+        cams.append(VirtualCamera(_frame(d), float(f), (side, side)))
     return cams
 
 

@@ -68,9 +68,9 @@ def search_missed(model, results, session, *, theta_range=None, facing=0, missin
     missing_rays : marker boards, {image: (M, 3) camera-frame points of the markers that could
         add a corner to a found view, or None to search the view whole}: such a view is searched
         through the virtual cameras that see those points only, and replaced when the search
-        identifies more corners; a found view not in it (or with no points) is skipped. Of each
-        such view only the part that can show one of those markers is rendered
-        (`rectified.marker_crop`), for that image alone.
+        identifies more corners; a found view not in it (or with no points), or whose points no
+        virtual camera can show a marker of whole, is skipped. Of each virtual view only the part
+        that can show one of those markers is rendered (`rectified.marker_crop`), for that image alone.
     Cached (cache.load_rectified) per image bytes, model and search range. record : an optional
     dict filled with what the pass did (searched, skipped found views, found, seconds; views and
     megapixels: the virtual views rendered, crops counted at their own size)."""
@@ -83,31 +83,37 @@ def search_missed(model, results, session, *, theta_range=None, facing=0, missin
     places = {r.image: _board_at_places(model, r, board) for r in same if r.status == "found" and r.detector == "partial"}
     missed += [r for r in same if r.image in places and not _reaches_beyond(model, r, board, places[r.image])]
     where = dict(missing_rays or {})
-    complete = 0
+    lo, hi = (0.0, float(model.theta_max)) if theta_range is None else (float(t) for t in theta_range)
+    cams = []
+    complete, crops = 0, {}
     if board.self_identifying:  # rectified views decode markers the rim hid
         partial = [r for r in same if r.status == "found" and r.image in where
                    and (where[r.image] is None or len(where[r.image]))]
+        cams = rectified_cameras(model, (lo, hi)) if partial else []
+        # each found view's crops of the virtual views that can show one of its missing markers: none, no search
+        crops = {r.image: [c for c in (marker_crop(cam, where[r.image]) for cam in cams if sees(cam, where[r.image]))
+                           if c is not None] for r in partial if where[r.image] is not None}
+        partial = [r for r in partial if crops.get(r.image, True)]
         complete = sum(r.status == "found" for r in same) - len(partial)
         missed += partial
     record.update(searched=[r.image for r in missed], skipped=complete, found=[], seconds=0.0, views=0,
                   megapixels=0.0)
     if not missed:
+        record.update(seconds=time.perf_counter() - t0)
         return {}
-    lo, hi = (0.0, float(model.theta_max)) if theta_range is None else (float(t) for t in theta_range)
     (log or (lambda m: None))(f"rectified search in {len(missed)} image(s)"
                               f"{'' if board.self_identifying else ' without a board'}, "
                               f"{np.degrees(lo):.0f}..{np.degrees(hi):.0f} deg off-axis")
-    cams = rectified_cameras(model, (lo, hi))
+    cams = cams or rectified_cameras(model, (lo, hi))
     tables = {}  # a camera's remap tables, built when an image first needs it: they cost seconds
 
     def views_for(image):
         """The cameras that can add to `image`: for a marker view, those that see a missing marker,
         cropped to where those markers can be (tables None: built for this image when searched); for
         a partial view, those that hold its whole board at one of its places; else all."""
+        if image in crops:
+            return [(c, None) for c in crops[image]]
         rays = where.get(image)
-        if rays is not None and board.self_identifying:
-            crops = (marker_crop(c, rays) for c in cams if sees(c, rays))
-            return [(c, None) for c in crops if c is not None]
         whole = [model.cam2world(q) for q in places[image]] if places.get(image) is not None else None
         use = [k for k, c in enumerate(cams) if (rays is None or sees(c, rays))
                and (whole is None or any(holds(c, v) for v in whole))]
