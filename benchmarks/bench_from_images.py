@@ -9,8 +9,11 @@ Sessions: ../shared/sessions/ocam-fisheye1 and ocam-ladybug (when present), 34 c
 and a ChArUco session rendered here through calibkit's default lens. cv2.fisheye.calibrate
 refuses some views of a wide fisheye (its start cannot undistort them): the OpenCV side drops
 them as its user must (the view CALIB_CHECK_COND names, else the one reaching farthest from the
-centre) and retries, and its wall without the refused attempts is printed too. The second pass's share of calibkit's time is printed from
-its --json (second_pass.seconds).
+centre) and retries, and its wall without the refused attempts is printed too. The second pass's
+share of calibkit's time is printed from its --json (second_pass.seconds).
+
+calibkit runs as `python -m calibkit.cli` from this tree (PYTHONPATH = the tree), so a worktree without its own
+.venv measures its own code.
 
 usage: .venv/bin/python benchmarks/bench_from_images.py [--runs 3]
 """
@@ -83,9 +86,9 @@ print(len(obj), rms, failed)  # failed: the seconds of the calibrations OpenCV r
 """
 
 
-def wall(cmd, env, opencv=False):
+def wall(cmd, env, cwd=None, opencv=False):
     t = time.perf_counter()
-    r = subprocess.run(cmd, capture_output=True, text=True, env=env)
+    r = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=cwd)
     dt = time.perf_counter() - t
     if r.returncode not in (0, 1) or (opencv and r.returncode):
         raise SystemExit(f"{cmd[:3]}... failed: {r.stderr.strip()[-300:]}")
@@ -96,11 +99,12 @@ def compare(label, session, opencv_cmd, runs, tmp):
     """Print calibkit's and OpenCV's medians and their ratio; beside OpenCV's wall, its floor: the
     wall less the calibrations it refused (what OpenCV costs on views it takes at once)."""
     env = {**os.environ, "XDG_CACHE_HOME": str(tmp / "xdg")}
+    ck_env = {**env, "PYTHONPATH": str(ROOT)}
     ck, cv, floor, second = [], [], [], []
     for k in range(runs):
         out = tmp / f"{label}-{k}.json"
-        dt, stdout = wall([str(ROOT / ".venv/bin/calibkit"), "calibrate", str(session), "--no-cache", "--json",
-                           "-o", str(out)], env)
+        dt, stdout = wall([sys.executable, "-m", "calibkit.cli", "calibrate", str(session), "--no-cache", "--json",
+                           "-o", str(out)], ck_env, cwd=ROOT)
         doc = json.loads(stdout)
         ck.append(dt)
         second.append((doc.get("second_pass") or {}).get("seconds", 0.0))
@@ -109,9 +113,10 @@ def compare(label, session, opencv_cmd, runs, tmp):
         cv.append(dt)
         floor.append(dt - float(failed))
     a, b, f = statistics.median(ck), statistics.median(cv), statistics.median(floor)
-    print(f"{label}\n  calibkit {a:6.2f} s (second pass {statistics.median(second):5.2f} s; {doc['images_used']} of "
-          f"{doc['images_total']} views, RMS {doc['rms_px']:.3f} px)\n  OpenCV   {b:6.2f} s ({cv_views} views, RMS "
-          f"{float(cv_rms):.3f} px); without the calibrations it refused {f:5.2f} s\n"
+    print(f"{label}\n  calibkit {a:6.2f} s [{min(ck):.2f}-{max(ck):.2f}] (second pass {statistics.median(second):5.2f} s; "
+          f"{doc['images_used']} of {doc['images_total']} views, RMS {doc['rms_px']:.3f} px)\n"
+          f"  OpenCV   {b:6.2f} s [{min(cv):.2f}-{max(cv):.2f}] ({cv_views} views, RMS {float(cv_rms):.3f} px); "
+          f"without the calibrations it refused {f:5.2f} s\n"
           f"  ratio calibkit / OpenCV {a / b:5.2f}; to OpenCV without its refusals {a / f:5.2f}")
 
 

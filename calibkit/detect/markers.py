@@ -26,6 +26,7 @@ Corners are (N, 2) float64 px (x = column, y = row, 0-based, integer = pixel cen
 board order (boards.board_points), NaN for corners not identified or dropped.
 """
 
+import hashlib
 from functools import lru_cache
 
 import cv2
@@ -132,27 +133,61 @@ def _variant(gray, name):
     return gray
 
 
-@lru_cache(maxsize=16)
-def _detector(board: Board, constant: float):
+@lru_cache(maxsize=64)
+def _detector(board: Board, constant: float, perimeter_px: tuple | None = None):
     params = cv2.aruco.DetectorParameters()
     # OpenCV's own sub-pixel step on the marker corners: the homographies predict from them
     params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
     params.adaptiveThreshConstant = float(constant)
+    if perimeter_px is not None:  # (min px, max px, the image's longer side): the rates that give them there
+        lo, hi, side = perimeter_px
+        params.minMarkerPerimeterRate = (lo + 0.5) / side
+        params.maxMarkerPerimeterRate = (hi + 0.5) / side
     return cv2.aruco.ArucoDetector(cv_dictionary(board), params)
 
 
-def find_markers(gray, board: Board):
+def find_markers(gray, board: Board, frame_px=None):
     """(corners (M, 4, 2) px, ids (M,)) of the board's markers OpenCV decodes in the image,
     sorted by id: the union over VARIANTS of the image (the first variant that decodes an id
     gives its corners; two of one id in one variant, and ids outside the board, are left out:
-    both would be wrong)."""
-    markers, _ = marker_layout(board)
+    both would be wrong).
+
+    frame_px : when the image is a crop of a larger one, that one's longer side (px): OpenCV's
+    marker-perimeter limits are rates of the image's longer side, and a crop keeps the whole
+    image's limits in pixels (the markers it decodes are those the whole image gives there).
+    A whole image's markers are memoised by its pixels (FOUND_MEMO images): the rectified second
+    pass starts from those the first pass decoded."""
     gray = as_gray_u8(gray)
+    if frame_px is not None:
+        return _find_markers(gray, board, frame_px)
+    # a whole image: the second pass asks again for the markers of the images the first pass searched
+    key = (board, gray.shape, hashlib.blake2b(np.ascontiguousarray(gray).data, digest_size=16).digest())
+    if key not in _FOUND:
+        _FOUND[key] = _find_markers(gray, board)
+        while len(_FOUND) > FOUND_MEMO:
+            _FOUND.pop(next(iter(_FOUND)))
+    px, ids = _FOUND[key]
+    return px.copy(), ids.copy()
+
+
+# whole images' markers kept (find_markers), the latest first-pass session's images and more
+FOUND_MEMO = 256
+_FOUND = {}
+
+
+def _find_markers(gray, board: Board, frame_px=None):
+    """`find_markers` on a uint8 image, not memoised."""
+    markers, _ = marker_layout(board)
+    side = max(gray.shape[:2])
+    limits = None
+    if frame_px is not None and int(frame_px) != side:
+        p = cv2.aruco.DetectorParameters()  # OpenCV: int(rate x the longer side), px
+        limits = (int(p.minMarkerPerimeterRate * int(frame_px)), int(p.maxMarkerPerimeterRate * int(frame_px)), side)
     found = {}
     for name, constant in VARIANTS:
         if len(found) == len(markers):  # every marker decoded: the other variants can add none
             break
-        corners, ids, _ = _detector(board, constant).detectMarkers(_variant(gray, name))
+        corners, ids, _ = _detector(board, constant, limits).detectMarkers(_variant(gray, name))
         if ids is None or len(ids) == 0:
             continue
         ids = ids.ravel().astype(int)
