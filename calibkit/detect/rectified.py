@@ -22,6 +22,7 @@ from ..boards import Board, board_points
 from ..lens.model import CameraModel
 from .corners import CLASSIC_FLAGS, ImageCorners, finish_corners
 from ..images import as_gray_u8
+from ..pool import thread_count
 from .refine import local_square_px
 
 # virtual fields of view (deg) and the step between view axes (fraction of the field of view):
@@ -189,8 +190,9 @@ def _cells(nodes, a, b):
 
 
 def _find(view: np.ndarray, board: Board):
-    """[(name, (N, 2) virtual px)] of the detectors that find the whole board in view."""
-    out = []
+    """Yield (name, (N, 2) virtual px) for each detector that finds the whole board in view, the
+    classic one first: lazily, so that the sector detector (0.2 s on a 1000 px view) runs only
+    when the classic one's board is refused or not found."""
     for name, find, flags in (("classic", cv2.findChessboardCorners, CLASSIC_FLAGS),
                               ("sb", cv2.findChessboardCornersSB, RECT_SB_FLAGS)):
         try:
@@ -198,8 +200,7 @@ def _find(view: np.ndarray, board: Board):
         except cv2.error:
             continue
         if ok and raw is not None and len(raw) == board.n_corners:
-            out.append((name, raw.reshape(-1, 2).astype(np.float64)))
-    return out
+            yield name, raw.reshape(-1, 2).astype(np.float64)
 
 
 def board_pose(model: CameraModel, cam: VirtualCamera, corners: np.ndarray, board: Board):
@@ -285,14 +286,51 @@ def detect_rectified(gray, board: Board, model: CameraModel, name: str = "", *, 
         return _detect_rectified_markers(gray, board, model, name, cameras, facing)
     why = f"no {board.cols}x{board.rows} board in {len(cameras)} rectified views"
     fill = int(np.median(gray))
-    for i, (cam, (mx, my)) in enumerate(cameras):
+
+    def search(i):
+        cam, (mx, my) = cameras[i]
         view = cv2.remap(gray, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=fill)
-        got, why = _board_in_view(gray, view, board, model, cam, facing, lambda raw, c=cam: model.world2cam(
-            c.view_rays(raw), exact=True), f"view {i}", lambda det, c=cam, k=i: f"rectified view {k} ({det}, f {c.f:.0f} px)",
-            why)
+        return _board_in_view(gray, view, board, model, cam, facing, lambda raw: model.world2cam(
+            cam.view_rays(raw), exact=True), f"view {i}", lambda det: f"rectified view {i} ({det}, f {cam.f:.0f} px)",
+            None)
+
+    # a thread per core, the views in order: a missed image alone on its thread had one core idle
+    for got, refused in first_in_order(search, range(len(cameras)), thread_count(len(cameras)),
+                                       lambda r: r[0] is not None):
+        why = refused or why
         if got is not None:
             return ImageCorners(name, "found", got[0], size, "rectified", got[1], got[2])
     return ImageCorners(name, "not_found", None, size, None, why)
+
+
+def first_in_order(fn, items, workers, done):
+    """Yield fn(item) for items in their order, up to `workers` of them running at once ahead of
+    the one yielded, until a result for which done(result) holds (yielded last; the ones begun
+    after it are dropped): an ordered search that stops at its first success, at the serial
+    loop's results, on the cores (OpenCV's detectors release the GIL)."""
+    from concurrent.futures import ThreadPoolExecutor
+    items = list(items)
+    if workers <= 1 or len(items) <= 1:
+        for it in items:
+            r = fn(it)
+            yield r
+            if done(r):
+                return
+        return
+    with ThreadPoolExecutor(workers) as ex:
+        ahead = [ex.submit(fn, it) for it in items[:workers]]
+        nxt = workers
+        while ahead:
+            r = ahead.pop(0).result()
+            if done(r):
+                for f in ahead:
+                    f.cancel()
+                yield r
+                return
+            if nxt < len(items):
+                ahead.append(ex.submit(fn, items[nxt]))
+                nxt += 1
+            yield r
 
 
 def _board_in_view(gray, view, board, model, cam, facing, to_image, where, found_note, why):
