@@ -53,6 +53,17 @@ def _reaches_beyond(model, r, board, places) -> bool:
     return True
 
 
+def _in_image(model, points) -> np.ndarray:
+    """(4 M', 3) of markers' camera-frame corners (4 M, 3), 4 a marker: those whose four corners the model
+    puts inside the image (a marker cut by its edge, or beyond the lens's view, decodes in no view)."""
+    p = np.asarray(points, np.float64).reshape(-1, 4, 3)
+    q = model.world2cam(p.reshape(-1, 3)).reshape(-1, 4, 2)
+    w, h = model.image_size
+    with np.errstate(invalid="ignore"):
+        inside = (np.isfinite(q).all(axis=2) & (q >= 0).all(axis=2) & (q[..., 0] <= w - 1) & (q[..., 1] <= h - 1))
+    return p[inside.all(axis=1)].reshape(-1, 3)
+
+
 def search_missed(model, results, session, *, theta_range=None, facing=0, missing_rays=None, log=None,
                   use_cache=True, record=None) -> dict:
     """{image: ImageCorners} for the images of `session` that `results` (the first pass) found no
@@ -66,7 +77,8 @@ def search_missed(model, results, session, *, theta_range=None, facing=0, missin
 
     facing : +1 / -1, the side the boards show (`rectified.pose_fit`), 0 unknown.
     missing_rays : marker boards, {image: (M, 3) camera-frame points of the markers that could
-        add a corner to a found view, or None to search the view whole}: such a view is searched
+        add a corner to a found view, or None to search the view whole; those the model puts
+        beyond the image are left out}: such a view is searched
         through the virtual cameras that see those points only, and replaced when the search
         identifies more corners; a found view not in it (or with no points), or whose points no
         virtual camera can show a marker of whole, is skipped. Of each virtual view only the part
@@ -82,7 +94,7 @@ def search_missed(model, results, session, *, theta_range=None, facing=0, missin
     # a partial view: where its whole board would be, at each place its lattice can have
     places = {r.image: _board_at_places(model, r, board) for r in same if r.status == "found" and r.detector == "partial"}
     missed += [r for r in same if r.image in places and not _reaches_beyond(model, r, board, places[r.image])]
-    where = dict(missing_rays or {})
+    where = {k: v if v is None else _in_image(model, v) for k, v in (missing_rays or {}).items()}
     lo, hi = (0.0, float(model.theta_max)) if theta_range is None else (float(t) for t in theta_range)
     cams = []
     complete, crops = 0, {}
