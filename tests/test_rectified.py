@@ -300,3 +300,51 @@ def test_the_second_pass_on_threads_gives_what_it_gives_on_one(rendered, monkeyp
         a, b = one[m], two[m]
         assert (a.status, a.detector, a.reason, a.dropped) == (b.status, b.detector, b.reason, b.dropped)
         assert np.array_equal(a.corners, b.corners, equal_nan=True)
+
+
+def test_first_in_order_yields_the_serial_loops_results_and_stops_at_the_first_success():
+    """The views searched on threads give what the loop over them gave: every result before
+    the first success, in order, then that success, and no item after it is yielded."""
+    import time
+    from calibkit.detect.rectified import first_in_order
+    rng = np.random.default_rng(6)
+    for workers in (1, 2, 3):
+        for _ in range(20):
+            n = int(rng.integers(1, 12))
+            hits = set(rng.choice(n, size=int(rng.integers(0, 3)), replace=False).tolist()) if n > 1 else set()
+            delays = rng.uniform(0, 0.003, n)  # later items may finish first
+
+            def fn(i):
+                time.sleep(delays[i])
+                return i
+
+            got = list(first_in_order(fn, range(n), workers, lambda r: r in hits))
+            serial = []
+            for i in range(n):
+                serial.append(i)
+                if i in hits:
+                    break
+            assert got == serial, (workers, n, hits)
+
+
+@pytest.mark.slow
+def test_lazy_tables_give_the_eager_result_and_stop_at_the_found_view(rendered):
+    """A search given LazyTables finds what it finds with every view's tables built first (the
+    same view, the same corners, to the bit), and builds no table beyond the views its threads
+    reach: the found view and at most one view ahead per thread."""
+    out, _ = rendered
+    model = default_true_model()
+    s = read_session(out)
+    eager = rectified.rectified_views(model, (0.0, np.radians(100)))
+    lazy = [(c, rectified.LazyTables(model, c)) for c, _ in eager]
+    gray = cv2.imread(str(s.images[0]), cv2.IMREAD_GRAYSCALE)
+    a = rectified.detect_rectified(gray, s.board, model, "v", cameras=eager)
+    b = rectified.detect_rectified(gray, s.board, model, "v", cameras=lazy)
+    assert a.status == b.status == "found" and a.reason == b.reason
+    np.testing.assert_array_equal(a.corners, b.corners)
+    k = int(a.reason.split("rectified view ")[1].split()[0])
+    built = [i for i, (_, t) in enumerate(lazy) if t._tables is not None]
+    from calibkit.pool import thread_count
+    assert k in built and max(built) < k + thread_count(len(lazy)) and len(built) < len(lazy)
+    for i in built:  # the tables a search built are the eager ones
+        assert all(np.array_equal(x, y) for x, y in zip(lazy[i][1].get(), eager[i][1]))

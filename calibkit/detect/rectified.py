@@ -268,8 +268,8 @@ def detect_rectified(gray, board: Board, model: CameraModel, name: str = "", *, 
     theta_range : (lo, hi) off-axis angles (rad) the virtual cameras cover; default
         the model's whole field of view.
     facing : +1 / -1: the side the first-pass boards show (`pose_fit`), 0 = any.
-    cameras : precomputed [(VirtualCamera, (map_x, map_y))] (`rectified_views`); built
-        when None.
+    cameras : precomputed [(VirtualCamera, (map_x, map_y) or their `LazyTables`)]
+        (`rectified_views`); built when None.
 
     Returns
     -------
@@ -288,7 +288,8 @@ def detect_rectified(gray, board: Board, model: CameraModel, name: str = "", *, 
     fill = int(np.median(gray))
 
     def search(i):
-        cam, (mx, my) = cameras[i]
+        cam, tables = cameras[i]
+        mx, my = tables_of(tables)
         view = cv2.remap(gray, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=fill)
         return _board_in_view(gray, view, board, model, cam, facing, lambda raw: model.world2cam(
             cam.view_rays(raw), exact=True), f"view {i}", lambda det: f"rectified view {i} ({det}, f {cam.f:.0f} px)",
@@ -454,6 +455,29 @@ def holds(cam: VirtualCamera, rays) -> bool:
         return False
     q = v[:, :2] / v[:, 2:] * cam.f + (np.asarray(cam.size, np.float64) - 1) / 2
     return bool(np.all((q >= 0) & (q <= np.asarray(cam.size) - 1)))
+
+
+class LazyTables:
+    """A virtual camera's remap tables (`remap_tables`), built when a search first reaches the
+    camera, once, whichever thread asks first: a missed checkerboard's search stops at its first
+    view that shows the board, and the views after it need no tables (checker34's view_03: 20 of
+    94 views)."""
+
+    def __init__(self, model: CameraModel, cam: VirtualCamera):
+        import threading
+        self._model, self._cam, self._lock, self._tables = model, cam, threading.Lock(), None
+
+    def get(self):
+        """(map_x, map_y), as `remap_tables` gives them."""
+        with self._lock:
+            if self._tables is None:
+                self._tables = remap_tables(self._model, self._cam)
+        return self._tables
+
+
+def tables_of(tables):
+    """A view's (map_x, map_y) from what a search was given: the tables or their `LazyTables`."""
+    return tables.get() if isinstance(tables, LazyTables) else tables
 
 
 def rectified_views(model: CameraModel, theta_range=None, cameras=None) -> list:

@@ -20,7 +20,8 @@ from ..pool import thread_count
 from .cache import from_entry, load_rectified, save_rectified, to_entry
 from .partial import lattice_ab
 from .rectified import (CROP_SLACK, DETECTOR_REACH_PX, TABLE_STEP_PX, detect_board_plane, detect_rectified, holds,
-                        lattice_projector, marker_crop, rectified_cameras, rectified_views, remap_tables, sees)
+                        lattice_projector, LazyTables, marker_crop, rectified_cameras, rectified_views, remap_tables,
+                        sees)
 from .refine import local_square_px
 from .session import image_name
 
@@ -117,7 +118,7 @@ def search_missed(model, results, session, *, theta_range=None, facing=0, missin
                               f"{'' if board.self_identifying else ' without a board'}, "
                               f"{np.degrees(lo):.0f}..{np.degrees(hi):.0f} deg off-axis")
     cams = cams or rectified_cameras(model, (lo, hi))
-    tables = {}  # a camera's remap tables, built when an image first needs it: they cost seconds
+    tables = {}  # a camera's remap tables (LazyTables), built when a search first needs them: they cost seconds
 
     def views_for(image):
         """The cameras that can add to `image`: for a marker view, those that see a missing marker,
@@ -129,8 +130,11 @@ def search_missed(model, results, session, *, theta_range=None, facing=0, missin
         whole = [model.cam2world(q) for q in places[image]] if places.get(image) is not None else None
         use = [k for k, c in enumerate(cams) if (rays is None or sees(c, rays))
                and (whole is None or any(holds(c, v) for v in whole))]
-        new = [k for k in use if k not in tables]
-        tables.update(zip(new, (t for _, t in rectified_views(model, cameras=[cams[k] for k in new]))))
+        if board.self_identifying:  # every view is decoded: its tables now, a thread per core
+            new = [k for k in use if k not in tables]
+            tables.update(zip(new, (t for _, t in rectified_views(model, cameras=[cams[k] for k in new]))))
+        for k in use:  # a checkerboard's search stops at its first board: tables as it reaches them, shared
+            tables.setdefault(k, LazyTables(model, cams[k]))
         return [(cams[k], tables[k]) for k in use]
 
     paths = {image_name(session, p): p for p in session.images}
@@ -160,7 +164,7 @@ def search_missed(model, results, session, *, theta_range=None, facing=0, missin
     with ThreadPoolExecutor(thread_count(len(missed))) as ex:
         first = list(ex.map(plane_or_cached, missed))
         todo = [(r, f[3]) for r, f in zip(missed, first) if f[1] is not None and f[2] is None]
-        views = {r.image: views_for(r.image) for r, _ in todo}  # tables built once each, before the threads share them
+        views = {r.image: views_for(r.image) for r, _ in todo}
         fresh = dict(zip([r.image for r, _ in todo], ex.map(search, todo)))
     shown = [c for r, _ in todo for c, _ in views[r.image]]
     record.update(views=len(shown), megapixels=sum(float(np.prod(c.size if c.roi is None else
