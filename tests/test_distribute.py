@@ -26,8 +26,13 @@ SYNTH = Path(__file__).resolve().parents[1] / "sessions" / "synth-fisheye"
 
 
 def strip(docs, *keys):
+    """The rows without what a run's clock gives (seconds, also the second pass's own), redone and keys."""
     drop = {"seconds", "redone", *keys}
-    return [{k: v for k, v in d.items() if k not in drop} for d in docs]
+    out = [{k: v for k, v in d.items() if k not in drop} for d in docs]
+    for d in out:
+        if isinstance(d.get("second_pass"), dict):
+            d["second_pass"] = {k: v for k, v in d["second_pass"].items() if k != "seconds"}
+    return out
 
 
 def laser_b():
