@@ -28,12 +28,13 @@ def _ksize(sigma):
 
 def mask_parts(mask, sigma):
     """What canny needs of the mask alone: (GRAD_SCALE over the smoothed mask (its bleed-over)
-    (h, w) float32, the mask eroded by 3x3 as uint8 0/1); compute once per mask and pass to :func:`canny`."""
+    (h, w) float32, the mask eroded by 3x3 as uint8 0/1, whether the mask is all True: the
+    image need not be masked); compute once per mask and pass to :func:`canny`."""
     k = _ksize(sigma)
     bleed = cv2.GaussianBlur(mask.astype(np.float32), (k, k), sigma, borderType=cv2.BORDER_CONSTANT)
     scale = (GRAD_SCALE / (bleed + np.finfo(np.float32).eps)).astype(np.float32)
     eroded = cv2.erode(mask.view(np.uint8), np.ones((3, 3), np.uint8), borderType=cv2.BORDER_CONSTANT, borderValue=0)
-    return scale, eroded
+    return scale, eroded, bool(mask.all())
 
 
 def nonneg_percentiles(x, q):
@@ -90,9 +91,10 @@ def canny(image, sigma, low_quantile, high_quantile, mask, parts=None, with_inde
     their flat indices ascending, as np.flatnonzero(edges))."""
     image = np.asarray(image, np.float32)
     mask = np.asarray(mask, bool)
-    scale, eroded = mask_parts(mask, sigma) if parts is None else parts
+    scale, eroded, full = mask_parts(mask, sigma) if parts is None else parts
     k = _ksize(sigma)
-    smoothed = cv2.GaussianBlur(np.where(mask, image, np.float32(0)), (k, k), sigma, borderType=cv2.BORDER_CONSTANT)
+    masked = image if full else np.where(mask, image, np.float32(0))  # a lens whose field fills the image: as is
+    smoothed = cv2.GaussianBlur(masked, (k, k), sigma, borderType=cv2.BORDER_CONSTANT)
     smoothed *= scale  # in 1/GRAD_SCALE grey levels
     dx = cv2.Sobel(smoothed, cv2.CV_32F, 1, 0, ksize=3, borderType=cv2.BORDER_REFLECT)
     dy = cv2.Sobel(smoothed, cv2.CV_32F, 0, 1, ksize=3, borderType=cv2.BORDER_REFLECT)

@@ -167,6 +167,48 @@ def smoothed_gradient(grey):
     return cv2.Sobel(sm, cv2.CV_32F, 1, 0, ksize=3), cv2.Sobel(sm, cv2.CV_32F, 0, 1, ksize=3)
 
 
+def _ellipse_rects(m):
+    """cv2.getStructuringElement(MORPH_ELLIPSE, (m, m)) as rectangles (dy0, dy1, dx0, dx1), offsets
+    from its centre, inclusive: its rows' runs, equal neighbouring rows merged (cached)."""
+    got = _rect_cache.get(m)
+    if got is None:
+        ker = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (m, m))
+        c = m // 2
+        runs = []
+        for i, row in enumerate(ker):
+            cols = np.flatnonzero(row)
+            assert len(cols) == cols[-1] - cols[0] + 1  # one run a row
+            run = (int(cols[0]) - c, int(cols[-1]) - c)
+            if runs and runs[-1][1] == i - 1 - c and runs[-1][2:] == run:
+                runs[-1] = (runs[-1][0], i - c) + run
+            else:
+                runs.append((i - c, i - c) + run)
+        got = _rect_cache[m] = runs
+    return got
+
+
+_rect_cache = {}
+
+
+def near_saturation(sat, flat):
+    """For the pixels `flat` (flat indices): is a saturated pixel within the ellipse of
+    2 SATURATION_MARGIN_PX + 1 px round each, i.e. cv2.dilate(sat, that ellipse) at them,
+    the image's border adding nothing. Counted in sat's integral image over the ellipse's
+    rectangles, at these pixels only, not by dilating the whole image."""
+    h, w = sat.shape
+    integ = cv2.integral(sat.view(np.uint8), sdepth=cv2.CV_32S).ravel()  # (h + 1) x (w + 1)
+    ys, xs = np.divmod(np.asarray(flat, np.intp), w)
+    rects = _ellipse_rects(2 * SATURATION_MARGIN_PX + 1)
+    d = np.array(rects, np.intp)
+    # the rectangles' corners for all the pixels at once: rows (R, N) times the stride, columns (R, N)
+    y0 = np.clip(ys[None] + d[:, :1], 0, h) * (w + 1)
+    y1 = np.clip(ys[None] + d[:, 1:2] + 1, 0, h) * (w + 1)
+    x0 = np.clip(xs[None] + d[:, 2:3], 0, w)
+    x1 = np.clip(xs[None] + d[:, 3:4] + 1, 0, w)
+    count = integ[y1 + x1] - integ[y0 + x1] - integ[y1 + x0] + integ[y0 + x0]
+    return np.any(count > 0, axis=0)
+
+
 def edge_points(grey, edges, region, sat, grad=None):
     """Sub-pixel edge points near the region's boundary and away from saturation (bloom
     shifts the edges beside a window or a lamp): (q (N, 2), integer pixels (N, 2)).
@@ -177,10 +219,8 @@ def edge_points(grey, edges, region, sat, grad=None):
     ker = np.ones((k, k), np.uint8)
     r8 = region.view(np.uint8)
     e = e[(cv2.dilate(r8, ker).ravel()[e] > 0) & (cv2.erode(r8, ker).ravel()[e] == 0)]  # the band
-    if sat.any():
-        m = 2 * SATURATION_MARGIN_PX + 1
-        near_sat = cv2.dilate(sat.view(np.uint8), cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (m, m)))
-        e = e[near_sat.ravel()[e] == 0]
+    if len(e) and sat.any():
+        e = e[~near_saturation(sat, e)]
     ys, xs = np.divmod(e, grey.shape[1])
     if len(xs) == 0:
         return np.zeros((0, 2)), np.zeros((0, 2), int)

@@ -111,9 +111,58 @@ def _dynamic_max_trials(n_inliers, n_samples, min_samples, probability):
         return 0
     if n_inliers == 0:
         return np.inf
-    nom = np.clip(1 - probability, a_min=_EPSILON, a_max=1 - _EPSILON)
-    denom = np.clip(1 - (n_inliers / n_samples) ** min_samples, a_min=_EPSILON, a_max=1 - _EPSILON)
+    # np.clip's of skimage on Python floats: min(max(.)) picks the same float, without np.clip's call
+    nom = min(max(1 - probability, _EPSILON), 1 - _EPSILON)
+    denom = min(max(1 - (n_inliers / n_samples) ** min_samples, _EPSILON), 1 - _EPSILON)
     return np.ceil(np.log(nom) / np.log(denom))
+
+
+_U32 = 0xFFFFFFFF
+
+
+def choice_pairs(rng, n, count):
+    """[rng.choice(n, 2, replace=False) for _ in range(count)] as a (count, 2) intp array, rng
+    left in the same state, drawn in one call for numpy's default generator (PCG64): numpy's
+    choice without replacement of 2 of n (n < 2^32) is Floyd's algorithm, two bounded draws
+    (Lemire's method on 32-bit words: v1 in [0, n - 2], v2 in [0, n - 1], v2 = n - 1 when it
+    equals v1) and a Fisher-Yates shuffle of the two (one more bounded draw, in [0, 1]: 0 swaps).
+    PCG64 gives 32-bit words as the low then the high half of each 64-bit output (a pending
+    high half kept in its state), so count choices are 3 count words of random_raw's outputs.
+    A draw Lemire's method would reject (p < n / 2^32), another generator, or n outside
+    [3, 2^32) falls back to rng.choice itself. tests/test_ceiling_speed.py checks the two
+    against each other, state included."""
+    count = int(count)
+    bg = rng.bit_generator
+    if count <= 0:
+        return np.zeros((0, 2), np.intp)
+    if type(bg) is not np.random.PCG64 or not 3 <= n < 1 << 32:
+        return np.array([rng.choice(n, 2, replace=False) for _ in range(count)], np.intp).reshape(count, 2)
+    st = bg.state
+    pending = [st["uinteger"]] if st["has_uint32"] else []
+    words_needed = 3 * count - len(pending)
+    raw = bg.random_raw((words_needed + 1) // 2)
+    words = np.empty(2 * len(raw), np.uint64)
+    words[0::2] = raw & np.uint64(_U32)
+    words[1::2] = raw >> np.uint64(32)
+    words = np.concatenate([np.array(pending, np.uint64), words])
+    a, b, c = words[0:3 * count:3], words[1:3 * count:3], words[2:3 * count:3]
+    m1 = a * np.uint64(n - 1)  # < 2^64: no overflow
+    m2 = b * np.uint64(n)
+    t1, t2 = (_U32 - (n - 2)) % (n - 1), (_U32 - (n - 1)) % n  # Lemire's rejection thresholds
+    if np.any((m1 & np.uint64(_U32)) < t1) or np.any((m2 & np.uint64(_U32)) < t2):
+        bg.state = st
+        return np.array([rng.choice(n, 2, replace=False) for _ in range(count)], np.intp)
+    v1 = (m1 >> np.uint64(32)).astype(np.intp)
+    v2 = (m2 >> np.uint64(32)).astype(np.intp)
+    v2[v2 == v1] = n - 1
+    swap = c < np.uint64(1 << 31)  # the shuffle's draw in [0, 1] by Lemire's method: the word's top bit; 0 swaps
+    out = np.stack([np.where(swap, v2, v1), np.where(swap, v1, v2)], axis=1)
+    after = bg.state
+    left = len(words) - 3 * count  # 0, or 1: the last output's high half stays pending
+    after["has_uint32"] = int(left)
+    after["uinteger"] = int(words[-1])  # the pending half, or the last one given out (numpy keeps it)
+    bg.state = after
+    return out
 
 
 def _pair_normals(r, pairs):
@@ -148,8 +197,7 @@ def ransac_great_circle(data, rng, residual_threshold, max_trials, stop_probabil
         state = rng.bit_generator.state
         pairs = np.empty((B + 1, 2), np.intp)
         pairs[0] = spl
-        for i in range(B):  # trial i uses pairs[i], then draws the next sample, as skimage does
-            pairs[i + 1] = rng.choice(N, 2, replace=False)
+        pairs[1:] = choice_pairs(rng, N, B)  # trial i uses pairs[i], then draws the next sample, as skimage does
         n, ok = _pair_normals(r, pairs[:B])
         K = n[ok].T  # (3, B_ok)
         v0 = r @ K
@@ -175,8 +223,7 @@ def ransac_great_circle(data, rng, residual_threshold, max_trials, stop_probabil
                 break
         if used < B:  # the rng as skimage leaves it: only the samples of the trials made drawn
             rng.bit_generator.state = state
-            for _ in range(used):
-                spl = rng.choice(N, 2, replace=False)
+            spl = choice_pairs(rng, N, used)[-1]
         else:
             spl = pairs[B]
         block = min(2 * block, 128)
@@ -232,15 +279,17 @@ def outer_part(n, idx, data, Pq):
         n, a, s = circle_to_line(n)
         res = circle_residuals_px(n, data[idx])
         order = np.argsort(psi_along(a, s, Pq[idx]))
-        chunks = np.array_split(order, len(idx) // CHUNK)
-        med = _chunk_medians(res[order], len(chunks))
+        k = len(idx) // CHUNK  # np.array_split(order, k)'s runs: the first len % k one longer
+        med = _chunk_medians(res[order], k)
         jumps = np.abs(np.diff(med))
         jumps[:1] = jumps[-1:] = 0.0  # a side needs two runs at least
         g = int(np.argmax(jumps))
         if jumps[g] < SPLIT_PX:
             break
-        A = idx[np.concatenate(chunks[:g + 1])]
-        B = idx[np.concatenate(chunks[g + 1:])]
+        size, extra = divmod(len(idx), k)
+        cut = (g + 1) * size + min(g + 1, extra)  # where run g + 1 starts
+        A = idx[order[:cut]]
+        B = idx[order[cut:]]
         nA, _, _ = circle_to_line(fit_circle(data[A]))
         # B inside A's line (on the zenith side): keep A; else keep B
         keep = A if np.median(circle_residuals_px(nA, data[B])) < 0 else B
@@ -254,11 +303,9 @@ def long_runs(psi, gap):
     points in runs long enough to count (the others are stray points of the circle)."""
     order = np.argsort(psi)
     ps = psi[order]
+    cuts = np.flatnonzero(np.diff(ps) > gap) + 1  # where a run starts (NaN gaps do not split)
+    bounds = np.concatenate([[0], cuts, [len(ps)]])
+    sizes = np.diff(bounds)
     keep = np.zeros(len(psi), bool)
-    start = 0
-    for i in range(1, len(ps) + 1):
-        if i == len(ps) or ps[i] - ps[i - 1] > gap:
-            if i - start >= 12:
-                keep[order[start:i]] = True
-            start = i
+    keep[order] = np.repeat(sizes >= 12, sizes)
     return keep

@@ -69,6 +69,60 @@ def hist_otsu(counts):
     return float(threshold_otsu(hist=(h.astype(np.int64), (e[:-1] + e[1:]) / 2.0)))
 
 
+MAX_FLOODS = 250  # components met near the zenith flooded one by one; more: labelled all at once
+
+
+def zenith_component(allowed, order, sizes):
+    """The 4-connected component of `allowed` ((h, w) bool) with the most pixels among the
+    first `size` of `order` (flat indices by distance from the zenith), for the first size of
+    `sizes` at which one has at least min(60, 0.2 size) of them; ties to the component first
+    in raster order; None when the best has fewer than 20 (or `sizes` is empty). As
+    cv2.connectedComponents(allowed, connectivity=4) then counting its labels there, but
+    only the components met near the zenith are flooded (cv2.floodFill), not all of the image
+    labelled: the cost is the ceiling's area, not the image's (its clutter's many small
+    components). tests/test_ceiling_speed.py compares the two."""
+    h, w = allowed.shape
+    img = allowed.astype(np.uint8)  # 1: allowed, not yet flooded; 2 + j: component j
+    flat = img.ravel()
+    first = []  # each component's first pixel in raster order (connectedComponents' label order)
+    counts = np.zeros(0, np.int64)
+    for size in sizes:
+        near = flat[order[:size]]
+        while True:
+            todo = np.flatnonzero(near == 1)
+            if not len(todo):
+                break
+            if len(first) >= MAX_FLOODS:
+                return _zenith_component_labelled(allowed, order, sizes)
+            p, j = int(order[todo[0]]), len(first)
+            _, _, _, (x, y, _, _) = cv2.floodFill(img, None, (p % w, p // w), 2 + j, 0, 0, 4)
+            first.append(y * w + x + int(np.argmax(img[y, x:] == 2 + j)))  # its top row's leftmost pixel
+            near = flat[order[:size]]
+        counts = np.bincount(near, minlength=2 + len(first))[2:]
+        if len(counts) and counts.max() >= min(60, 0.2 * size):
+            break
+    if not len(counts) or counts.max() < 20:
+        return None
+    best = np.flatnonzero(counts == counts.max())
+    j = int(best[np.argmin(np.asarray(first)[best])])
+    return img == 2 + j
+
+
+def _zenith_component_labelled(allowed, order, sizes):
+    """zenith_component by cv2.connectedComponents over the whole image."""
+    n, lab = cv2.connectedComponents(allowed.astype(np.uint8), connectivity=4)
+    lab_near = lab.ravel()[order]
+    counts = None
+    for size in sizes:
+        counts = np.bincount(lab_near[:size], minlength=n)
+        counts[0] = 0
+        if counts.max() >= min(60, 0.2 * size):
+            break
+    if counts is None or n < 2 or counts.max() < 20:
+        return None
+    return lab == int(np.argmax(counts))
+
+
 def ceiling_region(grey, geo, edges, grad=None):
     """(region, saturated, reason): the ceiling region around the zenith with the lamps it
     encloses. The flood from the zenith runs over unsaturated pixels brighter than a low
@@ -102,21 +156,13 @@ def ceiling_region(grey, geo, edges, grad=None):
     strong[e[mag >= BARRIER_FRACTION * (hi_mean - lo_mean)]] = 1
     barrier = cv2.dilate(strong.reshape(grey.shape), np.ones((3, 3), np.uint8)) > 0
     allowed = (grey > t_low) & v & ~sat & ~barrier
-    n, lab = cv2.connectedComponents(allowed.astype(np.uint8), connectivity=4)
     h, w = grey.shape
     # the component nearest the zenith (the zenith ray meets the ceiling, maybe on a lamp):
     # the one with the most pixels in the smallest disc around it that holds enough of any
     order, sizes = _zenith_discs(geo, (h, w))
-    lab_near = lab.ravel()[order]
-    counts = None
-    for size in sizes:
-        counts = np.bincount(lab_near[:size], minlength=n)
-        counts[0] = 0
-        if counts.max() >= min(60, 0.2 * size):
-            break
-    if n < 2 or counts.max() < 20:
+    ceil = zenith_component(allowed, order, sizes)
+    if ceil is None:
         return None, sat, "no bright region around the zenith: the ceiling is not seen"
-    ceil = lab == int(np.argmax(counts))
     # back over the barrier's width, then fill the holes (lamps): what a flood from the border misses
     ceil = cv2.dilate(ceil.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
     inv = np.pad((~ceil).astype(np.uint8), 1, constant_values=1)
