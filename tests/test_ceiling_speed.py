@@ -125,3 +125,32 @@ def test_zenith_component_is_connected_components():
     order, sizes = _discs(41, 41, 20.0, 20.0)
     got, want = zenith_component(allowed, order, sizes), _zenith_component_labelled(allowed, order, sizes)
     assert got is not None and np.array_equal(got, want) and got[:, 18].all() and not got[:, 22].any()
+
+
+def test_edges_and_gradient_is_the_two_calls():
+    """One blur for Canny and the smoothed gradient where the lens's field fills the image: the
+    same edges, flat indices and gradients as detect_edges and smoothed_gradient, to the bit;
+    and the border strips redone give cv2.GaussianBlur's border wherever the check says so."""
+    from calibkit.ceiling.edges import (CANNY_SIGMA, _shared_blur_ok, _with_reflected_border, as_grey, detect_edges,
+                                        edges_and_gradient, geometry, smoothed_gradient)
+    from calibkit.ceiling.canny import _ksize
+    from calibkit.synth.room import random_scene, render_room, upward_fisheye_model
+    model = upward_fisheye_model()
+    geo = geometry(model)
+    rng = np.random.default_rng(4)
+    for k in range(2):
+        room, pose, glints = random_scene(rng, bright_window=k == 1, glints=False)
+        img, _ = render_room(model, room, pose, glints=glints, rng=rng)
+        grey = as_grey(img, model)
+        (e1, f1), (gx1, gy1) = edges_and_gradient(grey, geo)
+        e2, f2 = detect_edges(grey, geo)
+        gx2, gy2 = smoothed_gradient(grey)
+        assert f1.size > 1000
+        assert np.array_equal(e1, e2) and np.array_equal(f1, f2)
+        assert np.array_equal(gx1, gx2) and np.array_equal(gy1, gy2)
+    kk = _ksize(CANNY_SIGMA)
+    for shape in [(480, 640), (720, 1280), (37, 53), (101, 77), (20, 300)]:
+        g = rng.integers(0, 256, shape).astype(np.float32)
+        if _shared_blur_ok(shape):
+            a = cv2.GaussianBlur(g, (kk, kk), CANNY_SIGMA, borderType=cv2.BORDER_CONSTANT)
+            assert np.array_equal(_with_reflected_border(g, a), cv2.GaussianBlur(g, (0, 0), CANNY_SIGMA)), shape

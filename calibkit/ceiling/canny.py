@@ -82,20 +82,21 @@ def lerp(a, b, gamma):
     return out
 
 
-def canny(image, sigma, low_quantile, high_quantile, mask, parts=None, with_index=False):
+def canny(image, sigma, low_quantile, high_quantile, mask, parts=None, with_index=False, with_blur=False):
     """Canny's edges of an (h, w) float32 image: (h, w) bool, True inside the mask eroded by
     one pixel only. The image is smoothed by a Gaussian of sigma px within the mask (divided by
     the smoothed mask), differentiated by 3x3 Sobel, and cv2.Canny (L2 magnitude) thins and
     links the edges with its hysteresis thresholds at the low and high quantiles (0..1) of the
     gradient magnitude over the image. parts: mask_parts(mask, sigma). with_index: (edges,
-    their flat indices ascending, as np.flatnonzero(edges))."""
+    their flat indices ascending, as np.flatnonzero(edges)). with_blur: also (last) the image's
+    Gaussian blur (zero beyond its border) when the mask is all True, else None."""
     image = np.asarray(image, np.float32)
     mask = np.asarray(mask, bool)
     scale, eroded, full = mask_parts(mask, sigma) if parts is None else parts
     k = _ksize(sigma)
     masked = image if full else np.where(mask, image, np.float32(0))  # a lens whose field fills the image: as is
-    smoothed = cv2.GaussianBlur(masked, (k, k), sigma, borderType=cv2.BORDER_CONSTANT)
-    smoothed *= scale  # in 1/GRAD_SCALE grey levels
+    blurred = cv2.GaussianBlur(masked, (k, k), sigma, borderType=cv2.BORDER_CONSTANT)
+    smoothed = blurred * scale  # in 1/GRAD_SCALE grey levels
     dx = cv2.Sobel(smoothed, cv2.CV_32F, 1, 0, ksize=3, borderType=cv2.BORDER_REFLECT)
     dy = cv2.Sobel(smoothed, cv2.CV_32F, 0, 1, ksize=3, borderType=cv2.BORDER_REFLECT)
     low, high = nonneg_percentiles(cv2.magnitude(dx, dy), [100.0 * low_quantile, 100.0 * high_quantile])
@@ -106,9 +107,11 @@ def canny(image, sigma, low_quantile, high_quantile, mask, parts=None, with_inde
     e = cv2.Canny(dx16, dy16, float(low), float(high), L2gradient=True)
     cv2.bitwise_and(e, eroded, dst=e)  # 255 & 1: 0/1, a bool view
     edges = e.view(bool)
-    if not with_index:
-        return edges
-    xy = cv2.findNonZero(e)  # x, y in row-major order (np.flatnonzero's, several times faster), None if none
-    xy = np.zeros((0, 2), np.intp) if xy is None else xy.reshape(-1, 2).astype(np.intp)
-    flat = xy[:, 1] * e.shape[1] + xy[:, 0]
-    return edges, flat
+    out = (edges,)
+    if with_index:
+        xy = cv2.findNonZero(e)  # x, y in row-major order (np.flatnonzero's, several times faster), None if none
+        xy = np.zeros((0, 2), np.intp) if xy is None else xy.reshape(-1, 2).astype(np.intp)
+        out += (xy[:, 1] * e.shape[1] + xy[:, 0],)
+    if with_blur:
+        out += (blurred if full else None,)
+    return out[0] if len(out) == 1 else out

@@ -49,7 +49,7 @@ from ..images import read_image
 from ..lens.files import load_model
 from ..lens.model import decimate, decimation_factor, full_px
 from .draw import draw_debug
-from .edges import as_grey, detect_edges, edge_data, edge_points, geometry, smoothed_gradient
+from .edges import as_grey, edge_data, edge_points, edges_and_gradient, geometry
 from .greatcircle import MIN_INLIERS, ransac_circles
 from ..laser.find import find_dot
 from .region import ceiling_region
@@ -182,8 +182,7 @@ def find_ceiling(image_bgr, model, height_m, sigma_height_m=0.0, *, debug=False,
         return _decimated(image_bgr, model, k, h_m, sig_h, debug, rng)
     geo = geometry(model)
     dbg = {} if debug else None
-    canny_edges = detect_edges(grey, geo)
-    grad = smoothed_gradient(grey)
+    canny_edges, grad = edges_and_gradient(grey, geo)  # detect_edges(grey, geo), smoothed_gradient(grey)
     region, sat, reason = ceiling_region(grey, geo, canny_edges, grad)
     if dbg is not None:
         dbg.update(region=region, saturated=sat)

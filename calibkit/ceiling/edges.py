@@ -21,7 +21,7 @@ from scipy.special import ndtr
 
 from ..errors import CalibkitError
 from ..lens.ocam_np import cam2world as cam2world_np
-from .canny import canny, mask_parts
+from .canny import _ksize, canny, mask_parts
 
 MIN_RAY_Z = 0.05           # rays closer than ~3 deg to the horizon are not used
 SATURATED = 250            # grey level at and above which a pixel is saturated (lamps, windows)
@@ -99,15 +99,75 @@ def as_grey(image, model):
     return img.reshape(h, w).astype(np.float32)
 
 
-def detect_edges(grey, geo):
-    """Canny's edges (quantile thresholds) inside the lens's valid field: ((h, w) bool, their
-    flat indices ascending): calibkit.ceiling.canny (cv2.Canny), the mask's part once per model."""
+def _canny_parts(geo):
+    """Per model: Canny's mask (the valid field eroded by 7x7) and its mask_parts."""
     got = geo.derived.get("canny")
     if got is None:
         inner_valid = cv2.erode(geo.valid.astype(np.uint8), np.ones((7, 7), np.uint8)) > 0
         got = geo.derived["canny"] = (inner_valid, mask_parts(inner_valid, CANNY_SIGMA))
-    inner_valid, parts = got
+    return got
+
+
+def detect_edges(grey, geo):
+    """Canny's edges (quantile thresholds) inside the lens's valid field: ((h, w) bool, their
+    flat indices ascending): calibkit.ceiling.canny (cv2.Canny), the mask's part once per model."""
+    inner_valid, parts = _canny_parts(geo)
     return canny(grey, CANNY_SIGMA, CANNY_QUANTILES[0], CANNY_QUANTILES[1], inner_valid, parts, with_index=True)
+
+
+def edges_and_gradient(grey, geo):
+    """(detect_edges(grey, geo), smoothed_gradient(grey)), equal to the bit, with one Gaussian
+    blur of the image where Canny's mask is all of it (a lens whose field fills the image):
+    the two blurs (the same kernel) differ only in their border rule, so Canny's is taken and
+    its border strips redone (:func:`_with_reflected_border`), where this OpenCV is checked
+    to give the same floats so (:func:`_shared_blur_ok`, once per image size)."""
+    inner_valid, parts = _canny_parts(geo)
+    share = parts[2] and _shared_blur_ok(grey.shape)
+    *edges, blurred = canny(grey, CANNY_SIGMA, CANNY_QUANTILES[0], CANNY_QUANTILES[1], inner_valid, parts,
+                            with_index=True, with_blur=share)
+    sm = _with_reflected_border(grey, blurred) if share else None
+    return tuple(edges), smoothed_gradient(grey, sm)
+
+
+BLUR_LANES = 64  # the right strip keeps the image's width modulo this: OpenCV's SIMD lanes fall alike
+
+
+def _with_reflected_border(grey, blurred):
+    """cv2.GaussianBlur(grey, (0, 0), CANNY_SIGMA) (border BORDER_REFLECT_101) from `blurred`,
+    the same blur with a zero border, which it overwrites: only the strips within the kernel's
+    radius r of the border differ, and each is redone on a band of the image 3r deep (the right
+    one as wide as the image modulo BLUR_LANES, at least 3r)."""
+    h, w = grey.shape
+    r = _ksize(CANNY_SIGMA) // 2
+    if h < 3 * r or w < 3 * r:
+        return cv2.GaussianBlur(grey, (0, 0), CANNY_SIGMA)
+    d = 3 * r
+    wr = w % BLUR_LANES
+    while wr < d:
+        wr += BLUR_LANES
+    wr = min(wr, w)
+    blurred[:r] = cv2.GaussianBlur(grey[:d], (0, 0), CANNY_SIGMA)[:r]
+    blurred[h - r:] = cv2.GaussianBlur(grey[h - d:], (0, 0), CANNY_SIGMA)[d - r:]
+    blurred[:, :r] = cv2.GaussianBlur(grey[:, :d], (0, 0), CANNY_SIGMA)[:, :r]
+    blurred[:, w - r:] = cv2.GaussianBlur(grey[:, w - wr:], (0, 0), CANNY_SIGMA)[:, wr - r:]
+    return blurred
+
+
+_blur_checked = {}
+
+
+def _shared_blur_ok(shape):
+    """Whether :func:`_with_reflected_border` of Canny's blur is cv2.GaussianBlur(grey, (0, 0),
+    CANNY_SIGMA) to the bit for images of this shape, with this OpenCV (a linear filter's floats
+    do not depend on the pixels' values): tried once on random whole grey levels."""
+    ok = _blur_checked.get(shape)
+    if ok is None:
+        g = np.random.default_rng(0).integers(0, 256, shape).astype(np.float32)
+        k = _ksize(CANNY_SIGMA)
+        a = cv2.GaussianBlur(g, (k, k), CANNY_SIGMA, borderType=cv2.BORDER_CONSTANT)
+        ok = _blur_checked[shape] = bool(np.array_equal(_with_reflected_border(g, a),
+                                                        cv2.GaussianBlur(g, (0, 0), CANNY_SIGMA)))
+    return ok
 
 
 PROFILE_OFFSETS = np.arange(-3.0, 3.01, 0.5)   # samples across an edge, px
@@ -160,10 +220,11 @@ def _step_offsets(grey, xs, ys, ux, uy):
     return STEP_GRID[g] + np.clip(np.nan_to_num(frac), -1.0, 1.0) * step
 
 
-def smoothed_gradient(grey):
+def smoothed_gradient(grey, smoothed=None):
     """(gx, gy) (h, w) float32: the 3x3 Sobel of the image smoothed at Canny's scale (8x
-    the grey-level gradient per px)."""
-    sm = cv2.GaussianBlur(grey, (0, 0), CANNY_SIGMA)
+    the grey-level gradient per px). smoothed: that smoothing, cv2.GaussianBlur(grey, (0, 0),
+    CANNY_SIGMA), if made already."""
+    sm = cv2.GaussianBlur(grey, (0, 0), CANNY_SIGMA) if smoothed is None else smoothed
     return cv2.Sobel(sm, cv2.CV_32F, 1, 0, ksize=3), cv2.Sobel(sm, cv2.CV_32F, 0, 1, ksize=3)
 
 

@@ -263,7 +263,19 @@ def _chunk_medians(x, k):
     size, extra = divmod(len(x), k)
     cut = extra * (size + 1)
     parts = [x[:cut].reshape(extra, size + 1), x[cut:].reshape(k - extra, size)]
-    return np.concatenate([np.median(q, axis=1) for q in parts if len(q)])
+    if np.isnan(x).any():
+        return np.concatenate([np.median(q, axis=1) for q in parts if len(q)])
+    return np.concatenate([_row_medians(q) for q in parts if len(q)])
+
+
+def _row_medians(q):
+    """np.median(q, axis=1) of a (k, m) array without NaN: the middle of each sorted row, or
+    the mean of the middle two (their sum halved, as np.mean of two)."""
+    srt = np.sort(q, axis=1)
+    m = q.shape[1]
+    if m % 2:
+        return srt[:, m // 2]
+    return (srt[:, m // 2 - 1] + srt[:, m // 2]) / 2
 
 
 def outer_part(n, idx, data, Pq):

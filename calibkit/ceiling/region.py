@@ -7,6 +7,8 @@ Saturated areas it does not enclose (windows up to the ceiling line, lamps cut b
 image border) stay outside. Masks are (h, w) bool over the image's pixels.
 """
 
+import math
+
 import cv2
 import numpy as np
 from skimage.filters import threshold_otsu
@@ -37,8 +39,10 @@ def _zenith_discs(geo, shape):
 
 
 def level_counts(g8, mask):
-    """(256,) int64: how many pixels of the uint8 image g8 under the (h, w) bool mask have each level."""
-    return cv2.calcHist([g8], [0], mask.view(np.uint8), [256], [0, 256]).ravel().astype(np.int64)
+    """(256,) int64: how many pixels of the uint8 image g8 under the (h, w) mask (bool or uint8
+    0/1; None: all) have each level."""
+    m = None if mask is None else mask.view(np.uint8)
+    return cv2.calcHist([g8], [0], m, [256], [0, 256]).ravel().astype(np.int64)
 
 
 def _order_stats(counts, k):
@@ -123,18 +127,30 @@ def _zenith_component_labelled(allowed, order, sizes):
     return lab == int(np.argmax(counts))
 
 
+def _above(levels, t):
+    """levels > t for uint8 levels and a float t, as the float comparison gives it: a level
+    is above t when it is above floor(t) (NaN or t >= 255: none; t < 0: all)."""
+    if math.isnan(t) or t >= 255:
+        return np.zeros(levels.shape, bool)
+    return levels > math.floor(t) if t >= 0 else np.ones(levels.shape, bool)
+
+
 def ceiling_region(grey, geo, edges, grad=None):
     """(region, saturated, reason): the ceiling region around the zenith with the lamps it
     encloses. The flood from the zenith runs over unsaturated pixels brighter than a low
     threshold (between Otsu's two classes, nearer the darker: the ceiling's shading and
     vignetting make its far parts dim) and stops at Canny's edges (so a wall lit as brightly
-    as the ceiling stays out). grey: as_grey's (whole grey levels); edges: detect_edges's
-    (edges, flat indices); grad: edges.smoothed_gradient(grey), if made already."""
+    as the ceiling stays out). grey: as_grey's (whole grey levels 0..255: each test on it is
+    made on the uint8 levels, a histogram where it can, and agrees to the bit); edges:
+    detect_edges's (edges, flat indices); grad: edges.smoothed_gradient(grey), if made already."""
     v = geo.valid
+    full = geo.derived.get("valid_all")
+    if full is None:
+        full = geo.derived["valid_all"] = bool(v.all())
     g8 = grey.astype(np.uint8)  # grey levels are whole numbers: statistics by level counts
-    sat = grey >= SATURATED
-    unsat = v & ~sat
-    counts = level_counts(g8, unsat)
+    sat = g8 >= SATURATED
+    counts = level_counts(g8, None if full else v)
+    counts[SATURATED:] = 0  # the unsaturated valid pixels' levels
     n_valid = geo.derived.get("n_valid")
     if n_valid is None:
         n_valid = geo.derived["n_valid"] = int(v.sum())
@@ -144,8 +160,11 @@ def ceiling_region(grey, geo, edges, grad=None):
     if p98 - p2 < MIN_CONTRAST:
         return None, sat, f"the image is flat (grey levels {p2:.0f}..{p98:.0f}): no ceiling region"
     T = hist_otsu(counts)
-    vals = grey[unsat]
-    lo_mean, hi_mean = float(vals[vals <= T].mean()), float(vals[vals > T].mean())
+    # the classes' means: np.mean of their float32 levels in raster order, as before (the same
+    # sums); T, Otsu's threshold of two levels at least, is finite
+    vals = g8[~sat if full else v & ~sat]
+    lo_mean = float(vals[~_above(vals, T)].astype(np.float32).mean())
+    hi_mean = float(vals[_above(vals, T)].astype(np.float32).mean())
     t_low = lo_mean + REGION_LEVEL * (hi_mean - lo_mean)
     # barriers: Canny's edges that are steps of some size (its quantile thresholds also keep the
     # faint iso-contours of a lamp's glow, which would cut the dim ceiling off)
@@ -154,8 +173,11 @@ def ceiling_region(grey, geo, edges, grad=None):
     mag = np.hypot(gx.ravel()[e], gy.ravel()[e]) / 8.0
     strong = np.zeros(grey.size, np.uint8)
     strong[e[mag >= BARRIER_FRACTION * (hi_mean - lo_mean)]] = 1
-    barrier = cv2.dilate(strong.reshape(grey.shape), np.ones((3, 3), np.uint8)) > 0
-    allowed = (grey > t_low) & v & ~sat & ~barrier
+    barrier = cv2.dilate(strong.reshape(grey.shape), np.ones((3, 3), np.uint8))
+    # grey > t_low, unsaturated, valid, no barrier
+    allowed = _above(g8, t_low) & ~sat & (barrier == 0)
+    if not full:
+        allowed &= v
     h, w = grey.shape
     # the component nearest the zenith (the zenith ray meets the ceiling, maybe on a lamp):
     # the one with the most pixels in the smallest disc around it that holds enough of any
@@ -164,14 +186,16 @@ def ceiling_region(grey, geo, edges, grad=None):
     if ceil is None:
         return None, sat, "no bright region around the zenith: the ceiling is not seen"
     # back over the barrier's width, then fill the holes (lamps): what a flood from the border misses
-    ceil = cv2.dilate(ceil.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
-    inv = np.pad((~ceil).astype(np.uint8), 1, constant_values=1)
+    ceil8 = cv2.dilate(ceil.view(np.uint8), np.ones((3, 3), np.uint8))  # 0/1
+    inv = cv2.copyMakeBorder(1 - ceil8, 1, 1, 1, 1, cv2.BORDER_CONSTANT, value=1)
     cv2.floodFill(inv, None, (0, 0), 2)
     region = (inv[1:-1, 1:-1] != 2)
-    rest = unsat & ~region
-    n_rest = level_counts(g8, rest)
+    n_rest = counts - level_counts(g8, region if full else region & v)  # the unsaturated valid rest
+    n_rest[SATURATED:] = 0
     if n_rest.sum() < 0.01 * n_valid:
         return region, sat, ""  # the ceiling fills the view: no walls to find (said later)
-    if hist_median(level_counts(g8, ceil & ~sat)) - hist_median(n_rest) < MIN_CONTRAST:
+    n_ceil = level_counts(g8, ceil8)
+    n_ceil[SATURATED:] = 0
+    if hist_median(n_ceil) - hist_median(n_rest) < MIN_CONTRAST:
         return None, sat, "the bright region around the zenith does not stand out: no ceiling region"
     return region, sat, ""

@@ -74,23 +74,29 @@ def _tiles(geo):
         hi = np.maximum.reduceat(P, start, axis=0)
         st = geo.stretch.ravel()[flat]
         smax = np.maximum.reduceat(st.astype(np.float64), start)
+        JP = np.take(geo.J_P.reshape(-1, 4), flat, axis=0)  # d P / d (x, y), float32, row-major 2x2
         got = geo.derived["tiles"] = (flat, np.append(start, len(flat)), lo, hi, smax,
-                                      np.ascontiguousarray(P32[:, 0]), np.ascontiguousarray(P32[:, 1]), st)
+                                      np.ascontiguousarray(P32[:, 0]), np.ascontiguousarray(P32[:, 1]), st,
+                                      tuple(np.ascontiguousarray(JP[:, i]) for i in range(4)),
+                                      tuple(np.ascontiguousarray(b[:, i]) for b in (lo, hi) for i in range(2)))
     return got
 
 
 def _near_pixels(geo, a, s, reach):
     """The valid pixels with |P . a - s| <= reach stretch (float32, as over the whole image),
     found among the tiles whose box of P can hold one: (flat indices (N,), their P_x, P_y (N,)
-    float32, d = P . a - s (N,) float32), in the tiles' order. The selected tiles' pixels are
-    copied as slices of the per-model arrays, one per run of consecutive tiles."""
-    flat, start, lo, hi, smax, Px, Py, St = _tiles(geo)
-    dlo = np.minimum(lo * a, hi * a).sum(axis=1) - s
-    dhi = np.maximum(lo * a, hi * a).sum(axis=1) - s
+    float32, d = P . a - s (N,) float32, their d P / d (x, y) (J_xx, J_xy, J_yx, J_yy) (N,)
+    float32 each), in the tiles' order. The selected tiles' pixels are copied as slices of the
+    per-model arrays, one per run of consecutive tiles."""
+    flat, start, lo, hi, smax, Px, Py, St, JP, (lo0, lo1, hi0, hi1) = _tiles(geo)
+    # np.minimum(lo * a, hi * a).sum(axis=1) - s, by column (the sum of two: the same float)
+    dlo = (np.minimum(lo0 * a[0], hi0 * a[0]) + np.minimum(lo1 * a[1], hi1 * a[1])) - s
+    dhi = (np.maximum(lo0 * a[0], hi0 * a[0]) + np.maximum(lo1 * a[1], hi1 * a[1])) - s
     pad = reach * smax * (1 + 1e-3) + 1e-4
     sel = np.flatnonzero((dlo <= pad) & (dhi >= -pad))
     if not len(sel):
-        return np.zeros(0, np.intp), np.zeros(0, np.float32), np.zeros(0, np.float32), np.zeros(0, np.float32)
+        z = np.zeros(0, np.float32)
+        return np.zeros(0, np.intp), z, z, z, (z, z, z, z)
     cut = np.flatnonzero(np.diff(sel) != 1)
     runs = zip(start[sel[np.r_[0, cut + 1]]].tolist(), start[sel[np.r_[cut, len(sel) - 1]] + 1].tolist())
     spans = [slice(i, j) for i, j in runs]
@@ -102,7 +108,23 @@ def _near_pixels(geo, a, s, reach):
     d = x * np.float32(a[0]) + y * np.float32(a[1]) - np.float32(s)
     with np.errstate(invalid="ignore"):
         k = np.flatnonzero(np.abs(d) <= np.float32(reach) * gather(St))
-    return gather(flat)[k], x[k], y[k], d[k]
+    # the kept pixels' places in the per-model arrays: the spans' positions, then k of them
+    first = np.array([q.start for q in spans], np.intp)
+    lens = np.array([q.stop - q.start for q in spans], np.intp)
+    at = (np.arange(int(lens.sum()), dtype=np.intp) + np.repeat(first - (np.cumsum(lens) - lens), lens))[k]
+    return flat[at], x[k], y[k], d[k], tuple(v[at] for v in JP)
+
+
+_bins = {}
+
+
+def _bin_edges(nb):
+    """np.linspace(-pi / 2, pi / 2, nb + 1), made once (read-only: every profile shares it)."""
+    got = _bins.get(nb)
+    if got is None:
+        got = _bins[nb] = np.linspace(-math.pi / 2, math.pi / 2, nb + 1)
+        got.flags.writeable = False
+    return got
 
 
 def side_profile(c, geo, region, sat):
@@ -112,9 +134,9 @@ def side_profile(c, geo, region, sat):
     a, s = c.a, c.s
     lo, hi = BAND_PX
     # only within reach * stretch of the line can a pixel be within reach px of the circle
-    pix, Px, Py, d = _near_pixels(geo, a, s, max(hi, INNER_BAND_PX[1], VIOLATION_BAND_PX[1]))
-    J = np.take(geo.J_P.reshape(-1, 2, 2), pix, axis=0).astype(np.float64)
-    ga = np.hypot(J[:, 0, 0] * a[0] + J[:, 1, 0] * a[1], J[:, 0, 1] * a[0] + J[:, 1, 1] * a[1])
+    pix, Px, Py, d, (jxx, jxy, jyx, jyy) = _near_pixels(geo, a, s, max(hi, INNER_BAND_PX[1], VIOLATION_BAND_PX[1]))
+    f64 = np.float64
+    ga = np.hypot(jxx.astype(f64) * a[0] + jyx.astype(f64) * a[1], jxy.astype(f64) * a[0] + jyy.astype(f64) * a[1])
     dpx = d / np.maximum(ga, 1e-12)
     inner = (dpx <= -INNER_BAND_PX[0]) & (dpx >= -INNER_BAND_PX[1])
     outer = (dpx >= lo) & (dpx <= hi)
@@ -122,7 +144,7 @@ def side_profile(c, geo, region, sat):
     some = np.flatnonzero(inner | outer | close)  # the pixels of some band: only they are counted
     pix, inner, outer, close = pix[some], inner[some], outer[some], close[some]
     nb = int(round(180.0 / BIN_DEG))
-    edges_ = np.linspace(-math.pi / 2, math.pi / 2, nb + 1)
+    edges_ = _bin_edges(nb)
     ps = psi_along(a, s, np.stack([Px[some], Py[some]], axis=1).astype(np.float64))
     b = np.clip(np.searchsorted(edges_, ps) - 1, 0, nb - 1)
     inR = region.ravel()[pix]
