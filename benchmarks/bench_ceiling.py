@@ -20,6 +20,15 @@ observations of the same lens). Last, the robustness cases of `calibkit ceiling`
 exit codes.
 
     .venv/bin/python benchmarks/bench_ceiling.py [--n 40] [--stress 24] [--seed 0] [--n720 12]
+
+--speed prints only the speed at 1280x720 against the goal (<= 50 ms per extra photo in a
+batch), on ../shared/rooms/laser-b's 14 photos and on 12 own renders: find_ceiling warm and
+in-process (median per photo, min-max over --runs passes), then `calibkit ceiling DIR --model M
+--height H` in a new process (2 workers, --pool auto: forked processes) on the photos copied
+under new names to N and 2N (--batch, default 28), the runs interleaved: the steady cost of one
+more photo is (wall(2N) - wall(N)) / N, min-max over the runs (start-up does not enter it).
+
+    .venv/bin/python benchmarks/bench_ceiling.py --speed [--runs 3] [--batch 28]
 """
 
 import argparse
@@ -237,6 +246,110 @@ def robustness(model):
             print(f"  {name:32s} exit {code}: {msg}")
 
 
+LASER_B = Path(__file__).resolve().parents[2] / "shared" / "rooms" / "laser-b"
+GOAL_MS = 50.0  # per extra 1280x720 photo in a batch (issue 23)
+
+
+def laser_b_photos():
+    """(model, [(path, image, height_m)]) of ../shared/rooms/laser-b, or None when it is not there."""
+    import json
+    from calibkit.lens.files import load_model
+    if not LASER_B.is_dir():
+        return None
+    heights = {sc["image"]: sc["height_m"] for sc in json.loads((LASER_B / "truth.json").read_text())["scenes"]}
+    paths = sorted(p for p in LASER_B.iterdir() if p.suffix in (".png", ".jpg"))
+    return load_model(LASER_B / "calib_results.txt"), [(p, cv2.imread(str(p)), heights[p.name]) for p in paths]
+
+
+def inprocess_ms(model, items, runs):
+    """find_ceiling warm, in-process (OpenCV's threads as they are): the median per photo of each
+    of `runs` passes over items [(image, height_m)], ms."""
+    find_ceiling(items[0][0], model, items[0][1])
+    meds = []
+    for _ in range(runs):
+        ts = []
+        for img, h in items:
+            t0 = time.perf_counter()
+            find_ceiling(img, model, h)
+            ts.append(time.perf_counter() - t0)
+        meds.append(1000 * float(np.median(ts)))
+    return meds
+
+
+def batch_extra_ms(folder_paths, model_path, height, tmp, runs, n):
+    """`calibkit ceiling` in a new process on the photos copied round-robin to n and 2n (2
+    workers, --pool auto), the runs interleaved: ([(wall(2n) - wall(n)) / n ms per run], [wall n s],
+    [wall 2n s], the rows of the two batches' shared photos equal)."""
+    import json
+    import shutil
+    from bench_cli import timed
+    from bench_cli_consumers import ck
+    dirs = {}
+    for count in (n, 2 * n):
+        d = Path(tmp) / f"batch_{count}"
+        d.mkdir()
+        for k in range(count):
+            src = folder_paths[k % len(folder_paths)]
+            shutil.copy(src, d / f"{k:03d}_{src.name}")
+        dirs[count] = d
+    env = {**os.environ, "XDG_CACHE_HOME": str(Path(tmp) / "xdg")}
+    walls = {n: [], 2 * n: []}
+    rows = {}
+    for _ in range(runs):
+        for count, d in dirs.items():
+            cmd = ck("ceiling", d, "--model", model_path, "--height", height, "--json", "--quiet", "--workers", 2)
+            wall, _, p = timed(cmd, env, tmp)
+            if p.returncode not in (0, 1):
+                raise RuntimeError(f"calibkit ceiling failed (rc {p.returncode}): {p.stderr.strip()[-300:]}")
+            walls[count].append(wall)
+            rows[count] = {Path(r["image"]).name: {k: v for k, v in r.items() if k not in ("seconds", "image")}
+                           for r in map(json.loads, p.stdout.splitlines()) if r}
+    same = all(rows[2 * n][k] == v for k, v in rows[n].items())
+    extra = [1000 * (b - a) / n for a, b in zip(walls[n], walls[2 * n])]
+    return extra, walls[n], walls[2 * n], same
+
+
+def _mm(v, unit="ms", f=".0f"):
+    return f"{min(v):{f}}-{max(v):{f}} {unit} (median {np.median(v):{f}})"
+
+
+def speed(runs=3, n=28, seed=0):
+    """The --speed section (see the docstring)."""
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    print(f"ceiling speed at 1280x720 (goal: <= {GOAL_MS:g} ms per extra photo in a batch); load average "
+          f"{os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
+    sets = []
+    lb = laser_b_photos()
+    if lb is None:
+        print(f"  {LASER_B} not found: laser-b skipped")
+    else:
+        sets.append(("laser-b", lb[0], [(img, h) for _, img, h in lb[1]], [p for p, _, _ in lb[1]],
+                     LASER_B / "calib_results.txt", 2.6))
+    m720, rooms = rooms_at(12, seed)
+    tmp = tempfile.mkdtemp(prefix="bench_ceiling_speed_")
+    try:
+        own = Path(tmp) / "own"
+        own.mkdir()
+        paths = []
+        for k, (img, _) in enumerate(rooms):
+            paths.append(own / f"room_{k:02d}.png")
+            cv2.imwrite(str(paths[-1]), img)
+        sets.append(("own renders", m720, [(img, t["ceiling_height_m"]) for img, t in rooms], paths,
+                     save_model(m720, own / "model.json"), 2.7))
+        for name, model, items, files, model_path, height in sets:
+            ms = inprocess_ms(model, items, runs)
+            print(f"  {name}: find_ceiling warm in-process {_mm(ms)} per photo over {runs} passes of {len(items)}")
+            sub = Path(tmp) / name.replace(" ", "_")
+            sub.mkdir()
+            extra, w1, w2, same = batch_extra_ms(files, model_path, height, sub, runs, n)
+            print(f"    batch (`calibkit ceiling DIR --height {height}`, 2 forked workers): {n} photos "
+                  f"{_mm(w1, 's', '.2f')}, {2 * n} photos {_mm(w2, 's', '.2f')}; one more photo {_mm(extra)}, "
+                  f"{np.median(extra) / GOAL_MS:.2f} of the goal ({'rows equal' if same else 'ROWS DIFFER'})")
+    finally:
+        import shutil
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--n", type=int, default=40, help="default rooms")
@@ -244,7 +357,13 @@ def main(argv=None):
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--n720", type=int, default=12, help="rooms rendered at 1280x720 for the batch timing")
     ap.add_argument("--calibrations", type=int, default=2, help="calibrated models for the model's share")
+    ap.add_argument("--speed", action="store_true", help="only the speed at 1280x720 against the goal")
+    ap.add_argument("--runs", type=int, default=3, help="--speed: passes and batch runs")
+    ap.add_argument("--batch", type=int, default=28, help="--speed: N of the batches of N and 2N photos")
     a = ap.parse_args(argv)
+    if a.speed:
+        speed(a.runs, a.batch, a.seed)
+        return
     model = upward_fisheye_model()
     t0 = time.perf_counter()
     base = render(model, default_scene, a.seed, a.n)
