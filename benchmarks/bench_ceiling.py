@@ -279,7 +279,8 @@ def inprocess_ms(model, items, runs):
 def batch_extra_ms(folder_paths, model_path, height, tmp, runs, n):
     """`calibkit ceiling` in a new process on the photos copied round-robin to n and 2n (2
     workers, --pool auto), the runs interleaved: ([(wall(2n) - wall(n)) / n ms per run], [wall n s],
-    [wall 2n s], the rows of the two batches' shared photos equal)."""
+    [wall 2n s], the rows of the two batches' shared photos equal, [the same of the CPU, user + sys of
+    the command and its workers, ms])."""
     import json
     import shutil
     from bench_cli import timed
@@ -294,11 +295,13 @@ def batch_extra_ms(folder_paths, model_path, height, tmp, runs, n):
         dirs[count] = d
     env = {**os.environ, "XDG_CACHE_HOME": str(Path(tmp) / "xdg")}
     walls = {n: [], 2 * n: []}
+    cpus = {n: [], 2 * n: []}
     rows = {}
     for _ in range(runs):
         for count, d in dirs.items():
             cmd = ck("ceiling", d, "--model", model_path, "--height", height, "--json", "--quiet", "--workers", 2)
-            wall, _, p = timed(cmd, env, tmp)
+            wall, cpu, p = timed(cmd, env, tmp)
+            cpus[count].append(cpu)
             if p.returncode not in (0, 1):
                 raise RuntimeError(f"calibkit ceiling failed (rc {p.returncode}): {p.stderr.strip()[-300:]}")
             walls[count].append(wall)
@@ -306,7 +309,7 @@ def batch_extra_ms(folder_paths, model_path, height, tmp, runs, n):
                            for r in map(json.loads, p.stdout.splitlines()) if r}
     same = all(rows[2 * n][k] == v for k, v in rows[n].items())
     extra = [1000 * (b - a) / n for a, b in zip(walls[n], walls[2 * n])]
-    return extra, walls[n], walls[2 * n], same
+    return extra, walls[n], walls[2 * n], same, [1000 * (b - a) / n for a, b in zip(cpus[n], cpus[2 * n])]
 
 
 def _mm(v, unit="ms", f=".0f"):
@@ -341,10 +344,13 @@ def speed(runs=3, n=28, seed=0):
             print(f"  {name}: find_ceiling warm in-process {_mm(ms)} per photo over {runs} passes of {len(items)}")
             sub = Path(tmp) / name.replace(" ", "_")
             sub.mkdir()
-            extra, w1, w2, same = batch_extra_ms(files, model_path, height, sub, runs, n)
+            extra, w1, w2, same, cpu = batch_extra_ms(files, model_path, height, sub, runs, n)
             print(f"    batch (`calibkit ceiling DIR --height {height}`, 2 forked workers): {n} photos "
                   f"{_mm(w1, 's', '.2f')}, {2 * n} photos {_mm(w2, 's', '.2f')}; one more photo {_mm(extra)}, "
                   f"{np.median(extra) / GOAL_MS:.2f} of the goal ({'rows equal' if same else 'ROWS DIFFER'})")
+            print(f"    its CPU (user + sys, all processes): {_mm(cpu)} per extra photo, i.e. {np.median(cpu) / 2:.0f} "
+                  f"ms wall on 2 free cores, {np.median(cpu) / 2 / GOAL_MS:.2f} of the goal (wall above is "
+                  f"{'loaded' if os.getloadavg()[0] > 2.5 else 'as measured'}: load average {os.getloadavg()[0]:.1f})")
     finally:
         import shutil
         shutil.rmtree(tmp, ignore_errors=True)
