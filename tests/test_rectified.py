@@ -343,7 +343,7 @@ def test_lazy_tables_give_the_eager_result_and_stop_at_the_found_view(rendered):
     assert a.status == b.status == "found" and a.reason == b.reason
     np.testing.assert_array_equal(a.corners, b.corners)
     k = int(a.reason.split("rectified view ")[1].split()[0])
-    built = [i for i, (_, t) in enumerate(lazy) if t._tables is not None]
+    built = [i for i, (_, t) in enumerate(lazy) if t.built]
     from calibkit.pool import thread_count
     assert k in built and max(built) < k + thread_count(len(lazy)) and len(built) < len(lazy)
     for i in built:  # the tables a search built are the eager ones

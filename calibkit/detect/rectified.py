@@ -467,6 +467,11 @@ class LazyTables:
         import threading
         self._model, self._cam, self._lock, self._tables = model, cam, threading.Lock(), None
 
+    @property
+    def built(self) -> bool:
+        """Whether a search has reached the camera (its tables are made)."""
+        return self._tables is not None
+
     def get(self):
         """(map_x, map_y), as `remap_tables` gives them."""
         with self._lock:

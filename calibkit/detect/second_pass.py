@@ -166,7 +166,9 @@ def search_missed(model, results, session, *, theta_range=None, facing=0, missin
         todo = [(r, f[3]) for r, f in zip(missed, first) if f[1] is not None and f[2] is None]
         views = {r.image: views_for(r.image) for r, _ in todo}
         fresh = dict(zip([r.image for r, _ in todo], ex.map(search, todo)))
-    shown = [c for r, _ in todo for c, _ in views[r.image]]
+    # the views rendered: a checkerboard's search stops at its first board, and only the views it
+    # reached have their (lazy) tables
+    shown = [c for r, _ in todo for c, t in views[r.image] if not isinstance(t, LazyTables) or t.built]
     record.update(views=len(shown), megapixels=sum(float(np.prod(c.size if c.roi is None else
                                                                  np.subtract(c.roi[2:], c.roi[:2]))) for c in shown) / 1e6)
     out, changed = {}, False
