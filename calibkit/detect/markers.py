@@ -27,6 +27,7 @@ board order (boards.board_points), NaN for corners not identified or dropped.
 """
 
 import hashlib
+import threading
 from functools import lru_cache
 
 import cv2
@@ -162,17 +163,22 @@ def find_markers(gray, board: Board, frame_px=None):
         return _find_markers(gray, board, frame_px)
     # a whole image: the second pass asks again for the markers of the images the first pass searched
     key = (board, gray.shape, hashlib.blake2b(np.ascontiguousarray(gray).data, digest_size=16).digest())
-    if key not in _FOUND:
-        _FOUND[key] = _find_markers(gray, board)
-        while len(_FOUND) > FOUND_MEMO:
-            _FOUND.pop(next(iter(_FOUND)))
-    px, ids = _FOUND[key]
+    with _FOUND_LOCK:
+        got = _FOUND.get(key)
+    if got is None:
+        got = _find_markers(gray, board)
+        with _FOUND_LOCK:  # the session's images are detected a thread each
+            _FOUND[key] = got
+            while len(_FOUND) > FOUND_MEMO:
+                _FOUND.pop(next(iter(_FOUND)))
+    px, ids = got
     return px.copy(), ids.copy()
 
 
 # whole images' markers kept (find_markers), the latest first-pass session's images and more
 FOUND_MEMO = 256
 _FOUND = {}
+_FOUND_LOCK = threading.Lock()
 
 
 def _find_markers(gray, board: Board, frame_px=None):
