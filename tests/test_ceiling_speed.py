@@ -133,7 +133,7 @@ def test_edges_and_gradient_is_the_two_calls():
     and the border strips redone give cv2.GaussianBlur's border wherever the check says so."""
     from calibkit.ceiling.edges import (CANNY_SIGMA, _shared_blur_ok, _with_reflected_border, as_grey, detect_edges,
                                         edges_and_gradient, geometry, smoothed_gradient)
-    from calibkit.ceiling.canny import _ksize
+    from calibkit.ceiling.canny import gaussian_ksize
     from calibkit.synth.room import random_scene, render_room, upward_fisheye_model
     model = upward_fisheye_model()
     geo = geometry(model)
@@ -148,7 +148,7 @@ def test_edges_and_gradient_is_the_two_calls():
         assert f1.size > 1000
         assert np.array_equal(e1, e2) and np.array_equal(f1, f2)
         assert np.array_equal(gx1, gx2) and np.array_equal(gy1, gy2)
-    kk = _ksize(CANNY_SIGMA)
+    kk = gaussian_ksize(CANNY_SIGMA)
     for shape in [(480, 640), (720, 1280), (37, 53), (101, 77), (20, 300)]:
         g = rng.integers(0, 256, shape).astype(np.float32)
         if _shared_blur_ok(shape):

@@ -21,7 +21,7 @@ TRUNCATE = 4.0     # the Gaussian's radius in sigmas (scipy.ndimage.gaussian_fil
 GRAD_SCALE = 32.0  # the gradients go to cv2.Canny as int16 in 1/32 grey level per px (|Sobel| <= 4 * 255 * 32 < 2^15)
 
 
-def _ksize(sigma):
+def gaussian_ksize(sigma):
     """The Gaussian's kernel size: 2 round(TRUNCATE sigma) + 1 taps."""
     return 2 * int(TRUNCATE * float(sigma) + 0.5) + 1
 
@@ -30,7 +30,7 @@ def mask_parts(mask, sigma):
     """What canny needs of the mask alone: (GRAD_SCALE over the smoothed mask (its bleed-over)
     (h, w) float32, the mask eroded by 3x3 as uint8 0/1, whether the mask is all True: the
     image need not be masked); compute once per mask and pass to :func:`canny`."""
-    k = _ksize(sigma)
+    k = gaussian_ksize(sigma)
     bleed = cv2.GaussianBlur(mask.astype(np.float32), (k, k), sigma, borderType=cv2.BORDER_CONSTANT)
     scale = (GRAD_SCALE / (bleed + np.finfo(np.float32).eps)).astype(np.float32)
     eroded = cv2.erode(mask.view(np.uint8), np.ones((3, 3), np.uint8), borderType=cv2.BORDER_CONSTANT, borderValue=0)
@@ -93,7 +93,7 @@ def canny(image, sigma, low_quantile, high_quantile, mask, parts=None, with_inde
     image = np.asarray(image, np.float32)
     mask = np.asarray(mask, bool)
     scale, eroded, full = mask_parts(mask, sigma) if parts is None else parts
-    k = _ksize(sigma)
+    k = gaussian_ksize(sigma)
     masked = image if full else np.where(mask, image, np.float32(0))  # a lens whose field fills the image: as is
     blurred = cv2.GaussianBlur(masked, (k, k), sigma, borderType=cv2.BORDER_CONSTANT)
     smoothed = blurred * scale  # in 1/GRAD_SCALE grey levels

@@ -21,7 +21,7 @@ from scipy.special import ndtr
 
 from ..errors import CalibkitError
 from ..lens.ocam_np import cam2world as cam2world_np
-from .canny import _ksize, canny, mask_parts
+from .canny import canny, gaussian_ksize, mask_parts
 
 MIN_RAY_Z = 0.05           # rays closer than ~3 deg to the horizon are not used
 SATURATED = 250            # grey level at and above which a pixel is saturated (lamps, windows)
@@ -138,7 +138,7 @@ def _with_reflected_border(grey, blurred):
     radius r of the border differ, and each is redone on a band of the image 3r deep (the right
     one as wide as the image modulo BLUR_LANES, at least 3r)."""
     h, w = grey.shape
-    r = _ksize(CANNY_SIGMA) // 2
+    r = gaussian_ksize(CANNY_SIGMA) // 2
     if h < 3 * r or w < 3 * r:
         return cv2.GaussianBlur(grey, (0, 0), CANNY_SIGMA)
     d = 3 * r
@@ -163,7 +163,7 @@ def _shared_blur_ok(shape):
     ok = _blur_checked.get(shape)
     if ok is None:
         g = np.random.default_rng(0).integers(0, 256, shape).astype(np.float32)
-        k = _ksize(CANNY_SIGMA)
+        k = gaussian_ksize(CANNY_SIGMA)
         a = cv2.GaussianBlur(g, (k, k), CANNY_SIGMA, borderType=cv2.BORDER_CONSTANT)
         ok = _blur_checked[shape] = bool(np.array_equal(_with_reflected_border(g, a),
                                                         cv2.GaussianBlur(g, (0, 0), CANNY_SIGMA)))
