@@ -1,6 +1,7 @@
 """One function over many items on a pool of workers, the set-up made once per worker, the
 results in input order: the batch commands' images (calibkit.commands.batch) and the photos
-of `slam run` (calibkit.slam.run).
+of `slam run` (calibkit.slam.run); and an ordered search on threads that stops at its first
+success (:func:`first_in_order`: the rectified views of a missed board).
 
 Workers are threads (``pool="thread"``: OpenCV and numpy release the GIL, and a set-up is
 shared) or processes (``"process"``). Processes are forked from this one, inheriting its
@@ -29,6 +30,36 @@ def thread_count(n_items: int, workers=None) -> int:
     """Threads for n_items independent pieces of work: workers (default one per core), no more
     than the items, at least one."""
     return max(1, min(workers or os.cpu_count() or 1, n_items))
+
+
+def first_in_order(fn, items, workers, done):
+    """Yield fn(item) for items in their order, up to `workers` of them running at once ahead of
+    the one yielded, until a result for which done(result) holds (yielded last; the ones begun
+    after it are dropped): an ordered search that stops at its first success, at the serial
+    loop's results, on the cores (OpenCV's detectors release the GIL)."""
+    from concurrent.futures import ThreadPoolExecutor
+    items = list(items)
+    if workers <= 1 or len(items) <= 1:
+        for it in items:
+            r = fn(it)
+            yield r
+            if done(r):
+                return
+        return
+    with ThreadPoolExecutor(workers) as ex:
+        ahead = [ex.submit(fn, it) for it in items[:workers]]
+        nxt = workers
+        while ahead:
+            r = ahead.pop(0).result()
+            if done(r):
+                for f in ahead:
+                    f.cancel()
+                yield r
+                return
+            if nxt < len(items):
+                ahead.append(ex.submit(fn, items[nxt]))
+                nxt += 1
+            yield r
 
 
 def one_cv2_thread():

@@ -306,7 +306,7 @@ def test_first_in_order_yields_the_serial_loops_results_and_stops_at_the_first_s
     """The views searched on threads give what the loop over them gave: every result before
     the first success, in order, then that success, and no item after it is yielded."""
     import time
-    from calibkit.detect.rectified import first_in_order
+    from calibkit.pool import first_in_order
     rng = np.random.default_rng(6)
     for workers in (1, 2, 3):
         for _ in range(20):

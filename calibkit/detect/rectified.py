@@ -22,7 +22,7 @@ from ..boards import Board, board_points
 from ..lens.model import CameraModel
 from .corners import CLASSIC_FLAGS, ImageCorners, finish_corners
 from ..images import as_gray_u8
-from ..pool import thread_count
+from ..pool import first_in_order, thread_count
 from .refine import local_square_px
 
 # virtual fields of view (deg) and the step between view axes (fraction of the field of view):
@@ -304,36 +304,6 @@ def detect_rectified(gray, board: Board, model: CameraModel, name: str = "", *, 
     return ImageCorners(name, "not_found", None, size, None, why)
 
 
-def first_in_order(fn, items, workers, done):
-    """Yield fn(item) for items in their order, up to `workers` of them running at once ahead of
-    the one yielded, until a result for which done(result) holds (yielded last; the ones begun
-    after it are dropped): an ordered search that stops at its first success, at the serial
-    loop's results, on the cores (OpenCV's detectors release the GIL)."""
-    from concurrent.futures import ThreadPoolExecutor
-    items = list(items)
-    if workers <= 1 or len(items) <= 1:
-        for it in items:
-            r = fn(it)
-            yield r
-            if done(r):
-                return
-        return
-    with ThreadPoolExecutor(workers) as ex:
-        ahead = [ex.submit(fn, it) for it in items[:workers]]
-        nxt = workers
-        while ahead:
-            r = ahead.pop(0).result()
-            if done(r):
-                for f in ahead:
-                    f.cancel()
-                yield r
-                return
-            if nxt < len(items):
-                ahead.append(ex.submit(fn, items[nxt]))
-                nxt += 1
-            yield r
-
-
 def _board_in_view(gray, view, board, model, cam, facing, to_image, where, found_note, why):
     """((corners, note, dropped) or None, why): the first board OpenCV's detectors find in a
     virtual view that, mapped to the fisheye image (to_image: view px -> image px), refined and
@@ -490,7 +460,6 @@ def rectified_views(model: CameraModel, theta_range=None, cameras=None) -> list:
     `rectified_cameras(model, theta_range)`. The tables are built on a thread per core
     (numpy's array loops release the GIL; each view's tables are its own)."""
     from concurrent.futures import ThreadPoolExecutor
-    from ..pool import thread_count
     cams = rectified_cameras(model, theta_range) if cameras is None else list(cameras)
     if not cams:
         return []
