@@ -1,9 +1,11 @@
 """What a written file says of where it came from: calibkit's version and the time, UTC."""
 
 import datetime
+import functools
 import sys
 
 
+@functools.lru_cache(maxsize=1)
 def calibkit_version() -> str:
     """The installed calibkit's version, or "0+unknown" when it is run from source uninstalled:
     the name of the first calibkit-VERSION.dist-info folder on sys.path, where

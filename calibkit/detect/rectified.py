@@ -67,6 +67,14 @@ class VirtualCamera:
         v = np.column_stack([(q - c) / self.f, np.ones(len(q))])
         return v @ self.R.T
 
+    def pixels(self, rays, min_z=0.0) -> np.ndarray:
+        """(..., 3) camera-frame rays -> (..., 2) virtual pixels of the whole view; NaN for a ray whose
+        depth in the virtual frame is min_z or less (behind the camera)."""
+        v = np.asarray(rays, np.float64) @ self.R
+        with np.errstate(invalid="ignore", divide="ignore"):
+            q = v[..., :2] / v[..., 2:] * self.f + (np.asarray(self.size, np.float64) - 1) / 2
+        return np.where(v[..., 2:] > min_z, q, np.nan)
+
     def view_rays(self, q) -> np.ndarray:
         """`rays` of (N, 2) pixels of the rendered image (the roi's when cropped)."""
         q = np.asarray(q, np.float64).reshape(-1, 2)
@@ -336,9 +344,10 @@ def rectified_markers(gray, board: Board, model: CameraModel, cameras):
     found = {int(i): c for i, c in zip(ids, px)}
     fill = int(np.median(gray))
     n_markers = len(marker_layout(board)[0])
-    for cam, (mx, my) in cameras:
+    for cam, tables in cameras:
         if len(found) == n_markers:  # every marker decoded: no view can add one
             break
+        mx, my = tables_of(tables)
         view = cv2.remap(gray, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=fill)
         vpx, vids = find_markers(view, board, frame_px=max(cam.size))
         for i, c in zip(vids, vpx):
@@ -385,10 +394,8 @@ def rectified_cameras(model: CameraModel, theta_range=None) -> list:
 
 def sees(cam: VirtualCamera, rays) -> bool:
     """Whether any of rays (N, 3), camera frame, falls inside cam's image."""
-    v = np.asarray(rays, np.float64).reshape(-1, 3) @ cam.R
-    v = v[v[:, 2] > 0]
-    q = v[:, :2] / v[:, 2:] * cam.f + (np.asarray(cam.size, np.float64) - 1) / 2
-    return bool(np.any(np.all((q >= 0) & (q <= np.asarray(cam.size) - 1), axis=1)))
+    q = cam.pixels(np.asarray(rays, np.float64).reshape(-1, 3))
+    return bool(np.any(np.all((q >= 0) & (q <= np.asarray(cam.size) - 1), axis=1)))  # NaN: behind it
 
 
 def marker_crop(cam: VirtualCamera, points):
@@ -398,13 +405,11 @@ def marker_crop(cam: VirtualCamera, points):
     (px, its longest edge there) beyond the view (a marker cut by the view's edge decodes in no view);
     the crop spans the bounding box of those that count, CROP_SLACK side + DETECTOR_REACH_PX wider on
     each side, within the view."""
-    v = np.asarray(points, np.float64).reshape(-1, 4, 3) @ cam.R
+    q = cam.pixels(np.asarray(points, np.float64).reshape(-1, 4, 3), min_z=1e-9)
     w, h = cam.size
-    front = (v[..., 2] > 1e-9).all(axis=1)
-    v = v[front]
-    if not len(v):
+    q = q[np.isfinite(q).all(axis=(1, 2))]  # markers wholly in front of the view
+    if not len(q):
         return None
-    q = v[..., :2] / v[..., 2:] * cam.f + (np.asarray(cam.size, np.float64) - 1) / 2
     side = np.linalg.norm(q - np.roll(q, 1, axis=1), axis=2).max(axis=1)
     lo, hi, slack = q.min(axis=1), q.max(axis=1), CROP_SLACK * side[:, None]
     keep = ((lo >= -slack) & (hi <= np.array([w - 1, h - 1]) + slack)).all(axis=1)
@@ -420,11 +425,8 @@ def marker_crop(cam: VirtualCamera, points):
 def holds(cam: VirtualCamera, rays) -> bool:
     """Whether every one of rays (N, 3), camera frame, falls inside cam's image: a view that can
     show a whole board whose corners lie along them."""
-    v = np.asarray(rays, np.float64).reshape(-1, 3) @ cam.R
-    if not (len(v) and np.isfinite(v).all() and (v[:, 2] > 0).all()):
-        return False
-    q = v[:, :2] / v[:, 2:] * cam.f + (np.asarray(cam.size, np.float64) - 1) / 2
-    return bool(np.all((q >= 0) & (q <= np.asarray(cam.size) - 1)))
+    q = cam.pixels(np.asarray(rays, np.float64).reshape(-1, 3))
+    return bool(len(q) and np.all((q >= 0) & (q <= np.asarray(cam.size) - 1)))  # NaN (behind it, unseen): False
 
 
 class LazyTables:

@@ -119,43 +119,38 @@ class Smoothed:
     def __init__(self, gray):
         self.image = as_gray_u8(gray)
         self.shape = self.image.shape
-        self._tiles = {}
-        # every tile made is also written here, for `at`'s one gather; untouched pages are never
-        # allocated by the system, so its size costs nothing
+        self._made = set()  # the tiles (ty, tx) blurred so far
+        # the tiles are written here as they are made; untouched pages are never allocated by the
+        # system, so its size costs nothing
         self._dense = np.empty(self.shape)
 
-    def _tile(self, ty, tx):
-        t = self._tiles.get((ty, tx))
-        if t is None:
-            h, w = self.shape
-            m, T = SADDLE_KSIZE // 2, self.TILE
-            y0, x0 = max(0, ty * T - m), max(0, tx * T - m)
-            y1, x1 = min(h, (ty + 1) * T + m), min(w, (tx + 1) * T + m)
-            b = cv2.GaussianBlur(self.image[y0:y1, x0:x1].astype(np.float64), (SADDLE_KSIZE, SADDLE_KSIZE),
-                                 SADDLE_SIGMA)
-            t = self._tiles[(ty, tx)] = b[ty * T - y0:min(h, (ty + 1) * T) - y0, tx * T - x0:min(w, (tx + 1) * T) - x0]
-            self._dense[ty * T:ty * T + t.shape[0], tx * T:tx * T + t.shape[1]] = t
-        return t
+    def _make(self, ty, tx):
+        if (ty, tx) in self._made:
+            return
+        h, w = self.shape
+        m, T = SADDLE_KSIZE // 2, self.TILE
+        y0, x0 = max(0, ty * T - m), max(0, tx * T - m)
+        y1, x1 = min(h, (ty + 1) * T + m), min(w, (tx + 1) * T + m)
+        b = cv2.GaussianBlur(self.image[y0:y1, x0:x1].astype(np.float64), (SADDLE_KSIZE, SADDLE_KSIZE), SADDLE_SIGMA)
+        self._dense[ty * T:min(h, (ty + 1) * T), tx * T:min(w, (tx + 1) * T)] = \
+            b[ty * T - y0:min(h, (ty + 1) * T) - y0, tx * T - x0:min(w, (tx + 1) * T) - x0]
+        self._made.add((ty, tx))
 
     def __getitem__(self, index):
         """The smoothed values of rows ys, columns xs: two slices with steps of 1 inside the image."""
         ys, xs = index
         T = self.TILE
-        out = np.empty((ys.stop - ys.start, xs.stop - xs.start))
         for ty in range(ys.start // T, (ys.stop - 1) // T + 1):
             for tx in range(xs.start // T, (xs.stop - 1) // T + 1):
-                a, b = max(ys.start, ty * T), min(ys.stop, (ty + 1) * T)
-                c, d = max(xs.start, tx * T), min(xs.stop, (tx + 1) * T)
-                out[a - ys.start:b - ys.start, c - xs.start:d - xs.start] = self._tile(ty, tx)[a - ty * T:b - ty * T,
-                                                                                             c - tx * T:d - tx * T]
-        return out
+                self._make(ty, tx)
+        return self._dense[ys, xs].copy()
 
     def at(self, ys, xs):
         """The smoothed values at integer pixels (ys, xs) (arrays of one shape, inside the image):
         the tiles that hold them made first, then one gather."""
         T = self.TILE
         for ty, tx in set(zip((ys // T).ravel().tolist(), (xs // T).ravel().tolist())):
-            self._tile(ty, tx)
+            self._make(ty, tx)
         return self._dense[ys, xs]
 
 

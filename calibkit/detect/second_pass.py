@@ -130,11 +130,11 @@ def search_missed(model, results, session, *, theta_range=None, facing=0, missin
         whole = [model.cam2world(q) for q in places[image]] if places.get(image) is not None else None
         use = [k for k, c in enumerate(cams) if (rays is None or sees(c, rays))
                and (whole is None or any(holds(c, v) for v in whole))]
-        if board.self_identifying:  # every view is decoded: its tables now, a thread per core
-            new = [k for k in use if k not in tables]
+        new = [k for k in use if k not in tables]
+        if board.self_identifying:  # nearly every view is decoded: their tables now, a thread per core
             tables.update(zip(new, (t for _, t in rectified_views(model, cameras=[cams[k] for k in new]))))
-        for k in use:  # a checkerboard's search stops at its first board: tables as it reaches them, shared
-            tables.setdefault(k, LazyTables(model, cams[k]))
+        else:  # a checkerboard's search stops at its first board: tables as it reaches them, shared
+            tables.update((k, LazyTables(model, cams[k])) for k in new)
         return [(cams[k], tables[k]) for k in use]
 
     paths = {image_name(session, p): p for p in session.images}
